@@ -1,0 +1,49 @@
+"""evs — extended visual servoing.
+
+Servo a robot to a "view" stacked from several sensors (a camera's bearing and a sonar's
+range) through the composed interaction matrix J = J_h J_l M (Zhang & Cowan, 2003).
+The mathematics and the simulation run in a Rust core (``evs._core``).
+"""
+
+from __future__ import annotations
+
+from . import _core
+from .controller import (
+    Controller,
+    feature_jacobian,
+    feature_map,
+    feature_map_inverse,
+    interaction_matrix,
+    interaction_matrix_inverse,
+    landmark_jacobian,
+    landmark_map,
+)
+from .errors import CancelledError, CheckpointError, EvsError, InvalidParameterError, OutOfDomainError, ShapeError
+from .scenario import Scenario
+from .trajectory import Trajectory, simulate
+
+__version__: str = _core.__version__
+
+#: Every value ``Trajectory.status`` (and a sweep's ``status`` column) can take.
+STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
+
+__all__ = [
+    "STATUSES",
+    "CancelledError",
+    "CheckpointError",
+    "Controller",
+    "EvsError",
+    "InvalidParameterError",
+    "OutOfDomainError",
+    "Scenario",
+    "ShapeError",
+    "Trajectory",
+    "feature_jacobian",
+    "feature_map",
+    "feature_map_inverse",
+    "interaction_matrix",
+    "interaction_matrix_inverse",
+    "landmark_jacobian",
+    "landmark_map",
+    "simulate",
+]

@@ -1,0 +1,186 @@
+"""`evs.simulate` and the `Trajectory` it returns (time history + outcome + plots)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from . import _core
+from .errors import InvalidParameterError
+from .scenario import Scenario
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+#: The paper's Figure 5 scales the bearing to pixels with a 5 mm lens and 120 px/mm.
+PAPER_FOCAL_MM = 5.0
+PAPER_PIXELS_PER_MM = 120.0
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """The recorded history of one closed loop.
+
+    Arrays have one row per recorded sample: ``t`` (n,), ``pose`` (n, 3) world x, y, theta;
+    ``s`` (n, 2) gamma, delta; ``u`` (n, 2) forward speed u1 and turn rate u2 applied at that
+    sample; ``landmark`` (n, 2) the target in the body frame. ``status`` says why the run ended:
+    one of ``evs.STATUSES``. If the target was lost or the range collapsed, the history ends at
+    the last valid sample (no NaN rows).
+    """
+
+    scenario: Scenario
+    t: np.ndarray
+    pose: np.ndarray
+    s: np.ndarray
+    u: np.ndarray
+    landmark: np.ndarray
+    status: str
+    convergence_time: float
+    path_length: float
+    min_range: float
+    max_abs_bearing: float
+    peak_abs_u: np.ndarray
+
+    @property
+    def error(self) -> np.ndarray:
+        """s - s*, (n, 2)."""
+        return self.s - np.asarray(self.scenario.desired)
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+    @property
+    def final_pose(self) -> np.ndarray:
+        return self.pose[-1]
+
+    @property
+    def final_s(self) -> np.ndarray:
+        return self.s[-1]
+
+    @property
+    def final_error(self) -> np.ndarray:
+        return self.error[-1]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __repr__(self) -> str:
+        return (
+            f"Trajectory(samples={len(self)}, t_end={self.t[-1]:g}, status={self.status!r}, "
+            f"final_s={np.array2string(self.final_s, precision=6)})"
+        )
+
+    def bearing_pixels(self, focal_mm: float = PAPER_FOCAL_MM, pixels_per_mm: float = PAPER_PIXELS_PER_MM) -> np.ndarray:
+        """gamma in pixels for a real lens: gamma / lambda * focal_mm * pixels_per_mm."""
+        return self.s[:, 0] / self.scenario.focal_length * focal_mm * pixels_per_mm
+
+    # -- plots (matplotlib is imported lazily so that simulation never needs a display) --
+
+    def plot_inputs(self, ax: "Axes | None" = None) -> "Axes":
+        """Control inputs u1 (m/s) and u2 (rad/s) against time (paper Fig. 5, top)."""
+        ax = _axes(ax)
+        ax.plot(self.t, self.u[:, 0], label="$u_1$ forward speed (m/s)")
+        ax.plot(self.t, self.u[:, 1], label="$u_2$ turn rate (rad/s)")
+        ax.set(title="Control Inputs", xlabel="t (s)")
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_image_feature(self, ax: "Axes | None" = None, focal_mm: float = PAPER_FOCAL_MM,
+                           pixels_per_mm: float = PAPER_PIXELS_PER_MM) -> "Axes":
+        """Bearing gamma in pixels against time, with its goal (paper Fig. 5, middle)."""
+        ax = _axes(ax)
+        scale = focal_mm * pixels_per_mm / self.scenario.focal_length
+        ax.plot(self.t, self.bearing_pixels(focal_mm, pixels_per_mm), label=r"$\gamma$")
+        ax.axhline(self.scenario.desired[0] * scale, ls="--", c="k", lw=0.8, label=r"$\gamma^*$")
+        ax.set(title="Image Feature", xlabel="t (s)", ylabel="pixels")
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_distance(self, ax: "Axes | None" = None) -> "Axes":
+        """Sonar range delta against time, with its goal (paper Fig. 5, bottom)."""
+        ax = _axes(ax)
+        ax.plot(self.t, self.s[:, 1], label=r"$\delta$")
+        ax.axhline(self.scenario.desired[1], ls="--", c="k", lw=0.8, label=r"$\delta^*$")
+        ax.set(title="Distance", xlabel="t (s)", ylabel="m")
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_body_path(self, ax: "Axes | None" = None) -> "Axes":
+        """The target's path in the robot body frame (paper Fig. 6, left)."""
+        ax = _axes(ax)
+        ax.plot(self.landmark[:, 0], self.landmark[:, 1])
+        ax.plot(*self.landmark[0], "o", label="start")
+        ax.plot(*self.landmark[-1], "s", label="end")
+        ax.plot(0, 0, "k^", label="robot (camera)")
+        ax.set(title="Body", xlabel="x (m, optical axis)", ylabel="y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_world_path(self, ax: "Axes | None" = None) -> "Axes":
+        """The robot's path in the world with the target and the goal circle (Fig. 6, right)."""
+        import matplotlib.patches as mpatches
+
+        ax = _axes(ax)
+        x, y, th = self.pose[:, 0], self.pose[:, 1], self.pose[:, 2]
+        ax.plot(x, y, label="robot")
+        step = max(1, len(x) // 12)
+        ax.quiver(x[::step], y[::step], np.cos(th[::step]), np.sin(th[::step]), angles="xy", width=0.004, alpha=0.6)
+        tx, ty = self.scenario.target
+        ax.plot(tx, ty, "r*", ms=12, label="target")
+        ax.add_patch(mpatches.Circle((tx, ty), self.scenario.desired[1], fill=False, ls="--", ec="gray", label=r"$\delta = \delta^*$"))
+        ax.set(title="Global", xlabel="x (m)", ylabel="y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_features(self) -> "Figure":
+        """The paper's Figure 5: control inputs, image feature (pixels), distance."""
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True, constrained_layout=True)
+        self.plot_inputs(axes[0])
+        self.plot_image_feature(axes[1])
+        self.plot_distance(axes[2])
+        return fig
+
+    def plot_paths(self) -> "Figure":
+        """The paper's Figure 6: target path in the body frame, robot path in the world."""
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 2, figsize=(11, 5), constrained_layout=True)
+        self.plot_body_path(axes[0])
+        self.plot_world_path(axes[1])
+        return fig
+
+    def plot(self) -> "tuple[Figure, Figure]":
+        """Both of the paper's figures."""
+        return self.plot_features(), self.plot_paths()
+
+
+def _axes(ax: "Axes | None") -> "Axes":
+    if ax is not None:
+        return ax
+    import matplotlib.pyplot as plt
+
+    return plt.figure().add_subplot()
+
+
+def simulate(scenario: Scenario, every: int = 1) -> Trajectory:
+    """Simulate one closed loop with classic RK4 at ``scenario.dt``, recording every
+    ``every``-th step (and the last). The GIL is released while the core runs."""
+    if not isinstance(scenario, Scenario):
+        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario")
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
+    d: dict[str, Any] = _core.simulate(scenario._core_scenario, int(every))
+    return Trajectory(scenario=scenario, **d)

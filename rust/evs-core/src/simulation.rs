@@ -1,0 +1,454 @@
+//! The closed loop: a unicycle under the extended-visual-servoing law, integrated by RK4
+//! (paper §5). The control law is evaluated at every RK4 stage, so the integrated system is
+//! the continuous-time closed loop `q̇ = f(q, u(h(ℓ(q))))`, whose features obey
+//! `s̃(t) = exp(−K t) s̃(0)` exactly (eq. 16).
+
+use crate::actuation::unicycle_pose_rate;
+use crate::controller::Controller;
+use crate::error::{EvsError, Result, finite, positive};
+use crate::feature::{Features, feature_map};
+use crate::integrator::rk4_step;
+use crate::landmark::landmark_map_xyt;
+use nalgebra::{Point2, Vector2, Vector3};
+
+/// Why a closed loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum Status {
+    /// Ran to the end with `‖s − s*‖ < tolerance` from `convergence_time` on.
+    Converged = 0,
+    /// Ran to the end, error still above the tolerance (or re-entered it).
+    NotConverged = 1,
+    /// The target left the half-plane in front of the camera (`x ≤ 0`).
+    TargetLost = 2,
+    /// The range fell to `min_range` or below.
+    Collision = 3,
+    /// The state or the control became non-finite.
+    NumericalFailure = 4,
+}
+
+impl Status {
+    pub const ALL: [Status; 5] =
+        [Status::Converged, Status::NotConverged, Status::TargetLost, Status::Collision, Status::NumericalFailure];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Converged => "converged",
+            Status::NotConverged => "not_converged",
+            Status::TargetLost => "target_lost",
+            Status::Collision => "collision",
+            Status::NumericalFailure => "numerical_failure",
+        }
+    }
+
+    pub fn from_code(code: u8) -> Option<Status> {
+        Status::ALL.get(code as usize).copied()
+    }
+}
+
+/// Everything that defines one closed loop. Construct with [`Scenario::new`], which validates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scenario {
+    /// Target position `p_w` in the world frame (m).
+    pub target: Point2<f64>,
+    /// Initial pose `[x, y, θ]` (m, m, rad).
+    pub initial_pose: Vector3<f64>,
+    pub controller: Controller,
+    /// Integration (and recording) step (s).
+    pub dt: f64,
+    /// Number of RK4 steps: `round(duration / dt)`.
+    pub steps: usize,
+    /// Convergence tolerance on `‖s − s*‖₂`.
+    pub tolerance: f64,
+    /// Range at or below which the run stops as a collision (m).
+    pub min_range: f64,
+}
+
+impl Scenario {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        target: Point2<f64>,
+        initial_pose: Vector3<f64>,
+        controller: Controller,
+        dt: f64,
+        duration: f64,
+        tolerance: f64,
+        min_range: f64,
+    ) -> Result<Self> {
+        finite("target[0]", target.x)?;
+        finite("target[1]", target.y)?;
+        for (k, name) in ["initial_pose[0] (x)", "initial_pose[1] (y)", "initial_pose[2] (theta)"].iter().enumerate() {
+            finite(name, initial_pose[k])?;
+        }
+        positive("dt", dt)?;
+        finite("duration", duration)?;
+        if duration < dt {
+            return Err(EvsError::invalid("duration", duration, format!("must be at least one step (dt = {dt})")));
+        }
+        positive("tolerance", tolerance)?;
+        if !(min_range.is_finite() && min_range >= 0.0) {
+            return Err(EvsError::invalid("min_range", min_range, "must be finite and >= 0"));
+        }
+        if controller.desired()[1] <= min_range {
+            return Err(EvsError::invalid(
+                "desired[1] (delta*)",
+                controller.desired()[1],
+                format!("must exceed min_range = {min_range}"),
+            ));
+        }
+        let steps = (duration / dt).round();
+        if steps > 1e9 {
+            return Err(EvsError::invalid("duration", duration, format!("duration / dt = {steps} steps is too many")));
+        }
+        let sc = Scenario { target, initial_pose, controller, dt, steps: steps as usize, tolerance, min_range };
+        sc.check_start(&initial_pose)?;
+        Ok(sc)
+    }
+
+    /// Validates a start pose against this scenario: target strictly in front of the camera
+    /// and farther than `min_range`.
+    pub fn check_start(&self, pose: &Vector3<f64>) -> Result<()> {
+        let p = landmark_map_xyt(pose, &self.target);
+        if !(p.x > 0.0) {
+            return Err(EvsError::OutOfDomain(format!(
+                "target is behind the camera at the start: body x = {} <= 0 (initial_pose = [{}, {}, {}])",
+                p.x, pose[0], pose[1], pose[2]
+            )));
+        }
+        let range = p.coords.norm();
+        if range <= self.min_range.max(RANGE_FLOOR) {
+            return Err(EvsError::OutOfDomain(format!(
+                "target is at the robot at the start: range = {range} <= min_range = {}",
+                self.min_range
+            )));
+        }
+        Ok(())
+    }
+
+    pub fn duration(&self) -> f64 {
+        self.steps as f64 * self.dt
+    }
+
+    /// Features seen from pose `q`, or why the law is undefined there.
+    #[inline]
+    pub fn observe(&self, q: &Vector3<f64>) -> std::result::Result<(Point2<f64>, Features), Status> {
+        let p = landmark_map_xyt(q, &self.target);
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return Err(Status::NumericalFailure);
+        }
+        if p.x <= 0.0 {
+            return Err(Status::TargetLost);
+        }
+        let s = feature_map(&p, self.controller.focal_length());
+        if s[1] <= self.min_range.max(RANGE_FLOOR) {
+            return Err(Status::Collision);
+        }
+        Ok((p, s))
+    }
+
+    /// The closed-loop vector field `q̇ = f(q)` with the control law in the loop.
+    #[inline]
+    pub fn closed_loop_rate(&self, q: &Vector3<f64>) -> std::result::Result<Vector3<f64>, Status> {
+        let (_, s) = self.observe(q)?;
+        let u = self.controller.step_unchecked(&s);
+        if !(u[0].is_finite() && u[1].is_finite()) {
+            return Err(Status::NumericalFailure);
+        }
+        Ok(unicycle_pose_rate(q[2], &u))
+    }
+}
+
+/// Ranges at or below this are a collision whatever `min_range` says: the bearing and the
+/// law are undefined at the target itself.
+pub const RANGE_FLOOR: f64 = 1e-9;
+
+/// Per-trajectory outcome metrics, updated once per recorded sample. Shared by `simulate`
+/// and the batch engine's reference tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    pub status: Status,
+    pub final_pose: Vector3<f64>,
+    pub final_s: Features,
+    /// `s − s*` at the end.
+    pub final_error: Features,
+    /// Start of the last stretch during which `‖s̃‖ < tolerance` held up to the end; NaN if none.
+    pub convergence_time: f64,
+    /// Length of the world path (sum of chords between samples), m.
+    pub path_length: f64,
+    pub min_range: f64,
+    pub max_abs_bearing: f64,
+    pub peak_abs_u: Vector2<f64>,
+    /// Samples simulated (steps taken + 1).
+    pub samples: usize,
+}
+
+impl Outcome {
+    pub fn converged(&self) -> bool {
+        self.status == Status::Converged
+    }
+}
+
+/// Tracks an [`Outcome`] sample by sample.
+#[derive(Debug, Clone, Copy)]
+pub struct OutcomeTracker {
+    tolerance: f64,
+    desired: Features,
+    inside_since: Option<f64>,
+    last_xy: Vector2<f64>,
+    out: Outcome,
+}
+
+impl OutcomeTracker {
+    pub fn new(sc: &Scenario) -> Self {
+        OutcomeTracker {
+            tolerance: sc.tolerance,
+            desired: *sc.controller.desired(),
+            inside_since: None,
+            last_xy: sc.initial_pose.xy(),
+            out: Outcome {
+                status: Status::NotConverged,
+                final_pose: sc.initial_pose,
+                final_s: Features::zeros(),
+                final_error: Features::zeros(),
+                convergence_time: f64::NAN,
+                path_length: 0.0,
+                min_range: f64::INFINITY,
+                max_abs_bearing: 0.0,
+                peak_abs_u: Vector2::zeros(),
+                samples: 0,
+            },
+        }
+    }
+
+    pub fn record(&mut self, t: f64, q: &Vector3<f64>, s: &Features, u: &Vector2<f64>) {
+        let o = &mut self.out;
+        o.path_length += (q.xy() - self.last_xy).norm();
+        self.last_xy = q.xy();
+        o.final_pose = *q;
+        o.final_s = *s;
+        o.final_error = s - self.desired;
+        o.min_range = o.min_range.min(s[1]);
+        o.max_abs_bearing = o.max_abs_bearing.max(s[0].abs());
+        o.peak_abs_u = o.peak_abs_u.sup(&u.abs());
+        o.samples += 1;
+        if o.final_error.norm() < self.tolerance {
+            self.inside_since.get_or_insert(t);
+        } else {
+            self.inside_since = None;
+        }
+    }
+
+    /// Closes the record: `stopped` is the reason the run ended early, if it did.
+    pub fn finish(mut self, stopped: Option<Status>) -> Outcome {
+        match (stopped, self.inside_since) {
+            (Some(reason), _) => self.out.status = reason,
+            (None, Some(t)) => {
+                self.out.status = Status::Converged;
+                self.out.convergence_time = t;
+            }
+            (None, None) => self.out.status = Status::NotConverged,
+        }
+        self.out
+    }
+}
+
+/// The recorded time history of one closed loop, row-major flat arrays of `samples` rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trajectory {
+    /// Times (s), `samples` entries.
+    pub t: Vec<f64>,
+    /// World pose rows `[x, y, θ]`.
+    pub pose: Vec<f64>,
+    /// Feature rows `[γ, δ]`.
+    pub s: Vec<f64>,
+    /// Control rows `[u₁, u₂]` applied at each sample.
+    pub u: Vec<f64>,
+    /// Target in the body frame, rows `[x, y]`.
+    pub landmark: Vec<f64>,
+    pub outcome: Outcome,
+}
+
+impl Trajectory {
+    pub fn samples(&self) -> usize {
+        self.t.len()
+    }
+}
+
+/// Simulates one closed loop, recording every step. Stops early (with the reason in
+/// `outcome.status`) if an RK4 stage or a sample leaves the domain of the law; the history
+/// then ends at the last valid sample, with no NaN rows.
+pub fn simulate(sc: &Scenario) -> Trajectory {
+    simulate_decimated(sc, 1)
+}
+
+/// As [`simulate`], recording every `every`-th sample (and always the last one).
+pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
+    let every = every.max(1);
+    let cap = sc.steps / every + 2;
+    let mut tr = Trajectory {
+        t: Vec::with_capacity(cap),
+        pose: Vec::with_capacity(3 * cap),
+        s: Vec::with_capacity(2 * cap),
+        u: Vec::with_capacity(2 * cap),
+        landmark: Vec::with_capacity(2 * cap),
+        outcome: OutcomeTracker::new(sc).out,
+    };
+    let mut tracker = OutcomeTracker::new(sc);
+    let mut q = sc.initial_pose;
+    let mut stopped = None;
+    let mut last_recorded = usize::MAX;
+    let mut pending: Option<(usize, Vector3<f64>, Point2<f64>, Features, Vector2<f64>)> = None;
+    for k in 0..=sc.steps {
+        let (p, s) = match sc.observe(&q) {
+            Ok(v) => v,
+            Err(status) => {
+                stopped = Some(status);
+                break;
+            }
+        };
+        let u = sc.controller.step_unchecked(&s);
+        if !(u[0].is_finite() && u[1].is_finite()) {
+            stopped = Some(Status::NumericalFailure);
+            break;
+        }
+        let t = k as f64 * sc.dt;
+        tracker.record(t, &q, &s, &u);
+        if k % every == 0 {
+            push_row(&mut tr, t, &q, &p, &s, &u);
+            last_recorded = k;
+        } else {
+            pending = Some((k, q, p, s, u));
+        }
+        if k == sc.steps {
+            break;
+        }
+        match rk4_step(|x| sc.closed_loop_rate(x), &q, sc.dt) {
+            Ok(next) if next.iter().all(|v| v.is_finite()) => q = next,
+            Ok(_) => {
+                stopped = Some(Status::NumericalFailure);
+                break;
+            }
+            Err(status) => {
+                stopped = Some(status);
+                break;
+            }
+        }
+    }
+    if let Some((k, q, p, s, u)) = pending {
+        if k != last_recorded && k + 1 == tracker.out.samples {
+            push_row(&mut tr, k as f64 * sc.dt, &q, &p, &s, &u);
+        }
+    }
+    tr.outcome = tracker.finish(stopped);
+    tr
+}
+
+fn push_row(tr: &mut Trajectory, t: f64, q: &Vector3<f64>, p: &Point2<f64>, s: &Features, u: &Vector2<f64>) {
+    tr.t.push(t);
+    tr.pose.extend_from_slice(q.as_slice());
+    tr.s.extend_from_slice(s.as_slice());
+    tr.u.extend_from_slice(u.as_slice());
+    tr.landmark.extend_from_slice(&[p.x, p.y]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::Gain;
+    use nalgebra::Matrix2;
+
+    fn paper(gain: Gain, dt: f64, duration: f64) -> Scenario {
+        let c = Controller::new(1.0, gain, Vector2::new(0.0, 2.0)).unwrap();
+        Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, dt, duration, 1e-3, 0.0).unwrap()
+    }
+
+    fn row<const N: usize>(v: &[f64], k: usize) -> [f64; N] {
+        v[N * k..N * k + N].try_into().unwrap()
+    }
+
+    /// Max over samples of ‖s̃(t) − exp(−K t) s̃(0)‖.
+    fn deviation_from_exponential(tr: &Trajectory, k: &Matrix2<f64>, desired: Features) -> f64 {
+        let e0 = Vector2::from(row::<2>(&tr.s, 0)) - desired;
+        (0..tr.samples())
+            .map(|i| {
+                let exact = (-k * tr.t[i]).exp() * e0;
+                (Vector2::from(row::<2>(&tr.s, i)) - desired - exact).norm()
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn features_decay_as_exact_exponentials() {
+        let k = Matrix2::new(1.0, 0.0, 0.0, 0.5);
+        let tr = simulate(&paper(Gain::new(k).unwrap(), 0.01, 20.0));
+        assert_eq!(tr.outcome.status, Status::Converged);
+        assert_eq!(tr.samples(), 2001);
+        assert!(deviation_from_exponential(&tr, &k, Vector2::new(0.0, 2.0)) < 1e-8);
+    }
+
+    #[test]
+    fn non_diagonal_gain_follows_matrix_exponential() {
+        let k = Matrix2::new(0.8, 0.3, -0.3, 0.6);
+        let tr = simulate(&paper(Gain::new(k).unwrap(), 0.01, 15.0));
+        assert!(deviation_from_exponential(&tr, &k, Vector2::new(0.0, 2.0)) < 1e-8);
+    }
+
+    #[test]
+    fn rk4_global_error_is_fourth_order() {
+        // The feature error against the exact exponential at T shrinks ≈16× per halving of dt.
+        let k = Matrix2::new(1.0, 0.0, 0.0, 1.0);
+        let err = |dt: f64| {
+            let tr = simulate(&paper(Gain::new(k).unwrap(), dt, 4.0));
+            let n = tr.samples() - 1;
+            let e0 = Vector2::from(row::<2>(&tr.s, 0)) - Vector2::new(0.0, 2.0);
+            let exact = (-k * tr.t[n]).exp() * e0;
+            (Vector2::from(row::<2>(&tr.s, n)) - Vector2::new(0.0, 2.0) - exact).norm()
+        };
+        let (e1, e2, e3) = (err(0.2), err(0.1), err(0.05));
+        let (r1, r2) = (e1 / e2, e2 / e3);
+        assert!((12.0..20.0).contains(&r1) && (14.0..18.0).contains(&r2), "ratios {r1} {r2} ({e1} {e2} {e3})");
+    }
+
+    #[test]
+    fn ends_on_the_goal_circle_facing_the_target() {
+        let tr = simulate(&paper(Gain::diagonal(1.0, 1.0).unwrap(), 0.01, 20.0));
+        let q = tr.outcome.final_pose;
+        let to_target = Vector2::new(6.0 - q[0], 3.0 - q[1]);
+        assert!((to_target.norm() - 2.0).abs() < 1e-6);
+        assert!((to_target.y.atan2(to_target.x) - q[2]).abs() < 1e-6);
+        assert!(tr.outcome.convergence_time > 0.0 && tr.outcome.convergence_time < 20.0);
+    }
+
+    #[test]
+    fn target_lost_stops_without_nan_rows() {
+        // A strong, oscillatory gain drives the bearing through the image edge.
+        let c = Controller::new(1.0, Gain::new(Matrix2::new(0.05, 8.0, -8.0, 0.05)).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 20.0, 1e-3, 0.0).unwrap();
+        let tr = simulate(&sc);
+        assert_ne!(tr.outcome.status, Status::Converged);
+        assert!(tr.samples() < 2001);
+        assert!(tr.pose.iter().chain(&tr.s).chain(&tr.u).all(|v| v.is_finite()));
+        assert!(tr.landmark.chunks(2).all(|p| p[0] > 0.0));
+    }
+
+    #[test]
+    fn rejects_bad_scenarios() {
+        let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let mk = |pose: Vector3<f64>, dt: f64, dur: f64| Scenario::new(Point2::new(6.0, 3.0), pose, c, dt, dur, 1e-3, 0.0);
+        assert!(mk(Vector3::new(0.0, 0.0, std::f64::consts::PI), 0.01, 1.0).is_err()); // behind
+        assert!(mk(Vector3::new(6.0, 3.0, 0.0), 0.01, 1.0).is_err()); // at the target
+        assert!(mk(Vector3::zeros(), 0.0, 1.0).is_err());
+        assert!(mk(Vector3::zeros(), 0.1, 0.05).is_err());
+        assert!(mk(Vector3::new(f64::NAN, 0.0, 0.0), 0.01, 1.0).is_err());
+    }
+
+    #[test]
+    fn decimation_keeps_every_kth_and_the_last() {
+        let sc = paper(Gain::diagonal(1.0, 1.0).unwrap(), 0.01, 1.0);
+        let full = simulate(&sc);
+        let dec = simulate_decimated(&sc, 30);
+        assert_eq!(dec.t, vec![0.0, 0.3, 0.6, 0.9, 1.0].iter().map(|t| (t / 0.01f64).round() * 0.01).collect::<Vec<_>>());
+        assert_eq!(format!("{:?}", dec.outcome), format!("{:?}", full.outcome)); // NaN-safe equality
+        assert_eq!(row::<3>(&dec.pose, 4), row::<3>(&full.pose, 100));
+    }
+}

@@ -1,0 +1,228 @@
+//! `evs._core`: the pyo3 face of `evs-core`. Converts arrays, releases the GIL around
+//! simulation work and maps `EvsError` onto the `evs.errors` hierarchy. No mathematics here.
+
+use evs_core::controller::{Controller, Gain};
+use evs_core::{EvsError, Scenario, feature, jacobian, landmark, simulation};
+use nalgebra::{Matrix2, Point2, Vector2, Vector3};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyRuntimeError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+/// Newtype so `?` turns core errors into the matching `evs.errors` exception.
+struct PyEvsErr(EvsError);
+
+impl From<EvsError> for PyEvsErr {
+    fn from(e: EvsError) -> Self {
+        PyEvsErr(e)
+    }
+}
+
+impl From<PyEvsErr> for PyErr {
+    fn from(PyEvsErr(e): PyEvsErr) -> PyErr {
+        let class = match &e {
+            EvsError::InvalidParameter { .. } => "InvalidParameterError",
+            EvsError::Shape { .. } => "ShapeError",
+            EvsError::OutOfDomain(_) => "OutOfDomainError",
+            EvsError::Cancelled => "CancelledError",
+        };
+        let msg = e.to_string();
+        Python::attach(|py| {
+            match py.import("evs.errors").and_then(|m| m.getattr(class)).and_then(|c| c.call1((msg.clone(),))) {
+                Ok(exc) => PyErr::from_value(exc),
+                Err(_) => PyRuntimeError::new_err(msg),
+            }
+        })
+    }
+}
+
+type EvsResult<T> = Result<T, PyEvsErr>;
+
+fn shape_err(name: &'static str, got: &[usize], expected: &str) -> PyEvsErr {
+    PyEvsErr(EvsError::Shape { name, got: format!("{got:?}"), expected: expected.into() })
+}
+
+fn vec2(name: &'static str, a: &PyReadonlyArray1<'_, f64>) -> EvsResult<Vector2<f64>> {
+    match a.as_slice() {
+        Ok(&[x, y]) => Ok(Vector2::new(x, y)),
+        _ => Err(shape_err(name, a.shape(), "(2,)")),
+    }
+}
+
+fn vec3(name: &'static str, a: &PyReadonlyArray1<'_, f64>) -> EvsResult<Vector3<f64>> {
+    match a.as_slice() {
+        Ok(&[x, y, z]) => Ok(Vector3::new(x, y, z)),
+        _ => Err(shape_err(name, a.shape(), "(3,)")),
+    }
+}
+
+fn mat2(name: &'static str, a: &PyReadonlyArray2<'_, f64>) -> EvsResult<Matrix2<f64>> {
+    if a.shape() != [2, 2] {
+        return Err(shape_err(name, a.shape(), "(2, 2)"));
+    }
+    let v = a.as_array();
+    Ok(Matrix2::new(v[[0, 0]], v[[0, 1]], v[[1, 0]], v[[1, 1]]))
+}
+
+fn matrix_out<'py, const R: usize, const C: usize>(
+    py: Python<'py>,
+    m: &nalgebra::SMatrix<f64, R, C>,
+) -> Bound<'py, PyArray2<f64>> {
+    let rows: Vec<Vec<f64>> = (0..R).map(|i| (0..C).map(|j| m[(i, j)]).collect()).collect();
+    PyArray2::from_vec2(py, &rows).expect("rectangular by construction")
+}
+
+fn rows_out<'py>(py: Python<'py>, flat: Vec<f64>, cols: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let n = flat.len() / cols;
+    PyArray1::from_vec(py, flat).reshape([n, cols])
+}
+
+/// A validated scenario of the core (built by `evs.Scenario`).
+#[pyclass(name = "Scenario", module = "evs._core", frozen)]
+struct PyScenario(Scenario);
+
+#[pymethods]
+impl PyScenario {
+    #[new]
+    #[pyo3(signature = (target, initial_pose, focal_length, desired, gain, dt, duration, tolerance, min_range))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        target: PyReadonlyArray1<'_, f64>,
+        initial_pose: PyReadonlyArray1<'_, f64>,
+        focal_length: f64,
+        desired: PyReadonlyArray1<'_, f64>,
+        gain: PyReadonlyArray2<'_, f64>,
+        dt: f64,
+        duration: f64,
+        tolerance: f64,
+        min_range: f64,
+    ) -> EvsResult<Self> {
+        let controller = Controller::new(focal_length, Gain::new(mat2("gain", &gain)?)?, vec2("desired", &desired)?)?;
+        let target = Point2::from(vec2("target", &target)?);
+        let pose = vec3("initial_pose", &initial_pose)?;
+        Ok(PyScenario(Scenario::new(target, pose, controller, dt, duration, tolerance, min_range)?))
+    }
+
+    #[getter]
+    fn steps(&self) -> usize {
+        self.0.steps
+    }
+}
+
+/// Simulates one closed loop; returns a dict of arrays and the outcome.
+#[pyfunction]
+#[pyo3(signature = (scenario, every = 1))]
+fn simulate<'py>(py: Python<'py>, scenario: &Bound<'py, PyScenario>, every: usize) -> PyResult<Bound<'py, PyDict>> {
+    let sc = scenario.get().0;
+    if every == 0 {
+        return Err(PyEvsErr(EvsError::invalid("every", 0, "must be >= 1")).into());
+    }
+    let tr = py.detach(|| simulation::simulate_decimated(&sc, every));
+    let o = tr.outcome;
+    let d = PyDict::new(py);
+    d.set_item("t", PyArray1::from_vec(py, tr.t))?;
+    d.set_item("pose", rows_out(py, tr.pose, 3)?)?;
+    d.set_item("s", rows_out(py, tr.s, 2)?)?;
+    d.set_item("u", rows_out(py, tr.u, 2)?)?;
+    d.set_item("landmark", rows_out(py, tr.landmark, 2)?)?;
+    d.set_item("status", o.status.name())?;
+    d.set_item("convergence_time", o.convergence_time)?;
+    d.set_item("path_length", o.path_length)?;
+    d.set_item("min_range", o.min_range)?;
+    d.set_item("max_abs_bearing", o.max_abs_bearing)?;
+    d.set_item("peak_abs_u", PyArray1::from_slice(py, o.peak_abs_u.as_slice()))?;
+    Ok(d)
+}
+
+#[pyfunction]
+fn feature_map<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+    evs_core::error::positive("focal_length", focal_length)?;
+    let p = vec2("p", &p)?;
+    if !(p.x > 0.0 && p.y.is_finite() && p.x.is_finite()) {
+        return Err(EvsError::OutOfDomain(format!("h is defined for x > 0 (target in front of the camera), got p = [{}, {}]", p.x, p.y)).into());
+    }
+    Ok(PyArray1::from_slice(py, feature::feature_map(&Point2::from(p), focal_length).as_slice()))
+}
+
+fn checked_features(s: &PyReadonlyArray1<'_, f64>, focal_length: f64) -> EvsResult<Vector2<f64>> {
+    evs_core::error::positive("focal_length", focal_length)?;
+    let s = vec2("s", s)?;
+    evs_core::error::finite("s[0] (gamma)", s[0])?;
+    evs_core::error::positive("s[1] (delta)", s[1])?;
+    Ok(s)
+}
+
+#[pyfunction]
+fn feature_map_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+    let s = checked_features(&s, focal_length)?;
+    Ok(PyArray1::from_slice(py, feature::feature_map_inverse(&s, focal_length).coords.as_slice()))
+}
+
+#[pyfunction]
+fn feature_jacobian<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+    let s = checked_features(&s, focal_length)?;
+    Ok(matrix_out(py, &feature::feature_jacobian(&s, focal_length)))
+}
+
+#[pyfunction]
+fn interaction_matrix<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+    let s = checked_features(&s, focal_length)?;
+    Ok(matrix_out(py, &jacobian::interaction_matrix(&s, focal_length)))
+}
+
+#[pyfunction]
+fn interaction_matrix_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+    let s = checked_features(&s, focal_length)?;
+    Ok(matrix_out(py, &jacobian::interaction_matrix_inverse(&s, focal_length)))
+}
+
+#[pyfunction]
+fn landmark_map<'py>(py: Python<'py>, pose: PyReadonlyArray1<'py, f64>, target: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+    let pose = vec3("pose", &pose)?;
+    let target = vec2("target", &target)?;
+    if !(pose.iter().chain(target.iter()).all(|v| v.is_finite())) {
+        return Err(EvsError::invalid("pose/target", format!("{pose:?} {target:?}"), "must be finite").into());
+    }
+    Ok(PyArray1::from_slice(py, landmark::landmark_map_xyt(&pose, &Point2::from(target)).coords.as_slice()))
+}
+
+#[pyfunction]
+fn landmark_jacobian<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+    let p = vec2("p", &p)?;
+    Ok(matrix_out(py, &landmark::landmark_jacobian(&Point2::from(p))))
+}
+
+/// A validated controller (built by `evs.Controller`).
+#[pyclass(name = "Controller", module = "evs._core", frozen)]
+struct PyController(Controller);
+
+#[pymethods]
+impl PyController {
+    #[new]
+    fn new(focal_length: f64, gain: PyReadonlyArray2<'_, f64>, desired: PyReadonlyArray1<'_, f64>) -> EvsResult<Self> {
+        Ok(PyController(Controller::new(focal_length, Gain::new(mat2("gain", &gain)?)?, vec2("desired", &desired)?)?))
+    }
+
+    /// `u = J(s)⁻¹ K (s* − s)`.
+    fn step<'py>(&self, py: Python<'py>, s: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+        let s = vec2("s", &s)?;
+        Ok(PyArray1::from_slice(py, self.0.step(&s)?.as_slice()))
+    }
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyScenario>()?;
+    m.add_class::<PyController>()?;
+    m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(feature_map, m)?)?;
+    m.add_function(wrap_pyfunction!(feature_map_inverse, m)?)?;
+    m.add_function(wrap_pyfunction!(feature_jacobian, m)?)?;
+    m.add_function(wrap_pyfunction!(interaction_matrix, m)?)?;
+    m.add_function(wrap_pyfunction!(interaction_matrix_inverse, m)?)?;
+    m.add_function(wrap_pyfunction!(landmark_map, m)?)?;
+    m.add_function(wrap_pyfunction!(landmark_jacobian, m)?)?;
+    m.add("STATUS_NAMES", simulation::Status::ALL.map(|s| s.name()).to_vec())?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}
