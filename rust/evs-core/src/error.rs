@@ -15,7 +15,7 @@ pub enum EvsError {
         reason: String,
     },
     /// An input array has the wrong shape or length.
-    #[error("{name} has shape {got}, expected {expected}")]
+    #[error("{name}: got {got}, expected {expected}")]
     Shape {
         name: &'static str,
         got: String,

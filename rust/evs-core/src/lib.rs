@@ -18,12 +18,14 @@
 //! Pure Rust: no Python anywhere in the dependency tree.
 
 pub mod actuation;
+pub mod batch;
 pub mod controller;
 pub mod error;
 pub mod feature;
 pub mod integrator;
 pub mod jacobian;
 pub mod landmark;
+pub mod lanes;
 pub mod simulation;
 
 #[cfg(test)]

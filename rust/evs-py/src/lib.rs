@@ -8,6 +8,8 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArra
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// Newtype so `?` turns core errors into the matching `evs.errors` exception.
 struct PyEvsErr(EvsError);
@@ -210,11 +212,129 @@ impl PyController {
     }
 }
 
+/// Cancels a running `batch_simulate` from another thread; also counts finished trajectories.
+#[pyclass(name = "CancelToken", module = "evs._core", frozen)]
+#[derive(Default)]
+struct CancelToken {
+    cancelled: Arc<AtomicBool>,
+    completed: Arc<AtomicUsize>,
+}
+
+#[pymethods]
+impl CancelToken {
+    #[new]
+    fn new() -> Self {
+        Self::default()
+    }
+    fn cancel(&self) {
+        self.cancelled.store(true, Ordering::Relaxed);
+    }
+    #[getter]
+    fn cancelled(&self) -> bool {
+        self.cancelled.load(Ordering::Relaxed)
+    }
+    /// Trajectories finished so far by the calls that used this token.
+    #[getter]
+    fn completed(&self) -> usize {
+        self.completed.load(Ordering::Relaxed)
+    }
+}
+
+/// A C-contiguous float64 array of the given trailing shape, as a flat slice, or a
+/// `ShapeError` that says what was wrong.
+fn rows<'a>(name: &'static str, a: &'a Bound<'_, PyAny>, trailing: &[usize], expected: &str) -> EvsResult<numpy::PyReadonlyArrayDyn<'a, f64>> {
+    let arr = a.cast::<numpy::PyArrayDyn<f64>>().map_err(|_| {
+        let dtype = a.getattr("dtype").map(|d| d.to_string()).unwrap_or_else(|_| a.get_type().to_string());
+        PyEvsErr(EvsError::Shape { name, got: format!("dtype {dtype}"), expected: format!("a float64 numpy array {expected}") })
+    })?;
+    let ro = arr.readonly();
+    let shape = ro.shape();
+    if shape.len() != 1 + trailing.len() || &shape[1..] != trailing {
+        return Err(shape_err(name, shape, expected));
+    }
+    if !ro.is_c_contiguous() {
+        return Err(PyEvsErr(EvsError::Shape { name, got: "a non-contiguous array".into(), expected: format!("C-contiguous {expected} (use numpy.ascontiguousarray)") }));
+    }
+    Ok(ro)
+}
+
+/// Simulates N closed loops of `scenario` from `poses` (N, 3) with per-row `gains`
+/// ((N, 2) diagonal, (N, 2, 2) full, or None for the scenario's gain). GIL released.
+#[pyfunction]
+#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None))]
+fn batch_simulate<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyScenario>,
+    poses: &Bound<'py, PyAny>,
+    gains: Option<&Bound<'py, PyAny>>,
+    workers: Option<usize>,
+    cancel: Option<&Bound<'py, CancelToken>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    use evs_core::batch::{BatchGains, BatchOptions, simulate_batch};
+    let sc = scenario.get().0;
+    let poses = rows("initial_poses", poses, &[3], "of shape (N, 3)")?;
+    let gains = match gains {
+        None => None,
+        Some(g) => {
+            let ndim = g.getattr("ndim").and_then(|d| d.extract::<usize>()).unwrap_or(0);
+            Some(if ndim == 3 { (rows("gains", g, &[2, 2], "of shape (N, 2, 2)")?, true) } else { (rows("gains", g, &[2], "of shape (N, 2) or (N, 2, 2)")?, false) })
+        }
+    };
+    if workers == Some(0) {
+        return Err(PyEvsErr(EvsError::invalid("workers", 0, "must be >= 1 or None")).into());
+    }
+    let pose_slice = poses.as_slice().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let gain_sel = match &gains {
+        None => BatchGains::Scenario,
+        Some((g, full)) => {
+            let sl = g.as_slice().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+            if *full { BatchGains::Full(sl) } else { BatchGains::Diagonal(sl) }
+        }
+    };
+    let token = cancel.map(|c| c.get());
+    let opts = BatchOptions {
+        threads: workers,
+        cancel: token.map(|t| &*t.cancelled),
+        completed: token.map(|t| &*t.completed),
+    };
+    let outcomes = py.detach(|| simulate_batch(&sc, pose_slice, gain_sel, &opts)).map_err(PyEvsErr)?;
+    outcome_columns(py, &outcomes, sc.dt)
+}
+
+fn outcome_columns<'py>(py: Python<'py>, outcomes: &[evs_core::Outcome], dt: f64) -> PyResult<Bound<'py, PyDict>> {
+    let col = |f: &dyn Fn(&evs_core::Outcome) -> f64| -> Vec<f64> { outcomes.iter().map(f).collect() };
+    let col2 = |f: &dyn Fn(&evs_core::Outcome) -> [f64; 2]| -> Vec<f64> { outcomes.iter().flat_map(f).collect() };
+    let d = PyDict::new(py);
+    d.set_item("final_pose", rows_out(py, outcomes.iter().flat_map(|o| o.final_pose.iter().copied()).collect(), 3)?)?;
+    d.set_item("final_s", rows_out(py, col2(&|o| [o.final_s[0], o.final_s[1]]), 2)?)?;
+    d.set_item("final_error", rows_out(py, col2(&|o| [o.final_error[0], o.final_error[1]]), 2)?)?;
+    d.set_item("status", PyArray1::from_vec(py, outcomes.iter().map(|o| o.status as u8).collect::<Vec<u8>>()))?;
+    d.set_item("converged", PyArray1::from_vec(py, outcomes.iter().map(|o| o.converged()).collect::<Vec<bool>>()))?;
+    d.set_item("convergence_time", PyArray1::from_vec(py, col(&|o| o.convergence_time)))?;
+    d.set_item("path_length", PyArray1::from_vec(py, col(&|o| o.path_length)))?;
+    d.set_item("min_range", PyArray1::from_vec(py, col(&|o| o.min_range)))?;
+    d.set_item("max_abs_bearing", PyArray1::from_vec(py, col(&|o| o.max_abs_bearing)))?;
+    d.set_item("peak_abs_u", rows_out(py, col2(&|o| [o.peak_abs_u[0], o.peak_abs_u[1]]), 2)?)?;
+    d.set_item("samples", PyArray1::from_vec(py, outcomes.iter().map(|o| o.samples as i64).collect::<Vec<i64>>()))?;
+    // Time of the last simulated sample (0 for a start outside the domain).
+    d.set_item("end_time", PyArray1::from_vec(py, col(&|o| o.samples.saturating_sub(1) as f64 * dt)))?;
+    Ok(d)
+}
+
+/// The vector instruction set the batch kernel uses on this machine.
+#[pyfunction]
+fn simd_target() -> &'static str {
+    evs_core::batch::simd_target()
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScenario>()?;
     m.add_class::<PyController>()?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_class::<CancelToken>()?;
+    m.add_function(wrap_pyfunction!(batch_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(simd_target, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map_inverse, m)?)?;
     m.add_function(wrap_pyfunction!(feature_jacobian, m)?)?;
