@@ -312,7 +312,8 @@ fn step_lanes(sp: &StepParams, st: &mut LaneState, t: f64, last: bool) -> bool {
     let p = &sp.field;
     let dt = sp.dt;
     let k1 = field(p, &st.k, &st.x, &st.y, &st.th);
-    let mut alive = [false; LANES];
+    // Branch-free so that it vectorizes: every lane computes, `ok` selects.
+    let mut alive = 0u64;
     for i in 0..LANES {
         let run = st.status[i] == RUNNING;
         let ok = run & (k1.code[i] == RUNNING);
@@ -321,22 +322,24 @@ fn step_lanes(sp: &StepParams, st: &mut LaneState, t: f64, last: bool) -> bool {
         let chord = (cx * cx + cy * cy).sqrt();
         let (e0, e1) = (k1.gamma[i] - p.gamma_star, k1.delta[i] - p.delta_star);
         let inside = (e0 * e0 + e1 * e1).sqrt() < sp.tolerance;
-        let since = if !inside { f64::NAN } else if st.inside_since[i].is_nan() { t } else { st.inside_since[i] };
-        st.path[i] = if ok { st.path[i] + chord } else { st.path[i] };
+        let was_outside = st.inside_since[i] != st.inside_since[i];
+        let since = if !inside { f64::NAN } else if was_outside { t } else { st.inside_since[i] };
+        let (u1, u2, g) = (k1.u1[i].abs(), k1.u2[i].abs(), k1.gamma[i].abs());
+        st.path[i] += if ok { chord } else { 0.0 };
         st.last_x[i] = if ok { st.x[i] } else { st.last_x[i] };
         st.last_y[i] = if ok { st.y[i] } else { st.last_y[i] };
         st.last_th[i] = if ok { st.th[i] } else { st.last_th[i] };
         st.gamma[i] = if ok { k1.gamma[i] } else { st.gamma[i] };
         st.delta[i] = if ok { k1.delta[i] } else { st.delta[i] };
-        st.peak_u1[i] = if ok { st.peak_u1[i].max(k1.u1[i].abs()) } else { st.peak_u1[i] };
-        st.peak_u2[i] = if ok { st.peak_u2[i].max(k1.u2[i].abs()) } else { st.peak_u2[i] };
-        st.min_range[i] = if ok { st.min_range[i].min(k1.delta[i]) } else { st.min_range[i] };
-        st.max_abs_gamma[i] = if ok { st.max_abs_gamma[i].max(k1.gamma[i].abs()) } else { st.max_abs_gamma[i] };
+        st.peak_u1[i] = if ok & (u1 > st.peak_u1[i]) { u1 } else { st.peak_u1[i] };
+        st.peak_u2[i] = if ok & (u2 > st.peak_u2[i]) { u2 } else { st.peak_u2[i] };
+        st.min_range[i] = if ok & (k1.delta[i] < st.min_range[i]) { k1.delta[i] } else { st.min_range[i] };
+        st.max_abs_gamma[i] = if ok & (g > st.max_abs_gamma[i]) { g } else { st.max_abs_gamma[i] };
         st.inside_since[i] = if ok { since } else { st.inside_since[i] };
-        st.samples[i] = if ok { st.samples[i] + 1.0 } else { st.samples[i] };
-        alive[i] = ok;
+        st.samples[i] += if ok { 1.0 } else { 0.0 };
+        alive |= ok as u64;
     }
-    if last || !alive.iter().any(|&a| a) {
+    if last || alive == 0 {
         return false;
     }
     let k2 = field(p, &st.k, &axpy(&st.x, 0.5 * dt, &k1.dx), &axpy(&st.y, 0.5 * dt, &k1.dy), &axpy(&st.th, 0.5 * dt, &k1.dth));

@@ -16,11 +16,13 @@ impl Gain {
         if !k.iter().all(|v| v.is_finite()) {
             return Err(EvsError::invalid("gain", fmt_matrix(&k), "must be finite"));
         }
-        let sym = (k + k.transpose()) * 0.5;
-        // Sylvester's criterion on the symmetric part; the tiny floor keeps gains whose decay is
-        // slower than round-off out of the "positive definite" class.
+        // Sylvester's criterion on the symmetric part, scaled to unit size first so that gains
+        // of any magnitude are judged alike; the tiny floor keeps gains whose two decay rates
+        // differ by more than round-off can resolve out of the "positive definite" class.
         let scale = k.abs().max();
-        if !(sym[(0, 0)] > 0.0 && sym.determinant() > 1e-14 * scale * scale) {
+        let unit = k / scale;
+        let sym = (unit + unit.transpose()) * 0.5;
+        if !(scale > 0.0 && sym[(0, 0)] > 0.0 && sym.determinant() > 1e-14) {
             return Err(EvsError::invalid("gain", fmt_matrix(&k), "must be positive definite (xᵀKx > 0 for all x ≠ 0)"));
         }
         Ok(Gain(k))
@@ -114,6 +116,11 @@ mod tests {
         assert!(Gain::new(Matrix2::new(1.0, 3.0, 3.0, 1.0)).is_err()); // eigenvalues 4, −2
         assert!(Gain::new(Matrix2::new(f64::NAN, 0.0, 0.0, 1.0)).is_err());
         assert!(Gain::diagonal(1.0, -1.0).is_err());
+        // Magnitude alone never decides: tiny and huge gains are judged after scaling.
+        assert!(Gain::diagonal(1e200, 1e200).is_ok());
+        assert!(Gain::diagonal(f64::MAX, f64::MAX).is_ok());
+        assert!(Gain::diagonal(1e-300, 1e-300).is_ok());
+        assert!(Gain::new(Matrix2::zeros()).is_err());
     }
 
     #[test]

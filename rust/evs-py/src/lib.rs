@@ -283,11 +283,12 @@ fn batch_simulate<'py>(
     if workers == Some(0) {
         return Err(PyEvsErr(EvsError::invalid("workers", 0, "must be >= 1 or None")).into());
     }
-    let pose_slice = poses.as_slice().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let layout = |name: &'static str| PyEvsErr(EvsError::Shape { name, got: "a misaligned array".into(), expected: "an aligned array (use numpy.require(a, requirements='CA'))".into() });
+    let pose_slice = poses.as_slice().map_err(|_| layout("initial_poses"))?;
     let gain_sel = match &gains {
         None => BatchGains::Scenario,
         Some((g, full)) => {
-            let sl = g.as_slice().map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+            let sl = g.as_slice().map_err(|_| layout("gains"))?;
             if *full { BatchGains::Full(sl) } else { BatchGains::Diagonal(sl) }
         }
     };
