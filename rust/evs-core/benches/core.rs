@@ -30,9 +30,9 @@ fn controller_step(c: &mut Criterion) {
 
 fn closed_loop_rk4_step(c: &mut Criterion) {
     let sc = paper();
-    let q = sc.initial_pose;
+    let q = sc.initial_state();
     let mut group = c.benchmark_group("closed_loop");
-    // Four evaluations of ℓ, h and the control law, and the unicycle's rate.
+    // Four evaluations of h, the control law and the landmark kinematics.
     group.bench_function("rk4_step", |b| {
         b.iter(|| {
             let sc = black_box(&sc);

@@ -12,9 +12,10 @@
 
 use crate::controller::Gain;
 use crate::error::{EvsError, Result};
-use crate::lanes::{LANES, Lane, sin_cos};
+use crate::landmark::{landmark_map_xyt, pose_from_landmark};
+use crate::lanes::{LANES, Lane};
 use crate::simulation::{Outcome, RANGE_FLOOR, Scenario, Status};
-use nalgebra::{Matrix2, Vector2, Vector3};
+use nalgebra::{Matrix2, Point2, Vector2, Vector3};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
@@ -66,6 +67,11 @@ pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts:
             let first = b * LANES;
             let block = Block::load(sc, &poses[3 * first..3 * (first + chunk.len())], &k[first..first + chunk.len()]);
             run_block(sc, block, chunk, opts.cancel)?;
+            for (o, pose) in chunk.iter_mut().zip(poses[3 * first..].chunks_exact(3)) {
+                if o.samples == 0 {
+                    o.final_pose = Vector3::new(pose[0], pose[1], pose[2]); // exactly the start
+                }
+            }
             if let Some(c) = opts.completed {
                 c.fetch_add(chunk.len(), Ordering::Relaxed);
             }
@@ -137,25 +143,28 @@ fn placeholder(sc: &Scenario) -> Outcome {
     }
 }
 
-/// `LANES` trajectories in structure-of-arrays form. Lanes past the end of the batch copy
-/// the last real one and are discarded.
+/// `LANES` trajectories in structure-of-arrays form, as loop states (see
+/// [`crate::simulation::LoopState`]). Lanes past the end of the batch copy the last real one
+/// and are discarded.
 #[derive(Clone, Copy)]
 struct Block {
-    x: Lane,
-    y: Lane,
+    px: Lane,
+    py: Lane,
     th: Lane,
     k: [Lane; 4],
 }
 
 impl Block {
-    fn load(_sc: &Scenario, poses: &[f64], gains: &[[f64; 4]]) -> Block {
-        let mut b = Block { x: [0.0; LANES], y: [0.0; LANES], th: [0.0; LANES], k: [[0.0; LANES]; 4] };
+    fn load(sc: &Scenario, poses: &[f64], gains: &[[f64; 4]]) -> Block {
+        let mut b = Block { px: [0.0; LANES], py: [0.0; LANES], th: [0.0; LANES], k: [[0.0; LANES]; 4] };
         let n = gains.len();
         for i in 0..LANES {
             let j = i.min(n - 1);
-            b.x[i] = poses[3 * j];
-            b.y[i] = poses[3 * j + 1];
-            b.th[i] = poses[3 * j + 2];
+            let pose = Vector3::new(poses[3 * j], poses[3 * j + 1], poses[3 * j + 2]);
+            let p = landmark_map_xyt(&pose, &sc.target);
+            b.px[i] = p.x;
+            b.py[i] = p.y;
+            b.th[i] = pose[2];
             for c in 0..4 {
                 b.k[c][i] = gains[j][c];
             }
@@ -167,101 +176,75 @@ impl Block {
 /// Scenario constants the kernel needs, copied out once per block.
 #[derive(Clone, Copy)]
 struct Params {
-    tx: f64,
-    ty: f64,
     lambda: f64,
+    inv_lambda: f64,
     gamma_star: f64,
     delta_star: f64,
     range_floor: f64,
 }
 
-/// One evaluation of the closed-loop field at every lane: the features, the control, the
-/// pose rate, and a status code (`RUNNING` where the law is defined).
+/// One evaluation of the closed-loop field for one lane: the features, the control, the
+/// state rate, and a status code (`RUNNING` where the law is defined).
+#[derive(Clone, Copy)]
 struct Eval {
-    gamma: Lane,
-    delta: Lane,
-    u1: Lane,
-    u2: Lane,
-    dx: Lane,
-    dy: Lane,
-    dth: Lane,
-    code: Lane,
+    gamma: f64,
+    delta: f64,
+    u1: f64,
+    u2: f64,
+    dpx: f64,
+    dpy: f64,
+    dth: f64,
+    darc: f64,
+    code: f64,
 }
 
-/// The closed-loop vector field of [`Scenario::closed_loop_rate`], lane-wise: `ℓ`, `h`, the
-/// law `u = J⁻¹ K (s* − s)`, the unicycle rate.
+/// The closed-loop vector field of [`Scenario::closed_loop_rate`] for one lane: `h`, the
+/// law `u = J⁻¹ K (s* − s)`, the landmark kinematics `ṗ = J_ℓ M u = [−u₁ + u₂ y, −u₂ x]`.
+/// Written branch-free, so the lane loop that calls it vectorizes.
 ///
 /// `J⁻¹` (eq. 14) is evaluated in body coordinates, where it needs one square root and one
 /// division: with `η = λδ/x` and `γ = λy/x`,
 /// `J⁻¹ = [[0, −δ/x], [−x²/(λδ²), −y/(xδ)]]`, and `1/x`, `1/δ` both come from `1/(xδ)`.
 /// Equal to the closed form to round-off (`tests::agrees_with_simulate_to_round_off`).
 #[inline(always)]
-fn field(p: &Params, k: &[Lane; 4], x: &Lane, y: &Lane, th: &Lane) -> Eval {
-    let (sin, cos) = sin_cos(th);
-    let mut e = Eval {
-        gamma: [0.0; LANES],
-        delta: [0.0; LANES],
-        u1: [0.0; LANES],
-        u2: [0.0; LANES],
-        dx: [0.0; LANES],
-        dy: [0.0; LANES],
-        dth: [0.0; LANES],
-        code: [RUNNING; LANES],
-    };
-    let inv_lambda = 1.0 / p.lambda;
-    for i in 0..LANES {
-        let (ddx, ddy) = (p.tx - x[i], p.ty - y[i]);
-        let px = cos[i] * ddx + sin[i] * ddy;
-        let py = -sin[i] * ddx + cos[i] * ddy;
-        let delta = (px * px + py * py).sqrt();
-        let r = 1.0 / (px * delta);
-        let (inv_px, inv_delta) = (delta * r, px * r);
-        let gamma = p.lambda * py * inv_px;
-        let (e0, e1) = (p.gamma_star - gamma, p.delta_star - delta);
-        let v0 = k[0][i] * e0 + k[1][i] * e1;
-        let v1 = k[2][i] * e0 + k[3][i] * e1;
-        let u1 = -(delta * inv_px) * v1;
-        let u2 = -(px * inv_delta) * (px * inv_delta) * inv_lambda * v0 - (py * inv_px * inv_delta) * v1;
-        let finite_p = (px - px == 0.0) & (py - py == 0.0);
-        let finite_u = (u1 - u1 == 0.0) & (u2 - u2 == 0.0);
-        // Same precedence as `Scenario::observe` then the control check.
-        let c = if !finite_u { code(Status::NumericalFailure) } else { RUNNING };
-        let c = if delta <= p.range_floor { code(Status::Collision) } else { c };
-        let c = if px <= 0.0 { code(Status::TargetLost) } else { c };
-        e.code[i] = if !finite_p { code(Status::NumericalFailure) } else { c };
-        e.gamma[i] = gamma;
-        e.delta[i] = delta;
-        e.u1[i] = u1;
-        e.u2[i] = u2;
-        e.dx[i] = u1 * cos[i];
-        e.dy[i] = u1 * sin[i];
-        e.dth[i] = u2;
-    }
-    e
-}
-
-#[inline(always)]
-fn axpy(a: &Lane, h: f64, d: &Lane) -> Lane {
-    std::array::from_fn(|i| a[i] + d[i] * h)
+fn field(p: &Params, k: [f64; 4], x: f64, y: f64) -> Eval {
+    let delta = (x * x + y * y).sqrt();
+    let r = 1.0 / (x * delta);
+    let (inv_x, inv_delta) = (delta * r, x * r);
+    let gamma = p.lambda * y * inv_x;
+    let (e0, e1) = (p.gamma_star - gamma, p.delta_star - delta);
+    let v0 = k[0] * e0 + k[1] * e1;
+    let v1 = k[2] * e0 + k[3] * e1;
+    let u1 = -(delta * inv_x) * v1;
+    let u2 = -(x * inv_delta) * (x * inv_delta) * p.inv_lambda * v0 - (y * inv_x * inv_delta) * v1;
+    let finite_p = (x - x == 0.0) & (y - y == 0.0);
+    let finite_u = (u1 - u1 == 0.0) & (u2 - u2 == 0.0);
+    // Same precedence as `Scenario::observe` then the control check.
+    let c = if !finite_u { code(Status::NumericalFailure) } else { RUNNING };
+    let c = if delta <= p.range_floor { code(Status::Collision) } else { c };
+    let c = if x <= 0.0 { code(Status::TargetLost) } else { c };
+    let c = if !finite_p { code(Status::NumericalFailure) } else { c };
+    Eval { gamma, delta, u1, u2, dpx: -u1 + y * u2, dpy: -x * u2, dth: u2, darc: u1.abs(), code: c }
 }
 
 /// Everything a block carries from step to step, lane-wise.
 #[derive(Clone, Copy)]
 struct LaneState {
-    x: Lane,
-    y: Lane,
+    px: Lane,
+    py: Lane,
     th: Lane,
+    arc: Lane,
     k: [Lane; 4],
     /// `RUNNING`, or the code of the status that stopped the lane.
     status: Lane,
-    /// The last recorded sample's pose, features and the running metrics.
-    last_x: Lane,
-    last_y: Lane,
+    /// The last recorded sample's state, features and the running metrics.
+    last_px: Lane,
+    last_py: Lane,
     last_th: Lane,
+    last_arc: Lane,
     gamma: Lane,
     delta: Lane,
     samples: Lane,
-    path: Lane,
     peak_u1: Lane,
     peak_u2: Lane,
     min_range: Lane,
@@ -273,18 +256,19 @@ struct LaneState {
 impl LaneState {
     fn new(b: &Block) -> Self {
         LaneState {
-            x: b.x,
-            y: b.y,
+            px: b.px,
+            py: b.py,
             th: b.th,
+            arc: [0.0; LANES],
             k: b.k,
             status: [RUNNING; LANES],
-            last_x: b.x,
-            last_y: b.y,
+            last_px: b.px,
+            last_py: b.py,
             last_th: b.th,
+            last_arc: [0.0; LANES],
             gamma: [f64::NAN; LANES],
             delta: [f64::NAN; LANES],
             samples: [0.0; LANES],
-            path: [0.0; LANES],
             peak_u1: [0.0; LANES],
             peak_u2: [0.0; LANES],
             min_range: [f64::INFINITY; LANES],
@@ -310,59 +294,58 @@ struct StepParams {
 #[inline(always)]
 fn step_lanes(sp: &StepParams, st: &mut LaneState, t: f64, last: bool) -> bool {
     let p = &sp.field;
-    let dt = sp.dt;
-    let k1 = field(p, &st.k, &st.x, &st.y, &st.th);
-    // Branch-free so that it vectorizes: every lane computes, `ok` selects.
+    let (dt, h2, h6) = (sp.dt, 0.5 * sp.dt, sp.dt / 6.0);
+    let tol2 = sp.tolerance * sp.tolerance;
+    // One loop over the lanes with the whole step in its body: LLVM vectorizes it across
+    // lanes and keeps the stages in registers. Branch-free: every lane computes, masks select.
     let mut alive = 0u64;
     for i in 0..LANES {
+        let k = [st.k[0][i], st.k[1][i], st.k[2][i], st.k[3][i]];
+        let (px, py, th, arc) = (st.px[i], st.py[i], st.th[i], st.arc[i]);
+        let k1 = field(p, k, px, py);
+        // Record sample `t` (as `OutcomeTracker::record`).
         let run = st.status[i] == RUNNING;
-        let ok = run & (k1.code[i] == RUNNING);
-        st.status[i] = if run & !ok { k1.code[i] } else { st.status[i] };
-        let (cx, cy) = (st.x[i] - st.last_x[i], st.y[i] - st.last_y[i]);
-        let chord = (cx * cx + cy * cy).sqrt();
-        let (e0, e1) = (k1.gamma[i] - p.gamma_star, k1.delta[i] - p.delta_star);
-        let inside = (e0 * e0 + e1 * e1).sqrt() < sp.tolerance;
+        let ok = run & (k1.code == RUNNING);
+        let (e0, e1) = (k1.gamma - p.gamma_star, k1.delta - p.delta_star);
+        let inside = e0 * e0 + e1 * e1 < tol2;
         let was_outside = st.inside_since[i] != st.inside_since[i];
         let since = if !inside { f64::NAN } else if was_outside { t } else { st.inside_since[i] };
-        let (u1, u2, g) = (k1.u1[i].abs(), k1.u2[i].abs(), k1.gamma[i].abs());
-        st.path[i] += if ok { chord } else { 0.0 };
-        st.last_x[i] = if ok { st.x[i] } else { st.last_x[i] };
-        st.last_y[i] = if ok { st.y[i] } else { st.last_y[i] };
-        st.last_th[i] = if ok { st.th[i] } else { st.last_th[i] };
-        st.gamma[i] = if ok { k1.gamma[i] } else { st.gamma[i] };
-        st.delta[i] = if ok { k1.delta[i] } else { st.delta[i] };
+        let (u1, u2, g) = (k1.u1.abs(), k1.u2.abs(), k1.gamma.abs());
+        st.last_px[i] = if ok { px } else { st.last_px[i] };
+        st.last_py[i] = if ok { py } else { st.last_py[i] };
+        st.last_th[i] = if ok { th } else { st.last_th[i] };
+        st.last_arc[i] = if ok { arc } else { st.last_arc[i] };
+        st.gamma[i] = if ok { k1.gamma } else { st.gamma[i] };
+        st.delta[i] = if ok { k1.delta } else { st.delta[i] };
         st.peak_u1[i] = if ok & (u1 > st.peak_u1[i]) { u1 } else { st.peak_u1[i] };
         st.peak_u2[i] = if ok & (u2 > st.peak_u2[i]) { u2 } else { st.peak_u2[i] };
-        st.min_range[i] = if ok & (k1.delta[i] < st.min_range[i]) { k1.delta[i] } else { st.min_range[i] };
+        st.min_range[i] = if ok & (k1.delta < st.min_range[i]) { k1.delta } else { st.min_range[i] };
         st.max_abs_gamma[i] = if ok & (g > st.max_abs_gamma[i]) { g } else { st.max_abs_gamma[i] };
         st.inside_since[i] = if ok { since } else { st.inside_since[i] };
         st.samples[i] += if ok { 1.0 } else { 0.0 };
-        alive |= ok as u64;
-    }
-    if last || alive == 0 {
-        return false;
-    }
-    let k2 = field(p, &st.k, &axpy(&st.x, 0.5 * dt, &k1.dx), &axpy(&st.y, 0.5 * dt, &k1.dy), &axpy(&st.th, 0.5 * dt, &k1.dth));
-    let k3 = field(p, &st.k, &axpy(&st.x, 0.5 * dt, &k2.dx), &axpy(&st.y, 0.5 * dt, &k2.dy), &axpy(&st.th, 0.5 * dt, &k2.dth));
-    let k4 = field(p, &st.k, &axpy(&st.x, dt, &k3.dx), &axpy(&st.y, dt, &k3.dy), &axpy(&st.th, dt, &k3.dth));
-    let h6 = dt / 6.0;
-    for i in 0..LANES {
-        let nx = st.x[i] + ((k1.dx[i] + (k2.dx[i] + k3.dx[i]) * 2.0) + k4.dx[i]) * h6;
-        let ny = st.y[i] + ((k1.dy[i] + (k2.dy[i] + k3.dy[i]) * 2.0) + k4.dy[i]) * h6;
-        let nth = st.th[i] + ((k1.dth[i] + (k2.dth[i] + k3.dth[i]) * 2.0) + k4.dth[i]) * h6;
-        let finite = (nx - nx == 0.0) & (ny - ny == 0.0) & (nth - nth == 0.0);
+        // Advance by one RK4 step (as `rk4_step`: q + (k1 + (k2 + k3)·2 + k4)·(dt/6)).
+        let k2 = field(p, k, px + k1.dpx * h2, py + k1.dpy * h2);
+        let k3 = field(p, k, px + k2.dpx * h2, py + k2.dpy * h2);
+        let k4 = field(p, k, px + k3.dpx * dt, py + k3.dpy * dt);
+        let npx = px + ((k1.dpx + (k2.dpx + k3.dpx) * 2.0) + k4.dpx) * h6;
+        let npy = py + ((k1.dpy + (k2.dpy + k3.dpy) * 2.0) + k4.dpy) * h6;
+        let nth = th + ((k1.dth + (k2.dth + k3.dth) * 2.0) + k4.dth) * h6;
+        let narc = arc + ((k1.darc + (k2.darc + k3.darc) * 2.0) + k4.darc) * h6;
+        let finite = (npx - npx == 0.0) & (npy - npy == 0.0) & (nth - nth == 0.0) & (narc - narc == 0.0);
         let c = if !finite { code(Status::NumericalFailure) } else { RUNNING };
-        let c = if k4.code[i] != RUNNING { k4.code[i] } else { c };
-        let c = if k3.code[i] != RUNNING { k3.code[i] } else { c };
-        let c = if k2.code[i] != RUNNING { k2.code[i] } else { c };
-        let run = st.status[i] == RUNNING;
-        let advance = run & (c == RUNNING);
-        st.status[i] = if run & !advance { c } else { st.status[i] };
-        st.x[i] = if advance { nx } else { st.x[i] };
-        st.y[i] = if advance { ny } else { st.y[i] };
-        st.th[i] = if advance { nth } else { st.th[i] };
+        let c = if k4.code != RUNNING { k4.code } else { c };
+        let c = if k3.code != RUNNING { k3.code } else { c };
+        let c = if k2.code != RUNNING { k2.code } else { c };
+        // On the last sample nothing advances; a lane stops at the first failure.
+        let advance = ok & (c == RUNNING) & !last;
+        st.status[i] = if !ok { if run { k1.code } else { st.status[i] } } else if !advance & !last { c } else { st.status[i] };
+        st.px[i] = if advance { npx } else { px };
+        st.py[i] = if advance { npy } else { py };
+        st.th[i] = if advance { nth } else { th };
+        st.arc[i] = if advance { narc } else { arc };
+        alive |= advance as u64;
     }
-    true
+    alive != 0
 }
 
 /// The step of one instruction set (see [`kernels`]).
@@ -396,20 +379,27 @@ mod kernels {
     featured!(avx2_unchecked, avx2, "avx2,fma");
     featured!(avx512_unchecked, avx512, "avx512f,avx512dq,avx512vl,avx2,fma");
 
-    /// The best step this CPU runs, detected once.
+    /// The best step this CPU runs, detected once. `EVS_SIMD=portable` (or `avx2`) in the
+    /// environment caps the choice, for benchmarks and for checking results across machines.
     pub fn select() -> (StepFn, &'static str) {
         static CHOICE: std::sync::OnceLock<(StepFn, &'static str)> = std::sync::OnceLock::new();
         *CHOICE.get_or_init(|| {
+            let cap = std::env::var("EVS_SIMD").unwrap_or_default();
             #[cfg(target_arch = "x86_64")]
             {
                 let has_avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
-                if has_avx2 && is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512dq") && is_x86_feature_detected!("avx512vl") {
+                let has_avx512 = has_avx2
+                    && is_x86_feature_detected!("avx512f")
+                    && is_x86_feature_detected!("avx512dq")
+                    && is_x86_feature_detected!("avx512vl");
+                if has_avx512 && cap != "avx2" && cap != "portable" {
                     return (avx512 as StepFn, "x86_64+avx512");
                 }
-                if has_avx2 {
+                if has_avx2 && cap != "portable" {
                     return (avx2 as StepFn, "x86_64+avx2");
                 }
             }
+            let _ = cap;
             (portable as StepFn, if cfg!(target_arch = "x86_64") { "x86_64 (baseline)" } else { std::env::consts::ARCH })
         })
     }
@@ -424,9 +414,8 @@ fn run_block_with(step_fn: StepFn, sc: &Scenario, b: Block, out: &mut [Outcome],
     let desired = sc.controller.desired();
     let sp = StepParams {
         field: Params {
-            tx: sc.target.x,
-            ty: sc.target.y,
             lambda: sc.controller.focal_length(),
+            inv_lambda: 1.0 / sc.controller.focal_length(),
             gamma_star: desired[0],
             delta_star: desired[1],
             range_floor: sc.min_range.max(RANGE_FLOOR),
@@ -445,9 +434,9 @@ fn run_block_with(step_fn: StepFn, sc: &Scenario, b: Block, out: &mut [Outcome],
     }
     for (i, o) in out.iter_mut().enumerate() {
         let stopped = if st.status[i] == RUNNING { None } else { Status::from_code(st.status[i] as u8) };
-        o.final_pose = Vector3::new(st.last_x[i], st.last_y[i], st.last_th[i]);
+        o.final_pose = pose_from_landmark(&Point2::new(st.last_px[i], st.last_py[i]), st.last_th[i], &sc.target);
         o.samples = st.samples[i] as usize;
-        o.path_length = st.path[i];
+        o.path_length = st.last_arc[i];
         if o.samples == 0 {
             o.status = stopped.unwrap_or(Status::NumericalFailure);
             continue;

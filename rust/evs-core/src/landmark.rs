@@ -31,6 +31,18 @@ pub fn landmark_map_xyt(pose: &Vector3<f64>, p_world: &Point2<f64>) -> Point2<f6
     Point2::new(cos * dx + sin * dy, -sin * dx + cos * dy)
 }
 
+/// The inverse of [`landmark_map_xyt`] at a known heading: the world pose `[x, y, θ]` from
+/// which `p_world` is seen at `p_body`, i.e. `d = p_w − R(θ) p_b`.
+#[inline]
+pub fn pose_from_landmark(p_body: &Point2<f64>, theta: f64, p_world: &Point2<f64>) -> Vector3<f64> {
+    let (sin, cos) = theta.sin_cos();
+    Vector3::new(
+        p_world.x - (cos * p_body.x - sin * p_body.y),
+        p_world.y - (sin * p_body.x + cos * p_body.y),
+        theta,
+    )
+}
+
 /// `J_ℓ` on SE(2) (eq. 9, corrected): `ṗ_b = J_ℓ [ω, v_x, v_y]ᵀ` with
 /// ```text
 ///        ⎡  y  −1   0 ⎤
@@ -88,6 +100,15 @@ mod tests {
             let fd = (landmark_map(&flow_se2(&g, &xi, h), &pw) - landmark_map(&flow_se2(&g, &xi, -h), &pw)) / (2.0 * h);
             let analytic = landmark_jacobian(&landmark_map(&g, &pw)) * xi;
             prop_assert!((fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()), "{fd} vs {analytic}");
+        }
+
+        #[test]
+        fn pose_from_landmark_inverts_the_map(x in -5.0f64..5.0, y in -5.0f64..5.0, th in -7.0f64..7.0,
+                                              px in -10.0f64..10.0, py in -10.0f64..10.0) {
+            let pw = Point2::new(px, py);
+            let q = Vector3::new(x, y, th);
+            let back = pose_from_landmark(&landmark_map_xyt(&q, &pw), th, &pw);
+            prop_assert!((back - q).norm() <= 1e-12 * (1.0 + q.norm() + pw.coords.norm()));
         }
 
         #[test]

@@ -1,15 +1,26 @@
 //! The closed loop: a unicycle under the extended-visual-servoing law, integrated by RK4
 //! (paper §5). The control law is evaluated at every RK4 stage, so the integrated system is
-//! the continuous-time closed loop `q̇ = f(q, u(h(ℓ(q))))`, whose features obey
-//! `s̃(t) = exp(−K t) s̃(0)` exactly (eq. 16).
+//! the continuous-time closed loop, whose features obey `s̃(t) = exp(−K t) s̃(0)` exactly
+//! (eq. 16).
+//!
+//! The loop is integrated in the landmark chart: the state is the target in the body frame
+//! `p = ℓ(g)` with the heading `θ` and the arc length travelled, evolving by the paper's
+//! landmark kinematics `ṗ = J_ℓ M u` (eqs. 6, 9), `θ̇ = u₂`, `ṡ_arc = |u₁|`. For a fixed
+//! target this is the unicycle in different coordinates (the world pose is recovered exactly
+//! as `d = p_w − R(θ) p`), and it needs no trigonometry inside the loop, which is what makes
+//! the batch engine fast.
 
-use crate::actuation::unicycle_pose_rate;
+use crate::actuation::unicycle_actuation;
 use crate::controller::Controller;
 use crate::error::{EvsError, Result, finite, positive};
 use crate::feature::{Features, feature_map};
 use crate::integrator::rk4_step;
-use crate::landmark::landmark_map_xyt;
-use nalgebra::{Point2, Vector2, Vector3};
+use crate::landmark::{landmark_jacobian, landmark_map_xyt, pose_from_landmark};
+use nalgebra::{Point2, Vector2, Vector3, Vector4};
+
+/// The integrated state `[p_x, p_y, θ, arc length]`: the target in the body frame (m), the
+/// heading (rad), the distance travelled (m).
+pub type LoopState = Vector4<f64>;
 
 /// Why a closed loop ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -129,10 +140,22 @@ impl Scenario {
         self.steps as f64 * self.dt
     }
 
-    /// Features seen from pose `q`, or why the law is undefined there.
+    /// The loop state at the start: `ℓ(g₀)`, `θ₀`, no distance travelled.
+    pub fn initial_state(&self) -> LoopState {
+        let p = landmark_map_xyt(&self.initial_pose, &self.target);
+        Vector4::new(p.x, p.y, self.initial_pose[2], 0.0)
+    }
+
+    /// The world pose `[x, y, θ]` of a loop state.
     #[inline]
-    pub fn observe(&self, q: &Vector3<f64>) -> std::result::Result<(Point2<f64>, Features), Status> {
-        let p = landmark_map_xyt(q, &self.target);
+    pub fn world_pose(&self, q: &LoopState) -> Vector3<f64> {
+        pose_from_landmark(&Point2::new(q[0], q[1]), q[2], &self.target)
+    }
+
+    /// Features seen from state `q`, or why the law is undefined there.
+    #[inline]
+    pub fn observe(&self, q: &LoopState) -> std::result::Result<(Point2<f64>, Features), Status> {
+        let p = Point2::new(q[0], q[1]);
         if !(p.x.is_finite() && p.y.is_finite()) {
             return Err(Status::NumericalFailure);
         }
@@ -146,15 +169,17 @@ impl Scenario {
         Ok((p, s))
     }
 
-    /// The closed-loop vector field `q̇ = f(q)` with the control law in the loop.
+    /// The closed-loop vector field `q̇ = f(q)` with the control law in the loop:
+    /// `ṗ = J_ℓ(p) M u`, `θ̇ = u₂`, arc-length rate `|u₁|`, with `u = J(s)⁻¹ K (s* − s)`.
     #[inline]
-    pub fn closed_loop_rate(&self, q: &Vector3<f64>) -> std::result::Result<Vector3<f64>, Status> {
-        let (_, s) = self.observe(q)?;
+    pub fn closed_loop_rate(&self, q: &LoopState) -> std::result::Result<LoopState, Status> {
+        let (p, s) = self.observe(q)?;
         let u = self.controller.step_unchecked(&s);
         if !(u[0].is_finite() && u[1].is_finite()) {
             return Err(Status::NumericalFailure);
         }
-        Ok(unicycle_pose_rate(q[2], &u))
+        let p_dot = landmark_jacobian(&p) * unicycle_actuation() * u;
+        Ok(Vector4::new(p_dot[0], p_dot[1], u[1], u[0].abs()))
     }
 }
 
@@ -173,7 +198,7 @@ pub struct Outcome {
     pub final_error: Features,
     /// Start of the last stretch during which `‖s̃‖ < tolerance` held up to the end; NaN if none.
     pub convergence_time: f64,
-    /// Length of the world path (sum of chords between samples), m.
+    /// Length of the world path (the integrated arc length `∫|u₁| dt`), m.
     pub path_length: f64,
     pub min_range: f64,
     pub max_abs_bearing: f64,
@@ -194,7 +219,6 @@ pub struct OutcomeTracker {
     tolerance: f64,
     desired: Features,
     inside_since: Option<f64>,
-    last_xy: Vector2<f64>,
     out: Outcome,
 }
 
@@ -204,7 +228,6 @@ impl OutcomeTracker {
             tolerance: sc.tolerance,
             desired: *sc.controller.desired(),
             inside_since: None,
-            last_xy: sc.initial_pose.xy(),
             out: Outcome {
                 status: Status::NotConverged,
                 final_pose: sc.initial_pose,
@@ -220,18 +243,18 @@ impl OutcomeTracker {
         }
     }
 
-    pub fn record(&mut self, t: f64, q: &Vector3<f64>, s: &Features, u: &Vector2<f64>) {
+    /// Records the sample at time `t`: world pose, arc length so far, features, control.
+    pub fn record(&mut self, t: f64, pose: &Vector3<f64>, arc: f64, s: &Features, u: &Vector2<f64>) {
         let o = &mut self.out;
-        o.path_length += (q.xy() - self.last_xy).norm();
-        self.last_xy = q.xy();
-        o.final_pose = *q;
+        o.path_length = arc;
+        o.final_pose = *pose;
         o.final_s = *s;
         o.final_error = s - self.desired;
         o.min_range = o.min_range.min(s[1]);
         o.max_abs_bearing = o.max_abs_bearing.max(s[0].abs());
         o.peak_abs_u = o.peak_abs_u.sup(&u.abs());
         o.samples += 1;
-        if o.final_error.norm() < self.tolerance {
+        if o.final_error.norm_squared() < self.tolerance * self.tolerance {
             self.inside_since.get_or_insert(t);
         } else {
             self.inside_since = None;
@@ -294,7 +317,7 @@ pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
         outcome: OutcomeTracker::new(sc).out,
     };
     let mut tracker = OutcomeTracker::new(sc);
-    let mut q = sc.initial_pose;
+    let mut q = sc.initial_state();
     let mut stopped = None;
     let mut last_recorded = usize::MAX;
     let mut pending: Option<(usize, Vector3<f64>, Point2<f64>, Features, Vector2<f64>)> = None;
@@ -312,12 +335,13 @@ pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
             break;
         }
         let t = k as f64 * sc.dt;
-        tracker.record(t, &q, &s, &u);
+        let pose = sc.world_pose(&q);
+        tracker.record(t, &pose, q[3], &s, &u);
         if k % every == 0 {
-            push_row(&mut tr, t, &q, &p, &s, &u);
+            push_row(&mut tr, t, &pose, &p, &s, &u);
             last_recorded = k;
         } else {
-            pending = Some((k, q, p, s, u));
+            pending = Some((k, pose, p, s, u));
         }
         if k == sc.steps {
             break;
