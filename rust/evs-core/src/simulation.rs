@@ -116,24 +116,46 @@ impl Scenario {
         Ok(sc)
     }
 
-    /// Validates a start pose against this scenario: target strictly in front of the camera
-    /// and farther than `min_range`.
+    /// Validates a start pose against this scenario: target strictly in front of the camera,
+    /// farther than `min_range`, and finite features and control there (a start so extreme
+    /// that they overflow is refused rather than simulated for zero samples).
     pub fn check_start(&self, pose: &Vector3<f64>) -> Result<()> {
         let p = landmark_map_xyt(pose, &self.target);
-        if !(p.x > 0.0) {
+        let at = || format!("initial_pose = [{}, {}, {}]", pose[0], pose[1], pose[2]);
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return Err(EvsError::OutOfDomain(format!("the target's body-frame position overflows at the start: p = [{}, {}] ({})", p.x, p.y, at())));
+        }
+        if p.x <= 0.0 {
             return Err(EvsError::OutOfDomain(format!(
-                "target is behind the camera at the start: body x = {} <= 0 (initial_pose = [{}, {}, {}])",
-                p.x, pose[0], pose[1], pose[2]
+                "target is behind the camera at the start: body x = {} <= 0 ({})",
+                p.x,
+                at()
             )));
         }
-        let range = p.coords.norm();
-        if range <= self.min_range.max(RANGE_FLOOR) {
-            return Err(EvsError::OutOfDomain(format!(
-                "target is at the robot at the start: range = {range} <= min_range = {}",
-                self.min_range
-            )));
+        let q = Vector4::new(p.x, p.y, pose[2], 0.0);
+        match self.observe(&q) {
+            Err(Status::Collision) => Err(EvsError::OutOfDomain(format!(
+                "target is at the robot at the start: range = {} <= min_range = {} ({})",
+                p.coords.norm(),
+                self.min_range,
+                at()
+            ))),
+            Err(_) => Err(EvsError::OutOfDomain(format!("the features are not finite at the start ({})", at()))),
+            Ok((_, s)) if !(s[0].is_finite() && s[1].is_finite()) => Err(EvsError::OutOfDomain(format!(
+                "the features overflow at the start: s = [{}, {}] ({})",
+                s[0],
+                s[1],
+                at()
+            ))),
+            Ok((_, s)) => {
+                let u = self.controller.step_unchecked(&s);
+                if u[0].is_finite() && u[1].is_finite() {
+                    Ok(())
+                } else {
+                    Err(EvsError::OutOfDomain(format!("the control overflows at the start: u = [{}, {}] ({})", u[0], u[1], at())))
+                }
+            }
         }
-        Ok(())
     }
 
     pub fn duration(&self) -> f64 {

@@ -66,12 +66,21 @@ fn mat2(name: &'static str, a: &PyReadonlyArray2<'_, f64>) -> EvsResult<Matrix2<
     Ok(Matrix2::new(v[[0, 0]], v[[0, 1]], v[[1, 0]], v[[1, 1]]))
 }
 
-fn matrix_out<'py, const R: usize, const C: usize>(
+/// A map's result as an array, or an `OutOfDomainError` if finite inputs overflowed.
+fn finite_out<'py, const R: usize, const C: usize>(
     py: Python<'py>,
+    what: &str,
     m: &nalgebra::SMatrix<f64, R, C>,
-) -> Bound<'py, PyArray2<f64>> {
-    let rows: Vec<Vec<f64>> = (0..R).map(|i| (0..C).map(|j| m[(i, j)]).collect()).collect();
-    PyArray2::from_vec2(py, &rows).expect("rectangular by construction")
+) -> EvsResult<Bound<'py, PyAny>> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(EvsError::OutOfDomain(format!("{what} overflows at this input (result {:?})", m.as_slice())).into());
+    }
+    Ok(if C == 1 {
+        PyArray1::from_slice(py, m.as_slice()).into_any()
+    } else {
+        let rows: Vec<Vec<f64>> = (0..R).map(|i| (0..C).map(|j| m[(i, j)]).collect()).collect();
+        PyArray2::from_vec2(py, &rows).expect("rectangular by construction").into_any()
+    })
 }
 
 fn rows_out<'py>(py: Python<'py>, flat: Vec<f64>, cols: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
@@ -137,13 +146,13 @@ fn simulate<'py>(py: Python<'py>, scenario: &Bound<'py, PyScenario>, every: usiz
 }
 
 #[pyfunction]
-fn feature_map<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+fn feature_map<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
     evs_core::error::positive("focal_length", focal_length)?;
     let p = vec2("p", &p)?;
     if !(p.x > 0.0 && p.y.is_finite() && p.x.is_finite()) {
         return Err(EvsError::OutOfDomain(format!("h is defined for x > 0 (target in front of the camera), got p = [{}, {}]", p.x, p.y)).into());
     }
-    Ok(PyArray1::from_slice(py, feature::feature_map(&Point2::from(p), focal_length).as_slice()))
+    finite_out(py, "h(p)", &feature::feature_map(&Point2::from(p), focal_length))
 }
 
 fn checked_features(s: &PyReadonlyArray1<'_, f64>, focal_length: f64) -> EvsResult<Vector2<f64>> {
@@ -155,43 +164,43 @@ fn checked_features(s: &PyReadonlyArray1<'_, f64>, focal_length: f64) -> EvsResu
 }
 
 #[pyfunction]
-fn feature_map_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+fn feature_map_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
-    Ok(PyArray1::from_slice(py, feature::feature_map_inverse(&s, focal_length).coords.as_slice()))
+    finite_out(py, "h⁻¹(s)", &feature::feature_map_inverse(&s, focal_length).coords)
 }
 
 #[pyfunction]
-fn feature_jacobian<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+fn feature_jacobian<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
-    Ok(matrix_out(py, &feature::feature_jacobian(&s, focal_length)))
+    finite_out(py, "J_h", &feature::feature_jacobian(&s, focal_length))
 }
 
 #[pyfunction]
-fn interaction_matrix<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+fn interaction_matrix<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
-    Ok(matrix_out(py, &jacobian::interaction_matrix(&s, focal_length)))
+    finite_out(py, "J", &jacobian::interaction_matrix(&s, focal_length))
 }
 
 #[pyfunction]
-fn interaction_matrix_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+fn interaction_matrix_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
-    Ok(matrix_out(py, &jacobian::interaction_matrix_inverse(&s, focal_length)))
+    finite_out(py, "J⁻¹", &jacobian::interaction_matrix_inverse(&s, focal_length))
 }
 
 #[pyfunction]
-fn landmark_map<'py>(py: Python<'py>, pose: PyReadonlyArray1<'py, f64>, target: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+fn landmark_map<'py>(py: Python<'py>, pose: PyReadonlyArray1<'py, f64>, target: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyAny>> {
     let pose = vec3("pose", &pose)?;
     let target = vec2("target", &target)?;
     if !(pose.iter().chain(target.iter()).all(|v| v.is_finite())) {
         return Err(EvsError::invalid("pose/target", format!("{pose:?} {target:?}"), "must be finite").into());
     }
-    Ok(PyArray1::from_slice(py, landmark::landmark_map_xyt(&pose, &Point2::from(target)).coords.as_slice()))
+    finite_out(py, "ℓ(g)", &landmark::landmark_map_xyt(&pose, &Point2::from(target)).coords)
 }
 
 #[pyfunction]
-fn landmark_jacobian<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyArray2<f64>>> {
+fn landmark_jacobian<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyAny>> {
     let p = vec2("p", &p)?;
-    Ok(matrix_out(py, &landmark::landmark_jacobian(&Point2::from(p))))
+    finite_out(py, "J_ℓ", &landmark::landmark_jacobian(&Point2::from(p)))
 }
 
 /// A validated controller (built by `evs.Controller`).
@@ -206,9 +215,9 @@ impl PyController {
     }
 
     /// `u = J(s)⁻¹ K (s* − s)`.
-    fn step<'py>(&self, py: Python<'py>, s: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+    fn step<'py>(&self, py: Python<'py>, s: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyAny>> {
         let s = vec2("s", &s)?;
-        Ok(PyArray1::from_slice(py, self.0.step(&s)?.as_slice()))
+        finite_out(py, "u", &self.0.step(&s)?)
     }
 }
 
