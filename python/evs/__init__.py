@@ -21,6 +21,9 @@ from .controller import (
 from .errors import CancelledError, CheckpointError, EvsError, InvalidParameterError, OutOfDomainError, ShapeError
 from .scenario import Scenario
 from .trajectory import Trajectory, simulate
+from . import samplers
+from .result import SweepResult
+from ._sweep import sweep
 
 __version__: str = _core.__version__
 
@@ -37,6 +40,7 @@ __all__ = [
     "OutOfDomainError",
     "Scenario",
     "ShapeError",
+    "SweepResult",
     "Trajectory",
     "feature_jacobian",
     "feature_map",
@@ -45,5 +49,7 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_jacobian",
     "landmark_map",
+    "samplers",
     "simulate",
+    "sweep",
 ]

@@ -37,7 +37,7 @@ def as_gain(value: Any) -> tuple[tuple[float, float], tuple[float, float]]:
     if arr.shape == (2,):
         arr = np.diag(arr)
     elif arr.shape == ():
-        arr = np.eye(2) * float(arr)
+        arr = np.diag([float(arr)] * 2)  # not eye * k: inf * 0 would warn and turn into nan
     if arr.shape != (2, 2):
         raise ShapeError(f"gain has shape {np.shape(value)}, expected (2,) or (2, 2)")
     if not np.all(np.isfinite(arr)):

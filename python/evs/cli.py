@@ -1,9 +1,12 @@
-"""The ``evs`` command line: ``evs paper --out DIR`` (and ``python -m evs paper``)."""
+"""The ``evs`` command line: ``evs paper --out DIR`` and ``evs sweep CONFIG.toml --out DIR``
+(also as ``python -m evs ...``)."""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +46,94 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What `evs sweep` writes into --out, besides the checkpoint directory.
+SWEEP_OUTPUTS = ("results.parquet", "summary.json", "basin.png", "convergence_time.png", "success_vs_gain.png")
+
+
+def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import json
+    import warnings
+
+    from . import sweep_config
+    from .errors import EvsError, InvalidParameterError
+    from ._sweep import sweep
+
+    cfg = sweep_config.load(args.config)
+    if args.n is not None:
+        cfg.n = args.n
+    if args.seed is not None:
+        cfg.seed = args.seed
+    if args.workers is not None:
+        cfg.workers = args.workers
+    if args.chunk_size is not None:
+        cfg.chunk_size = args.chunk_size
+    out = Path(args.out)
+    existing = [f for f in SWEEP_OUTPUTS if (out / f).exists()]
+    if existing and not args.resume:
+        raise InvalidParameterError(
+            f"--out {out} already holds sweep outputs ({', '.join(existing)}); pass --resume to continue or redo "
+            "that sweep, or choose another directory (nothing was overwritten)"
+        )
+
+    client = None
+    if args.scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError as exc:
+            raise EvsError("--scheduler needs Dask: pip install 'evs[dask]'") from exc
+        try:
+            client = Client(args.scheduler, timeout=args.scheduler_timeout)
+        except (OSError, TimeoutError) as exc:
+            raise EvsError(f"cannot reach the Dask scheduler at {args.scheduler}: {exc}") from exc
+    # SIGTERM (a batch scheduler's "time is up") stops like Ctrl-C: finished chunks are kept.
+    on_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt) if on_main_thread else None
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="sweep interrupted", category=RuntimeWarning)
+            res = sweep(cfg.scenario, executor=client, out=out / "checkpoint", resume=args.resume,
+                        progress=not args.no_progress, **cfg.sweep_kwargs())
+    finally:
+        if on_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+        if client is not None:
+            client.close()
+    if not res.complete:
+        print(f"evs sweep: interrupted after {len(res)} of {res.n_total} trajectories; the finished chunks are kept in "
+              f"{out / 'checkpoint'}; continue with: evs sweep {args.config} --out {out} --resume", file=sys.stderr)
+        return 130
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = [res.save(out / "results.parquet")]
+    summary = res.summary()
+    summary["scenario"] = cfg.scenario.to_dict()
+    summary["inputs"] = res.inputs
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    written.append(out / "summary.json")
+    plots = [("basin.png", lambda ax: res.plot_basin(ax, color=cfg.basin_color)),
+             ("convergence_time.png", res.plot_convergence_time_histogram)]
+    if cfg.gains is not None:
+        plots.append(("success_vs_gain.png", res.plot_success_vs_gain))
+    for name, draw in plots:
+        fig, ax = plt.subplots(figsize=(7, 6), constrained_layout=True)
+        draw(ax)
+        fig.savefig(out / name, dpi=cfg.dpi)
+        plt.close(fig)
+        written.append(out / name)
+    print(res.summary_text())
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="evs", description="Extended visual servoing (camera + sonar).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -50,6 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="figures", help="directory for figure5.png and figure6.png (default: figures)")
     p.add_argument("--dpi", type=int, default=120)
     p.set_defaults(func=_paper)
+
+    q = sub.add_parser("sweep", help="Monte-Carlo sweep over initial poses and gains from a TOML config (docs/sweep.md)")
+    q.add_argument("config", help="the sweep's TOML file (see examples/sweep.toml)")
+    q.add_argument("--out", required=True, help="directory for results.parquet, summary.json, the plots and checkpoint/")
+    q.add_argument("--n", type=int, help="number of trajectories (overrides sweep.n)")
+    q.add_argument("--seed", type=int, help="seed of the samplers (overrides sweep.seed)")
+    q.add_argument("--workers", type=int, help="threads per chunk (overrides sweep.workers; default: all cores)")
+    q.add_argument("--chunk-size", type=int, help="trajectories per chunk (overrides sweep.chunk_size)")
+    q.add_argument("--resume", action="store_true", help="continue the interrupted sweep in --out")
+    q.add_argument("--scheduler", metavar="ADDRESS", help="run the chunks on this Dask scheduler (e.g. tcp://host:8786)")
+    q.add_argument("--scheduler-timeout", type=float, default=30.0, help=argparse.SUPPRESS)
+    q.add_argument("--no-progress", action="store_true", help="no progress bar")
+    q.set_defaults(func=_sweep)
     return parser
 
 

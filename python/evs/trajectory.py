@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -182,5 +182,8 @@ def simulate(scenario: Scenario, every: int = 1) -> Trajectory:
         raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario")
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
-    d: dict[str, Any] = _core.simulate(scenario._core_scenario, int(every))
+    # Decimating by more than the number of steps keeps the first and the last sample, as
+    # every = steps + 1 does; clamping keeps huge values from overflowing the core's usize.
+    every = min(int(every), scenario.steps + 1)
+    d = _core.simulate(scenario._core_scenario, every)
     return Trajectory(scenario=scenario, **d)

@@ -1,0 +1,587 @@
+"""evs's batch sweep against what a user would write instead, side by side in one run.
+
+Workload (issue 3): the paper's scenario (`evs.Scenario.paper()`: dt = 0.01 s, 2000 RK4 steps),
+N random initial poses (uniform in the annulus 3-8 m around the target, the target within ±30° of
+the optical axis) and diagonal gains (each entry uniform in [0.5, 2]), fixed seed, every outcome
+metric computed. Implementations (benches/reference_models.py, which does not import evs):
+
+    evs.sweep                  the public API (when it exists)
+    evs._core.batch_simulate   the Rust batch engine it drives (when it exists)
+    evs.simulate loop          one `evs.simulate` per trajectory, on a subset (full histories)
+    numpy                      vectorized over trajectories, one RK4 loop over time, 1 core
+    numba                      @njit(parallel=True), prange over trajectories, fastmath off
+    scipy DOP853 / RK45        solve_ivp per trajectory, on a subset, scaled to N x 2000 steps
+
+Before timing, every implementation is checked against `evs.simulate` on a common subset (final
+pose to 1e-8, identical statuses, the other metrics reported), on the paper's workload and on a
+stressed scenario where trajectories are lost, collide or fail to converge. Repeats are
+interleaved (round robin over the implementations) so that load from elsewhere spreads over all
+rows; medians are reported. numba's compile time is measured on a warm-up call and reported apart.
+
+Run from the repository root (numpy's row wants OpenBLAS's core-type overrides unset; the
+variables are unset for this command alone):
+
+    env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE python benches/bench_sweep.py
+    python benches/bench_sweep.py --quick          # smoke test, seconds, writes nothing
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import reference_models as rm  # noqa: E402
+
+OPENBLAS_VARS = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
+COMPARED = ("final_pose", "final_s", "convergence_time", "path_length", "min_range", "max_abs_bearing", "peak_abs_u")
+
+
+# ---------------------------------------------------------------------------------------------
+# evs, whichever entry points this build has
+# ---------------------------------------------------------------------------------------------
+
+def evs_entry_points() -> dict[str, bool]:
+    import evs
+
+    return {"sweep": hasattr(evs, "sweep"), "batch_simulate": hasattr(evs._core, "batch_simulate")}
+
+
+def model_of(sc) -> rm.Model:
+    return rm.Model(target=tuple(sc.target), focal_length=sc.focal_length, desired=tuple(sc.desired), dt=sc.dt,
+                    steps=sc.steps, tolerance=sc.tolerance, min_range=sc.min_range)
+
+
+def columns_of(res: Any) -> dict[str, np.ndarray]:
+    """The outcome columns of a SweepResult or of batch_simulate's dict, in reference_models' names,
+    with integer status codes."""
+    import evs
+
+    if isinstance(res, dict):
+        cols = dict(res)
+    elif hasattr(res, "columns") and isinstance(res.columns, dict):
+        cols = dict(res.columns)
+    else:
+        cols = {k: getattr(res, k) for k in (*COMPARED, "status", "samples")}
+    code = cols.get("status_code", cols.get("status"))
+    code = np.asarray(code)
+    if code.dtype.kind in "USO":
+        code = np.array([evs.STATUSES.index(str(s)) for s in code], dtype=np.int8)
+    cols["status"] = code.astype(np.int8)
+    return {k: np.asarray(v) for k, v in cols.items()}
+
+
+def evs_sweep(sc, poses, gains):
+    import evs
+
+    return columns_of(evs.sweep(sc, initial_poses=poses, gains=gains, seed=0, progress=False))
+
+
+def evs_batch(sc, poses, gains):
+    import evs
+
+    return columns_of(evs._core.batch_simulate(sc._core_scenario, poses, gains, workers=None))
+
+
+def evs_simulate_loop(sc, poses, gains):
+    """What evs offered before the batch engine: one full-history simulation per trajectory."""
+    import evs
+
+    out = rm._empty_outcome(len(poses))
+    for i, (p, g) in enumerate(zip(poses, gains)):
+        tr = evs.simulate(sc.replace(initial_pose=tuple(p), gain=tuple(g)))
+        out["final_pose"][i] = tr.final_pose
+        out["final_s"][i] = tr.final_s
+        out["convergence_time"][i] = tr.convergence_time
+        out["path_length"][i] = tr.path_length
+        out["min_range"][i] = tr.min_range
+        out["max_abs_bearing"][i] = tr.max_abs_bearing
+        out["peak_abs_u"][i] = tr.peak_abs_u
+        out["status"][i] = evs.STATUSES.index(tr.status)
+        out["samples"][i] = len(tr)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the rows
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class Row:
+    name: str
+    run: Callable[[Any, np.ndarray, np.ndarray], dict[str, np.ndarray]]
+    n: int  # trajectories timed (a subset for the slow ones)
+    cores: str
+    note: str = ""
+    is_evs: bool = False
+    tolerance: float = 1e-8  # on the final pose in the agreement check
+    times: list[float] = field(default_factory=list)
+
+    def median(self) -> float:
+        return statistics.median(self.times)
+
+    def rate(self, steps: int) -> float:
+        """Trajectory-steps per second."""
+        return self.n * steps / self.median()
+
+
+def build_rows(args, entry: dict[str, bool], n: int) -> list[Row]:
+    import numba
+
+    nt = numba.get_num_threads()
+    ncpu = os.cpu_count() or 1
+    rows: list[Row] = []
+    if entry["sweep"]:
+        rows.append(Row("evs.sweep", evs_sweep, n, f"{ncpu} (workers=None)", "public API, progress=False", True))
+    if entry["batch_simulate"]:
+        rows.append(Row("evs._core.batch_simulate", evs_batch, n, f"{ncpu} (workers=None)", "the Rust batch engine", True))
+    placeholder = not (entry["sweep"] or entry["batch_simulate"])
+    rows.append(Row("evs.simulate loop", evs_simulate_loop, min(n, args.simulate_n), "1",
+                    f"subset of {min(n, args.simulate_n)}, full histories" + (" (placeholder evs row)" if placeholder else ""),
+                    placeholder))
+    rows.append(Row("numpy", lambda sc, P, G: rm.numpy_sweep(model_of(sc), P, G), n, "1",
+                    f"blocks of {rm.NUMPY_BLOCK}"))
+    rows.append(Row("numba", lambda sc, P, G: rm.numba_sweep(model_of(sc), P, G), n, f"{nt} threads",
+                    "prange, fastmath off"))
+    sn = min(n, args.scipy_n)
+    rows.append(Row("scipy solve_ivp DOP853", lambda sc, P, G: rm.scipy_sweep(model_of(sc), P, G, "DOP853", 1e-10, 1e-12),
+                    sn, "1", f"subset of {sn}, rtol 1e-10, atol 1e-12, scaled"))
+    rows.append(Row("scipy solve_ivp RK45", lambda sc, P, G: rm.scipy_sweep(model_of(sc), P, G, "RK45", 1e-8, 1e-10),
+                    sn, "1", f"subset of {sn}, rtol 1e-8, atol 1e-10, scaled; agrees to ~2e-8 only", tolerance=1e-6))
+    if args.only:
+        keep = [s.strip().lower() for s in args.only.split(",")]
+        rows = [r for r in rows if any(k in r.name.lower() for k in keep)]
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# agreement
+# ---------------------------------------------------------------------------------------------
+
+def compare(ref: dict[str, np.ndarray], got: dict[str, np.ndarray]) -> dict[str, float]:
+    d: dict[str, float] = {}
+    for k in COMPARED:
+        a, b = np.asarray(ref[k], float), np.asarray(got[k], float)
+        both_nan = np.isnan(a) & np.isnan(b)
+        diff = np.where(both_nan, 0.0, np.abs(a - b))
+        d[k] = float(np.max(diff)) if diff.size else 0.0
+    d["status_mismatches"] = int(np.sum(ref["status"] != got["status"]))
+    return d
+
+
+def agreement(rows: list[Row], sc, poses, gains, label: str, skip: tuple[str, ...] = ()) -> list[dict]:
+    """Runs every row on (poses, gains) and compares with the evs.simulate loop (the reference)."""
+    ref = evs_simulate_loop(sc, poses, gains)
+    report = []
+    for r in rows:
+        if r.name == "evs.simulate loop" or any(s in r.name for s in skip):
+            continue
+        d = compare(ref, r.run(sc, poses, gains))
+        d["row"], d["set"] = r.name, label
+        d["tolerance"] = r.tolerance
+        d["ok"] = bool(d["final_pose"] <= r.tolerance and d["status_mismatches"] == 0)
+        report.append(d)
+    return report
+
+
+# ---------------------------------------------------------------------------------------------
+# memory: one fresh process per N
+# ---------------------------------------------------------------------------------------------
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _status_kib(key: str) -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return float(line.split()[1])
+    return float("nan")
+
+
+def current_rss_mib() -> float:
+    return _status_kib("VmRSS") / 1024.0
+
+
+def memory_child(n: int, impl: str, seed: int) -> None:
+    """Prints one JSON line: resident memory before the sweep of n trajectories and its peaks.
+
+    Peaks are read from the kernel's high-water mark `VmHWM`, which starts afresh at exec. (On Linux
+    `ru_maxrss` of a process also counts the RSS its parent had when it forked: run from this
+    bench, that is the bench's own size. It is recorded too; it is right when run from a shell.)"""
+    import evs
+
+    sc = evs.Scenario.paper()
+    run = (lambda P, G: evs.sweep(sc, initial_poses=P, gains=G, seed=0, progress=False)) if impl == "sweep" else (
+        lambda P, G: evs._core.batch_simulate(sc._core_scenario, P, G, workers=None))
+    poses, gains = rm.sample_workload(n, seed, target=sc.target)
+    run(poses[:8], gains[:8])  # lazy imports and thread pools are not the sweep's memory
+    gc.collect()
+    setup_peak = _status_kib("VmHWM") / 1024.0
+    try:  # reset the high-water mark so that it measures the call alone
+        Path("/proc/self/clear_refs").write_text("5")
+        reset = True
+    except OSError:
+        reset = False
+    before = current_rss_mib()
+    t = time.perf_counter()
+    res = run(poses, gains)
+    elapsed = time.perf_counter() - t
+    call_peak = _status_kib("VmHWM") / 1024.0 if reset else float("nan")
+    cols = columns_of(res)
+    result_mib = sum(np.asarray(v).nbytes for v in cols.values()) / 2**20
+    print(json.dumps({"n": n, "impl": impl, "rss_before_mib": before, "setup_peak_mib": setup_peak,
+                      "call_peak_mib": call_peak, "peak_rss_mib": max(setup_peak, call_peak),
+                      "ru_maxrss_mib": peak_rss_mib(),
+                      "inputs_mib": (poses.nbytes + gains.nbytes) / 2**20, "result_mib": result_mib,
+                      "seconds": elapsed, "converged": float(np.mean(cols["status"] == 0))}))
+
+
+def cli_child(argv: list[str]) -> None:
+    """`evs sweep ARGV` in this process, then one JSON line with its peak RSS (`VmHWM`)."""
+    from evs.cli import main as evs_main
+
+    rc = evs_main(argv)
+    print(json.dumps({"rc": rc, "peak_rss_mib": _status_kib("VmHWM") / 1024.0}))
+
+
+def memory_table(ns: list[int], impl: str, seed: int) -> list[dict]:
+    rows = []
+    for n in ns:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--memory-child", str(n), "--memory-impl", impl,
+               "--seed", str(seed)]
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        m = rows[-1]
+        print(f"  memory N={n:>9,}: peak RSS {m['peak_rss_mib']:.0f} MiB, RSS before the call {m['rss_before_mib']:.0f} MiB, "
+              f"peak during the call {m['call_peak_mib']:.0f} MiB, {m['seconds']:.1f} s", flush=True)
+    return rows
+
+
+def time_cli(n: int) -> dict[str, Any]:
+    """Wall time and peak RSS of `evs sweep benches/sweep_bench.toml --n n` in a fresh process
+    (startup, sampling, simulation, Parquet, summary and plots: `evs.cli.main`, which the `evs`
+    script runs, called by `--cli-child` so that the child can report its own `VmHWM`)."""
+    import shutil
+    import tempfile
+
+    out = Path(tempfile.mkdtemp(prefix="evs-bench-cli-"))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--cli-child", "sweep", str(HERE / "sweep_bench.toml"),
+           "--out", str(out / "run"), "--n", str(n), "--no-progress"]
+    try:
+        t = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        elapsed = time.perf_counter() - t
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}")
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    peak = json.loads(proc.stdout.strip().splitlines()[-1])["peak_rss_mib"]
+    command = f"evs sweep benches/sweep_bench.toml --out DIR --n {n} --no-progress"
+    print(f"  cli: {command}: {elapsed:.1f} s wall", flush=True)
+    return {"n": n, "seconds": elapsed, "command": command, "peak_children_rss_mib": peak,
+            "stdout_tail": proc.stdout.strip().splitlines()[-4:-1]}
+
+
+# ---------------------------------------------------------------------------------------------
+# environment
+# ---------------------------------------------------------------------------------------------
+
+def environment() -> dict[str, Any]:
+    import numba
+    import scipy
+
+    import evs
+
+    env: dict[str, Any] = {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpu": _cpu_model(),
+        "cores": os.cpu_count(),
+        "evs": evs.__version__,
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "scipy": scipy.__version__,
+        "numba_threads": numba.get_num_threads(),
+        "openblas_env": {v: os.environ.get(v) for v in OPENBLAS_VARS},
+        "loadavg_start": os.getloadavg(),
+    }
+    if hasattr(evs._core, "simd_target"):
+        env["evs_simd_target"] = evs._core.simd_target()
+    try:
+        from threadpoolctl import threadpool_info
+
+        env["blas"] = [f"{i.get('internal_api')} {i.get('version')} ({i.get('architecture')}), {i.get('num_threads')} threads"
+                       for i in threadpool_info()]
+    except ImportError:
+        env["blas"] = ["threadpoolctl not installed"]
+    return env
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+# ---------------------------------------------------------------------------------------------
+# report
+# ---------------------------------------------------------------------------------------------
+
+def fmt_rate(r: float) -> str:
+    return f"{r / 1e6:,.2f} M" if r >= 1e5 else f"{r / 1e3:,.1f} k"
+
+
+def markdown(res: dict[str, Any]) -> str:
+    steps, n = res["steps"], res["n"]
+    lines = [
+        "# Sweep throughput: evs against numpy, numba and scipy",
+        "",
+        f"Measured {res['date']} by `benches/bench_sweep.py` in one process run:",
+        "",
+        "```",
+        res["command"],
+        "```",
+        "",
+        f"Workload: `evs.Scenario.paper()` (target (6, 3) m, s* = (0, 2 m), lambda = 1, dt = {res['dt']} s, "
+        f"{steps} RK4 steps), N = {n:,} trajectories, initial positions uniform in the annulus 3-8 m around "
+        f"the target, heading with the target within ±30° of the optical axis, diagonal gains uniform in "
+        f"[0.5, 2]², seed {res['seed']}; all outcome metrics. Throughput is trajectory-steps per second, "
+        f"trajectories × {steps} / median wall time of {res['repeats']} interleaved repeats.",
+        "",
+        "| implementation | trajectories timed | cores | median s | min s | max s | trajectory-steps/s | notes |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for r in res["rows"]:
+        lines.append(f"| {r['name']} | {r['n']:,} | {r['cores']} | {r['median']:.3f} | {min(r['times']):.3f} | "
+                     f"{max(r['times']):.3f} | {fmt_rate(r['rate'])} | {r['note']} |")
+    lines += ["", f"Ratios of throughput, {res['evs_row']} over each (medians):", "",
+              "| ratio | value |", "| --- | ---: |"]
+    for k, v in res["ratios"].items():
+        lines.append(f"| {k} | {v:,.1f}x |")
+    lines += ["", f"numba compile time (first call, excluded above): {res['numba_compile_s']:.1f} s.", ""]
+    lines += ["## Agreement (checked before timing)", "",
+              f"Each implementation against `evs.simulate` (one call per trajectory) on the same trajectories; "
+              f"max absolute differences; the bench stops if a final pose differs by more than the row's "
+              f"tolerance or a status differs. The stressed set (dt = 0.9 s, min_range = 1.5 m, gains up to "
+              f"3.6, headings ±60°) exercises every early stop: {res['stressed_statuses']}; scipy is left out of it "
+              f"(its adaptive steps do not go unstable as RK4 at dt = 0.9 does).", "",
+              "| set | implementation | final pose | tolerance | final s | convergence time | path length | min range | max abs bearing | peak abs u | status mismatches |",
+              "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for d in res["agreement"]:
+        lines.append(f"| {d['set']} | {d['row']} | {d['final_pose']:.1e} | {d['tolerance']:.0e} | {d['final_s']:.1e} | {d['convergence_time']:.1e} | "
+                     f"{d['path_length']:.1e} | {d['min_range']:.1e} | {d['max_abs_bearing']:.1e} | {d['peak_abs_u']:.1e} | "
+                     f"{d['status_mismatches']} |")
+    if res.get("full_agreement"):
+        lines += ["", f"On the timed N = {n:,} runs, max |final pose difference| against numba: " +
+                  ", ".join(f"{k} {v:.1e}" for k, v in res["full_agreement"].items()) + "."]
+    if res.get("cli"):
+        c = res["cli"]
+        lines += ["", "## The CLI", "",
+                  f"`{c['command']}` (the same workload, drawn by evs's samplers from seed 0; a fresh process: "
+                  f"startup, sampling, simulation, Parquet, summary, plots): **{c['seconds']:.1f} s** wall, "
+                  f"{c['n'] * res['steps'] / c['seconds'] / 1e6:,.1f} M trajectory-steps/s end to end, peak RSS "
+                  f"{c['peak_children_rss_mib']:.0f} MiB."]
+    if res.get("memory"):
+        lines += ["", f"## Peak memory of {res['memory_impl']} against N", "",
+                  "Each N in a fresh process (`bench_sweep.py --memory-child N`), after a warm-up call on 8 "
+                  "trajectories. RSS before: `VmRSS` just before the call (interpreter, evs and its imports, numpy, "
+                  "the inputs). Call peak: the kernel's high-water mark `VmHWM` after the call, reset just before it "
+                  "(`/proc/self/clear_refs`); growth = call peak − RSS before, what the call added at its worst. "
+                  "Process peak: the larger of the high-water marks before and during the call, the process's "
+                  "peak RSS since it started. (`resource.getrusage(RUSAGE_SELF).ru_maxrss` gives the same when the "
+                  "child is started from a shell, but on Linux it also counts the RSS of the parent at fork, here "
+                  "the bench's own, so the bench reads `VmHWM`.)", "",
+                  "| N | inputs MiB | result columns MiB | RSS before MiB | call peak MiB | growth MiB | bytes / trajectory | process peak RSS MiB | seconds |",
+                  "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        for m in res["memory"]:
+            growth = m["call_peak_mib"] - m["rss_before_mib"]
+            lines.append(f"| {m['n']:,} | {m['inputs_mib']:.1f} | {m['result_mib']:.1f} | {m['rss_before_mib']:.0f} | "
+                         f"{m['call_peak_mib']:.0f} | {growth:.1f} | {growth * 2**20 / m['n']:.0f} | {m['peak_rss_mib']:.0f} | "
+                         f"{m['seconds']:.1f} |")
+    env = res["env"]
+    lines += ["", "## Machine", "",
+              f"- {env['cpu']}, {env['cores']} cores ({env['machine']}); load average at start "
+              f"{', '.join(f'{x:.2f}' for x in env['loadavg_start'])}, at end {', '.join(f'{x:.2f}' for x in res['loadavg_end'])}",
+              f"- Python {env['python']}, evs {env['evs']}" + (f" (SIMD: {env['evs_simd_target']})" if 'evs_simd_target' in env else "") +
+              f", numpy {env['numpy']}, numba {env['numba']} ({env['numba_threads']} threads), scipy {env['scipy']}",
+              f"- OpenBLAS overrides in this process: {env['openblas_env']}; BLAS: {'; '.join(env['blas'])}",
+              "- numpy and scipy run on one core (elementwise ufuncs, one solve_ivp at a time); numba and evs on all.",
+              ""]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# main
+# ---------------------------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="small N, one repeat, small memory table; writes nothing unless --out")
+    p.add_argument("--n", type=int, default=100_000, help="trajectories (default 100000)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scipy-n", type=int, default=200, help="trajectories for the scipy rows (default 200)")
+    p.add_argument("--simulate-n", type=int, default=2000, help="trajectories for the evs.simulate loop (default 2000)")
+    p.add_argument("--check-n", type=int, default=64, help="trajectories in the agreement check (default 64)")
+    p.add_argument("--memory", default="10000,100000,1000000", help="N values for the memory table ('' to skip)")
+    p.add_argument("--cli-n", type=int, default=1_000_000, help="N for timing `evs sweep` from the CLI (0: skip)")
+    p.add_argument("--only", default="", help="comma-separated substrings of row names to run")
+    p.add_argument("--out", default=None, help="markdown report (default benches/results/sweep.md; none with --quick)")
+    p.add_argument("--memory-child", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--cli-child", nargs=argparse.REMAINDER, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--memory-impl", default="sweep", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+
+    if args.cli_child is not None:
+        cli_child(args.cli_child)
+        return 0
+    if args.memory_child is not None:
+        memory_child(args.memory_child, args.memory_impl, args.seed)
+        return 0
+
+    if args.quick:
+        args.n, args.repeats, args.scipy_n, args.simulate_n, args.check_n = min(args.n, 1000), 1, 5, 100, 16
+        if args.memory == p.get_default("memory"):
+            args.memory = "1000,10000"
+        if args.cli_n == p.get_default("cli_n"):
+            args.cli_n = 10_000
+    out_path = Path(args.out) if args.out else (None if args.quick else HERE / "results" / "sweep.md")
+
+    import evs
+
+    for v in OPENBLAS_VARS:
+        if os.environ.get(v) is not None:
+            print(f"warning: {v}={os.environ[v]} is set; numpy may run a slower kernel. "
+                  f"Run with: env -u {' -u '.join(OPENBLAS_VARS)} python {' '.join(sys.argv)}", file=sys.stderr)
+    env = environment()
+    entry = evs_entry_points()
+    print(f"evs {env['evs']}: sweep={entry['sweep']} batch_simulate={entry['batch_simulate']}; "
+          f"numpy {env['numpy']}, numba {env['numba']} ({env['numba_threads']} threads), scipy {env['scipy']}; "
+          f"BLAS {env['blas']}; OpenBLAS env {env['openblas_env']}", flush=True)
+
+    sc = evs.Scenario.paper()
+    steps = sc.steps
+    poses, gains = rm.sample_workload(args.n, args.seed, target=sc.target)
+    rows = build_rows(args, entry, args.n)
+
+    # Warm-up: numba's compile time (reported apart), evs's thread pool.
+    t = time.perf_counter()
+    rm.numba_sweep(model_of(sc), poses[:4], gains[:4])
+    numba_compile = time.perf_counter() - t
+    print(f"numba compile (first call, N=4): {numba_compile:.1f} s", flush=True)
+    for r in rows:
+        if r.is_evs or r.name == "numpy":
+            r.run(sc, poses[:8], gains[:8])
+
+    # Agreement before any timing.
+    k = min(args.check_n, args.n)
+    report = agreement(rows, sc, poses[:k], gains[:k], f"paper, first {k}")
+    stressed = sc.replace(dt=0.9, duration=45.0, min_range=1.5)
+    sp, sg = rm.sample_workload(4 * k, args.seed + 1, target=sc.target, heading_spread_deg=60, gain_low=0.3, gain_high=3.6)
+    report += agreement(rows, stressed, sp, sg, f"stressed (dt 0.9, min_range 1.5), {4 * k}", skip=("scipy",))
+    ref_status = evs_simulate_loop(stressed, sp, sg)["status"]
+    counts = {rm.STATUSES[c]: int(np.sum(ref_status == c)) for c in range(5)}
+    print(f"stressed set statuses (evs.simulate): {counts}")
+    for d in report:
+        print(f"  agree [{d['set']}] {d['row']:<26} final pose {d['final_pose']:.1e}  statuses differ {d['status_mismatches']}"
+              f"  {'ok' if d['ok'] else 'FAIL'}", flush=True)
+    if not all(d["ok"] for d in report):
+        print("implementations disagree; not reporting speeds", file=sys.stderr)
+        return 1
+
+    # Timing, round robin.
+    outputs: dict[str, dict] = {}
+    for rep in range(args.repeats):
+        for r in rows:
+            P, G = poses[: r.n], gains[: r.n]
+            gc.collect()
+            t = time.perf_counter()
+            o = r.run(sc, P, G)
+            r.times.append(time.perf_counter() - t)
+            if rep == 0 and r.n == args.n:
+                outputs[r.name] = {"final_pose": o["final_pose"], "status": o["status"]}
+            print(f"  repeat {rep + 1}/{args.repeats} {r.name:<26} {r.times[-1]:8.3f} s  "
+                  f"{fmt_rate(r.n * steps / r.times[-1])} trajectory-steps/s", flush=True)
+
+    full_agreement = {}
+    if "numba" in outputs:
+        base = outputs["numba"]["final_pose"]
+        for name, o in outputs.items():
+            if name != "numba":
+                full_agreement[name] = float(np.max(np.abs(o["final_pose"] - base)))
+
+    by_name = {r.name: r for r in rows}
+    evs_row = next((r for r in rows if r.is_evs), None)
+    ratios = {}
+    if evs_row is not None:
+        for other in ("numpy", "numba", "scipy solve_ivp DOP853", "scipy solve_ivp RK45", "evs.simulate loop"):
+            if other in by_name and other != evs_row.name:
+                ratios[f"{evs_row.name} / {other}"] = evs_row.rate(steps) / by_name[other].rate(steps)
+        if evs_row.name == "evs.sweep" and "evs._core.batch_simulate" in by_name:
+            ratios["evs.sweep / evs._core.batch_simulate"] = evs_row.rate(steps) / by_name["evs._core.batch_simulate"].rate(steps)
+
+    print()
+    for r in rows:
+        print(f"{r.name:<26} N={r.n:>8,}  median {r.median():8.3f} s  {fmt_rate(r.rate(steps)):>10} trajectory-steps/s  {r.note}")
+    for k_, v in ratios.items():
+        print(f"{k_:<48} {v:8.1f}x")
+    if full_agreement:
+        print("full-N final pose vs numba: " + ", ".join(f"{k_} {v:.1e}" for k_, v in full_agreement.items()))
+
+    cli = time_cli(args.cli_n) if args.cli_n > 0 and hasattr(evs, "sweep") else None
+    memory = []
+    memory_impl = "evs.sweep" if entry["sweep"] else "evs._core.batch_simulate" if entry["batch_simulate"] else None
+    if args.memory and memory_impl:
+        ns = [int(float(x)) for x in args.memory.split(",") if x.strip()]
+        memory = memory_table(ns, "sweep" if entry["sweep"] else "batch", args.seed)
+    elif args.memory:
+        print("memory table skipped: neither evs.sweep nor evs._core.batch_simulate exists in this build")
+
+    res = {
+        "cli": cli,
+        "date": time.strftime("%Y-%m-%d %H:%M %Z"),
+        "command": " ".join(_command_line()),
+        "n": args.n, "steps": steps, "dt": sc.dt, "seed": args.seed, "repeats": args.repeats,
+        "rows": [{"name": r.name, "n": r.n, "cores": r.cores, "note": r.note, "times": r.times,
+                  "median": r.median(), "rate": r.rate(steps)} for r in rows],
+        "evs_row": evs_row.name if evs_row else None,
+        "ratios": ratios, "numba_compile_s": numba_compile,
+        "agreement": report, "stressed_statuses": counts, "full_agreement": full_agreement,
+        "memory": memory, "memory_impl": memory_impl, "env": env, "loadavg_end": os.getloadavg(),
+    }
+    if out_path is not None:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(markdown(res))
+        out_path.with_suffix(".json").write_text(json.dumps(res, indent=1, default=str) + "\n")
+        print(f"wrote {out_path} and {out_path.with_suffix('.json')}")
+    return 0
+
+
+def _command_line() -> list[str]:
+    unset = [f"-u {v}" for v in OPENBLAS_VARS if v not in os.environ]
+    prefix = ["env", *unset] if len(unset) == len(OPENBLAS_VARS) else []
+    return [*prefix, "python", "benches/bench_sweep.py", *sys.argv[1:]]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,98 @@
+"""Type stub of `evs._core`, the pyo3 extension built from rust/evs-py.
+
+Hand-written; `tests/test_stubs.py` checks it against the compiled module with
+`python -m mypy.stubtest evs._core`. Arrays are float64 and are validated (shape, finiteness,
+domain) by the core, which raises the `evs.errors` classes. The public API in `evs` wraps
+these functions; use that.
+"""
+
+from typing import Final, TypedDict, final
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "Scenario",
+    "Controller",
+    "simulate",
+    "feature_map",
+    "feature_map_inverse",
+    "feature_jacobian",
+    "interaction_matrix",
+    "interaction_matrix_inverse",
+    "landmark_map",
+    "landmark_jacobian",
+    "STATUS_NAMES",
+    "__version__",
+]
+
+_Array = NDArray[np.float64]
+
+__version__: Final[str]
+#: The names of the core's `Status` variants, in code order (converged = 0, ...).
+STATUS_NAMES: Final[list[str]]
+
+@final
+class Scenario:
+    """A validated closed loop of the core (built by `evs.Scenario`)."""
+
+    def __new__(
+        cls,
+        target: _Array,
+        initial_pose: _Array,
+        focal_length: float,
+        desired: _Array,
+        gain: _Array,
+        dt: float,
+        duration: float,
+        tolerance: float,
+        min_range: float,
+    ) -> Scenario: ...
+    @property
+    def steps(self) -> int:
+        """Number of RK4 steps, round(duration / dt)."""
+
+@final
+class Controller:
+    """A validated controller u = J(s)⁻¹ K (s* − s) (built by `evs.Controller`)."""
+
+    def __new__(cls, focal_length: float, gain: _Array, desired: _Array) -> Controller: ...
+    def step(self, s: _Array) -> _Array:
+        """u = (u1, u2), (2,), for features s = (γ, δ), (2,)."""
+
+class _Simulation(TypedDict):
+    t: _Array
+    pose: _Array
+    s: _Array
+    u: _Array
+    landmark: _Array
+    status: str
+    convergence_time: float
+    path_length: float
+    min_range: float
+    max_abs_bearing: float
+    peak_abs_u: _Array
+
+def simulate(scenario: Scenario, every: int = 1) -> _Simulation:
+    """RK4 closed loop recording every `every`-th step and the last; releases the GIL."""
+
+def feature_map(p: _Array, focal_length: float) -> _Array:
+    """h(p) = (λ y / x, √(x² + y²)), (2,), for a body-frame point p with x > 0."""
+
+def feature_map_inverse(s: _Array, focal_length: float) -> _Array:
+    """h⁻¹(s), (2,): the point with x > 0 seen at s = (γ, δ)."""
+
+def feature_jacobian(s: _Array, focal_length: float) -> _Array:
+    """J_h = ∂h/∂p at h⁻¹(s), (2, 2)."""
+
+def interaction_matrix(s: _Array, focal_length: float) -> _Array:
+    """J = J_h J_ℓ M, (2, 2)."""
+
+def interaction_matrix_inverse(s: _Array, focal_length: float) -> _Array:
+    """J⁻¹ in closed form, (2, 2)."""
+
+def landmark_map(pose: _Array, target: _Array) -> _Array:
+    """ℓ(g) = g⁻¹ p_w, (2,), for pose (x, y, θ) and world target (x, y)."""
+
+def landmark_jacobian(p: _Array) -> _Array:
+    """J_ℓ on SE(2), (2, 3), acting on the body twist (ω, v_x, v_y)."""

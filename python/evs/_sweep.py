@@ -1,0 +1,469 @@
+"""`evs.sweep`: Monte-Carlo sweeps of the closed loop over initial poses and gains.
+
+The trajectories are cut into chunks of consecutive indices. Each chunk is one call of the
+Rust batch engine (``_core.batch_simulate``: GIL released, parallel over cores), run in a
+worker thread of this process or on any `concurrent.futures.Executor` (a process pool, a
+Dask cluster). Sampled inputs are regenerated on the worker from ``(seed, index)``, so every
+number of the result is fixed by the seed whatever the chunking, ``workers`` or executor.
+Python here only plans chunks, waits for them and stores them; it never loops over
+trajectories or time steps.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import math
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from . import _core
+from .checkpoint import Checkpoint, chunk_ranges, read_manifest
+from .errors import EvsError, InvalidParameterError, ShapeError
+from .result import OUTPUT_COLUMNS, STATUSES, SweepResult
+from .samplers import BLOCK, GainSampler, PoseSampler, Sampler, check_seed
+from .scenario import Scenario
+
+#: Upper bound of the default chunk size (one sampler block).
+DEFAULT_MAX_CHUNK = BLOCK
+#: The wait loop's period: how fast Ctrl-C and progress are noticed, s.
+POLL = 0.1
+
+Input = np.ndarray | Sampler | None
+
+
+def default_chunk_size(n: int) -> int:
+    """A function of ``n`` only (so a resumed sweep finds the same chunks): about 16 chunks,
+    each between 1024 and 65536 trajectories."""
+    return int(min(DEFAULT_MAX_CHUNK, max(1024, math.ceil(n / 16))))
+
+
+# -- inputs --
+
+
+def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.ndarray:
+    """An input array of shape (N, *trail) for one of ``shapes``: float64, C-contiguous, finite."""
+    expected = " or ".join(str(("N", *t)).replace("'", "") for t in shapes)
+    if isinstance(value, np.ndarray):
+        if value.dtype != np.float64:
+            raise ShapeError(f"{name} has dtype {value.dtype}, expected float64 (use np.asarray({name}, dtype=np.float64))")
+        if not value.flags.c_contiguous:
+            raise ShapeError(f"{name} is not C-contiguous (use np.ascontiguousarray({name}))")
+        arr = value
+    else:
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InvalidParameterError(f"invalid {name}: must be an array of real numbers of shape {expected}, or a sampler") from exc
+    if arr.ndim == 0 or arr.shape[1:] not in shapes:
+        raise ShapeError(f"{name} has shape {arr.shape}, expected {expected}")
+    if len(arr) == 0:
+        raise InvalidParameterError(f"{name} has no rows (N = 0): nothing to simulate")
+    bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InvalidParameterError(f"invalid {name}[{i}] = {arr[i].tolist()}: must be finite ({int(bad.sum())} row(s) are not)")
+    return arr
+
+
+def _check_gain_rows(gains: np.ndarray) -> None:
+    """Positive definiteness, vectorized, with the core's criterion (`Gain::new`: Sylvester on
+    the symmetric part, with a relative floor), so bad rows are named before any work starts."""
+    if gains.ndim == 2:
+        a, b, d = gains[:, 0], np.zeros(len(gains)), gains[:, 1]
+        scale = np.maximum(np.abs(a), np.abs(d))
+    else:
+        a, b, d = gains[:, 0, 0], 0.5 * (gains[:, 0, 1] + gains[:, 1, 0]), gains[:, 1, 1]
+        scale = np.abs(gains).reshape(len(gains), -1).max(axis=1)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        # Scaled first, so that huge but positive-definite gains do not overflow to inf - inf.
+        an, bn, dn = a / scale, b / scale, d / scale
+        ok = (a > 0) & (an * dn - bn * bn > 1e-14)
+    if not ok.all():
+        i = int(np.argmin(ok))
+        raise InvalidParameterError(
+            f"invalid gains[{i}] = {gains[i].tolist()}: must be positive definite (x^T K x > 0 for all x != 0)"
+            f" ({int((~ok).sum())} row(s) are not)"
+        )
+
+
+def _fingerprint(value: Input) -> dict[str, Any]:
+    if value is None:
+        return {"from": "scenario"}
+    if isinstance(value, Sampler):
+        return value.fingerprint()
+    h = hashlib.sha256()
+    h.update(str(value.shape).encode())
+    h.update(value.data.cast("B"))
+    return {"array": h.hexdigest(), "shape": list(value.shape)}
+
+
+def _prepare(name: str, value: Any, kind: type[Sampler], shapes: Sequence[tuple[int, ...]]) -> Input:
+    if value is None or isinstance(value, kind):
+        return value
+    if isinstance(value, Sampler):
+        other = "gain" if kind is PoseSampler else "pose"
+        raise InvalidParameterError(f"{name} got a {other} sampler ({type(value).__name__}); use evs.samplers' {'pose' if kind is PoseSampler else 'gain'} samplers")
+    arr = _as_rows(name, value, shapes)
+    if kind is GainSampler:
+        _check_gain_rows(arr)
+    return arr
+
+
+def _rows(value: Input, start: int, stop: int, seed: int, scenario: Scenario, default: np.ndarray) -> np.ndarray:
+    """Rows [start, stop) of an input (an array holding exactly those rows, a sampler, None)."""
+    if value is None:
+        return np.ascontiguousarray(np.broadcast_to(default, (stop - start, *default.shape)))
+    if isinstance(value, Sampler):
+        return value.draw(seed, start, stop, scenario)
+    return value
+
+
+def empty_columns(n: int, gain_shape: Sequence[int]) -> dict[str, np.ndarray]:
+    cols = {"index": np.empty(n, np.int64), "initial_pose": np.empty((n, 3)), "gain": np.empty((n, *gain_shape))}
+    for name, (trail, dtype, _) in OUTPUT_COLUMNS.items():
+        cols[name] = np.empty((n, *trail), dtype)
+    return cols
+
+
+# -- one chunk (runs on the worker: module-level, picklable) --
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """Rows [start, stop) of a sweep. ``poses``/``gains`` are the rows themselves (arrays) or
+    a sampler that regenerates them from ``seed``; None means the scenario's own."""
+
+    scenario: Scenario
+    poses: Input
+    gains: Input
+    seed: int
+    start: int
+    stop: int
+    workers: int | None
+
+
+def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
+    """Simulates one chunk; returns the engine's columns."""
+    sc = task.scenario
+    poses = _rows(task.poses, task.start, task.stop, task.seed, sc, np.asarray(sc.initial_pose))
+    gains = None if task.gains is None else _rows(task.gains, task.start, task.stop, task.seed, sc, sc.gain_matrix)
+    # Arrays shipped by Dask can arrive in unaligned or read-only buffers; the engine reads
+    # aligned C-contiguous float64 (a copy only when needed).
+    poses = np.require(poses, np.float64, ["C", "A"])
+    gains = None if gains is None else np.require(gains, np.float64, ["C", "A"])
+    return _batch(sc, poses, gains, task.workers, cancel)
+
+
+def _batch(sc: Scenario, poses: np.ndarray, gains: np.ndarray | None, workers: int | None, cancel: Any) -> dict[str, np.ndarray]:
+    return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
+
+
+def _new_token() -> Any:
+    return _core.CancelToken()
+
+
+# -- executors --
+
+
+def _coerce_executor(executor: Any) -> tuple[cf.Executor | None, bool]:
+    """(executor, owned): a Dask client becomes its `get_executor()`, which we then own."""
+    if executor is None or isinstance(executor, cf.Executor):
+        return executor, False
+    if type(executor).__module__.split(".")[0] == "distributed" and hasattr(executor, "get_executor"):
+        # pure=False: every chunk is a distinct computation; no hashing of the task arguments.
+        return executor.get_executor(pure=False), True
+    raise InvalidParameterError(
+        f"invalid executor = {executor!r}: must be None, a concurrent.futures.Executor "
+        "(ThreadPoolExecutor, ProcessPoolExecutor, ...) or a dask.distributed.Client"
+    )
+
+
+def _parallelism(ex: cf.Executor) -> int:
+    n = getattr(ex, "_max_workers", None)
+    if isinstance(n, int) and n > 0:
+        return n
+    client = getattr(ex, "_client", None)
+    if client is not None:
+        try:
+            return max(1, sum(client.nthreads().values()))
+        except Exception:  # pragma: no cover - depends on the cluster
+            pass
+    return os.cpu_count() or 4
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def _run_tasks(
+    ex: cf.Executor,
+    tasks: Iterable[tuple[int, ChunkTask]],
+    window: int,
+    tokens: bool,
+    on_done: Callable[[int, ChunkTask, dict[str, np.ndarray]], None],
+    on_poll: Callable[[int], None],
+) -> None:
+    """Keeps up to ``window`` chunks in flight, handing each result to ``on_done`` as it
+    finishes. Waits in short slices so Ctrl-C lands within ``POLL``; then cancels what is
+    queued, cancels the running chunks through their tokens (in-process executors) and
+    raises `_Interrupted`."""
+    pending: dict[cf.Future[dict[str, np.ndarray]], tuple[int, ChunkTask, Any]] = {}
+    it = iter(tasks)
+    exhausted = False
+    try:
+        while True:
+            while not exhausted and len(pending) < window:
+                nxt = next(it, None)
+                if nxt is None:
+                    exhausted = True
+                    break
+                i, task = nxt
+                token = _new_token() if tokens else None
+                fut = ex.submit(run_chunk, task, token) if tokens else ex.submit(run_chunk, task)
+                pending[fut] = (i, task, token)
+            if not pending:
+                return
+            done, _ = cf.wait(pending, timeout=POLL, return_when=cf.FIRST_COMPLETED)
+            for fut in sorted(done, key=lambda f: pending[f][0]):
+                i, task, _ = pending.pop(fut)
+                try:
+                    cols = fut.result()
+                except EvsError as exc:
+                    raise type(exc)(f"trajectories [{task.start}, {task.stop}): {exc}") from exc
+                on_done(i, task, cols)
+            on_poll(sum(tok.completed for _, _, tok in pending.values() if tok is not None))
+    except KeyboardInterrupt:
+        _cancel(pending)
+        raise _Interrupted from None
+    except BaseException:
+        _cancel(pending)
+        raise
+
+
+def _cancel(pending: dict[cf.Future[Any], tuple[int, ChunkTask, Any]]) -> None:
+    for fut, (_, _, token) in pending.items():
+        fut.cancel()
+        if token is not None:
+            token.cancel()
+    running = [f for f, (_, _, tok) in pending.items() if tok is not None and not f.done()]
+    # In-process chunks stop within ~POLL once cancelled; let them, so no Rust work outlives us.
+    cf.wait(running, timeout=5.0)
+    for f in running:
+        if f.done() and not f.cancelled():
+            f.exception()  # retrieve (CancelledError): no "never retrieved" noise
+
+
+# -- the sweep --
+
+
+def _int_or_none(name: str, v: Any, lo: int) -> int | None:
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+        raise InvalidParameterError(f"invalid {name} = {v!r}: must be an integer >= {lo}")
+    return int(v)
+
+
+def sweep(
+    scenario: Scenario,
+    initial_poses: Any = None,
+    gains: Any = None,
+    *,
+    seed: int = 0,
+    n: int | None = None,
+    workers: int | None = None,
+    executor: Any = None,
+    out: str | os.PathLike[str] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    chunk_size: int | None = None,
+    record: Sequence[int] | None = (),
+    record_every: int = 10,
+) -> SweepResult:
+    """Simulates N closed loops that share ``scenario`` but start from their own initial pose
+    and use their own gain; returns a `SweepResult`.
+
+    ``initial_poses``: an (N, 3) array of (x, y, theta), a pose sampler from `evs.samplers`, or
+    None (the scenario's ``initial_pose`` for every row). ``gains``: an (N, 2) array of
+    diagonals, an (N, 2, 2) array of matrices, a gain sampler, or None (the scenario's gain).
+    N comes from the arrays or grids, else from ``n``. Samplers draw from ``seed``.
+
+    ``workers``: threads per chunk (None: all cores without an executor, 1 with one).
+    ``executor``: a `concurrent.futures.Executor` or a ``dask.distributed.Client`` to run the
+    chunks on. ``chunk_size``: trajectories per chunk (default: `default_chunk_size`).
+    ``out``: a checkpoint directory, each finished chunk written there atomically;
+    ``resume=True`` continues the sweep found there (after Ctrl-C, a crash or kill -9) to the
+    same result as an uninterrupted run. ``progress``: a tqdm bar. ``record``: indices whose
+    decimated trajectories (every ``record_every`` steps) are kept in ``result.records``.
+
+    Ctrl-C stops within about a second and returns the finished chunks as a result with
+    ``complete=False`` (with ``out``, they are on disk too). The result is bit-identical
+    whatever ``workers``, ``chunk_size`` or ``executor``.
+    """
+    if not isinstance(scenario, Scenario):
+        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario")
+    seed = check_seed(seed)
+    n = _int_or_none("n", n, 1)
+    workers = _int_or_none("workers", workers, 1)
+    chunk_size = _int_or_none("chunk_size", chunk_size, 1)
+    record_every = _int_or_none("record_every", record_every, 1) or 10
+    if not isinstance(resume, bool):
+        raise InvalidParameterError(f"invalid resume = {resume!r}: must be True or False")
+    poses = _prepare("initial_poses", initial_poses, PoseSampler, [(3,)])
+    gain_in = _prepare("gains", gains, GainSampler, [(2,), (2, 2)])
+
+    sizes = {name: (len(v) if isinstance(v, np.ndarray) else v.size) for name, v in (("initial_poses", poses), ("gains", gain_in))
+             if v is not None and (isinstance(v, np.ndarray) or v.size is not None)}
+    if len(set(sizes.values())) > 1:
+        raise ShapeError(f"initial_poses has {sizes['initial_poses']} rows but gains has {sizes['gains']}: they must agree")
+    if sizes:
+        (fixed_name, fixed), *_ = sizes.items()
+        if n is not None and n != fixed:
+            raise ShapeError(f"n = {n} but {fixed_name} has {fixed} rows")
+        n = fixed
+    elif n is None:
+        raise InvalidParameterError("n is required when neither initial_poses nor gains is an array or a grid (how many trajectories?)")
+    assert n is not None
+    try:
+        record = sorted({int(r) for r in (record or ())})
+    except (TypeError, ValueError):
+        raise InvalidParameterError(f"invalid record = {record!r}: must be a sequence of trajectory indices") from None
+    if record and not (0 <= record[0] and record[-1] < n):
+        raise InvalidParameterError(f"invalid record = {record!r}: indices must lie in [0, {n})")
+
+    if gain_in is None:
+        g = scenario.gain_matrix
+        gain_shape: tuple[int, ...] = (2,) if g[0, 1] == 0 and g[1, 0] == 0 else (2, 2)
+        gain_default = np.diag(g).copy() if gain_shape == (2,) else g
+    else:
+        gain_shape = gain_in.shape[1:] if isinstance(gain_in, np.ndarray) else (2,)
+        gain_default = np.zeros(gain_shape)
+
+    ck: Checkpoint | None = None
+    if out is not None and resume and chunk_size is None and os.path.isfile(os.path.join(out, "manifest.json")):
+        chunk_size = int(read_manifest(Path(out))["sweep"]["chunk_size"])  # resume what was started
+    chunk_size = chunk_size or default_chunk_size(n)
+    inputs = {"initial_poses": _fingerprint(poses), "gains": _fingerprint(gain_in)}
+    if out is not None:
+        description = {
+            "scenario": scenario.to_dict(),
+            **inputs,
+            "seed": seed,
+            "n": n,
+            "chunk_size": chunk_size,
+            "gain_shape": list(gain_shape),
+            "sampler_block": BLOCK,
+        }
+        ck = Checkpoint.open(out, description, resume)
+
+    ranges = chunk_ranges(n, chunk_size)
+    cols = empty_columns(n, gain_shape)
+    done = np.zeros(len(ranges), bool)
+
+    def store(i: int, engine: dict[str, np.ndarray] | None, piece: dict[str, np.ndarray] | None = None) -> None:
+        a, b = ranges[i]
+        if piece is None:
+            assert engine is not None
+            piece = {
+                "index": np.arange(a, b, dtype=np.int64),
+                "initial_pose": _rows(poses if not isinstance(poses, np.ndarray) else poses[a:b], a, b, seed, scenario, np.asarray(scenario.initial_pose)),
+                "gain": _rows(gain_in if not isinstance(gain_in, np.ndarray) else gain_in[a:b], a, b, seed, scenario, gain_default),
+            }
+            for name, (trail, dtype, _) in OUTPUT_COLUMNS.items():
+                src = engine["status" if name == "status_code" else name]
+                piece[name] = np.asarray(src, dtype=dtype).reshape(b - a, *trail)
+            if ck is not None:
+                ck.write_chunk(i, SweepResult(scenario, piece, seed=seed, complete=False, n_total=n, inputs=inputs))
+        for k, v in piece.items():
+            cols[k][a:b] = v
+        done[i] = True
+
+    if ck is not None:
+        for i, piece in ck.finished():
+            store(i, None, piece)
+
+    ex, owned = _coerce_executor(executor)
+    in_process = ex is None or isinstance(ex, cf.ThreadPoolExecutor)
+    local = ex is None
+    if local:
+        ex = cf.ThreadPoolExecutor(1, thread_name_prefix="evs-sweep")
+    per_task_workers = workers if workers is not None or local else 1
+    assert ex is not None
+    todo = [i for i in range(len(ranges)) if not done[i]]
+
+    def task(i: int) -> ChunkTask:
+        a, b = ranges[i]
+        return ChunkTask(scenario, poses[a:b] if isinstance(poses, np.ndarray) else poses,
+                         gain_in[a:b] if isinstance(gain_in, np.ndarray) else gain_in, seed, a, b, per_task_workers)
+
+    bar = _progress_bar(progress, n, int(sum(b - a for (a, b), d in zip(ranges, done) if d)))
+    finished_rows = [bar.n if bar is not None else 0]
+
+    def on_done(i: int, _task: ChunkTask, engine: dict[str, np.ndarray]) -> None:
+        store(i, engine)
+        a, b = ranges[i]
+        finished_rows[0] += b - a
+
+    def on_poll(running: int) -> None:
+        if bar is not None:
+            bar.n = min(n, finished_rows[0] + running)
+            bar.refresh()
+
+    try:
+        window = 2 if local else 2 * _parallelism(ex) + 1
+        _run_tasks(ex, ((i, task(i)) for i in todo), window, in_process, on_done, on_poll)
+    except _Interrupted:
+        pass
+    finally:
+        on_poll(0)
+        if bar is not None:
+            bar.close()
+        if local:
+            ex.shutdown(wait=True, cancel_futures=True)
+        elif owned:
+            ex.shutdown(wait=False)  # the Dask client's executor: cancels what is left; the client stays open
+
+    complete = bool(done.all())
+    if not complete:
+        rows = np.concatenate([np.arange(a, b) for (a, b), d in zip(ranges, done) if d] or [np.arange(0)])
+        cols = {k: v[rows] for k, v in cols.items()}
+        where = f"; finished chunks are in {str(out)!r}, continue with resume=True" if out is not None else ""
+        warnings.warn(f"sweep interrupted: returning {len(rows)} of {n} trajectories (complete=False){where}", RuntimeWarning, stacklevel=2)
+    records = _record(scenario, cols, record, record_every, gain_in is not None)
+    return SweepResult(scenario, cols, seed=seed, complete=complete, n_total=n, inputs=inputs, records=records)
+
+
+def _record(scenario: Scenario, cols: dict[str, np.ndarray], record: list[int], every: int, own_gain: bool) -> dict[int, Any]:
+    """Decimated histories of a few chosen trajectories, by `evs.simulate` (a handful of calls)."""
+    from .trajectory import simulate
+
+    if not record:
+        return {}
+    index = cols["index"]  # increasing
+    out = {}
+    for r in record:
+        j = int(np.searchsorted(index, r))
+        if j == len(index) or index[j] != r or cols["samples"][j] == 0:
+            continue  # not finished (interrupted), or a start outside the domain: nothing to record
+        changes: dict[str, Any] = {"initial_pose": cols["initial_pose"][j]}
+        if own_gain:
+            changes["gain"] = cols["gain"][j]
+        out[r] = simulate(scenario.replace(**changes), every=every)
+    return out
+
+
+def _progress_bar(progress: bool, total: int, initial: int) -> Any:
+    if not progress:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, unit="traj", unit_scale=True, desc="evs sweep", smoothing=0.1)
+
+
+__all__ = ["sweep", "default_chunk_size", "ChunkTask", "run_chunk", "STATUSES"]

@@ -1,0 +1,482 @@
+"""`SweepResult`: the per-trajectory outcome columns of a sweep, with tables, a summary and plots."""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from . import _core
+from .errors import CheckpointError, EvsError, InvalidParameterError
+from .scenario import Scenario
+
+if TYPE_CHECKING:
+    import pandas
+    import pyarrow
+    from matplotlib.axes import Axes
+
+    from .trajectory import Trajectory
+
+STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
+
+#: Output columns of the batch engine: trailing shape, dtype, names of the flat table columns.
+OUTPUT_COLUMNS: dict[str, tuple[tuple[int, ...], Any, tuple[str, ...]]] = {
+    "final_pose": ((3,), np.float64, ("x", "y", "theta")),
+    "final_s": ((2,), np.float64, ("gamma", "delta")),
+    "final_error": ((2,), np.float64, ("gamma", "delta")),
+    "status_code": ((), np.uint8, ()),
+    "converged": ((), np.bool_, ()),
+    "convergence_time": ((), np.float64, ()),
+    "path_length": ((), np.float64, ()),
+    "min_range": ((), np.float64, ()),
+    "max_abs_bearing": ((), np.float64, ()),
+    "peak_abs_u": ((2,), np.float64, ("u1", "u2")),
+    "samples": ((), np.int64, ()),
+    "end_time": ((), np.float64, ()),
+}
+INPUT_COLUMNS: dict[str, tuple[tuple[int, ...], Any, tuple[str, ...]]] = {
+    "index": ((), np.int64, ()),
+    "initial_pose": ((3,), np.float64, ("x", "y", "theta")),
+}
+GAIN_FLAT = {(2,): ("k1", "k2"), (2, 2): ("00", "01", "10", "11")}
+
+FORMAT = "evs.SweepResult"
+FORMAT_VERSION = 1
+
+#: Colours of the statuses in plots.
+STATUS_COLORS = {
+    "converged": "tab:green",
+    "not_converged": "tab:orange",
+    "target_lost": "tab:red",
+    "collision": "tab:purple",
+    "numerical_failure": "black",
+}
+
+
+def _flat_names(name: str, trail: tuple[int, ...], parts: tuple[str, ...]) -> list[str]:
+    return [name] if not trail else [f"{name}_{p}" for p in parts]
+
+
+class SweepResult:
+    """The outcome of `evs.sweep`: one row per trajectory, numpy columns.
+
+    Inputs: ``index`` (trajectory number), ``initial_pose`` (n, 3), ``gain`` (n, 2) diagonal
+    or (n, 2, 2). Outputs: ``final_pose`` (n, 3), ``final_s`` (n, 2), ``final_error`` (n, 2)
+    (s − s*), ``status`` (n,) names from `evs.STATUSES` and ``status_code`` (n,) uint8 indexing
+    them, ``converged`` (n,) bool, ``convergence_time`` (n,) (NaN unless converged),
+    ``path_length``, ``min_range``, ``max_abs_bearing`` (n,), ``peak_abs_u`` (n, 2) (|u1|, |u2|),
+    ``samples`` (n,) samples simulated (0: the start itself was outside the domain),
+    ``end_time`` (n,).
+
+    ``complete`` is False for an interrupted sweep: then the rows are the finished chunks,
+    ``n_total`` the planned number. ``records`` maps a trajectory index to its decimated
+    `Trajectory` for the indices passed as ``record=`` (kept in memory only, not saved).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        columns: dict[str, np.ndarray],
+        *,
+        seed: int | None = None,
+        complete: bool = True,
+        n_total: int | None = None,
+        inputs: dict[str, Any] | None = None,
+        records: "dict[int, Trajectory] | None" = None,
+    ) -> None:
+        self.scenario = scenario
+        self.columns = dict(columns)
+        self.seed = seed
+        self.complete = bool(complete)
+        self.n_total = len(self) if n_total is None else int(n_total)
+        self.inputs = dict(inputs or {})
+        self.records = dict(records or {})
+
+    # -- columns --
+
+    def __len__(self) -> int:
+        return len(self.columns["index"])
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        cols = self.__dict__.get("columns")
+        if cols is not None and name in cols:
+            return cols[name]
+        raise AttributeError(f"SweepResult has no attribute or column {name!r}")
+
+    def __dir__(self) -> list[str]:
+        return sorted(set(super().__dir__()) | set(self.columns))
+
+    @property
+    def status(self) -> np.ndarray:
+        """Status names, (n,) array of str."""
+        return np.asarray(STATUSES)[self.columns["status_code"]]
+
+    @property
+    def n(self) -> int:
+        return len(self)
+
+    def __repr__(self) -> str:
+        flag = "" if self.complete else f", complete=False (of {self.n_total})"
+        rate = float(np.mean(self.columns["converged"])) if len(self) else float("nan")
+        return f"SweepResult(n={len(self)}{flag}, convergence_rate={rate:.4f}, seed={self.seed})"
+
+    # -- tables --
+
+    def _flat(self) -> list[tuple[str, np.ndarray]]:
+        out: list[tuple[str, np.ndarray]] = []
+        specs = {**INPUT_COLUMNS, "gain": None, **OUTPUT_COLUMNS}
+        for name, spec in specs.items():
+            col = self.columns[name]
+            if name == "gain":
+                trail = col.shape[1:]
+                parts = GAIN_FLAT[trail]
+                flat = col.reshape(len(col), -1)
+                out += [(f"gain_{p}", flat[:, j]) for j, p in enumerate(parts)]
+            elif name == "status_code":
+                continue
+            else:
+                assert spec is not None
+                trail, _, parts = spec
+                if trail:
+                    out += [(f"{name}_{p}", col[:, j]) for j, p in enumerate(parts)]
+                else:
+                    out.append((name, col))
+        return out
+
+    def metadata(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "evs_version": _core.__version__,
+            "scenario": self.scenario.to_dict(),
+            "seed": self.seed,
+            "complete": self.complete,
+            "n_total": self.n_total,
+            "inputs": self.inputs,
+        }
+
+    def to_arrow(self) -> "pyarrow.Table":
+        """A flat Arrow table (vector columns split, e.g. ``final_pose_x``; ``status`` a
+        dictionary column), with the scenario, seed and inputs in the schema metadata."""
+        import pyarrow as pa
+
+        arrays, names = [], []
+        for name, col in self._flat():
+            arrays.append(pa.array(np.ascontiguousarray(col)))
+            names.append(name)
+        status = pa.DictionaryArray.from_arrays(
+            pa.array(self.columns["status_code"].astype(np.int8)), pa.array(list(STATUSES))
+        )
+        at = names.index("converged")
+        arrays.insert(at, status)
+        names.insert(at, "status")
+        return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata({"evs": json.dumps(self.metadata())})
+
+    def to_pandas(self) -> "pandas.DataFrame":
+        """A flat DataFrame (as `to_arrow`), ``status`` categorical; needs pandas."""
+        try:
+            import pandas as pd
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise EvsError("to_pandas needs pandas: pip install 'evs[pandas]'") from exc
+        df = pd.DataFrame({name: col for name, col in self._flat()})
+        df.insert(df.columns.get_loc("converged"), "status", pd.Categorical.from_codes(self.columns["status_code"], categories=list(STATUSES)))
+        return df
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Writes a Parquet file atomically (a temporary file renamed into place)."""
+        path = Path(path)
+        write_parquet_atomic(self.to_arrow(), path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "SweepResult":
+        """Reads a file written by `save`, or a sweep's checkpoint directory (``out=``)."""
+        path = Path(path)
+        if path.is_dir():
+            from .checkpoint import load_checkpoint_dir
+
+            return load_checkpoint_dir(path)
+        return from_arrow(read_parquet(path))
+
+    # -- summary --
+
+    def summary(self) -> dict[str, Any]:
+        """Convergence rate, counts per status and time quantiles by status, JSON-able.
+
+        ``time_by_status[status]`` holds quantiles of the convergence time for ``converged``
+        and of the time the run ended (``end_time``) for the others.
+        """
+        codes = self.columns["status_code"]
+        counts = np.bincount(codes, minlength=len(STATUSES)) if len(codes) else np.zeros(len(STATUSES), int)
+        n = len(self)
+        times: dict[str, Any] = {}
+        for code, name in enumerate(STATUSES):
+            sel = codes == code
+            if not sel.any():
+                continue
+            t = self.columns["convergence_time" if name == "converged" else "end_time"][sel]
+            times[name] = _quantiles(t)
+        return {
+            "n": n,
+            "n_total": self.n_total,
+            "complete": self.complete,
+            "seed": self.seed,
+            "converged": int(counts[0]),
+            "convergence_rate": float(counts[0] / n) if n else None,
+            "status_counts": {name: int(c) for name, c in zip(STATUSES, counts)},
+            "time_by_status": times,
+        }
+
+    def summary_text(self) -> str:
+        """`summary` as aligned lines, for printing."""
+        s = self.summary()
+        lines = [f"trajectories: {s['n']}" + ("" if s["complete"] else f" of {s['n_total']} (incomplete)")]
+        if s["n"]:
+            lines.append(f"convergence rate: {s['convergence_rate']:.4f} ({s['converged']} converged)")
+        for name in STATUSES:
+            c = s["status_counts"][name]
+            line = f"  {name:<18} {c:>10}  {c / s['n'] if s['n'] else 0:7.2%}"
+            q = s["time_by_status"].get(name)
+            if q:
+                label = "convergence time" if name == "converged" else "end time"
+                line += f"   {label} median {q['median']:.3g} s [q05 {q['q05']:.3g}, q95 {q['q95']:.3g}]"
+            lines.append(line)
+        return "\n".join(lines)
+
+    # -- plots (matplotlib imported lazily) --
+
+    def plot_basin(self, ax: "Axes | None" = None, color: str = "status", max_points: int = 250_000) -> "Axes":
+        """Basin of convergence: initial positions coloured by status or by convergence time
+        (``color="convergence_time"``; runs that did not converge in grey), with the target
+        and the goal circle. A `PoseGrid` sweep with one heading is drawn as an image; other
+        sweeps as points, an evenly strided subset above ``max_points`` rows."""
+        import matplotlib.patches as mpatches
+
+        if color not in ("status", "convergence_time"):
+            raise InvalidParameterError(f"invalid color = {color!r}: must be 'status' or 'convergence_time'")
+        ax = _axes(ax)
+        if not self._plot_basin_grid(ax, color):
+            self._plot_basin_scatter(ax, color, max_points)
+        tx, ty = self.scenario.target
+        ax.plot(tx, ty, "r*", ms=12, label="target")
+        ax.add_patch(mpatches.Circle((tx, ty), self.scenario.desired[1], fill=False, ls="--", ec="k", label=r"$\delta = \delta^*$"))
+        ax.set(title="Basin of convergence (initial positions)", xlabel="x (m)", ylabel="y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        legend = ax.legend(loc="upper right", fontsize="small")
+        for h in legend.legend_handles:
+            if h is not None and hasattr(h, "set_sizes"):  # scatter handles: legible whatever the marker size
+                h.set_sizes([25.0])
+        return ax
+
+    def _plot_basin_grid(self, ax: "Axes", color: str) -> bool:
+        """A complete `PoseGrid` sweep with one heading per position: draw it as an image."""
+        import matplotlib.patches as mpatches
+        from matplotlib.colors import BoundaryNorm, ListedColormap
+
+        fp = self.inputs.get("initial_poses") or {}
+        if not (self.complete and fp.get("sampler") == "grid" and fp["theta"][2] == 1 and fp["x"][2] > 1 and fp["y"][2] > 1):
+            return False
+        (x0, x1, nx), (y0, y1, ny) = fp["x"], fp["y"]
+        if len(self) != nx * ny:
+            return False
+        xs, ys = np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
+        if color == "status":
+            cmap = ListedColormap([STATUS_COLORS[s] for s in STATUSES])
+            codes = self.columns["status_code"].reshape(nx, ny).T
+            ax.pcolormesh(xs, ys, codes, shading="nearest", cmap=cmap, norm=BoundaryNorm(np.arange(len(STATUSES) + 1) - 0.5, len(STATUSES)),
+                          rasterized=True)
+            counts = np.bincount(codes.ravel(), minlength=len(STATUSES))
+            for code, name in enumerate(STATUSES):
+                if counts[code]:
+                    ax.add_patch(mpatches.Rectangle((np.nan, np.nan), 0, 0, color=STATUS_COLORS[name], label=f"{name} ({counts[code]})"))
+        else:
+            import matplotlib
+
+            t = np.ma.masked_invalid(self.columns["convergence_time"].reshape(nx, ny).T)
+            cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
+            mesh = ax.pcolormesh(xs, ys, t, shading="nearest", cmap=cmap, rasterized=True)
+            ax.figure.colorbar(mesh, ax=ax, label="convergence time (s) (grey: not converged)")
+        return True
+
+    def _plot_basin_scatter(self, ax: "Axes", color: str, max_points: int) -> None:
+        stride = max(1, -(-len(self) // max_points))
+        p = self.columns["initial_pose"][::stride]
+        codes = self.columns["status_code"][::stride]
+        size = float(np.clip(4e4 / max(len(p), 1), 0.3, 25.0))
+        if color == "status":
+            for code, name in enumerate(STATUSES):
+                sel = codes == code
+                if sel.any():
+                    ax.scatter(p[sel, 0], p[sel, 1], s=size, c=STATUS_COLORS[name], label=f"{name} ({sel.sum() * stride if stride > 1 else sel.sum()})",
+                               marker="s", linewidths=0, rasterized=True)
+        else:
+            t = self.columns["convergence_time"][::stride]
+            ok = np.isfinite(t)
+            ax.scatter(p[~ok, 0], p[~ok, 1], s=size, c="0.8", marker="s", linewidths=0, rasterized=True, label="not converged")
+            sc = ax.scatter(p[ok, 0], p[ok, 1], s=size, c=t[ok], cmap="viridis", marker="s", linewidths=0, rasterized=True)
+            ax.figure.colorbar(sc, ax=ax, label="convergence time (s)")
+
+    def plot_convergence_time_histogram(self, ax: "Axes | None" = None, bins: int = 50) -> "Axes":
+        """Histogram of the convergence time of the converged runs."""
+        ax = _axes(ax)
+        t = self.columns["convergence_time"]
+        t = t[np.isfinite(t)]
+        ax.hist(t, bins=bins, color="tab:green")
+        ax.set(title=f"Convergence time ({len(t)} of {len(self)} converged)", xlabel="convergence time (s)", ylabel="trajectories")
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_success_vs_gain(self, ax: "Axes | None" = None, bins: int = 15) -> "Axes":
+        """Convergence rate against the gain: one curve per diagonal entry of K (one curve if
+        K is isotropic). Grids are grouped by value; random gains binned (log bins when they
+        span more than a decade)."""
+        ax = _axes(ax)
+        g = self.columns["gain"]
+        k = g if g.ndim == 2 else np.stack([g[:, 0, 0], g[:, 1, 1]], axis=1)
+        conv = self.columns["converged"]
+        curves = [("k", k[:, 0])] if np.array_equal(k[:, 0], k[:, 1]) else [("$k_1$", k[:, 0]), ("$k_2$", k[:, 1])]
+        logx = False
+        for label, v in curves:
+            x, rate, logv = _binned_rate(v, conv, bins)
+            logx |= logv
+            ax.plot(x, rate, "o-", label=label)
+        if logx:
+            ax.set_xscale("log")
+        ax.set(title="Convergence rate against gain", xlabel="gain", ylabel="convergence rate", ylim=(-0.03, 1.03))
+        ax.legend()
+        ax.grid(True, alpha=0.3)
+        return ax
+
+
+def _binned_rate(v: np.ndarray, conv: np.ndarray, bins: int) -> tuple[np.ndarray, np.ndarray, bool]:
+    if len(v) == 0:
+        return np.array([]), np.array([]), False
+    uniq, inv = np.unique(v, return_inverse=True)
+    log = bool(uniq[0] > 0 and uniq[-1] / uniq[0] > 10)
+    if len(uniq) <= 2 * bins:
+        centres, idx = uniq, inv
+    else:
+        edges = np.geomspace(uniq[0], uniq[-1], bins + 1) if log else np.linspace(uniq[0], uniq[-1], bins + 1)
+        idx = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
+        centres = np.sqrt(edges[:-1] * edges[1:]) if log else 0.5 * (edges[:-1] + edges[1:])
+    total = np.bincount(idx, minlength=len(centres))
+    good = np.bincount(idx, weights=conv.astype(float), minlength=len(centres))
+    keep = total > 0
+    return centres[keep], good[keep] / total[keep], log
+
+
+def _quantiles(t: np.ndarray) -> dict[str, float | None]:
+    t = t[np.isfinite(t)]
+    if len(t) == 0:
+        return {}
+    q = np.quantile(t, [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0])
+    return {"mean": float(t.mean()), "min": float(q[0]), "q05": float(q[1]), "q25": float(q[2]), "median": float(q[3]),
+            "q75": float(q[4]), "q95": float(q[5]), "max": float(q[6])}
+
+
+def _axes(ax: "Axes | None") -> "Axes":
+    if ax is not None:
+        return ax
+    import matplotlib.pyplot as plt
+
+    return plt.figure().add_subplot()
+
+
+# -- Arrow / Parquet I/O, shared with the checkpoints --
+
+
+def write_parquet_atomic(table: "pyarrow.Table", path: Path) -> None:
+    """Writes to a temporary file beside ``path``, syncs it, renames it into place: a reader
+    (or a resumed sweep after kill -9) sees the old file, the new one, or none, never half."""
+    import pyarrow.parquet as pq
+
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    try:
+        with open(tmp, "wb") as f:
+            # Dictionary-encoding float columns costs time for nothing; the status column gains.
+            pq.write_table(table, f, use_dictionary=["status"] if "status" in table.column_names else False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def read_parquet(path: Path) -> "pyarrow.Table":
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(path)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:
+        raise CheckpointError(f"cannot read {path}: {exc}") from exc
+
+
+def table_metadata(table: "pyarrow.Table", path: Any = "table") -> dict[str, Any]:
+    meta = table.schema.metadata or {}
+    try:
+        d = json.loads(meta[b"evs"])
+    except (KeyError, ValueError) as exc:
+        raise CheckpointError(f"{path} is not an evs sweep result (no evs metadata)") from exc
+    if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path} has format {d.get('format')!r} version {d.get('version')!r}, expected {FORMAT!r} {FORMAT_VERSION}")
+    return d
+
+
+def columns_from_arrow(table: "pyarrow.Table", path: Any = "table") -> dict[str, np.ndarray]:
+    """The numpy columns of a table written by `SweepResult.to_arrow`."""
+    import pyarrow as pa
+
+    names = set(table.column_names)
+
+    def col(name: str) -> np.ndarray:
+        if name not in names:
+            raise CheckpointError(f"{path} lacks column {name!r}")
+        return table.column(name).to_numpy()
+
+    out: dict[str, np.ndarray] = {}
+    for name, (trail, dtype, parts) in {**INPUT_COLUMNS, **OUTPUT_COLUMNS}.items():
+        if name == "status_code":
+            status = table.column("status") if "status" in names else None
+            if status is None:
+                raise CheckpointError(f"{path} lacks column 'status'")
+            import pyarrow.compute as pc
+
+            # By name, not by dictionary order: a table rewritten by another tool still loads.
+            status = status.combine_chunks()
+            if pa.types.is_dictionary(status.type):
+                status = status.cast(pa.string())
+            codes = pc.index_in(status, value_set=pa.array(list(STATUSES)))
+            if codes.null_count:
+                raise CheckpointError(f"{path} has a status that is not one of {list(STATUSES)}")
+            out[name] = codes.to_numpy(zero_copy_only=False).astype(np.uint8)
+            continue
+        flat = [col(f) for f in _flat_names(name, trail, parts)]
+        arr = np.stack(flat, axis=1) if trail else flat[0]
+        out[name] = np.ascontiguousarray(arr, dtype=dtype)
+    for trail, parts in GAIN_FLAT.items():
+        if f"gain_{parts[0]}" in names:
+            out["gain"] = np.ascontiguousarray(np.stack([col(f"gain_{p}") for p in parts], axis=1).reshape((-1, *trail)), dtype=np.float64)
+            break
+    else:
+        raise CheckpointError(f"{path} lacks the gain columns")
+    return out
+
+
+def from_arrow(table: "pyarrow.Table", path: Any = "table") -> SweepResult:
+    meta = table_metadata(table, path)
+    try:
+        scenario = Scenario.from_dict(meta["scenario"])
+    except (KeyError, TypeError, EvsError) as exc:
+        raise CheckpointError(f"{path}: bad scenario metadata: {exc}") from exc
+    return SweepResult(scenario, columns_from_arrow(table, path), seed=meta.get("seed"), complete=meta.get("complete", True),
+                       n_total=meta.get("n_total"), inputs=meta.get("inputs"))
+
+
+__all__ = ["SweepResult", "STATUSES"]

@@ -1,0 +1,124 @@
+"""The TOML configuration of ``evs sweep`` (format documented in docs/sweep.md)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import samplers
+from .errors import EvsError, InvalidParameterError
+from .scenario import Scenario
+
+TABLES = ("scenario", "sweep", "initial_poses", "gains", "output")
+SWEEP_KEYS = ("n", "seed", "chunk_size", "workers", "record", "record_every")
+OUTPUT_KEYS = ("basin_color", "dpi")
+
+
+@dataclass
+class SweepConfig:
+    scenario: Scenario
+    initial_poses: samplers.PoseSampler | None
+    gains: samplers.GainSampler | None
+    n: int | None = None
+    seed: int = 0
+    chunk_size: int | None = None
+    workers: int | None = None
+    record: list[int] = field(default_factory=list)
+    record_every: int = 10
+    basin_color: str = "status"
+    dpi: int = 120
+
+    def sweep_kwargs(self) -> dict[str, Any]:
+        return dict(initial_poses=self.initial_poses, gains=self.gains, n=self.n, seed=self.seed, chunk_size=self.chunk_size,
+                    workers=self.workers, record=self.record, record_every=self.record_every)
+
+
+def _table(doc: dict[str, Any], name: str) -> dict[str, Any] | None:
+    v = doc.get(name)
+    if v is None:
+        return None
+    if not isinstance(v, dict):
+        raise InvalidParameterError(f"[{name}] must be a table, got {name} = {v!r}")
+    return v
+
+
+def _unknown(table: dict[str, Any], known: tuple[str, ...] | list[str], where: str) -> None:
+    bad = sorted(set(table) - set(known))
+    if bad:
+        raise InvalidParameterError(f"unknown key(s) {', '.join(f'{where}.{k}' if where else k for k in bad)}; known: {list(known)}")
+
+
+def _int(table: dict[str, Any], key: str, where: str, lo: int, default: Any) -> Any:
+    if key not in table:
+        return default
+    v = table[key]
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise InvalidParameterError(f"invalid {where}.{key} = {v!r}: must be an integer >= {lo}")
+    return v
+
+
+def parse(doc: dict[str, Any]) -> SweepConfig:
+    """Validates a parsed TOML document; every error names the key."""
+    _unknown(doc, TABLES, "")
+    sc_table = _table(doc, "scenario") or {}
+    try:
+        scenario = Scenario.from_dict(sc_table)
+    except EvsError as exc:
+        raise type(exc)(f"[scenario]: {exc}") from None
+    except TypeError as exc:
+        raise InvalidParameterError(f"[scenario]: {exc}") from None
+
+    poses_t, gains_t = _table(doc, "initial_poses"), _table(doc, "gains")
+    poses = samplers.from_config("pose", poses_t, "initial_poses") if poses_t is not None else None
+    gains = samplers.from_config("gain", gains_t, "gains") if gains_t is not None else None
+
+    sw = _table(doc, "sweep") or {}
+    _unknown(sw, SWEEP_KEYS, "sweep")
+    record = sw.get("record", [])
+    if not (isinstance(record, list) and all(isinstance(r, int) and not isinstance(r, bool) and r >= 0 for r in record)):
+        raise InvalidParameterError(f"invalid sweep.record = {record!r}: must be a list of trajectory indices (integers >= 0)")
+
+    out = _table(doc, "output") or {}
+    _unknown(out, OUTPUT_KEYS, "output")
+    color = out.get("basin_color", "status")
+    if color not in ("status", "convergence_time"):
+        raise InvalidParameterError(f"invalid output.basin_color = {color!r}: must be 'status' or 'convergence_time'")
+    return SweepConfig(
+        scenario=scenario,
+        initial_poses=poses,  # type: ignore[arg-type]
+        gains=gains,  # type: ignore[arg-type]
+        n=_int(sw, "n", "sweep", 1, None),
+        seed=_int(sw, "seed", "sweep", 0, 0),
+        chunk_size=_int(sw, "chunk_size", "sweep", 1, None),
+        workers=_int(sw, "workers", "sweep", 1, None),
+        record=list(record),
+        record_every=_int(sw, "record_every", "sweep", 1, 10),
+        basin_color=color,
+        dpi=_int(out, "dpi", "output", 10, 120),
+    )
+
+
+def load(path: str | os.PathLike[str]) -> SweepConfig:
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            doc = tomllib.load(f)
+    except FileNotFoundError:
+        raise InvalidParameterError(f"config file {str(path)!r} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidParameterError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return parse(doc)
+    except EvsError as exc:
+        raise type(exc)(f"{path}: {exc}") from None
+
+
+__all__ = ["SweepConfig", "load", "parse"]
