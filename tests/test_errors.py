@@ -115,7 +115,7 @@ for label, kw in {
     "target behind": dict(target=(-1.0, 0.5)),
 }.items():
     case(f"start: {label}", scenario(**kw), OutOfDomainError, r"behind the camera.*initial_pose")
-case("start: at the target", scenario(initial_pose=(6.0, 3.0, 0.0)), OutOfDomainError, r"initial_pose = \[6, 3, 0\]")
+case("start: at the target", scenario(initial_pose=(6.0, 3.0, 0.0)), OutOfDomainError, r"at the robot.*initial_pose = \[6\.0, 3\.0, 0\.0\]")
 case("start: within min_range", scenario(target=(0.4, 0.0), min_range=0.5, desired=(0.0, 1.0)), OutOfDomainError, r"range = 0\.4.*min_range = 0\.5")
 case("feature_map behind", lambda: evs.feature_map((-1.0, 2.0), 1.0), OutOfDomainError, r"x > 0.*-1")
 case("feature_map abeam", lambda: evs.feature_map((0.0, 2.0), 1.0), OutOfDomainError, r"x > 0.*\[0, 2\]")
@@ -181,7 +181,7 @@ def test_the_good_neighbours_of_the_bad_cases_are_accepted() -> None:
     evs.Scenario(dt=0.1, duration=0.1)
     evs.Scenario(initial_pose=(0.0, 0.0, math.atan2(3, 6) + math.pi / 2 - 1e-6))
     evs.Scenario(target=(0.6, 0.0), min_range=0.5, desired=(0.0, 1.0))
-    evs.Scenario(focal_length=1e-300)
+    evs.Scenario(focal_length=1e-100)  # (at 1e-300, λ² underflows and the start is refused: u overflows)
     evs.Scenario(desired=(-1e3, 1e-3))
     evs.Scenario(target=np.array([6, 3]), initial_pose=np.zeros(3, dtype=np.float32), dt=np.float32(0.01), duration=np.int64(1))
     assert evs.simulate(evs.Scenario(duration=1.0), every=np.int64(3)).t[1] == pytest.approx(0.03)
@@ -273,8 +273,6 @@ def test_junk_map_inputs_raise_evs_errors_or_return_arrays(name: str, a: float, 
     assert isinstance(out, np.ndarray) and out.dtype == np.float64 and out.ndim in (1, 2)
 
 
-@pytest.mark.xfail(strict=True, reason="known bug (reported): the maps return inf/nan when a finite input overflows "
-                                        "instead of raising an EvsError")
 @settings(deadline=None, max_examples=300)
 @given(st.sampled_from(list(MAP_CALLS)), junk_floats, junk_floats, junk_floats)
 @example("feature_map", 1e-320, 1e308, 1.0)  # γ = λy/x overflows
@@ -286,22 +284,34 @@ def test_junk_map_inputs_raise_evs_errors_or_return_finite_arrays(name: str, a: 
     assert np.all(np.isfinite(out)), (name, a, b, c, out)
 
 
-@pytest.mark.xfail(strict=True, reason="known bug (reported): Scenario accepts starts where the features or the "
-                                        "control are not finite, and simulate then returns a history with no samples")
 @pytest.mark.parametrize("fields", [
     dict(target=(1e308, 1e308), initial_pose=(-1e308, -1e308, 0.5)),  # ℓ(g) overflows
     dict(target=(5e-324, 1e-7)),  # x > 0 but γ = λy/x overflows
 ], ids=["landmark-overflow", "bearing-overflow"])
-def test_a_valid_scenario_has_at_least_its_first_sample(fields: dict[str, Any]) -> None:
-    tr = evs.simulate(evs.Scenario(**fields))
+def test_starts_where_the_law_overflows_are_refused(fields: dict[str, Any]) -> None:
+    # A start whose features or control are not finite would simulate zero samples; the
+    # scenario refuses it instead, naming the start.
+    with pytest.raises(OutOfDomainError, match="overflow.*initial_pose"):
+        evs.Scenario(**fields)
+
+
+def test_every_scenario_that_validates_has_its_first_sample() -> None:
+    tr = evs.simulate(evs.Scenario(target=(1e-3, 1e-7), min_range=0.0))
     assert len(tr) >= 1
+
+
+def test_a_history_too_long_to_hold_is_refused_before_any_work() -> None:
+    sc = evs.Scenario(duration=1e7, dt=0.01)  # 1e9 steps: fine for a sweep, not for a history
+    with pytest.raises(InvalidParameterError, match="every"):
+        evs.simulate(sc)
+    assert len(evs.simulate(sc.replace(duration=1.0), every=1)) == 101
 
 
 @pytest.mark.parametrize("k", [1e-300, 1e200, 1.7976931348623157e308])
 def test_definiteness_does_not_depend_on_magnitude(k: float) -> None:
     # Sylvester's criterion must not overflow or underflow: k·I and k·[[1, ½], [−½, 1]] are
     # positive definite for every k > 0, diag(k, −k) for none.
-    evs.Scenario(gain=(k, k))
+    evs.Controller(gain=(k, k))  # (a Scenario would also check that u is finite at the start)
     evs.Controller(gain=((k, 0.5 * k), (-0.5 * k, k)))
     with pytest.raises(InvalidParameterError, match="positive definite"):
         evs.Scenario(gain=(k, -k))

@@ -163,6 +163,6 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except EvsError as exc:
+    except (EvsError, OSError) as exc:  # OSError: an --out that is a file, unwritable, ...
         print(f"evs: error: {exc}", file=sys.stderr)
         return 2

@@ -42,7 +42,7 @@ impl Gain {
 }
 
 fn fmt_matrix(k: &Matrix2<f64>) -> String {
-    format!("[[{}, {}], [{}, {}]]", k[(0, 0)], k[(0, 1)], k[(1, 0)], k[(1, 1)])
+    format!("[[{:?}, {:?}], [{:?}, {:?}]]", k[(0, 0)], k[(0, 1)], k[(1, 0)], k[(1, 1)])
 }
 
 /// The controller: focal length `λ` it believes in, gain `K`, desired features `s* = [γ*, δ*]`.
@@ -76,7 +76,7 @@ impl Controller {
     #[inline]
     pub fn step(&self, s: &Features) -> Result<Vector2<f64>> {
         if !(s[0].is_finite() && s[1].is_finite()) {
-            return Err(EvsError::invalid("s", format!("[{}, {}]", s[0], s[1]), "features must be finite"));
+            return Err(EvsError::invalid("s", format!("[{:?}, {:?}]", s[0], s[1]), "features must be finite"));
         }
         if s[1] <= 0.0 {
             return Err(EvsError::invalid("s[1] (delta)", s[1], "range must be > 0"));

@@ -32,10 +32,27 @@ pub enum EvsError {
 pub type Result<T> = std::result::Result<T, EvsError>;
 
 impl EvsError {
-    pub fn invalid(name: &'static str, value: impl std::fmt::Display, reason: impl Into<String>) -> Self {
-        EvsError::InvalidParameter { name, value: value.to_string(), reason: reason.into() }
+    pub fn invalid(name: &'static str, value: impl ShowValue, reason: impl Into<String>) -> Self {
+        EvsError::InvalidParameter { name, value: value.show(), reason: reason.into() }
     }
 }
+
+/// How a bad value is written in an error message: floats in their shortest round-trip form
+/// (`-1e-300`, not three hundred digits), everything else as displayed.
+pub trait ShowValue {
+    fn show(&self) -> String;
+}
+
+impl ShowValue for f64 {
+    fn show(&self) -> String {
+        format!("{self:?}")
+    }
+}
+
+macro_rules! show_by_display {
+    ($($t:ty),*) => { $(impl ShowValue for $t { fn show(&self) -> String { self.to_string() } })* };
+}
+show_by_display!(usize, u64, i64, i32, &str, String);
 
 /// `Ok(x)` if `x` is finite, else an `InvalidParameter` naming it.
 pub fn finite(name: &'static str, x: f64) -> Result<f64> {

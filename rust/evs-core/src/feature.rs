@@ -15,16 +15,18 @@ use nalgebra::{Matrix2, Point2, Vector2};
 /// Bearing `γ` and range `δ`, stacked as `s = [γ, δ]`.
 pub type Features = Vector2<f64>;
 
-/// `η = √(γ² + λ²)`, the length that recurs in `h⁻¹`, `J_h` and `J` (eq. 12).
+/// `η = √(γ² + λ²)`, the length that recurs in `h⁻¹`, `J_h` and `J` (eq. 12). A plain square
+/// root, not `hypot`: a third of the closed loop's time went to `hypot`, and bearings large
+/// enough to overflow (|γ| > 1e154 λ) are outside any camera's view anyway.
 #[inline]
 pub fn eta(gamma: f64, focal_length: f64) -> f64 {
-    gamma.hypot(focal_length)
+    (gamma * gamma + focal_length * focal_length).sqrt()
 }
 
 /// `h(p) = [λ y / x, √(x² + y²)]` (eqs. 1, 3, 4). Defined for `x > 0`.
 #[inline]
 pub fn feature_map(p: &Point2<f64>, focal_length: f64) -> Features {
-    Vector2::new(focal_length * p.y / p.x, p.x.hypot(p.y))
+    Vector2::new(focal_length * p.y / p.x, (p.x * p.x + p.y * p.y).sqrt())
 }
 
 /// `h⁻¹(s) = [δ λ / η, δ γ / η]` (eq. 12): the unique point with `x > 0` seen at `s`.

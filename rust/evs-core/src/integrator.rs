@@ -11,6 +11,18 @@ pub fn rk4_step<const N: usize, E>(
     dt: f64,
 ) -> Result<SVector<f64, N>, E> {
     let k1 = f(q)?;
+    rk4_step_from(f, q, k1, dt)
+}
+
+/// [`rk4_step`] when the caller already has the first stage `k1 = f(q)` (a closed loop that
+/// evaluated its law at `q` to record it need not evaluate it again).
+#[inline]
+pub fn rk4_step_from<const N: usize, E>(
+    mut f: impl FnMut(&SVector<f64, N>) -> Result<SVector<f64, N>, E>,
+    q: &SVector<f64, N>,
+    k1: SVector<f64, N>,
+    dt: f64,
+) -> Result<SVector<f64, N>, E> {
     let k2 = f(&(q + k1 * (0.5 * dt)))?;
     let k3 = f(&(q + k2 * (0.5 * dt)))?;
     let k4 = f(&(q + k3 * dt))?;

@@ -14,7 +14,7 @@ use crate::actuation::unicycle_actuation;
 use crate::controller::Controller;
 use crate::error::{EvsError, Result, finite, positive};
 use crate::feature::{Features, feature_map};
-use crate::integrator::rk4_step;
+use crate::integrator::rk4_step_from;
 use crate::landmark::{landmark_jacobian, landmark_map_xyt, pose_from_landmark};
 use nalgebra::{Point2, Vector2, Vector3, Vector4};
 
@@ -94,7 +94,7 @@ impl Scenario {
         positive("dt", dt)?;
         finite("duration", duration)?;
         if duration < dt {
-            return Err(EvsError::invalid("duration", duration, format!("must be at least one step (dt = {dt})")));
+            return Err(EvsError::invalid("duration", duration, format!("must be at least one step (dt = {dt:?})")));
         }
         positive("tolerance", tolerance)?;
         if !(min_range.is_finite() && min_range >= 0.0) {
@@ -104,7 +104,7 @@ impl Scenario {
             return Err(EvsError::invalid(
                 "desired[1] (delta*)",
                 controller.desired()[1],
-                format!("must exceed min_range = {min_range}"),
+                format!("must exceed min_range = {min_range:?}"),
             ));
         }
         let steps = (duration / dt).round();
@@ -121,41 +121,30 @@ impl Scenario {
     /// that they overflow is refused rather than simulated for zero samples).
     pub fn check_start(&self, pose: &Vector3<f64>) -> Result<()> {
         let p = landmark_map_xyt(pose, &self.target);
-        let at = || format!("initial_pose = [{}, {}, {}]", pose[0], pose[1], pose[2]);
+        let at = || format!("initial_pose = [{:?}, {:?}, {:?}]", pose[0], pose[1], pose[2]);
         if !(p.x.is_finite() && p.y.is_finite()) {
-            return Err(EvsError::OutOfDomain(format!("the target's body-frame position overflows at the start: p = [{}, {}] ({})", p.x, p.y, at())));
+            return Err(EvsError::OutOfDomain(format!("the target's body-frame position overflows at the start: p = [{:?}, {:?}] ({})", p.x, p.y, at())));
         }
-        if p.x <= 0.0 {
+        let range = (p.x * p.x + p.y * p.y).sqrt();
+        if range <= self.min_range.max(RANGE_FLOOR) {
             return Err(EvsError::OutOfDomain(format!(
-                "target is behind the camera at the start: body x = {} <= 0 ({})",
-                p.x,
+                "target is at the robot at the start: range = {range:?} <= min_range = {:?} ({})",
+                self.min_range,
                 at()
             )));
         }
-        let q = Vector4::new(p.x, p.y, pose[2], 0.0);
-        match self.observe(&q) {
-            Err(Status::Collision) => Err(EvsError::OutOfDomain(format!(
-                "target is at the robot at the start: range = {} <= min_range = {} ({})",
-                p.coords.norm(),
-                self.min_range,
-                at()
-            ))),
-            Err(_) => Err(EvsError::OutOfDomain(format!("the features are not finite at the start ({})", at()))),
-            Ok((_, s)) if !(s[0].is_finite() && s[1].is_finite()) => Err(EvsError::OutOfDomain(format!(
-                "the features overflow at the start: s = [{}, {}] ({})",
-                s[0],
-                s[1],
-                at()
-            ))),
-            Ok((_, s)) => {
-                let u = self.controller.step_unchecked(&s);
-                if u[0].is_finite() && u[1].is_finite() {
-                    Ok(())
-                } else {
-                    Err(EvsError::OutOfDomain(format!("the control overflows at the start: u = [{}, {}] ({})", u[0], u[1], at())))
-                }
-            }
+        if p.x <= 0.0 {
+            return Err(EvsError::OutOfDomain(format!("target is behind the camera at the start: body x = {:?} <= 0 ({})", p.x, at())));
         }
+        let (_, s) = self.observe(&Vector4::new(p.x, p.y, pose[2], 0.0)).map_err(|_| EvsError::OutOfDomain(format!("the features are not finite at the start ({})", at())))?;
+        if !(s[0].is_finite() && s[1].is_finite()) {
+            return Err(EvsError::OutOfDomain(format!("the features overflow at the start: s = [{:?}, {:?}] ({})", s[0], s[1], at())));
+        }
+        let u = self.controller.step_unchecked(&s);
+        if !(u[0].is_finite() && u[1].is_finite()) {
+            return Err(EvsError::OutOfDomain(format!("the control overflows at the start: u = [{:?}, {:?}] ({})", u[0], u[1], at())));
+        }
+        Ok(())
     }
 
     pub fn duration(&self) -> f64 {
@@ -200,9 +189,15 @@ impl Scenario {
         if !(u[0].is_finite() && u[1].is_finite()) {
             return Err(Status::NumericalFailure);
         }
-        let p_dot = landmark_jacobian(&p) * unicycle_actuation() * u;
-        Ok(Vector4::new(p_dot[0], p_dot[1], u[1], u[0].abs()))
+        Ok(loop_rate(&p, &u))
     }
+}
+
+/// `q̇` of the loop state for the body-frame target `p` under control `u`.
+#[inline]
+fn loop_rate(p: &Point2<f64>, u: &Vector2<f64>) -> LoopState {
+    let p_dot = landmark_jacobian(p) * unicycle_actuation() * u;
+    Vector4::new(p_dot[0], p_dot[1], u[1], u[0].abs())
 }
 
 /// Ranges at or below this are a collision whatever `min_range` says: the bearing and the
@@ -319,6 +314,16 @@ impl Trajectory {
     }
 }
 
+/// The most samples [`simulate_decimated`] may record (each takes 88 bytes: about 4.4 GB).
+/// Longer histories must be decimated; outcome metrics need no history at all (`batch`).
+pub const MAX_RECORDED_SAMPLES: usize = 50_000_000;
+
+/// How many samples [`simulate_decimated`] records for `every`: every `every`-th of the
+/// `steps + 1` and the last, at most.
+pub fn recorded_samples(sc: &Scenario, every: usize) -> usize {
+    sc.steps / every.max(1) + 2
+}
+
 /// Simulates one closed loop, recording every step. Stops early (with the reason in
 /// `outcome.status`) if an RK4 stage or a sample leaves the domain of the law; the history
 /// then ends at the last valid sample, with no NaN rows.
@@ -368,7 +373,7 @@ pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
         if k == sc.steps {
             break;
         }
-        match rk4_step(|x| sc.closed_loop_rate(x), &q, sc.dt) {
+        match rk4_step_from(|x| sc.closed_loop_rate(x), &q, loop_rate(&p, &u), sc.dt) {
             Ok(next) if next.iter().all(|v| v.is_finite()) => q = next,
             Ok(_) => {
                 stopped = Some(Status::NumericalFailure);

@@ -128,6 +128,20 @@ fn simulate<'py>(py: Python<'py>, scenario: &Bound<'py, PyScenario>, every: usiz
     if every == 0 {
         return Err(PyEvsErr(EvsError::invalid("every", 0, "must be >= 1")).into());
     }
+    let samples = simulation::recorded_samples(&sc, every);
+    if samples > simulation::MAX_RECORDED_SAMPLES {
+        return Err(PyEvsErr(EvsError::invalid(
+            "every",
+            every,
+            format!(
+                "{} steps would record {samples} samples (over {}); decimate with a larger every= \
+                 (or use evs.sweep, which keeps no history)",
+                sc.steps,
+                simulation::MAX_RECORDED_SAMPLES
+            ),
+        ))
+        .into());
+    }
     let tr = py.detach(|| simulation::simulate_decimated(&sc, every));
     let o = tr.outcome;
     let d = PyDict::new(py);
