@@ -22,6 +22,9 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_map",
     "landmark_jacobian",
+    "CancelToken",
+    "batch_simulate",
+    "simd_target",
     "STATUS_NAMES",
     "__version__",
 ]
@@ -96,3 +99,43 @@ def landmark_map(pose: _Array, target: _Array) -> _Array:
 
 def landmark_jacobian(p: _Array) -> _Array:
     """J_ℓ on SE(2), (2, 3), acting on the body twist (ω, v_x, v_y)."""
+
+@final
+class CancelToken:
+    """Cancels a running `batch_simulate` from another thread; counts finished trajectories."""
+
+    def __new__(cls) -> CancelToken: ...
+    def cancel(self) -> None: ...
+    @property
+    def cancelled(self) -> bool: ...
+    @property
+    def completed(self) -> int:
+        """Trajectories finished so far by the calls that used this token."""
+
+class _Batch(TypedDict):
+    final_pose: _Array
+    final_s: _Array
+    final_error: _Array
+    status: NDArray[np.uint8]
+    converged: NDArray[np.bool_]
+    convergence_time: _Array
+    path_length: _Array
+    min_range: _Array
+    max_abs_bearing: _Array
+    peak_abs_u: _Array
+    samples: NDArray[np.int64]
+    end_time: _Array
+
+def batch_simulate(
+    scenario: Scenario,
+    poses: _Array,
+    gains: _Array | None = None,
+    *,
+    workers: int | None = None,
+    cancel: CancelToken | None = None,
+) -> _Batch:
+    """N closed loops from `poses` (N, 3) with gains (N, 2) diagonal or (N, 2, 2), or the
+    scenario's; one row of outcome metrics each. GIL released, rayon over `workers` threads."""
+
+def simd_target() -> str:
+    """The vector instruction set the batch kernel dispatches to on this machine."""
