@@ -89,7 +89,7 @@ pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts:
     Ok(out)
 }
 
-fn validate_poses(poses: &[f64]) -> Result<usize> {
+pub(crate) fn validate_poses(poses: &[f64]) -> Result<usize> {
     if poses.is_empty() || poses.len() % 3 != 0 {
         return Err(EvsError::Shape { name: "initial_poses", got: format!("{} values", poses.len()), expected: "N × 3 with N ≥ 1".into() });
     }
@@ -100,7 +100,7 @@ fn validate_poses(poses: &[f64]) -> Result<usize> {
     Ok(poses.len() / 3)
 }
 
-fn gain_rows(sc: &Scenario, gains: BatchGains<'_>, n: usize) -> Result<Vec<[f64; 4]>> {
+pub(crate) fn gain_rows(sc: &Scenario, gains: BatchGains<'_>, n: usize) -> Result<Vec<[f64; 4]>> {
     let flat = |m: &Matrix2<f64>| [m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]];
     let (rows, width) = match gains {
         BatchGains::Scenario => return Ok(vec![flat(sc.controller.gain().matrix()); n]),

@@ -25,6 +25,8 @@ pub mod feature;
 pub mod integrator;
 pub mod jacobian;
 pub mod landmark;
+pub mod realism;
+pub mod sensors;
 pub mod lanes;
 pub mod simulation;
 

@@ -280,6 +280,15 @@ impl OutcomeTracker {
 
     /// Closes the record: `stopped` is the reason the run ended early, if it did.
     pub fn finish(mut self, stopped: Option<Status>) -> Outcome {
+        if self.out.samples == 0 {
+            // Nothing was observed: no features, no metrics (as the batch engine reports).
+            let o = &mut self.out;
+            o.final_s = Vector2::repeat(f64::NAN);
+            o.final_error = Vector2::repeat(f64::NAN);
+            o.min_range = f64::NAN;
+            o.max_abs_bearing = f64::NAN;
+            o.peak_abs_u = Vector2::repeat(f64::NAN);
+        }
         match (stopped, self.inside_since) {
             (Some(reason), _) => self.out.status = reason,
             (None, Some(t)) => {

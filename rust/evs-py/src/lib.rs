@@ -120,10 +120,85 @@ impl PyScenario {
     }
 }
 
+/// Real sensors, calibration, digital timing and actuator limits (built by `evs.Scenario`
+/// from its `camera`, `sonar`, `calibration`, `timing`, `actuator` fields).
+#[pyclass(name = "Realism", module = "evs._core", frozen)]
+struct PyRealism(evs_core::realism::Realism);
+
+#[pymethods]
+impl PyRealism {
+    #[new]
+    #[pyo3(signature = (*, dt, focal_mm = 5.0, pixels_per_mm = 120.0, pixel_noise = 0.0, quantize = false,
+        fov = None, camera_offset = (0.0, 0.0), speed_of_sound = 343.0, ring_radius = 0.0,
+        transducers = 0, beam_width = 25f64.to_radians(), range_noise = 0.0, range_resolution = 0.0,
+        max_range = f64::INFINITY, est_focal_mm = None, est_speed_of_sound = None, est_ring_radius = None,
+        est_camera_offset = None, control_period = None, latency = 0, v_max = f64::INFINITY,
+        w_max = f64::INFINITY, saturation = "clamp"))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        dt: f64,
+        focal_mm: f64,
+        pixels_per_mm: f64,
+        pixel_noise: f64,
+        quantize: bool,
+        fov: Option<f64>,
+        camera_offset: (f64, f64),
+        speed_of_sound: f64,
+        ring_radius: f64,
+        transducers: u32,
+        beam_width: f64,
+        range_noise: f64,
+        range_resolution: f64,
+        max_range: f64,
+        est_focal_mm: Option<f64>,
+        est_speed_of_sound: Option<f64>,
+        est_ring_radius: Option<f64>,
+        est_camera_offset: Option<(f64, f64)>,
+        control_period: Option<f64>,
+        latency: usize,
+        v_max: f64,
+        w_max: f64,
+        saturation: &str,
+    ) -> EvsResult<Self> {
+        use evs_core::realism::{Actuator, Realism, Saturation, Timing};
+        use evs_core::sensors::{Calibration, Camera, Sonar};
+        let mode = match saturation {
+            "clamp" => Saturation::Clamp,
+            "scale" => Saturation::Scale,
+            other => return Err(EvsError::invalid("actuator.mode", other, "must be \"clamp\" or \"scale\"").into()),
+        };
+        let timing = match control_period {
+            Some(period) => Some(Timing::from_period(period, dt, latency)?),
+            None => Some(Timing { steps_per_sample: 1, latency }),
+        };
+        let real = Realism {
+            camera: Camera { focal_mm, pixels_per_mm, pixel_noise, quantize, fov, offset: Vector2::new(camera_offset.0, camera_offset.1) },
+            sonar: Sonar { speed_of_sound, ring_radius, transducers, beam_width, range_noise, range_resolution, max_range },
+            calibration: Calibration {
+                focal_mm: est_focal_mm,
+                speed_of_sound: est_speed_of_sound,
+                ring_radius: est_ring_radius,
+                camera_offset: est_camera_offset.map(|(x, y)| Vector2::new(x, y)),
+            },
+            timing,
+            actuator: Actuator { v_max, w_max, mode },
+        };
+        real.validate()?;
+        Ok(PyRealism(real))
+    }
+}
+
 /// Simulates one closed loop; returns a dict of arrays and the outcome.
 #[pyfunction]
-#[pyo3(signature = (scenario, every = 1))]
-fn simulate<'py>(py: Python<'py>, scenario: &Bound<'py, PyScenario>, every: usize) -> PyResult<Bound<'py, PyDict>> {
+#[pyo3(signature = (scenario, every = 1, *, realism = None, seed = 0, index = 0))]
+fn simulate<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyScenario>,
+    every: usize,
+    realism: Option<&Bound<'py, PyRealism>>,
+    seed: u64,
+    index: u64,
+) -> PyResult<Bound<'py, PyDict>> {
     let sc = scenario.get().0;
     if every == 0 {
         return Err(PyEvsErr(EvsError::invalid("every", 0, "must be >= 1")).into());
@@ -142,9 +217,19 @@ fn simulate<'py>(py: Python<'py>, scenario: &Bound<'py, PyScenario>, every: usiz
         ))
         .into());
     }
-    let tr = py.detach(|| simulation::simulate_decimated(&sc, every));
+    let real = realism.map(|r| r.get().0);
+    let (tr, measured) = py.detach(|| match real {
+        None => (simulation::simulate_decimated(&sc, every), None),
+        Some(real) => {
+            let run = evs_core::realism::simulate_real(&sc, &real, &sc.controller, seed, index, every);
+            (run.history.expect("recorded"), Some(run.measured))
+        }
+    });
     let o = tr.outcome;
     let d = PyDict::new(py);
+    if let Some(m) = measured {
+        d.set_item("measured", rows_out(py, m, 2)?)?;
+    }
     d.set_item("t", PyArray1::from_vec(py, tr.t))?;
     d.set_item("pose", rows_out(py, tr.pose, 3)?)?;
     d.set_item("s", rows_out(py, tr.s, 2)?)?;
@@ -284,7 +369,8 @@ fn rows<'a>(name: &'static str, a: &'a Bound<'_, PyAny>, trailing: &[usize], exp
 /// Simulates N closed loops of `scenario` from `poses` (N, 3) with per-row `gains`
 /// ((N, 2) diagonal, (N, 2, 2) full, or None for the scenario's gain). GIL released.
 #[pyfunction]
-#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None))]
+#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None, realism = None, seed = 0, first_index = 0))]
+#[allow(clippy::too_many_arguments)]
 fn batch_simulate<'py>(
     py: Python<'py>,
     scenario: &Bound<'py, PyScenario>,
@@ -292,6 +378,9 @@ fn batch_simulate<'py>(
     gains: Option<&Bound<'py, PyAny>>,
     workers: Option<usize>,
     cancel: Option<&Bound<'py, CancelToken>>,
+    realism: Option<&Bound<'py, PyRealism>>,
+    seed: u64,
+    first_index: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     use evs_core::batch::{BatchGains, BatchOptions, simulate_batch};
     let sc = scenario.get().0;
@@ -321,7 +410,13 @@ fn batch_simulate<'py>(
         cancel: token.map(|t| &*t.cancelled),
         completed: token.map(|t| &*t.completed),
     };
-    let outcomes = py.detach(|| simulate_batch(&sc, pose_slice, gain_sel, &opts)).map_err(PyEvsErr)?;
+    let real = realism.map(|r| r.get().0);
+    let outcomes = py
+        .detach(|| match real {
+            None => simulate_batch(&sc, pose_slice, gain_sel, &opts),
+            Some(real) => evs_core::realism::simulate_batch_real(&sc, &real, pose_slice, gain_sel, seed, first_index, &opts),
+        })
+        .map_err(PyEvsErr)?;
     outcome_columns(py, &outcomes, sc.dt)
 }
 
@@ -355,6 +450,7 @@ fn simd_target() -> &'static str {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScenario>()?;
     m.add_class::<PyController>()?;
+    m.add_class::<PyRealism>()?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_class::<CancelToken>()?;
     m.add_function(wrap_pyfunction!(batch_simulate, m)?)?;
