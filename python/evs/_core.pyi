@@ -23,6 +23,7 @@ __all__ = [
     "landmark_map",
     "landmark_jacobian",
     "CancelToken",
+    "Realism",
     "batch_simulate",
     "simd_target",
     "STATUS_NAMES",
@@ -76,8 +77,12 @@ class _Simulation(TypedDict):
     max_abs_bearing: float
     peak_abs_u: _Array
 
-def simulate(scenario: Scenario, every: int = 1) -> _Simulation:
-    """RK4 closed loop recording every `every`-th step and the last; releases the GIL."""
+def simulate(
+    scenario: Scenario, every: int = 1, *, realism: Realism | None = None, seed: int = 0, index: int = 0
+) -> _Simulation:
+    """RK4 closed loop recording every `every`-th step and the last; releases the GIL. With
+    `realism`, the digital loop with real sensors, noise from (seed, index); the dict then also
+    holds `measured` (n, 2), the controller's readings."""
 
 def feature_map(p: _Array, focal_length: float) -> _Array:
     """h(p) = (λ y / x, √(x² + y²)), (2,), for a body-frame point p with x > 0."""
@@ -133,9 +138,44 @@ def batch_simulate(
     *,
     workers: int | None = None,
     cancel: CancelToken | None = None,
+    realism: Realism | None = None,
+    seed: int = 0,
+    first_index: int = 0,
 ) -> _Batch:
     """N closed loops from `poses` (N, 3) with gains (N, 2) diagonal or (N, 2, 2), or the
     scenario's; one row of outcome metrics each. GIL released, rayon over `workers` threads."""
 
 def simd_target() -> str:
     """The vector instruction set the batch kernel dispatches to on this machine."""
+
+@final
+class Realism:
+    """Real sensors, calibration, digital timing and actuator limits of a loop."""
+
+    def __new__(
+        cls,
+        *,
+        dt: float,
+        focal_mm: float = 5.0,
+        pixels_per_mm: float = 120.0,
+        pixel_noise: float = 0.0,
+        quantize: bool = False,
+        fov: float | None = None,
+        camera_offset: tuple[float, float] = ...,
+        speed_of_sound: float = 343.0,
+        ring_radius: float = 0.0,
+        transducers: int = 0,
+        beam_width: float = ...,
+        range_noise: float = 0.0,
+        range_resolution: float = 0.0,
+        max_range: float = ...,
+        est_focal_mm: float | None = None,
+        est_speed_of_sound: float | None = None,
+        est_ring_radius: float | None = None,
+        est_camera_offset: tuple[float, float] | None = None,
+        control_period: float | None = None,
+        latency: int = 0,
+        v_max: float = ...,
+        w_max: float = ...,
+        saturation: str = "clamp",
+    ) -> Realism: ...
