@@ -54,6 +54,16 @@ def test_array_inputs_are_shipped(client):
     assert same(evs.sweep(SC, P, G, executor=client, chunk_size=100, progress=False), evs.sweep(SC, P, G, progress=False))
 
 
+def test_noisy_scenario_on_the_cluster(client):
+    # The real loop's noise is drawn per trajectory index on the workers: the same bits as here.
+    sc = SC.replace(camera=evs.Camera(pixel_noise=1.0, quantize=True), sonar=evs.Sonar(range_noise=0.01),
+                    timing=evs.Timing(control_period=0.05, latency=1), actuator=evs.Actuator(v_max=1.0, mode="scale"))
+    local = evs.sweep(sc, POSES, GAINS, n=2000, seed=8, progress=False)
+    res = evs.sweep(sc, POSES, GAINS, n=2000, seed=8, executor=client, chunk_size=300, progress=False)
+    assert res.complete and same(res, local)
+    assert not same(local, evs.sweep(sc, POSES, GAINS, n=2000, seed=9, progress=False))
+
+
 def test_cli_with_scheduler(client, tmp_path, capsys):
     from evs import sweep_config
     from evs.cli import main

@@ -19,6 +19,7 @@ from .controller import (
     landmark_map,
 )
 from .errors import CancelledError, CheckpointError, EvsError, InvalidParameterError, OutOfDomainError, ShapeError
+from .realism import Actuator, Calibration, Camera, Sonar, Timing
 from .scenario import Scenario
 from .trajectory import Trajectory, simulate
 from . import samplers
@@ -32,6 +33,9 @@ STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 
 __all__ = [
     "STATUSES",
+    "Actuator",
+    "Calibration",
+    "Camera",
     "CancelledError",
     "CheckpointError",
     "Controller",
@@ -40,7 +44,9 @@ __all__ = [
     "OutOfDomainError",
     "Scenario",
     "ShapeError",
+    "Sonar",
     "SweepResult",
+    "Timing",
     "Trajectory",
     "feature_jacobian",
     "feature_map",

@@ -6,7 +6,7 @@ domain) by the core, which raises the `evs.errors` classes. The public API in `e
 these functions; use that.
 """
 
-from typing import Final, TypedDict, final
+from typing import Final, NotRequired, TypedDict, final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +76,7 @@ class _Simulation(TypedDict):
     min_range: float
     max_abs_bearing: float
     peak_abs_u: _Array
+    measured: NotRequired[_Array]
 
 def simulate(
     scenario: Scenario, every: int = 1, *, realism: Realism | None = None, seed: int = 0, index: int = 0

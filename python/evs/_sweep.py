@@ -25,6 +25,7 @@ import numpy as np
 from . import _core
 from .checkpoint import Checkpoint, chunk_ranges, read_manifest
 from .errors import EvsError, InvalidParameterError, ShapeError
+from .realism import U64_MAX
 from .result import OUTPUT_COLUMNS, STATUSES, SweepResult
 from .samplers import BLOCK, GainSampler, PoseSampler, Sampler, check_seed
 from .scenario import Scenario
@@ -157,11 +158,16 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
     # aligned C-contiguous float64 (a copy only when needed).
     poses = np.require(poses, np.float64, ["C", "A"])
     gains = None if gains is None else np.require(gains, np.float64, ["C", "A"])
-    return _batch(sc, poses, gains, task.workers, cancel)
+    return _batch(sc, poses, gains, task.workers, cancel, task.seed, task.start)
 
 
-def _batch(sc: Scenario, poses: np.ndarray, gains: np.ndarray | None, workers: int | None, cancel: Any) -> dict[str, np.ndarray]:
-    return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
+def _batch(sc: Scenario, poses: np.ndarray, gains: np.ndarray | None, workers: int | None, cancel: Any,
+           seed: int = 0, first_index: int = 0) -> dict[str, np.ndarray]:
+    if sc.realism is None:
+        return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
+    # Row j of the chunk is trajectory first_index + j: its noise stream is (seed, that index).
+    return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel,
+                                realism=sc.realism, seed=seed, first_index=first_index)
 
 
 def _new_token() -> Any:
@@ -305,10 +311,17 @@ def sweep(
     Ctrl-C stops within about a second and returns the finished chunks as a result with
     ``complete=False`` (with ``out``, they are on disk too). The result is bit-identical
     whatever ``workers``, ``chunk_size`` or ``executor``.
+
+    A realistic scenario (`Scenario.is_realistic`: sensors, calibration, timing, actuator;
+    docs/realism.md) runs the real loop; trajectory i draws its noise from the stream
+    ``(seed, i)``, so the same ``seed`` fixes the samplers and the noise (it must then be
+    below 2**64), and row i is ``evs.simulate(..., seed=seed, index=i)`` exactly.
     """
     if not isinstance(scenario, Scenario):
         raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario")
     seed = check_seed(seed)
+    if scenario.is_realistic and seed > U64_MAX:
+        raise InvalidParameterError(f"invalid seed = {seed!r}: a realistic scenario's noise needs a seed below 2**64")
     n = _int_or_none("n", n, 1)
     workers = _int_or_none("workers", workers, 1)
     chunk_size = _int_or_none("chunk_size", chunk_size, 1)
@@ -435,11 +448,12 @@ def sweep(
         cols = {k: v[rows] for k, v in cols.items()}
         where = f"; finished chunks are in {str(out)!r}, continue with resume=True" if out is not None else ""
         warnings.warn(f"sweep interrupted: returning {len(rows)} of {n} trajectories (complete=False){where}", RuntimeWarning, stacklevel=2)
-    records = _record(scenario, cols, record, record_every, gain_in is not None)
+    records = _record(scenario, cols, record, record_every, gain_in is not None, seed)
     return SweepResult(scenario, cols, seed=seed, complete=complete, n_total=n, inputs=inputs, records=records)
 
 
-def _record(scenario: Scenario, cols: dict[str, np.ndarray], record: list[int], every: int, own_gain: bool) -> dict[int, Any]:
+def _record(scenario: Scenario, cols: dict[str, np.ndarray], record: list[int], every: int, own_gain: bool,
+            seed: int) -> dict[int, Any]:
     """Decimated histories of a few chosen trajectories, by `evs.simulate` (a handful of calls)."""
     from .trajectory import simulate
 
@@ -454,7 +468,8 @@ def _record(scenario: Scenario, cols: dict[str, np.ndarray], record: list[int], 
         changes: dict[str, Any] = {"initial_pose": cols["initial_pose"][j]}
         if own_gain:
             changes["gain"] = cols["gain"][j]
-        out[r] = simulate(scenario.replace(**changes), every=every)
+        noise = dict(seed=seed, index=r) if scenario.is_realistic else {}  # the ideal loop takes any seed
+        out[r] = simulate(scenario.replace(**changes), every=every, **noise)
     return out
 
 

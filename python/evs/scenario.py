@@ -10,6 +10,8 @@ import numpy as np
 
 from . import _core
 from ._validate import as_float, as_gain, as_vector
+from .errors import InvalidParameterError
+from .realism import PARTS, Actuator, Calibration, Camera, Sonar, Timing, build_realism
 
 Gain = tuple[tuple[float, float], tuple[float, float]]
 
@@ -29,6 +31,13 @@ class Scenario:
     duration : simulated time, s; rounded to a whole number of steps, at least one.
     tolerance : convergence threshold on ||s - s*||_2.
     min_range : the run stops as a collision when the range falls to this, m.
+    camera, sonar, calibration, timing, actuator : the real loop (docs/realism.md): an
+        `evs.Camera`, `evs.Sonar`, `evs.Calibration`, `evs.Timing`, `evs.Actuator`, or None.
+        If all five are None (the default) the loop is the paper's ideal continuous-time one.
+        If any is given the loop is the digital one with real sensors, the others taking
+        their defaults (perfect sensors, true calibration, a sample every dt, no limits);
+        `realism` is then the core's configuration of it and `is_realistic` is True.
+        The outcome (status, convergence, errors) is always judged on the true features.
 
     Defaults are the paper's Section 5 example (see `Scenario.paper`).
     """
@@ -42,7 +51,13 @@ class Scenario:
     duration: float = 20.0
     tolerance: float = 1e-3
     min_range: float = 0.0
+    camera: Camera | None = None
+    sonar: Sonar | None = None
+    calibration: Calibration | None = None
+    timing: Timing | None = None
+    actuator: Actuator | None = None
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
+    _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -52,7 +67,16 @@ class Scenario:
         set_(self, "gain", as_gain(self.gain))
         for name in ("focal_length", "dt", "duration", "tolerance", "min_range"):
             set_(self, name, as_float(name, getattr(self, name)))
+        for cls in PARTS:
+            part = getattr(self, cls.key)
+            if part is not None and not isinstance(part, cls):
+                raise InvalidParameterError(f"invalid {cls.key} = {part!r}: must be an evs.{cls.__name__} or None")
         set_(self, "_core_scenario", self._build_core())
+        # After the scenario: dt is valid here, and the control period is checked against it.
+        set_(self, "_core_realism", build_realism(self.dt, self._parts()))
+
+    def _parts(self) -> dict[str, Any]:
+        return {cls.key: getattr(self, cls.key) for cls in PARTS}
 
     def _build_core(self) -> _core.Scenario:
         return _core.Scenario(
@@ -68,13 +92,32 @@ class Scenario:
         )
 
     def __getstate__(self) -> dict[str, Any]:
-        # The core object is rebuilt on unpickling (Dask ships scenarios to workers).
+        # The core objects are rebuilt on unpickling (Dask ships scenarios to workers).
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
+        for cls in PARTS:  # pickles of scenarios from before the real loop existed
+            state.setdefault(cls.key, None)
         for k, v in state.items():
             object.__setattr__(self, k, v)
         object.__setattr__(self, "_core_scenario", self._build_core())
+        object.__setattr__(self, "_core_realism", build_realism(self.dt, self._parts()))
+
+    def __repr__(self) -> str:
+        # The parts of the real loop only when given: an ideal scenario reads as it always did.
+        shown = [f for f in dataclasses.fields(self) if f.repr and (f.name not in self._parts() or getattr(self, f.name) is not None)]
+        return f"Scenario({', '.join(f'{f.name}={getattr(self, f.name)!r}' for f in shown)})"
+
+    @property
+    def realism(self) -> _core.Realism | None:
+        """The core's configuration of the real loop (sensors, calibration, timing, actuator),
+        None for the ideal loop. `evs.simulate` and `evs.sweep` pass it to the core."""
+        return self._core_realism
+
+    @property
+    def is_realistic(self) -> bool:
+        """Whether any of camera, sonar, calibration, timing, actuator is given."""
+        return self._core_realism is not None
 
     @classmethod
     def paper(cls) -> "Scenario":
@@ -101,18 +144,30 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as plain lists, numbers and nested dicts (JSON/TOML friendly). The parts
+        of the real loop appear only when given, so an ideal scenario's dict (and the
+        checkpoint key made from it) is what it was before they existed."""
         d = self.__getstate__()
         d["gain"] = [list(r) for r in self.gain]
         for k in ("target", "initial_pose", "desired"):
             d[k] = list(d[k])
+        for cls in PARTS:
+            part = d.pop(cls.key)
+            if part is not None:
+                d[cls.key] = part.to_dict()
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Scenario":
-        from .errors import InvalidParameterError
-
+        """The inverse of `to_dict`: the real loop's parts may be nested dicts (or the objects)."""
+        if not isinstance(d, dict):
+            raise InvalidParameterError(f"invalid scenario = {d!r}: must be a dict of Scenario fields")
         known = {f.name for f in dataclasses.fields(cls) if f.init}
         unknown = sorted(set(d) - known)
         if unknown:
             raise InvalidParameterError(f"unknown scenario key(s) {unknown}; known keys: {sorted(known)}")
+        d = dict(d)
+        for part in PARTS:
+            if d.get(part.key) is not None:
+                d[part.key] = part.from_dict(d[part.key])
         return cls(**d)

@@ -10,9 +10,12 @@ from typing import Any
 
 from . import samplers
 from .errors import EvsError, InvalidParameterError
+from .realism import PARTS
 from .scenario import Scenario
 
-TABLES = ("scenario", "sweep", "initial_poses", "gains", "output")
+#: The tables of the real loop (docs/realism.md), one per part of `Scenario`.
+REALISM_TABLES = tuple(cls.key for cls in PARTS)
+TABLES = ("scenario", "sweep", "initial_poses", "gains", "output", *REALISM_TABLES)
 SWEEP_KEYS = ("n", "seed", "chunk_size", "workers", "record", "record_every")
 OUTPUT_KEYS = ("basin_color", "dpi")
 
@@ -70,6 +73,17 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
         raise type(exc)(f"[scenario]: {exc}") from None
     except TypeError as exc:
         raise InvalidParameterError(f"[scenario]: {exc}") from None
+    parts = {}
+    for cls in PARTS:
+        table = _table(doc, cls.key)
+        if table is None:
+            continue
+        if cls.key in sc_table:
+            raise InvalidParameterError(f"{cls.key} is given twice, as [{cls.key}] and as scenario.{cls.key}: keep one")
+        parts[cls.key] = cls.from_dict(table)  # errors name the key (camera.fov, timing.latency, ...)
+    if parts:
+        # Apart from [scenario]: a control period that is no multiple of dt names timing.control_period.
+        scenario = scenario.replace(**parts)
 
     poses_t, gains_t = _table(doc, "initial_poses"), _table(doc, "gains")
     poses = samplers.from_config("pose", poses_t, "initial_poses") if poses_t is not None else None

@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import _core
-from .errors import InvalidParameterError
+from .errors import InvalidParameterError, OutOfDomainError
+from .realism import U64_MAX, as_int
 from .scenario import Scenario
 
 if TYPE_CHECKING:
@@ -29,6 +30,11 @@ class Trajectory:
     sample; ``landmark`` (n, 2) the target in the body frame. ``status`` says why the run ended:
     one of ``evs.STATUSES``. If the target was lost or the range collapsed, the history ends at
     the last valid sample (no NaN rows).
+
+    For a realistic scenario (`Scenario.is_realistic`) ``s`` is still the truth and
+    ``measured`` (n, 2) holds the controller's features (γ̂, δ̂) from its latest reading at or
+    before each sample (held between controller samples; the law acts on the reading
+    ``latency`` samples older). ``measured`` is None for the ideal loop.
     """
 
     scenario: Scenario
@@ -43,6 +49,7 @@ class Trajectory:
     min_range: float
     max_abs_bearing: float
     peak_abs_u: np.ndarray
+    measured: np.ndarray | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -74,9 +81,18 @@ class Trajectory:
             f"final_s={np.array2string(self.final_s, precision=6)})"
         )
 
-    def bearing_pixels(self, focal_mm: float = PAPER_FOCAL_MM, pixels_per_mm: float = PAPER_PIXELS_PER_MM) -> np.ndarray:
-        """gamma in pixels for a real lens: gamma / lambda * focal_mm * pixels_per_mm."""
-        return self.s[:, 0] / self.scenario.focal_length * focal_mm * pixels_per_mm
+    def _pixel_scale(self, focal_mm: float | None, pixels_per_mm: float | None) -> float:
+        """Pixels per unit of gamma: focal_mm * pixels_per_mm / lambda, each None taken from the
+        scenario's camera (the paper's 5 mm and 120 px/mm without one)."""
+        cam = self.scenario.camera
+        f = focal_mm if focal_mm is not None else (cam.focal_mm if cam is not None else PAPER_FOCAL_MM)
+        ppm = pixels_per_mm if pixels_per_mm is not None else (cam.pixels_per_mm if cam is not None else PAPER_PIXELS_PER_MM)
+        return f * ppm / self.scenario.focal_length
+
+    def bearing_pixels(self, focal_mm: float | None = None, pixels_per_mm: float | None = None) -> np.ndarray:
+        """gamma in pixels for a real lens: gamma / lambda * focal_mm * pixels_per_mm (by default
+        the scenario's camera, or the paper's 5 mm and 120 px/mm)."""
+        return self.s[:, 0] * self._pixel_scale(focal_mm, pixels_per_mm)
 
     # -- plots (matplotlib is imported lazily so that simulation never needs a display) --
 
@@ -90,12 +106,16 @@ class Trajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_image_feature(self, ax: "Axes | None" = None, focal_mm: float = PAPER_FOCAL_MM,
-                           pixels_per_mm: float = PAPER_PIXELS_PER_MM) -> "Axes":
-        """Bearing gamma in pixels against time, with its goal (paper Fig. 5, middle)."""
+    def plot_image_feature(self, ax: "Axes | None" = None, focal_mm: float | None = None,
+                           pixels_per_mm: float | None = None) -> "Axes":
+        """Bearing gamma in pixels against time, with its goal (paper Fig. 5, middle). For a
+        realistic run, also the controller's measured bearing on the same scale (its noise,
+        quantization and calibration error show against the truth)."""
         ax = _axes(ax)
-        scale = focal_mm * pixels_per_mm / self.scenario.focal_length
+        scale = self._pixel_scale(focal_mm, pixels_per_mm)
         ax.plot(self.t, self.bearing_pixels(focal_mm, pixels_per_mm), label=r"$\gamma$")
+        if self.measured is not None:
+            ax.plot(self.t, self.measured[:, 0] * scale, lw=0.7, alpha=0.8, drawstyle="steps-post", label=r"$\hat\gamma$ measured")
         ax.axhline(self.scenario.desired[0] * scale, ls="--", c="k", lw=0.8, label=r"$\gamma^*$")
         ax.set(title="Image Feature", xlabel="t (s)", ylabel="pixels")
         ax.legend()
@@ -106,6 +126,8 @@ class Trajectory:
         """Sonar range delta against time, with its goal (paper Fig. 5, bottom)."""
         ax = _axes(ax)
         ax.plot(self.t, self.s[:, 1], label=r"$\delta$")
+        if self.measured is not None:
+            ax.plot(self.t, self.measured[:, 1], lw=0.7, alpha=0.8, drawstyle="steps-post", label=r"$\hat\delta$ measured")
         ax.axhline(self.scenario.desired[1], ls="--", c="k", lw=0.8, label=r"$\delta^*$")
         ax.set(title="Distance", xlabel="t (s)", ylabel="m")
         ax.legend()
@@ -175,15 +197,53 @@ def _axes(ax: "Axes | None") -> "Axes":
     return plt.figure().add_subplot()
 
 
-def simulate(scenario: Scenario, every: int = 1) -> Trajectory:
+#: Why a realistic loop can have no sample at all, by status.
+_NO_SAMPLE_REASONS = {
+    "target_lost": "the camera does not see the target (behind it or outside its field of view) or the sonar has "
+                   "no echo (outside every beam, beyond max_range, or closer than twice the ring radius)",
+    "collision": "the controller's first range estimate is not positive",
+    "numerical_failure": "the control law overflows at the first reading",
+}
+
+
+def simulate(scenario: Scenario, every: int = 1, seed: int = 0, *, index: int = 0) -> Trajectory:
     """Simulate one closed loop with classic RK4 at ``scenario.dt``, recording every
-    ``every``-th step (and the last). The GIL is released while the core runs."""
+    ``every``-th step (and the last). The GIL is released while the core runs.
+
+    For a realistic scenario (`Scenario.is_realistic`) the noise is drawn from the stream
+    ``(seed, index)``: ``index`` is the trajectory's number in a sweep of the same seed, so
+    ``simulate(sc.replace(initial_pose=res.initial_pose[i], gain=res.gain[i]), seed=res.seed,
+    index=i)`` replays row i of ``res`` exactly. Both are integers in [0, 2**64); the ideal
+    loop ignores them. A realistic loop whose very first reading fails (the target outside the
+    field of view, no sonar echo) raises `OutOfDomainError` naming the status.
+    """
     if not isinstance(scenario, Scenario):
         raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario")
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
+    seed, index = as_int("seed", seed, 0, U64_MAX), as_int("index", index, 0, U64_MAX)
     # Decimating by more than the number of steps keeps the first and the last sample, as
     # every = steps + 1 does; clamping keeps huge values from overflowing the core's usize.
     every = min(int(every), scenario.steps + 1)
-    d = _core.simulate(scenario._core_scenario, every)
+    if scenario.realism is None:
+        d = _core.simulate(scenario._core_scenario, every)
+    else:
+        d = _core.simulate(scenario._core_scenario, every, realism=scenario.realism, seed=seed, index=index)
+        if len(d["t"]) == 0:
+            status = d["status"]
+            x, y, _ = scenario.initial_pose
+            tx, ty = scenario.target
+            raise OutOfDomainError(
+                f"the realistic loop stops before its first sample (status {status}): "
+                f"{_NO_SAMPLE_REASONS.get(status, 'the first reading is unusable')}; "
+                f"at the start the target is {np.hypot(tx - x, ty - y):.6g} m away at "
+                f"{np.degrees(_bearing(scenario)):.6g} deg from the optical axis"
+            )
     return Trajectory(scenario=scenario, **d)
+
+
+def _bearing(scenario: Scenario) -> float:
+    """The target's angle from the optical axis at the start, rad, in (-pi, pi]."""
+    x, y, th = scenario.initial_pose
+    tx, ty = scenario.target
+    return float(np.angle(np.exp(1j * (np.arctan2(ty - y, tx - x) - th))))

@@ -10,7 +10,7 @@
 
 use crate::batch::{BatchGains, BatchOptions, gain_rows, validate_poses};
 use crate::controller::{Controller, Gain};
-use crate::error::{EvsError, Result};
+use crate::error::{EvsError, Result, positive};
 use crate::feature::{Features, feature_map};
 use crate::integrator::rk4_step;
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
@@ -61,7 +61,8 @@ impl Actuator {
             Saturation::Clamp => Vector2::new(u[0].clamp(-self.v_max, self.v_max), u[1].clamp(-self.w_max, self.w_max)),
             Saturation::Scale => {
                 let f = (self.v_max / u[0].abs()).min(self.w_max / u[1].abs()).min(1.0);
-                u * f
+                // The product can round one ulp past the limit; the clamp removes only that.
+                Vector2::new((u[0] * f).clamp(-self.v_max, self.v_max), (u[1] * f).clamp(-self.w_max, self.w_max))
             }
         }
     }
@@ -81,6 +82,7 @@ impl Timing {
         if !(period.is_finite() && period > 0.0) {
             return Err(EvsError::invalid("timing.control_period", period, "must be finite and > 0"));
         }
+        positive("dt", dt)?;
         let m = (period / dt).round();
         if m < 1.0 || (m * dt - period).abs() > 1e-9 * period.max(dt) {
             return Err(EvsError::invalid(
@@ -144,7 +146,9 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
     });
     let mut measured_rows = Vec::new();
     // Readings waiting out the latency, oldest first; the last valid range for dropouts.
-    let mut pipeline: std::collections::VecDeque<Features> = std::collections::VecDeque::with_capacity(timing.latency + 1);
+    // A latency longer than the run never delivers a reading: no need to hold more than that.
+    let samples = sc.steps / timing.steps_per_sample + 1;
+    let mut pipeline: std::collections::VecDeque<Features> = std::collections::VecDeque::with_capacity(timing.latency.min(samples) + 1);
     let mut last_tof: Option<f64> = None;
     let mut u = Vector2::zeros();
     let mut measured = Vector2::repeat(f64::NAN);
@@ -180,7 +184,9 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
                 break;
             };
             measured = s_hat;
-            pipeline.push_back(s_hat);
+            if timing.latency < samples {
+                pipeline.push_back(s_hat);
+            }
             u = if pipeline.len() > timing.latency {
                 let s_used = pipeline.pop_front().expect("non-empty");
                 if !(s_used[1] > 0.0) {
@@ -376,6 +382,9 @@ mod tests {
         assert_eq!(clamp.apply(Vector2::new(3.0, -0.2)), Vector2::new(1.0, -0.2));
         assert_eq!(clamp.apply(Vector2::new(-3.0, 2.0)), Vector2::new(-1.0, 0.5));
         let scale = Actuator { mode: Saturation::Scale, ..clamp };
+        // 2.34 · (0.3 / 2.34) rounds to 0.30000000000000004 without the final clamp.
+        let tight = Actuator { v_max: 0.3, w_max: f64::INFINITY, mode: Saturation::Scale };
+        assert_eq!(tight.apply(Vector2::new(2.34, 0.0))[0], 0.3);
         let u = scale.apply(Vector2::new(3.0, -0.2));
         assert!((u - Vector2::new(1.0, -0.2 / 3.0)).norm() < 1e-15);
         let u = scale.apply(Vector2::new(0.5, 2.0)); // ω binds: factor 1/4

@@ -123,7 +123,20 @@ impl PyScenario {
 /// Real sensors, calibration, digital timing and actuator limits (built by `evs.Scenario`
 /// from its `camera`, `sonar`, `calibration`, `timing`, `actuator` fields).
 #[pyclass(name = "Realism", module = "evs._core", frozen)]
-struct PyRealism(evs_core::realism::Realism);
+struct PyRealism {
+    real: evs_core::realism::Realism,
+    /// The plant step the timing was built for; it must be the scenario's.
+    dt: f64,
+}
+
+impl PyRealism {
+    fn for_scenario(&self, sc: &Scenario) -> EvsResult<evs_core::realism::Realism> {
+        if self.dt != sc.dt {
+            return Err(EvsError::invalid("realism.dt", self.dt, format!("must equal the scenario's dt = {:?}", sc.dt)).into());
+        }
+        Ok(self.real)
+    }
+}
 
 #[pymethods]
 impl PyRealism {
@@ -171,6 +184,7 @@ impl PyRealism {
             Some(period) => Some(Timing::from_period(period, dt, latency)?),
             None => Some(Timing { steps_per_sample: 1, latency }),
         };
+        evs_core::error::positive("dt", dt)?;
         let real = Realism {
             camera: Camera { focal_mm, pixels_per_mm, pixel_noise, quantize, fov, offset: Vector2::new(camera_offset.0, camera_offset.1) },
             sonar: Sonar { speed_of_sound, ring_radius, transducers, beam_width, range_noise, range_resolution, max_range },
@@ -184,7 +198,7 @@ impl PyRealism {
             actuator: Actuator { v_max, w_max, mode },
         };
         real.validate()?;
-        Ok(PyRealism(real))
+        Ok(PyRealism { real, dt })
     }
 }
 
@@ -217,7 +231,7 @@ fn simulate<'py>(
         ))
         .into());
     }
-    let real = realism.map(|r| r.get().0);
+    let real = realism.map(|r| r.get().for_scenario(&sc)).transpose()?;
     let (tr, measured) = py.detach(|| match real {
         None => (simulation::simulate_decimated(&sc, every), None),
         Some(real) => {
@@ -410,7 +424,7 @@ fn batch_simulate<'py>(
         cancel: token.map(|t| &*t.cancelled),
         completed: token.map(|t| &*t.completed),
     };
-    let real = realism.map(|r| r.get().0);
+    let real = realism.map(|r| r.get().for_scenario(&sc)).transpose()?;
     let outcomes = py
         .detach(|| match real {
             None => simulate_batch(&sc, pose_slice, gain_sel, &opts),

@@ -1,0 +1,292 @@
+"""Real sensors and a real robot for `evs.Scenario`: `Camera`, `Sonar`, `Calibration`,
+`Timing`, `Actuator` (documented in docs/realism.md).
+
+Each is a frozen dataclass validated on construction. Types are checked here; the values
+are checked by the Rust core (``evs._core.Realism``), so that the Python layer and the core
+agree on every domain and every message names the field (``camera.fov``, ``timing.latency``).
+A `Scenario` with any of them builds one ``_core.Realism`` for its loop; the parts it was not
+given take their defaults (a perfect sensor, the true calibration, a sample every plant step
+without latency, no limits).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from . import _core
+from ._validate import as_float, as_vector
+from .errors import InvalidParameterError
+
+#: The binding stores counts and latencies as unsigned 64-bit integers.
+U64_MAX = 2**64 - 1
+U32_MAX = 2**32 - 1
+
+#: Where validating a part alone needs a plant step, any valid one does: only
+#: `Timing.control_period` depends on dt, and that is checked against the scenario's.
+_ANY_DT = 1.0
+
+
+def _bool(name: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise InvalidParameterError(f"invalid {name} = {value!r}: must be True or False")
+    return bool(value)
+
+
+def _optional_float(name: str, value: Any) -> float | None:
+    return None if value is None else as_float(name, value)
+
+
+def as_int(name: str, value: Any, lo: int, hi: int) -> int:
+    """An integer in [lo, hi] (bools and floats refused), as a Python int."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise InvalidParameterError(f"invalid {name} = {value!r}: must be an integer")
+    if not lo <= int(value) <= hi:
+        top = {U64_MAX: "2**64 - 1", U32_MAX: "2**32 - 1"}.get(hi, str(hi))
+        raise InvalidParameterError(f"invalid {name} = {value!r}: must be an integer in [{lo}, {top}]")
+    return int(value)
+
+
+def _check_in_core(**kwargs: Any) -> None:
+    """Let the core validate these `_core.Realism` arguments (it raises the evs errors)."""
+    _core.Realism(**{"dt": _ANY_DT, **kwargs})
+
+
+class _Part:
+    """What the five parts share: a table name, dict conversion, the core's keyword arguments."""
+
+    #: The part's name in a `Scenario`, in `to_dict` and in the TOML config.
+    key: ClassVar[str]
+
+    def core_kwargs(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field, tuples as lists (JSON and TOML friendly)."""
+        out = {}
+        for f in fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Any:
+        """The part from a dict of its fields (missing ones take their defaults); unknown keys
+        are an error that names them."""
+        if isinstance(d, cls):
+            return d
+        if not isinstance(d, dict):
+            raise InvalidParameterError(f"invalid {cls.key} = {d!r}: must be a table (dict) of {cls.__name__} fields")
+        known = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+        unknown = sorted(set(d) - set(known))
+        if unknown:
+            raise InvalidParameterError(f"unknown key(s) {', '.join(f'{cls.key}.{k}' for k in unknown)}; known: {known}")
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class Camera(_Part):
+    """The pinhole camera on the truth side (paper §2.1). It reports the pixel column
+    ``u = f·ppm · y_c / x_c`` of the target (``p_c = p − offset`` in the camera's frame), plus
+    Gaussian noise, rounded if ``quantize``; outside the field of view the target is lost.
+
+    Parameters
+    ----------
+    focal_mm : true focal length f, mm (the paper: 5 mm).
+    pixels_per_mm : pixel density, px/mm (the paper: 120 px/mm; f·ppm = 600 px).
+    pixel_noise : standard deviation of the additive Gaussian noise on u, px (>= 0).
+    quantize : round each reading to a whole pixel.
+    fov : full horizontal field of view, rad, in (0, π); None: everything in front (x_c > 0).
+    offset : the optical centre in the body frame (x forward, y left), m; the sonar ring is at
+        the body origin. The controller assumes `Calibration.camera_offset` (default 0).
+    """
+
+    key: ClassVar[str] = "camera"
+
+    focal_mm: float = 5.0
+    pixels_per_mm: float = 120.0
+    pixel_noise: float = 0.0
+    quantize: bool = False
+    fov: float | None = None
+    offset: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        for name in ("focal_mm", "pixels_per_mm", "pixel_noise"):
+            set_(self, name, as_float(f"camera.{name}", getattr(self, name)))
+        set_(self, "quantize", _bool("camera.quantize", self.quantize))
+        set_(self, "fov", _optional_float("camera.fov", self.fov))
+        set_(self, "offset", as_vector("camera.offset", self.offset, 2))
+        _check_in_core(**self.core_kwargs())
+
+    @property
+    def focal_px(self) -> float:
+        """Focal length in pixels, focal_mm · pixels_per_mm."""
+        return self.focal_mm * self.pixels_per_mm
+
+    def core_kwargs(self) -> dict[str, Any]:
+        return dict(focal_mm=self.focal_mm, pixels_per_mm=self.pixels_per_mm, pixel_noise=self.pixel_noise,
+                    quantize=self.quantize, fov=self.fov, camera_offset=self.offset)
+
+
+@dataclass(frozen=True)
+class Sonar(_Part):
+    """The sonar ring on the truth side (paper §2.2), centred on the body origin. A transducer
+    reports the time of flight ``t = 2 l / c`` of the echo, where ``l = δ − r`` (eqs. 2, 3) plus
+    Gaussian noise, rounded to ``range_resolution``. There is no echo when ``l < r``, beyond
+    ``max_range``, or when the target is outside every beam; the controller then keeps its
+    last range (and the target is lost if it never had one).
+
+    Parameters
+    ----------
+    speed_of_sound : true c, m/s.
+    ring_radius : true ring radius r, m (>= 0).
+    transducers : number of transducers, equally spaced around the ring starting on the optical
+        axis; 0 = one ideal omnidirectional sensor (no beam gating).
+    beam_width : full beam width ϕ of each transducer, rad, in (0, 2π] (the paper: < 25°).
+    range_noise : standard deviation of the noise on l, m (>= 0).
+    range_resolution : quantization step of l, m; 0 = none.
+    max_range : no echo beyond this range δ, m (> 0; inf: no limit).
+    """
+
+    key: ClassVar[str] = "sonar"
+
+    speed_of_sound: float = 343.0
+    ring_radius: float = 0.0
+    transducers: int = 0
+    beam_width: float = math.radians(25.0)
+    range_noise: float = 0.0
+    range_resolution: float = 0.0
+    max_range: float = math.inf
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        for name in ("speed_of_sound", "ring_radius", "beam_width", "range_noise", "range_resolution", "max_range"):
+            set_(self, name, as_float(f"sonar.{name}", getattr(self, name)))
+        set_(self, "transducers", as_int("sonar.transducers", self.transducers, 0, U32_MAX))
+        _check_in_core(**self.core_kwargs())
+
+    def core_kwargs(self) -> dict[str, Any]:
+        return dict(speed_of_sound=self.speed_of_sound, ring_radius=self.ring_radius, transducers=self.transducers,
+                    beam_width=self.beam_width, range_noise=self.range_noise, range_resolution=self.range_resolution,
+                    max_range=self.max_range)
+
+
+@dataclass(frozen=True)
+class Calibration(_Part):
+    """What the controller believes about its sensors; None means the truth (the `Camera`'s or
+    the `Sonar`'s value), except ``camera_offset``, where None means the paper's collocated
+    camera (0, 0) whatever the true offset.
+
+    The controller turns a pixel u and a time of flight t into its features
+    ``δ̂ = ĉ t / 2 + r̂`` and ``γ̂ = λ u / (f̂ · ppm)`` (λ = `Scenario.focal_length`, the law's
+    unit); with an assumed camera offset it intersects the pixel's ray with the circle of
+    radius δ̂ to place the target and reports the bearing from the body origin.
+
+    Parameters
+    ----------
+    focal_mm : the assumed focal length f̂, mm (> 0).
+    speed_of_sound : the assumed ĉ, m/s (> 0).
+    ring_radius : the assumed r̂, m (>= 0).
+    camera_offset : the assumed camera position in the body frame, m.
+    """
+
+    key: ClassVar[str] = "calibration"
+
+    focal_mm: float | None = None
+    speed_of_sound: float | None = None
+    ring_radius: float | None = None
+    camera_offset: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        for name in ("focal_mm", "speed_of_sound", "ring_radius"):
+            set_(self, name, _optional_float(f"calibration.{name}", getattr(self, name)))
+        if self.camera_offset is not None:
+            set_(self, "camera_offset", as_vector("calibration.camera_offset", self.camera_offset, 2))
+        _check_in_core(**self.core_kwargs())
+
+    def core_kwargs(self) -> dict[str, Any]:
+        return dict(est_focal_mm=self.focal_mm, est_speed_of_sound=self.speed_of_sound, est_ring_radius=self.ring_radius,
+                    est_camera_offset=self.camera_offset)
+
+
+@dataclass(frozen=True)
+class Timing(_Part):
+    """A digital controller over the continuous plant: it samples the sensors every
+    ``control_period`` seconds, holds its output in between (zero-order hold) and acts on the
+    reading taken ``latency`` samples earlier (before the first one comes through, u = 0).
+    The plant is still integrated by RK4 at the scenario's ``dt``.
+
+    Parameters
+    ----------
+    control_period : seconds between controller samples, a whole multiple (>= 1) of the
+        scenario's dt (checked when the `Scenario` is built); None: every plant step.
+    latency : the sensor delay, in controller samples (an integer >= 0).
+    """
+
+    key: ClassVar[str] = "timing"
+
+    control_period: float | None = None
+    latency: int = 0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "control_period", _optional_float("timing.control_period", self.control_period))
+        set_(self, "latency", as_int("timing.latency", self.latency, 0, U64_MAX))
+        if self.control_period is not None:
+            # A period is its own whole multiple: this checks only that it is finite and > 0.
+            _core.Realism(dt=self.control_period, control_period=self.control_period, latency=self.latency)
+
+    def core_kwargs(self) -> dict[str, Any]:
+        return dict(control_period=self.control_period, latency=self.latency)
+
+
+#: The saturation modes of `Actuator`.
+SATURATION_MODES = ("clamp", "scale")
+
+
+@dataclass(frozen=True)
+class Actuator(_Part):
+    """Actuator limits |u1| <= v_max (m/s), |u2| <= w_max (rad/s), applied to the law's output.
+
+    ``mode="clamp"`` clips each input to its limit (which turns the direction of u);
+    ``mode="scale"`` scales both by one factor so both fit (keeps the direction, as ViSP does).
+    """
+
+    key: ClassVar[str] = "actuator"
+
+    v_max: float = math.inf
+    w_max: float = math.inf
+    mode: str = "clamp"
+
+    def __post_init__(self) -> None:
+        for name in ("v_max", "w_max"):
+            object.__setattr__(self, name, as_float(f"actuator.{name}", getattr(self, name)))
+        if not isinstance(self.mode, str):
+            raise InvalidParameterError(f"invalid actuator.mode = {self.mode!r}: must be one of {list(SATURATION_MODES)}")
+        _check_in_core(**self.core_kwargs())
+
+    def core_kwargs(self) -> dict[str, Any]:
+        return dict(v_max=self.v_max, w_max=self.w_max, saturation=self.mode)
+
+
+#: The five parts, in the order of `Scenario`'s fields.
+PARTS: tuple[type[_Part], ...] = (Camera, Sonar, Calibration, Timing, Actuator)
+
+
+def build_realism(dt: float, parts: dict[str, _Part | None]) -> Any:
+    """The ``_core.Realism`` of a scenario's parts (None if every part is None); the parts
+    missing take their defaults. ``dt`` must be the scenario's (validated) plant step."""
+    if all(p is None for p in parts.values()):
+        return None
+    kwargs: dict[str, Any] = {}
+    for cls in PARTS:
+        kwargs.update((parts[cls.key] or cls()).core_kwargs())
+    return _core.Realism(dt=dt, **kwargs)
+
+
+__all__ = ["Camera", "Sonar", "Calibration", "Timing", "Actuator", "PARTS", "SATURATION_MODES", "build_realism"]
