@@ -13,13 +13,14 @@ from .controller import (
     feature_jacobian,
     feature_map,
     feature_map_inverse,
+    ibvs_interaction_matrix,
     interaction_matrix,
     interaction_matrix_inverse,
     landmark_jacobian,
     landmark_map,
 )
 from .errors import CancelledError, CheckpointError, EvsError, InvalidParameterError, OutOfDomainError, ShapeError
-from .realism import Actuator, Calibration, Camera, Sonar, Timing
+from .realism import Actuator, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
 from .scenario import Scenario
 from .trajectory import Trajectory, simulate
 from . import samplers
@@ -34,6 +35,7 @@ STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 __all__ = [
     "STATUSES",
     "Actuator",
+    "Baseline",
     "Calibration",
     "Camera",
     "CancelledError",
@@ -46,11 +48,13 @@ __all__ = [
     "ShapeError",
     "Sonar",
     "SweepResult",
+    "TargetMotion",
     "Timing",
     "Trajectory",
     "feature_jacobian",
     "feature_map",
     "feature_map_inverse",
+    "ibvs_interaction_matrix",
     "interaction_matrix",
     "interaction_matrix_inverse",
     "landmark_jacobian",

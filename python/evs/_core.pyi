@@ -22,6 +22,7 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_map",
     "landmark_jacobian",
+    "ibvs_interaction_matrix",
     "CancelToken",
     "Realism",
     "batch_simulate",
@@ -77,13 +78,15 @@ class _Simulation(TypedDict):
     max_abs_bearing: float
     peak_abs_u: _Array
     measured: NotRequired[_Array]
+    target_path: NotRequired[_Array]
 
 def simulate(
     scenario: Scenario, every: int = 1, *, realism: Realism | None = None, seed: int = 0, index: int = 0
 ) -> _Simulation:
     """RK4 closed loop recording every `every`-th step and the last; releases the GIL. With
     `realism`, the digital loop with real sensors, noise from (seed, index); the dict then also
-    holds `measured` (n, 2), the controller's readings."""
+    holds `measured` (n, 2), the controller's readings, and `target_path` (n, 2), the target's
+    world position."""
 
 def feature_map(p: _Array, focal_length: float) -> _Array:
     """h(p) = (λ y / x, √(x² + y²)), (2,), for a body-frame point p with x > 0."""
@@ -105,6 +108,9 @@ def landmark_map(pose: _Array, target: _Array) -> _Array:
 
 def landmark_jacobian(p: _Array) -> _Array:
     """J_ℓ on SE(2), (2, 3), acting on the body twist (ω, v_x, v_y)."""
+
+def ibvs_interaction_matrix(s: _Array, focal_length: float) -> _Array:
+    """L of the vision-only baseline, (2, 2), at s_b = (γ, Z): ṡ_b = L u."""
 
 @final
 class CancelToken:
@@ -151,7 +157,7 @@ def simd_target() -> str:
 
 @final
 class Realism:
-    """Real sensors, calibration, digital timing and actuator limits of a loop."""
+    """Real sensors, calibration, digital timing, actuator limits and target motion of a loop."""
 
     def __new__(
         cls,
@@ -179,4 +185,17 @@ class Realism:
         v_max: float = ...,
         w_max: float = ...,
         saturation: str = "clamp",
+        target_motion: str = "static",
+        target_velocity: tuple[float, float] = ...,
+        target_center: tuple[float, float] | None = None,
+        target_radius: float = 1.0,
+        target_rate: float = 0.0,
+        target_phase: float = 0.0,
+        feedforward: bool = False,
+        law: str = "evs",
+        baseline_depth_from: str = "size",
+        baseline_target_size: float = 0.5,
+        baseline_assumed_size: float | None = None,
+        baseline_size_noise: float = 0.0,
+        baseline_interaction: str = "current",
     ) -> Realism: ...

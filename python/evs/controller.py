@@ -44,6 +44,11 @@ def interaction_matrix(s: Any, focal_length: float) -> np.ndarray:
     return _core.interaction_matrix(_vec("s", s, 2), as_float("focal_length", focal_length))
 
 
+def ibvs_interaction_matrix(s: Any, focal_length: float) -> np.ndarray:
+    """L of the vision-only baseline at s_b = (gamma, Z), Z > 0: d(s_b)/dt = L u (docs/realism.md)."""
+    return _core.ibvs_interaction_matrix(_vec("s", s, 2), as_float("focal_length", focal_length))
+
+
 def interaction_matrix_inverse(s: Any, focal_length: float) -> np.ndarray:
     """J^-1 in closed form (corrected eq. 14): [[0, -eta/lambda], [-lambda/eta^2, -gamma/(delta lambda)]]."""
     return _core.interaction_matrix_inverse(_vec("s", s, 2), as_float("focal_length", focal_length))

@@ -1,5 +1,5 @@
 """Real sensors and a real robot for `evs.Scenario`: `Camera`, `Sonar`, `Calibration`,
-`Timing`, `Actuator` (documented in docs/realism.md).
+`Timing`, `Actuator`, and a moving target, `TargetMotion` (documented in docs/realism.md).
 
 Each is a frozen dataclass validated on construction. Types are checked here; the values
 are checked by the Rust core (``evs._core.Realism``), so that the Python layer and the core
@@ -56,7 +56,7 @@ def _check_in_core(**kwargs: Any) -> None:
 
 
 class _Part:
-    """What the five parts share: a table name, dict conversion, the core's keyword arguments."""
+    """What the parts share: a table name, dict conversion, the core's keyword arguments."""
 
     #: The part's name in a `Scenario`, in `to_dict` and in the TOML config.
     key: ClassVar[str]
@@ -274,19 +274,149 @@ class Actuator(_Part):
         return dict(v_max=self.v_max, w_max=self.w_max, saturation=self.mode)
 
 
-#: The five parts, in the order of `Scenario`'s fields.
-PARTS: tuple[type[_Part], ...] = (Camera, Sonar, Calibration, Timing, Actuator)
+#: The kinds of `TargetMotion`.
+TARGET_MOTION_KINDS = ("static", "linear", "circular")
 
 
-def build_realism(dt: float, parts: dict[str, _Part | None]) -> Any:
-    """The ``_core.Realism`` of a scenario's parts (None if every part is None); the parts
-    missing take their defaults. ``dt`` must be the scenario's (validated) plant step."""
-    if all(p is None for p in parts.values()):
+@dataclass(frozen=True)
+class TargetMotion(_Part):
+    """How the target moves in the world frame (Scenario.target is its position at t = 0):
+
+    - ``"static"``: ``p_w(t) = target``;
+    - ``"linear"``: ``p_w(t) = target + velocity · t``;
+    - ``"circular"``: ``p_w(t) = center + radius · (cos(rate · t + phase), sin(rate · t + phase))``.
+      ``center=None`` puts the circle through ``target`` at t = 0; an explicit centre makes
+      the circle's point at t = 0 the target's start and ``Scenario.target`` is then unused.
+
+    The loop integrates ``ṗ_b = J_ℓ M u + R(θ)ᵀ ṗ_w(t)`` (docs/realism.md). With
+    ``feedforward=True`` the controller subtracts its estimate of the feature rate the target
+    causes, ``ŝ̇_target = (ŝ_k − ŝ_{k−1}) / T − J(ŝ_k) u_{k−1}`` from its last two readings:
+    ``u = J⁻¹ (K (s* − ŝ) − ŝ̇_target)``.
+
+    Parameters
+    ----------
+    kind : "static", "linear" or "circular".
+    velocity : (vx, vy), m/s, for "linear".
+    center : (cx, cy), m, for "circular"; None: through the scenario's target at t = 0.
+    radius : ρ, m (> 0 for "circular").
+    rate : ω, rad/s (positive: counter-clockwise).
+    phase : φ0, rad.
+    feedforward : estimate and cancel the target-induced feature rate.
+    """
+
+    key: ClassVar[str] = "target_motion"
+
+    kind: str = "static"
+    velocity: tuple[float, float] = (0.0, 0.0)
+    center: tuple[float, float] | None = None
+    radius: float = 1.0
+    rate: float = 0.0
+    phase: float = 0.0
+    feedforward: bool = False
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        if not isinstance(self.kind, str):
+            raise InvalidParameterError(f"invalid target_motion.kind = {self.kind!r}: must be one of {list(TARGET_MOTION_KINDS)}")
+        set_(self, "velocity", as_vector("target_motion.velocity", self.velocity, 2))
+        if self.center is not None:
+            set_(self, "center", as_vector("target_motion.center", self.center, 2))
+        for name in ("radius", "rate", "phase"):
+            set_(self, name, as_float(f"target_motion.{name}", getattr(self, name)))
+        set_(self, "feedforward", _bool("target_motion.feedforward", self.feedforward))
+        _check_in_core(**self.core_kwargs())
+
+    def _center(self, target: Any) -> np.ndarray:
+        if self.center is not None:
+            return np.asarray(self.center, dtype=np.float64)
+        return np.asarray(target, dtype=np.float64) - self.radius * np.array([math.cos(self.phase), math.sin(self.phase)])
+
+    def position(self, t: Any, target: Any) -> np.ndarray:
+        """p_w(t), (n, 2) for times t (n,), given the scenario's target (the start)."""
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        p0 = np.asarray(target, dtype=np.float64)
+        if self.kind == "linear":
+            return p0 + np.outer(t, self.velocity)
+        if self.kind == "circular":
+            a = self.rate * t + self.phase
+            return self._center(target) + self.radius * np.column_stack([np.cos(a), np.sin(a)])
+        return np.tile(p0, (len(t), 1))
+
+    def initial_position(self, target: Any) -> tuple[float, float]:
+        """p_w(0): the scenario's target, except for a circle with an explicit centre."""
+        x, y = self.position(0.0, target)[0]
+        return (float(x), float(y))
+
+    def core_kwargs(self) -> dict[str, Any]:
+        return dict(target_motion=self.kind, target_velocity=self.velocity, target_center=self.center,
+                    target_radius=self.radius, target_rate=self.rate, target_phase=self.phase, feedforward=self.feedforward)
+
+
+#: Where `Baseline` evaluates its interaction matrix.
+INTERACTION_MODES = ("current", "desired")
+#: The control laws of a `Scenario`.
+LAWS = ("evs", "ibvs")
+
+
+@dataclass(frozen=True)
+class Baseline(_Part):
+    """The vision-only baseline's sensing model (used when ``Scenario.law == "ibvs"``): classic
+    image-based servoing on ``s_b = (γ, Z)``, Z the target's depth along the optical axis,
+    estimated from its apparent width (ViSP's Pioneer example).
+
+    The camera measures the width ``w = f_px D / Z + size_noise · z`` (px; rounded if
+    `Camera.quantize`), the controller estimates ``Ẑ = f̂_px D̂ / w`` and applies
+    ``u = −L̂⁻¹ K (ŝ_b − s_b*)`` with ``s_b* = (γ*, δ* λ / η*)``. The sonar is not used.
+
+    Parameters
+    ----------
+    depth_from : how the depth is estimated; only "size".
+    target_size : the target's true diameter D, m (> 0).
+    assumed_size : the diameter D̂ the controller assumes, m (> 0); None: D.
+    size_noise : standard deviation of the noise on w, px (>= 0).
+    interaction : "current" (L̂ at ŝ_b) or "desired" (L̂ at s_b*).
+    """
+
+    key: ClassVar[str] = "baseline"
+
+    depth_from: str = "size"
+    target_size: float = 0.5
+    assumed_size: float | None = None
+    size_noise: float = 0.0
+    interaction: str = "current"
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        for name, allowed in (("depth_from", ("size",)), ("interaction", INTERACTION_MODES)):
+            if not isinstance(getattr(self, name), str):
+                raise InvalidParameterError(f"invalid baseline.{name} = {getattr(self, name)!r}: must be one of {list(allowed)}")
+        for name in ("target_size", "size_noise"):
+            set_(self, name, as_float(f"baseline.{name}", getattr(self, name)))
+        set_(self, "assumed_size", _optional_float("baseline.assumed_size", self.assumed_size))
+        _check_in_core(**self.core_kwargs())
+
+    def core_kwargs(self) -> dict[str, Any]:
+        return dict(baseline_depth_from=self.depth_from, baseline_target_size=self.target_size,
+                    baseline_assumed_size=self.assumed_size, baseline_size_noise=self.size_noise,
+                    baseline_interaction=self.interaction)
+
+
+#: The parts, in the order of `Scenario`'s fields.
+PARTS: tuple[type[_Part], ...] = (Camera, Sonar, Calibration, Timing, Actuator, TargetMotion, Baseline)
+
+
+def build_realism(dt: float, parts: dict[str, _Part | None], law: str = "evs") -> Any:
+    """The ``_core.Realism`` of a scenario's parts (None if every part is None and the law is
+    EVS); the parts missing take their defaults. ``dt`` must be the scenario's (validated)
+    plant step."""
+    if law == "evs" and all(p is None for p in parts.values()):
         return None
-    kwargs: dict[str, Any] = {}
+    kwargs: dict[str, Any] = {"law": law}
     for cls in PARTS:
         kwargs.update((parts[cls.key] or cls()).core_kwargs())
     return _core.Realism(dt=dt, **kwargs)
 
 
-__all__ = ["Camera", "Sonar", "Calibration", "Timing", "Actuator", "PARTS", "SATURATION_MODES", "build_realism"]
+__all__ = ["Camera", "Sonar", "Calibration", "Timing", "Actuator", "TargetMotion", "Baseline", "PARTS", "LAWS",
+           "INTERACTION_MODES", "SATURATION_MODES",
+           "TARGET_MOTION_KINDS", "build_realism"]

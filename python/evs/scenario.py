@@ -11,7 +11,7 @@ import numpy as np
 from . import _core
 from ._validate import as_float, as_gain, as_vector
 from .errors import InvalidParameterError
-from .realism import PARTS, Actuator, Calibration, Camera, Sonar, Timing, build_realism
+from .realism import LAWS, PARTS, Actuator, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing, build_realism
 
 Gain = tuple[tuple[float, float], tuple[float, float]]
 
@@ -38,6 +38,12 @@ class Scenario:
         their defaults (perfect sensors, true calibration, a sample every dt, no limits);
         `realism` is then the core's configuration of it and `is_realistic` is True.
         The outcome (status, convergence, errors) is always judged on the true features.
+    target_motion : an `evs.TargetMotion` (static, linear or circular, optional feed-forward),
+        or None (a fixed target). It is a part of the real loop like the five above.
+    law : "evs" (the paper's camera + sonar law, the default) or "ibvs" (the vision-only
+        baseline: bearing and depth from the target's apparent size; it runs the real loop).
+    baseline : an `evs.Baseline` (target size, assumed size, width noise, interaction at the
+        current or desired features), used when ``law == "ibvs"``; None: its defaults.
 
     Defaults are the paper's Section 5 example (see `Scenario.paper`).
     """
@@ -56,6 +62,9 @@ class Scenario:
     calibration: Calibration | None = None
     timing: Timing | None = None
     actuator: Actuator | None = None
+    target_motion: TargetMotion | None = None
+    baseline: Baseline | None = None
+    law: str = "evs"
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
     _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
 
@@ -71,16 +80,18 @@ class Scenario:
             part = getattr(self, cls.key)
             if part is not None and not isinstance(part, cls):
                 raise InvalidParameterError(f"invalid {cls.key} = {part!r}: must be an evs.{cls.__name__} or None")
+        if not isinstance(self.law, str) or self.law not in LAWS:
+            raise InvalidParameterError(f"invalid law = {self.law!r}: must be one of {list(LAWS)}")
         set_(self, "_core_scenario", self._build_core())
         # After the scenario: dt is valid here, and the control period is checked against it.
-        set_(self, "_core_realism", build_realism(self.dt, self._parts()))
+        set_(self, "_core_realism", build_realism(self.dt, self._parts(), self.law))
 
     def _parts(self) -> dict[str, Any]:
         return {cls.key: getattr(self, cls.key) for cls in PARTS}
 
     def _build_core(self) -> _core.Scenario:
         return _core.Scenario(
-            np.array(self.target),
+            np.array(self.target_start),
             np.array(self.initial_pose),
             self.focal_length,
             np.array(self.desired),
@@ -98,15 +109,31 @@ class Scenario:
     def __setstate__(self, state: dict[str, Any]) -> None:
         for cls in PARTS:  # pickles of scenarios from before the real loop existed
             state.setdefault(cls.key, None)
+        state.setdefault("law", "evs")
         for k, v in state.items():
             object.__setattr__(self, k, v)
         object.__setattr__(self, "_core_scenario", self._build_core())
-        object.__setattr__(self, "_core_realism", build_realism(self.dt, self._parts()))
+        object.__setattr__(self, "_core_realism", build_realism(self.dt, self._parts(), self.law))
 
     def __repr__(self) -> str:
         # The parts of the real loop only when given: an ideal scenario reads as it always did.
-        shown = [f for f in dataclasses.fields(self) if f.repr and (f.name not in self._parts() or getattr(self, f.name) is not None)]
+        shown = [f for f in dataclasses.fields(self) if f.repr and (f.name not in self._parts() or getattr(self, f.name) is not None)
+                 and not (f.name == "law" and self.law == "evs")]
         return f"Scenario({', '.join(f'{f.name}={getattr(self, f.name)!r}' for f in shown)})"
+
+    @property
+    def target_start(self) -> tuple[float, float]:
+        """The target's world position at t = 0: `target`, except for a circular
+        `target_motion` with an explicit centre (its circle's point at t = 0)."""
+        if self.target_motion is None:
+            return self.target
+        return self.target_motion.initial_position(self.target)
+
+    def target_path(self, t: Any) -> np.ndarray:
+        """The target's world positions p_w(t), (n, 2), at times t (n,)."""
+        if self.target_motion is None:
+            return np.tile(np.asarray(self.target, dtype=np.float64), (len(np.atleast_1d(t)), 1))
+        return self.target_motion.position(t, self.target)
 
     @property
     def realism(self) -> _core.Realism | None:
@@ -116,7 +143,8 @@ class Scenario:
 
     @property
     def is_realistic(self) -> bool:
-        """Whether any of camera, sonar, calibration, timing, actuator is given."""
+        """Whether any of camera, sonar, calibration, timing, actuator, target_motion, baseline
+        is given, or the law is the baseline ("ibvs")."""
         return self._core_realism is not None
 
     @classmethod
@@ -155,6 +183,8 @@ class Scenario:
             part = d.pop(cls.key)
             if part is not None:
                 d[cls.key] = part.to_dict()
+        if d["law"] == "evs":
+            del d["law"]  # as the parts: an EVS scenario's dict is what it was before the baseline
         return d
 
     @classmethod

@@ -50,6 +50,7 @@ class Trajectory:
     max_abs_bearing: float
     peak_abs_u: np.ndarray
     measured: np.ndarray | None = None
+    target_path: np.ndarray | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -127,7 +128,8 @@ class Trajectory:
         ax = _axes(ax)
         ax.plot(self.t, self.s[:, 1], label=r"$\delta$")
         if self.measured is not None:
-            ax.plot(self.t, self.measured[:, 1], lw=0.7, alpha=0.8, drawstyle="steps-post", label=r"$\hat\delta$ measured")
+            label = r"$\hat Z$ measured (depth)" if self.scenario.law == "ibvs" else r"$\hat\delta$ measured"
+            ax.plot(self.t, self.measured[:, 1], lw=0.7, alpha=0.8, drawstyle="steps-post", label=label)
         ax.axhline(self.scenario.desired[1], ls="--", c="k", lw=0.8, label=r"$\delta^*$")
         ax.set(title="Distance", xlabel="t (s)", ylabel="m")
         ax.legend()
@@ -148,7 +150,8 @@ class Trajectory:
         return ax
 
     def plot_world_path(self, ax: "Axes | None" = None) -> "Axes":
-        """The robot's path in the world with the target and the goal circle (Fig. 6, right)."""
+        """The robot's path in the world with the target (its path, if it moves) and the goal
+        circle around its final position (Fig. 6, right)."""
         import matplotlib.patches as mpatches
 
         ax = _axes(ax)
@@ -156,7 +159,11 @@ class Trajectory:
         ax.plot(x, y, label="robot")
         step = max(1, len(x) // 12)
         ax.quiver(x[::step], y[::step], np.cos(th[::step]), np.sin(th[::step]), angles="xy", width=0.004, alpha=0.6)
-        tx, ty = self.scenario.target
+        path = self.target_path if self.target_path is not None else self.scenario.target_path(self.t)
+        tx, ty = path[-1]
+        if len(path) and np.any(path != path[0]):
+            ax.plot(path[:, 0], path[:, 1], "r:", lw=1.2, label="target path")
+            ax.plot(*path[0], "rx", label="target start")
         ax.plot(tx, ty, "r*", ms=12, label="target")
         ax.add_patch(mpatches.Circle((tx, ty), self.scenario.desired[1], fill=False, ls="--", ec="gray", label=r"$\delta = \delta^*$"))
         ax.set(title="Global", xlabel="x (m)", ylabel="y (m)")
@@ -200,7 +207,8 @@ def _axes(ax: "Axes | None") -> "Axes":
 #: Why a realistic loop can have no sample at all, by status.
 _NO_SAMPLE_REASONS = {
     "target_lost": "the camera does not see the target (behind it or outside its field of view) or the sonar has "
-                   "no echo (outside every beam, beyond max_range, or closer than twice the ring radius)",
+                   "no echo (outside every beam, beyond max_range, or closer than twice the ring radius), or, for the "
+                   "vision-only baseline, the target's apparent width is not positive",
     "collision": "the controller's first range estimate is not positive",
     "numerical_failure": "the control law overflows at the first reading",
 }
@@ -232,18 +240,20 @@ def simulate(scenario: Scenario, every: int = 1, seed: int = 0, *, index: int = 
         if len(d["t"]) == 0:
             status = d["status"]
             x, y, _ = scenario.initial_pose
-            tx, ty = scenario.target
+            tx, ty = scenario.target_start
             raise OutOfDomainError(
                 f"the realistic loop stops before its first sample (status {status}): "
                 f"{_NO_SAMPLE_REASONS.get(status, 'the first reading is unusable')}; "
                 f"at the start the target is {np.hypot(tx - x, ty - y):.6g} m away at "
                 f"{np.degrees(_bearing(scenario)):.6g} deg from the optical axis"
             )
+    if "target_path" not in d:
+        d["target_path"] = scenario.target_path(d["t"])
     return Trajectory(scenario=scenario, **d)
 
 
 def _bearing(scenario: Scenario) -> float:
     """The target's angle from the optical axis at the start, rad, in (-pi, pi]."""
     x, y, th = scenario.initial_pose
-    tx, ty = scenario.target
+    tx, ty = scenario.target_start
     return float(np.angle(np.exp(1j * (np.arctan2(ty - y, tx - x) - th))))

@@ -14,10 +14,13 @@
 //! | [`controller`] | `u = J⁻¹ K (s* − s)` | eqs. 15, 16 |
 //! | [`integrator`] | classic RK4 | |
 //! | [`simulation`] | the closed loop, outcome metrics | §5 |
+//! | [`realism`], [`sensors`] | the real loop: sensors, calibration, timing, limits, moving targets | §2, issue 4 |
+//! | [`baseline`] | the vision-only IBVS baseline `(γ, Z)` | issue 4 |
 //!
 //! Pure Rust: no Python anywhere in the dependency tree.
 
 pub mod actuation;
+pub mod baseline;
 pub mod batch;
 pub mod controller;
 pub mod error;

@@ -7,12 +7,25 @@
 //! drawn per trajectory from a PCG generator seeded by `(seed, index)`, so a trajectory's
 //! result depends only on its own inputs, never on threads or chunking, and zero noise adds
 //! exactly nothing.
+//!
+//! The target may move ([`TargetMotion`]). The landmark chart then carries the target's own
+//! velocity: from `p_b = R(θ)ᵀ (p_w − d)`,
+//! `ṗ_b = Ṙᵀ (p_w − d) + Rᵀ (ṗ_w − ḋ) = J_ℓ M u + R(θ)ᵀ ṗ_w(t)` (the first two terms are the
+//! fixed-target kinematics, eq. 6), so the loop needs the heading `θ` (in the state) and the
+//! time of each RK4 stage. Proven against finite differences of `ℓ(g(t), p_w(t))` in
+//! `tests::moving_target_kinematics_match_finite_differences`.
+//!
+//! The law is EVS by default; `Realism::baseline = Some(..)` runs the vision-only baseline of
+//! [`crate::baseline`] on the same sensors, noise and calibration instead.
 
+use crate::baseline::{Baseline, InteractionAt, ibvs_desired, ibvs_interaction_matrix, ibvs_interaction_matrix_inverse, ibvs_law};
 use crate::batch::{BatchGains, BatchOptions, gain_rows, validate_poses};
 use crate::controller::{Controller, Gain};
-use crate::error::{EvsError, Result, positive};
+use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
+use crate::integrator::rk4_step_t;
+use crate::landmark::landmark_map_xyt;
+use crate::error::{EvsError, Result, finite, positive};
 use crate::feature::{Features, feature_map};
-use crate::integrator::rk4_step;
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
 use crate::simulation::{LoopState, Outcome, OutcomeTracker, RANGE_FLOOR, Scenario, Status, Trajectory};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
@@ -95,6 +108,74 @@ impl Timing {
     }
 }
 
+/// How the target moves in the world frame. `p₀` is the scenario's target, its position at
+/// `t = 0` (for `Circular` with an explicit centre the caller makes `p₀` the circle's point
+/// at `t = 0`; see [`TargetMotion::initial_position`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum TargetMotion {
+    /// `p_w(t) = p₀`.
+    #[default]
+    Static,
+    /// `p_w(t) = p₀ + v t`, `v` in m/s.
+    Linear { velocity: Vector2<f64> },
+    /// `p_w(t) = c + ρ (cos(ω t + φ₀), sin(ω t + φ₀))`; `center = None` puts the circle
+    /// through `p₀` at `t = 0`, i.e. `c = p₀ − ρ (cos φ₀, sin φ₀)`.
+    Circular { center: Option<Point2<f64>>, radius: f64, rate: f64, phase: f64 },
+}
+
+impl TargetMotion {
+    pub fn validate(&self) -> Result<()> {
+        match *self {
+            TargetMotion::Static => Ok(()),
+            TargetMotion::Linear { velocity } => {
+                finite("target_motion.velocity[0]", velocity.x)?;
+                finite("target_motion.velocity[1]", velocity.y).map(|_| ())
+            }
+            TargetMotion::Circular { center, radius, rate, phase } => {
+                if let Some(c) = center {
+                    finite("target_motion.center[0]", c.x)?;
+                    finite("target_motion.center[1]", c.y)?;
+                }
+                positive("target_motion.radius", radius)?;
+                finite("target_motion.rate", rate)?;
+                finite("target_motion.phase", phase).map(|_| ())
+            }
+        }
+    }
+
+    /// The target's position at `t = 0` given the scenario's target `p₀`.
+    pub fn initial_position(&self, p0: &Point2<f64>) -> Point2<f64> {
+        self.position(0.0, p0)
+    }
+
+    /// `p_w(t)`, m, world frame.
+    #[inline]
+    pub fn position(&self, t: f64, p0: &Point2<f64>) -> Point2<f64> {
+        match *self {
+            TargetMotion::Static => *p0,
+            TargetMotion::Linear { velocity } => p0 + velocity * t,
+            TargetMotion::Circular { center, radius, rate, phase } => {
+                let c = center.unwrap_or_else(|| p0 - Vector2::new(phase.cos(), phase.sin()) * radius);
+                let (sin, cos) = (rate * t + phase).sin_cos();
+                c + Vector2::new(cos, sin) * radius
+            }
+        }
+    }
+
+    /// `ṗ_w(t)`, m/s, world frame.
+    #[inline]
+    pub fn velocity(&self, t: f64) -> Vector2<f64> {
+        match *self {
+            TargetMotion::Static => Vector2::zeros(),
+            TargetMotion::Linear { velocity } => velocity,
+            TargetMotion::Circular { radius, rate, phase, .. } => {
+                let (sin, cos) = (rate * t + phase).sin_cos();
+                Vector2::new(-sin, cos) * (radius * rate)
+            }
+        }
+    }
+}
+
 /// Everything that makes a loop real. `Realism::default()` with `Timing` at every step and
 /// no latency, perfect sensors and calibration, and no limits is the ideal digital loop.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -104,6 +185,13 @@ pub struct Realism {
     pub calibration: Calibration,
     pub timing: Option<Timing>,
     pub actuator: Actuator,
+    /// How the target moves (static by default).
+    pub target: TargetMotion,
+    /// Feed-forward of the estimated target-induced feature rate (see [`simulate_real`]).
+    pub feedforward: bool,
+    /// `Some`: the vision-only baseline law ([`crate::baseline`]) instead of EVS; the
+    /// controller's readings are then `[γ̂, Ẑ]` and the sonar is not used.
+    pub baseline: Option<Baseline>,
 }
 
 impl Realism {
@@ -111,6 +199,10 @@ impl Realism {
         self.camera.validate()?;
         self.sonar.validate()?;
         self.calibration.validate()?;
+        self.target.validate()?;
+        if let Some(b) = &self.baseline {
+            b.validate()?;
+        }
         self.actuator.validate()
     }
 
@@ -121,8 +213,16 @@ impl Realism {
 
 /// The noise generator of trajectory `index` of a sweep seeded with `seed`.
 pub fn trajectory_rng(seed: u64, index: u64) -> Pcg64Mcg {
+    stream_rng(seed, index, 0)
+}
+
+/// Stream `stream` of trajectory `index` (0 is [`trajectory_rng`]). The baseline's width
+/// noise has its own stream (1), so that adding it leaves the pixel and range noise of the
+/// same `(seed, index)` exactly as the EVS loop sees them.
+pub fn stream_rng(seed: u64, index: u64, stream: u64) -> Pcg64Mcg {
     // SplitMix64 of the pair gives well-separated 64-bit seeds for neighbouring indices.
     let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_add(0xD1B5_4A32_D192_ED03);
+    z ^= stream.wrapping_mul(0x2545_F491_4F6C_DD1D);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     Pcg64Mcg::seed_from_u64(z ^ (z >> 31))
@@ -131,11 +231,27 @@ pub fn trajectory_rng(seed: u64, index: u64) -> Pcg64Mcg {
 /// One realistic closed loop. `record_every = 0` keeps no history (sweeps); otherwise every
 /// `record_every`-th sample and the last are recorded in the returned trajectory, whose
 /// `s` rows are the true features (the controller's readings are in `measured`).
+///
+/// With `real.feedforward` the law subtracts an estimate of the feature rate the moving
+/// target causes: `u_k = J(ŝ_k)⁻¹ (K (s* − ŝ_k) − ŝ̇_target)` with
+/// `ŝ̇_target = (ŝ_k − ŝ_{k−1}) / T − J(ŝ_k) u_{k−1}`, where `ŝ_k`, `ŝ_{k−1}` are the two
+/// latest readings the law has acted on, `T` the controller period and `u_{k−1}` the
+/// control that was applied between those two readings. The first reading has no estimate
+/// (plain law). The finite difference amplifies measurement noise by `√2 / T`.
 pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, seed: u64, index: u64, record_every: usize) -> RealRun {
     let timing = real.timing();
     let mut rng = trajectory_rng(seed, index);
+    let mut size_rng = real.baseline.map(|_| stream_rng(seed, index, 1));
     let mut tracker = OutcomeTracker::new(sc);
-    let mut q = sc.initial_state();
+    let motion = real.target;
+    let p0 = sc.target;
+    let moving = motion != TargetMotion::Static;
+    let mut q = if moving {
+        let p = landmark_map_xyt(&sc.initial_pose, &motion.initial_position(&p0));
+        Vector4::new(p.x, p.y, sc.initial_pose[2], 0.0)
+    } else {
+        sc.initial_state()
+    };
     let mut history = (record_every > 0).then(|| Trajectory {
         t: Vec::new(),
         pose: Vec::new(),
@@ -145,16 +261,24 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
         outcome: tracker.clone().finish(None),
     });
     let mut measured_rows = Vec::new();
+    let mut target_rows = Vec::new();
     // Readings waiting out the latency, oldest first; the last valid range for dropouts.
     // A latency longer than the run never delivers a reading: no need to hold more than that.
     let samples = sc.steps / timing.steps_per_sample + 1;
     let mut pipeline: std::collections::VecDeque<Features> = std::collections::VecDeque::with_capacity(timing.latency.min(samples) + 1);
+    // Feed-forward: the last reading acted on, and the controls applied at the last
+    // `latency + 1` samples (the oldest is the one applied between the two readings acted on).
+    let mut previous_used: Option<Features> = None;
+    let mut applied: std::collections::VecDeque<Vector2<f64>> = std::collections::VecDeque::new();
+    let period = timing.steps_per_sample as f64 * sc.dt;
     let mut last_tof: Option<f64> = None;
     let mut u = Vector2::zeros();
     let mut measured = Vector2::repeat(f64::NAN);
     let mut stopped = None;
     let lambda = controller.focal_length();
+    let ibvs_goal = ibvs_desired(controller.desired(), lambda);
     for k in 0..=sc.steps {
+        let t = k as f64 * sc.dt;
         // The truth at this sample.
         let p = Point2::new(q[0], q[1]);
         let s_true = match truth(sc, &p) {
@@ -168,20 +292,35 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
             // Noise is drawn at every controller sample, used or not, so that the stream
             // does not depend on what the sensors saw.
             let (zc, zs): (f64, f64) = (rng.sample(StandardNormal), rng.sample(StandardNormal));
+            // The baseline's width noise comes from its own stream: both laws see the same
+            // pixel and range noise for the same (seed, index).
+            let zw: f64 = size_rng.as_mut().map_or(0.0, |r| r.sample(StandardNormal));
             let Some(pixel) = real.camera.read(&p, zc) else {
                 stopped = Some(Status::TargetLost);
                 break;
             };
-            // No echo (between beams, out of range): hold the last range.
-            let tof = real.sonar.read(&p, zs).or(last_tof);
-            let Some(tof) = tof else {
-                stopped = Some(Status::TargetLost);
-                break;
-            };
-            last_tof = Some(tof);
-            let Some(s_hat) = controller_features(pixel, tof, lambda, &real.camera, &real.sonar, &real.calibration) else {
-                stopped = Some(Status::TargetLost);
-                break;
+            let s_hat = if let Some(b) = real.baseline {
+                // Vision only: bearing and depth from the apparent width, no sonar.
+                let est_focal_px = real.calibration.focal_mm.unwrap_or(real.camera.focal_mm) * real.camera.pixels_per_mm;
+                let width = b.read_width(real.camera.focal_px(), p.x - real.camera.offset.x, zw, real.camera.quantize);
+                let Some(depth) = b.depth(est_focal_px, width) else {
+                    stopped = Some(Status::TargetLost);
+                    break;
+                };
+                Vector2::new(lambda * pixel / est_focal_px, depth)
+            } else {
+                // No echo (between beams, out of range): hold the last range.
+                let tof = real.sonar.read(&p, zs).or(last_tof);
+                let Some(tof) = tof else {
+                    stopped = Some(Status::TargetLost);
+                    break;
+                };
+                last_tof = Some(tof);
+                let Some(s_hat) = controller_features(pixel, tof, lambda, &real.camera, &real.sonar, &real.calibration) else {
+                    stopped = Some(Status::TargetLost);
+                    break;
+                };
+                s_hat
             };
             measured = s_hat;
             if timing.latency < samples {
@@ -193,7 +332,25 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
                     stopped = Some(Status::Collision);
                     break;
                 }
-                real.actuator.apply(controller.step_unchecked(&s_used))
+                let mut law = match real.baseline {
+                    None => controller.step_unchecked(&s_used),
+                    Some(b) => ibvs_law(&s_used, &ibvs_goal, controller.gain().matrix(), lambda, b.interaction),
+                };
+                if real.feedforward {
+                    if let (Some(prev), Some(u_between)) = (previous_used, applied.front().filter(|_| applied.len() > timing.latency)) {
+                        let (l, l_inv) = match real.baseline {
+                            None => (interaction_matrix(&s_used, lambda), interaction_matrix_inverse(&s_used, lambda)),
+                            Some(b) => {
+                                let at = if b.interaction == InteractionAt::Current { s_used } else { ibvs_goal };
+                                (ibvs_interaction_matrix(&s_used, lambda), ibvs_interaction_matrix_inverse(&at, lambda))
+                            }
+                        };
+                        let target_rate = (s_used - prev) / period - l * u_between;
+                        law -= l_inv * target_rate;
+                    }
+                    previous_used = Some(s_used);
+                }
+                real.actuator.apply(law)
             } else {
                 Vector2::zeros() // nothing to act on yet: stand still
             };
@@ -201,9 +358,15 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
                 stopped = Some(Status::NumericalFailure);
                 break;
             }
+            if real.feedforward && timing.latency < samples {
+                applied.push_back(u);
+                if applied.len() > timing.latency + 1 {
+                    applied.pop_front();
+                }
+            }
         }
-        let t = k as f64 * sc.dt;
-        let pose = sc.world_pose(&q);
+        let p_w = motion.position(t, &p0);
+        let pose = if moving { sc.world_pose_at(&q, &p_w) } else { sc.world_pose(&q) };
         tracker.record(t, &pose, q[3], &s_true, &u);
         if let Some(h) = history.as_mut() {
             if k % record_every == 0 || k == sc.steps {
@@ -213,6 +376,7 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
                 h.u.extend_from_slice(u.as_slice());
                 h.landmark.extend_from_slice(&[p.x, p.y]);
                 measured_rows.extend_from_slice(measured.as_slice());
+                target_rows.extend_from_slice(&[p_w.x, p_w.y]);
             }
         }
         if k == sc.steps {
@@ -220,7 +384,12 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
         }
         // The plant under the held control: the unicycle needs no features, so no domain.
         let held = u;
-        let next = rk4_step(|x: &LoopState| Ok::<_, ()>(plant_rate(x, &held)), &q, sc.dt).expect("infallible");
+        let next = if moving {
+            rk4_step_t(|ts, x: &LoopState| Ok::<_, ()>(moving_plant_rate(x, &held, &motion.velocity(ts))), t, &q, sc.dt)
+        } else {
+            rk4_step_t(|_, x: &LoopState| Ok::<_, ()>(plant_rate(x, &held)), t, &q, sc.dt)
+        }
+        .expect("infallible");
         if !next.iter().all(|v| v.is_finite()) {
             stopped = Some(Status::NumericalFailure);
             break;
@@ -231,7 +400,7 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
     if let Some(h) = history.as_mut() {
         h.outcome = outcome;
     }
-    RealRun { outcome, history, measured: measured_rows }
+    RealRun { outcome, history, measured: measured_rows, target_path: target_rows }
 }
 
 /// The result of [`simulate_real`].
@@ -241,6 +410,8 @@ pub struct RealRun {
     pub history: Option<Trajectory>,
     /// The controller's latest readings `[γ̂, δ̂]` at each recorded sample (row-major).
     pub measured: Vec<f64>,
+    /// The target's world position `[x, y]` at each recorded sample (row-major).
+    pub target_path: Vec<f64>,
 }
 
 /// The true features at body-frame point `p`, or why the loop cannot go on.
@@ -262,6 +433,15 @@ fn truth(sc: &Scenario, p: &Point2<f64>) -> std::result::Result<Features, Status
 #[inline]
 fn plant_rate(q: &LoopState, u: &Vector2<f64>) -> LoopState {
     Vector4::new(-u[0] + q[1] * u[1], -q[0] * u[1], u[1], u[0].abs())
+}
+
+/// The loop state's rate with a moving target of world velocity `v_w`:
+/// `ṗ = J_ℓ M u + R(θ)ᵀ v_w`, `θ̇ = u₂`, `|u₁|`.
+#[inline]
+fn moving_plant_rate(q: &LoopState, u: &Vector2<f64>, v_w: &Vector2<f64>) -> LoopState {
+    let (sin, cos) = q[2].sin_cos();
+    let r_t_v = Vector2::new(cos * v_w.x + sin * v_w.y, -sin * v_w.x + cos * v_w.y);
+    plant_rate(q, u) + Vector4::new(r_t_v.x, r_t_v.y, 0.0, 0.0)
 }
 
 /// Realistic loops for a batch, as [`crate::batch::simulate_batch`] (same inputs, same
@@ -457,5 +637,169 @@ mod tests {
         let c = simulate_real(&sc, &real, &sc.controller, 5, 18, 0).outcome;
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
         assert_ne!(a.final_pose, c.final_pose);
+    }
+
+    fn moving(target: TargetMotion, feedforward: bool) -> Realism {
+        Realism { target, feedforward, ..Realism::default() }
+    }
+
+    #[test]
+    fn linear_target_at_rest_is_the_static_loop_bit_for_bit() {
+        let still = moving(TargetMotion::Linear { velocity: Vector2::zeros() }, false);
+        let a = run(&still, 0);
+        let b = run(&Realism::default(), 0);
+        let (ha, hb) = (a.history.unwrap(), b.history.unwrap());
+        assert_eq!(ha, hb);
+        assert_eq!(a.measured, b.measured);
+        assert!(a.target_path.chunks(2).all(|w| w == [6.0, 3.0]));
+        // Feed-forward of a static target estimates a rate of (nearly) zero: same destination.
+        let ff = run(&moving(TargetMotion::Static, true), 0);
+        assert_eq!(ff.outcome.status, Status::Converged);
+        assert!((ff.outcome.final_pose - b.outcome.final_pose).norm() < 1e-3);
+    }
+
+    #[test]
+    fn moving_target_kinematics_match_finite_differences() {
+        // d/dt ℓ(g(t), p_w(t)) along the unicycle flow and the target's motion equals
+        // J_ℓ M u + R(θ)ᵀ ṗ_w(t).
+        use crate::actuation::unicycle_pose_rate;
+        let motions = [
+            TargetMotion::Linear { velocity: Vector2::new(0.4, -0.7) },
+            TargetMotion::Circular { center: Some(Point2::new(1.0, 2.0)), radius: 1.5, rate: 0.8, phase: 0.3 },
+            TargetMotion::Circular { center: None, radius: 0.5, rate: -2.0, phase: -1.0 },
+        ];
+        let p0 = Point2::new(6.0, 3.0);
+        for motion in motions {
+            for (pose, u, t) in [
+                (Vector3::new(0.3, -0.2, 0.4), Vector2::new(0.7, -0.3), 1.3),
+                (Vector3::new(-1.0, 2.0, -2.5), Vector2::new(-0.2, 1.1), 0.0),
+                (Vector3::new(4.0, 1.0, 3.0), Vector2::new(1.5, 0.2), 7.9),
+            ] {
+                let h = 1e-6;
+                let rate = unicycle_pose_rate(pose[2], &u);
+                let l = |s: f64| landmark_map_xyt(&(pose + rate * s), &motion.position(t + s, &p0));
+                let fd = (l(h) - l(-h)) / (2.0 * h);
+                let p = landmark_map_xyt(&pose, &motion.position(t, &p0));
+                let q = Vector4::new(p.x, p.y, pose[2], 0.0);
+                let analytic = moving_plant_rate(&q, &u, &motion.velocity(t));
+                let err = (fd - Vector2::new(analytic[0], analytic[1])).norm();
+                assert!(err < 1e-7, "{motion:?} {pose} {u}: {fd} vs {analytic}");
+                // And the target's velocity is the derivative of its position.
+                let v_fd = (motion.position(t + h, &p0) - motion.position(t - h, &p0)) / (2.0 * h);
+                assert!((v_fd - motion.velocity(t)).norm() < 1e-7);
+            }
+        }
+    }
+
+    /// The paper's loop after a transient, chasing a target that moves at 0.3 m/s along +x.
+    fn chase(feedforward: bool, k2: f64) -> RealRun {
+        let c = Controller::new(1.0, Gain::diagonal(1.0, k2).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 40.0, 1e-3, 0.0).unwrap();
+        let real = moving(TargetMotion::Linear { velocity: Vector2::new(0.3, 0.0) }, feedforward);
+        simulate_real(&sc, &real, &c, 0, 0, 1)
+    }
+
+    #[test]
+    fn constant_velocity_target_lags_without_feedforward_and_not_with_it() {
+        // Without feed-forward the error obeys ṡ̃ = −K s̃ + ṡ_target. Trailing the target at
+        // γ = 0 the target-induced rate is (0, |v|): the steady state is γ̃ = 0, δ̃ = |v| / k₂.
+        for k2 in [0.5, 1.0, 2.0] {
+            let plain = chase(false, k2).outcome;
+            let lag = 0.3 / k2;
+            assert!(plain.final_error[0].abs() < 5e-3 * lag, "{k2}: {}", plain.final_error);
+            assert!((plain.final_error[1] - lag).abs() < 0.02 * lag, "{k2}: {} vs {lag}", plain.final_error);
+            // With it the error decays to the O(T) error of the estimator (here ~1e-6, 4 orders below the lag).
+            let ff = chase(true, k2).outcome;
+            assert!(ff.final_error.norm() < 1e-4 * lag, "{k2}: {}", ff.final_error);
+        }
+    }
+
+    #[test]
+    fn circular_target_draws_its_circle() {
+        let motion = TargetMotion::Circular { center: Some(Point2::new(6.0, 2.0)), radius: 1.0, rate: 0.5, phase: std::f64::consts::FRAC_PI_2 };
+        let sc = paper(); // target (6, 3): the circle's point at t = 0
+        assert_eq!(motion.initial_position(&sc.target), Point2::new(6.0 + std::f64::consts::FRAC_PI_2.cos(), 3.0));
+        let r = simulate_real(&sc, &moving(motion, true), &sc.controller, 0, 0, 1);
+        let h = r.history.unwrap();
+        assert_eq!(r.target_path.len(), 2 * h.t.len());
+        for (w, t) in r.target_path.chunks(2).zip(&h.t) {
+            assert!(((w[0] - 6.0).hypot(w[1] - 2.0) - 1.0).abs() < 1e-12);
+            assert!((w[1] - 2.0 - (0.5 * t + std::f64::consts::FRAC_PI_2).sin()).abs() < 1e-12);
+        }
+        // The recorded world pose sees the target where the landmark chart says it is.
+        for k in (0..h.t.len()).step_by(97) {
+            let pose = Vector3::new(h.pose[3 * k], h.pose[3 * k + 1], h.pose[3 * k + 2]);
+            let p_w = Point2::new(r.target_path[2 * k], r.target_path[2 * k + 1]);
+            let p = landmark_map_xyt(&pose, &p_w);
+            assert!((p.x - h.landmark[2 * k]).abs() < 1e-9 && (p.y - h.landmark[2 * k + 1]).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn bad_target_motion_names_the_field() {
+        let bad = [
+            (TargetMotion::Linear { velocity: Vector2::new(f64::NAN, 0.0) }, "target_motion.velocity[0]"),
+            (TargetMotion::Circular { center: None, radius: 0.0, rate: 1.0, phase: 0.0 }, "target_motion.radius"),
+            (TargetMotion::Circular { center: None, radius: 1.0, rate: f64::INFINITY, phase: 0.0 }, "target_motion.rate"),
+            (TargetMotion::Circular { center: Some(Point2::new(0.0, f64::NAN)), radius: 1.0, rate: 1.0, phase: 0.0 }, "target_motion.center[1]"),
+        ];
+        for (m, name) in bad {
+            match moving(m, false).validate() {
+                Err(EvsError::InvalidParameter { name: got, .. }) => assert_eq!(got, name),
+                other => panic!("{m:?}: {other:?}"),
+            }
+        }
+    }
+
+    fn ibvs(assumed: f64, at: InteractionAt) -> Realism {
+        let b = Baseline { target_size: 0.5, assumed_size: assumed, size_noise: 0.0, interaction: at };
+        Realism { baseline: Some(b), ..Realism::default() }
+    }
+
+    #[test]
+    fn noiseless_baseline_converges_to_the_goal() {
+        let sc = paper();
+        let goal = ibvs_desired(sc.controller.desired(), 1.0);
+        for at in [InteractionAt::Current, InteractionAt::Desired] {
+            let r = simulate_real(&sc, &ibvs(0.5, at), &sc.controller, 0, 0, 1);
+            assert_eq!(r.outcome.status, Status::Converged, "{at:?}");
+            let m = &r.measured[r.measured.len() - 2..];
+            assert!((m[0] - goal[0]).abs() < 1e-3 && (m[1] - goal[1]).abs() < 1e-3, "{at:?}: {m:?}"); // e⁻¹⁰ of the start after 10 s
+            assert!(r.outcome.final_error.norm() < 1e-3);
+        }
+        // With L at the current features the estimated features decay as exp(−K t) up to the
+        // O(dt) of the held control: after 1 s the error is e⁻¹ of the start.
+        let r = simulate_real(&sc, &ibvs(0.5, InteractionAt::Current), &sc.controller, 0, 0, 1);
+        let (m0, m1) = (Vector2::new(r.measured[0], r.measured[1]), Vector2::new(r.measured[200], r.measured[201]));
+        let ratio = (m1 - goal).norm() / (m0 - goal).norm();
+        assert!((ratio - (-1.0f64).exp()).abs() < 0.01, "{ratio}");
+    }
+
+    #[test]
+    fn a_size_error_biases_the_baseline_and_not_evs() {
+        // D̂ = 1.2 D reads Ẑ = 1.2 Z: the baseline stops where Ẑ = Z*, i.e. at Z = Z* / 1.2.
+        let sc = paper();
+        let b = simulate_real(&sc, &ibvs(0.6, InteractionAt::Current), &sc.controller, 0, 0, 1).outcome;
+        assert_eq!(b.status, Status::NotConverged);
+        assert!((b.final_s[1] - 2.0 / 1.2).abs() < 1e-4 && b.final_s[0].abs() < 1e-4, "{}", b.final_s);
+        let evs = simulate_real(&sc, &Realism::default(), &sc.controller, 0, 0, 1).outcome;
+        assert_eq!(evs.status, Status::Converged);
+        assert!((evs.final_s[1] - 2.0).abs() < 1e-3);
+    }
+
+    #[test]
+    fn the_baseline_sees_the_same_pixel_noise() {
+        // Same (seed, index): the first bearing reading is the same for both laws.
+        let sc = paper();
+        let cam = Camera { pixel_noise: 3.0, ..Camera::default() };
+        // The robot held still (no reading reaches the law), so both see the same target.
+        let still = Some(Timing { steps_per_sample: 1, latency: 5000 });
+        let mut noisy = ibvs(0.5, InteractionAt::Current);
+        noisy.baseline.as_mut().unwrap().size_noise = 1.0;
+        let a = simulate_real(&sc, &Realism { camera: cam, timing: still, ..Realism::default() }, &sc.controller, 9, 4, 1);
+        let b = simulate_real(&sc, &Realism { camera: cam, timing: still, ..noisy }, &sc.controller, 9, 4, 1);
+        let gammas = |m: &[f64]| m.chunks(2).map(|r| r[0]).collect::<Vec<_>>();
+        assert_eq!(gammas(&a.measured), gammas(&b.measured));
+        assert!(a.measured[0] != 0.5);
     }
 }

@@ -163,6 +163,13 @@ impl Scenario {
         pose_from_landmark(&Point2::new(q[0], q[1]), q[2], &self.target)
     }
 
+    /// The world pose `[x, y, θ]` of a loop state when the target is at `p_w`: a moving
+    /// target's position at the state's time (`d = p_w(t) − R(θ) p`).
+    #[inline]
+    pub fn world_pose_at(&self, q: &LoopState, p_w: &Point2<f64>) -> Vector3<f64> {
+        pose_from_landmark(&Point2::new(q[0], q[1]), q[2], p_w)
+    }
+
     /// Features seen from state `q`, or why the law is undefined there.
     #[inline]
     pub fn observe(&self, q: &LoopState) -> std::result::Result<(Point2<f64>, Features), Status> {

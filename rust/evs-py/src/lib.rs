@@ -146,7 +146,10 @@ impl PyRealism {
         transducers = 0, beam_width = 25f64.to_radians(), range_noise = 0.0, range_resolution = 0.0,
         max_range = f64::INFINITY, est_focal_mm = None, est_speed_of_sound = None, est_ring_radius = None,
         est_camera_offset = None, control_period = None, latency = 0, v_max = f64::INFINITY,
-        w_max = f64::INFINITY, saturation = "clamp"))]
+        w_max = f64::INFINITY, saturation = "clamp", target_motion = "static", target_velocity = (0.0, 0.0),
+        target_center = None, target_radius = 1.0, target_rate = 0.0, target_phase = 0.0, feedforward = false,
+        law = "evs", baseline_depth_from = "size", baseline_target_size = 0.5, baseline_assumed_size = None,
+        baseline_size_noise = 0.0, baseline_interaction = "current"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         dt: f64,
@@ -172,13 +175,60 @@ impl PyRealism {
         v_max: f64,
         w_max: f64,
         saturation: &str,
+        target_motion: &str,
+        target_velocity: (f64, f64),
+        target_center: Option<(f64, f64)>,
+        target_radius: f64,
+        target_rate: f64,
+        target_phase: f64,
+        feedforward: bool,
+        law: &str,
+        baseline_depth_from: &str,
+        baseline_target_size: f64,
+        baseline_assumed_size: Option<f64>,
+        baseline_size_noise: f64,
+        baseline_interaction: &str,
     ) -> EvsResult<Self> {
-        use evs_core::realism::{Actuator, Realism, Saturation, Timing};
+        use evs_core::baseline::{Baseline, InteractionAt};
+        if baseline_depth_from != "size" {
+            return Err(EvsError::invalid("baseline.depth_from", baseline_depth_from, "must be \"size\" (depth from the apparent size)").into());
+        }
+        let interaction = match baseline_interaction {
+            "current" => InteractionAt::Current,
+            "desired" => InteractionAt::Desired,
+            other => return Err(EvsError::invalid("baseline.interaction", other, "must be \"current\" or \"desired\"").into()),
+        };
+        let baseline = Baseline {
+            target_size: baseline_target_size,
+            assumed_size: baseline_assumed_size.unwrap_or(baseline_target_size),
+            size_noise: baseline_size_noise,
+            interaction,
+        };
+        baseline.validate()?;
+        let baseline = match law {
+            "evs" => None,
+            "ibvs" => Some(baseline),
+            other => return Err(EvsError::invalid("law", other, "must be \"evs\" or \"ibvs\"").into()),
+        };
+        use evs_core::realism::{Actuator, Realism, Saturation, TargetMotion, Timing};
         use evs_core::sensors::{Calibration, Camera, Sonar};
         let mode = match saturation {
             "clamp" => Saturation::Clamp,
             "scale" => Saturation::Scale,
             other => return Err(EvsError::invalid("actuator.mode", other, "must be \"clamp\" or \"scale\"").into()),
+        };
+        let target = match target_motion {
+            "static" => TargetMotion::Static,
+            "linear" => TargetMotion::Linear { velocity: Vector2::new(target_velocity.0, target_velocity.1) },
+            "circular" => TargetMotion::Circular {
+                center: target_center.map(|(x, y)| Point2::new(x, y)),
+                radius: target_radius,
+                rate: target_rate,
+                phase: target_phase,
+            },
+            other => {
+                return Err(EvsError::invalid("target_motion.kind", other, "must be \"static\", \"linear\" or \"circular\"").into());
+            }
         };
         let timing = match control_period {
             Some(period) => Some(Timing::from_period(period, dt, latency)?),
@@ -196,6 +246,9 @@ impl PyRealism {
             },
             timing,
             actuator: Actuator { v_max, w_max, mode },
+            target,
+            feedforward,
+            baseline,
         };
         real.validate()?;
         Ok(PyRealism { real, dt })
@@ -236,13 +289,14 @@ fn simulate<'py>(
         None => (simulation::simulate_decimated(&sc, every), None),
         Some(real) => {
             let run = evs_core::realism::simulate_real(&sc, &real, &sc.controller, seed, index, every);
-            (run.history.expect("recorded"), Some(run.measured))
+            (run.history.expect("recorded"), Some((run.measured, run.target_path)))
         }
     });
     let o = tr.outcome;
     let d = PyDict::new(py);
-    if let Some(m) = measured {
+    if let Some((m, target_path)) = measured {
         d.set_item("measured", rows_out(py, m, 2)?)?;
+        d.set_item("target_path", rows_out(py, target_path, 2)?)?;
     }
     d.set_item("t", PyArray1::from_vec(py, tr.t))?;
     d.set_item("pose", rows_out(py, tr.pose, 3)?)?;
@@ -308,6 +362,15 @@ fn landmark_map<'py>(py: Python<'py>, pose: PyReadonlyArray1<'py, f64>, target: 
         return Err(EvsError::invalid("pose/target", format!("{pose:?} {target:?}"), "must be finite").into());
     }
     finite_out(py, "ℓ(g)", &landmark::landmark_map_xyt(&pose, &Point2::from(target)).coords)
+}
+
+#[pyfunction]
+fn ibvs_interaction_matrix<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
+    evs_core::error::positive("focal_length", focal_length)?;
+    let s = vec2("s", &s)?;
+    evs_core::error::finite("s[0] (gamma)", s[0])?;
+    evs_core::error::positive("s[1] (Z)", s[1])?;
+    finite_out(py, "L", &evs_core::baseline::ibvs_interaction_matrix(&s, focal_length))
 }
 
 #[pyfunction]
@@ -476,6 +539,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(interaction_matrix_inverse, m)?)?;
     m.add_function(wrap_pyfunction!(landmark_map, m)?)?;
     m.add_function(wrap_pyfunction!(landmark_jacobian, m)?)?;
+    m.add_function(wrap_pyfunction!(ibvs_interaction_matrix, m)?)?;
     m.add("STATUS_NAMES", simulation::Status::ALL.map(|s| s.name()).to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
