@@ -14,7 +14,6 @@ import hashlib
 import json
 import os
 import re
-import uuid
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -22,7 +21,7 @@ import numpy as np
 
 from . import _core
 from .errors import CheckpointError, EvsError
-from .result import SweepResult, columns_from_arrow, read_parquet, table_metadata, write_parquet_atomic
+from .result import SweepResult, columns_from_arrow, read_parquet, table_metadata, write_atomic, write_parquet_atomic
 from .scenario import Scenario
 
 MANIFEST = "manifest.json"
@@ -65,16 +64,7 @@ def read_manifest(path: Path) -> dict[str, Any]:
 
 
 def _write_json_atomic(obj: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, "w") as f:
-            json.dump(obj, f, indent=1, sort_keys=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    write_atomic(path, "w", lambda f: json.dump(obj, f, indent=1, sort_keys=True))
 
 
 def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:

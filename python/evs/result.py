@@ -394,11 +394,18 @@ def write_parquet_atomic(table: "pyarrow.Table", path: Path) -> None:
     (or a resumed sweep after kill -9) sees the old file, the new one, or none, never half."""
     import pyarrow.parquet as pq
 
+    # Dictionary-encoding float columns costs time for nothing; the status column gains.
+    dictionary = ["status"] if "status" in table.column_names else False
+    write_atomic(path, "wb", lambda f: pq.write_table(table, f, use_dictionary=dictionary))
+
+
+def write_atomic(path: Path, mode: str, write: Any) -> None:
+    """Writes ``path`` all or nothing: ``write(file)`` into a temporary sibling, fsync, rename.
+    A crash (kill -9 included) leaves either the old file or the new one, never a torn one."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
-        with open(tmp, "wb") as f:
-            # Dictionary-encoding float columns costs time for nothing; the status column gains.
-            pq.write_table(table, f, use_dictionary=["status"] if "status" in table.column_names else False)
+        with open(tmp, mode) as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
