@@ -10,11 +10,16 @@ metric computed. Implementations (benches/reference_models.py, which does not im
     evs.simulate loop          one `evs.simulate` per trajectory, on a subset (full histories)
     numpy                      vectorized over trajectories, one RK4 loop over time, 1 core
     numba                      @njit(parallel=True), prange over trajectories, fastmath off
+    ..., landmark chart        the same two in evs's own coordinates (no trigonometry in the loop)
     scipy DOP853 / RK45        solve_ivp per trajectory, on a subset, scaled to N x 2000 steps
+
+numpy and numba integrate the world pose (x, y, θ), as the model is stated and as a user writes
+it first; the "landmark chart" rows integrate (p, θ, arc) as evs does, to separate what the
+choice of coordinates buys from what the engine does.
 
 Before timing, every implementation is checked against `evs.simulate` on a common subset (final
 pose to 1e-8, identical statuses, the other metrics reported), on the paper's workload and on a
-stressed scenario where trajectories are lost, collide or fail to converge. Repeats are
+stressed set where trajectories are lost, collide or fail to converge. Repeats are
 interleaved (round robin over the implementations) so that load from elsewhere spreads over all
 rows; medians are reported. numba's compile time is measured on a warm-up call and reported apart.
 
@@ -104,7 +109,7 @@ def evs_simulate_loop(sc, poses, gains):
 
     out = rm._empty_outcome(len(poses))
     for i, (p, g) in enumerate(zip(poses, gains)):
-        tr = evs.simulate(sc.replace(initial_pose=tuple(p), gain=tuple(g)))
+        tr = evs.simulate(sc.replace(initial_pose=tuple(p), gain=np.asarray(g).tolist()))
         out["final_pose"][i] = tr.final_pose
         out["final_s"][i] = tr.final_s
         out["convergence_time"][i] = tr.convergence_time
@@ -130,14 +135,22 @@ class Row:
     note: str = ""
     is_evs: bool = False
     tolerance: float = 1e-8  # on the final pose in the agreement check
+    # "evs"; "landmark": evs's coordinates, written like evs.simulate's scalar loop (same
+    # operations in the same order); "world": the world pose (x, y, θ)
+    chart: str = "landmark"
     times: list[float] = field(default_factory=list)
+    cpu: list[float] = field(default_factory=list)  # process CPU seconds per repeat
 
     def median(self) -> float:
         return statistics.median(self.times)
 
     def rate(self, steps: int) -> float:
-        """Trajectory-steps per second."""
+        """Trajectory-steps per second, from the median time."""
         return self.n * steps / self.median()
+
+    def best_rate(self, steps: int) -> float:
+        """Trajectory-steps per second, from the fastest repeat (the least disturbed)."""
+        return self.n * steps / min(self.times)
 
 
 def build_rows(args, entry: dict[str, bool], n: int) -> list[Row]:
@@ -147,22 +160,28 @@ def build_rows(args, entry: dict[str, bool], n: int) -> list[Row]:
     ncpu = os.cpu_count() or 1
     rows: list[Row] = []
     if entry["sweep"]:
-        rows.append(Row("evs.sweep", evs_sweep, n, f"{ncpu} (workers=None)", "public API, progress=False", True))
+        rows.append(Row("evs.sweep", evs_sweep, n, f"{ncpu} (workers=None)", "public API, progress=False", True, chart="evs"))
     if entry["batch_simulate"]:
-        rows.append(Row("evs._core.batch_simulate", evs_batch, n, f"{ncpu} (workers=None)", "the Rust batch engine", True))
+        rows.append(Row("evs._core.batch_simulate", evs_batch, n, f"{ncpu} (workers=None)", "the Rust batch engine", True,
+                        chart="evs"))
     placeholder = not (entry["sweep"] or entry["batch_simulate"])
     rows.append(Row("evs.simulate loop", evs_simulate_loop, min(n, args.simulate_n), "1",
                     f"subset of {min(n, args.simulate_n)}, full histories" + (" (placeholder evs row)" if placeholder else ""),
-                    placeholder))
-    rows.append(Row("numpy", lambda sc, P, G: rm.numpy_sweep(model_of(sc), P, G), n, "1",
-                    f"blocks of {rm.NUMPY_BLOCK}"))
-    rows.append(Row("numba", lambda sc, P, G: rm.numba_sweep(model_of(sc), P, G), n, f"{nt} threads",
-                    "prange, fastmath off"))
+                    placeholder, chart="evs"))
+    rows.append(Row("numpy", lambda sc, P, G: rm.numpy_sweep(model_of(sc), P, G, "world"), n, "1",
+                    f"world pose (x, y, θ), blocks of {rm.NUMPY_BLOCK}", chart="world"))
+    rows.append(Row("numba", lambda sc, P, G: rm.numba_sweep(model_of(sc), P, G, "world"), n, f"{nt} threads",
+                    "world pose (x, y, θ), prange, fastmath off", chart="world"))
+    rows.append(Row("numpy, landmark chart", lambda sc, P, G: rm.numpy_sweep(model_of(sc), P, G, "landmark"), n, "1",
+                    f"evs's coordinates (p, θ, arc), blocks of {rm.NUMPY_BLOCK}"))
+    rows.append(Row("numba, landmark chart", lambda sc, P, G: rm.numba_sweep(model_of(sc), P, G, "landmark"), n,
+                    f"{nt} threads", "evs's coordinates (p, θ, arc), prange, fastmath off"))
     sn = min(n, args.scipy_n)
     rows.append(Row("scipy solve_ivp DOP853", lambda sc, P, G: rm.scipy_sweep(model_of(sc), P, G, "DOP853", 1e-10, 1e-12),
-                    sn, "1", f"subset of {sn}, rtol 1e-10, atol 1e-12, scaled"))
+                    sn, "1", f"world pose, subset of {sn}, rtol 1e-10, atol 1e-12, scaled", chart="world"))
     rows.append(Row("scipy solve_ivp RK45", lambda sc, P, G: rm.scipy_sweep(model_of(sc), P, G, "RK45", 1e-8, 1e-10),
-                    sn, "1", f"subset of {sn}, rtol 1e-8, atol 1e-10, scaled; agrees to ~2e-8 only", tolerance=1e-6))
+                    sn, "1", f"world pose, subset of {sn}, rtol 1e-8, atol 1e-10, scaled; agrees to ~5e-8 only",
+                    tolerance=1e-6, chart="world"))
     if args.only:
         keep = [s.strip().lower() for s in args.only.split(",")]
         rows = [r for r in rows if any(k in r.name.lower() for k in keep)]
@@ -173,6 +192,51 @@ def build_rows(args, entry: dict[str, bool], n: int) -> list[Row]:
 # agreement
 # ---------------------------------------------------------------------------------------------
 
+@dataclass
+class CheckSet:
+    label: str
+    scenario: Any
+    poses: np.ndarray
+    gains: np.ndarray
+    pose_gated: tuple[str, ...]  # row charts held to the final pose too (the others: to the statuses)
+    charts: tuple[str, ...] = ("evs", "landmark", "world")  # row charts that take part
+    description: str = ""
+
+
+def check_sets(sc, poses, gains, k: int, seed: int) -> list[CheckSet]:
+    """The paper's workload, and two sets where runs end early in every way the statuses name.
+
+    * rotating gains: the paper's loop with min_range 1.5 m, full gains K = [[a, b], [−b, c]] (a, c in
+      [0.02, 2], b in [−3, 3]; positive definite) from headings within ±60°. The feature error
+      oscillates, so the range dips below min_range (collisions) and slow gains do not converge:
+      events of the continuous loop, which every integrator sees. Its sensitivity lets RK4's
+      truncation error in the world pose grow to ~1e-5, so world-pose rows are held to the
+      statuses here.
+    * large steps: dt = 0.9 s, min_range 1.5 m, diagonal gains in [0.3, 3.6], headings ±60°: RK4
+      itself goes unstable and loses the target. Those events belong to the discretisation in
+      evs's coordinates, so the world-pose rows sit it out; and the unstable runs amplify
+      round-off by ~1e13, so only the rows that repeat evs.simulate's operations in order (the
+      landmark-chart references) are held to the final pose, evs's batch engine (SIMD lanes, its
+      own sin/cos) to the statuses."""
+    rng = np.random.default_rng(seed)
+    n = 4 * k
+    rp, _ = rm.sample_workload(n, seed, target=sc.target, heading_spread_deg=60)
+    a, c, b = rng.uniform(0.02, 2, n), rng.uniform(0.02, 2, n), rng.uniform(-3, 3, n)
+    rg = np.ascontiguousarray(np.stack([np.stack([a, b], 1), np.stack([-b, c], 1)], 1))
+    lp, lg = rm.sample_workload(n, seed + 1, target=sc.target, heading_spread_deg=60, gain_low=0.3, gain_high=3.6)
+    return [
+        CheckSet(f"paper, first {k}", sc, poses[:k], gains[:k], ("evs", "landmark", "world"),
+                 description="the timed workload's first trajectories; every row held to the final pose"),
+        CheckSet(f"rotating gains, {n}", sc.replace(min_range=1.5), rp, rg, ("evs", "landmark"),
+                 description="min_range 1.5 m, K = [[a, b], [−b, c]], a, c in [0.02, 2], b in [−3, 3], headings ±60°; "
+                             "world-pose rows held to the statuses"),
+        CheckSet(f"large steps, {n}", sc.replace(dt=0.9, duration=45.0, min_range=1.5), lp, lg, ("landmark",),
+                 charts=("evs", "landmark"),
+                 description="dt 0.9 s (RK4 unstable), min_range 1.5 m, diagonal gains in [0.3, 3.6], headings ±60°; "
+                             "no world-pose rows; evs's batch engine held to the statuses (round-off amplified ~1e13)"),
+    ]
+
+
 def compare(ref: dict[str, np.ndarray], got: dict[str, np.ndarray]) -> dict[str, float]:
     d: dict[str, float] = {}
     for k in COMPARED:
@@ -181,22 +245,27 @@ def compare(ref: dict[str, np.ndarray], got: dict[str, np.ndarray]) -> dict[str,
         diff = np.where(both_nan, 0.0, np.abs(a - b))
         d[k] = float(np.max(diff)) if diff.size else 0.0
     d["status_mismatches"] = int(np.sum(ref["status"] != got["status"]))
+    ran = np.isin(ref["status"], (rm.CONVERGED, rm.NOT_CONVERGED))
+    fp = np.abs(np.asarray(ref["final_pose"], float) - np.asarray(got["final_pose"], float))
+    d["final_pose_ran_to_end"] = float(np.max(fp[ran])) if ran.any() else 0.0
     return d
 
 
-def agreement(rows: list[Row], sc, poses, gains, label: str, skip: tuple[str, ...] = ()) -> list[dict]:
-    """Runs every row on (poses, gains) and compares with the evs.simulate loop (the reference)."""
-    ref = evs_simulate_loop(sc, poses, gains)
+def agreement(rows: list[Row], cs: CheckSet) -> tuple[list[dict], dict[str, int]]:
+    """Runs every row on the set and compares with the evs.simulate loop (the reference)."""
+    ref = evs_simulate_loop(cs.scenario, cs.poses, cs.gains)
+    counts = {rm.STATUSES[c]: int(np.sum(ref["status"] == c)) for c in range(5)}
     report = []
     for r in rows:
-        if r.name == "evs.simulate loop" or any(s in r.name for s in skip):
+        if r.name == "evs.simulate loop" or r.chart not in cs.charts:
             continue
-        d = compare(ref, r.run(sc, poses, gains))
-        d["row"], d["set"] = r.name, label
-        d["tolerance"] = r.tolerance
-        d["ok"] = bool(d["final_pose"] <= r.tolerance and d["status_mismatches"] == 0)
+        d = compare(ref, r.run(cs.scenario, cs.poses, cs.gains))
+        d["row"], d["set"] = r.name, cs.label
+        gate = r.chart in cs.pose_gated
+        d["tolerance"] = r.tolerance if gate else None
+        d["ok"] = bool((not gate or d["final_pose"] <= r.tolerance) and d["status_mismatches"] == 0)
         report.append(d)
-    return report
+    return report, counts
 
 
 # ---------------------------------------------------------------------------------------------
@@ -368,31 +437,52 @@ def markdown(res: dict[str, Any]) -> str:
         f"[0.5, 2]², seed {res['seed']}; all outcome metrics. Throughput is trajectory-steps per second, "
         f"trajectories × {steps} / median wall time of {res['repeats']} interleaved repeats.",
         "",
-        "| implementation | trajectories timed | cores | median s | min s | max s | trajectory-steps/s | notes |",
-        "| --- | ---: | --- | ---: | ---: | ---: | ---: | --- |",
+        "| implementation | trajectories timed | cores | median s | min s | max s | CPU / wall | trajectory-steps/s (median) | best repeat | notes |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for r in res["rows"]:
+        util = statistics.median(c / t for c, t in zip(r["cpu"], r["times"]))
         lines.append(f"| {r['name']} | {r['n']:,} | {r['cores']} | {r['median']:.3f} | {min(r['times']):.3f} | "
-                     f"{max(r['times']):.3f} | {fmt_rate(r['rate'])} | {r['note']} |")
-    lines += ["", f"Ratios of throughput, {res['evs_row']} over each (medians):", "",
-              "| ratio | value |", "| --- | ---: |"]
+                     f"{max(r['times']):.3f} | {util:.2f} | {fmt_rate(r['rate'])} | {fmt_rate(r['best_rate'])} | {r['note']} |")
+    lines += ["", "CPU / wall: the process's CPU seconds over wall seconds (median over repeats), i.e. the cores "
+              "a row actually got; below its core count, something else on the machine took the rest."]
+    starved = []
+    for r in res["rows"]:
+        want = int(r["cores"].split()[0])
+        got = [c / t for c, t in zip(r["cpu"], r["times"])]
+        short = sum(g < 0.9 * want for g in got)
+        if short:
+            starved.append(f"{r['name']} ({short} of {len(got)} repeats, as low as {min(got):.2f} of {want})")
+    if starved:
+        lines += ["", "Repeats that got fewer cores than they use: " + "; ".join(starved) + ". Their medians are "
+                  "slower than on a quiet machine; the best-repeat column is the closer estimate there."]
+    lines += ["", f"Ratios of throughput, {res['evs_row']} over each: of the medians, and of the best repeats "
+              "(interference from elsewhere only ever slows a run down, so the best repeat is the least "
+              "disturbed one):", "",
+              "| ratio | medians | best repeats |", "| --- | ---: | ---: |"]
     for k, v in res["ratios"].items():
-        lines.append(f"| {k} | {v:,.1f}x |")
-    lines += ["", f"numba compile time (first call, excluded above): {res['numba_compile_s']:.1f} s.", ""]
+        lines.append(f"| {k} | {v:,.1f}x | {res['best_ratios'][k]:,.1f}x |")
+    lines += ["", "numba compile time (first call on 4 trajectories, excluded above): " +
+              ", ".join(f"{k} {v:.1f} s" for k, v in res["numba_compile_s"].items()) + ".", ""]
     lines += ["## Agreement (checked before timing)", "",
               f"Each implementation against `evs.simulate` (one call per trajectory) on the same trajectories; "
               f"max absolute differences; the bench stops if a final pose differs by more than the row's "
-              f"tolerance or a status differs. The stressed set (dt = 0.9 s, min_range = 1.5 m, gains up to "
-              f"3.6, headings ±60°) exercises every early stop: {res['stressed_statuses']}; scipy is left out of it "
-              f"(its adaptive steps do not go unstable as RK4 at dt = 0.9 does).", "",
-              "| set | implementation | final pose | tolerance | final s | convergence time | path length | min range | max abs bearing | peak abs u | status mismatches |",
-              "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+              f"tolerance (where it has one) or a status differs. The landmark-chart rows repeat evs.simulate's "
+              f"operations in order and match it to the bit. Rows integrating the world pose differ from it by "
+              f"RK4's truncation error (~1e-9 on the paper's workload) and are held to the final pose there, to "
+              f"the statuses elsewhere. "
+              f"Path lengths differ by design: evs integrates the arc length, the world-pose rows sum chords "
+              f"between samples (~1e-5 apart). Sets:", ""] + [
+              f"- {c['label']}: {c['description']}; statuses {c['statuses']}" for c in res["check_sets"]] + ["",
+              "| set | implementation | final pose | ran to the end | tolerance | final s | convergence time | path length | min range | max abs bearing | peak abs u | status mismatches |",
+              "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for d in res["agreement"]:
-        lines.append(f"| {d['set']} | {d['row']} | {d['final_pose']:.1e} | {d['tolerance']:.0e} | {d['final_s']:.1e} | {d['convergence_time']:.1e} | "
+        gate = "statuses only" if d["tolerance"] is None else f"{d['tolerance']:.0e}"
+        lines.append(f"| {d['set']} | {d['row']} | {d['final_pose']:.1e} | {d['final_pose_ran_to_end']:.1e} | {gate} | {d['final_s']:.1e} | {d['convergence_time']:.1e} | "
                      f"{d['path_length']:.1e} | {d['min_range']:.1e} | {d['max_abs_bearing']:.1e} | {d['peak_abs_u']:.1e} | "
                      f"{d['status_mismatches']} |")
     if res.get("full_agreement"):
-        lines += ["", f"On the timed N = {n:,} runs, max |final pose difference| against numba: " +
+        lines += ["", f"On the timed N = {n:,} runs, max |final pose difference| against {res['full_agreement_base']}: " +
                   ", ".join(f"{k} {v:.1e}" for k, v in res["full_agreement"].items()) + "."]
     if res.get("cli"):
         c = res["cli"]
@@ -447,11 +537,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cli-n", type=int, default=1_000_000, help="N for timing `evs sweep` from the CLI (0: skip)")
     p.add_argument("--only", default="", help="comma-separated substrings of row names to run")
     p.add_argument("--out", default=None, help="markdown report (default benches/results/sweep.md; none with --quick)")
+    p.add_argument("--render", metavar="JSON", help="rewrite the markdown report from a results JSON, run nothing")
     p.add_argument("--memory-child", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--cli-child", nargs=argparse.REMAINDER, default=None, help=argparse.SUPPRESS)
     p.add_argument("--memory-impl", default="sweep", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
+    if args.render:
+        res = json.loads(Path(args.render).read_text())
+        target = Path(args.out) if args.out else Path(args.render).with_suffix(".md")
+        target.write_text(markdown(res))
+        print(f"wrote {target}")
+        return 0
     if args.cli_child is not None:
         cli_child(args.cli_child)
         return 0
@@ -485,26 +582,28 @@ def main(argv: list[str] | None = None) -> int:
     rows = build_rows(args, entry, args.n)
 
     # Warm-up: numba's compile time (reported apart), evs's thread pool.
-    t = time.perf_counter()
-    rm.numba_sweep(model_of(sc), poses[:4], gains[:4])
-    numba_compile = time.perf_counter() - t
-    print(f"numba compile (first call, N=4): {numba_compile:.1f} s", flush=True)
+    numba_compile = {}
+    for chart in rm.CHARTS:
+        t = time.perf_counter()
+        rm.numba_sweep(model_of(sc), poses[:4], gains[:4], chart)
+        numba_compile[chart] = time.perf_counter() - t
+    print(f"numba compile (first call, N=4): {numba_compile}", flush=True)
     for r in rows:
         if r.is_evs or r.name == "numpy":
             r.run(sc, poses[:8], gains[:8])
 
     # Agreement before any timing.
     k = min(args.check_n, args.n)
-    report = agreement(rows, sc, poses[:k], gains[:k], f"paper, first {k}")
-    stressed = sc.replace(dt=0.9, duration=45.0, min_range=1.5)
-    sp, sg = rm.sample_workload(4 * k, args.seed + 1, target=sc.target, heading_spread_deg=60, gain_low=0.3, gain_high=3.6)
-    report += agreement(rows, stressed, sp, sg, f"stressed (dt 0.9, min_range 1.5), {4 * k}", skip=("scipy",))
-    ref_status = evs_simulate_loop(stressed, sp, sg)["status"]
-    counts = {rm.STATUSES[c]: int(np.sum(ref_status == c)) for c in range(5)}
-    print(f"stressed set statuses (evs.simulate): {counts}")
+    report, check_info = [], []
+    for cs in check_sets(sc, poses, gains, k, args.seed + 1):
+        rep, counts = agreement(rows, cs)
+        report += rep
+        check_info.append({"label": cs.label, "description": cs.description, "statuses": counts})
+        print(f"check set [{cs.label}] ({cs.description}): statuses by evs.simulate {counts}", flush=True)
     for d in report:
-        print(f"  agree [{d['set']}] {d['row']:<26} final pose {d['final_pose']:.1e}  statuses differ {d['status_mismatches']}"
-              f"  {'ok' if d['ok'] else 'FAIL'}", flush=True)
+        print(f"  agree [{d['set']}] {d['row']:<26} final pose {d['final_pose']:.1e} (ran to the end "
+              f"{d['final_pose_ran_to_end']:.1e}, gate {d['tolerance']})  statuses differ {d['status_mismatches']}  "
+              f"{'ok' if d['ok'] else 'FAIL'}", flush=True)
     if not all(d["ok"] for d in report):
         print("implementations disagree; not reporting speeds", file=sys.stderr)
         return 1
@@ -515,38 +614,44 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             P, G = poses[: r.n], gains[: r.n]
             gc.collect()
-            t = time.perf_counter()
+            c, t = time.process_time(), time.perf_counter()
             o = r.run(sc, P, G)
             r.times.append(time.perf_counter() - t)
+            r.cpu.append(time.process_time() - c)
             if rep == 0 and r.n == args.n:
                 outputs[r.name] = {"final_pose": o["final_pose"], "status": o["status"]}
             print(f"  repeat {rep + 1}/{args.repeats} {r.name:<26} {r.times[-1]:8.3f} s  "
-                  f"{fmt_rate(r.n * steps / r.times[-1])} trajectory-steps/s", flush=True)
+                  f"{fmt_rate(r.n * steps / r.times[-1])} trajectory-steps/s  (CPU {r.cpu[-1] / r.times[-1]:.2f} cores, "
+                  f"load {os.getloadavg()[0]:.2f})", flush=True)
 
     full_agreement = {}
-    if "numba" in outputs:
-        base = outputs["numba"]["final_pose"]
+    base_name = "numba, landmark chart" if "numba, landmark chart" in outputs else next(iter(outputs), None)
+    if base_name is not None:
+        base = outputs[base_name]["final_pose"]
         for name, o in outputs.items():
-            if name != "numba":
+            if name != base_name:
                 full_agreement[name] = float(np.max(np.abs(o["final_pose"] - base)))
 
     by_name = {r.name: r for r in rows}
     evs_row = next((r for r in rows if r.is_evs), None)
-    ratios = {}
+    ratios, best_ratios = {}, {}
     if evs_row is not None:
-        for other in ("numpy", "numba", "scipy solve_ivp DOP853", "scipy solve_ivp RK45", "evs.simulate loop"):
+        others = ["numpy", "numba", "numpy, landmark chart", "numba, landmark chart", "scipy solve_ivp DOP853",
+                  "scipy solve_ivp RK45", "evs.simulate loop"]
+        if evs_row.name == "evs.sweep":
+            others.append("evs._core.batch_simulate")
+        for other in others:
             if other in by_name and other != evs_row.name:
                 ratios[f"{evs_row.name} / {other}"] = evs_row.rate(steps) / by_name[other].rate(steps)
-        if evs_row.name == "evs.sweep" and "evs._core.batch_simulate" in by_name:
-            ratios["evs.sweep / evs._core.batch_simulate"] = evs_row.rate(steps) / by_name["evs._core.batch_simulate"].rate(steps)
+                best_ratios[f"{evs_row.name} / {other}"] = evs_row.best_rate(steps) / by_name[other].best_rate(steps)
 
     print()
     for r in rows:
         print(f"{r.name:<26} N={r.n:>8,}  median {r.median():8.3f} s  {fmt_rate(r.rate(steps)):>10} trajectory-steps/s  {r.note}")
     for k_, v in ratios.items():
-        print(f"{k_:<48} {v:8.1f}x")
+        print(f"{k_:<48} {v:8.1f}x   (best-of: {best_ratios[k_]:.1f}x)")
     if full_agreement:
-        print("full-N final pose vs numba: " + ", ".join(f"{k_} {v:.1e}" for k_, v in full_agreement.items()))
+        print(f"full-N final pose vs {base_name}: " + ", ".join(f"{k_} {v:.1e}" for k_, v in full_agreement.items()))
 
     cli = time_cli(args.cli_n) if args.cli_n > 0 and hasattr(evs, "sweep") else None
     memory = []
@@ -562,11 +667,11 @@ def main(argv: list[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d %H:%M %Z"),
         "command": " ".join(_command_line()),
         "n": args.n, "steps": steps, "dt": sc.dt, "seed": args.seed, "repeats": args.repeats,
-        "rows": [{"name": r.name, "n": r.n, "cores": r.cores, "note": r.note, "times": r.times,
-                  "median": r.median(), "rate": r.rate(steps)} for r in rows],
+        "rows": [{"name": r.name, "n": r.n, "cores": r.cores, "note": r.note, "times": r.times, "cpu": r.cpu,
+                  "median": r.median(), "rate": r.rate(steps), "best_rate": r.best_rate(steps)} for r in rows],
         "evs_row": evs_row.name if evs_row else None,
-        "ratios": ratios, "numba_compile_s": numba_compile,
-        "agreement": report, "stressed_statuses": counts, "full_agreement": full_agreement,
+        "ratios": ratios, "best_ratios": best_ratios, "numba_compile_s": numba_compile,
+        "agreement": report, "check_sets": check_info, "full_agreement": full_agreement, "full_agreement_base": base_name,
         "memory": memory, "memory_impl": memory_impl, "env": env, "loadavg_end": os.getloadavg(),
     }
     if out_path is not None:
