@@ -36,6 +36,8 @@ import numpy as np
 import evs
 from evs import samplers
 
+from bench_simulate import machine  # benches/ is on sys.path when a bench script runs
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "realism.md"
 
@@ -51,18 +53,6 @@ def workload() -> tuple[evs.Scenario, dict[str, evs.Scenario], samplers.Annulus,
     poses = samplers.Annulus(radius=(3.0, 8.0), heading_spread=math.radians(30.0))
     gains = samplers.UniformGain(k1=(0.5, 2.0), k2=(0.5, 2.0))
     return ideal, rows, poses, gains
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}"
 
 
 def main(argv: list[str] | None = None) -> int:

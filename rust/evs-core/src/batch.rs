@@ -41,6 +41,20 @@ pub struct BatchOptions<'a> {
     pub completed: Option<&'a AtomicUsize>,
 }
 
+impl BatchOptions<'_> {
+    /// Runs `work` on rayon's global pool, or on a pool of `threads` workers.
+    pub(crate) fn run<T: Send>(&self, work: impl FnOnce() -> Result<T> + Send) -> Result<T> {
+        match self.threads {
+            None => work(),
+            Some(t) => rayon::ThreadPoolBuilder::new()
+                .num_threads(t.max(1))
+                .build()
+                .map_err(|e| EvsError::invalid("workers", t, e.to_string()))?
+                .install(work),
+        }
+    }
+}
+
 /// How often (in steps) a running block looks at the cancel flag.
 const CANCEL_POLL_STEPS: usize = 64;
 
@@ -78,14 +92,7 @@ pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts:
             Ok(())
         })
     };
-    match opts.threads {
-        None => run(&mut out)?,
-        Some(t) => rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build()
-            .map_err(|e| EvsError::invalid("workers", t, e.to_string()))?
-            .install(|| run(&mut out))?,
-    }
+    opts.run(|| run(&mut out))?;
     Ok(out)
 }
 

@@ -16,7 +16,7 @@ use nalgebra::{Matrix2, Point2, Vector2};
 pub type Features = Vector2<f64>;
 
 /// `η = √(γ² + λ²)`, the length that recurs in `h⁻¹`, `J_h` and `J` (eq. 12). A plain square
-/// root, not `hypot`: a third of the closed loop's time went to `hypot`, and bearings large
+/// root, not `hypot`, which is several times slower in the hot loop; bearings large
 /// enough to overflow (|γ| > 1e154 λ) are outside any camera's view anyway.
 #[inline]
 pub fn eta(gamma: f64, focal_length: f64) -> f64 {

@@ -25,9 +25,9 @@ use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
 use crate::integrator::rk4_step_t;
 use crate::landmark::landmark_map_xyt;
 use crate::error::{EvsError, Result, finite, positive};
-use crate::feature::{Features, feature_map};
+use crate::feature::Features;
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
-use crate::simulation::{LoopState, Outcome, OutcomeTracker, RANGE_FLOOR, Scenario, Status, Trajectory};
+use crate::simulation::{LoopState, Outcome, OutcomeTracker, Scenario, Status, Trajectory, loop_rate};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
@@ -277,12 +277,13 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
     let mut stopped = None;
     let lambda = controller.focal_length();
     let ibvs_goal = ibvs_desired(controller.desired(), lambda);
+    let est_focal_px = real.calibration.focal_px(&real.camera);
     for k in 0..=sc.steps {
         let t = k as f64 * sc.dt;
         // The truth at this sample.
         let p = Point2::new(q[0], q[1]);
-        let s_true = match truth(sc, &p) {
-            Ok(s) => s,
+        let s_true = match sc.observe(&q) {
+            Ok((_, s)) => s,
             Err(status) => {
                 stopped = Some(status);
                 break;
@@ -301,7 +302,6 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
             };
             let s_hat = if let Some(b) = real.baseline {
                 // Vision only: bearing and depth from the apparent width, no sonar.
-                let est_focal_px = real.calibration.focal_mm.unwrap_or(real.camera.focal_mm) * real.camera.pixels_per_mm;
                 let width = b.read_width(real.camera.focal_px(), p.x - real.camera.offset.x, zw, real.camera.quantize);
                 let Some(depth) = b.depth(est_focal_px, width) else {
                     stopped = Some(Status::TargetLost);
@@ -366,7 +366,7 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
             }
         }
         let p_w = motion.position(t, &p0);
-        let pose = if moving { sc.world_pose_at(&q, &p_w) } else { sc.world_pose(&q) };
+        let pose = sc.world_pose_at(&q, &p_w);
         tracker.record(t, &pose, q[3], &s_true, &u);
         if let Some(h) = history.as_mut() {
             if k % record_every == 0 || k == sc.steps {
@@ -414,25 +414,10 @@ pub struct RealRun {
     pub target_path: Vec<f64>,
 }
 
-/// The true features at body-frame point `p`, or why the loop cannot go on.
-fn truth(sc: &Scenario, p: &Point2<f64>) -> std::result::Result<Features, Status> {
-    if !(p.x.is_finite() && p.y.is_finite()) {
-        return Err(Status::NumericalFailure);
-    }
-    if p.x <= 0.0 {
-        return Err(Status::TargetLost);
-    }
-    let s = feature_map(p, sc.controller.focal_length());
-    if s[1] <= sc.min_range.max(RANGE_FLOOR) {
-        return Err(Status::Collision);
-    }
-    Ok(s)
-}
-
 /// The loop state's rate under a constant control: `ṗ = J_ℓ M u`, `θ̇ = u₂`, `|u₁|`.
 #[inline]
 fn plant_rate(q: &LoopState, u: &Vector2<f64>) -> LoopState {
-    Vector4::new(-u[0] + q[1] * u[1], -q[0] * u[1], u[1], u[0].abs())
+    loop_rate(&Point2::new(q[0], q[1]), u)
 }
 
 /// The loop state's rate with a moving target of world velocity `v_w`:
@@ -481,14 +466,7 @@ pub fn simulate_batch_real(
             })
             .collect()
     };
-    match opts.threads {
-        None => run(),
-        Some(t) => rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build()
-            .map_err(|e| EvsError::invalid("workers", t, e.to_string()))?
-            .install(run),
-    }
+    opts.run(run)
 }
 
 #[cfg(test)]

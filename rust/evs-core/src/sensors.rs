@@ -158,6 +158,11 @@ pub struct Calibration {
 }
 
 impl Calibration {
+    /// The focal length in pixels the controller believes `camera` has.
+    pub fn focal_px(&self, camera: &Camera) -> f64 {
+        self.focal_mm.unwrap_or(camera.focal_mm) * camera.pixels_per_mm
+    }
+
     pub fn validate(&self) -> Result<()> {
         if let Some(f) = self.focal_mm {
             positive("calibration.focal_mm", f)?;
@@ -192,7 +197,7 @@ pub fn controller_features(
     sonar: &Sonar,
     cal: &Calibration,
 ) -> Option<Vector2<f64>> {
-    let focal_px = cal.focal_mm.unwrap_or(camera.focal_mm) * camera.pixels_per_mm;
+    let focal_px = cal.focal_px(camera);
     let c = cal.speed_of_sound.unwrap_or(sonar.speed_of_sound);
     let r = cal.ring_radius.unwrap_or(sonar.ring_radius);
     let delta = c * tof / 2.0 + r;

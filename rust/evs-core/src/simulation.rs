@@ -202,7 +202,7 @@ impl Scenario {
 
 /// `q̇` of the loop state for the body-frame target `p` under control `u`.
 #[inline]
-fn loop_rate(p: &Point2<f64>, u: &Vector2<f64>) -> LoopState {
+pub(crate) fn loop_rate(p: &Point2<f64>, u: &Vector2<f64>) -> LoopState {
     let p_dot = landmark_jacobian(p) * unicycle_actuation() * u;
     Vector4::new(p_dot[0], p_dot[1], u[1], u[0].abs())
 }
