@@ -160,7 +160,7 @@ case("simulate not a scenario", lambda: evs.simulate({"target": (6, 3)}), Invali
 case("simulate core scenario", lambda: evs.simulate(evs.Scenario()._core_scenario), InvalidParameterError, r"scenario = ")
 for bad in (0, -1, 1.5, "2", True, None):
     case(f"simulate every={bad!r}", lambda bad=bad: evs.simulate(evs.Scenario(duration=1.0), every=bad), InvalidParameterError, rf"every = {bad!r}")
-case("from_dict unknown key", lambda: evs.Scenario.from_dict({"gian": (1, 1)}), InvalidParameterError, r"'gian'")
+case("from_dict unknown key", lambda: evs.Scenario.from_dict({"gian": (1, 1)}), InvalidParameterError, r"unknown key\(s\) scenario\.gian; known: \[.*'gain'")
 case("replace bad value", lambda: evs.Scenario().replace(dt=-1.0), InvalidParameterError, r"dt = -1\b")
 
 

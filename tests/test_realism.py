@@ -125,7 +125,7 @@ def test_from_dict_names_bad_nested_keys() -> None:
         evs.Scenario.from_dict({**d, "camera": {"pixel_nois": 1.0}})
     with pytest.raises(evs.InvalidParameterError, match=r"invalid sonar = 3"):
         evs.Scenario.from_dict({**d, "sonar": 3})
-    with pytest.raises(evs.InvalidParameterError, match=r"unknown scenario key.*noise"):
+    with pytest.raises(evs.InvalidParameterError, match=r"unknown key\(s\) scenario\.noise"):
         evs.Scenario.from_dict({**d, "noise": 1.0})
 
 

@@ -20,8 +20,9 @@ from .controller import (
     landmark_map,
 )
 from .errors import CancelledError, CheckpointError, EvsError, InvalidParameterError, OutOfDomainError, ShapeError
-from .realism import Actuator, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
+from .realism import Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
 from .scenario import Scenario
+from .stack import Bearing, ImagePoint, Range, Robot, Stack, StackScenario, StackTrajectory
 from .trajectory import Trajectory, simulate
 from . import samplers
 from .result import SweepResult
@@ -35,18 +36,26 @@ STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 __all__ = [
     "STATUSES",
     "Actuator",
+    "Barrier",
     "Baseline",
+    "Bearing",
     "Calibration",
     "Camera",
     "CancelledError",
     "CheckpointError",
     "Controller",
     "EvsError",
+    "ImagePoint",
     "InvalidParameterError",
     "OutOfDomainError",
+    "Range",
+    "Robot",
     "Scenario",
     "ShapeError",
     "Sonar",
+    "Stack",
+    "StackScenario",
+    "StackTrajectory",
     "SweepResult",
     "TargetMotion",
     "Timing",

@@ -6,14 +6,15 @@ domain) by the core, which raises the `evs.errors` classes. The public API in `e
 these functions; use that.
 """
 
-from typing import Final, NotRequired, TypedDict, final
+from typing import Any, Final, NotRequired, TypedDict, final
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "Scenario",
     "Controller",
+    "BarrierLaw",
     "simulate",
     "feature_map",
     "feature_map_inverse",
@@ -27,6 +28,10 @@ __all__ = [
     "Realism",
     "batch_simulate",
     "simd_target",
+    "Stack",
+    "StackScenario",
+    "stack_simulate",
+    "stack_batch_simulate",
     "STATUS_NAMES",
     "__version__",
 ]
@@ -52,16 +57,54 @@ class Scenario:
         duration: float,
         tolerance: float,
         min_range: float,
+        *,
+        law: str = "evs",
+        barrier_fov: float | None = None,
+        barrier_min_range: float = 0.0,
     ) -> Scenario: ...
     @property
     def steps(self) -> int:
         """Number of RK4 steps, round(duration / dt)."""
+    @property
+    def barrier_law(self) -> BarrierLaw | None:
+        """The barrier law of the controller (law = "barrier"), None for the proportional law."""
+
+@final
+class BarrierLaw:
+    """The safe law's maps on Ω = {|γ| < γ_b, δ > δ_min}: ψ, Dψ, the feature rate (docs/safe_law.md).
+    ``s`` is any array-like of 2 real numbers (`ShapeError` / `InvalidParameterError` otherwise)."""
+
+    @property
+    def bearing_bound(self) -> float:
+        """γ_b = λ tan(fov/2), in the unit of λ (inf: no bound)."""
+    @property
+    def min_range(self) -> float:
+        """δ_min, m."""
+    def contains(self, s: ArrayLike) -> bool:
+        """s ∈ Ω (strictly)."""
+    def psi(self, s: ArrayLike) -> _Array:
+        """ψ(s), (2,); NaN or inf outside Ω."""
+    def psi_error(self, s: ArrayLike) -> _Array:
+        """ψ(s) − ψ(s*), (2,), the reading clamped into Ω."""
+    def psi_jacobian(self, s: ArrayLike) -> _Array:
+        """Dψ(s), (2, 2), diagonal; the identity at s*. `OutOfDomainError` outside Ω."""
+    def feature_rate(self, s: ArrayLike) -> _Array:
+        """ṡ* = −Dψ(s)⁻¹ K (ψ(s) − ψ(s*)), (2,), with the scenario's (or controller's) K."""
 
 @final
 class Controller:
     """A validated controller u = J(s)⁻¹ K (s* − s) (built by `evs.Controller`)."""
 
-    def __new__(cls, focal_length: float, gain: _Array, desired: _Array) -> Controller: ...
+    def __new__(
+        cls,
+        focal_length: float,
+        gain: _Array,
+        desired: _Array,
+        *,
+        law: str = "evs",
+        barrier_fov: float | None = None,
+        barrier_min_range: float = 0.0,
+    ) -> Controller: ...
     def step(self, s: _Array) -> _Array:
         """u = (u1, u2), (2,), for features s = (γ, δ), (2,)."""
 
@@ -199,3 +242,103 @@ class Realism:
         baseline_size_noise: float = 0.0,
         baseline_interaction: str = "current",
     ) -> Realism: ...
+
+# -- general stacks (issue 5, docs/stacks.md; the public API is evs.Stack, evs.StackScenario) --
+
+@final
+class Stack:
+    """A validated robot + landmarks + sensors of the core (built by `evs.Stack`)."""
+
+    def __new__(
+        cls,
+        robot: str,
+        actuation: _Array | None,
+        space: str,
+        landmarks: _Array,
+        sensors: list[dict[str, Any]],
+    ) -> Stack: ...
+    @property
+    def features(self) -> int:
+        """Number of features k."""
+    @property
+    def inputs(self) -> int:
+        """Number of inputs m."""
+    @property
+    def pose_dim(self) -> int: ...
+    @property
+    def space(self) -> str: ...
+    def measure(self, pose: _Array) -> _Array:
+        """s = h(ℓ(g)), (k,), at a world pose."""
+    def jacobians(self, pose: _Array) -> tuple[_Array, _Array, _Array]:
+        """(J_h, J_ℓ, M) at a world pose."""
+    def interaction_matrix(self, pose: _Array) -> _Array:
+        """J = J_h J_ℓ M, (k, m), at a world pose."""
+
+@final
+class StackScenario:
+    """A validated closed loop of a stack (built by `evs.StackScenario`)."""
+
+    def __new__(
+        cls,
+        stack: Stack,
+        initial_pose: _Array,
+        gain: _Array,
+        desired: _Array,
+        dt: float,
+        duration: float,
+        tolerance: float,
+        min_range: float,
+        inversion: str,
+        max_condition: float,
+        damping: float,
+    ) -> StackScenario: ...
+    @property
+    def steps(self) -> int:
+        """Number of RK4 steps, round(duration / dt)."""
+
+class _StackSimulation(TypedDict):
+    t: _Array
+    pose: _Array
+    s: _Array
+    u: _Array
+    condition: _Array
+    status: int
+    converged: bool
+    convergence_time: float
+    final_error: float
+    path_length: float
+    min_range: float
+    max_condition: float
+    steps_run: int
+    final_pose: _Array
+    final_s: _Array
+    peak_u: _Array
+
+def stack_simulate(scenario: StackScenario, every: int = 1) -> _StackSimulation:
+    """RK4 closed loop of a stack recording every `every`-th step and the last; releases the GIL.
+    `InvalidParameterError` if the history would exceed the 2×2 loop's byte budget (50 M samples
+    of 88 bytes) at this stack's row width (t, pose, s, u, cond J)."""
+
+class _StackBatch(TypedDict):
+    final_pose: _Array
+    final_s: _Array
+    final_error: _Array
+    status: NDArray[np.uint8]
+    converged: NDArray[np.bool_]
+    convergence_time: _Array
+    path_length: _Array
+    min_range: _Array
+    max_condition: _Array
+    peak_u: _Array
+    steps_run: NDArray[np.int64]
+
+def stack_batch_simulate(
+    scenario: StackScenario,
+    poses: _Array,
+    gains: _Array | None = None,
+    *,
+    workers: int | None = None,
+    cancel: CancelToken | None = None,
+) -> _StackBatch:
+    """N closed loops of a stack from `poses` (N, d) with gains (N,), (N, k), (N, k, k) or the
+    scenario's; one row of outcome metrics each. GIL released, rayon over `workers` threads."""

@@ -26,9 +26,10 @@ from . import _core
 from .checkpoint import Checkpoint, chunk_ranges, read_manifest
 from .errors import EvsError, InvalidParameterError, ShapeError
 from .realism import U64_MAX
-from .result import OUTPUT_COLUMNS, STATUSES, SweepResult
+from .result import STATUSES, SweepResult, column_specs
 from .samplers import BLOCK, GainSampler, PoseSampler, Sampler, check_seed
 from .scenario import Scenario
+from .stack import StackScenario
 
 #: Upper bound of the default chunk size (one sampler block).
 DEFAULT_MAX_CHUNK = BLOCK
@@ -93,6 +94,31 @@ def _check_gain_rows(gains: np.ndarray) -> None:
         )
 
 
+def _check_stack_gain_rows(gains: np.ndarray) -> None:
+    """A stack's gain rows (scalars K = k I, diagonals or matrices), positive definite with
+    the core's criterion (`check_gain` of ``evs_core::stack``: K scaled by its largest
+    |entry|, the smallest eigenvalue of the symmetric part above 1e-14), so that a bad row is
+    named by its index in ``gains`` before any chunk runs."""
+    flat = gains.reshape(len(gains), -1)
+    scale = np.abs(flat).max(axis=1)
+    unit = np.where(scale > 0, scale, 1.0)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        if gains.ndim <= 2:
+            # Diagonal: the eigenvalues of K / scale are its entries divided by the scale.
+            low = (flat / unit[:, None]).min(axis=1)
+        else:
+            sym = 0.5 * (gains / unit[:, None, None] + np.swapaxes(gains / unit[:, None, None], 1, 2))
+            low = np.linalg.eigvalsh(sym)[:, 0]
+    ok = (scale > 0) & (low > 1e-14)
+    if not ok.all():
+        i = int(np.argmin(ok))
+        raise InvalidParameterError(
+            f"invalid gains[{i}] = {gains[i].tolist()}: must be positive definite (x^T K x > 0 for all x != 0;"
+            f" the smallest eigenvalue of its symmetric part above 1e-14 times its largest |entry|)"
+            f" ({int((~ok).sum())} row(s) are not)"
+        )
+
+
 def _fingerprint(value: Input) -> dict[str, Any]:
     if value is None:
         return {"from": "scenario"}
@@ -104,7 +130,16 @@ def _fingerprint(value: Input) -> dict[str, Any]:
     return {"array": h.hexdigest(), "shape": list(value.shape)}
 
 
-def _prepare(name: str, value: Any, kind: type[Sampler], shapes: Sequence[tuple[int, ...]]) -> Input:
+def _prepare(name: str, value: Any, kind: type[Sampler], shapes: Sequence[tuple[int, ...]], scenario: Any = None) -> Input:
+    stack = isinstance(scenario, StackScenario)
+    if isinstance(value, PoseSampler) and kind is PoseSampler:
+        width = scenario.pose_dim if stack else 3
+        if value.width != width:
+            raise InvalidParameterError(f"{name}: {type(value).__name__} draws {value.width}-value poses, but the scenario's poses have {width} values"
+                                        + (" (use samplers.SpatialBox for a spatial stack)" if width == 6 else ""))
+    if isinstance(value, GainSampler) and kind is GainSampler and stack and getattr(value, "k2", None) is not None and scenario.features != 2:
+        raise InvalidParameterError(f"{name}: {type(value).__name__} with k2 draws 2 diagonal entries, but the stack has {scenario.features} "
+                                    "features; leave k2 out (K = k1 I) or pass an (N, k) array")
     if value is None or isinstance(value, kind):
         return value
     if isinstance(value, Sampler):
@@ -112,7 +147,7 @@ def _prepare(name: str, value: Any, kind: type[Sampler], shapes: Sequence[tuple[
         raise InvalidParameterError(f"{name} got a {other} sampler ({type(value).__name__}); use evs.samplers' {'pose' if kind is PoseSampler else 'gain'} samplers")
     arr = _as_rows(name, value, shapes)
     if kind is GainSampler:
-        _check_gain_rows(arr)
+        (_check_stack_gain_rows if stack else _check_gain_rows)(arr)
     return arr
 
 
@@ -121,13 +156,17 @@ def _rows(value: Input, start: int, stop: int, seed: int, scenario: Scenario, de
     if value is None:
         return np.ascontiguousarray(np.broadcast_to(default, (stop - start, *default.shape)))
     if isinstance(value, Sampler):
-        return value.draw(seed, start, stop, scenario)
+        rows = value.draw(seed, start, stop, scenario)
+        if isinstance(value, GainSampler) and isinstance(scenario, StackScenario) and getattr(value, "k2", None) is None:
+            rows = np.ascontiguousarray(rows[:, 0])  # an isotropic sampler gives a stack scalar gains: K = k I
+        return rows
     return value
 
 
-def empty_columns(n: int, gain_shape: Sequence[int]) -> dict[str, np.ndarray]:
-    cols = {"index": np.empty(n, np.int64), "initial_pose": np.empty((n, 3)), "gain": np.empty((n, *gain_shape))}
-    for name, (trail, dtype, _) in OUTPUT_COLUMNS.items():
+def empty_columns(n: int, gain_shape: Sequence[int], scenario: Any = None) -> dict[str, np.ndarray]:
+    inputs, outputs = column_specs(scenario)
+    cols = {"index": np.empty(n, np.int64), "initial_pose": np.empty((n, *inputs["initial_pose"][0])), "gain": np.empty((n, *gain_shape))}
+    for name, (trail, dtype, _) in outputs.items():
         cols[name] = np.empty((n, *trail), dtype)
     return cols
 
@@ -140,7 +179,7 @@ class ChunkTask:
     """Rows [start, stop) of a sweep. ``poses``/``gains`` are the rows themselves (arrays) or
     a sampler that regenerates them from ``seed``; None means the scenario's own."""
 
-    scenario: Scenario
+    scenario: "Scenario | StackScenario"
     poses: Input
     gains: Input
     seed: int
@@ -161,13 +200,22 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
     return _batch(sc, poses, gains, task.workers, cancel, task.seed, task.start)
 
 
-def _batch(sc: Scenario, poses: np.ndarray, gains: np.ndarray | None, workers: int | None, cancel: Any,
+def _batch(sc: "Scenario | StackScenario", poses: np.ndarray, gains: np.ndarray | None, workers: int | None, cancel: Any,
            seed: int = 0, first_index: int = 0) -> dict[str, np.ndarray]:
+    if isinstance(sc, StackScenario):
+        cols = _core.stack_batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
+        cols["end_time"] = _stack_end_time(cols["steps_run"], sc.dt)
+        return cols
     if sc.realism is None:
         return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
     # Row j of the chunk is trajectory first_index + j: its noise stream is (seed, that index).
     return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel,
                                 realism=sc.realism, seed=seed, first_index=first_index)
+
+
+def _stack_end_time(steps_run: np.ndarray, dt: float) -> np.ndarray:
+    """The time a stack run ended: after ``steps_run`` RK4 steps."""
+    return np.asarray(steps_run, dtype=np.float64) * dt
 
 
 def _new_token() -> Any:
@@ -277,7 +325,7 @@ def _int_or_none(name: str, v: Any, lo: int) -> int | None:
 
 
 def sweep(
-    scenario: Scenario,
+    scenario: "Scenario | StackScenario",
     initial_poses: Any = None,
     gains: Any = None,
     *,
@@ -300,6 +348,11 @@ def sweep(
     diagonals, an (N, 2, 2) array of matrices, a gain sampler, or None (the scenario's gain).
     N comes from the arrays or grids, else from ``n``. Samplers draw from ``seed``.
 
+    For an `evs.StackScenario` (docs/stacks.md): ``initial_poses`` is (N, d) (d = 3 planar,
+    6 spatial; the planar samplers, or `samplers.SpatialBox`), ``gains`` (N,) scalars
+    (K = k I), (N, k) diagonals or (N, k, k) matrices (an isotropic gain sampler gives
+    scalars), and the result has the stack's columns (`result.column_specs`).
+
     ``workers``: threads per chunk (None: all cores without an executor, 1 with one).
     ``executor``: a `concurrent.futures.Executor` or a ``dask.distributed.Client`` to run the
     chunks on. ``chunk_size``: trajectories per chunk (default: `default_chunk_size`).
@@ -317,8 +370,9 @@ def sweep(
     ``(seed, i)``, so the same ``seed`` fixes the samplers and the noise (it must then be
     below 2**64), and row i is ``evs.simulate(..., seed=seed, index=i)`` exactly.
     """
-    if not isinstance(scenario, Scenario):
-        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario")
+    if not isinstance(scenario, (Scenario, StackScenario)):
+        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario")
+    stack = isinstance(scenario, StackScenario)
     seed = check_seed(seed)
     if scenario.is_realistic and seed > U64_MAX:
         raise InvalidParameterError(f"invalid seed = {seed!r}: a realistic scenario's noise needs a seed below 2**64")
@@ -328,8 +382,14 @@ def sweep(
     record_every = _int_or_none("record_every", record_every, 1) or 10
     if not isinstance(resume, bool):
         raise InvalidParameterError(f"invalid resume = {resume!r}: must be True or False")
-    poses = _prepare("initial_poses", initial_poses, PoseSampler, [(3,)])
-    gain_in = _prepare("gains", gains, GainSampler, [(2,), (2, 2)])
+    if isinstance(scenario, StackScenario):
+        k = scenario.features
+        pose_shapes: list[tuple[int, ...]] = [(scenario.pose_dim,)]
+        gain_shapes: list[tuple[int, ...]] = [(), (k,), (k, k)]
+    else:
+        pose_shapes, gain_shapes = [(3,)], [(2,), (2, 2)]
+    poses = _prepare("initial_poses", initial_poses, PoseSampler, pose_shapes, scenario)
+    gain_in = _prepare("gains", gains, GainSampler, gain_shapes, scenario)
 
     sizes = {name: (len(v) if isinstance(v, np.ndarray) else v.size) for name, v in (("initial_poses", poses), ("gains", gain_in))
              if v is not None and (isinstance(v, np.ndarray) or v.size is not None)}
@@ -350,12 +410,16 @@ def sweep(
     if record and not (0 <= record[0] and record[-1] < n):
         raise InvalidParameterError(f"invalid record = {record!r}: indices must lie in [0, {n})")
 
-    if gain_in is None:
+    if gain_in is None and isinstance(scenario, StackScenario):
+        gain_default = np.asarray(scenario.gain, dtype=np.float64)  # as given: scalar, diagonal or matrix
+        gain_shape: tuple[int, ...] = gain_default.shape
+    elif gain_in is None:
         g = scenario.gain_matrix
-        gain_shape: tuple[int, ...] = (2,) if g[0, 1] == 0 and g[1, 0] == 0 else (2, 2)
+        gain_shape = (2,) if g[0, 1] == 0 and g[1, 0] == 0 else (2, 2)
         gain_default = np.diag(g).copy() if gain_shape == (2,) else g
     else:
-        gain_shape = gain_in.shape[1:] if isinstance(gain_in, np.ndarray) else (2,)
+        sampled = () if stack and getattr(gain_in, "k2", None) is None else (2,)  # see _rows
+        gain_shape = gain_in.shape[1:] if isinstance(gain_in, np.ndarray) else sampled
         gain_default = np.zeros(gain_shape)
 
     ck: Checkpoint | None = None
@@ -376,7 +440,8 @@ def sweep(
         ck = Checkpoint.open(out, description, resume)
 
     ranges = chunk_ranges(n, chunk_size)
-    cols = empty_columns(n, gain_shape)
+    cols = empty_columns(n, gain_shape, scenario)
+    outputs = column_specs(scenario)[1]
     done = np.zeros(len(ranges), bool)
 
     def store(i: int, engine: dict[str, np.ndarray] | None, piece: dict[str, np.ndarray] | None = None) -> None:
@@ -388,7 +453,7 @@ def sweep(
                 "initial_pose": _rows(poses if not isinstance(poses, np.ndarray) else poses[a:b], a, b, seed, scenario, np.asarray(scenario.initial_pose)),
                 "gain": _rows(gain_in if not isinstance(gain_in, np.ndarray) else gain_in[a:b], a, b, seed, scenario, gain_default),
             }
-            for name, (trail, dtype, _) in OUTPUT_COLUMNS.items():
+            for name, (trail, dtype, _) in outputs.items():
                 src = engine["status" if name == "status_code" else name]
                 piece[name] = np.asarray(src, dtype=dtype).reshape(b - a, *trail)
             if ck is not None:
@@ -452,7 +517,7 @@ def sweep(
     return SweepResult(scenario, cols, seed=seed, complete=complete, n_total=n, inputs=inputs, records=records)
 
 
-def _record(scenario: Scenario, cols: dict[str, np.ndarray], record: list[int], every: int, own_gain: bool,
+def _record(scenario: "Scenario | StackScenario", cols: dict[str, np.ndarray], record: list[int], every: int, own_gain: bool,
             seed: int) -> dict[int, Any]:
     """Decimated histories of a few chosen trajectories, by `evs.simulate` (a handful of calls)."""
     from .trajectory import simulate
@@ -461,9 +526,11 @@ def _record(scenario: Scenario, cols: dict[str, np.ndarray], record: list[int], 
         return {}
     index = cols["index"]  # increasing
     out = {}
+    # A start outside the domain has no sample (a stack's row then has NaN features).
+    ran = cols["samples"] > 0 if "samples" in cols else ~np.isnan(cols["final_s"]).any(axis=1)
     for r in record:
         j = int(np.searchsorted(index, r))
-        if j == len(index) or index[j] != r or cols["samples"][j] == 0:
+        if j == len(index) or index[j] != r or not ran[j]:
             continue  # not finished (interrupted), or a start outside the domain: nothing to record
         changes: dict[str, Any] = {"initial_pose": cols["initial_pose"][j]}
         if own_gain:

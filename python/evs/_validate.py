@@ -45,5 +45,17 @@ def as_gain(value: Any) -> tuple[tuple[float, float], tuple[float, float]]:
     return ((float(arr[0, 0]), float(arr[0, 1])), (float(arr[1, 0]), float(arr[1, 1])))
 
 
+def check_keys(where: str, d: Any, known: Any, context: str = "") -> None:
+    """Refuses keys of the dict ``d`` that are not in ``known``: an `InvalidParameterError`
+    naming each as ``where.key`` (``where`` is the table or object, e.g. ``"stack"``,
+    ``"sensors[1]"``; empty: the bare key), then ``context`` (e.g. ``" for a range sensor"``),
+    then the known keys in the order given."""
+    known = list(known)
+    unknown = sorted((k for k in d if k not in known), key=str)
+    if unknown:
+        names = ", ".join(f"{where}.{k}" if where else str(k) for k in unknown)
+        raise InvalidParameterError(f"unknown key(s) {names}{context}; known: {known}")
+
+
 def finite_or_nan(x: float) -> float:
     return x if math.isfinite(x) else math.nan

@@ -21,8 +21,8 @@ import numpy as np
 
 from . import _core
 from .errors import CheckpointError, EvsError
-from .result import SweepResult, columns_from_arrow, read_parquet, table_metadata, write_atomic, write_parquet_atomic
-from .scenario import Scenario
+from .result import (SweepResult, columns_from_arrow, from_json, read_parquet, scenario_from_dict, table_metadata, to_json, write_atomic,
+                     write_parquet_atomic)
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "evs.sweep-checkpoint"
@@ -36,6 +36,8 @@ def chunk_name(i: int) -> str:
 
 
 def sweep_key(description: dict[str, Any]) -> str:
+    """SHA-256 of the description as Python values (whatever the manifest's encoding of them:
+    the key of a sweep with ``max_condition = inf`` is the one earlier versions computed)."""
     return hashlib.sha256(json.dumps(description, sort_keys=True, allow_nan=True).encode()).hexdigest()
 
 
@@ -46,7 +48,7 @@ def chunk_ranges(n: int, chunk_size: int) -> list[tuple[int, int]]:
 def read_manifest(path: Path) -> dict[str, Any]:
     f = path / MANIFEST
     try:
-        m = json.loads(f.read_text())
+        m = from_json(f.read_text())
     except FileNotFoundError:
         raise CheckpointError(f"{path} is not an evs checkpoint directory: no {MANIFEST}") from None
     except (OSError, ValueError) as exc:
@@ -64,7 +66,9 @@ def read_manifest(path: Path) -> dict[str, Any]:
 
 
 def _write_json_atomic(obj: Any, path: Path) -> None:
-    write_atomic(path, "w", lambda f: json.dump(obj, f, indent=1, sort_keys=True))
+    # Standard JSON: a non-finite float (max_condition = inf) is tagged, not `Infinity`.
+    text = to_json(obj, indent=1, sort_keys=True)
+    write_atomic(path, "w", lambda f: f.write(text))
 
 
 def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
@@ -80,6 +84,17 @@ class Checkpoint:
         self.key: str = manifest["key"]
         desc = manifest["sweep"]
         self.ranges = chunk_ranges(int(desc["n"]), int(desc["chunk_size"]))
+        self._scenario: Any = None
+
+    @property
+    def scenario(self) -> Any:
+        """The manifest's scenario (a `Scenario` or a `StackScenario`: it fixes the columns)."""
+        if self._scenario is None:
+            try:
+                self._scenario = scenario_from_dict(self.manifest["sweep"]["scenario"])
+            except (KeyError, TypeError, EvsError) as exc:
+                raise CheckpointError(f"{self.path}: bad scenario in the manifest: {exc}") from exc
+        return self._scenario
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], description: dict[str, Any], resume: bool) -> "Checkpoint":
@@ -153,7 +168,7 @@ class Checkpoint:
             raise CheckpointError(f"checkpoint chunk {f} belongs to another sweep (key mismatch)")
         if (info.get("chunk"), info.get("start"), info.get("stop")) != (i, start, stop) or table.num_rows != stop - start:
             raise CheckpointError(f"corrupt checkpoint chunk {f}: expected rows [{start}, {stop})")
-        cols = columns_from_arrow(table, f)
+        cols = columns_from_arrow(table, f, self.scenario)
         if not np.array_equal(cols["index"], np.arange(start, stop)):
             raise CheckpointError(f"corrupt checkpoint chunk {f}: its index column is not {start}..{stop - 1}")
         return cols
@@ -174,17 +189,14 @@ def load_checkpoint_dir(path: Path) -> SweepResult:
     manifest = read_manifest(path)
     desc = manifest["sweep"]
     ck = Checkpoint(path, manifest)
+    scenario = ck.scenario
     chunks = dict(ck.finished())
-    try:
-        scenario = Scenario.from_dict(desc["scenario"])
-    except (KeyError, TypeError, EvsError) as exc:
-        raise CheckpointError(f"{path}: bad scenario in the manifest: {exc}") from exc
     order = sorted(chunks)
     if order:
         cols = {k: np.concatenate([chunks[i][k] for i in order]) for k in chunks[order[0]]}
     else:
         from ._sweep import empty_columns
 
-        cols = empty_columns(0, desc["gain_shape"])
+        cols = empty_columns(0, desc["gain_shape"], scenario)
     return SweepResult(scenario, cols, seed=desc.get("seed"), complete=len(order) == len(ck.ranges), n_total=int(desc["n"]),
                        inputs={"initial_poses": desc.get("initial_poses"), "gains": desc.get("gains")})

@@ -55,12 +55,12 @@ def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    import json
     import warnings
 
     from . import sweep_config
     from .errors import EvsError, InvalidParameterError
     from ._sweep import sweep
+    from .result import to_json
 
     cfg = sweep_config.load(args.config)
     if args.n is not None:
@@ -116,7 +116,8 @@ def _sweep(args: argparse.Namespace) -> int:
     summary = res.summary()
     summary["scenario"] = cfg.scenario.to_dict()
     summary["inputs"] = res.inputs
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    # Standard JSON, as the checkpoint manifest: max_condition = inf is written {"$float": "inf"}.
+    (out / "summary.json").write_text(to_json(summary, indent=2) + "\n")
     written.append(out / "summary.json")
     plots = [("basin.png", lambda ax: res.plot_basin(ax, color=cfg.basin_color)),
              ("convergence_time.png", res.plot_convergence_time_histogram)]

@@ -8,6 +8,7 @@ import numpy as np
 
 from . import _core
 from ._validate import as_float, as_gain, as_vector
+from .errors import InvalidParameterError
 
 
 def _vec(name: str, v: Any, n: int) -> np.ndarray:
@@ -58,17 +59,34 @@ class Controller:
     """The proportional law u = J(s)^-1 K (s* - s) (eq. 15), validated on construction.
 
     ``gain`` is a pair (diagonal K) or a 2x2 positive-definite matrix; ``desired`` is s*.
+    ``law="barrier"`` applies the safe law of docs/safe_law.md instead,
+    u = J(s)^-1 ṡ*, ṡ* = -Dψ(s)^-1 K (ψ(s) - ψ(s*)), for the safe set of ``barrier`` (an
+    `evs.Barrier`; its None fields mean no bearing bound and a minimum range of 0).
     """
 
-    def __init__(self, focal_length: float = 1.0, gain: Any = (1.0, 1.0), desired: Any = (0.0, 2.0)) -> None:
+    def __init__(self, focal_length: float = 1.0, gain: Any = (1.0, 1.0), desired: Any = (0.0, 2.0), *,
+                 law: str = "evs", barrier: Any = None) -> None:
+        from .realism import Barrier
+
         self.focal_length = as_float("focal_length", focal_length)
         self.gain = np.array(as_gain(gain))
         self.desired = _vec("desired", desired, 2)
-        self._core = _core.Controller(self.focal_length, self.gain, self.desired)
+        if law not in ("evs", "barrier"):
+            raise InvalidParameterError(f"invalid law = {law!r}: must be 'evs' or 'barrier' (the baseline needs a Scenario)")
+        if barrier is not None and not isinstance(barrier, Barrier):
+            raise InvalidParameterError(f"invalid barrier = {barrier!r}: must be an evs.Barrier or None")
+        self.law = law
+        self.barrier = barrier
+        extra: dict[str, Any] = {}
+        if law == "barrier":
+            fov, min_range = (barrier or Barrier()).resolve(None, 0.0)
+            extra = dict(law="barrier", barrier_fov=fov, barrier_min_range=min_range)
+        self._core = _core.Controller(self.focal_length, self.gain, self.desired, **extra)
 
     def step(self, s: Any) -> np.ndarray:
         """The control (u1 forward speed, u2 turn rate) for measured features s = (gamma, delta)."""
         return self._core.step(_vec("s", s, 2))
 
     def __repr__(self) -> str:
-        return f"Controller(focal_length={self.focal_length}, gain={self.gain.tolist()}, desired={self.desired.tolist()})"
+        law = "" if self.law == "evs" else f", law={self.law!r}, barrier={self.barrier!r}"
+        return f"Controller(focal_length={self.focal_length}, gain={self.gain.tolist()}, desired={self.desired.tolist()}{law})"

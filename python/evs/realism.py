@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from . import _core
-from ._validate import as_float, as_vector
+from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError
 
 #: The binding stores counts and latencies as unsigned 64-bit integers.
@@ -80,10 +80,7 @@ class _Part:
             return d
         if not isinstance(d, dict):
             raise InvalidParameterError(f"invalid {cls.key} = {d!r}: must be a table (dict) of {cls.__name__} fields")
-        known = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-        unknown = sorted(set(d) - set(known))
-        if unknown:
-            raise InvalidParameterError(f"unknown key(s) {', '.join(f'{cls.key}.{k}' for k in unknown)}; known: {known}")
+        check_keys(cls.key, d, [f.name for f in fields(cls)])  # type: ignore[arg-type]
         return cls(**d)
 
 
@@ -354,8 +351,9 @@ class TargetMotion(_Part):
 
 #: Where `Baseline` evaluates its interaction matrix.
 INTERACTION_MODES = ("current", "desired")
-#: The control laws of a `Scenario`.
-LAWS = ("evs", "ibvs")
+#: The control laws of a `Scenario`: the paper's proportional law, the vision-only baseline,
+#: the safe (barrier) law of docs/safe_law.md.
+LAWS = ("evs", "ibvs", "barrier")
 
 
 @dataclass(frozen=True)
@@ -405,18 +403,61 @@ class Baseline(_Part):
 PARTS: tuple[type[_Part], ...] = (Camera, Sonar, Calibration, Timing, Actuator, TargetMotion, Baseline)
 
 
+@dataclass(frozen=True)
+class Barrier(_Part):
+    """The safe set of the barrier law (used when ``Scenario.law == "barrier"``; docs/safe_law.md):
+    ``Ω = {|γ| < γ_b, δ > δ_min}`` with ``γ_b = λ tan(fov / 2)``. The law
+    ``u = J⁻¹ ṡ*``, ``ṡ* = −Dψ(s)⁻¹ K (ψ(s) − ψ(s*))`` runs the proportional law in coordinates
+    ``ψ(s)`` that go to infinity on the edge of Ω, so in the continuous loop the features never
+    leave Ω, for any positive-definite K.
+
+    It is not a part of the real loop: with no sensors given the loop stays the ideal one.
+
+    Parameters
+    ----------
+    fov : full field of view the bearing must stay within, rad, in (0, π); None: the scenario's
+        ``camera.fov`` (if a camera with a field of view is given), else no bearing bound.
+    min_range : the range must stay above this, m (>= 0); None: the scenario's ``min_range``.
+    """
+
+    key: ClassVar[str] = "barrier"
+
+    fov: float | None = None
+    min_range: float | None = None
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "fov", _optional_float("barrier.fov", self.fov))
+        set_(self, "min_range", _optional_float("barrier.min_range", self.min_range))
+        # The core's criteria (`SafeSet::from_fov`), checked here so the message names the
+        # field as given; the goal s* is checked against Ω by the Scenario that uses it.
+        if self.fov is not None and not 0.0 < self.fov < math.pi:
+            raise InvalidParameterError(f"invalid barrier.fov = {self.fov!r}: must lie in (0, π) rad (None: no bearing bound)")
+        if self.min_range is not None and not (math.isfinite(self.min_range) and self.min_range >= 0.0):
+            raise InvalidParameterError(f"invalid barrier.min_range = {self.min_range!r}: must be finite and >= 0 (None: the scenario's min_range)")
+
+    def resolve(self, camera: Camera | None, min_range: float) -> tuple[float | None, float]:
+        """(fov, min_range) with the defaults filled in from the scenario."""
+        fov = self.fov if self.fov is not None else (camera.fov if camera is not None else None)
+        return fov, (self.min_range if self.min_range is not None else min_range)
+
+    def core_kwargs(self) -> dict[str, Any]:  # pragma: no cover - resolved by the Scenario instead
+        raise NotImplementedError("a Barrier's defaults come from its Scenario: use Barrier.resolve")
+
+
 def build_realism(dt: float, parts: dict[str, _Part | None], law: str = "evs") -> Any:
     """The ``_core.Realism`` of a scenario's parts (None if every part is None and the law is
     EVS); the parts missing take their defaults. ``dt`` must be the scenario's (validated)
     plant step."""
-    if law == "evs" and all(p is None for p in parts.values()):
+    if law in ("evs", "barrier") and all(p is None for p in parts.values()):
         return None
-    kwargs: dict[str, Any] = {"law": law}
+    # The barrier law is carried by the scenario's controller; it senses as EVS does.
+    kwargs: dict[str, Any] = {"law": "evs" if law == "barrier" else law}
     for cls in PARTS:
         kwargs.update((parts[cls.key] or cls()).core_kwargs())
     return _core.Realism(dt=dt, **kwargs)
 
 
-__all__ = ["Camera", "Sonar", "Calibration", "Timing", "Actuator", "TargetMotion", "Baseline", "PARTS", "LAWS",
+__all__ = ["Camera", "Sonar", "Calibration", "Timing", "Actuator", "TargetMotion", "Baseline", "Barrier", "PARTS", "LAWS",
            "INTERACTION_MODES", "SATURATION_MODES",
            "TARGET_MOTION_KINDS", "build_realism"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import uuid
 from pathlib import Path
@@ -13,6 +14,7 @@ import numpy as np
 from . import _core
 from .errors import CheckpointError, EvsError, InvalidParameterError
 from .scenario import Scenario
+from .stack import StackScenario
 
 if TYPE_CHECKING:
     import pandas
@@ -43,6 +45,56 @@ INPUT_COLUMNS: dict[str, tuple[tuple[int, ...], Any, tuple[str, ...]]] = {
     "initial_pose": ((3,), np.float64, ("x", "y", "theta")),
 }
 GAIN_FLAT = {(2,): ("k1", "k2"), (2, 2): ("00", "01", "10", "11")}
+
+
+#: A flat-table column spec: name -> (trailing shape, dtype, names of the flat parts).
+Spec = dict[str, tuple[tuple[int, ...], Any, tuple[str, ...]]]
+
+
+def column_specs(scenario: Any) -> tuple[Spec, Spec]:
+    """(input columns, output columns) of a sweep of ``scenario``: the 2×2 loop's fixed ones,
+    or a stack's, sized by its pose dimension d, features k and inputs m."""
+    if not isinstance(scenario, StackScenario):
+        return INPUT_COLUMNS, OUTPUT_COLUMNS
+    d, k, m = scenario.pose_dim, scenario.features, scenario.inputs
+    pose = ("x", "y", "theta") if d == 3 else ("x", "y", "z", "rx", "ry", "rz")
+    f64 = np.float64
+    inputs: Spec = {"index": ((), np.int64, ()), "initial_pose": ((d,), f64, pose)}
+    outputs: Spec = {
+        "final_pose": ((d,), f64, pose),
+        "final_s": ((k,), f64, tuple(str(i) for i in range(k))),
+        "final_error": ((), f64, ()),
+        "status_code": ((), np.uint8, ()),
+        "converged": ((), np.bool_, ()),
+        "convergence_time": ((), f64, ()),
+        "path_length": ((), f64, ()),
+        "min_range": ((), f64, ()),
+        "max_condition": ((), f64, ()),
+        "peak_u": ((m,), f64, tuple(str(i) for i in range(m))),
+        "steps_run": ((), np.int64, ()),
+        "end_time": ((), f64, ()),
+    }
+    return inputs, outputs
+
+
+def gain_names(scenario: Any, trail: tuple[int, ...]) -> list[str]:
+    """Flat column names of a gain of shape ``trail``: a stack's ``gain`` (scalar), ``gain_i``
+    (diagonal) or ``gain_i_j`` (matrix); the 2×2 loop's ``gain_k1``, ... (`GAIN_FLAT`)."""
+    if not isinstance(scenario, StackScenario):
+        return [f"gain_{p}" for p in GAIN_FLAT[trail]]
+    if trail == ():
+        return ["gain"]
+    if len(trail) == 1:
+        return [f"gain_{i}" for i in range(trail[0])]
+    return [f"gain_{i}_{j}" for i in range(trail[0]) for j in range(trail[1])]
+
+
+def scenario_from_dict(d: Any) -> "Scenario | StackScenario":
+    """A `Scenario` or, for a dict with a ``stack``, a `StackScenario` (sweep metadata)."""
+    if isinstance(d, dict) and "stack" in d:
+        return StackScenario.from_dict(d)
+    return Scenario.from_dict(d)
+
 
 FORMAT = "evs.SweepResult"
 FORMAT_VERSION = 1
@@ -75,11 +127,17 @@ class SweepResult:
     ``complete`` is False for an interrupted sweep: then the rows are the finished chunks,
     ``n_total`` the planned number. ``records`` maps a trajectory index to its decimated
     `Trajectory` for the indices passed as ``record=`` (kept in memory only, not saved).
+
+    A sweep of an `evs.StackScenario` has the stack's columns (`column_specs`): ``initial_pose``
+    and ``final_pose`` (n, d), ``gain`` (n,), (n, k) or (n, k, k), ``final_s`` (n, k),
+    ``final_error`` (n,) ‖s − s*‖₂, ``max_condition`` (n,) instead of ``max_abs_bearing``,
+    ``peak_u`` (n, m) instead of ``peak_abs_u``, ``steps_run`` instead of ``samples``
+    (docs/stacks.md).
     """
 
     def __init__(
         self,
-        scenario: Scenario,
+        scenario: "Scenario | StackScenario",
         columns: dict[str, np.ndarray],
         *,
         seed: int | None = None,
@@ -128,14 +186,14 @@ class SweepResult:
 
     def _flat(self) -> list[tuple[str, np.ndarray]]:
         out: list[tuple[str, np.ndarray]] = []
-        specs = {**INPUT_COLUMNS, "gain": None, **OUTPUT_COLUMNS}
+        inputs, outputs = column_specs(self.scenario)
+        specs = {**inputs, "gain": None, **outputs}
         for name, spec in specs.items():
             col = self.columns[name]
             if name == "gain":
-                trail = col.shape[1:]
-                parts = GAIN_FLAT[trail]
+                names = gain_names(self.scenario, col.shape[1:])
                 flat = col.reshape(len(col), -1)
-                out += [(f"gain_{p}", flat[:, j]) for j, p in enumerate(parts)]
+                out += [(p, flat[:, j]) for j, p in enumerate(names)]
             elif name == "status_code":
                 continue
             else:
@@ -174,7 +232,7 @@ class SweepResult:
         at = names.index("converged")
         arrays.insert(at, status)
         names.insert(at, "status")
-        return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata({"evs": json.dumps(self.metadata())})
+        return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata({"evs": to_json(self.metadata())})
 
     def to_pandas(self) -> "pandas.DataFrame":
         """A flat DataFrame (as `to_arrow`), ``status`` categorical; needs pandas."""
@@ -261,6 +319,8 @@ class SweepResult:
         ax = _axes(ax)
         if not self._plot_basin_grid(ax, color):
             self._plot_basin_scatter(ax, color, max_points)
+        if isinstance(self.scenario, StackScenario):
+            return self._finish_stack_basin(ax)
         tx, ty = self.scenario.target
         ax.plot(tx, ty, "r*", ms=12, label="target")
         ax.add_patch(mpatches.Circle((tx, ty), self.scenario.desired[1], fill=False, ls="--", ec="k", label=r"$\delta = \delta^*$"))
@@ -269,6 +329,24 @@ class SweepResult:
         legend = ax.legend(loc="upper right", fontsize="small")
         for h in legend.legend_handles:
             if h is not None and hasattr(h, "set_sizes"):  # scatter handles: legible whatever the marker size
+                h.set_sizes([25.0])
+        return ax
+
+    def _finish_stack_basin(self, ax: "Axes") -> "Axes":
+        """A stack's basin: its landmarks and the desired pose (if given); a spatial stack's
+        starts are drawn projected on the x–y plane."""
+        sc = self.scenario
+        assert isinstance(sc, StackScenario)
+        lm = np.array(sc.stack.landmarks)
+        ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
+        if sc.desired_pose is not None:
+            ax.plot(sc.desired_pose[0], sc.desired_pose[1], "kx", ms=10, mew=2, label="desired pose")
+        title = "Basin of convergence (initial positions" + (")" if sc.stack.space == "planar" else ", x–y projection)")
+        ax.set(title=title, xlabel="x (m)", ylabel="y (m)")
+        ax.set_aspect("equal", adjustable="datalim")
+        legend = ax.legend(loc="upper right", fontsize="small")
+        for h in legend.legend_handles:
+            if h is not None and hasattr(h, "set_sizes"):
                 h.set_sizes([25.0])
         return ax
 
@@ -336,9 +414,11 @@ class SweepResult:
         span more than a decade)."""
         ax = _axes(ax)
         g = self.columns["gain"]
-        k = g if g.ndim == 2 else np.stack([g[:, 0, 0], g[:, 1, 1]], axis=1)
+        # One column per diagonal entry of K: a stack's scalar gains are one column.
+        k = g[:, None] if g.ndim == 1 else g if g.ndim == 2 else np.diagonal(g, axis1=1, axis2=2)
         conv = self.columns["converged"]
-        curves = [("k", k[:, 0])] if np.array_equal(k[:, 0], k[:, 1]) else [("$k_1$", k[:, 0]), ("$k_2$", k[:, 1])]
+        isotropic = all(np.array_equal(k[:, 0], k[:, j]) for j in range(1, k.shape[1]))
+        curves = [("k", k[:, 0])] if isotropic else [(f"$k_{j + 1}$", k[:, j]) for j in range(k.shape[1])]
         logx = False
         for label, v in curves:
             x, rate, logv = _binned_rate(v, conv, bins)
@@ -399,6 +479,39 @@ def write_parquet_atomic(table: "pyarrow.Table", path: Path) -> None:
     write_atomic(path, "wb", lambda f: pq.write_table(table, f, use_dictionary=dictionary))
 
 
+#: How `to_json` writes a non-finite float (standard JSON has no inf or NaN): ``{"$float": "inf"}``.
+_FLOAT_TAG = "$float"
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _tag_non_finite(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return {_FLOAT_TAG: "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")}
+    if isinstance(obj, dict):
+        return {k: _tag_non_finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_tag_non_finite(v) for v in obj]
+    return obj
+
+
+def _untag_non_finite(d: dict[str, Any]) -> Any:
+    if len(d) == 1 and d.get(_FLOAT_TAG) in _NON_FINITE:
+        return _NON_FINITE[d[_FLOAT_TAG]]
+    return d
+
+
+def to_json(obj: Any, **kwargs: Any) -> str:
+    """Standard JSON (no ``Infinity``/``NaN`` literals): a non-finite float is written as
+    ``{"$float": "inf" | "-inf" | "nan"}``, which `from_json` reads back as the float."""
+    return json.dumps(_tag_non_finite(obj), allow_nan=False, **kwargs)
+
+
+def from_json(text: str | bytes) -> Any:
+    """The inverse of `to_json`; also reads the ``Infinity``/``NaN`` literals that earlier
+    versions wrote (``json.dumps``' default)."""
+    return json.loads(text, object_hook=_untag_non_finite)
+
+
 def write_atomic(path: Path, mode: str, write: Any) -> None:
     """Writes ``path`` all or nothing: ``write(file)`` into a temporary sibling, fsync, rename.
     A crash (kill -9 included) leaves either the old file or the new one, never a torn one."""
@@ -428,7 +541,7 @@ def read_parquet(path: Path) -> "pyarrow.Table":
 def table_metadata(table: "pyarrow.Table", path: Any = "table") -> dict[str, Any]:
     meta = table.schema.metadata or {}
     try:
-        d = json.loads(meta[b"evs"])
+        d = from_json(meta[b"evs"])
     except (KeyError, ValueError) as exc:
         raise CheckpointError(f"{path} is not an evs sweep result (no evs metadata)") from exc
     if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
@@ -436,8 +549,9 @@ def table_metadata(table: "pyarrow.Table", path: Any = "table") -> dict[str, Any
     return d
 
 
-def columns_from_arrow(table: "pyarrow.Table", path: Any = "table") -> dict[str, np.ndarray]:
-    """The numpy columns of a table written by `SweepResult.to_arrow`."""
+def columns_from_arrow(table: "pyarrow.Table", path: Any = "table", scenario: Any = None) -> dict[str, np.ndarray]:
+    """The numpy columns of a table written by `SweepResult.to_arrow` (of a sweep of
+    ``scenario``: a `StackScenario` has its own columns; None: the 2×2 loop's)."""
     import pyarrow as pa
 
     names = set(table.column_names)
@@ -448,7 +562,8 @@ def columns_from_arrow(table: "pyarrow.Table", path: Any = "table") -> dict[str,
         return table.column(name).to_numpy()
 
     out: dict[str, np.ndarray] = {}
-    for name, (trail, dtype, parts) in {**INPUT_COLUMNS, **OUTPUT_COLUMNS}.items():
+    inputs, outputs = column_specs(scenario)
+    for name, (trail, dtype, parts) in {**inputs, **outputs}.items():
         if name == "status_code":
             status = table.column("status") if "status" in names else None
             if status is None:
@@ -467,9 +582,15 @@ def columns_from_arrow(table: "pyarrow.Table", path: Any = "table") -> dict[str,
         flat = [col(f) for f in _flat_names(name, trail, parts)]
         arr = np.stack(flat, axis=1) if trail else flat[0]
         out[name] = np.ascontiguousarray(arr, dtype=dtype)
-    for trail, parts in GAIN_FLAT.items():
-        if f"gain_{parts[0]}" in names:
-            out["gain"] = np.ascontiguousarray(np.stack([col(f"gain_{p}") for p in parts], axis=1).reshape((-1, *trail)), dtype=np.float64)
+    if isinstance(scenario, StackScenario):
+        k = scenario.features
+        trails: list[tuple[int, ...]] = [(), (k,), (k, k)]
+    else:
+        trails = list(GAIN_FLAT)
+    for trail in trails:
+        flat_names = gain_names(scenario, trail)
+        if flat_names[0] in names:
+            out["gain"] = np.ascontiguousarray(np.stack([col(p) for p in flat_names], axis=1).reshape((-1, *trail)), dtype=np.float64)
             break
     else:
         raise CheckpointError(f"{path} lacks the gain columns")
@@ -479,10 +600,10 @@ def columns_from_arrow(table: "pyarrow.Table", path: Any = "table") -> dict[str,
 def from_arrow(table: "pyarrow.Table", path: Any = "table") -> SweepResult:
     meta = table_metadata(table, path)
     try:
-        scenario = Scenario.from_dict(meta["scenario"])
+        scenario = scenario_from_dict(meta["scenario"])
     except (KeyError, TypeError, EvsError) as exc:
         raise CheckpointError(f"{path}: bad scenario metadata: {exc}") from exc
-    return SweepResult(scenario, columns_from_arrow(table, path), seed=meta.get("seed"), complete=meta.get("complete", True),
+    return SweepResult(scenario, columns_from_arrow(table, path, scenario), seed=meta.get("seed"), complete=meta.get("complete", True),
                        n_total=meta.get("n_total"), inputs=meta.get("inputs"))
 
 

@@ -6,8 +6,9 @@ cut the index range into fixed blocks of `BLOCK` rows; block ``b`` of a stream c
 PCG64 generator seeded with ``SeedSequence([seed, stream, b])``, so any chunk ``[a, b)`` is
 regenerated on the worker that simulates it. Grids compute row ``i`` from ``i`` directly.
 
-Pose samplers return ``(n, 3)`` rows ``(x, y, theta)`` in the world frame; gain samplers return
-``(n, 2)`` rows ``(k1, k2)``, the diagonal of ``K``.
+Pose samplers return ``(n, 3)`` rows ``(x, y, theta)`` in the world frame (`SpatialBox`:
+``(n, 6)`` rows ``(x, y, z, rx, ry, rz)`` for a spatial stack); gain samplers return ``(n, 2)``
+rows ``(k1, k2)``, the diagonal of ``K`` (a stack's sweep takes k1 alone from an isotropic one).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from ._validate import check_keys
 from .errors import InvalidParameterError
 
 if TYPE_CHECKING:
@@ -345,7 +347,52 @@ class GainGrid(GainSampler):
         return np.stack([k1, k2], axis=1)
 
 
-POSE_SAMPLERS: dict[str, type[PoseSampler]] = {c.name: c for c in (UniformBox, Annulus, PoseGrid)}
+@dataclass(frozen=True)
+class SpatialBox(PoseSampler):
+    """Spatial poses ``[x, y, z, rx, ry, rz]`` (a stack on a spatial robot, docs/stacks.md):
+    the position uniform in the box ``low``–``high`` (world frame, m), the rotation vector
+    with an axis uniform on the sphere and an angle uniform in ``[0, rotation_spread]`` (rad,
+    at most π) about the identity (a free flyer's body x axis along world x)."""
+
+    low: tuple[float, float, float] = (-1.0, -1.0, -1.0)
+    high: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    rotation_spread: float = 0.0
+    name: ClassVar[str] = "spatial_box"
+    width: ClassVar[int] = 6
+
+    def __post_init__(self) -> None:
+        for f in ("low", "high"):
+            v = getattr(self, f)
+            try:
+                t = tuple(float(x) for x in v)
+            except (TypeError, ValueError):
+                raise InvalidParameterError(f"invalid {f} = {v!r}: must be three real numbers (x, y, z)") from None
+            if len(t) != 3 or not all(math.isfinite(x) for x in t):
+                raise InvalidParameterError(f"invalid {f} = {v!r}: must be three finite numbers (x, y, z)")
+            object.__setattr__(self, f, t)
+        if any(lo > hi for lo, hi in zip(self.low, self.high)):
+            raise InvalidParameterError(f"invalid low = {list(self.low)}, high = {list(self.high)}: must have low <= high")
+        s = self.rotation_spread
+        if isinstance(s, bool) or not isinstance(s, (int, float, np.integer, np.floating)) or not (0 <= s <= math.pi):
+            raise InvalidParameterError(f"invalid rotation_spread = {s!r}: must be an angle in [0, pi] rad")
+        object.__setattr__(self, "rotation_spread", float(s))
+
+    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+        u = uniforms(seed, self.stream, start, stop, 6)
+        lo, hi = np.array(self.low), np.array(self.high)
+        out = np.empty_like(u)
+        out[:, :3] = lo + (hi - lo) * u[:, :3]
+        z = 2.0 * u[:, 3] - 1.0  # the axis: uniform on the sphere (Archimedes)
+        phi = 2.0 * math.pi * u[:, 4]
+        rho = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+        angle = self.rotation_spread * u[:, 5]
+        out[:, 3] = angle * rho * np.cos(phi)
+        out[:, 4] = angle * rho * np.sin(phi)
+        out[:, 5] = angle * z
+        return out
+
+
+POSE_SAMPLERS: dict[str, type[PoseSampler]] = {c.name: c for c in (UniformBox, Annulus, PoseGrid, SpatialBox)}
 GAIN_SAMPLERS: dict[str, type[GainSampler]] = {c.name: c for c in (UniformGain, LogUniformGain, GainGrid)}
 
 
@@ -357,10 +404,7 @@ def from_config(kind: str, d: dict[str, Any], where: str) -> Sampler:
     if name not in table:
         raise InvalidParameterError(f"{where}.sampler = {name!r}: must be one of {sorted(table)}")
     cls = table[name]
-    known = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-    unknown = sorted(set(d) - set(known))
-    if unknown:
-        raise InvalidParameterError(f"unknown key(s) {', '.join(f'{where}.{k}' for k in unknown)} for sampler {name!r}; known: {known}")
+    check_keys(where, d, [f.name for f in fields(cls)], f" for sampler {name!r}")  # type: ignore[arg-type]
     try:
         return cls(**d)
     except InvalidParameterError as exc:
@@ -376,6 +420,7 @@ __all__ = [
     "PoseGrid",
     "PoseSampler",
     "Sampler",
+    "SpatialBox",
     "UniformBox",
     "UniformGain",
     "from_config",

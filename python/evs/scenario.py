@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 
 from . import _core
-from ._validate import as_float, as_gain, as_vector
+from ._validate import as_float, as_gain, as_vector, check_keys
 from .errors import InvalidParameterError
-from .realism import LAWS, PARTS, Actuator, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing, build_realism
+from .realism import LAWS, PARTS, Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing, _Part, build_realism
 
 Gain = tuple[tuple[float, float], tuple[float, float]]
 
@@ -40,10 +40,15 @@ class Scenario:
         The outcome (status, convergence, errors) is always judged on the true features.
     target_motion : an `evs.TargetMotion` (static, linear or circular, optional feed-forward),
         or None (a fixed target). It is a part of the real loop like the five above.
-    law : "evs" (the paper's camera + sonar law, the default) or "ibvs" (the vision-only
-        baseline: bearing and depth from the target's apparent size; it runs the real loop).
+    law : "evs" (the paper's camera + sonar law, the default), "ibvs" (the vision-only
+        baseline: bearing and depth from the target's apparent size; it runs the real loop) or
+        "barrier" (the safe law of docs/safe_law.md: the camera + sonar law that keeps the
+        features inside the safe set of `barrier`, in the ideal loop or the real one).
     baseline : an `evs.Baseline` (target size, assumed size, width noise, interaction at the
         current or desired features), used when ``law == "ibvs"``; None: its defaults.
+    barrier : an `evs.Barrier` (the field of view and minimum range to respect), used when
+        ``law == "barrier"``; None: its defaults (``camera.fov``, ``min_range``). The goal
+        and the start must lie inside its safe set (else `OutOfDomainError`).
 
     Defaults are the paper's Section 5 example (see `Scenario.paper`).
     """
@@ -65,6 +70,7 @@ class Scenario:
     target_motion: TargetMotion | None = None
     baseline: Baseline | None = None
     law: str = "evs"
+    barrier: Barrier | None = None
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
     _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
 
@@ -82,12 +88,21 @@ class Scenario:
                 raise InvalidParameterError(f"invalid {cls.key} = {part!r}: must be an evs.{cls.__name__} or None")
         if not isinstance(self.law, str) or self.law not in LAWS:
             raise InvalidParameterError(f"invalid law = {self.law!r}: must be one of {list(LAWS)}")
+        if self.barrier is not None and not isinstance(self.barrier, Barrier):
+            raise InvalidParameterError(f"invalid barrier = {self.barrier!r}: must be an evs.Barrier or None")
         set_(self, "_core_scenario", self._build_core())
         # After the scenario: dt is valid here, and the control period is checked against it.
         set_(self, "_core_realism", build_realism(self.dt, self._parts(), self.law))
 
     def _parts(self) -> dict[str, Any]:
         return {cls.key: getattr(self, cls.key) for cls in PARTS}
+
+    def _law_kwargs(self) -> dict[str, Any]:
+        """The core's law arguments: the barrier's safe set, with the scenario's defaults."""
+        if self.law != "barrier":
+            return {}
+        fov, min_range = (self.barrier or Barrier()).resolve(self.camera, self.min_range)
+        return dict(law="barrier", barrier_fov=fov, barrier_min_range=min_range)
 
     def _build_core(self) -> _core.Scenario:
         return _core.Scenario(
@@ -100,6 +115,7 @@ class Scenario:
             self.duration,
             self.tolerance,
             self.min_range,
+            **self._law_kwargs(),
         )
 
     def __getstate__(self) -> dict[str, Any]:
@@ -110,6 +126,7 @@ class Scenario:
         for cls in PARTS:  # pickles of scenarios from before the real loop existed
             state.setdefault(cls.key, None)
         state.setdefault("law", "evs")
+        state.setdefault("barrier", None)
         for k, v in state.items():
             object.__setattr__(self, k, v)
         object.__setattr__(self, "_core_scenario", self._build_core())
@@ -118,7 +135,7 @@ class Scenario:
     def __repr__(self) -> str:
         # The parts of the real loop only when given: an ideal scenario reads as it always did.
         shown = [f for f in dataclasses.fields(self) if f.repr and (f.name not in self._parts() or getattr(self, f.name) is not None)
-                 and not (f.name == "law" and self.law == "evs")]
+                 and not (f.name == "law" and self.law == "evs") and not (f.name == "barrier" and self.barrier is None)]
         return f"Scenario({', '.join(f'{f.name}={getattr(self, f.name)!r}' for f in shown)})"
 
     @property
@@ -140,6 +157,12 @@ class Scenario:
         """The core's configuration of the real loop (sensors, calibration, timing, actuator),
         None for the ideal loop. `evs.simulate` and `evs.sweep` pass it to the core."""
         return self._core_realism
+
+    @property
+    def barrier_law(self) -> _core.BarrierLaw | None:
+        """The barrier law's maps (ψ, Dψ, the safe set's bounds) when ``law == "barrier"``,
+        else None."""
+        return self._core_scenario.barrier_law
 
     @property
     def is_realistic(self) -> bool:
@@ -185,6 +208,10 @@ class Scenario:
                 d[cls.key] = part.to_dict()
         if d["law"] == "evs":
             del d["law"]  # as the parts: an EVS scenario's dict is what it was before the baseline
+        if d["barrier"] is None:
+            del d["barrier"]
+        else:
+            d["barrier"] = d["barrier"].to_dict()
         return d
 
     @classmethod
@@ -192,12 +219,10 @@ class Scenario:
         """The inverse of `to_dict`: the real loop's parts may be nested dicts (or the objects)."""
         if not isinstance(d, dict):
             raise InvalidParameterError(f"invalid scenario = {d!r}: must be a dict of Scenario fields")
-        known = {f.name for f in dataclasses.fields(cls) if f.init}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise InvalidParameterError(f"unknown scenario key(s) {unknown}; known keys: {sorted(known)}")
+        check_keys("scenario", d, sorted(f.name for f in dataclasses.fields(cls) if f.init))
         d = dict(d)
-        for part in PARTS:
+        parts: tuple[type[_Part], ...] = (*PARTS, Barrier)
+        for part in parts:
             if d.get(part.key) is not None:
                 d[part.key] = part.from_dict(d[part.key])
         return cls(**d)

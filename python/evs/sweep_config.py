@@ -9,13 +9,14 @@ from pathlib import Path
 from typing import Any
 
 from . import samplers
+from ._validate import check_keys
 from .errors import EvsError, InvalidParameterError
-from .realism import PARTS
+from .realism import PARTS, Barrier
 from .scenario import Scenario
 
 #: The tables of the real loop (docs/realism.md), one per part of `Scenario`.
 REALISM_TABLES = tuple(cls.key for cls in PARTS)
-TABLES = ("scenario", "sweep", "initial_poses", "gains", "output", *REALISM_TABLES)
+TABLES = ("scenario", "sweep", "initial_poses", "gains", "output", *REALISM_TABLES, "barrier", "stack")
 SWEEP_KEYS = ("n", "seed", "chunk_size", "workers", "record", "record_every")
 OUTPUT_KEYS = ("basin_color", "dpi")
 
@@ -48,12 +49,6 @@ def _table(doc: dict[str, Any], name: str) -> dict[str, Any] | None:
     return v
 
 
-def _unknown(table: dict[str, Any], known: tuple[str, ...] | list[str], where: str) -> None:
-    bad = sorted(set(table) - set(known))
-    if bad:
-        raise InvalidParameterError(f"unknown key(s) {', '.join(f'{where}.{k}' if where else k for k in bad)}; known: {list(known)}")
-
-
 def _int(table: dict[str, Any], key: str, where: str, lo: int, default: Any) -> Any:
     if key not in table:
         return default
@@ -65,7 +60,7 @@ def _int(table: dict[str, Any], key: str, where: str, lo: int, default: Any) -> 
 
 def parse(doc: dict[str, Any]) -> SweepConfig:
     """Validates a parsed TOML document; every error names the key."""
-    _unknown(doc, TABLES, "")
+    check_keys("", doc, TABLES)
     sc_table = _table(doc, "scenario") or {}
     try:
         scenario = Scenario.from_dict(sc_table)
@@ -81,22 +76,30 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
         if cls.key in sc_table:
             raise InvalidParameterError(f"{cls.key} is given twice, as [{cls.key}] and as scenario.{cls.key}: keep one")
         parts[cls.key] = cls.from_dict(table)  # errors name the key (camera.fov, timing.latency, ...)
+    barrier = _table(doc, "barrier")  # the safe set of law = "barrier" (docs/safe_law.md)
+    if barrier is not None:
+        if "barrier" in sc_table:
+            raise InvalidParameterError("barrier is given twice, as [barrier] and as scenario.barrier: keep one")
+        parts["barrier"] = Barrier.from_dict(barrier)  # errors name the key (barrier.fov, ...)
     if parts:
         # Apart from [scenario]: a control period that is no multiple of dt names timing.control_period.
         scenario = scenario.replace(**parts)
+
+    if doc.get("stack") is not None:
+        scenario = _stack_scenario(doc)  # a general stack (docs/stacks.md) instead of the 2×2 loop
 
     poses_t, gains_t = _table(doc, "initial_poses"), _table(doc, "gains")
     poses = samplers.from_config("pose", poses_t, "initial_poses") if poses_t is not None else None
     gains = samplers.from_config("gain", gains_t, "gains") if gains_t is not None else None
 
     sw = _table(doc, "sweep") or {}
-    _unknown(sw, SWEEP_KEYS, "sweep")
+    check_keys("sweep", sw, SWEEP_KEYS)
     record = sw.get("record", [])
     if not (isinstance(record, list) and all(isinstance(r, int) and not isinstance(r, bool) and r >= 0 for r in record)):
         raise InvalidParameterError(f"invalid sweep.record = {record!r}: must be a list of trajectory indices (integers >= 0)")
 
     out = _table(doc, "output") or {}
-    _unknown(out, OUTPUT_KEYS, "output")
+    check_keys("output", out, OUTPUT_KEYS)
     color = out.get("basin_color", "status")
     if color not in ("status", "convergence_time"):
         raise InvalidParameterError(f"invalid output.basin_color = {color!r}: must be 'status' or 'convergence_time'")
@@ -113,6 +116,24 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
         basin_color=color,
         dpi=_int(out, "dpi", "output", 10, 120),
     )
+
+
+def _stack_scenario(doc: dict[str, Any]) -> Any:
+    """The `StackScenario` of a ``[stack]`` table (with its ``[[stack.sensors]]``); the 2×2
+    loop's tables do not apply to it."""
+    from .stack import StackScenario
+
+    clash = [t for t in ("scenario", *REALISM_TABLES, "barrier") if t in doc]
+    if clash:
+        raise InvalidParameterError(f"[stack] replaces the camera + sonar scenario: remove [{'], ['.join(clash)}] (they do not apply to a stack)")
+    table = _table(doc, "stack")
+    try:
+        return StackScenario.from_config(table, "stack")
+    except EvsError as exc:
+        msg = str(exc)
+        raise type(exc)(msg if "stack." in msg else f"[stack]: {msg}") from None
+    except TypeError as exc:
+        raise InvalidParameterError(f"[stack]: {exc}") from None
 
 
 def load(path: str | os.PathLike[str]) -> SweepConfig:

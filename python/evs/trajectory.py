@@ -16,6 +16,8 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from .stack import StackScenario, StackTrajectory
+
 #: The paper's Figure 5 scales the bearing to pixels with a 5 mm lens and 120 px/mm.
 PAPER_FOCAL_MM = 5.0
 PAPER_PIXELS_PER_MM = 120.0
@@ -214,7 +216,7 @@ _NO_SAMPLE_REASONS = {
 }
 
 
-def simulate(scenario: Scenario, every: int = 1, seed: int = 0, *, index: int = 0) -> Trajectory:
+def simulate(scenario: "Scenario | StackScenario", every: int = 1, seed: int = 0, *, index: int = 0) -> "Trajectory | StackTrajectory":
     """Simulate one closed loop with classic RK4 at ``scenario.dt``, recording every
     ``every``-th step (and the last). The GIL is released while the core runs.
 
@@ -224,9 +226,16 @@ def simulate(scenario: Scenario, every: int = 1, seed: int = 0, *, index: int = 
     index=i)`` replays row i of ``res`` exactly. Both are integers in [0, 2**64); the ideal
     loop ignores them. A realistic loop whose very first reading fails (the target outside the
     field of view, no sonar echo) raises `OutOfDomainError` naming the status.
+
+    For an `evs.StackScenario` (a general stack, docs/stacks.md) it returns an
+    `evs.StackTrajectory`; ``seed`` and ``index`` are ignored (the stack loop is ideal).
     """
+    from .stack import StackScenario, simulate_stack
+
+    if isinstance(scenario, StackScenario):  # a general stack (docs/stacks.md): the ideal loop, no noise
+        return simulate_stack(scenario, every)  # type: ignore[return-value]
     if not isinstance(scenario, Scenario):
-        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario")
+        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario")
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
     seed, index = as_int("seed", seed, 0, U64_MAX), as_int("index", index, 0, U64_MAX)

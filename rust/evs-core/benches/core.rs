@@ -1,5 +1,6 @@
 //! Criterion benches of the core's hot paths on the paper's Section 5 scenario: one evaluation
-//! of the control law, one RK4 step of the closed loop, and a whole 2000-step simulation.
+//! of the control law, one RK4 step of the closed loop, and a whole 2000-step simulation; and
+//! the same two steps through the general-stack path (`stack` group) at several stack sizes.
 //!
 //! `cargo bench -p evs-core` (add `-- --warm-up-time 1 --measurement-time 3` for a quick run).
 
@@ -54,5 +55,62 @@ fn whole_simulation(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, controller_step, closed_loop_rk4_step, whole_simulation);
+/// The general-stack path (`evs_core::stack`) at four sizes `k × m`: the paper's 2×2 through
+/// the general code, a unicycle on 3 landmarks with bearing + range each (6×2, pseudo-inverse),
+/// a free flyer on 4 and on 8 image points (8×6, 16×6). One controller step is `s = h(ℓ(g))`,
+/// `J = J_h J_ℓ M` and the inversion with `cond J` (through the public, allocating API); one
+/// RK4 step is four of them (without `cond J`) plus the chart; a 200-step simulation (`cond J`
+/// at every sample) is what one batch row of 200 steps costs.
+fn stack_paths(c: &mut Criterion) {
+    use evs_core::stack::{Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackScenario, simulate_stack};
+    use nalgebra::{DMatrix, DVector};
+
+    let bearing_range = |landmarks: &[[f64; 3]]| {
+        let sensors = (0..landmarks.len())
+            .flat_map(|l| [Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, l), Sensor::new(SensorModel::Range, l)])
+            .collect();
+        Stack::new(Robot::unicycle(), landmarks.to_vec(), sensors).unwrap()
+    };
+    let image_points = |n: usize| {
+        let landmarks: Vec<[f64; 3]> = (0..n)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / n as f64;
+                [5.0 + 0.3 * (i % 2) as f64, a.cos(), 0.7 * a.sin()]
+            })
+            .collect();
+        let sensors = (0..n).map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l)).collect();
+        Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap()
+    };
+    let cases = [
+        ("paper_2x2", bearing_range(&[[6.0, 3.0, 0.0]]), vec![0.0, 2.0], vec![0.0; 3]),
+        ("planar_3_landmarks_6x2", bearing_range(&[[6.0, 3.0, 0.0], [7.0, -1.0, 0.0], [5.0, 0.5, 0.0]]), vec![], vec![0.0; 3]),
+        ("free_flyer_4_points_8x6", image_points(4), vec![], vec![0.0; 6]),
+        ("free_flyer_8_points_16x6", image_points(8), vec![], vec![0.0; 6]),
+    ];
+    let mut group = c.benchmark_group("stack");
+    for (name, stack, desired, pose) in cases {
+        let k = stack.features();
+        let goal: Vec<f64> = pose.iter().enumerate().map(|(i, p)| p + [0.5, 0.2, 0.1, 0.05, -0.05, 0.1][i]).collect();
+        let desired = if desired.is_empty() { stack.measure(&goal).unwrap() } else { DVector::from_vec(desired) };
+        let controller = StackController::new(&stack, DMatrix::identity(k, k), desired, Inversion::Auto, 1e6, 1e-3).unwrap();
+        let sc = StackScenario::new(stack, controller, &pose, 0.01, 20.0, 1e-3, 0.0).unwrap();
+        group.bench_function(format!("{name}/controller_step"), |b| {
+            b.iter(|| {
+                let (stack, pose) = (black_box(&sc.stack), black_box(&pose));
+                let s = stack.measure(pose).unwrap();
+                let j = stack.interaction_matrix(pose).unwrap();
+                sc.controller.step(&j, &s)
+            })
+        });
+        let q = sc.initial_state();
+        group.bench_function(format!("{name}/rk4_step"), |b| b.iter(|| black_box(&sc).rk4_step(black_box(&q))));
+        // A whole 200-step closed loop as a batch row runs it (cond J at every sample, only
+        // the first and last samples recorded).
+        let short = StackScenario { steps: 200, ..sc.clone() };
+        group.bench_function(format!("{name}/simulate_200_steps"), |b| b.iter(|| simulate_stack(black_box(&short), usize::MAX)));
+    }
+    group.finish();
+}
+
+criterion_group!(benches, controller_step, closed_loop_rk4_step, whole_simulation, stack_paths);
 criterion_main!(benches);

@@ -3,6 +3,12 @@
 //! `[ω, v_x, v_y] = [u₂, u₁, 0]`. The robot cannot move sideways (`v_y = 0`).
 
 use nalgebra::{Matrix3x2, Vector2, Vector3};
+// Without std, f64's sqrt/sin_cos/... come from nalgebra's `ComplexField` (libm); with std they
+// are f64's own methods, so the std build's code and numbers are unchanged. Where std is
+// linked anyway (test builds), f64's inherent methods win and the import goes unused.
+#[cfg(not(feature = "std"))]
+#[allow(unused_imports)]
+use nalgebra::ComplexField as _;
 
 /// `M` with rows ordered `[ω, v_x, v_y]` like `J_ℓ`'s columns (§4).
 #[inline]

@@ -4,16 +4,19 @@
 //!
 //! Layout: structure-of-arrays blocks of [`LANES`] trajectories advanced together so the
 //! arithmetic vectorizes; blocks run in parallel on rayon; the block kernel is compiled for
-//! AVX-512, AVX2+FMA and baseline x86-64 and picked at run time ([`simd_target`]). Nothing
-//! per step is stored: each trajectory leaves one [`Outcome`].
+//! AVX-512, AVX2+FMA and baseline x86-64 and picked at run time ([`simd_target`]), once per
+//! law (the proportional law, the barrier law of [`crate::safe`] with and without a bearing
+//! bound: `LaneLaw`), so a law never slows another. Nothing per step is stored: each
+//! trajectory leaves one [`Outcome`].
 //!
 //! A trajectory's outcome depends only on its own inputs, so results are bit-identical
 //! whatever the thread count, the chunking by the caller or the lane it lands in.
 
-use crate::controller::Gain;
+use crate::controller::{Gain, Law};
 use crate::error::{EvsError, Result};
 use crate::landmark::{landmark_map_xyt, pose_from_landmark};
-use crate::lanes::{LANES, Lane};
+use crate::lanes::{Group, LANES, Lane, Num};
+use crate::safe::{BarrierLaw, ln_lane};
 use crate::simulation::{Outcome, RANGE_FLOOR, Scenario, Status};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3};
 use rayon::prelude::*;
@@ -60,6 +63,8 @@ const CANCEL_POLL_STEPS: usize = 64;
 
 /// Status codes travel as `f64` lanes so that the selects stay in vector registers.
 const RUNNING: f64 = -1.0;
+/// A lane that stopped in the step being taken, why not yet named (see `settle_stops`).
+const STOPPING: f64 = -2.0;
 
 #[inline(always)]
 fn code(s: Status) -> f64 {
@@ -82,8 +87,14 @@ pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts:
             let block = Block::load(sc, &poses[3 * first..3 * (first + chunk.len())], &k[first..first + chunk.len()]);
             run_block(sc, block, chunk, opts.cancel)?;
             for (o, pose) in chunk.iter_mut().zip(poses[3 * first..].chunks_exact(3)) {
+                let pose = Vector3::new(pose[0], pose[1], pose[2]);
+                let barrier = matches!(sc.controller.law(), Law::Barrier(_));
+                if let Some(status) = barrier.then(|| sc.outside_safe_set(&landmark_map_xyt(&pose, &sc.target))).flatten() {
+                    // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
+                    *o = Outcome { status, ..placeholder(sc) };
+                }
                 if o.samples == 0 {
-                    o.final_pose = Vector3::new(pose[0], pose[1], pose[2]); // exactly the start
+                    o.final_pose = pose; // exactly the start
                 }
             }
             if let Some(c) = opts.completed {
@@ -182,7 +193,7 @@ impl Block {
 
 /// Scenario constants the kernel needs, copied out once per block.
 #[derive(Clone, Copy)]
-struct Params {
+pub(crate) struct Params {
     lambda: f64,
     inv_lambda: f64,
     gamma_star: f64,
@@ -190,68 +201,180 @@ struct Params {
     range_floor: f64,
 }
 
-/// One evaluation of the closed-loop field for one lane: the features, the control, the
-/// state rate, and a status code (`RUNNING` where the law is defined).
+/// One evaluation of the closed-loop field for a lane or a group of lanes: the features, the
+/// control (negated: `w = −u`, see [`field`]) and the rates of `p` and the arc length. Where the
+/// law is undefined some of them are NaN or infinite: [`in_domain`] and [`finite_control`] say
+/// where, [`status_code`] says why.
 #[derive(Clone, Copy)]
-struct Eval {
-    gamma: f64,
-    delta: f64,
-    u1: f64,
-    u2: f64,
-    dpx: f64,
-    dpy: f64,
-    dth: f64,
-    darc: f64,
-    code: f64,
+struct Eval<V> {
+    gamma: V,
+    delta: V,
+    /// `−u₁`.
+    w1: V,
+    /// `−u₂`, which is also `−θ̇`.
+    w2: V,
+    dpx: V,
+    dpy: V,
+    darc: V,
 }
 
-/// The closed-loop vector field of [`Scenario::closed_loop_rate`] for one lane: `h`, the
-/// law `u = J⁻¹ K (s* − s)`, the landmark kinematics `ṗ = J_ℓ M u = [−u₁ + u₂ y, −u₂ x]`.
-/// Written branch-free, so the lane loop that calls it vectorizes.
+/// A feature-space law as the kernel evaluates it, lane by lane: the feature rate
+/// `ṡ* = (v₀, v₁)` that `u = J⁻¹ ṡ*` then realizes. Chosen once per batch, at compile time
+/// (each law has its own copy of the kernel), so the proportional kernel is exactly what it
+/// was before other laws existed.
+pub(crate) trait LaneLaw: Copy + Send + Sync {
+    /// What the kernel's lane loops compute with: [`Group`] where that pays, one lane (`f64`)
+    /// where the law's own work leaves no registers for a second group (the bounded barrier).
+    type V: Num;
+    fn feature_rate<V: Num>(&self, p: &Params, k: [V; 4], gamma: V, delta: V) -> (V, V);
+}
+
+/// `ṡ* = K (s* − s)` (eq. 15).
+#[derive(Clone, Copy)]
+pub(crate) struct Proportional;
+
+impl LaneLaw for Proportional {
+    type V = Group;
+    #[inline(always)]
+    fn feature_rate<V: Num>(&self, p: &Params, k: [V; 4], gamma: V, delta: V) -> (V, V) {
+        let (e0, e1) = (V::splat(p.gamma_star) - gamma, V::splat(p.delta_star) - delta);
+        (k[0] * e0 + k[1] * e1, k[2] * e0 + k[3] * e1)
+    }
+}
+
+/// The barrier law `ṡ* = −Dψ⁻¹ K (ψ(s) − ψ(s*))` of [`crate::safe`], with the bearing
+/// bounded (`FOV`) or not, and the vectorizable logarithm [`ln_lane`]; lane by lane.
+#[derive(Clone, Copy)]
+pub(crate) struct Barrier<const FOV: bool>(BarrierLaw);
+
+/// The barrier kernels' lane arithmetic, as measured on Zen 1: the bounded barrier's two
+/// logarithms per stage leave no registers for a second group (it runs at half speed with one).
+macro_rules! barrier_law {
+    ($fov:literal, $v:ty) => {
+        impl LaneLaw for Barrier<$fov> {
+            type V = $v;
+            #[inline(always)]
+            fn feature_rate<V: Num>(&self, _: &Params, k: [V; 4], gamma: V, delta: V) -> (V, V) {
+                let [v0, v1] = V::map([k[0], k[1], k[2], k[3], gamma, delta], #[inline(always)] |[k0, k1, k2, k3, gamma, delta]| {
+                    let [w1, w2, d1, d2] = self.0.parts_of::<$fov>(gamma, delta, ln_lane);
+                    let v = crate::safe::barrier_rate([k0, k1, k2, k3], w1, w2, d1, d2);
+                    [v[0], v[1]]
+                });
+                (v0, v1)
+            }
+        }
+    };
+}
+barrier_law!(true, f64);
+barrier_law!(false, Group);
+
+/// The closed-loop vector field of [`Scenario::closed_loop_rate`] for a lane or a group of
+/// lanes: `h`, the law `u = J⁻¹ ṡ*` (`ṡ* = K (s* − s)` for the proportional law), the
+/// landmark kinematics `ṗ = J_ℓ M u = [−u₁ + u₂ y, −u₂ x]`. Written branch-free, so the
+/// lane loop that calls it vectorizes.
 ///
 /// `J⁻¹` (eq. 14) is evaluated in body coordinates, where it needs one square root and one
 /// division: with `η = λδ/x` and `γ = λy/x`,
 /// `J⁻¹ = [[0, −δ/x], [−x²/(λδ²), −y/(xδ)]]`, and `1/x`, `1/δ` both come from `1/(xδ)`.
 /// Equal to the closed form to round-off (`tests::agrees_with_simulate_to_round_off`).
+///
+/// It computes `w = −u` rather than `u`, which saves every negation and changes no bit:
+/// `(−a)·b = −(a·b)` and `a − b = a + (−b)` exactly, so `w₁ = (δ/x)·v₁`,
+/// `w₂ = (x/δ)²/λ · v₀ + (y/(xδ))·v₁`, `ṗ = [w₁ − y w₂, x w₂]` and `θ̇ = −w₂` are the
+/// negations of the terms `Scenario::closed_loop_rate` adds, bit for bit.
 #[inline(always)]
-fn field(p: &Params, k: [f64; 4], x: f64, y: f64) -> Eval {
+fn field<V: Num, L: LaneLaw>(p: &Params, law: &L, k: [V; 4], x: V, y: V) -> Eval<V> {
     let delta = (x * x + y * y).sqrt();
-    let r = 1.0 / (x * delta);
+    let r = V::splat(1.0) / (x * delta);
     let (inv_x, inv_delta) = (delta * r, x * r);
-    let gamma = p.lambda * y * inv_x;
-    let (e0, e1) = (p.gamma_star - gamma, p.delta_star - delta);
-    let v0 = k[0] * e0 + k[1] * e1;
-    let v1 = k[2] * e0 + k[3] * e1;
-    let u1 = -(delta * inv_x) * v1;
-    let u2 = -(x * inv_delta) * (x * inv_delta) * p.inv_lambda * v0 - (y * inv_x * inv_delta) * v1;
-    let finite_p = (x - x == 0.0) & (y - y == 0.0);
-    let finite_u = (u1 - u1 == 0.0) & (u2 - u2 == 0.0);
-    // Same precedence as `Scenario::observe` then the control check.
-    let c = if !finite_u { code(Status::NumericalFailure) } else { RUNNING };
-    let c = if delta <= p.range_floor { code(Status::Collision) } else { c };
-    let c = if x <= 0.0 { code(Status::TargetLost) } else { c };
-    let c = if !finite_p { code(Status::NumericalFailure) } else { c };
-    Eval { gamma, delta, u1, u2, dpx: -u1 + y * u2, dpy: -x * u2, dth: u2, darc: u1.abs(), code: c }
+    let gamma = V::splat(p.lambda) * y * inv_x;
+    let (v0, v1) = law.feature_rate(p, k, gamma, delta);
+    let w1 = delta * inv_x * v1;
+    let w2 = (x * inv_delta) * (x * inv_delta) * V::splat(p.inv_lambda) * v0 + (y * inv_x * inv_delta) * v1;
+    Eval { gamma, delta, w1, w2, dpx: w1 - y * w2, dpy: x * w2, darc: w1.abs() }
 }
 
-/// Everything a block carries from step to step, lane-wise.
+/// The target in front of the camera (`x > 0`) and farther than the minimum range: false
+/// for NaN.
+#[inline(always)]
+fn in_domain<V: Num>(p: &Params, x: V, e: &Eval<V>) -> V::Mask {
+    x.gt(V::splat(0.0)) & e.delta.gt(V::splat(p.range_floor))
+}
+
+/// Both inputs finite (`w − w` is 0 for finite `w`, NaN otherwise).
+#[inline(always)]
+fn finite_control<V: Num>(e: &Eval<V>) -> V::Mask {
+    ((e.w1 - e.w1) + (e.w2 - e.w2)).eq(V::splat(0.0))
+}
+
+/// The status code of [`Scenario::closed_loop_rate`] at `(x, y)`: `RUNNING` where the law is
+/// defined, else why not, with the precedence of `Scenario::observe` then the control check.
+///
+/// `status_code(..) == RUNNING` is exactly `in_domain(..) & finite_control(..)`, which the
+/// kernel evaluates instead (`tests::domain_masks_are_the_status_codes`): the one extra
+/// condition here, a finite `p`, follows from the others, because a non-finite `x` or `y`
+/// with `x > 0` and `δ > δ_min` makes `δ` infinite, `1/(xδ)` zero, `1/x = δ · 0` NaN and so `u₁`.
+#[inline(always)]
+fn status_code(p: &Params, x: f64, y: f64, e: &Eval<f64>) -> f64 {
+    let finite_p = (x - x == 0.0) & (y - y == 0.0);
+    let finite_u = (e.w1 - e.w1 == 0.0) & (e.w2 - e.w2 == 0.0);
+    let c = if !finite_u { code(Status::NumericalFailure) } else { RUNNING };
+    let c = if e.delta <= p.range_floor { code(Status::Collision) } else { c };
+    let c = if x <= 0.0 { code(Status::TargetLost) } else { c };
+    if !finite_p { code(Status::NumericalFailure) } else { c }
+}
+
+/// Stages 2–4 of one RK4 step from `q = [px, py, θ, arc]` with stage 1 `k1` (as
+/// `integrator::rk4_step`: `q + (k1 + (k2 + k3)·2 + k4)·(dt/6)`, with `θ̇ = −w₂`): the points
+/// the stages are evaluated at, the stages, and the new state. The lane loops of
+/// [`step_lanes`] compute the same, stage by stage.
+#[derive(Clone, Copy)]
+struct Stages<V> {
+    at: [(V, V); 3],
+    k: [Eval<V>; 3],
+    next: [V; 4],
+}
+
+#[inline(always)]
+fn rk4_stages<V: Num, L: LaneLaw>(sp: &StepParams<L>, k: [V; 4], q: [V; 4], k1: &Eval<V>) -> Stages<V> {
+    let (p, law) = (&sp.field, &sp.law);
+    let (dt, h2, h6) = (V::splat(sp.dt), V::splat(0.5 * sp.dt), V::splat(sp.dt / 6.0));
+    let two = V::splat(2.0);
+    let [px, py, th, arc] = q;
+    let at2 = (px + k1.dpx * h2, py + k1.dpy * h2);
+    let k2 = field(p, law, k, at2.0, at2.1);
+    let at3 = (px + k2.dpx * h2, py + k2.dpy * h2);
+    let k3 = field(p, law, k, at3.0, at3.1);
+    let at4 = (px + k3.dpx * dt, py + k3.dpy * dt);
+    let k4 = field(p, law, k, at4.0, at4.1);
+    let npx = px + ((k1.dpx + (k2.dpx + k3.dpx) * two) + k4.dpx) * h6;
+    let npy = py + ((k1.dpy + (k2.dpy + k3.dpy) * two) + k4.dpy) * h6;
+    let nth = th - ((k1.w2 + (k2.w2 + k3.w2) * two) + k4.w2) * h6;
+    let narc = arc + ((k1.darc + (k2.darc + k3.darc) * two) + k4.darc) * h6;
+    Stages { at: [at2, at3, at4], k: [k2, k3, k4], next: [npx, npy, nth, narc] }
+}
+
+/// Whether every component of the new state is finite.
+#[inline(always)]
+fn finite_state<V: Num>(s: &Stages<V>) -> V::Mask {
+    let [a, b, c, d] = s.next;
+    ((a - a) + (b - b) + (c - c) + (d - d)).eq(V::splat(0.0))
+}
+
+/// The gains `[K₁₁, K₁₂, K₂₁, K₂₂]` of a block's lanes, fixed for the run.
+type LaneGains = [Lane; 4];
+
+/// What a block carries from step to step, lane-wise: the loop state, the status and the
+/// running metrics (as `OutcomeTracker`). The last recorded sample is the current state, or,
+/// for a lane that stopped, in [`Lanes::stop`].
 #[derive(Clone, Copy)]
 struct LaneState {
     px: Lane,
     py: Lane,
     th: Lane,
     arc: Lane,
-    k: [Lane; 4],
-    /// `RUNNING`, or the code of the status that stopped the lane.
+    /// `RUNNING`, or the code of the status that stopped the lane (`STOPPING` within a step).
     status: Lane,
-    /// The last recorded sample's state, features and the running metrics.
-    last_px: Lane,
-    last_py: Lane,
-    last_th: Lane,
-    last_arc: Lane,
-    gamma: Lane,
-    delta: Lane,
-    samples: Lane,
     peak_u1: Lane,
     peak_u2: Lane,
     min_range: Lane,
@@ -267,15 +390,7 @@ impl LaneState {
             py: b.py,
             th: b.th,
             arc: [0.0; LANES],
-            k: b.k,
             status: [RUNNING; LANES],
-            last_px: b.px,
-            last_py: b.py,
-            last_th: b.th,
-            last_arc: [0.0; LANES],
-            gamma: [f64::NAN; LANES],
-            delta: [f64::NAN; LANES],
-            samples: [0.0; LANES],
             peak_u1: [0.0; LANES],
             peak_u2: [0.0; LANES],
             min_range: [f64::INFINITY; LANES],
@@ -285,87 +400,232 @@ impl LaneState {
     }
 }
 
-/// Step constants: the scenario's, plus `dt` and the tolerance.
+/// What one stage's lane loop hands the next, lane-wise.
 #[derive(Clone, Copy)]
-struct StepParams {
+struct Scratch {
+    /// Where the next stage is evaluated.
+    at_x: Lane,
+    at_y: Lane,
+    /// Stage 1's `[ṗx, ṗy, −θ̇, arc']`, then `k1 + (k2 + k3)·2`.
+    acc: [Lane; 4],
+    /// Stage 2's.
+    k2: [Lane; 4],
+    /// 0 where the sample is recorded (stage 1 defined, lane running), NaN elsewhere.
+    ok: Lane,
+    /// 0 where every later stage so far is in its domain, NaN elsewhere.
+    dom: Lane,
+}
+
+/// A block's lanes in flight.
+struct Lanes {
+    /// The states of the step before, the current step and the next, rotating (the kernel
+    /// reads one and writes another: a select that writes back where it read compiles to a
+    /// masked store, slow on AMD's Zen). A lane that stops keeps its state from then on.
+    states: [LaneState; 3],
+    /// For each lane that stopped: its last recorded sample `[px, py, θ, arc]` and its number
+    /// of samples, as they were when it stopped.
+    stop: [Lane; 5],
+    /// Which of `states` holds the end of the run.
+    end: usize,
+    scratch: Scratch,
+}
+
+impl Lanes {
+    fn new(b: &Block) -> Self {
+        let zero = [0.0; LANES];
+        Lanes {
+            states: [LaneState::new(b); 3],
+            stop: [zero; 5],
+            end: 0,
+            scratch: Scratch { at_x: zero, at_y: zero, acc: [zero; 4], k2: [zero; 4], ok: zero, dom: zero },
+        }
+    }
+}
+
+/// Step constants: the scenario's, the law's, `dt`, the tolerance and the number of steps.
+#[derive(Clone, Copy)]
+struct StepParams<L> {
     field: Params,
+    law: L,
     dt: f64,
     tolerance: f64,
+    steps: usize,
 }
 
-/// Records sample `t` of every running lane (as `OutcomeTracker::record`) and, unless this
-/// is the last sample, advances the lanes by one RK4 step with the law at every stage
-/// (as `integrator::rk4_step` over `Scenario::closed_loop_rate`). Lanes whose law leaves
-/// its domain stop with the reason and keep their last valid state. Returns whether any
-/// lane is still running.
+/// Records sample `t` of every running lane of `cur` (as `OutcomeTracker::record`) and, unless
+/// this is the last sample, advances the lanes by one RK4 step with the law at every stage
+/// (as `integrator::rk4_step` over `Scenario::closed_loop_rate`), into `next`. Lanes whose
+/// law leaves its domain stop and keep their state; their status is left `STOPPING`, for
+/// [`settle_stops`] to name. Returns whether any lane is still running and whether any stopped.
+///
+/// One lane loop per RK4 stage, vectorized across lanes, branch-free (every lane computes,
+/// masks select), in the law's lane arithmetic `L::V` (two lanes interleaved, mostly): a
+/// stage is a chain through a square root and a division that the CPU would otherwise wait
+/// on, and a loop per stage (rather than one with the whole step in its body) has few enough
+/// values live for LLVM to keep the two interleaved.
 #[inline(always)]
-fn step_lanes(sp: &StepParams, st: &mut LaneState, t: f64, last: bool) -> bool {
-    let p = &sp.field;
-    let (dt, h2, h6) = (sp.dt, 0.5 * sp.dt, sp.dt / 6.0);
-    let tol2 = sp.tolerance * sp.tolerance;
-    // One loop over the lanes with the whole step in its body: LLVM vectorizes it across
-    // lanes and keeps the stages in registers. Branch-free: every lane computes, masks select.
-    let mut alive = 0u64;
-    for i in 0..LANES {
-        let k = [st.k[0][i], st.k[1][i], st.k[2][i], st.k[3][i]];
-        let (px, py, th, arc) = (st.px[i], st.py[i], st.th[i], st.arc[i]);
-        let k1 = field(p, k, px, py);
-        // Record sample `t` (as `OutcomeTracker::record`).
-        let run = st.status[i] == RUNNING;
-        let ok = run & (k1.code == RUNNING);
-        let (e0, e1) = (k1.gamma - p.gamma_star, k1.delta - p.delta_star);
-        let inside = e0 * e0 + e1 * e1 < tol2;
-        let was_outside = st.inside_since[i] != st.inside_since[i];
-        let since = if !inside { f64::NAN } else if was_outside { t } else { st.inside_since[i] };
-        let (u1, u2, g) = (k1.u1.abs(), k1.u2.abs(), k1.gamma.abs());
-        st.last_px[i] = if ok { px } else { st.last_px[i] };
-        st.last_py[i] = if ok { py } else { st.last_py[i] };
-        st.last_th[i] = if ok { th } else { st.last_th[i] };
-        st.last_arc[i] = if ok { arc } else { st.last_arc[i] };
-        st.gamma[i] = if ok { k1.gamma } else { st.gamma[i] };
-        st.delta[i] = if ok { k1.delta } else { st.delta[i] };
-        st.peak_u1[i] = if ok & (u1 > st.peak_u1[i]) { u1 } else { st.peak_u1[i] };
-        st.peak_u2[i] = if ok & (u2 > st.peak_u2[i]) { u2 } else { st.peak_u2[i] };
-        st.min_range[i] = if ok & (k1.delta < st.min_range[i]) { k1.delta } else { st.min_range[i] };
-        st.max_abs_gamma[i] = if ok & (g > st.max_abs_gamma[i]) { g } else { st.max_abs_gamma[i] };
-        st.inside_since[i] = if ok { since } else { st.inside_since[i] };
-        st.samples[i] += if ok { 1.0 } else { 0.0 };
-        // Advance by one RK4 step (as `rk4_step`: q + (k1 + (k2 + k3)·2 + k4)·(dt/6)).
-        let k2 = field(p, k, px + k1.dpx * h2, py + k1.dpy * h2);
-        let k3 = field(p, k, px + k2.dpx * h2, py + k2.dpy * h2);
-        let k4 = field(p, k, px + k3.dpx * dt, py + k3.dpy * dt);
-        let npx = px + ((k1.dpx + (k2.dpx + k3.dpx) * 2.0) + k4.dpx) * h6;
-        let npy = py + ((k1.dpy + (k2.dpy + k3.dpy) * 2.0) + k4.dpy) * h6;
-        let nth = th + ((k1.dth + (k2.dth + k3.dth) * 2.0) + k4.dth) * h6;
-        let narc = arc + ((k1.darc + (k2.darc + k3.darc) * 2.0) + k4.darc) * h6;
-        let finite = (npx - npx == 0.0) & (npy - npy == 0.0) & (nth - nth == 0.0) & (narc - narc == 0.0);
-        let c = if !finite { code(Status::NumericalFailure) } else { RUNNING };
-        let c = if k4.code != RUNNING { k4.code } else { c };
-        let c = if k3.code != RUNNING { k3.code } else { c };
-        let c = if k2.code != RUNNING { k2.code } else { c };
-        // On the last sample nothing advances; a lane stops at the first failure.
-        let advance = ok & (c == RUNNING) & !last;
-        st.status[i] = if !ok { if run { k1.code } else { st.status[i] } } else if !advance & !last { c } else { st.status[i] };
-        st.px[i] = if advance { npx } else { px };
-        st.py[i] = if advance { npy } else { py };
-        st.th[i] = if advance { nth } else { th };
-        st.arc[i] = if advance { narc } else { arc };
-        alive |= advance as u64;
+fn step_lanes<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, cur: &LaneState, next: &mut LaneState, sc: &mut Scratch, t: f64, last: bool) -> (bool, bool) {
+    type V<L> = <L as LaneLaw>::V;
+    let (p, law) = (&sp.field, &sp.law);
+    let (dt, h2, h6) = (V::<L>::splat(sp.dt), V::<L>::splat(0.5 * sp.dt), V::<L>::splat(sp.dt / 6.0));
+    let (tol2, t, zero, inf, nan, two) = (V::<L>::splat(sp.tolerance * sp.tolerance), V::<L>::splat(t), V::<L>::splat(0.0), V::<L>::splat(f64::INFINITY), V::<L>::splat(f64::NAN), V::<L>::splat(2.0));
+    let last = V::<L>::mask(last);
+    let get = |a: &Lane, i: usize| V::<L>::load(a, i);
+    let put = |a: &mut Lane, i: usize, v: V<L>| v.store(a, i);
+    let k_of = |i: usize| [get(&gains[0], i), get(&gains[1], i), get(&gains[2], i), get(&gains[3], i)];
+    let max = |a: V<L>, b: V<L>| V::<L>::select(a.gt(b), a, b);
+    let min = |a: V<L>, b: V<L>| V::<L>::select(a.lt(b), a, b);
+    // Stage 1, and the sample's metrics (as `OutcomeTracker::record`).
+    for i in 0..LANES / V::<L>::WIDTH {
+        let (px, py) = (get(&cur.px, i), get(&cur.py, i));
+        let k1 = field(p, law, k_of(i), px, py);
+        let ok = get(&cur.status, i).eq(V::<L>::splat(RUNNING)) & in_domain(p, px, &k1) & finite_control(&k1);
+        // `s* − s` is the proportional law's own error (LLVM shares it); its square is that of `s − s*`.
+        let (e0, e1) = (V::<L>::splat(p.gamma_star) - k1.gamma, V::<L>::splat(p.delta_star) - k1.delta);
+        let inside = (e0 * e0 + e1 * e1).lt(tol2);
+        let since = get(&cur.inside_since, i);
+        put(&mut next.inside_since, i, V::<L>::select(ok, V::<L>::select(!inside, nan, V::<L>::select(!since.eq(since), t, since)), since));
+        // Running maxima and minimum as max / min: a lane that records nothing offers 0 (the
+        // maxima are ≥ 0) or +∞, which never wins.
+        put(&mut next.peak_u1, i, max(V::<L>::select(ok, k1.w1.abs(), zero), get(&cur.peak_u1, i)));
+        put(&mut next.peak_u2, i, max(V::<L>::select(ok, k1.w2.abs(), zero), get(&cur.peak_u2, i)));
+        put(&mut next.max_abs_gamma, i, max(V::<L>::select(ok, k1.gamma.abs(), zero), get(&cur.max_abs_gamma, i)));
+        put(&mut next.min_range, i, min(V::<L>::select(ok, k1.delta, inf), get(&cur.min_range, i)));
+        put(&mut sc.ok, i, V::<L>::select(ok, zero, nan));
+        for (c, r) in [k1.dpx, k1.dpy, k1.w2, k1.darc].into_iter().enumerate() {
+            put(&mut sc.acc[c], i, r);
+        }
+        put(&mut sc.at_x, i, px + k1.dpx * h2);
+        put(&mut sc.at_y, i, py + k1.dpy * h2);
     }
-    alive != 0
+    // Stage 2.
+    for i in 0..LANES / V::<L>::WIDTH {
+        let (x, y) = (get(&sc.at_x, i), get(&sc.at_y, i));
+        let k2 = field(p, law, k_of(i), x, y);
+        put(&mut sc.dom, i, V::<L>::select(in_domain(p, x, &k2), zero, nan));
+        for (c, r) in [k2.dpx, k2.dpy, k2.w2, k2.darc].into_iter().enumerate() {
+            put(&mut sc.k2[c], i, r);
+        }
+        put(&mut sc.at_x, i, get(&cur.px, i) + k2.dpx * h2);
+        put(&mut sc.at_y, i, get(&cur.py, i) + k2.dpy * h2);
+    }
+    // Stage 3, and `k1 + (k2 + k3)·2` (the order of `rk4_step`).
+    for i in 0..LANES / V::<L>::WIDTH {
+        let (x, y) = (get(&sc.at_x, i), get(&sc.at_y, i));
+        let k3 = field(p, law, k_of(i), x, y);
+        // An addition rather than a select, which would write back where it read.
+        let dom = get(&sc.dom, i) + V::<L>::select(in_domain(p, x, &k3), zero, nan);
+        put(&mut sc.dom, i, dom);
+        for (c, r) in [k3.dpx, k3.dpy, k3.w2, k3.darc].into_iter().enumerate() {
+            let acc = get(&sc.acc[c], i) + (get(&sc.k2[c], i) + r) * two;
+            put(&mut sc.acc[c], i, acc);
+        }
+        put(&mut sc.at_x, i, get(&cur.px, i) + k3.dpx * dt);
+        put(&mut sc.at_y, i, get(&cur.py, i) + k3.dpy * dt);
+    }
+    // Stage 4 and the new state. Where stage 1 is defined the state is finite, so a finite new
+    // state has finite controls at every stage, and with `in_domain` at each that is exactly
+    // "every stage's status is RUNNING" (see `status_code`).
+    let (mut alive, mut stopped) = (0u64, 0u64);
+    for i in 0..LANES / V::<L>::WIDTH {
+        let (x, y) = (get(&sc.at_x, i), get(&sc.at_y, i));
+        let k4 = field(p, law, k_of(i), x, y);
+        let q = [get(&cur.px, i), get(&cur.py, i), get(&cur.th, i), get(&cur.arc, i)];
+        let n = [
+            q[0] + (get(&sc.acc[0], i) + k4.dpx) * h6,
+            q[1] + (get(&sc.acc[1], i) + k4.dpy) * h6,
+            q[2] - (get(&sc.acc[2], i) + k4.w2) * h6,
+            q[3] + (get(&sc.acc[3], i) + k4.darc) * h6,
+        ];
+        let finite = ((n[0] - n[0]) + (n[1] - n[1]) + (n[2] - n[2]) + (n[3] - n[3])).eq(zero);
+        let good = in_domain(p, x, &k4) & get(&sc.dom, i).eq(zero) & finite;
+        let status = get(&cur.status, i);
+        let (run, ok) = (status.eq(V::<L>::splat(RUNNING)), get(&sc.ok, i).eq(zero));
+        // On the last sample nothing advances; a lane stops at the first failure.
+        let advance = ok & good & !last;
+        let stops = run & !(ok & (good | last));
+        put(&mut next.status, i, V::<L>::select(stops, V::<L>::splat(STOPPING), status));
+        put(&mut next.px, i, V::<L>::select(advance, n[0], q[0]));
+        put(&mut next.py, i, V::<L>::select(advance, n[1], q[1]));
+        put(&mut next.th, i, V::<L>::select(advance, n[2], q[2]));
+        put(&mut next.arc, i, V::<L>::select(advance, n[3], q[3]));
+        alive |= V::<L>::any(advance) as u64;
+        stopped |= V::<L>::any(stops) as u64;
+    }
+    (alive != 0, stopped != 0)
 }
 
-/// The step of one instruction set (see [`kernels`]).
-type StepFn = fn(&StepParams, &mut LaneState, f64, bool) -> bool;
+/// Names the status of the lanes that `step_lanes` left `STOPPING` at step `step`, by redoing
+/// their step one lane at a time with the status codes (a lane stops once, so this runs at
+/// most once per lane), and records their last sample: the first stage's status if the
+/// sample is undefined (the last sample is then the step before's, `prev`), else (as
+/// `rk4_step`) the first failing later stage's, else a non-finite new state's.
+#[cold]
+#[inline(never)]
+fn settle_stops<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, prev: &LaneState, cur: &LaneState, next: &mut LaneState, stop: &mut [Lane; 5], step: usize) {
+    let p = &sp.field;
+    for i in 0..LANES {
+        if next.status[i] != STOPPING {
+            continue;
+        }
+        let k = [gains[0][i], gains[1][i], gains[2][i], gains[3][i]];
+        let q = [cur.px[i], cur.py[i], cur.th[i], cur.arc[i]];
+        let k1 = field(p, &sp.law, k, q[0], q[1]);
+        let c1 = status_code(p, q[0], q[1], &k1);
+        let (status, last, samples) = if c1 != RUNNING {
+            (c1, [prev.px[i], prev.py[i], prev.th[i], prev.arc[i]], step)
+        } else {
+            let s = rk4_stages(sp, k, q, &k1);
+            let c = if !finite_state(&s) { code(Status::NumericalFailure) } else { RUNNING };
+            let codes = [0, 1, 2].map(|j| status_code(p, s.at[j].0, s.at[j].1, &s.k[j]));
+            let c = if codes[2] != RUNNING { codes[2] } else { c };
+            let c = if codes[1] != RUNNING { codes[1] } else { c };
+            (if codes[0] != RUNNING { codes[0] } else { c }, q, step + 1)
+        };
+        next.status[i] = status;
+        for (r, v) in stop.iter_mut().zip([last[0], last[1], last[2], last[3], samples as f64]) {
+            r[i] = v;
+        }
+    }
+}
 
-/// One copy of the step per instruction set, each compiled with its target features and
-/// chosen at run time, so one wheel runs on any x86-64 and uses AVX2 or AVX-512 where the
-/// CPU has them.
+/// Runs a block's lanes to the end, or until every lane has stopped.
+#[inline(always)]
+fn run_lanes<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
+    let Lanes { states: [s0, s1, s2], stop, end, scratch } = lanes;
+    for step in 0..=sp.steps {
+        if step % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(EvsError::Cancelled);
+        }
+        let (prev, cur, next) = match step % 3 {
+            0 => (&*s2, &*s0, &mut *s1),
+            1 => (&*s0, &*s1, &mut *s2),
+            _ => (&*s1, &*s2, &mut *s0),
+        };
+        let last = step == sp.steps;
+        let (alive, stopped) = step_lanes(sp, gains, cur, next, scratch, step as f64 * sp.dt, last);
+        if stopped {
+            settle_stops(sp, gains, prev, cur, next, stop, step);
+        }
+        if !alive || last {
+            *end = (step + 1) % 3;
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// The kernel of one instruction set (see [`kernels`]) for the law `L`.
+type KernelFn<L> = fn(&StepParams<L>, &LaneGains, &mut Lanes, Option<&AtomicBool>) -> Result<()>;
+
+/// One copy of the kernel per instruction set and per law, each compiled with its target
+/// features and chosen at run time, so one wheel runs on any x86-64 and uses AVX2 or AVX-512
+/// where the CPU has them.
 mod kernels {
     use super::*;
 
-    pub fn portable(sp: &StepParams, st: &mut LaneState, t: f64, last: bool) -> bool {
-        step_lanes(sp, st, t, last)
+    pub fn portable<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
+        run_lanes(sp, gains, lanes, cancel)
     }
 
     macro_rules! featured {
@@ -373,23 +633,45 @@ mod kernels {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = $features)]
             #[inline(never)]
-            unsafe fn $unchecked(sp: &StepParams, st: &mut LaneState, t: f64, last: bool) -> bool {
-                step_lanes(sp, st, t, last)
+            unsafe fn $unchecked<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
+                run_lanes(sp, gains, lanes, cancel)
             }
             #[cfg(target_arch = "x86_64")]
-            pub fn $safe(sp: &StepParams, st: &mut LaneState, t: f64, last: bool) -> bool {
+            pub fn $safe<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
                 // SAFETY: `select` hands this function out only when the CPU has the features.
-                unsafe { $unchecked(sp, st, t, last) }
+                unsafe { $unchecked(sp, gains, lanes, cancel) }
             }
         };
     }
     featured!(avx2_unchecked, avx2, "avx2,fma");
     featured!(avx512_unchecked, avx512, "avx512f,avx512dq,avx512vl,avx2,fma");
 
-    /// The best step this CPU runs, detected once. `EVS_SIMD=portable` (or `avx2`) in the
-    /// environment caps the choice, for benchmarks and for checking results across machines.
-    pub fn select() -> (StepFn, &'static str) {
-        static CHOICE: std::sync::OnceLock<(StepFn, &'static str)> = std::sync::OnceLock::new();
+    /// The instruction sets a kernel is compiled for.
+    #[derive(Clone, Copy, PartialEq, Eq, Debug)]
+    pub enum Isa {
+        Portable,
+        #[cfg(target_arch = "x86_64")]
+        Avx2,
+        #[cfg(target_arch = "x86_64")]
+        Avx512,
+    }
+
+    /// The kernel of `isa` for the law `L`.
+    pub fn kernel<L: LaneLaw>(isa: Isa) -> KernelFn<L> {
+        match isa {
+            Isa::Portable => portable::<L>,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => avx2::<L>,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => avx512::<L>,
+        }
+    }
+
+    /// The best instruction set this CPU runs, detected once. `EVS_SIMD=portable` (or `avx2`)
+    /// in the environment caps the choice, for benchmarks and for checking results across
+    /// machines.
+    pub fn select() -> (Isa, &'static str) {
+        static CHOICE: std::sync::OnceLock<(Isa, &'static str)> = std::sync::OnceLock::new();
         *CHOICE.get_or_init(|| {
             let cap = std::env::var("EVS_SIMD").unwrap_or_default();
             #[cfg(target_arch = "x86_64")]
@@ -400,26 +682,43 @@ mod kernels {
                     && is_x86_feature_detected!("avx512dq")
                     && is_x86_feature_detected!("avx512vl");
                 if has_avx512 && cap != "avx2" && cap != "portable" {
-                    return (avx512 as StepFn, "x86_64+avx512");
+                    return (Isa::Avx512, "x86_64+avx512");
                 }
                 if has_avx2 && cap != "portable" {
-                    return (avx2 as StepFn, "x86_64+avx2");
+                    return (Isa::Avx2, "x86_64+avx2");
                 }
             }
             let _ = cap;
-            (portable as StepFn, if cfg!(target_arch = "x86_64") { "x86_64 (baseline)" } else { std::env::consts::ARCH })
+            (Isa::Portable, if cfg!(target_arch = "x86_64") { "x86_64 (baseline)" } else { std::env::consts::ARCH })
         })
     }
 }
 
-/// Runs one block to the end (or until every lane has stopped) and writes its outcomes.
+/// Runs one block to the end (or until every lane has stopped) and writes its outcomes,
+/// with the kernel of the scenario's law on the best instruction set.
 fn run_block(sc: &Scenario, b: Block, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
-    run_block_with(kernels::select().0, sc, b, out, cancel)
+    run_block_on(kernels::select().0, sc, b, out, cancel)
 }
 
-fn run_block_with(step_fn: StepFn, sc: &Scenario, b: Block, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
+fn run_block_on(isa: kernels::Isa, sc: &Scenario, b: Block, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
+    match *sc.controller.law() {
+        Law::Proportional => run_block_with(kernels::kernel(isa), Proportional, sc, b, out, cancel),
+        Law::Barrier(law) if law.set().bounds_bearing() => run_block_with(kernels::kernel(isa), Barrier::<true>(law), sc, b, out, cancel),
+        Law::Barrier(law) => run_block_with(kernels::kernel(isa), Barrier::<false>(law), sc, b, out, cancel),
+    }
+}
+
+fn run_block_with<L: LaneLaw>(
+    kernel: KernelFn<L>,
+    law: L,
+    sc: &Scenario,
+    b: Block,
+    out: &mut [Outcome],
+    cancel: Option<&AtomicBool>,
+) -> Result<()> {
     let desired = sc.controller.desired();
     let sp = StepParams {
+        law,
         field: Params {
             lambda: sc.controller.focal_length(),
             inv_lambda: 1.0 / sc.controller.focal_length(),
@@ -429,27 +728,29 @@ fn run_block_with(step_fn: StepFn, sc: &Scenario, b: Block, out: &mut [Outcome],
         },
         dt: sc.dt,
         tolerance: sc.tolerance,
+        steps: sc.steps,
     };
-    let mut st = LaneState::new(&b);
-    for step in 0..=sc.steps {
-        if step % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-            return Err(EvsError::Cancelled);
-        }
-        if !step_fn(&sp, &mut st, step as f64 * sc.dt, step == sc.steps) {
-            break;
-        }
-    }
+    let mut lanes = Box::new(Lanes::new(&b));
+    kernel(&sp, &b.k, &mut lanes, cancel)?;
+    let st = &lanes.states[lanes.end];
     for (i, o) in out.iter_mut().enumerate() {
         let stopped = if st.status[i] == RUNNING { None } else { Status::from_code(st.status[i] as u8) };
-        o.final_pose = pose_from_landmark(&Point2::new(st.last_px[i], st.last_py[i]), st.last_th[i], &sc.target);
-        o.samples = st.samples[i] as usize;
-        o.path_length = st.last_arc[i];
+        // The last recorded sample: where the lane stopped, or the end of the run.
+        let (q, samples) = match stopped {
+            Some(_) => ([0, 1, 2, 3].map(|c| lanes.stop[c][i]), lanes.stop[4][i] as usize),
+            None => ([st.px[i], st.py[i], st.th[i], st.arc[i]], sc.steps + 1),
+        };
+        o.final_pose = pose_from_landmark(&Point2::new(q[0], q[1]), q[2], &sc.target);
+        o.samples = samples;
+        o.path_length = q[3];
         if o.samples == 0 {
             o.status = stopped.unwrap_or(Status::NumericalFailure);
             continue;
         }
-        o.final_s = Vector2::new(st.gamma[i], st.delta[i]);
-        o.final_error = Vector2::new(st.gamma[i] - sp.field.gamma_star, st.delta[i] - sp.field.delta_star);
+        // Its features, evaluated again (the same operations as the kernel's, so the same bits).
+        let s = field(&sp.field, &sp.law, [0, 1, 2, 3].map(|c| b.k[c][i]), q[0], q[1]);
+        o.final_s = Vector2::new(s.gamma, s.delta);
+        o.final_error = Vector2::new(s.gamma - sp.field.gamma_star, s.delta - sp.field.delta_star);
         o.peak_abs_u = Vector2::new(st.peak_u1[i], st.peak_u2[i]);
         o.min_range = st.min_range[i];
         o.max_abs_bearing = st.max_abs_gamma[i];
@@ -557,6 +858,33 @@ mod tests {
     }
 
     #[test]
+    fn domain_masks_are_the_status_codes() {
+        // The kernel's masks against `status_code` (the precedence of `Scenario::observe`) on
+        // every combination of awkward coordinates and gains, under both laws' fields.
+        let p = Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, delta_star: 2.0, range_floor: 0.1 };
+        let coords = [0.0, -0.0, 1e-320, 1e-200, 0.05, 0.1, 1.0, 3.0, 1e154, 1e200, 1.7e308, f64::INFINITY, f64::NAN];
+        let coords: Vec<f64> = coords.iter().flat_map(|&c| [c, -c]).collect();
+        let gains = [[1.0, 0.0, 0.0, 1.0], [2.0, 3.0, -3.0, 0.5], [1e300, 0.0, 0.0, 1e300], [1e-300, 0.0, 0.0, 1e-300]];
+        let barrier = match *barrier_scenario(1.0, Some(1.2)).controller.law() {
+            Law::Barrier(b) => b,
+            _ => unreachable!(),
+        };
+        let mut defined = 0;
+        for &x in &coords {
+            for &y in &coords {
+                for k in gains {
+                    for e in [field(&p, &Proportional, k, x, y), field(&p, &Barrier::<true>(barrier), k, x, y), field(&p, &Barrier::<false>(barrier), k, x, y)] {
+                        let mask = in_domain(&p, x, &e) & finite_control(&e);
+                        assert_eq!(mask, status_code(&p, x, y, &e) == RUNNING, "x {x:e} y {y:e} k {k:?}");
+                        defined += mask as usize;
+                    }
+                }
+            }
+        }
+        assert!(defined > 100, "{defined}");
+    }
+
+    #[test]
     fn bit_identical_across_threads_and_chunking() {
         let sc = scenario(3.0);
         let (poses, gains) = inputs(77);
@@ -570,25 +898,82 @@ mod tests {
 
     #[test]
     fn every_instruction_set_computes_the_same_bits() {
-        let sc = scenario(3.0);
-        let (poses, gains) = inputs(LANES);
-        let rows: Vec<[f64; 4]> = gains.chunks(4).map(|g| [g[0], g[1], g[2], g[3]]).collect();
-        let run = |f: StepFn| {
-            let mut out = vec![placeholder(&sc); LANES];
-            run_block_with(f, &sc, Block::load(&sc, &poses, &rows), &mut out, None).unwrap();
-            format!("{out:?}")
-        };
-        let portable = run(kernels::portable);
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                assert_eq!(run(kernels::avx2), portable);
+        use kernels::Isa;
+        // The proportional law, and the barrier law with and without a bearing bound.
+        let base = scenario(3.0);
+        let fov = barrier_scenario(3.0, Some(1.2));
+        let free = barrier_scenario(3.0, None);
+        for sc in [base, fov, free] {
+            let (poses, gains) = inputs(LANES);
+            let rows: Vec<[f64; 4]> = gains.chunks(4).map(|g| [g[0], g[1], g[2], g[3]]).collect();
+            let run = |isa: Isa| {
+                let mut out = vec![placeholder(&sc); LANES];
+                run_block_on(isa, &sc, Block::load(&sc, &poses, &rows), &mut out, None).unwrap();
+                format!("{out:?}")
+            };
+            let portable = run(Isa::Portable);
+            #[cfg(target_arch = "x86_64")]
+            {
+                if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                    assert_eq!(run(Isa::Avx2), portable);
+                }
+                if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512dq") && is_x86_feature_detected!("avx512vl") {
+                    assert_eq!(run(Isa::Avx512), portable);
+                }
             }
-            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512dq") && is_x86_feature_detected!("avx512vl") {
-                assert_eq!(run(kernels::avx512), portable);
-            }
+            assert_eq!(run(kernels::select().0), portable);
         }
-        assert_eq!(run(kernels::select().0), portable);
+    }
+
+    /// The paper's scenario under the barrier law: `fov` (rad) or no bearing bound, a 0.1 m
+    /// minimum range (the scenario's), starts and gains as `inputs`.
+    fn barrier_scenario(duration: f64, fov: Option<f64>) -> Scenario {
+        use crate::safe::SafeSet;
+        let sc = scenario(duration);
+        let c = sc.controller.with_barrier(SafeSet::from_fov(fov, 1.0, sc.min_range).unwrap()).unwrap();
+        Scenario { controller: c, ..sc }
+    }
+
+    #[test]
+    fn barrier_law_agrees_with_simulate_to_round_off() {
+        // Some starts lie outside the safe set (refused by `Scenario::new`, skipped by the batch
+        // with no samples), the others must match `simulate` row for row.
+        for fov in [Some(1.6), None] {
+            let sc = barrier_scenario(8.0, fov);
+            let (poses, gains) = inputs(203);
+            let out = simulate_batch(&sc, &poses, BatchGains::Full(&gains), &BatchOptions::default()).unwrap();
+            let mut compared = 0;
+            for (i, o) in out.iter().enumerate() {
+                let k = &gains[4 * i..4 * i + 4];
+                let c = sc.controller.with_gain(Gain::new(Matrix2::new(k[0], k[1], k[2], k[3])).unwrap());
+                let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
+                let Ok(row) = Scenario::new(sc.target, pose, c, sc.dt, sc.duration(), sc.tolerance, sc.min_range) else {
+                    assert_eq!(o.samples, 0, "{fov:?} row {i}: a refused start must not be simulated");
+                    assert!(matches!(o.status, Status::TargetLost | Status::Collision));
+                    assert_eq!(o.final_pose, pose);
+                    continue;
+                };
+                let r = simulate(&row).outcome;
+                compared += 1;
+                assert_eq!(o.status, r.status, "{fov:?} row {i}");
+                assert_eq!(o.samples, r.samples, "{fov:?} row {i}");
+                for (a, b) in [
+                    (o.final_s[0], r.final_s[0]),
+                    (o.final_s[1], r.final_s[1]),
+                    (o.final_pose[0], r.final_pose[0]),
+                    (o.final_pose[2], r.final_pose[2]),
+                    (o.path_length, r.path_length),
+                    (o.min_range, r.min_range),
+                    (o.max_abs_bearing, r.max_abs_bearing),
+                    (o.peak_abs_u[0], r.peak_abs_u[0]),
+                    (o.peak_abs_u[1], r.peak_abs_u[1]),
+                    (o.convergence_time, r.convergence_time),
+                ] {
+                    assert!(close(a, b), "{fov:?} row {i}: {a} vs {b}\n{o:?}\n{r:?}");
+                }
+            }
+            assert!(compared > 50, "{compared}");
+        }
     }
 
     #[test]

@@ -1,9 +1,13 @@
 //! The proportional extended-visual-servoing law `u = J(s)⁻¹ K (s* − s)` (paper eq. 15),
-//! under which the features obey `ṡ̃ = −K s̃` (eq. 16).
+//! under which the features obey `ṡ̃ = −K s̃` (eq. 16), and, selectable instead, the barrier
+//! law of [`crate::safe`], `u = J(s)⁻¹ ṡ*` with `ṡ* = −Dψ(s)⁻¹ K (ψ(s) − ψ(s*))`.
 
 use crate::error::{EvsError, Result, finite, positive};
 use crate::feature::Features;
 use crate::jacobian::interaction_matrix_inverse;
+use crate::safe::{BarrierLaw, SafeSet};
+#[cfg(not(feature = "std"))]
+use alloc::{format, string::String};
 use nalgebra::{Matrix2, Vector2};
 
 /// A positive-definite 2×2 gain `K`: `xᵀ K x > 0` for all `x ≠ 0`, i.e. its symmetric part is
@@ -45,20 +49,48 @@ fn fmt_matrix(k: &Matrix2<f64>) -> String {
     format!("[[{:?}, {:?}], [{:?}, {:?}]]", k[(0, 0)], k[(0, 1)], k[(1, 0)], k[(1, 1)])
 }
 
-/// The controller: focal length `λ` it believes in, gain `K`, desired features `s* = [γ*, δ*]`.
+/// Which feature-space law a [`Controller`] applies.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Law {
+    /// `ṡ* = K (s* − s)` (eq. 15), the paper's law.
+    #[default]
+    Proportional,
+    /// `ṡ* = −Dψ(s)⁻¹ K (ψ(s) − ψ(s*))`, which keeps `s` inside a safe set ([`crate::safe`]).
+    Barrier(BarrierLaw),
+}
+
+/// The controller: focal length `λ` it believes in, gain `K`, desired features `s* = [γ*, δ*]`,
+/// and the law (proportional unless built [`Controller::with_barrier`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Controller {
     focal_length: f64,
     gain: Gain,
     desired: Features,
+    law: Law,
 }
 
 impl Controller {
+    /// The proportional law.
     pub fn new(focal_length: f64, gain: Gain, desired: Features) -> Result<Self> {
         positive("focal_length", focal_length)?;
         finite("desired[0] (gamma*)", desired[0])?;
         positive("desired[1] (delta*)", desired[1])?;
-        Ok(Controller { focal_length, gain, desired })
+        Ok(Controller { focal_length, gain, desired, law: Law::Proportional })
+    }
+
+    /// The same controller under the barrier law for the safe set `set`. Errors
+    /// (`OutOfDomain`) if `s*` is not inside it.
+    pub fn with_barrier(self, set: SafeSet) -> Result<Self> {
+        Ok(Controller { law: Law::Barrier(BarrierLaw::new(set, self.desired)?), ..self })
+    }
+
+    /// The same controller (and law) with another gain.
+    pub fn with_gain(self, gain: Gain) -> Self {
+        Controller { gain, ..self }
+    }
+
+    pub fn law(&self) -> &Law {
+        &self.law
     }
 
     pub fn focal_length(&self) -> f64 {
@@ -71,8 +103,10 @@ impl Controller {
         &self.desired
     }
 
-    /// `u = J(s)⁻¹ K (s* − s)` (eq. 15) for a measured `s = [γ, δ]`. Errors if `s` is not
-    /// finite or `δ ≤ 0` (the law is undefined there). Allocation-free.
+    /// `u = J(s)⁻¹ K (s* − s)` (eq. 15) for a measured `s = [γ, δ]`, or `u = J(s)⁻¹ ṡ*` of the
+    /// barrier law. Errors if `s` is not finite or `δ ≤ 0` (the law is undefined there); the
+    /// barrier law holds a reading outside its safe set at the set's edge
+    /// ([`crate::safe::EDGE_MARGIN`]). Allocation-free.
     #[inline]
     pub fn step(&self, s: &Features) -> Result<Vector2<f64>> {
         if !(s[0].is_finite() && s[1].is_finite()) {
@@ -87,7 +121,19 @@ impl Controller {
     /// [`Controller::step`] without the domain checks, for callers that have done them.
     #[inline]
     pub fn step_unchecked(&self, s: &Features) -> Vector2<f64> {
-        interaction_matrix_inverse(s, self.focal_length) * (self.gain.0 * (self.desired - s))
+        match &self.law {
+            Law::Proportional => interaction_matrix_inverse(s, self.focal_length) * (self.gain.0 * (self.desired - s)),
+            Law::Barrier(b) => interaction_matrix_inverse(s, self.focal_length) * b.feature_rate(&self.gain.0, s),
+        }
+    }
+
+    /// The feature rate the law asks for, `ṡ* = J(s) u`: `K (s* − s)`, or the barrier's.
+    #[inline]
+    pub fn feature_rate(&self, s: &Features) -> Vector2<f64> {
+        match &self.law {
+            Law::Proportional => self.gain.0 * (self.desired - s),
+            Law::Barrier(b) => b.feature_rate(&self.gain.0, s),
+        }
     }
 }
 

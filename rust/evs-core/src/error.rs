@@ -1,6 +1,8 @@
 //! The one error type of the core. Every variant names the offending quantity so the
 //! Python layer can raise an exception that says exactly what was wrong.
 
+#[cfg(not(feature = "std"))]
+use alloc::{format, string::{String, ToString}};
 use thiserror::Error;
 
 /// Errors raised by the core. The bindings map each variant to one class of the
@@ -29,7 +31,7 @@ pub enum EvsError {
     Cancelled,
 }
 
-pub type Result<T> = std::result::Result<T, EvsError>;
+pub type Result<T> = core::result::Result<T, EvsError>;
 
 impl EvsError {
     pub fn invalid(name: &'static str, value: impl ShowValue, reason: impl Into<String>) -> Self {

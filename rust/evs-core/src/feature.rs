@@ -11,6 +11,12 @@
 //! `tests::jacobian_matches_finite_differences`.
 
 use nalgebra::{Matrix2, Point2, Vector2};
+// Without std, f64's sqrt/sin_cos/... come from nalgebra's `ComplexField` (libm); with std they
+// are f64's own methods, so the std build's code and numbers are unchanged. Where std is
+// linked anyway (test builds), f64's inherent methods win and the import goes unused.
+#[cfg(not(feature = "std"))]
+#[allow(unused_imports)]
+use nalgebra::ComplexField as _;
 
 /// Bearing `γ` and range `δ`, stacked as `s = [γ, δ]`.
 pub type Features = Vector2<f64>;

@@ -14,7 +14,9 @@
 use crate::actuation::unicycle_actuation;
 use crate::feature::{Features, eta, feature_jacobian, feature_map_inverse};
 use crate::landmark::landmark_jacobian;
-use nalgebra::{DMatrix, Matrix2};
+#[cfg(feature = "alloc")]
+use nalgebra::DMatrix;
+use nalgebra::Matrix2;
 
 /// `J(s)` of the camera + sonar unicycle in closed form (eq. 14). Needs only the features
 /// and the focal length: no pose, no landmark position (that is the point of the method).
@@ -48,7 +50,8 @@ pub fn composed_interaction_matrix(s: &Features, focal_length: f64) -> Matrix2<f
 
 /// Moore–Penrose pseudo-inverse `J⁺` of any `m × n` interaction matrix (eq. 13), by SVD.
 /// Singular values below `rcond · σ_max` are treated as zero. Returns `None` only if the
-/// SVD fails to converge (non-finite input).
+/// SVD fails to converge (non-finite input). Needs the `alloc` feature (on with `std`).
+#[cfg(feature = "alloc")]
 pub fn pseudo_inverse(j: &DMatrix<f64>, rcond: f64) -> Option<DMatrix<f64>> {
     if !j.iter().all(|v| v.is_finite()) {
         return None;
@@ -92,6 +95,7 @@ mod tests {
             prop_assert!((j.determinant() + eta(g, l)).abs() <= 1e-12 * (1.0 + eta(g, l)) * cond);
         }
 
+        #[cfg(feature = "alloc")]
         #[test]
         fn pseudo_inverse_of_square_is_inverse(g in -5.0f64..5.0, d in 0.1f64..20.0, l in 0.2f64..5.0) {
             let s = features(g, d);

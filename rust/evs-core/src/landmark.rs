@@ -9,6 +9,12 @@
 //! `ℓ` along `g · exp(ξ t)` in `tests::se2_jacobian_matches_finite_differences`.
 
 use nalgebra::{Isometry2, Isometry3, Matrix2x3, Matrix3x6, Point2, Point3, Vector3};
+// Without std, f64's sqrt/sin_cos/... come from nalgebra's `ComplexField` (libm); with std they
+// are f64's own methods, so the std build's code and numbers are unchanged. Where std is
+// linked anyway (test builds), f64's inherent methods win and the import goes unused.
+#[cfg(not(feature = "std"))]
+#[allow(unused_imports)]
+use nalgebra::ComplexField as _;
 
 /// Planar pose `g ∈ SE(2)` from world `x, y` (metres) and heading `θ` (radians, from +x).
 #[inline]

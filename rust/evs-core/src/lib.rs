@@ -12,15 +12,64 @@
 //! | [`actuation`] | unicycle `M` | §4 |
 //! | [`jacobian`] | `J = J_h J_ℓ M`, `J⁻¹`, `J⁺` | eqs. 13, 14 |
 //! | [`controller`] | `u = J⁻¹ K (s* − s)` | eqs. 15, 16 |
+//! | [`safe`] | the barrier law `ṡ* = −Dψ⁻¹ K (ψ(s) − ψ(s*))` on the safe set `Ω` | §4, issue 5 |
 //! | [`integrator`] | classic RK4 | |
-//! | [`simulation`] | the closed loop, outcome metrics | §5 |
-//! | [`realism`], [`sensors`] | the real loop: sensors, calibration, timing, limits, moving targets | §2, issue 4 |
-//! | [`baseline`] | the vision-only IBVS baseline `(γ, Z)` | issue 4 |
+#![cfg_attr(feature = "std", doc = "| [`simulation`] | the closed loop, outcome metrics | §5 |")]
+#![cfg_attr(feature = "std", doc = "| [`batch`] | the vectorized, parallel batch engine | |")]
+#![cfg_attr(
+    feature = "std",
+    doc = "| [`realism`], [`sensors`] | the real loop: sensors, calibration, timing, limits, moving targets | §2, issue 4 |"
+)]
+#![cfg_attr(feature = "std", doc = "| [`baseline`] | the vision-only IBVS baseline `(γ, Z)` | issue 4 |")]
+#![cfg_attr(feature = "std", doc = "| [`stack`] | general stacks: SE(2)/SE(3) robots, many landmarks and sensors, `J = J_h J_ℓ M`, exact / pinv / DLS law, RK4 loop, batch | §3, eqs. 7–13, issue 5 |")]
 //!
 //! Pure Rust: no Python anywhere in the dependency tree.
+//!
+//! ## Embedding
+//!
+//! The maps and the control law build without the standard library, for a robot's
+//! microcontroller or any other `no_std` target:
+//!
+//! | feature | default | enables |
+//! |---|---|---|
+//! | `std` | yes | the whole crate: the simulation, the batch engine (rayon), the realistic loop and its sensors (rand), the IBVS baseline, the general stacks; implies `alloc` |
+//! | `libm` | no | float math (`sqrt`, `sin_cos`, …) from the pure-Rust `libm` through nalgebra's `ComplexField`, for builds without `std` |
+//! | `alloc` | no | the `DMatrix` pseudo-inverse `J⁺` (eq. 13) without `std` |
+//!
+//! ```toml
+//! evs-core = { path = "rust/evs-core", default-features = false, features = ["libm"] }
+//! ```
+//!
+//! builds [`feature`], [`landmark`], [`actuation`], [`jacobian`] (the closed forms),
+//! [`controller`], [`safe`], [`integrator`] and [`error`]. The crate is then `no_std + alloc`, the usual
+//! setting for embedded Rust: an [`EvsError`] carries its message as a `String`, so the
+//! target needs a global allocator, but only to report an error.
+//!
+//! **The control step never allocates.** [`Controller::step`] (on success),
+//! [`Controller::step_unchecked`], the closed forms of `J` and `J⁻¹` and one
+//! [`integrator::rk4_step`] of the closed loop work on stack-allocated 2×2 and 2-, 3- and
+//! 4-vectors only. `tests/no_heap.rs` proves it with a counting global allocator, in both
+//! feature sets. `examples/control_loop.rs` shows the law inside a 20 Hz control loop:
+//! read the sensors, turn the readings into `s = [γ, δ]`, call [`Controller::step`], send `u`
+//! to the wheels (the example itself uses the std-only sensor models).
+//!
+//! With `std` on, the float functions are `f64`'s own and `libm` changes nothing. Test
+//! builds always link std, whose float methods then win, so this crate's own tests cannot
+//! exercise libm; the workspace's `evs-libm-check` crate reruns the derivations on the
+//! no_std build, where they do.
+
+#![cfg_attr(not(feature = "std"), no_std)]
+
+// The error type carries `String` messages, so even the no_std build needs `alloc`.
+extern crate alloc;
+
+#[cfg(not(any(feature = "std", feature = "libm")))]
+compile_error!("evs-core needs its `std` feature (the default) or, without std, its `libm` feature for float math");
 
 pub mod actuation;
+#[cfg(feature = "std")]
 pub mod baseline;
+#[cfg(feature = "std")]
 pub mod batch;
 pub mod controller;
 pub mod error;
@@ -28,14 +77,22 @@ pub mod feature;
 pub mod integrator;
 pub mod jacobian;
 pub mod landmark;
+#[cfg(feature = "std")]
 pub mod realism;
+pub mod safe;
+#[cfg(feature = "std")]
 pub mod sensors;
+#[cfg(feature = "std")]
 pub mod lanes;
+#[cfg(feature = "std")]
 pub mod simulation;
+#[cfg(feature = "std")]
+pub mod stack;
 
 #[cfg(test)]
 mod testing;
 
-pub use controller::{Controller, Gain};
+pub use controller::{Controller, Gain, Law};
 pub use error::{EvsError, Result};
+#[cfg(feature = "std")]
 pub use simulation::{Outcome, Scenario, Status, Trajectory, simulate, simulate_decimated};

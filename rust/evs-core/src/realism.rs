@@ -15,7 +15,8 @@
 //! time of each RK4 stage. Proven against finite differences of `ℓ(g(t), p_w(t))` in
 //! `tests::moving_target_kinematics_match_finite_differences`.
 //!
-//! The law is EVS by default; `Realism::baseline = Some(..)` runs the vision-only baseline of
+//! The law is EVS by default, proportional or the barrier law of [`crate::safe`] as the
+//! controller says; `Realism::baseline = Some(..)` runs the vision-only baseline of
 //! [`crate::baseline`] on the same sensors, noise and calibration instead.
 
 use crate::baseline::{Baseline, InteractionAt, ibvs_desired, ibvs_interaction_matrix, ibvs_interaction_matrix_inverse, ibvs_law};
@@ -456,9 +457,14 @@ pub fn simulate_batch_real(
                 }
                 let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
                 let g = Gain::new(Matrix2::new(k[i][0], k[i][1], k[i][2], k[i][3]))?;
-                let controller = Controller::new(sc.controller.focal_length(), g, *sc.controller.desired())?;
+                let controller = sc.controller.with_gain(g); // the scenario's law, this row's gain
                 let row = Scenario { initial_pose: pose, controller, ..*sc };
-                let out = simulate_real(&row, real, &controller, seed, first_index + i as u64, 0).outcome;
+                let p = landmark_map_xyt(&pose, &real.target.initial_position(&sc.target));
+                let out = match row.outside_safe_set(&p) {
+                    // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
+                    Some(status) => OutcomeTracker::new(&row).finish(Some(status)),
+                    None => simulate_real(&row, real, &controller, seed, first_index + i as u64, 0).outcome,
+                };
                 if let Some(c) = opts.completed {
                     c.fetch_add(1, Ordering::Relaxed);
                 }

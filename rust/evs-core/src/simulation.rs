@@ -11,7 +11,7 @@
 //! the batch engine fast.
 
 use crate::actuation::unicycle_actuation;
-use crate::controller::Controller;
+use crate::controller::{Controller, Law};
 use crate::error::{EvsError, Result, finite, positive};
 use crate::feature::{Features, feature_map};
 use crate::integrator::rk4_step_from;
@@ -109,7 +109,7 @@ impl Scenario {
         }
         let steps = (duration / dt).round();
         if steps > 1e9 {
-            return Err(EvsError::invalid("duration", duration, format!("duration / dt = {steps} steps is too many")));
+            return Err(EvsError::invalid("duration", duration, format!("duration / dt = {steps:e} steps is too many")));
         }
         let sc = Scenario { target, initial_pose, controller, dt, steps: steps as usize, tolerance, min_range };
         sc.check_start(&initial_pose)?;
@@ -140,11 +140,42 @@ impl Scenario {
         if !(s[0].is_finite() && s[1].is_finite()) {
             return Err(EvsError::OutOfDomain(format!("the features overflow at the start: s = [{:?}, {:?}] ({})", s[0], s[1], at())));
         }
+        if let Law::Barrier(b) = self.controller.law()
+            && !b.set().contains(&s)
+        {
+            let set = b.set();
+            return Err(EvsError::OutOfDomain(format!(
+                "the start is outside the barrier's safe set Ω = {{|γ| < {:?}, δ > {:?}}}: s = [{:?}, {:?}] ({})",
+                set.bearing_bound(),
+                set.min_range(),
+                s[0],
+                s[1],
+                at()
+            )));
+        }
         let u = self.controller.step_unchecked(&s);
         if !(u[0].is_finite() && u[1].is_finite()) {
             return Err(EvsError::OutOfDomain(format!("the control overflows at the start: u = [{:?}, {:?}] ({})", u[0], u[1], at())));
         }
         Ok(())
+    }
+
+    /// Under the barrier law, the status of a start whose features lie outside the safe set
+    /// (seen from the body-frame target `p`): `TargetLost` for a bearing beyond the bound,
+    /// `Collision` for a range at or below the minimum. `None` for the proportional law, for a
+    /// start inside the set, and for one outside the feature map's domain (`observe` says why).
+    /// The sweeps report such starts as they report starts behind the camera: no samples.
+    pub fn outside_safe_set(&self, p: &Point2<f64>) -> Option<Status> {
+        let Law::Barrier(b) = self.controller.law() else { return None };
+        let Ok((_, s)) = self.observe(&Vector4::new(p.x, p.y, 0.0, 0.0)) else { return None };
+        let set = b.set();
+        if !(s[0].abs() < set.bearing_bound()) {
+            Some(Status::TargetLost)
+        } else if !(s[1] > set.min_range()) {
+            Some(Status::Collision)
+        } else {
+            None
+        }
     }
 
     pub fn duration(&self) -> f64 {
@@ -188,7 +219,8 @@ impl Scenario {
     }
 
     /// The closed-loop vector field `q̇ = f(q)` with the control law in the loop:
-    /// `ṗ = J_ℓ(p) M u`, `θ̇ = u₂`, arc-length rate `|u₁|`, with `u = J(s)⁻¹ K (s* − s)`.
+    /// `ṗ = J_ℓ(p) M u`, `θ̇ = u₂`, arc-length rate `|u₁|`, with `u = J(s)⁻¹ K (s* − s)` (or
+    /// the barrier law's `u = J(s)⁻¹ ṡ*`, [`crate::safe`]).
     #[inline]
     pub fn closed_loop_rate(&self, q: &LoopState) -> std::result::Result<LoopState, Status> {
         let (p, s) = self.observe(q)?;
@@ -296,15 +328,24 @@ impl OutcomeTracker {
             o.max_abs_bearing = f64::NAN;
             o.peak_abs_u = Vector2::repeat(f64::NAN);
         }
-        match (stopped, self.inside_since) {
-            (Some(reason), _) => self.out.status = reason,
-            (None, Some(t)) => {
-                self.out.status = Status::Converged;
-                self.out.convergence_time = t;
-            }
-            (None, None) => self.out.status = Status::NotConverged,
+        let (status, since) = resolve_status(stopped, self.inside_since);
+        self.out.status = status;
+        if let Some(t) = since {
+            self.out.convergence_time = t;
         }
         self.out
+    }
+}
+
+/// A run's status from the reason it stopped early (`stopped`) and the start of its last
+/// stretch within tolerance (`inside_since`): the stop reason if any, else `Converged` (with
+/// its convergence time, the second entry) if the run ended within tolerance, else
+/// `NotConverged`. Shared by [`OutcomeTracker::finish`] and the stack loop's tracker.
+pub(crate) fn resolve_status(stopped: Option<Status>, inside_since: Option<f64>) -> (Status, Option<f64>) {
+    match (stopped, inside_since) {
+        (Some(reason), _) => (reason, None),
+        (None, Some(t)) => (Status::Converged, Some(t)),
+        (None, None) => (Status::NotConverged, None),
     }
 }
 
@@ -507,6 +548,50 @@ mod tests {
         assert!(mk(Vector3::zeros(), 0.0, 1.0).is_err());
         assert!(mk(Vector3::zeros(), 0.1, 0.05).is_err());
         assert!(mk(Vector3::new(f64::NAN, 0.0, 0.0), 0.01, 1.0).is_err());
+    }
+
+    /// Max over samples of ‖(ψ(s(t)) − ψ(s*)) − exp(−K t) (ψ(s₀) − ψ(s*))‖ under the barrier law.
+    fn barrier_deviation(tr: &Trajectory, k: &Matrix2<f64>, b: &crate::safe::BarrierLaw) -> f64 {
+        let w0 = b.psi_error(&Vector2::from(row::<2>(&tr.s, 0)));
+        (0..tr.samples())
+            .map(|i| (b.psi_error(&Vector2::from(row::<2>(&tr.s, i))) - (-k * tr.t[i]).exp() * w0).norm())
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn barrier_law_makes_psi_decay_as_exact_exponentials() {
+        use crate::safe::SafeSet;
+        // A 90° field of view (γ_b = 1 > γ₀ = 0.5) and a 0.5 m minimum range; diagonal and
+        // non-normal gains (the second with transient growth: ‖exp(−K t)‖ > 1).
+        for k in [Matrix2::new(1.0, 0.0, 0.0, 0.5), Matrix2::new(2.0, 2.5, 0.0, 1.0), Matrix2::new(0.8, 0.3, -0.3, 0.6)] {
+            for fov in [Some(std::f64::consts::FRAC_PI_2), None] {
+                let c = Controller::new(1.0, Gain::new(k).unwrap(), Vector2::new(0.1, 2.0)).unwrap();
+                let c = c.with_barrier(SafeSet::from_fov(fov, 1.0, 0.5).unwrap()).unwrap();
+                // dt = 5 ms: the non-normal gain runs close to the bearing bound, where ψ bends most.
+                let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.005, 15.0, 1e-2, 0.5).unwrap();
+                let tr = simulate(&sc);
+                let Law::Barrier(b) = sc.controller.law() else { unreachable!() };
+                assert_eq!(tr.outcome.status, Status::Converged, "{k} {fov:?}");
+                let dev = barrier_deviation(&tr, &k, b);
+                assert!(dev < 1e-8, "{k} {fov:?}: {dev}");
+                assert!(tr.s.chunks(2).all(|s| b.set().contains(&Vector2::new(s[0], s[1]))));
+            }
+        }
+    }
+
+    #[test]
+    fn barrier_start_outside_the_safe_set_is_refused() {
+        use crate::safe::SafeSet;
+        // The paper's start sees γ₀ = 0.5: outside a 40° field of view (γ_b = 0.364).
+        let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let narrow = c.with_barrier(SafeSet::from_fov(Some(40f64.to_radians()), 1.0, 0.0).unwrap()).unwrap();
+        let err = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), narrow, 0.01, 1.0, 1e-3, 0.0).unwrap_err();
+        assert!(matches!(err, EvsError::OutOfDomain(ref m) if m.contains("safe set")), "{err}");
+        let sc = Scenario { controller: c, ..Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 1.0, 1e-3, 0.0).unwrap() };
+        assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 3.0)), None); // the proportional law has no safe set
+        let sc = Scenario { controller: narrow, ..sc };
+        assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 3.0)), Some(Status::TargetLost));
+        assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 0.0)), None);
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! `evs._core`: the pyo3 face of `evs-core`. Converts arrays, releases the GIL around
 //! simulation work and maps `EvsError` onto the `evs.errors` hierarchy. No mathematics here.
 
-use evs_core::controller::{Controller, Gain};
+use evs_core::controller::{Controller, Gain, Law};
+use evs_core::safe::SafeSet;
 use evs_core::{EvsError, Scenario, feature, jacobian, landmark, simulation};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3};
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
@@ -10,6 +11,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+mod stack;
 
 /// Newtype so `?` turns core errors into the matching `evs.errors` exception.
 struct PyEvsErr(EvsError);
@@ -51,6 +54,21 @@ fn vec2(name: &'static str, a: &PyReadonlyArray1<'_, f64>) -> EvsResult<Vector2<
     }
 }
 
+/// Any array-like of 2 real numbers (a tuple, a list, an integer or strided array) as a
+/// vector: a `ShapeError` naming it for another shape, an `InvalidParameterError` for values
+/// that are not numbers. Non-finite entries pass (the maps say what they give for them).
+fn vec2_like(name: &'static str, a: &Bound<'_, PyAny>) -> EvsResult<Vector2<f64>> {
+    let arr = a.extract::<numpy::PyArrayLikeDyn<'_, f64, numpy::AllowTypeChange>>().map_err(|_| {
+        let shown = a.repr().map(|r| r.to_string()).unwrap_or_else(|_| a.get_type().to_string());
+        PyEvsErr(EvsError::invalid(name, shown, "must be 2 real numbers"))
+    })?;
+    let v = arr.as_array();
+    match v.shape() {
+        [2] => Ok(Vector2::new(v[[0]], v[[1]])),
+        other => Err(shape_err(name, other, "(2,)")),
+    }
+}
+
 fn vec3(name: &'static str, a: &PyReadonlyArray1<'_, f64>) -> EvsResult<Vector3<f64>> {
     match a.as_slice() {
         Ok(&[x, y, z]) => Ok(Vector3::new(x, y, z)),
@@ -88,6 +106,24 @@ fn rows_out<'py>(py: Python<'py>, flat: Vec<f64>, cols: usize) -> PyResult<Bound
     PyArray1::from_vec(py, flat).reshape([n, cols])
 }
 
+/// The controller of `law` ("evs": proportional; "barrier": the safe law of `evs_core::safe`
+/// with the safe set of `barrier_fov` and `barrier_min_range`).
+fn controller_of(
+    focal_length: f64,
+    gain: &PyReadonlyArray2<'_, f64>,
+    desired: &PyReadonlyArray1<'_, f64>,
+    law: &str,
+    barrier_fov: Option<f64>,
+    barrier_min_range: f64,
+) -> EvsResult<Controller> {
+    let c = Controller::new(focal_length, Gain::new(mat2("gain", gain)?)?, vec2("desired", desired)?)?;
+    match law {
+        "evs" => Ok(c),
+        "barrier" => Ok(c.with_barrier(SafeSet::from_fov(barrier_fov, focal_length, barrier_min_range)?)?),
+        other => Err(EvsError::invalid("law", other, "must be \"evs\" or \"barrier\"").into()),
+    }
+}
+
 /// A validated scenario of the core (built by `evs.Scenario`).
 #[pyclass(name = "Scenario", module = "evs._core", frozen)]
 struct PyScenario(Scenario);
@@ -95,7 +131,8 @@ struct PyScenario(Scenario);
 #[pymethods]
 impl PyScenario {
     #[new]
-    #[pyo3(signature = (target, initial_pose, focal_length, desired, gain, dt, duration, tolerance, min_range))]
+    #[pyo3(signature = (target, initial_pose, focal_length, desired, gain, dt, duration, tolerance, min_range, *,
+        law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         target: PyReadonlyArray1<'_, f64>,
@@ -107,8 +144,11 @@ impl PyScenario {
         duration: f64,
         tolerance: f64,
         min_range: f64,
+        law: &str,
+        barrier_fov: Option<f64>,
+        barrier_min_range: f64,
     ) -> EvsResult<Self> {
-        let controller = Controller::new(focal_length, Gain::new(mat2("gain", &gain)?)?, vec2("desired", &desired)?)?;
+        let controller = controller_of(focal_length, &gain, &desired, law, barrier_fov, barrier_min_range)?;
         let target = Point2::from(vec2("target", &target)?);
         let pose = vec3("initial_pose", &initial_pose)?;
         Ok(PyScenario(Scenario::new(target, pose, controller, dt, duration, tolerance, min_range)?))
@@ -117,6 +157,66 @@ impl PyScenario {
     #[getter]
     fn steps(&self) -> usize {
         self.0.steps
+    }
+
+    /// The barrier law of this scenario's controller, None for the proportional law.
+    #[getter]
+    fn barrier_law(&self) -> Option<PyBarrierLaw> {
+        match self.0.controller.law() {
+            Law::Proportional => None,
+            Law::Barrier(b) => Some(PyBarrierLaw(*b, self.0.controller)),
+        }
+    }
+}
+
+/// The barrier law's maps (`evs_core::safe::BarrierLaw`), for tests and plots: ψ, Dψ, the
+/// safe set, the feature rate of the controller it came with.
+#[pyclass(name = "BarrierLaw", module = "evs._core", frozen)]
+struct PyBarrierLaw(evs_core::safe::BarrierLaw, Controller);
+
+#[pymethods]
+impl PyBarrierLaw {
+    /// γ_b, in the unit of λ (inf: no bound).
+    #[getter]
+    fn bearing_bound(&self) -> f64 {
+        self.0.set().bearing_bound()
+    }
+    /// δ_min, m.
+    #[getter]
+    fn min_range(&self) -> f64 {
+        self.0.set().min_range()
+    }
+    /// s ∈ Ω (strictly).
+    fn contains(&self, s: &Bound<'_, PyAny>) -> EvsResult<bool> {
+        Ok(self.0.set().contains(&vec2_like("s", s)?))
+    }
+    /// ψ(s), (2,); NaN or inf outside Ω.
+    fn psi<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+        Ok(PyArray1::from_slice(py, self.0.psi(&vec2_like("s", s)?).as_slice()))
+    }
+    /// ψ(s) − ψ(s*), (2,), the reading clamped into Ω.
+    fn psi_error<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+        Ok(PyArray1::from_slice(py, self.0.psi_error(&vec2_like("s", s)?).as_slice()))
+    }
+    /// Dψ(s), (2, 2); `OutOfDomainError` outside Ω, where it means nothing.
+    fn psi_jacobian<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyAny>> {
+        let s = vec2_like("s", s)?;
+        let set = self.0.set();
+        if !set.contains(&s) {
+            return Err(EvsError::OutOfDomain(format!(
+                "Dψ is defined inside the safe set Ω = {{|γ| < {:?}, δ > {:?}}} only, got s = [{:?}, {:?}]",
+                set.bearing_bound(),
+                set.min_range(),
+                s[0],
+                s[1]
+            ))
+            .into());
+        }
+        finite_out(py, "Dψ", &self.0.psi_jacobian(&s))
+    }
+    /// ṡ* = −Dψ(s)⁻¹ K (ψ(s) − ψ(s*)), (2,), with the scenario's K.
+    fn feature_rate<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+        Ok(PyArray1::from_slice(py, self.1.feature_rate(&vec2_like("s", s)?).as_slice()))
     }
 }
 
@@ -386,11 +486,19 @@ struct PyController(Controller);
 #[pymethods]
 impl PyController {
     #[new]
-    fn new(focal_length: f64, gain: PyReadonlyArray2<'_, f64>, desired: PyReadonlyArray1<'_, f64>) -> EvsResult<Self> {
-        Ok(PyController(Controller::new(focal_length, Gain::new(mat2("gain", &gain)?)?, vec2("desired", &desired)?)?))
+    #[pyo3(signature = (focal_length, gain, desired, *, law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
+    fn new(
+        focal_length: f64,
+        gain: PyReadonlyArray2<'_, f64>,
+        desired: PyReadonlyArray1<'_, f64>,
+        law: &str,
+        barrier_fov: Option<f64>,
+        barrier_min_range: f64,
+    ) -> EvsResult<Self> {
+        Ok(PyController(controller_of(focal_length, &gain, &desired, law, barrier_fov, barrier_min_range)?))
     }
 
-    /// `u = J(s)⁻¹ K (s* − s)`.
+    /// `u = J(s)⁻¹ K (s* − s)`, or `u = J(s)⁻¹ ṡ*` of the barrier law.
     fn step<'py>(&self, py: Python<'py>, s: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyAny>> {
         let s = vec2("s", &s)?;
         finite_out(py, "u", &self.0.step(&s)?)
@@ -443,6 +551,32 @@ fn rows<'a>(name: &'static str, a: &'a Bound<'_, PyAny>, trailing: &[usize], exp
     Ok(ro)
 }
 
+/// A batch's per-row gains: the form (an index into `forms`, the trailing shapes) chosen by
+/// the array's number of dimensions (the last form if none has it), validated by [`rows`].
+fn gain_rows<'a>(g: &'a Bound<'_, PyAny>, forms: &[&[usize]], expected: &str) -> EvsResult<(numpy::PyReadonlyArrayDyn<'a, f64>, usize)> {
+    let ndim = g.getattr("ndim").and_then(|d| d.extract::<usize>()).unwrap_or(0);
+    let form = forms.iter().position(|t| t.len() + 1 == ndim).unwrap_or(forms.len() - 1);
+    Ok((rows("gains", g, forms[form], expected)?, form))
+}
+
+/// The core's options of a batch: `workers` threads (None: all cores; 0 refused) and the
+/// token's cancel flag and progress counter.
+fn batch_options<'a>(workers: Option<usize>, cancel: Option<&'a Bound<'_, CancelToken>>) -> EvsResult<evs_core::batch::BatchOptions<'a>> {
+    if workers == Some(0) {
+        return Err(EvsError::invalid("workers", 0, "must be >= 1 or None").into());
+    }
+    let token = cancel.map(|c| c.get());
+    Ok(evs_core::batch::BatchOptions { threads: workers, cancel: token.map(|t| &*t.cancelled), completed: token.map(|t| &*t.completed) })
+}
+
+/// The data of an array validated by [`rows`], as a slice; a `ShapeError` naming it if its
+/// buffer is misaligned (the engine reads aligned float64).
+fn aligned_slice<'a>(name: &'static str, a: &'a numpy::PyReadonlyArrayDyn<'_, f64>) -> EvsResult<&'a [f64]> {
+    a.as_slice().map_err(|_| {
+        PyEvsErr(EvsError::Shape { name, got: "a misaligned array".into(), expected: "an aligned array (use numpy.require(a, requirements='CA'))".into() })
+    })
+}
+
 /// Simulates N closed loops of `scenario` from `poses` (N, 3) with per-row `gains`
 /// ((N, 2) diagonal, (N, 2, 2) full, or None for the scenario's gain). GIL released.
 #[pyfunction]
@@ -459,33 +593,18 @@ fn batch_simulate<'py>(
     seed: u64,
     first_index: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    use evs_core::batch::{BatchGains, BatchOptions, simulate_batch};
+    use evs_core::batch::{BatchGains, simulate_batch};
     let sc = scenario.get().0;
     let poses = rows("initial_poses", poses, &[3], "of shape (N, 3)")?;
-    let gains = match gains {
-        None => None,
-        Some(g) => {
-            let ndim = g.getattr("ndim").and_then(|d| d.extract::<usize>()).unwrap_or(0);
-            Some(if ndim == 3 { (rows("gains", g, &[2, 2], "of shape (N, 2, 2)")?, true) } else { (rows("gains", g, &[2], "of shape (N, 2) or (N, 2, 2)")?, false) })
-        }
-    };
-    if workers == Some(0) {
-        return Err(PyEvsErr(EvsError::invalid("workers", 0, "must be >= 1 or None")).into());
-    }
-    let layout = |name: &'static str| PyEvsErr(EvsError::Shape { name, got: "a misaligned array".into(), expected: "an aligned array (use numpy.require(a, requirements='CA'))".into() });
-    let pose_slice = poses.as_slice().map_err(|_| layout("initial_poses"))?;
+    let gains = gains.map(|g| gain_rows(g, &[&[2], &[2, 2]], "of shape (N, 2) or (N, 2, 2)")).transpose()?;
+    let opts = batch_options(workers, cancel)?;
+    let pose_slice = aligned_slice("initial_poses", &poses)?;
     let gain_sel = match &gains {
         None => BatchGains::Scenario,
-        Some((g, full)) => {
-            let sl = g.as_slice().map_err(|_| layout("gains"))?;
-            if *full { BatchGains::Full(sl) } else { BatchGains::Diagonal(sl) }
+        Some((g, form)) => {
+            let sl = aligned_slice("gains", g)?;
+            if *form == 1 { BatchGains::Full(sl) } else { BatchGains::Diagonal(sl) }
         }
-    };
-    let token = cancel.map(|c| c.get());
-    let opts = BatchOptions {
-        threads: workers,
-        cancel: token.map(|t| &*t.cancelled),
-        completed: token.map(|t| &*t.completed),
     };
     let real = realism.map(|r| r.get().for_scenario(&sc)).transpose()?;
     let outcomes = py
@@ -527,6 +646,7 @@ fn simd_target() -> &'static str {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScenario>()?;
     m.add_class::<PyController>()?;
+    m.add_class::<PyBarrierLaw>()?;
     m.add_class::<PyRealism>()?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_class::<CancelToken>()?;
@@ -540,6 +660,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(landmark_map, m)?)?;
     m.add_function(wrap_pyfunction!(landmark_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(ibvs_interaction_matrix, m)?)?;
+    stack::register(m)?;
     m.add("STATUS_NAMES", simulation::Status::ALL.map(|s| s.name()).to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

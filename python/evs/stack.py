@@ -1,0 +1,783 @@
+"""General stacks (issue 5): any robot, landmarks and sensors, servoed by ``u = J⁽⁻¹⁾ ṡ*``.
+
+`Robot` (the actuation map M), the sensors `Bearing`, `Range`, `ImagePoint`, `Stack` (robot +
+landmarks + sensors: ``s = h(ℓ(g))`` and ``J = J_h J_ℓ M``), `StackScenario` (one closed loop)
+and `StackTrajectory` (what `evs.simulate` returns for one). Frozen dataclasses validated on
+construction; the mathematics and the closed loop run in the Rust core (``evs_core::stack``).
+Conventions (twist ``(ω, v)``, pose vectors, mounts, inversion): docs/stacks.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from . import _core
+from ._validate import as_float, as_vector, check_keys
+from .errors import InvalidParameterError, OutOfDomainError, ShapeError
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+SPACES = ("planar", "spatial")
+#: Inversion policies of the law (docs/stacks.md): auto, exact (LU), pinv (SVD), dls (damped).
+INVERSIONS = ("auto", "exact", "pinv", "dls")
+STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
+
+_POINT_DIM = {"planar": 2, "spatial": 3}
+_TWIST_DIM = {"planar": 3, "spatial": 6}
+
+#: The named robots: their space, their actuation matrix M (twist (ω, v) ← u) and input names.
+_NAMED_ROBOTS: dict[str, tuple[str, tuple[tuple[float, ...], ...], tuple[str, ...]]] = {
+    "unicycle": ("planar", ((0.0, 1.0), (1.0, 0.0), (0.0, 0.0)), ("v", "ω")),
+    "omnidirectional": ("planar", tuple(tuple(float(i == j) for j in range(3)) for i in range(3)), ("ω", "v_x", "v_y")),
+    "free_flyer": ("spatial", tuple(tuple(float(i == j) for j in range(6)) for i in range(6)),
+                   ("ω_x", "ω_y", "ω_z", "v_x", "v_y", "v_z")),
+}
+ROBOTS = (*_NAMED_ROBOTS, "custom")
+
+
+def _space(value: Any, name: str = "space") -> str:
+    if value not in SPACES:
+        raise InvalidParameterError(f"invalid {name} = {value!r}: must be 'planar' (SE(2)) or 'spatial' (SE(3))")
+    return str(value)
+
+
+def _matrix(name: str, value: Any) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidParameterError(f"invalid {name} = {value!r}: must be a matrix of real numbers") from exc
+    return arr
+
+
+def _nested(arr: np.ndarray) -> Any:
+    """An array as nested tuples of floats (hashable, comparable, picklable)."""
+    if arr.ndim == 0:
+        return float(arr)
+    return tuple(_nested(a) for a in arr)
+
+
+def _lists(v: Any) -> Any:
+    return [_lists(x) for x in v] if isinstance(v, (tuple, list)) else v
+
+
+# -- the robot --
+
+
+@dataclass(frozen=True)
+class Robot:
+    """The actuation map M: body twist ξ = (ω, v) = M u (paper §3.4).
+
+    ``name``: "unicycle" (planar, u = (v, ω), M = [[0, 1], [1, 0], [0, 0]], the paper's §4),
+    "omnidirectional" (planar, M = I₃, u = ξ), "free_flyer" (spatial, M = I₆, u = ξ) or
+    "custom" (``actuation`` a constant twist_dim × m matrix of full column rank, 1 ≤ m ≤
+    twist_dim, in ``space``). Build them with `Robot.unicycle()`, ..., `Robot.custom(M, space)`.
+    """
+
+    name: str = "unicycle"
+    actuation: Any = None
+    space: str | None = None
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        if self.name not in ROBOTS:
+            raise InvalidParameterError(f"invalid robot = {self.name!r}: must be one of {list(ROBOTS)}")
+        if self.name != "custom":
+            own = _NAMED_ROBOTS[self.name][0]
+            if self.actuation is not None:
+                raise InvalidParameterError(f"invalid actuation for the {self.name} robot: only a 'custom' robot takes an actuation matrix")
+            if self.space is not None and _space(self.space) != own:
+                raise InvalidParameterError(f"invalid space = {self.space!r}: the {self.name} robot is {own}")
+            set_(self, "space", own)
+            return
+        space = _space("planar" if self.space is None else self.space)
+        set_(self, "space", space)
+        if self.actuation is None:
+            raise InvalidParameterError("a 'custom' robot needs its actuation matrix M (twist_dim x m)")
+        m = _matrix("actuation", self.actuation)
+        if m.ndim == 1:
+            m = m.reshape(-1, 1)  # a single input: one column
+        n = _TWIST_DIM[space]
+        if m.ndim != 2 or m.shape[0] != n or not 1 <= m.shape[1] <= n:
+            raise ShapeError(f"actuation has shape {m.shape}, expected ({n}, m) with 1 <= m <= {n} for a {space} robot")
+        if not np.all(np.isfinite(m)):
+            raise InvalidParameterError(f"invalid actuation = {m.tolist()}: must be finite")
+        if np.linalg.matrix_rank(m) < m.shape[1]:
+            raise InvalidParameterError(f"invalid actuation = {m.tolist()}: singular (its columns are not independent; M must have full column rank)")
+        set_(self, "actuation", _nested(m))
+
+    @classmethod
+    def unicycle(cls) -> "Robot":
+        """The paper's robot: u = (forward speed v, turn rate ω)."""
+        return cls("unicycle")
+
+    @classmethod
+    def omnidirectional(cls) -> "Robot":
+        """A planar robot commanded by its body twist u = (ω, v_x, v_y)."""
+        return cls("omnidirectional")
+
+    @classmethod
+    def free_flyer(cls) -> "Robot":
+        """A rigid body in SE(3) commanded by its body twist u = (ω, v)."""
+        return cls("free_flyer")
+
+    @classmethod
+    def custom(cls, actuation: Any, space: str = "planar") -> "Robot":
+        """Any constant M (twist_dim × m, full column rank) in ``space``."""
+        return cls("custom", actuation, space)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """M, (twist_dim, m)."""
+        src = self.actuation if self.name == "custom" else _NAMED_ROBOTS[self.name][1]
+        return np.array(src, dtype=np.float64)
+
+    @property
+    def inputs(self) -> int:
+        return self.matrix.shape[1]
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        if self.name == "custom":
+            return tuple(f"u_{i + 1}" for i in range(self.inputs))
+        return _NAMED_ROBOTS[self.name][2]
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.name != "custom":
+            return {"robot": self.name}
+        return {"robot": "custom", "actuation": _lists(self.actuation), "space": self.space}
+
+
+# -- the sensors --
+
+
+class _Sensor:
+    """What the sensors share: the landmark they look at, a mount, dict conversion."""
+
+    model: ClassVar[str]
+    n_features: ClassVar[int]
+    spaces: ClassVar[tuple[str, ...]]
+    landmark: int
+    mount: Any
+
+    def _validate(self) -> None:
+        set_ = object.__setattr__
+        lm = self.landmark
+        if isinstance(lm, (bool, np.bool_)) or not isinstance(lm, (int, np.integer)) or lm < 0:
+            raise InvalidParameterError(f"invalid {self.model}.landmark = {lm!r}: must be an integer >= 0 (an index into the landmarks)")
+        set_(self, "landmark", int(lm))
+        if self.mount is not None:
+            try:
+                m = np.asarray(self.mount, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise InvalidParameterError(f"invalid {self.model}.mount = {self.mount!r}: must be a pose vector") from exc
+            if m.shape not in ((3,), (6,)):
+                raise ShapeError(f"{self.model}.mount has shape {m.shape}, expected (3,) [x, y, θ] or (6,) [x, y, z, rx, ry, rz]")
+            if not np.all(np.isfinite(m)):
+                raise InvalidParameterError(f"invalid {self.model}.mount = {self.mount!r}: must be finite")
+            set_(self, "mount", tuple(float(v) for v in m))
+        if hasattr(self, "focal_length"):
+            f = as_float(f"{self.model}.focal_length", getattr(self, "focal_length"))
+            if not (math.isfinite(f) and f > 0):
+                raise InvalidParameterError(f"invalid {self.model}.focal_length = {f!r}: must be finite and > 0")
+            set_(self, "focal_length", f)
+        if getattr(self, "fov", None) is not None:
+            fov = as_float(f"{self.model}.fov", getattr(self, "fov"))
+            if not 0 < fov < math.pi:
+                raise InvalidParameterError(f"invalid {self.model}.fov = {fov!r}: must be a full angle in (0, π) rad")
+            set_(self, "fov", fov)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"model": ..., "landmark": ..., ...}``; None fields left out (TOML has no null)."""
+        d: dict[str, Any] = {"model": self.model}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if v is not None:
+                d[f.name] = list(v) if isinstance(v, tuple) else v
+        return d
+
+    def feature_names(self) -> list[str]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class Bearing(_Sensor):
+    """A planar camera's bearing γ = λ y_s / x_s (paper eq. 1) to one landmark; 1 feature.
+    In view iff x_s > 0 and, with ``fov`` (full angle, rad), |atan2(y_s, x_s)| ≤ fov/2.
+    ``mount``: the sensor's pose [x, y, θ] in the body frame (None: the body frame)."""
+
+    landmark: int = 0
+    focal_length: float = 1.0
+    mount: Any = None
+    fov: float | None = None
+    model: ClassVar[str] = "bearing"
+    n_features: ClassVar[int] = 1
+    spaces: ClassVar[tuple[str, ...]] = ("planar",)
+
+    def __post_init__(self) -> None:
+        self._validate()
+
+    def feature_names(self) -> list[str]:
+        return [f"γ[{self.landmark}]"]
+
+
+@dataclass(frozen=True)
+class Range(_Sensor):
+    """The range δ = ‖p_s‖ (paper eq. 3) to one landmark, planar or spatial; 1 feature.
+    ``mount``: the sensor's pose in the body frame (None: the body frame)."""
+
+    landmark: int = 0
+    mount: Any = None
+    model: ClassVar[str] = "range"
+    n_features: ClassVar[int] = 1
+    spaces: ClassVar[tuple[str, ...]] = ("planar", "spatial")
+
+    def __post_init__(self) -> None:
+        self._validate()
+
+    def feature_names(self) -> list[str]:
+        return [f"δ[{self.landmark}]"]
+
+
+@dataclass(frozen=True)
+class ImagePoint(_Sensor):
+    """A spatial pinhole camera's image point (λ X/Z, λ Y/Z) of one landmark; 2 features.
+    In view iff Z > 0 and, with ``fov``, |atan(X/Z)| and |atan(Y/Z)| ≤ fov/2. ``mount``: the
+    camera's pose [x, y, z, rx, ry, rz] in the body frame; None: the optical mount (camera z =
+    body x, camera x = −body y, camera y = −body z: REP-103)."""
+
+    landmark: int = 0
+    focal_length: float = 1.0
+    mount: Any = None
+    fov: float | None = None
+    model: ClassVar[str] = "image_point"
+    n_features: ClassVar[int] = 2
+    spaces: ClassVar[tuple[str, ...]] = ("spatial",)
+
+    def __post_init__(self) -> None:
+        self._validate()
+
+    def feature_names(self) -> list[str]:
+        return [f"x[{self.landmark}]", f"y[{self.landmark}]"]
+
+
+SENSORS: dict[str, type[_Sensor]] = {c.model: c for c in (Bearing, Range, ImagePoint)}
+Sensor = Bearing | Range | ImagePoint
+
+
+def sensor_from_dict(d: Any, where: str = "sensor") -> _Sensor:
+    """A sensor from ``{"model": "bearing" | "range" | "image_point", **fields}``; errors name the key."""
+    if isinstance(d, _Sensor):
+        return d
+    if not isinstance(d, dict):
+        raise InvalidParameterError(f"invalid {where} = {d!r}: must be a table (dict) with a model and its fields")
+    d = dict(d)
+    model = d.pop("model", None)
+    if model not in SENSORS:
+        raise InvalidParameterError(f"invalid {where}.model = {model!r}: must be one of {list(SENSORS)}")
+    cls = SENSORS[model]
+    check_keys(where, d, ["model", *(f.name for f in dataclasses.fields(cls))], f" for a {model} sensor")  # type: ignore[arg-type]
+    try:
+        return cls(**d)
+    except InvalidParameterError as exc:
+        raise InvalidParameterError(f"{where}: {exc}") from None
+
+
+# -- the stack --
+
+
+@dataclass(frozen=True)
+class Stack:
+    """A robot, its landmarks (world frame, (L, 2) planar or (L, 3) spatial) and its sensors,
+    each on one landmark: ``s = h(ℓ(g))`` stacks the sensors' features in order (k of them),
+    ``J = J_h J_ℓ M`` is k × m (m inputs)."""
+
+    robot: Robot
+    landmarks: Any
+    sensors: Any
+    _core_stack: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        robot = self.robot
+        if isinstance(robot, str):
+            robot = Robot(robot)
+        if not isinstance(robot, Robot):
+            raise InvalidParameterError(f"invalid robot = {robot!r}: must be an evs.Robot (Robot.unicycle(), ...)")
+        set_(self, "robot", robot)
+        space = robot.space
+        assert space is not None
+        pd = _POINT_DIM[space]
+        lm = _matrix("landmarks", self.landmarks)
+        if lm.ndim == 1 and lm.shape == (pd,):
+            lm = lm.reshape(1, pd)  # one landmark
+        if lm.ndim != 2 or lm.shape[1] != pd or lm.shape[0] == 0:
+            raise ShapeError(f"landmarks has shape {lm.shape}, expected (L, {pd}) with L >= 1 for a {space} robot")
+        bad = ~np.isfinite(lm).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise InvalidParameterError(f"invalid landmarks[{i}] = {lm[i].tolist()}: must be finite")
+        set_(self, "landmarks", _nested(lm))
+        sensors = self.sensors
+        if isinstance(sensors, (_Sensor, dict)):
+            sensors = [sensors]
+        if not isinstance(sensors, (list, tuple)) or not sensors:
+            raise InvalidParameterError(f"invalid sensors = {sensors!r}: must be a non-empty list of evs.Bearing, evs.Range, evs.ImagePoint")
+        sensors = tuple(sensor_from_dict(s, f"sensors[{i}]") for i, s in enumerate(sensors))
+        for i, s in enumerate(sensors):
+            if s.landmark >= len(lm):
+                raise InvalidParameterError(f"invalid sensors[{i}].landmark = {s.landmark}: the stack has {len(lm)} landmark(s) (indices 0..{len(lm) - 1})")
+            if space not in s.spaces:
+                raise InvalidParameterError(
+                    f"invalid sensors[{i}] = {type(s).__name__}: a {s.model} sensor works on a {' or '.join(s.spaces)} robot, "
+                    f"not on the {space} {robot.name} robot")
+            if s.mount is not None and len(s.mount) != _TWIST_DIM[space]:
+                raise ShapeError(f"sensors[{i}].mount has {len(s.mount)} values, expected {_TWIST_DIM[space]} (a {space} pose vector)")
+        set_(self, "sensors", sensors)
+        set_(self, "_core_stack", self._build_core())
+
+    def _build_core(self) -> Any:
+        r = self.robot
+        m = None if r.name != "custom" else np.ascontiguousarray(r.matrix)
+        return _core.Stack(r.name, m, r.space, np.array(self.landmarks, dtype=np.float64), [s.to_dict() for s in self.sensors])
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"robot": self.robot, "landmarks": self.landmarks, "sensors": self.sensors}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+        object.__setattr__(self, "_core_stack", self._build_core())
+
+    @property
+    def space(self) -> str:
+        assert self.robot.space is not None
+        return self.robot.space
+
+    @property
+    def point_dim(self) -> int:
+        return _POINT_DIM[self.space]
+
+    @property
+    def pose_dim(self) -> int:
+        """Length of a pose vector: 3 ([x, y, θ]) or 6 ([x, y, z, rx, ry, rz])."""
+        return _TWIST_DIM[self.space]
+
+    @property
+    def features(self) -> int:
+        """k, the number of features."""
+        return int(self._core_stack.features)
+
+    @property
+    def inputs(self) -> int:
+        """m, the number of inputs."""
+        return int(self._core_stack.inputs)
+
+    @property
+    def feature_names(self) -> list[str]:
+        return [n for s in self.sensors for n in s.feature_names()]
+
+    def _pose(self, pose: Any, name: str = "pose") -> np.ndarray:
+        return np.array(as_vector(name, pose, self.pose_dim))
+
+    def measure(self, pose: Any) -> np.ndarray:
+        """s = h(ℓ(g)), (k,), at the world pose g; `OutOfDomainError` if a camera does not see its landmark."""
+        return self._core_stack.measure(self._pose(pose))
+
+    def interaction_matrix(self, pose: Any) -> np.ndarray:
+        """J = J_h J_ℓ M, (k, m), at the world pose g."""
+        return self._core_stack.interaction_matrix(self._pose(pose))
+
+    def jacobians(self, pose: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(J_h (k, point_dim·L), J_ℓ (point_dim·L, twist_dim), M (twist_dim, m)) at the world pose g."""
+        jh, jl, m = self._core_stack.jacobians(self._pose(pose))
+        return jh, jl, m
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.robot.to_dict(), "landmarks": _lists(self.landmarks), "sensors": [s.to_dict() for s in self.sensors]}
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "stack") -> "Stack":
+        """From ``{"robot": name, ["actuation": M, "space": ...], "landmarks": [...], "sensors": [{...}]}``
+        (an ``actuation`` without ``robot`` is a custom robot)."""
+        if isinstance(d, Stack):
+            return d
+        if not isinstance(d, dict):
+            raise InvalidParameterError(f"invalid {where} = {d!r}: must be a table (dict) with robot, landmarks, sensors")
+        check_keys(where, d, ["robot", "actuation", "space", "landmarks", "sensors"])
+        for key in ("landmarks", "sensors"):
+            if key not in d:
+                raise InvalidParameterError(f"{where}.{key} is missing")
+        name = d.get("robot", "custom" if "actuation" in d else "unicycle")
+        robot = Robot(name, d.get("actuation"), d.get("space"))
+        sensors = d["sensors"]
+        if isinstance(sensors, list):
+            sensors = [sensor_from_dict(s, f"{where}.sensors[{i}]") for i, s in enumerate(sensors)]
+        return cls(robot, d["landmarks"], sensors)
+
+
+# -- the closed loop --
+
+_SCALARS = ("dt", "duration", "tolerance", "min_range", "max_condition", "damping")
+
+
+@dataclass(frozen=True)
+class StackScenario:
+    """One closed loop of a `Stack` (validated on construction by the core).
+
+    Parameters
+    ----------
+    stack : the robot, landmarks and sensors.
+    initial_pose : the robot's world pose at t = 0 (pose_dim values).
+    desired, desired_pose : exactly one: s* (k values), or a world pose whose features are s*.
+    gain : K, a scalar (K = k I), k diagonal entries, or a k × k matrix; positive definite.
+    dt, duration, tolerance, min_range : as `evs.Scenario` (RK4 step, simulated time,
+        convergence threshold on ‖s − s*‖₂, the distance to any landmark that is a collision).
+    inversion : how u = J⁽⁻¹⁾ ṡ* is solved: "auto" (exact or pseudo-inverse while
+        cond(J) ≤ max_condition, damped least squares beyond), "exact" (J square, LU),
+        "pinv" (Moore–Penrose), "dls" (damped least squares with μ = damping).
+    """
+
+    stack: Stack
+    initial_pose: Any
+    desired: Any = None
+    desired_pose: Any = None
+    gain: Any = 1.0
+    dt: float = 0.01
+    duration: float = 20.0
+    tolerance: float = 1e-3
+    min_range: float = 0.0
+    inversion: str = "auto"
+    max_condition: float = 1e6
+    damping: float = 1e-2
+    _desired: Any = field(default=None, init=False, repr=False, compare=False)
+    _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        if not isinstance(self.stack, Stack):
+            raise InvalidParameterError(f"invalid stack = {self.stack!r}: must be an evs.Stack")
+        st = self.stack
+        k = st.features
+        set_(self, "initial_pose", as_vector("initial_pose", self.initial_pose, st.pose_dim))
+        if (self.desired is None) == (self.desired_pose is None):
+            raise InvalidParameterError(
+                "give exactly one of desired (s*, the features to servo to) and desired_pose (a pose whose features are s*)"
+                + ("" if self.desired is None else f"; got desired = {self.desired!r} and desired_pose = {self.desired_pose!r}"))
+        if self.desired is not None:
+            set_(self, "desired", as_vector("desired", self.desired, k))
+            s_star = self.desired
+        else:
+            set_(self, "desired_pose", as_vector("desired_pose", self.desired_pose, st.pose_dim))
+            try:
+                s_star = tuple(float(v) for v in st.measure(self.desired_pose))
+            except OutOfDomainError as exc:
+                raise OutOfDomainError(f"desired_pose = {list(self.desired_pose)}: {exc}") from None
+        set_(self, "_desired", s_star)
+        set_(self, "gain", _gain(self.gain, k))
+        for name in _SCALARS:
+            set_(self, name, as_float(name, getattr(self, name)))
+        if self.inversion not in INVERSIONS:
+            raise InvalidParameterError(f"invalid inversion = {self.inversion!r}: must be one of {list(INVERSIONS)}")
+        set_(self, "_core_scenario", self._build_core())
+
+    def _build_core(self) -> Any:
+        return _core.StackScenario(self.stack._core_stack, np.array(self.initial_pose), self.gain_matrix,
+                                   np.array(self._desired), self.dt, self.duration, self.tolerance, self.min_range,
+                                   self.inversion, self.max_condition, self.damping)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The core objects are rebuilt on unpickling (Dask ships scenarios to workers).
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+        self.__post_init__()
+
+    @classmethod
+    def paper(cls) -> "StackScenario":
+        """The paper's Section 5 example as a stack: a unicycle, one landmark at (6, 3), a
+        bearing (λ = 1) and a range on it, s* = (0, 2), K = I, 20 s (as `Scenario.paper`)."""
+        return cls(Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0, 1.0), Range(0)]),
+                   initial_pose=(0.0, 0.0, 0.0), desired=(0.0, 2.0), gain=1.0)
+
+    # -- derived --
+
+    @property
+    def desired_features(self) -> np.ndarray:
+        """s*, (k,): ``desired``, or the features at ``desired_pose``."""
+        return np.array(self._desired)
+
+    @property
+    def gain_matrix(self) -> np.ndarray:
+        """K as a (k, k) array."""
+        k = self.stack.features
+        g = np.asarray(self.gain, dtype=np.float64)
+        if g.ndim == 0:
+            return np.diag(np.full(k, float(g)))
+        return np.diag(g) if g.ndim == 1 else np.array(g)
+
+    @property
+    def features(self) -> int:
+        return self.stack.features
+
+    @property
+    def inputs(self) -> int:
+        return self.stack.inputs
+
+    @property
+    def pose_dim(self) -> int:
+        return self.stack.pose_dim
+
+    @property
+    def steps(self) -> int:
+        """Number of RK4 steps, round(duration / dt)."""
+        return int(self._core_scenario.steps)
+
+    @property
+    def target(self) -> tuple[float, float]:
+        """The first landmark's (x, y): what the planar pose samplers aim at (``heading="target"``,
+        `samplers.Annulus`)."""
+        if self.stack.space != "planar":
+            raise InvalidParameterError("the planar pose samplers need a planar stack; use samplers.SpatialBox for a spatial one")
+        x, y = self.stack.landmarks[0]
+        return (x, y)
+
+    is_realistic: ClassVar[bool] = False
+
+    def replace(self, **changes: Any) -> "StackScenario":
+        """A copy with some fields changed (validated again). Setting ``desired`` drops
+        ``desired_pose`` and vice versa; with neither, a ``desired_pose`` is measured again
+        (on the new stack, if it changes)."""
+        d = self.__getstate__()
+        if changes.get("desired") is not None:
+            d["desired_pose"] = None
+        if changes.get("desired_pose") is not None:
+            d["desired"] = None
+        d.update(changes)
+        return StackScenario(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain lists, numbers and nested dicts (JSON/TOML friendly): ``{"stack": {...}, ...}``."""
+        d = self.__getstate__()
+        d["stack"] = self.stack.to_dict()
+        for k in ("initial_pose", "desired", "desired_pose", "gain"):
+            d[k] = _lists(d[k])
+        if d["desired"] is None:
+            del d["desired"]
+        if d["desired_pose"] is None:
+            del d["desired_pose"]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Any) -> "StackScenario":
+        """The inverse of `to_dict`."""
+        if not isinstance(d, dict):
+            raise InvalidParameterError(f"invalid stack scenario = {d!r}: must be a dict of StackScenario fields")
+        check_keys("scenario", d, sorted(f.name for f in dataclasses.fields(cls) if f.init), " for a stack scenario")
+        d = dict(d)
+        if "stack" not in d:
+            raise InvalidParameterError("stack scenario: 'stack' is missing")
+        if "initial_pose" not in d:
+            raise InvalidParameterError("stack scenario: 'initial_pose' is missing")
+        d["stack"] = Stack.from_dict(d["stack"])
+        return cls(**d)
+
+    def to_config(self) -> dict[str, Any]:
+        """The flat ``[stack]`` table of an ``evs sweep`` TOML file (docs/stacks.md)."""
+        d = self.to_dict()
+        return {**d.pop("stack"), **d}
+
+    @classmethod
+    def from_config(cls, table: Any, where: str = "stack") -> "StackScenario":
+        """From the flat ``[stack]`` table: the `Stack` keys (robot, actuation, space,
+        landmarks, sensors) and the `StackScenario` fields side by side."""
+        if not isinstance(table, dict):
+            raise InvalidParameterError(f"[{where}] must be a table, got {table!r}")
+        stack_keys = ("robot", "actuation", "space", "landmarks", "sensors")
+        check_keys(where, table, [*stack_keys, *(f.name for f in dataclasses.fields(cls) if f.init and f.name != "stack")])
+        rest = {k: v for k, v in table.items() if k not in stack_keys}
+        if "initial_pose" not in rest:
+            raise InvalidParameterError(f"{where}.initial_pose is missing")
+        stack = Stack.from_dict({k: v for k, v in table.items() if k in stack_keys}, where)
+        return cls(stack, **rest)
+
+    def to_toml(self) -> str:
+        """The ``[stack]`` table (and its ``[[stack.sensors]]``) as TOML text."""
+        d = self.to_config()
+        sensors = d.pop("sensors")
+        lines = ["[stack]"] + [f"{k} = {_toml(v)}" for k, v in d.items()]
+        for s in sensors:
+            lines += ["", "[[stack.sensors]]"] + [f"{k} = {_toml(v)}" for k, v in s.items()]
+        return "\n".join(lines) + "\n"
+
+
+def _toml(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    raise InvalidParameterError(f"cannot write {v!r} as TOML")
+
+
+def _gain(value: Any, k: int) -> Any:
+    """A scalar, k diagonal entries or a k × k matrix, finite; definiteness is checked by the core."""
+    g = _matrix("gain", value)
+    if g.shape not in ((), (k,), (k, k)):
+        raise ShapeError(f"gain has shape {g.shape}, expected () (K = k I), ({k},) (a diagonal) or ({k}, {k}) for {k} features")
+    if not np.all(np.isfinite(g)):
+        raise InvalidParameterError(f"invalid gain = {g.tolist()}: must be finite")
+    return _nested(g)
+
+
+# -- the trajectory --
+
+
+@dataclass(frozen=True, eq=False)
+class StackTrajectory:
+    """The recorded history of one closed loop of a stack (what `evs.simulate` returns).
+
+    One row per recorded sample: ``t`` (n,), ``pose`` (n, d) world pose vectors, ``s`` (n, k)
+    features, ``u`` (n, m) inputs applied at that sample, ``condition`` (n,) cond(J). Outcome:
+    ``status`` (one of `evs.STATUSES`), ``converged``, ``convergence_time`` (NaN unless
+    converged), ``final_error`` (‖s − s*‖₂ at the end), ``path_length`` (world path of the
+    body origin), ``min_range`` (smallest landmark distance), ``max_condition``, ``peak_u`` (m,)
+    (max |u_i|), ``steps_run``. If a camera lost its landmark, the history ends at the last
+    valid sample (no NaN rows).
+    """
+
+    scenario: StackScenario
+    t: np.ndarray
+    pose: np.ndarray
+    s: np.ndarray
+    u: np.ndarray
+    condition: np.ndarray
+    status: str
+    converged: bool
+    convergence_time: float
+    final_error: float
+    path_length: float
+    min_range: float
+    max_condition: float
+    steps_run: int
+    final_pose: np.ndarray
+    final_s: np.ndarray
+    peak_u: np.ndarray
+
+    @property
+    def error(self) -> np.ndarray:
+        """s − s*, (n, k)."""
+        return self.s - self.scenario.desired_features
+
+    @property
+    def error_norm(self) -> np.ndarray:
+        """‖s − s*‖₂, (n,)."""
+        return np.linalg.norm(self.error, axis=1)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __repr__(self) -> str:
+        return (f"StackTrajectory(samples={len(self)}, t_end={self.t[-1]:g}, status={self.status!r}, "
+                f"final_error={self.final_error:.3g})")
+
+    # -- plots (matplotlib imported lazily) --
+
+    def plot_features(self, ax: "Axes | None" = None) -> "Axes":
+        """Every feature against time, with its goal (dashed)."""
+        ax = _axes(ax)
+        names = self.scenario.stack.feature_names
+        for j, name in enumerate(names):
+            (line,) = ax.plot(self.t, self.s[:, j], label=name)
+            ax.axhline(self.scenario.desired_features[j], ls="--", lw=0.8, c=line.get_color())
+        ax.set(title="Features (dashed: s*)", xlabel="t (s)")
+        ax.legend(fontsize="small")
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_controls(self, ax: "Axes | None" = None) -> "Axes":
+        """The inputs u against time."""
+        ax = _axes(ax)
+        for j, name in enumerate(self.scenario.stack.robot.input_names):
+            ax.plot(self.t, self.u[:, j], label=f"${name}$" if name.isascii() else name)
+        ax.set(title="Control inputs", xlabel="t (s)")
+        ax.legend(fontsize="small")
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_condition(self, ax: "Axes | None" = None) -> "Axes":
+        """cond(J) against time (log scale), with the scenario's ``max_condition``."""
+        ax = _axes(ax)
+        ax.semilogy(self.t, self.condition, label="cond(J)")
+        ax.axhline(self.scenario.max_condition, ls="--", c="k", lw=0.8, label="max_condition")
+        ax.set(title="Condition number of J", xlabel="t (s)")
+        ax.legend(fontsize="small")
+        ax.grid(True, alpha=0.3, which="both")
+        return ax
+
+    def plot_path(self, ax: "Axes | None" = None) -> "Axes":
+        """The body origin's world path with the landmarks: x–y for a planar stack (with
+        headings), 3-D axes for a spatial one."""
+        lm = np.array(self.scenario.stack.landmarks)
+        p = self.pose
+        if self.scenario.stack.space == "planar":
+            ax = _axes(ax)
+            ax.plot(p[:, 0], p[:, 1], label="robot")
+            step = max(1, len(p) // 12)
+            ax.quiver(p[::step, 0], p[::step, 1], np.cos(p[::step, 2]), np.sin(p[::step, 2]), angles="xy", width=0.004, alpha=0.6)
+            ax.plot(*p[0, :2], "o", label="start")
+            ax.plot(*p[-1, :2], "s", label="end")
+            ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
+            ax.set(title="Path", xlabel="x (m)", ylabel="y (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+        else:
+            if ax is None:
+                import matplotlib.pyplot as plt
+
+                ax = plt.figure().add_subplot(projection="3d")
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], label="robot")
+            ax.scatter(*p[0, :3], marker="o", label="start")
+            ax.scatter(*p[-1, :3], marker="s", label="end")
+            ax.scatter(lm[:, 0], lm[:, 1], lm[:, 2], c="r", marker="*", s=80, label="landmarks")
+            ax.set(title="Path", xlabel="x (m)", ylabel="y (m)")
+            ax.set_zlabel("z (m)")  # type: ignore[attr-defined]
+        ax.legend(fontsize="small")
+        ax.grid(True, alpha=0.3)
+        return ax
+
+
+def _axes(ax: "Axes | None") -> "Axes":
+    if ax is not None:
+        return ax
+    import matplotlib.pyplot as plt
+
+    return plt.figure().add_subplot()
+
+
+def simulate_stack(scenario: StackScenario, every: int = 1) -> StackTrajectory:
+    """One closed loop of a stack by RK4 at ``scenario.dt``, recording every ``every``-th
+    step and the last (GIL released). `evs.simulate` calls this for a `StackScenario`."""
+    if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+        raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
+    every = min(int(every), scenario.steps + 1)
+    d = _core.stack_simulate(scenario._core_scenario, every)
+    d["status"] = STATUSES[d["status"]]
+    d["converged"] = bool(d["converged"])
+    d["steps_run"] = int(d["steps_run"])
+    return StackTrajectory(scenario=scenario, **d)
+
+
+__all__ = ["Bearing", "ImagePoint", "Range", "Robot", "Stack", "StackScenario", "StackTrajectory", "simulate_stack",
+           "INVERSIONS", "SENSORS", "sensor_from_dict"]

@@ -1,0 +1,497 @@
+//! The law `u = J⁽⁻¹⁾ ṡ*` with `ṡ* = −K (s − s*)` (paper eqs. 13, 15): a desired feature
+//! velocity that makes the error decay as `exp(−K t)`, mapped to inputs by one of four
+//! inversions of the `k × m` interaction matrix `J`.
+//!
+//! - square, full rank: `J u = ṡ*` exactly, so `ṡ̃ = −K s̃` (eq. 16);
+//! - wide (`k < m`), full row rank: `J J⁺ = I`, the same exact decay, with the least-norm `u`;
+//! - tall (`k > m`): `ṡ = J J⁺ ṡ*`, the orthogonal projection of `ṡ*` on the range of `J`
+//!   (the best achievable feature velocity in the least-squares sense).
+//!
+//! Near a singularity the pseudo-inverse blows up; damped least squares trades accuracy for
+//! bounded inputs, `u = Σᵢ σᵢ/(σᵢ² + μ²) vᵢ uᵢᵀ ṡ*` (Wampler, Nakamura). `Auto` uses the exact
+//! inverse while `cond(J) ≤ max_condition` and damps beyond.
+//!
+//! The closed loop evaluates the law at four RK4 stages per step, so the common cases skip
+//! the `DMatrix` SVD (module `small`, no heap allocation): `Exact` and a well-conditioned
+//! `Auto` or `PseudoInverse` solve by LU on the stack (square `J`) or Householder QR (tall:
+//! least squares; wide: least norm — `J⁺ ṡ*` itself when no singular value is dropped), and
+//! take `cond J` from a statically sized SVD of `J` or of its triangular factor. Where `cond J`
+//! is not reported (stages 2–4), `Auto` decides on the bound `‖A‖_F ‖A⁻¹‖_F ≥ cond J` and
+//! leaves what the bound cannot decide to the SVD. DLS and ill-conditioned or rank-deficient
+//! `J` take the SVD path (`control_svd`), as before.
+
+use super::composition::Stack;
+use super::small::{MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve};
+use crate::error::{EvsError, Result};
+use nalgebra::{DMatrix, DVector, SVD};
+
+/// How `u` is obtained from `J` and `ṡ*`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Inversion {
+    /// `cond(J) ≤ max_condition`: [`Inversion::Exact`] if `J` is square, else
+    /// [`Inversion::PseudoInverse`]; otherwise [`Inversion::DampedLeastSquares`].
+    #[default]
+    Auto,
+    /// `J u = ṡ*` by LU with partial pivoting; `J` must be square (`k = m`).
+    Exact,
+    /// `u = J⁺ ṡ*`, Moore–Penrose by SVD, singular values below `1e-12 σ_max` dropped.
+    PseudoInverse,
+    /// `u = Σᵢ σᵢ/(σᵢ² + μ²) vᵢ uᵢᵀ ṡ*`, `μ` = `damping`.
+    DampedLeastSquares,
+}
+
+impl Inversion {
+    /// `"auto"`, `"exact"`, `"pinv"` or `"dls"`, as the Python layer spells it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Inversion::Auto => "auto",
+            Inversion::Exact => "exact",
+            Inversion::PseudoInverse => "pinv",
+            Inversion::DampedLeastSquares => "dls",
+        }
+    }
+}
+
+/// Singular values below this fraction of `σ_max` count as zero in the pseudo-inverse.
+pub const PINV_RCOND: f64 = 1e-12;
+
+/// The proportional law on a stack: gain `K` (`k × k`, positive definite: `xᵀKx > 0`),
+/// desired features `s*`, and the inversion policy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StackController {
+    gain: DMatrix<f64>,
+    desired: DVector<f64>,
+    inversion: Inversion,
+    max_condition: f64,
+    damping: f64,
+    inputs: usize,
+    /// Whether `K` is diagonal, so that `ṡ*` needs only its diagonal.
+    diagonal_gain: bool,
+}
+
+impl StackController {
+    /// Validates the law against `stack`: `gain` is `k × k`, finite and positive definite;
+    /// `desired` has `k` finite entries, range entries > 0; `Exact` needs `k = m`;
+    /// `max_condition` ≥ 1 (may be `∞`: never damp); `damping` finite, ≥ 0 and with a
+    /// finite square (≤ ~1.3e154).
+    pub fn new(
+        stack: &Stack,
+        gain: DMatrix<f64>,
+        desired: DVector<f64>,
+        inversion: Inversion,
+        max_condition: f64,
+        damping: f64,
+    ) -> Result<StackController> {
+        let (k, m) = (stack.features(), stack.inputs());
+        check_gain(&gain, k, None)?;
+        if desired.len() != k {
+            return Err(EvsError::Shape { name: "desired", got: format!("{} values", desired.len()), expected: format!("{k} (one per feature)") });
+        }
+        if let Some(i) = desired.iter().position(|x| !x.is_finite()) {
+            return Err(EvsError::invalid("desired", format!("{:?} (entry {i})", desired.as_slice()), "must be finite"));
+        }
+        for (i, s) in stack.sensors().iter().enumerate() {
+            let d = desired[stack.feature_offset(i)];
+            if matches!(s.model, super::SensorModel::Range) && d <= 0.0 {
+                return Err(EvsError::invalid("desired", format!("entry {} = {d:?} (range of sensor {i})", stack.feature_offset(i)), "a range must be > 0"));
+            }
+        }
+        if inversion == Inversion::Exact && k != m {
+            return Err(EvsError::Shape {
+                name: "inversion",
+                got: format!("exact with J of {k} × {m}"),
+                expected: "a square J (features = inputs); use pinv, dls or auto".into(),
+            });
+        }
+        if max_condition.is_nan() || max_condition < 1.0 {
+            return Err(EvsError::invalid("max_condition", max_condition, "must be >= 1 (inf: never damp)"));
+        }
+        if !(damping.is_finite() && damping >= 0.0) {
+            return Err(EvsError::invalid("damping", damping, "must be finite and >= 0"));
+        }
+        if !(damping * damping).is_finite() {
+            // The law divides by σ² + μ²: an infinite μ² makes every input NaN.
+            return Err(EvsError::invalid("damping", damping, "is too large: damping² overflows (keep damping <= 1e154)"));
+        }
+        let diagonal_gain = is_diagonal(&gain);
+        Ok(StackController { gain, desired, inversion, max_condition, damping, inputs: m, diagonal_gain })
+    }
+
+    /// The same law with another gain (validated): one row of a batch.
+    pub fn with_gain(&self, gain: DMatrix<f64>) -> Result<StackController> {
+        check_gain(&gain, self.desired.len(), None)?;
+        Ok(self.with_gain_unchecked(gain))
+    }
+
+    pub(crate) fn with_gain_unchecked(&self, gain: DMatrix<f64>) -> StackController {
+        StackController { diagonal_gain: is_diagonal(&gain), gain, desired: self.desired.clone(), ..*self }
+    }
+
+    pub fn gain(&self) -> &DMatrix<f64> {
+        &self.gain
+    }
+    pub fn desired(&self) -> &DVector<f64> {
+        &self.desired
+    }
+    pub fn inversion(&self) -> Inversion {
+        self.inversion
+    }
+    pub fn max_condition(&self) -> f64 {
+        self.max_condition
+    }
+    pub fn damping(&self) -> f64 {
+        self.damping
+    }
+    /// `k`.
+    pub fn features(&self) -> usize {
+        self.desired.len()
+    }
+    /// `m`.
+    pub fn inputs(&self) -> usize {
+        self.inputs
+    }
+
+    /// `ṡ* = K (s* − s)`: the feature velocity under which `s̃ = s − s*` obeys `ṡ̃ = −K s̃`.
+    pub fn desired_rate(&self, s: &DVector<f64>) -> DVector<f64> {
+        &self.gain * (&self.desired - s)
+    }
+
+    /// `(u, cond J)` for the interaction matrix `j` (`k × m`) and the measured `s` (`k`).
+    /// Never panics: a `j` or `s` of the wrong shape or not finite, or a singular `J` under
+    /// `Exact`, gives NaN inputs (and NaN condition for bad shapes or values), which the
+    /// closed loop reports as `NumericalFailure`.
+    pub fn step(&self, j: &DMatrix<f64>, s: &DVector<f64>) -> (DVector<f64>, f64) {
+        self.control(j, s, true)
+    }
+
+    /// [`StackController::step`]; `want_condition = false` lets the law skip `cond J` where
+    /// it does not decide anything (the condition is then NaN), as the RK4 stages need only `u`.
+    pub(crate) fn control(&self, j: &DMatrix<f64>, s: &DVector<f64>, want_condition: bool) -> (DVector<f64>, f64) {
+        thread_local! {
+            // The last call's buffers on this thread (`fit` resizes them for another shape),
+            // so that a user's loop over `step` allocates only `u`.
+            static SPARE: std::cell::RefCell<Option<LawScratch>> = const { std::cell::RefCell::new(None) };
+        }
+        let mut scratch = SPARE.with(|c| c.borrow_mut().take()).unwrap_or_else(|| LawScratch::new(self.features(), self.inputs));
+        let mut u = DVector::zeros(self.inputs);
+        let cond = self.control_into(j, s, want_condition, &mut scratch, &mut u);
+        SPARE.with(|c| *c.borrow_mut() = Some(scratch));
+        (u, cond)
+    }
+
+    /// [`StackController::control`] into `u` (length `m`) with the caller's buffers: no heap
+    /// allocation unless the law needs a full SVD (DLS, or `cond J` beyond what the fast path
+    /// certifies). Returns `cond J`.
+    pub(crate) fn control_into(&self, j: &DMatrix<f64>, s: &DVector<f64>, want_condition: bool, ws: &mut LawScratch, u: &mut DVector<f64>) -> f64 {
+        let m = self.inputs;
+        if u.len() != m
+            || j.shape() != (self.desired.len(), m)
+            || s.len() != self.desired.len()
+            || !j.as_slice().iter().chain(s.as_slice()).all(|x| x.is_finite())
+        {
+            u.fill(f64::NAN);
+            return f64::NAN;
+        }
+        ws.fit(self.desired.len(), m);
+        // ṡ* = K (s* − s), in the order of `desired_rate`'s `gemv` (same bits).
+        ws.diff.copy_from(&self.desired);
+        ws.diff -= s;
+        let (gain, diff, rate) = (self.gain.as_slice(), ws.diff.as_slice(), ws.rate.as_mut_slice());
+        if self.diagonal_gain {
+            // The off-diagonal terms are exact zeros (finite `s* − s`): the same sums.
+            let k = rate.len();
+            rate.iter_mut().zip(diff).enumerate().for_each(|(r, (out, d))| *out = gain[r * (k + 1)] * d);
+        } else {
+            gemv_columns(gain, diff, rate);
+        }
+        if let Some(cond) = self.control_fast(j, want_condition, ws, u.as_mut_slice()) {
+            return cond;
+        }
+        let (v, cond) = self.control_svd(j, &ws.rate, want_condition);
+        u.copy_from(&v);
+        cond
+    }
+
+    /// The law without a `DMatrix` SVD, where that gives the contract's answer (module
+    /// [`super::small`]): `Exact`, and `Auto` / `PseudoInverse` on a full-rank `J` whose
+    /// condition number is known to be within the policy's limit (`max_condition` for `Auto`;
+    /// [`FAST_PINV_LIMIT`] for the pseudo-inverse, far below `1 / PINV_RCOND`, so that no
+    /// singular value would be dropped and `J⁺ ṡ*` is the least-squares / least-norm solution,
+    /// computed by Householder QR). With `want_condition`, `cond J` is the SVD's, so `Auto`
+    /// decides exactly as [`StackController::control_svd`]; without it, `Auto` decides on the
+    /// upper bound `‖A‖_F ‖A⁻¹‖_F` of the square factor and leaves the rare undecided cases to
+    /// the SVD. `None` hands the step to [`StackController::control_svd`].
+    fn control_fast(&self, j: &DMatrix<f64>, want_condition: bool, ws: &mut LawScratch, u: &mut [f64]) -> Option<f64> {
+        let (k, m) = j.shape();
+        let square = k == m;
+        if m > MAX_INPUTS {
+            return None;
+        }
+        let limit = match self.inversion {
+            Inversion::DampedLeastSquares => return None,
+            Inversion::Exact => f64::INFINITY,
+            Inversion::Auto if square => self.max_condition,
+            Inversion::Auto => self.max_condition.min(FAST_PINV_LIMIT),
+            Inversion::PseudoInverse => FAST_PINV_LIMIT,
+        };
+        let rate = ws.rate.as_slice();
+        let exact = self.inversion == Inversion::Exact || (self.inversion == Inversion::Auto && square);
+        if exact {
+            let cond = if want_condition { condition_square(j.as_slice(), m) } else { Some(f64::NAN) };
+            if self.inversion == Inversion::Exact {
+                // Never damped: LU whatever cond J is; NaN if singular (or the SVD failed).
+                let Some(cond) = cond else {
+                    u.fill(f64::NAN);
+                    return Some(f64::NAN);
+                };
+                if lu_solve(j.as_slice(), m, rate, u, false).is_none() {
+                    u.fill(f64::NAN);
+                }
+                return Some(cond);
+            }
+            let cond = cond?;
+            if want_condition {
+                if cond.is_nan() || cond > limit {
+                    return None;
+                }
+                // cond ≤ max_condition: LU, NaN if singular (cond = ∞ ≤ max_condition = ∞).
+                if lu_solve(j.as_slice(), m, rate, u, false).is_none() {
+                    u.fill(f64::NAN);
+                }
+                return Some(cond);
+            }
+            let bound = lu_solve(j.as_slice(), m, rate, u, true)?;
+            return certified(bound, limit).then_some(f64::NAN);
+        }
+        // Pseudo-inverse of a full-rank J: QR of J (tall or square) or of Jᵀ (wide).
+        let (rows, cols) = if k >= m { (k, m) } else { (m, k) };
+        let buffer = &mut ws.qr[..rows * cols];
+        if k >= m {
+            buffer.copy_from_slice(j.as_slice());
+        } else {
+            for (c, col) in buffer.chunks_exact_mut(rows).enumerate() {
+                col.iter_mut().zip(j.row(c).iter()).for_each(|(x, v)| *x = *v);
+            }
+        }
+        let qr = Qr::new(buffer, rows, cols)?;
+        let cond = if want_condition {
+            let cond = if square {
+                condition_square(j.as_slice(), m)?
+            } else {
+                qr.r_dense(&mut ws.square[..cols * cols]);
+                condition_square(&ws.square[..cols * cols], cols)?
+            };
+            if cond.is_nan() || cond > limit {
+                return None;
+            }
+            cond
+        } else {
+            if !certified(qr.condition_bound(), limit) {
+                return None;
+            }
+            f64::NAN
+        };
+        let x = &mut ws.work[..rows];
+        if k >= m {
+            // min ‖J u − ṡ*‖: R u = (Qᵀ ṡ*)[..m].
+            x.copy_from_slice(rate);
+            qr.apply_qt(x);
+            qr.solve_r(x);
+            u.copy_from_slice(&x[..m]);
+        } else {
+            // J = Rᵀ Qᵀ: the least-norm u = Q [R⁻ᵀ ṡ*; 0].
+            x[..k].copy_from_slice(rate);
+            qr.solve_rt(x);
+            x[k..].fill(0.0);
+            qr.apply_q(x);
+            u.copy_from_slice(x);
+        }
+        Some(cond)
+    }
+
+    /// The contract's law by a `DMatrix` SVD: `cond J` ([`condition_number`]) to decide,
+    /// then LU, or the pseudo-inverse or DLS from the SVD with its singular vectors.
+    fn control_svd(&self, j: &DMatrix<f64>, rate: &DVector<f64>, want_condition: bool) -> (DVector<f64>, f64) {
+        let m = self.inputs;
+        let bad = || (DVector::from_element(m, f64::NAN), f64::NAN);
+        let (policy, mut cond) = match self.inversion {
+            Inversion::Auto => {
+                let cond = condition_number(j);
+                if cond.is_nan() {
+                    return bad();
+                }
+                let policy = match (cond <= self.max_condition, j.is_square()) {
+                    (true, true) => Inversion::Exact,
+                    (true, false) => Inversion::PseudoInverse,
+                    (false, _) => Inversion::DampedLeastSquares,
+                };
+                (policy, cond)
+            }
+            Inversion::Exact if want_condition => match condition_number(j) {
+                c if c.is_nan() => return bad(),
+                c => (Inversion::Exact, c),
+            },
+            other => (other, f64::NAN),
+        };
+        let u = match policy {
+            Inversion::Exact => solve_exact(j, rate),
+            _ => {
+                let Some(svd) = SVD::try_new(j.clone(), true, true, f64::EPSILON, SVD_MAX_ITERATIONS) else {
+                    return bad();
+                };
+                if cond.is_nan() {
+                    cond = condition_from(svd.singular_values.as_slice());
+                }
+                if policy == Inversion::PseudoInverse {
+                    regularised(j, &svd, rate, 0.0, PINV_RCOND * svd.singular_values.max())
+                } else {
+                    regularised(j, &svd, rate, self.damping, 0.0)
+                }
+            }
+        };
+        (u, cond)
+    }
+}
+
+/// `rate = K diff` for a column-major `K`, column by column in the order of nalgebra's `gemv`
+/// (so the same bits as `desired_rate`'s `K * (s* − s)`).
+fn gemv_columns(gain: &[f64], diff: &[f64], rate: &mut [f64]) {
+    let mut columns = gain.chunks_exact(rate.len()).zip(diff);
+    if let Some((first, d)) = columns.next() {
+        rate.iter_mut().zip(first).for_each(|(out, g)| *out = g * d);
+    }
+    for (column, d) in columns {
+        rate.iter_mut().zip(column).for_each(|(out, g)| *out += g * d);
+    }
+}
+
+fn is_diagonal(k: &DMatrix<f64>) -> bool {
+    k.is_square() && k.iter().enumerate().all(|(i, &x)| x == 0.0 || i % (k.nrows() + 1) == 0)
+}
+
+/// Above this `cond J` the pseudo-inverse is left to the SVD (which drops singular values
+/// below `PINV_RCOND σ_max`); below it none is dropped and QR gives the same `J⁺ ṡ*`.
+const FAST_PINV_LIMIT: f64 = 1e10;
+
+/// Whether a computed upper bound of `cond J` proves `cond J ≤ limit`: the bound carries the
+/// inverse's rounding (`~ n ε cond`), hence the margin, and is trusted only up to
+/// [`FAST_PINV_LIMIT`].
+fn certified(bound: f64, limit: f64) -> bool {
+    bound <= FAST_PINV_LIMIT && bound * (1.0 + 1e-4) <= limit
+}
+
+/// The law's buffers for one `k × m` shape, reused across calls.
+#[derive(Debug, Clone)]
+pub(crate) struct LawScratch {
+    /// `s* − s`.
+    diff: DVector<f64>,
+    /// `ṡ*`.
+    rate: DVector<f64>,
+    /// The QR factor of `J` or `Jᵀ`.
+    qr: Vec<f64>,
+    /// A right-hand side of length `max(k, m)`.
+    work: Vec<f64>,
+    /// The square factor `R`.
+    square: [f64; MAX_INPUTS * MAX_INPUTS],
+}
+
+impl LawScratch {
+    pub(crate) fn new(k: usize, m: usize) -> LawScratch {
+        LawScratch { diff: DVector::zeros(k), rate: DVector::zeros(k), qr: vec![0.0; k * m], work: vec![0.0; k.max(m)], square: [0.0; MAX_INPUTS * MAX_INPUTS] }
+    }
+
+    fn fit(&mut self, k: usize, m: usize) {
+        if self.diff.len() != k || self.qr.len() != k * m {
+            *self = LawScratch::new(k, m);
+        }
+    }
+}
+
+/// `J u = b` by LU; NaN if `J` is singular.
+fn solve_exact(j: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
+    j.clone().lu().solve(b).unwrap_or_else(|| DVector::from_element(j.ncols(), f64::NAN))
+}
+
+/// `x = Σᵢ σᵢ/(σᵢ² + μ²) vᵢ (uᵢᵀ b)` over the singular values `σᵢ > eps` (the others, and a
+/// zero `σᵢ` at `μ = 0`, contribute nothing): the pseudo-inverse at `μ = 0`, damped least
+/// squares otherwise, i.e. the solution of `(JᵀJ + μ²I) x = Jᵀ b` on the kept directions.
+///
+/// Then one step of iterative refinement on those normal equations,
+/// `x += V diag(1/(σᵢ² + μ²)) Vᵀ (Jᵀ (b − J x) − μ² x)`: nalgebra's `DMatrix` SVD can lose
+/// digits on well-conditioned matrices (dimforge/nalgebra#1612: a 2 × 2 with `cond ≈ 4` solved
+/// to 7e-10 only), and the refinement restores them with three products by `J` and `V`
+/// (`tests::pinv_is_accurate_where_the_svd_is_not`).
+fn regularised(j: &DMatrix<f64>, svd: &SVD<f64, nalgebra::Dyn, nalgebra::Dyn>, b: &DVector<f64>, mu: f64, eps: f64) -> DVector<f64> {
+    let (Some(u), Some(v_t)) = (&svd.u, &svd.v_t) else { unreachable!("SVD computed with U and Vᵀ") };
+    let weights: Vec<(f64, f64)> = svd
+        .singular_values
+        .iter()
+        .map(|&sigma| {
+            let d = sigma * sigma + mu * mu;
+            if sigma > eps && d > 0.0 { (sigma / d, 1.0 / d) } else { (0.0, 0.0) }
+        })
+        .collect();
+    let mut c = u.tr_mul(b);
+    c.iter_mut().zip(&weights).for_each(|(ci, w)| *ci *= w.0);
+    let mut x = v_t.tr_mul(&c);
+    let g = j.tr_mul(&(b - j * &x)) - &x * (mu * mu);
+    let mut d = v_t * g;
+    d.iter_mut().zip(&weights).for_each(|(di, w)| *di *= w.1);
+    x += v_t.tr_mul(&d);
+    x
+}
+
+/// `cond(J) = σ_max / σ_min` over the `min(k, m)` singular values; `∞` if `σ_min = 0`, NaN
+/// if `J` is not finite or empty. Up to `min(k, m) = 6` without allocating much: the SVD of a
+/// square `J` itself (statically sized, the `DMatrix` SVD's values bit for bit), of a tall
+/// or wide one through its QR factor `R` (same singular values; the law reports this same
+/// number); beyond, or if `R` is singular, the `DMatrix` SVD.
+pub fn condition_number(j: &DMatrix<f64>) -> f64 {
+    if j.is_empty() || !j.iter().all(|x| x.is_finite()) {
+        return f64::NAN;
+    }
+    let (k, m) = j.shape();
+    if k == m && m <= MAX_INPUTS {
+        return condition_square(j.as_slice(), m).unwrap_or(f64::NAN);
+    }
+    if k.min(m) <= MAX_INPUTS {
+        let (rows, cols) = (k.max(m), k.min(m));
+        let mut buffer = if k >= m { j.as_slice().to_vec() } else { j.transpose().as_slice().to_vec() };
+        if let Some(qr) = Qr::new(&mut buffer, rows, cols) {
+            let mut r = [0.0; MAX_INPUTS * MAX_INPUTS];
+            qr.r_dense(&mut r[..cols * cols]);
+            if let Some(c) = condition_square(&r[..cols * cols], cols) {
+                return c;
+            }
+        }
+    }
+    match SVD::try_new(j.clone(), false, false, f64::EPSILON, SVD_MAX_ITERATIONS) {
+        Some(svd) => condition_from(svd.singular_values.as_slice()),
+        None => f64::NAN,
+    }
+}
+
+/// A positive-definite `k × k` gain: finite, `xᵀ K x > 0` for all `x ≠ 0`, i.e. the
+/// symmetric part of `K/max|K|` has its least eigenvalue above `1e-14` (scaled first, so that
+/// gains of any magnitude are judged alike, as [`crate::controller::Gain`]). `row` names a
+/// batch row in errors.
+pub(crate) fn check_gain(k: &DMatrix<f64>, n: usize, row: Option<usize>) -> Result<()> {
+    let at = || row.map(|r| format!("row {r} ")).unwrap_or_default();
+    if k.shape() != (n, n) {
+        return Err(EvsError::Shape { name: "gain", got: format!("{}{} × {}", at(), k.nrows(), k.ncols()), expected: format!("{n} × {n} (features × features)") });
+    }
+    let show = || format!("{}{:?} (column-major)", at(), k.as_slice());
+    if !k.iter().all(|x| x.is_finite()) {
+        return Err(EvsError::invalid("gain", show(), "must be finite"));
+    }
+    let scale = k.amax();
+    let unit = k / scale;
+    let sym = (&unit + unit.transpose()) * 0.5;
+    if !(scale > 0.0 && sym.symmetric_eigenvalues().min() > 1e-14) {
+        return Err(EvsError::invalid("gain", show(), "must be positive definite (xᵀKx > 0 for all x ≠ 0)"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,168 @@
+//! General sensor stacks (issue 5): any robot of the paper's §3 — planar `SE(2)` or spatial
+//! `SE(3)`, actuated through any constant `M` — servoing on any stack of point features,
+//! several sensors on several landmarks, by `u = J⁽⁻¹⁾ ṡ*` with `ṡ* = −K (s − s*)` (eqs. 13, 15).
+//!
+//! The files follow the paper's commutative diagram `U --M--> TG --Tℓ--> TL --Th--> TS` (eq. 11):
+//!
+//! | file | map | paper |
+//! |---|---|---|
+//! | [`robot`] | the actuation map `M` (unicycle, omnidirectional, free flyer, custom) | §3.4, §4 |
+//! | [`sensor`] | one sensor's feature map `h` and its Jacobian, through its mount | eqs. 1, 3, 10 |
+//! | [`composition`] | the [`Stack`]: `s = h(ℓ(g))` and `J = J_h J_ℓ M` | eqs. 7–11 |
+//! | [`inversion`] | the law `u = J⁽⁻¹⁾ ṡ*`: exact, pseudo-inverse, damped least squares | eqs. 13, 15 |
+//! | [`simulate`] | the closed loop integrated by RK4 in the first landmark's chart | §5 |
+//! | [`batch`] | many closed loops of one scenario in parallel | |
+//! | `small` | allocation-free LU, QR and SVD at the law's sizes (`m ≤ 6`) | |
+//!
+//! Conventions (the contract `docs/dev/stack-api.md`): body twists `ξ = (ω, v)`, ω first
+//! (eq. 8); pose vectors `[x, y, θ]` (planar) and `[x, y, z, rx, ry, rz]` (spatial, rotation
+//! vector); world ← body `p_w = R p_b + d`. With one landmark, a unicycle and
+//! `[Bearing, Range]`, every map here reduces to the paper's §4 closed form: proven against
+//! [`crate::jacobian::interaction_matrix`] and [`crate::simulation::simulate`] in the tests.
+
+pub mod batch;
+pub mod composition;
+pub mod inversion;
+pub mod robot;
+pub mod sensor;
+pub mod simulate;
+mod small;
+
+pub use batch::{StackGains, simulate_stack_batch};
+pub use composition::Stack;
+pub use inversion::{Inversion, StackController, condition_number};
+pub use robot::Robot;
+pub use sensor::{Mount, Sensor, SensorModel};
+pub use simulate::{StackOutcome, StackScenario, StackTrajectory, recorded_samples, simulate_stack};
+
+use crate::error::{EvsError, Result};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+/// The configuration space `G` of the robot (paper §3.1): `SE(2)` or `SE(3)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Space {
+    /// `SE(2)`: points `[x, y]`, twists `(ω, v_x, v_y)`, poses `[x, y, θ]`.
+    Planar,
+    /// `SE(3)`: points `[x, y, z]`, twists `(ω_x, ω_y, ω_z, v_x, v_y, v_z)`, poses
+    /// `[x, y, z, rx, ry, rz]` with `(rx, ry, rz)` the rotation vector (axis · angle).
+    Spatial,
+}
+
+impl Space {
+    /// Dimension of a landmark point: 2 or 3.
+    pub const fn point_dim(self) -> usize {
+        match self {
+            Space::Planar => 2,
+            Space::Spatial => 3,
+        }
+    }
+
+    /// Dimension of a body twist `ξ ∈ 𝔤`: 3 or 6.
+    pub const fn twist_dim(self) -> usize {
+        match self {
+            Space::Planar => 3,
+            Space::Spatial => 6,
+        }
+    }
+
+    /// Length of a pose vector: 3 or 6.
+    pub const fn pose_dim(self) -> usize {
+        self.twist_dim()
+    }
+
+    /// `"planar"` or `"spatial"`, as the Python layer spells it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Space::Planar => "planar",
+            Space::Spatial => "spatial",
+        }
+    }
+}
+
+/// A rigid frame `(R, d)`: the rotation and origin of one frame expressed in another. Planar
+/// frames are embedded in 3-D as rotations about `z` with `d_z = 0`, so planar points are
+/// `[x, y, 0]` and the 3-D arithmetic reduces to the planar one exactly.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Frame {
+    pub rotation: Matrix3<f64>,
+    pub translation: Vector3<f64>,
+}
+
+impl Frame {
+    pub(crate) fn identity() -> Frame {
+        Frame { rotation: Matrix3::identity(), translation: Vector3::zeros() }
+    }
+
+    /// The frame of a pose vector of `space` (length checked by the caller).
+    pub(crate) fn from_vector(space: Space, v: &[f64]) -> Frame {
+        match space {
+            Space::Planar => Frame { rotation: planar_rotation(v[2]), translation: Vector3::new(v[0], v[1], 0.0) },
+            Space::Spatial => Frame {
+                rotation: *Rotation3::from_scaled_axis(Vector3::new(v[3], v[4], v[5])).matrix(),
+                translation: Vector3::new(v[0], v[1], v[2]),
+            },
+        }
+    }
+
+    /// Whether every entry of `R` and `d` is finite.
+    pub(crate) fn is_finite(&self) -> bool {
+        self.rotation.iter().chain(self.translation.iter()).all(|x| x.is_finite())
+    }
+
+    /// A point of the outer frame in this frame: `Rᵀ (p − d)` (eq. 7 for the robot's pose).
+    #[inline]
+    pub(crate) fn inverse_transform(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation.tr_mul(&(p - self.translation))
+    }
+}
+
+/// `R(θ)` about `z`, built entry by entry so that planar arithmetic stays exactly planar.
+#[inline]
+pub(crate) fn planar_rotation(theta: f64) -> Matrix3<f64> {
+    let (sin, cos) = theta.sin_cos();
+    Matrix3::new(cos, -sin, 0.0, sin, cos, 0.0, 0.0, 0.0, 1.0)
+}
+
+/// The pose vector `[x, y, z, rx, ry, rz]` of a spatial frame `(q, d)`, into `out`.
+pub(crate) fn write_spatial_pose(q: &UnitQuaternion<f64>, d: &Vector3<f64>, out: &mut [f64]) {
+    let r = q.scaled_axis();
+    out.copy_from_slice(&[d.x, d.y, d.z, r.x, r.y, r.z]);
+}
+
+/// [`write_spatial_pose`] into a new vector.
+#[cfg(test)]
+pub(crate) fn spatial_pose_vector(q: &UnitQuaternion<f64>, d: &Vector3<f64>) -> Vec<f64> {
+    let mut v = vec![0.0; 6];
+    write_spatial_pose(q, d, &mut v);
+    v
+}
+
+/// Checks a pose-like vector of `space`: its length and that every entry is finite.
+pub(crate) fn check_pose(name: &'static str, space: Space, v: &[f64]) -> Result<()> {
+    if v.len() != space.pose_dim() {
+        return Err(EvsError::Shape {
+            name,
+            got: format!("{} values", v.len()),
+            expected: format!("{} ({} pose vector)", space.pose_dim(), space.name()),
+        });
+    }
+    if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        return Err(EvsError::invalid(name, format!("{v:?} (entry {i})"), "must be finite"));
+    }
+    Ok(())
+}
+
+/// [`check_pose`], then the frame of `v`, refused if it is not finite: a spatial rotation
+/// vector whose norm overflows (entries beyond ~1.3e154) has a NaN rotation matrix.
+pub(crate) fn checked_frame(name: &'static str, space: Space, v: &[f64]) -> Result<Frame> {
+    check_pose(name, space, v)?;
+    let frame = Frame::from_vector(space, v);
+    if frame.is_finite() {
+        Ok(frame)
+    } else {
+        Err(EvsError::invalid(name, format!("{v:?}"), "its rotation vector overflows (the norm is not finite): the rotation is undefined"))
+    }
+}
+
+#[cfg(test)]
+mod fixtures;
