@@ -156,3 +156,36 @@ fn scenario_rk4_closed_loop_does_not_allocate() {
     assert_eq!(n, 0, "{} RK4 steps of Scenario::closed_loop_rate allocated {n} times", sc.steps);
     assert!(q.iter().all(|v| v.is_finite()));
 }
+
+/// The general stack path allocates its workspace once per trajectory, never per step: a run
+/// ten times longer (recording only its first and last samples) makes as many allocations.
+#[cfg(feature = "std")]
+#[test]
+fn stack_simulation_allocates_per_trajectory_not_per_step() {
+    use evs_core::stack::{Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackScenario, simulate_stack};
+    use nalgebra::{DMatrix, DVector};
+    let run = |duration: f64, robot: Robot, landmarks: Vec<[f64; 3]>, sensors: Vec<Sensor>, desired: Vec<f64>, pose: &[f64]| {
+        let stack = Stack::new(robot, landmarks, sensors).unwrap();
+        let k = stack.features();
+        let c = StackController::new(&stack, DMatrix::identity(k, k), DVector::from_vec(desired), Inversion::Auto, 1e8, 1e-3).unwrap();
+        let sc = StackScenario::new(stack, c, pose, 0.01, duration, 1e-3, 0.0).unwrap();
+        let (tr, n) = allocations_in(|| simulate_stack(&sc, sc.steps + 1));
+        assert_eq!(tr.outcome.steps_run, sc.steps, "the run must not stop early");
+        n
+    };
+    let paper = |duration| {
+        let sensors = vec![Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0), Sensor::new(SensorModel::Range, 0)];
+        run(duration, Robot::unicycle(), vec![[6.0, 3.0, 0.0]], sensors, vec![0.0, 2.0], &[0.0, 0.0, 0.0])
+    };
+    // A tall stack (6×2): the QR least-squares path.
+    let tall = |duration| {
+        let landmarks = vec![[6.0, 3.0, 0.0], [7.0, 2.0, 0.0], [6.5, 4.0, 0.0]];
+        let sensors = (0..3)
+            .flat_map(|i| [Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, i), Sensor::new(SensorModel::Range, i)])
+            .collect();
+        let s0 = [0.5, 45f64.sqrt(), 2.0 / 7.0, 53f64.sqrt(), 4.0 / 6.5, 58.25f64.sqrt()];
+        run(duration, Robot::unicycle(), landmarks, sensors, s0.to_vec(), &[0.0, 0.0, 0.0])
+    };
+    assert_eq!(paper(2.0), paper(20.0), "paper stack: allocations grew with the number of steps");
+    assert_eq!(tall(2.0), tall(20.0), "tall stack: allocations grew with the number of steps");
+}
