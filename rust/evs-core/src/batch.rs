@@ -12,6 +12,9 @@
 //! A trajectory's outcome depends only on its own inputs, so results are bit-identical
 //! whatever the thread count, the chunking by the caller or the lane it lands in.
 
+// `v - v == 0.0` is the branch-free, vectorizable finiteness test (false for ±inf and NaN).
+#![allow(clippy::eq_op)]
+
 use crate::controller::{Gain, Law};
 use crate::error::{EvsError, Result};
 use crate::landmark::{landmark_map_xyt, pose_from_landmark};
@@ -774,22 +777,11 @@ mod tests {
     use crate::controller::Controller;
     use crate::simulation::simulate;
     use nalgebra::Point2;
+    use crate::testing::uniform;
 
     fn scenario(duration: f64) -> Scenario {
         let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
         Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, duration, 1e-3, 0.1).unwrap()
-    }
-
-    /// Deterministic pseudo-random numbers in [0, 1) for test inputs (SplitMix64).
-    fn uniform(seed: u64) -> impl FnMut() -> f64 {
-        let mut state = seed;
-        move || {
-            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            (z ^ (z >> 31)) as f64 / 2f64.powi(64)
-        }
     }
 
     /// Starts around the target, some with the target far off-axis or behind, and gains
