@@ -20,7 +20,7 @@
 //! The goal `s_b* = [γ*, Z*]` is the EVS goal `[γ*, δ*]` in these coordinates:
 //! `Z* = δ* λ / η*`, `η* = √(γ*² + λ²)`.
 
-use crate::error::{EvsError, Result, positive};
+use crate::error::{Result, nonnegative, positive};
 use crate::feature::{Features, eta};
 use nalgebra::{Matrix2, Vector2};
 
@@ -51,9 +51,7 @@ impl Baseline {
     pub fn validate(&self) -> Result<()> {
         positive("baseline.target_size", self.target_size)?;
         positive("baseline.assumed_size", self.assumed_size)?;
-        if !(self.size_noise.is_finite() && self.size_noise >= 0.0) {
-            return Err(EvsError::invalid("baseline.size_noise", self.size_noise, "must be finite and >= 0"));
-        }
+        nonnegative("baseline.size_noise", self.size_noise)?;
         Ok(())
     }
 
@@ -110,6 +108,7 @@ pub fn ibvs_law(s: &Features, desired: &Features, gain: &Matrix2<f64>, focal_len
 mod tests {
     use super::*;
     use crate::actuation::unicycle_pose_rate;
+    use crate::error::EvsError;
     use crate::landmark::landmark_map_xyt;
     use nalgebra::{Point2, Vector3};
     use proptest::prelude::*;

@@ -813,6 +813,28 @@ mod tests {
         (a.is_nan() && b.is_nan()) || (a - b).abs() <= 1e-9 * (1.0 + b.abs())
     }
 
+    /// A batch outcome `o` against `simulate`'s `r`: the same status and samples, every
+    /// number within [`close`].
+    fn assert_outcomes_close(o: &Outcome, r: &Outcome, what: &str) {
+        assert_eq!(o.status, r.status, "{what}");
+        assert_eq!(o.samples, r.samples, "{what}");
+        for (a, b) in o.final_pose.iter().zip(r.final_pose.iter()) {
+            assert!(close(*a, *b), "{what} pose {} vs {}", o.final_pose, r.final_pose);
+        }
+        for (a, b) in [
+            (o.final_s[0], r.final_s[0]),
+            (o.final_s[1], r.final_s[1]),
+            (o.path_length, r.path_length),
+            (o.min_range, r.min_range),
+            (o.max_abs_bearing, r.max_abs_bearing),
+            (o.peak_abs_u[0], r.peak_abs_u[0]),
+            (o.peak_abs_u[1], r.peak_abs_u[1]),
+            (o.convergence_time, r.convergence_time),
+        ] {
+            assert!(close(a, b), "{what}: {a} vs {b}\n{o:?}\n{r:?}");
+        }
+    }
+
     #[test]
     fn agrees_with_simulate_to_round_off() {
         let sc = scenario(8.0);
@@ -826,23 +848,7 @@ mod tests {
                 assert!(matches!(o.status, Status::TargetLost | Status::Collision));
                 continue;
             };
-            assert_eq!(o.status, r.status, "row {i}");
-            assert_eq!(o.samples, r.samples, "row {i}");
-            for (a, b) in o.final_pose.iter().zip(r.final_pose.iter()) {
-                assert!(close(*a, *b), "row {i} pose {} vs {}", o.final_pose, r.final_pose);
-            }
-            for (a, b) in [
-                (o.final_s[0], r.final_s[0]),
-                (o.final_s[1], r.final_s[1]),
-                (o.path_length, r.path_length),
-                (o.min_range, r.min_range),
-                (o.max_abs_bearing, r.max_abs_bearing),
-                (o.peak_abs_u[0], r.peak_abs_u[0]),
-                (o.peak_abs_u[1], r.peak_abs_u[1]),
-                (o.convergence_time, r.convergence_time),
-            ] {
-                assert!(close(a, b), "row {i}: {a} vs {b}\n{o:?}\n{r:?}");
-            }
+            assert_outcomes_close(o, &r, &format!("row {i}"));
         }
         for s in [Status::Converged, Status::NotConverged, Status::TargetLost, Status::Collision] {
             assert!(seen.contains(&s), "no trajectory ended {s:?}: {seen:?}");
@@ -947,22 +953,7 @@ mod tests {
                 };
                 let r = simulate(&row).outcome;
                 compared += 1;
-                assert_eq!(o.status, r.status, "{fov:?} row {i}");
-                assert_eq!(o.samples, r.samples, "{fov:?} row {i}");
-                for (a, b) in [
-                    (o.final_s[0], r.final_s[0]),
-                    (o.final_s[1], r.final_s[1]),
-                    (o.final_pose[0], r.final_pose[0]),
-                    (o.final_pose[2], r.final_pose[2]),
-                    (o.path_length, r.path_length),
-                    (o.min_range, r.min_range),
-                    (o.max_abs_bearing, r.max_abs_bearing),
-                    (o.peak_abs_u[0], r.peak_abs_u[0]),
-                    (o.peak_abs_u[1], r.peak_abs_u[1]),
-                    (o.convergence_time, r.convergence_time),
-                ] {
-                    assert!(close(a, b), "{fov:?} row {i}: {a} vs {b}\n{o:?}\n{r:?}");
-                }
+                assert_outcomes_close(o, &r, &format!("{fov:?} row {i}"));
             }
             assert!(compared > 50, "{compared}");
         }

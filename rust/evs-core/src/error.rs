@@ -69,3 +69,8 @@ pub fn positive(name: &'static str, x: f64) -> Result<f64> {
         Err(EvsError::invalid(name, x, "must be finite and > 0"))
     }
 }
+
+/// `Ok(x)` if `x` is finite and `>= 0`.
+pub fn nonnegative(name: &'static str, x: f64) -> Result<f64> {
+    if x.is_finite() && x >= 0.0 { Ok(x) } else { Err(EvsError::invalid(name, x, "must be finite and >= 0")) }
+}

@@ -56,7 +56,7 @@
 //! A `Scale` actuator limit (one factor on both inputs) keeps the guarantee: it multiplies `ẇ`
 //! by a factor in `(0, 1]`, and `V̇ ≤ 0` still holds.
 
-use crate::error::{EvsError, Result, positive};
+use crate::error::{EvsError, Result, nonnegative, positive};
 use crate::feature::Features;
 #[cfg(not(feature = "std"))]
 use alloc::format;
@@ -85,9 +85,7 @@ impl SafeSet {
         if bearing_bound.is_nan() || bearing_bound <= 0.0 {
             return Err(EvsError::invalid("barrier.bearing_bound", bearing_bound, "must be > 0 (inf for no bound)"));
         }
-        if !(min_range.is_finite() && min_range >= 0.0) {
-            return Err(EvsError::invalid("barrier.min_range", min_range, "must be finite and >= 0"));
-        }
+        nonnegative("barrier.min_range", min_range)?;
         Ok(SafeSet { bearing_bound, min_range })
     }
 

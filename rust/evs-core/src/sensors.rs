@@ -5,7 +5,7 @@
 //! Frames: the body frame of `crate::landmark` (`x` forward, `y` left). The sonar ring is
 //! centred on the body origin; the camera may sit at `offset` from it, looking along `+x`.
 
-use crate::error::{EvsError, Result, finite, positive};
+use crate::error::{EvsError, Result, finite, nonnegative, positive};
 use nalgebra::{Point2, Vector2};
 
 /// A pinhole camera: focal length `f` in mm, `pixels_per_mm` on the sensor, additive Gaussian
@@ -222,9 +222,6 @@ pub fn controller_features(
     Some(Vector2::new(lambda * p.y / p.x, delta))
 }
 
-fn nonnegative(name: &'static str, x: f64) -> Result<f64> {
-    if x.is_finite() && x >= 0.0 { Ok(x) } else { Err(EvsError::invalid(name, x, "must be finite and >= 0")) }
-}
 
 #[cfg(test)]
 mod tests {

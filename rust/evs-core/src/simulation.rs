@@ -12,7 +12,7 @@
 
 use crate::actuation::unicycle_actuation;
 use crate::controller::{Controller, Law};
-use crate::error::{EvsError, Result, finite, positive};
+use crate::error::{EvsError, Result, finite, nonnegative, positive};
 use crate::feature::{Features, feature_map};
 use crate::integrator::rk4_step_from;
 use crate::landmark::{landmark_jacobian, landmark_map_xyt, pose_from_landmark};
@@ -57,6 +57,29 @@ impl Status {
     }
 }
 
+/// The checks every closed loop (the 2×2 [`Scenario`] and the general stacks') makes of its
+/// step, duration, tolerance and minimum range: `dt > 0`, `duration ≥ dt`, `tolerance > 0`,
+/// `min_range ≥ 0`, all finite.
+pub(crate) fn check_loop_parameters(dt: f64, duration: f64, tolerance: f64, min_range: f64) -> Result<()> {
+    positive("dt", dt)?;
+    finite("duration", duration)?;
+    if duration < dt {
+        return Err(EvsError::invalid("duration", duration, format!("must be at least one step (dt = {dt:?})")));
+    }
+    positive("tolerance", tolerance)?;
+    nonnegative("min_range", min_range)?;
+    Ok(())
+}
+
+/// The number of RK4 steps, `round(duration / dt)`, refused above 10⁹.
+pub(crate) fn step_count(dt: f64, duration: f64) -> Result<usize> {
+    let steps = (duration / dt).round();
+    if steps > 1e9 {
+        return Err(EvsError::invalid("duration", duration, format!("duration / dt = {steps:e} steps is too many")));
+    }
+    Ok(steps as usize)
+}
+
 /// Everything that defines one closed loop. Construct with [`Scenario::new`], which validates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Scenario {
@@ -91,15 +114,7 @@ impl Scenario {
         for (k, name) in ["initial_pose[0] (x)", "initial_pose[1] (y)", "initial_pose[2] (theta)"].iter().enumerate() {
             finite(name, initial_pose[k])?;
         }
-        positive("dt", dt)?;
-        finite("duration", duration)?;
-        if duration < dt {
-            return Err(EvsError::invalid("duration", duration, format!("must be at least one step (dt = {dt:?})")));
-        }
-        positive("tolerance", tolerance)?;
-        if !(min_range.is_finite() && min_range >= 0.0) {
-            return Err(EvsError::invalid("min_range", min_range, "must be finite and >= 0"));
-        }
+        check_loop_parameters(dt, duration, tolerance, min_range)?;
         if controller.desired()[1] <= min_range {
             return Err(EvsError::invalid(
                 "desired[1] (delta*)",
@@ -107,11 +122,8 @@ impl Scenario {
                 format!("must exceed min_range = {min_range:?}"),
             ));
         }
-        let steps = (duration / dt).round();
-        if steps > 1e9 {
-            return Err(EvsError::invalid("duration", duration, format!("duration / dt = {steps:e} steps is too many")));
-        }
-        let sc = Scenario { target, initial_pose, controller, dt, steps: steps as usize, tolerance, min_range };
+        let steps = step_count(dt, duration)?;
+        let sc = Scenario { target, initial_pose, controller, dt, steps, tolerance, min_range };
         sc.check_start(&initial_pose)?;
         Ok(sc)
     }

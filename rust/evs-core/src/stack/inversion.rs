@@ -22,7 +22,7 @@
 
 use super::composition::Stack;
 use super::small::{MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve};
-use crate::error::{EvsError, Result};
+use crate::error::{EvsError, Result, nonnegative};
 use nalgebra::{DMatrix, DVector, SVD};
 
 /// How `u` is obtained from `J` and `ṡ*`.
@@ -106,9 +106,7 @@ impl StackController {
         if max_condition.is_nan() || max_condition < 1.0 {
             return Err(EvsError::invalid("max_condition", max_condition, "must be >= 1 (inf: never damp)"));
         }
-        if !(damping.is_finite() && damping >= 0.0) {
-            return Err(EvsError::invalid("damping", damping, "must be finite and >= 0"));
-        }
+        nonnegative("damping", damping)?;
         if !(damping * damping).is_finite() {
             // The law divides by σ² + μ²: an infinite μ² makes every input NaN.
             return Err(EvsError::invalid("damping", damping, "is too large: damping² overflows (keep damping <= 1e154)"));

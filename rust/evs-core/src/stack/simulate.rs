@@ -28,8 +28,8 @@
 use super::composition::{JacobianScratch, Stack, pose_at};
 use super::inversion::{LawScratch, StackController};
 use super::{Frame, Space, check_pose, checked_frame, planar_rotation, write_spatial_pose};
-use crate::error::{EvsError, Result, finite, positive};
-use crate::simulation::{RANGE_FLOOR, Status, resolve_status};
+use crate::error::{EvsError, Result};
+use crate::simulation::{RANGE_FLOOR, Status, check_loop_parameters, resolve_status, step_count};
 use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, UnitQuaternion, Vector3, Vector4};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -120,15 +120,7 @@ impl StackScenario {
             });
         }
         check_pose("initial_pose", stack.space(), initial_pose)?;
-        positive("dt", dt)?;
-        finite("duration", duration)?;
-        if duration < dt {
-            return Err(EvsError::invalid("duration", duration, format!("must be at least one step (dt = {dt:?})")));
-        }
-        positive("tolerance", tolerance)?;
-        if !(min_range.is_finite() && min_range >= 0.0) {
-            return Err(EvsError::invalid("min_range", min_range, "must be finite and >= 0"));
-        }
+        check_loop_parameters(dt, duration, tolerance, min_range)?;
         for (i, s) in stack.sensors().iter().enumerate() {
             // At the goal the body origin is within `δ* + ‖t_m‖` of the landmark (triangle
             // inequality): at or below `min_range` that is a sure collision. `‖t_m‖ = 0`
@@ -144,11 +136,8 @@ impl StackScenario {
                 return Err(EvsError::invalid("desired", format!("entry {} = {d:?} (range of sensor {i})", stack.feature_offset(i)), reason));
             }
         }
-        let steps = (duration / dt).round();
-        if steps > 1e9 {
-            return Err(EvsError::invalid("duration", duration, format!("duration / dt = {steps:e} steps is too many")));
-        }
-        let sc = StackScenario { stack, controller, initial_pose: initial_pose.to_vec(), dt, steps: steps as usize, tolerance, min_range };
+        let steps = step_count(dt, duration)?;
+        let sc = StackScenario { stack, controller, initial_pose: initial_pose.to_vec(), dt, steps, tolerance, min_range };
         sc.check_start(initial_pose)?;
         Ok(sc)
     }
