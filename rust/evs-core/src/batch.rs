@@ -5,12 +5,23 @@
 //! Layout: structure-of-arrays blocks of [`LANES`] trajectories advanced together so the
 //! arithmetic vectorizes; blocks run in parallel on rayon; the block kernel is compiled for
 //! AVX-512, AVX2+FMA and baseline x86-64 and picked at run time ([`simd_target`]), once per
-//! law (the proportional law, the barrier law of [`crate::safe`] with and without a bearing
-//! bound: `LaneLaw`), so a law never slows another. Nothing per step is stored: each
-//! trajectory leaves one [`Outcome`].
+//! law (the proportional law with any gain or with diagonal gains, the barrier law of
+//! [`crate::safe`] with and without a bearing bound: `LaneLaw`), so a law never slows
+//! another. Nothing per step is stored: each trajectory leaves one [`Outcome`].
 //!
-//! A trajectory's outcome depends only on its own inputs, so results are bit-identical
-//! whatever the thread count, the chunking by the caller or the lane it lands in.
+//! A trajectory's outcome depends only on its own inputs (and on whether the batch's gains
+//! came as diagonals, which picks the kernel), so results are bit-identical whatever the
+//! thread count, the chunking by the caller or the lane it lands in.
+//!
+//! Where the time goes, on Zen 1 (AVX2 on 128-bit units): a trajectory-step is four
+//! evaluations of the field, each one square root and one division (about a third of the
+//! time: they share an adder port and do not pipeline) and some twenty multiplications, plus
+//! the RK4 sums and the outcome metrics; the multipliers are the busiest units. What paid,
+//! measured on one thread (36 → 49 M trajectory-steps/s): fewer multiplications in the
+//! field (λ folded into the gains, `1/x` and `1/δ` from one reciprocal), a kernel for
+//! diagonal gains, slicing each stage so that the roots of the next slice overlap the rest
+//! of this one, fused multiply-adds, and checking stage 1's control only through the new
+//! state. A Newton square root on the multipliers was measured slower than the hardware's.
 
 // `v - v == 0.0` is the branch-free, vectorizable finiteness test (false for ±inf and NaN).
 #![allow(clippy::eq_op)]
@@ -61,6 +72,9 @@ impl BatchOptions<'_> {
     }
 }
 
+/// The slices a stage's lane loop runs in (see `step_lanes`).
+const SLICES: usize = 8;
+
 /// How often (in steps) a running block looks at the cancel flag.
 const CANCEL_POLL_STEPS: usize = 64;
 
@@ -83,12 +97,17 @@ fn code(s: Status) -> f64 {
 pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts: &BatchOptions<'_>) -> Result<Vec<Outcome>> {
     let n = validate_poses(poses)?;
     let k = gain_rows(sc, gains, n)?;
+    let diagonal = match gains {
+        BatchGains::Diagonal(_) => true,
+        BatchGains::Scenario => k[0][1] == 0.0 && k[0][2] == 0.0,
+        BatchGains::Full(_) => false,
+    };
     let mut out = vec![placeholder(sc); n];
     let run = |out: &mut [Outcome]| {
         out.par_chunks_mut(LANES).enumerate().try_for_each(|(b, chunk)| {
             let first = b * LANES;
             let block = Block::load(sc, &poses[3 * first..3 * (first + chunk.len())], &k[first..first + chunk.len()]);
-            run_block(sc, block, chunk, opts.cancel)?;
+            run_block(sc, block, diagonal, chunk, opts.cancel)?;
             for (o, pose) in chunk.iter_mut().zip(poses[3 * first..].chunks_exact(3)) {
                 let pose = Vector3::new(pose[0], pose[1], pose[2]);
                 let barrier = matches!(sc.controller.law(), Law::Barrier(_));
@@ -200,6 +219,8 @@ pub(crate) struct Params {
     lambda: f64,
     inv_lambda: f64,
     gamma_star: f64,
+    /// `γ*/λ`, the goal's normalized bearing.
+    g_star: f64,
     delta_star: f64,
     range_floor: f64,
 }
@@ -226,22 +247,36 @@ struct Eval<V> {
 /// (each law has its own copy of the kernel), so the proportional kernel is exactly what it
 /// was before other laws existed.
 pub(crate) trait LaneLaw: Copy + Send + Sync {
-    /// What the kernel's lane loops compute with: [`Group`] where that pays, one lane (`f64`)
-    /// where the law's own work leaves no registers for a second group (the bounded barrier).
+    /// What the kernel's lane loops compute with, whichever measured faster on Zen 1: one lane
+    /// (`f64`) for the proportional law, whose stage loops are sliced so that the square roots
+    /// and divisions overlap other work, and for the bounded barrier, whose two logarithms per
+    /// stage leave no registers for a second group; [`Group`] for the unbounded barrier.
     type V: Num;
-    fn feature_rate<V: Num>(&self, p: &Params, k: [V; 4], gamma: V, delta: V) -> (V, V);
+    /// A lane's gain `[K₁₁, K₁₂, K₂₁, K₂₂]` as [`LaneLaw::scaled_rate`] takes it, once per lane.
+    fn lane_gain(&self, _: &Params, k: [f64; 4]) -> [f64; 4] {
+        k
+    }
+    /// `(ṡ*₁/λ, ṡ*₂)` from the normalized bearing `g = y/x = γ/λ`, the range and the lane's gain:
+    /// the bearing rate in normalized image coordinates, which is what `J⁻¹` needs.
+    fn scaled_rate<V: Num>(&self, p: &Params, k: [V; 4], g: V, delta: V) -> (V, V);
 }
 
-/// `ṡ* = K (s* − s)` (eq. 15).
+/// `ṡ* = K (s* − s)` (eq. 15), with any gain (`FULL`) or a diagonal one, whose kernel skips
+/// the off-diagonal terms (zero for every lane of a batch given `BatchGains::Diagonal`).
 #[derive(Clone, Copy)]
-pub(crate) struct Proportional;
+pub(crate) struct Proportional<const FULL: bool>;
 
-impl LaneLaw for Proportional {
-    type V = Group;
+/// With λ folded into the gain, `[K₁₁, K₁₂/λ, λK₂₁, K₂₂]`, it needs no λ at all:
+/// `ṡ*₁/λ = K₁₁ (g* − g) + (K₁₂/λ)(δ* − δ)` and `ṡ*₂ = λK₂₁ (g* − g) + K₂₂ (δ* − δ)`.
+impl<const FULL: bool> LaneLaw for Proportional<FULL> {
+    type V = f64;
+    fn lane_gain(&self, p: &Params, k: [f64; 4]) -> [f64; 4] {
+        [k[0], k[1] / p.lambda, k[2] * p.lambda, k[3]]
+    }
     #[inline(always)]
-    fn feature_rate<V: Num>(&self, p: &Params, k: [V; 4], gamma: V, delta: V) -> (V, V) {
-        let (e0, e1) = (V::splat(p.gamma_star) - gamma, V::splat(p.delta_star) - delta);
-        (k[0] * e0 + k[1] * e1, k[2] * e0 + k[3] * e1)
+    fn scaled_rate<V: Num>(&self, p: &Params, k: [V; 4], g: V, delta: V) -> (V, V) {
+        let (e0, e1) = (V::splat(p.g_star) - g, V::splat(p.delta_star) - delta);
+        if FULL { (k[0].mul_add(e0, k[1] * e1), k[2].mul_add(e0, k[3] * e1)) } else { (k[0] * e0, k[3] * e1) }
     }
 }
 
@@ -257,11 +292,11 @@ macro_rules! barrier_law {
         impl LaneLaw for Barrier<$fov> {
             type V = $v;
             #[inline(always)]
-            fn feature_rate<V: Num>(&self, _: &Params, k: [V; 4], gamma: V, delta: V) -> (V, V) {
-                let [v0, v1] = V::map([k[0], k[1], k[2], k[3], gamma, delta], #[inline(always)] |[k0, k1, k2, k3, gamma, delta]| {
-                    let [w1, w2, d1, d2] = self.0.parts_of::<$fov>(gamma, delta, ln_lane);
+            fn scaled_rate<V: Num>(&self, p: &Params, k: [V; 4], g: V, delta: V) -> (V, V) {
+                let [v0, v1] = V::map([k[0], k[1], k[2], k[3], g, delta], #[inline(always)] |[k0, k1, k2, k3, g, delta]| {
+                    let [w1, w2, d1, d2] = self.0.parts_of::<$fov>(p.lambda * g, delta, ln_lane);
                     let v = crate::safe::barrier_rate([k0, k1, k2, k3], w1, w2, d1, d2);
-                    [v[0], v[1]]
+                    [v[0] * p.inv_lambda, v[1]]
                 });
                 (v0, v1)
             }
@@ -278,23 +313,37 @@ barrier_law!(false, Group);
 ///
 /// `J⁻¹` (eq. 14) is evaluated in body coordinates, where it needs one square root and one
 /// division: with `η = λδ/x` and `γ = λy/x`,
-/// `J⁻¹ = [[0, −δ/x], [−x²/(λδ²), −y/(xδ)]]`, and `1/x`, `1/δ` both come from `1/(xδ)`.
-/// Equal to the closed form to round-off (`tests::agrees_with_simulate_to_round_off`).
+/// `J⁻¹ = [[0, −δ/x], [−x²/(λδ²), −y/(xδ)]]`, and with `r = 1/(xδ)` its entries are
+/// `δ/x = δ·(δr)`, `x²/δ² = (x² r)²` and `y/(xδ) = y r`; the law gives `ṡ*₁/λ` rather than
+/// `ṡ*₁` ([`LaneLaw::scaled_rate`]), so no λ is left. Equal to the closed form to round-off
+/// (`tests::agrees_with_simulate_to_round_off`).
 ///
-/// It computes `w = −u` rather than `u`, which saves every negation and changes no bit:
-/// `(−a)·b = −(a·b)` and `a − b = a + (−b)` exactly, so `w₁ = (δ/x)·v₁`,
-/// `w₂ = (x/δ)²/λ · v₀ + (y/(xδ))·v₁`, `ṗ = [w₁ − y w₂, x w₂]` and `θ̇ = −w₂` are the
-/// negations of the terms `Scenario::closed_loop_rate` adds, bit for bit.
+/// It computes `w = −u` rather than `u`, which saves every negation: `w₁ = (δ/x)·v₁`,
+/// `w₂ = (x/δ)² · v₀/λ + (y/(xδ))·v₁`, `ṗ = [w₁ − y w₂, x w₂]` and `θ̇ = −w₂`, with fused
+/// multiply-adds where a product meets a sum.
 #[inline(always)]
 fn field<V: Num, L: LaneLaw>(p: &Params, law: &L, k: [V; 4], x: V, y: V) -> Eval<V> {
-    let delta = (x * x + y * y).sqrt();
-    let r = V::splat(1.0) / (x * delta);
-    let (inv_x, inv_delta) = (delta * r, x * r);
-    let gamma = V::splat(p.lambda) * y * inv_x;
-    let (v0, v1) = law.feature_rate(p, k, gamma, delta);
-    let w1 = delta * inv_x * v1;
-    let w2 = (x * inv_delta) * (x * inv_delta) * V::splat(p.inv_lambda) * v0 + (y * inv_x * inv_delta) * v1;
-    Eval { gamma, delta, w1, w2, dpx: w1 - y * w2, dpy: x * w2, darc: w1.abs() }
+    let (delta, r) = roots(x, y);
+    field_with(p, law, k, x, y, delta, r)
+}
+
+/// `δ = √(x² + y²)` and `1/(xδ)`: the square root and the division of [`field`].
+#[inline(always)]
+fn roots<V: Num>(x: V, y: V) -> (V, V) {
+    let delta = x.mul_add(x, y * y).sqrt();
+    (delta, V::splat(1.0) / (x * delta))
+}
+
+/// [`field`] given its [`roots`].
+#[inline(always)]
+fn field_with<V: Num, L: LaneLaw>(p: &Params, law: &L, k: [V; 4], x: V, y: V, delta: V, r: V) -> Eval<V> {
+    let inv_x = delta * r;
+    let g = y * inv_x;
+    let (v0, v1) = law.scaled_rate(p, k, g, delta);
+    let w1 = (delta * inv_x) * v1;
+    let cos = (x * x) * r;
+    let w2 = (cos * cos).mul_add(v0, (y * r) * v1);
+    Eval { gamma: V::splat(p.lambda) * g, delta, w1, w2, dpx: (-y).mul_add(w2, w1), dpy: x * w2, darc: w1.abs() }
 }
 
 /// The target in front of the camera (`x > 0`) and farther than the minimum range: false
@@ -406,9 +455,9 @@ impl LaneState {
 /// What one stage's lane loop hands the next, lane-wise.
 #[derive(Clone, Copy)]
 struct Scratch {
-    /// Where the next stage is evaluated.
-    at_x: Lane,
-    at_y: Lane,
+    /// Where the next stage is evaluated: `[x, y]`, two buffers, stage 2 reading the first
+    /// and writing the second, stage 3 the reverse, so that a stage can read ahead.
+    at: [[Lane; 2]; 2],
     /// Stage 1's `[ṗx, ṗy, −θ̇, arc']`, then `k1 + (k2 + k3)·2`.
     acc: [Lane; 4],
     /// Stage 2's.
@@ -417,6 +466,8 @@ struct Scratch {
     ok: Lane,
     /// 0 where every later stage so far is in its domain, NaN elsewhere.
     dom: Lane,
+    /// The [`roots`] `[δ, 1/(xδ)]` of the stage being evaluated.
+    roots: [Lane; 2],
 }
 
 /// A block's lanes in flight.
@@ -440,7 +491,7 @@ impl Lanes {
             states: [LaneState::new(b); 3],
             stop: [zero; 5],
             end: 0,
-            scratch: Scratch { at_x: zero, at_y: zero, acc: [zero; 4], k2: [zero; 4], ok: zero, dom: zero },
+            scratch: Scratch { at: [[zero; 2]; 2], acc: [zero; 4], k2: [zero; 4], ok: zero, dom: zero, roots: [zero; 2] },
         }
     }
 }
@@ -456,97 +507,139 @@ struct StepParams<L> {
 }
 
 /// Records sample `t` of every running lane of `cur` (as `OutcomeTracker::record`) and, unless
-/// this is the last sample, advances the lanes by one RK4 step with the law at every stage
-/// (as `integrator::rk4_step` over `Scenario::closed_loop_rate`), into `next`. Lanes whose
-/// law leaves its domain stop and keep their state; their status is left `STOPPING`, for
-/// [`settle_stops`] to name. Returns whether any lane is still running and whether any stopped.
+/// this is the last sample (`LAST`), advances the lanes by one RK4 step with the law at every
+/// stage (as `integrator::rk4_step` over `Scenario::closed_loop_rate`), into `next`. Lanes
+/// whose law leaves its domain stop and keep their state; their status is left `STOPPING`,
+/// for [`settle_stops`] to name. Returns whether any lane is still running and whether any
+/// stopped.
 ///
 /// One lane loop per RK4 stage, vectorized across lanes, branch-free (every lane computes,
-/// masks select), in the law's lane arithmetic `L::V` (two lanes interleaved, mostly): a
-/// stage is a chain through a square root and a division that the CPU would otherwise wait
-/// on, and a loop per stage (rather than one with the whole step in its body) has few enough
-/// values live for LLVM to keep the two interleaved.
+/// masks select), in the law's lane arithmetic `L::V`.
+///
+/// Before the last sample, stage 1's control is not checked for finiteness here: where it is
+/// not finite the new state is not either (`ṗ` carries `w₁` and `x w₂` with `x > 0`), so the
+/// lane stops all the same, and [`settle_stops`] finds the cause and takes back the metrics
+/// this sample offered.
 #[inline(always)]
-fn step_lanes<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, cur: &LaneState, next: &mut LaneState, sc: &mut Scratch, t: f64, last: bool) -> (bool, bool) {
+fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGains, cur: &LaneState, next: &mut LaneState, sc: &mut Scratch, t: f64) -> (bool, bool) {
     type V<L> = <L as LaneLaw>::V;
     let (p, law) = (&sp.field, &sp.law);
     let (dt, h2, h6) = (V::<L>::splat(sp.dt), V::<L>::splat(0.5 * sp.dt), V::<L>::splat(sp.dt / 6.0));
-    let (tol2, t, zero, inf, nan, two) = (V::<L>::splat(sp.tolerance * sp.tolerance), V::<L>::splat(t), V::<L>::splat(0.0), V::<L>::splat(f64::INFINITY), V::<L>::splat(f64::NAN), V::<L>::splat(2.0));
-    let last = V::<L>::mask(last);
+    let (tol2, t, zero, inf, nan) = (V::<L>::splat(sp.tolerance * sp.tolerance), V::<L>::splat(t), V::<L>::splat(0.0), V::<L>::splat(f64::INFINITY), V::<L>::splat(f64::NAN));
     let get = |a: &Lane, i: usize| V::<L>::load(a, i);
     let put = |a: &mut Lane, i: usize, v: V<L>| v.store(a, i);
     let k_of = |i: usize| [get(&gains[0], i), get(&gains[1], i), get(&gains[2], i), get(&gains[3], i)];
     let max = |a: V<L>, b: V<L>| V::<L>::select(a.gt(b), a, b);
     let min = |a: V<L>, b: V<L>| V::<L>::select(a.lt(b), a, b);
+    // Each stage's lane loop runs in slices, the roots of slice q + 1 issued before the body
+    // of slice q: the square roots and divisions then run while the multiplications of the
+    // slice before do (measured 5 % faster than a roots loop, then a body loop).
+    let Scratch { at: [at_a, at_b], acc, k2: k2s, ok: oks, dom: doms, roots: rb } = sc;
+    let passes = LANES / V::<L>::WIDTH / SLICES;
+    let fill_roots = |buf: &mut [Lane; 2], xs: &Lane, ys: &Lane, q: usize| {
+        for i in q * passes..(q + 1) * passes {
+            let (d, r) = roots(get(xs, i), get(ys, i));
+            put(&mut buf[0], i, d);
+            put(&mut buf[1], i, r);
+        }
+    };
+    macro_rules! stage {
+        ($xs:expr, $ys:expr, |$i:ident, $x:ident, $y:ident, $d:ident, $r:ident| $body:block) => {
+            fill_roots(rb, $xs, $ys, 0);
+            for q in 0..SLICES {
+                if q + 1 < SLICES {
+                    fill_roots(rb, $xs, $ys, q + 1);
+                }
+                for $i in q * passes..(q + 1) * passes {
+                    let ($x, $y) = (get($xs, $i), get($ys, $i));
+                    let ($d, $r) = (get(&rb[0], $i), get(&rb[1], $i));
+                    $body
+                }
+            }
+        };
+    }
     // Stage 1, and the sample's metrics (as `OutcomeTracker::record`).
-    for i in 0..LANES / V::<L>::WIDTH {
-        let (px, py) = (get(&cur.px, i), get(&cur.py, i));
-        let k1 = field(p, law, k_of(i), px, py);
-        let ok = get(&cur.status, i).eq(V::<L>::splat(RUNNING)) & in_domain(p, px, &k1) & finite_control(&k1);
+    let (mut alive, mut stopped) = (0u64, 0u64);
+    stage!(&cur.px, &cur.py, |i, px, py, delta, r| {
+        let k1 = field_with(p, law, k_of(i), px, py, delta, r);
+        let run = get(&cur.status, i).eq(V::<L>::splat(RUNNING));
+        let ok = run & in_domain(p, px, &k1);
+        let ok = if LAST { ok & finite_control(&k1) } else { ok };
         // `s* − s` is the proportional law's own error (LLVM shares it); its square is that of `s − s*`.
         let (e0, e1) = (V::<L>::splat(p.gamma_star) - k1.gamma, V::<L>::splat(p.delta_star) - k1.delta);
-        let inside = (e0 * e0 + e1 * e1).lt(tol2);
+        let inside = e0.mul_add(e0, e1 * e1).lt(tol2);
         let since = get(&cur.inside_since, i);
-        put(&mut next.inside_since, i, V::<L>::select(ok, V::<L>::select(!inside, nan, V::<L>::select(!since.eq(since), t, since)), since));
+        // Inside: the start of the stretch, `min(since, t)` (t where `since` is NaN, since
+        // `since < t` is false); outside: NaN.
+        put(&mut next.inside_since, i, V::<L>::select(ok, V::<L>::select(inside, min(since, t), nan), since));
         // Running maxima and minimum as max / min: a lane that records nothing offers 0 (the
         // maxima are ≥ 0) or +∞, which never wins.
         put(&mut next.peak_u1, i, max(V::<L>::select(ok, k1.w1.abs(), zero), get(&cur.peak_u1, i)));
         put(&mut next.peak_u2, i, max(V::<L>::select(ok, k1.w2.abs(), zero), get(&cur.peak_u2, i)));
         put(&mut next.max_abs_gamma, i, max(V::<L>::select(ok, k1.gamma.abs(), zero), get(&cur.max_abs_gamma, i)));
         put(&mut next.min_range, i, min(V::<L>::select(ok, k1.delta, inf), get(&cur.min_range, i)));
-        put(&mut sc.ok, i, V::<L>::select(ok, zero, nan));
-        for (c, r) in [k1.dpx, k1.dpy, k1.w2, k1.darc].into_iter().enumerate() {
-            put(&mut sc.acc[c], i, r);
+        put(oks, i, V::<L>::select(ok, zero, nan));
+        if LAST {
+            // Nothing advances; a running lane whose sample is undefined stops.
+            let stops = run & !ok;
+            put(&mut next.status, i, V::<L>::select(stops, V::<L>::splat(STOPPING), get(&cur.status, i)));
+            for (n, c) in [(&mut next.px, &cur.px), (&mut next.py, &cur.py), (&mut next.th, &cur.th), (&mut next.arc, &cur.arc)] {
+                put(n, i, get(c, i));
+            }
+            stopped |= V::<L>::any(stops) as u64;
+            continue;
         }
-        put(&mut sc.at_x, i, px + k1.dpx * h2);
-        put(&mut sc.at_y, i, py + k1.dpy * h2);
+        for (c, r) in [k1.dpx, k1.dpy, k1.w2, k1.darc].into_iter().enumerate() {
+            put(&mut acc[c], i, r);
+        }
+        put(&mut at_a[0], i, k1.dpx.mul_add(h2, px));
+        put(&mut at_a[1], i, k1.dpy.mul_add(h2, py));
+    });
+    if LAST {
+        return (false, stopped != 0);
     }
     // Stage 2.
-    for i in 0..LANES / V::<L>::WIDTH {
-        let (x, y) = (get(&sc.at_x, i), get(&sc.at_y, i));
-        let k2 = field(p, law, k_of(i), x, y);
-        put(&mut sc.dom, i, V::<L>::select(in_domain(p, x, &k2), zero, nan));
+    stage!(&at_a[0], &at_a[1], |i, x, y, delta, r| {
+        let k2 = field_with(p, law, k_of(i), x, y, delta, r);
+        put(doms, i, V::<L>::select(in_domain(p, x, &k2), zero, nan));
         for (c, r) in [k2.dpx, k2.dpy, k2.w2, k2.darc].into_iter().enumerate() {
-            put(&mut sc.k2[c], i, r);
+            put(&mut k2s[c], i, r);
         }
-        put(&mut sc.at_x, i, get(&cur.px, i) + k2.dpx * h2);
-        put(&mut sc.at_y, i, get(&cur.py, i) + k2.dpy * h2);
-    }
+        put(&mut at_b[0], i, k2.dpx.mul_add(h2, get(&cur.px, i)));
+        put(&mut at_b[1], i, k2.dpy.mul_add(h2, get(&cur.py, i)));
+    });
     // Stage 3, and `k1 + (k2 + k3)·2` (the order of `rk4_step`).
-    for i in 0..LANES / V::<L>::WIDTH {
-        let (x, y) = (get(&sc.at_x, i), get(&sc.at_y, i));
-        let k3 = field(p, law, k_of(i), x, y);
+    stage!(&at_b[0], &at_b[1], |i, x, y, delta, r| {
+        let k3 = field_with(p, law, k_of(i), x, y, delta, r);
         // An addition rather than a select, which would write back where it read.
-        let dom = get(&sc.dom, i) + V::<L>::select(in_domain(p, x, &k3), zero, nan);
-        put(&mut sc.dom, i, dom);
+        let dom = get(doms, i) + V::<L>::select(in_domain(p, x, &k3), zero, nan);
+        put(doms, i, dom);
         for (c, r) in [k3.dpx, k3.dpy, k3.w2, k3.darc].into_iter().enumerate() {
-            let acc = get(&sc.acc[c], i) + (get(&sc.k2[c], i) + r) * two;
-            put(&mut sc.acc[c], i, acc);
+            let a = (get(&k2s[c], i) + r).mul_add(V::<L>::splat(2.0), get(&acc[c], i));
+            put(&mut acc[c], i, a);
         }
-        put(&mut sc.at_x, i, get(&cur.px, i) + k3.dpx * dt);
-        put(&mut sc.at_y, i, get(&cur.py, i) + k3.dpy * dt);
-    }
+        put(&mut at_a[0], i, k3.dpx.mul_add(dt, get(&cur.px, i)));
+        put(&mut at_a[1], i, k3.dpy.mul_add(dt, get(&cur.py, i)));
+    });
     // Stage 4 and the new state. Where stage 1 is defined the state is finite, so a finite new
     // state has finite controls at every stage, and with `in_domain` at each that is exactly
     // "every stage's status is RUNNING" (see `status_code`).
-    let (mut alive, mut stopped) = (0u64, 0u64);
-    for i in 0..LANES / V::<L>::WIDTH {
-        let (x, y) = (get(&sc.at_x, i), get(&sc.at_y, i));
-        let k4 = field(p, law, k_of(i), x, y);
+    stage!(&at_a[0], &at_a[1], |i, x, y, delta, r| {
+        let k4 = field_with(p, law, k_of(i), x, y, delta, r);
         let q = [get(&cur.px, i), get(&cur.py, i), get(&cur.th, i), get(&cur.arc, i)];
         let n = [
-            q[0] + (get(&sc.acc[0], i) + k4.dpx) * h6,
-            q[1] + (get(&sc.acc[1], i) + k4.dpy) * h6,
-            q[2] - (get(&sc.acc[2], i) + k4.w2) * h6,
-            q[3] + (get(&sc.acc[3], i) + k4.darc) * h6,
+            (get(&acc[0], i) + k4.dpx).mul_add(h6, q[0]),
+            (get(&acc[1], i) + k4.dpy).mul_add(h6, q[1]),
+            (get(&acc[2], i) + k4.w2).mul_add(-h6, q[2]),
+            (get(&acc[3], i) + k4.darc).mul_add(h6, q[3]),
         ];
         let finite = ((n[0] - n[0]) + (n[1] - n[1]) + (n[2] - n[2]) + (n[3] - n[3])).eq(zero);
-        let good = in_domain(p, x, &k4) & get(&sc.dom, i).eq(zero) & finite;
+        let good = in_domain(p, x, &k4) & get(doms, i).eq(zero) & finite;
         let status = get(&cur.status, i);
-        let (run, ok) = (status.eq(V::<L>::splat(RUNNING)), get(&sc.ok, i).eq(zero));
-        // On the last sample nothing advances; a lane stops at the first failure.
-        let advance = ok & good & !last;
-        let stops = run & !(ok & (good | last));
+        let (run, ok) = (status.eq(V::<L>::splat(RUNNING)), get(oks, i).eq(zero));
+        // A lane stops at the first failure.
+        let advance = ok & good;
+        let stops = run & !advance;
         put(&mut next.status, i, V::<L>::select(stops, V::<L>::splat(STOPPING), status));
         put(&mut next.px, i, V::<L>::select(advance, n[0], q[0]));
         put(&mut next.py, i, V::<L>::select(advance, n[1], q[1]));
@@ -554,7 +647,7 @@ fn step_lanes<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, cur: &LaneState
         put(&mut next.arc, i, V::<L>::select(advance, n[3], q[3]));
         alive |= V::<L>::any(advance) as u64;
         stopped |= V::<L>::any(stops) as u64;
-    }
+    });
     (alive != 0, stopped != 0)
 }
 
@@ -576,6 +669,16 @@ fn settle_stops<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, prev: &LaneSt
         let k1 = field(p, &sp.law, k, q[0], q[1]);
         let c1 = status_code(p, q[0], q[1], &k1);
         let (status, last, samples) = if c1 != RUNNING {
+            // The sample is not recorded: its metrics (see `step_lanes`) are taken back.
+            for (n, c) in [
+                (&mut next.inside_since, &cur.inside_since),
+                (&mut next.peak_u1, &cur.peak_u1),
+                (&mut next.peak_u2, &cur.peak_u2),
+                (&mut next.min_range, &cur.min_range),
+                (&mut next.max_abs_gamma, &cur.max_abs_gamma),
+            ] {
+                n[i] = c[i];
+            }
             (c1, [prev.px[i], prev.py[i], prev.th[i], prev.arc[i]], step)
         } else {
             let s = rk4_stages(sp, k, q, &k1);
@@ -606,7 +709,8 @@ fn run_lanes<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lane
             _ => (&*s1, &*s2, &mut *s0),
         };
         let last = step == sp.steps;
-        let (alive, stopped) = step_lanes(sp, gains, cur, next, scratch, step as f64 * sp.dt, last);
+        let t = step as f64 * sp.dt;
+        let (alive, stopped) = if last { step_lanes::<L, true>(sp, gains, cur, next, scratch, t) } else { step_lanes::<L, false>(sp, gains, cur, next, scratch, t) };
         if stopped {
             settle_stops(sp, gains, prev, cur, next, stop, step);
         }
@@ -699,13 +803,17 @@ mod kernels {
 
 /// Runs one block to the end (or until every lane has stopped) and writes its outcomes,
 /// with the kernel of the scenario's law on the best instruction set.
-fn run_block(sc: &Scenario, b: Block, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
-    run_block_on(kernels::select().0, sc, b, out, cancel)
+fn run_block(sc: &Scenario, b: Block, diagonal: bool, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
+    run_block_on(kernels::select().0, sc, b, diagonal, out, cancel)
 }
 
-fn run_block_on(isa: kernels::Isa, sc: &Scenario, b: Block, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
+/// `diagonal`: every gain of the batch is diagonal, so the proportional law may skip the
+/// off-diagonal terms (a property of the batch, not of the block, so that the lanes a
+/// trajectory shares a block with never change its bits).
+fn run_block_on(isa: kernels::Isa, sc: &Scenario, b: Block, diagonal: bool, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
     match *sc.controller.law() {
-        Law::Proportional => run_block_with(kernels::kernel(isa), Proportional, sc, b, out, cancel),
+        Law::Proportional if diagonal => run_block_with(kernels::kernel(isa), Proportional::<false>, sc, b, out, cancel),
+        Law::Proportional => run_block_with(kernels::kernel(isa), Proportional::<true>, sc, b, out, cancel),
         Law::Barrier(law) if law.set().bounds_bearing() => run_block_with(kernels::kernel(isa), Barrier::<true>(law), sc, b, out, cancel),
         Law::Barrier(law) => run_block_with(kernels::kernel(isa), Barrier::<false>(law), sc, b, out, cancel),
     }
@@ -726,6 +834,7 @@ fn run_block_with<L: LaneLaw>(
             lambda: sc.controller.focal_length(),
             inv_lambda: 1.0 / sc.controller.focal_length(),
             gamma_star: desired[0],
+            g_star: desired[0] / sc.controller.focal_length(),
             delta_star: desired[1],
             range_floor: sc.min_range.max(RANGE_FLOOR),
         },
@@ -733,8 +842,15 @@ fn run_block_with<L: LaneLaw>(
         tolerance: sc.tolerance,
         steps: sc.steps,
     };
+    let mut gains: LaneGains = [[0.0; LANES]; 4];
+    for i in 0..LANES {
+        let k = sp.law.lane_gain(&sp.field, [0, 1, 2, 3].map(|c| b.k[c][i]));
+        for c in 0..4 {
+            gains[c][i] = k[c];
+        }
+    }
     let mut lanes = Box::new(Lanes::new(&b));
-    kernel(&sp, &b.k, &mut lanes, cancel)?;
+    kernel(&sp, &gains, &mut lanes, cancel)?;
     let st = &lanes.states[lanes.end];
     for (i, o) in out.iter_mut().enumerate() {
         let stopped = if st.status[i] == RUNNING { None } else { Status::from_code(st.status[i] as u8) };
@@ -751,7 +867,7 @@ fn run_block_with<L: LaneLaw>(
             continue;
         }
         // Its features, evaluated again (the same operations as the kernel's, so the same bits).
-        let s = field(&sp.field, &sp.law, [0, 1, 2, 3].map(|c| b.k[c][i]), q[0], q[1]);
+        let s = field(&sp.field, &sp.law, [0, 1, 2, 3].map(|c| gains[c][i]), q[0], q[1]);
         o.final_s = Vector2::new(s.gamma, s.delta);
         o.final_error = Vector2::new(s.gamma - sp.field.gamma_star, s.delta - sp.field.delta_star);
         o.peak_abs_u = Vector2::new(st.peak_u1[i], st.peak_u2[i]);
@@ -859,7 +975,7 @@ mod tests {
     fn domain_masks_are_the_status_codes() {
         // The kernel's masks against `status_code` (the precedence of `Scenario::observe`) on
         // every combination of awkward coordinates and gains, under both laws' fields.
-        let p = Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, delta_star: 2.0, range_floor: 0.1 };
+        let p = Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, g_star: 0.1 / 0.7, delta_star: 2.0, range_floor: 0.1 };
         let coords = [0.0, -0.0, 1e-320, 1e-200, 0.05, 0.1, 1.0, 3.0, 1e154, 1e200, 1.7e308, f64::INFINITY, f64::NAN];
         let coords: Vec<f64> = coords.iter().flat_map(|&c| [c, -c]).collect();
         let gains = [[1.0, 0.0, 0.0, 1.0], [2.0, 3.0, -3.0, 0.5], [1e300, 0.0, 0.0, 1e300], [1e-300, 0.0, 0.0, 1e-300]];
@@ -871,7 +987,7 @@ mod tests {
         for &x in &coords {
             for &y in &coords {
                 for k in gains {
-                    for e in [field(&p, &Proportional, k, x, y), field(&p, &Barrier::<true>(barrier), k, x, y), field(&p, &Barrier::<false>(barrier), k, x, y)] {
+                    for e in [field(&p, &Proportional::<true>, k, x, y), field(&p, &Proportional::<false>, k, x, y), field(&p, &Barrier::<true>(barrier), k, x, y), field(&p, &Barrier::<false>(barrier), k, x, y)] {
                         let mask = in_domain(&p, x, &e) & finite_control(&e);
                         assert_eq!(mask, status_code(&p, x, y, &e) == RUNNING, "x {x:e} y {y:e} k {k:?}");
                         defined += mask as usize;
@@ -901,12 +1017,13 @@ mod tests {
         let base = scenario(3.0);
         let fov = barrier_scenario(3.0, Some(1.2));
         let free = barrier_scenario(3.0, None);
-        for sc in [base, fov, free] {
+        // The proportional law's kernels for full and for diagonal gains.
+        for (sc, diagonal) in [(base, false), (base, true), (fov, false), (free, false)] {
             let (poses, gains) = inputs(LANES);
-            let rows: Vec<[f64; 4]> = gains.chunks(4).map(|g| [g[0], g[1], g[2], g[3]]).collect();
+            let rows: Vec<[f64; 4]> = gains.chunks(4).map(|g| if diagonal { [g[0], 0.0, 0.0, g[3]] } else { [g[0], g[1], g[2], g[3]] }).collect();
             let run = |isa: Isa| {
                 let mut out = vec![placeholder(&sc); LANES];
-                run_block_on(isa, &sc, Block::load(&sc, &poses, &rows), &mut out, None).unwrap();
+                run_block_on(isa, &sc, Block::load(&sc, &poses, &rows), diagonal, &mut out, None).unwrap();
                 format!("{out:?}")
             };
             let portable = run(Isa::Portable);
@@ -960,9 +1077,48 @@ mod tests {
     }
 
     #[test]
+    fn an_undefined_first_stage_makes_the_new_state_non_finite() {
+        // `step_lanes` checks stage 1's control for finiteness only through the new state: on
+        // every awkward coordinate where the law is in its domain but the control is not
+        // finite, one RK4 step from there must give a non-finite state, under every law.
+        let p = Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, g_star: 0.1 / 0.7, delta_star: 2.0, range_floor: 0.1 };
+        let coords = [1e-320, 1e-300, 1e-200, 1e-160, 0.05, 0.1, 1.0, 3.0, 1e150, 1e154, 1e200, 1e300, 1.7e308];
+        let coords: Vec<f64> = coords.iter().flat_map(|&c| [c, -c]).collect();
+        let gains = [[1.0, 0.0, 0.0, 1.0], [2.0, 3.0, -3.0, 0.5], [1e300, 0.0, 0.0, 1e300], [1e-300, 0.0, 0.0, 1e-300]];
+        let barrier = match *barrier_scenario(1.0, Some(1.2)).controller.law() {
+            Law::Barrier(b) => b,
+            _ => unreachable!(),
+        };
+        fn check<L: LaneLaw>(p: &Params, law: L, k: [f64; 4], x: f64, y: f64) -> bool {
+            let k = law.lane_gain(p, k);
+            let k1 = field(p, &law, k, x, y);
+            let undefined = in_domain(p, x, &k1) && !finite_control(&k1);
+            for dt in [1e-3, 0.01, 1.0] {
+                let sp = StepParams { field: *p, law, dt, tolerance: 1e-3, steps: 1 };
+                let s = rk4_stages(&sp, k, [x, y, 0.3, 1.0], &k1);
+                assert!(!undefined || !finite_state(&s), "x {x:e} y {y:e} k {k:?} dt {dt}");
+            }
+            undefined
+        }
+        let mut cases = 0;
+        for &x in &coords {
+            for &y in &coords {
+                for k in gains {
+                    cases += check(&p, Proportional::<true>, k, x, y) as usize;
+                    cases += check(&p, Proportional::<false>, [k[0], 0.0, 0.0, k[3]], x, y) as usize;
+                    cases += check(&p, Barrier::<true>(barrier), k, x, y) as usize;
+                    cases += check(&p, Barrier::<false>(barrier), k, x, y) as usize;
+                }
+            }
+        }
+        assert!(cases > 20, "{cases}");
+    }
+
+    #[test]
     fn full_gain_rows_equal_diagonal_rows() {
-        let sc = scenario(2.0);
-        let (poses, gains) = inputs(10);
+        // Two kernels: the proportional law's for diagonal gains and for any gain.
+        let sc = scenario(8.0);
+        let (poses, gains) = inputs(203);
         let diag: Vec<f64> = gains.chunks(4).flat_map(|g| [g[0], g[3]]).collect();
         let full: Vec<f64> = gains.chunks(4).flat_map(|g| [g[0], 0.0, 0.0, g[3]]).collect();
         let a = simulate_batch(&sc, &poses, BatchGains::Diagonal(&diag), &BatchOptions::default()).unwrap();

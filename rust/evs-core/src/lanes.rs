@@ -1,31 +1,34 @@
 //! Fixed-width lanes of `f64` for the batch engine: plain arrays whose element-wise loops
 //! LLVM turns into vector instructions (SSE2, AVX2 or AVX-512, chosen at run time in
-//! [`crate::batch`]). Only IEEE-exact operations (+, −, ×, ÷, √, compare) are used, and no
-//! fused multiply-add, so every instruction set computes the same bits.
+//! [`crate::batch`]). Only correctly rounded IEEE operations are used (+, −, ×, ÷, √, the
+//! fused multiply-add `mul_add`, compare), so every instruction set computes the same
+//! bits: the AVX2 and AVX-512 kernels fuse with FMA instructions, the baseline kernel calls
+//! the C library's `fma` (slower, the same result).
 
 use core::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
 
-/// Trajectories simulated together in one block: 32 makes each of the kernel's lane loops a
-/// real loop of a few passes (shorter blocks are unrolled into one long sequence, which LLVM
-/// schedules to wait on latency); measured on Zen 1 a little faster than 8 or 16.
-pub const LANES: usize = 32;
+/// Trajectories simulated together in one block: 64, so that a stage's lane loop splits into
+/// slices of a vector or two each (see `batch::step_lanes`); measured on Zen 1 5 % faster
+/// than 32 and as fast as 128.
+pub const LANES: usize = 64;
 
 pub type Lane = [f64; LANES];
 
-/// Lanes the kernel's lane loops advance side by side in one pass of their body, operation by
-/// operation. An RK4 stage is a chain through a square root and a division, so a body that
-/// computes one vector of lanes waits on latency; two independent vectors interleaved fill
-/// those waits (three or four spill registers and are slower). Divides [`LANES`].
+/// Lanes a [`Group`] advances side by side in one pass of a lane loop's body, operation by
+/// operation: two independent vectors interleaved fill the waits of a chain of dependent
+/// operations (three or four spill registers and are slower). Divides [`LANES`].
 pub(crate) const GROUP: usize = 2;
 
-/// The numbers the batch kernel computes with: one lane (`f64`, for its rare scalar path) or
-/// [`Group`]. The same expression gives the same bits in both, lane by lane.
+/// The numbers the batch kernel computes with: one lane (`f64`; the lane loop vectorizes it)
+/// or [`Group`]. The same expression gives the same bits in both, lane by lane.
 pub(crate) trait Num:
     Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
 {
     type Mask: Copy + BitAnd<Output = Self::Mask> + BitOr<Output = Self::Mask> + Not<Output = Self::Mask>;
     fn splat(v: f64) -> Self;
     fn sqrt(self) -> Self;
+    /// `self · a + b` rounded once (IEEE 754 fused multiply-add).
+    fn mul_add(self, a: Self, b: Self) -> Self;
     fn abs(self) -> Self;
     fn gt(self, o: Self) -> Self::Mask;
     fn lt(self, o: Self) -> Self::Mask;
@@ -38,7 +41,6 @@ pub(crate) trait Num:
     /// The value of pass `i` of a lane loop over `a` (lanes `i, i + LANES / WIDTH, …`).
     fn load(a: &Lane, i: usize) -> Self;
     fn store(self, a: &mut Lane, i: usize);
-    fn mask(b: bool) -> Self::Mask;
     fn any(m: Self::Mask) -> bool;
     /// Applies a scalar function lane by lane.
     fn map<const N: usize, const M: usize>(args: [Self; N], f: impl Fn([f64; N]) -> [f64; M]) -> [Self; M];
@@ -56,10 +58,6 @@ impl Num for f64 {
         a[i] = self;
     }
     #[inline(always)]
-    fn mask(b: bool) -> bool {
-        b
-    }
-    #[inline(always)]
     fn any(m: bool) -> bool {
         m
     }
@@ -70,6 +68,10 @@ impl Num for f64 {
     #[inline(always)]
     fn sqrt(self) -> Self {
         f64::sqrt(self)
+    }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        f64::mul_add(self, a, b)
     }
     #[inline(always)]
     fn abs(self) -> Self {
@@ -165,10 +167,6 @@ impl Num for Group {
         let _ = per_lane!(|g| a[i + g * (LANES / GROUP)] = self.0[g]);
     }
     #[inline(always)]
-    fn mask(b: bool) -> GroupMask {
-        GroupMask([b; GROUP])
-    }
-    #[inline(always)]
     fn any(m: GroupMask) -> bool {
         m.any()
     }
@@ -179,6 +177,10 @@ impl Num for Group {
     #[inline(always)]
     fn sqrt(self) -> Self {
         Group(per_lane!(|g| self.0[g].sqrt()))
+    }
+    #[inline(always)]
+    fn mul_add(self, a: Self, b: Self) -> Self {
+        Group(per_lane!(|g| self.0[g].mul_add(a.0[g], b.0[g])))
     }
     #[inline(always)]
     fn abs(self) -> Self {
