@@ -201,9 +201,6 @@ class CheckSet:
     pose_gated: tuple[str, ...]  # row charts held to the final pose too (the others: to the statuses)
     charts: tuple[str, ...] = ("evs", "landmark", "world")  # row charts that take part
     description: str = ""
-    # Rows not held to the final pose may differ in status on this fraction of the set: where
-    # round-off is amplified, an outcome can hinge on the last bit of one step (see check_sets).
-    status_slack: float = 0.0
 
 
 def check_sets(sc, poses, gains, k: int, seed: int) -> list[CheckSet]:
@@ -220,11 +217,7 @@ def check_sets(sc, poses, gains, k: int, seed: int) -> list[CheckSet]:
       evs's coordinates, so the world-pose rows sit it out; and the unstable runs amplify
       round-off by ~1e13, so only the rows that repeat evs.simulate's operations in order (the
       landmark-chart references) are held to the final pose, evs's batch engine (SIMD lanes, its
-      own operation order, fused multiply-adds) to the statuses on 99% of the rows. The 1% is
-      not slack for errors: in the unstable runs the target's body-frame x can come out as the
-      difference of terms 1e16 times larger (row 152 of seed 1: x = 0.12 m at step 25 from
-      terms of 1e15), so its sign, and whether the target is lost there, is round-off; 1-ulp
-      changes of the start do not move those rows, only the arithmetic of that one step does."""
+      own operation order, fused multiply-adds) to the statuses."""
     rng = np.random.default_rng(seed)
     n = 4 * k
     rp, _ = rm.sample_workload(n, seed, target=sc.target, heading_spread_deg=60)
@@ -240,9 +233,7 @@ def check_sets(sc, poses, gains, k: int, seed: int) -> list[CheckSet]:
         CheckSet(f"large steps, {n}", sc.replace(dt=0.9, duration=45.0, min_range=1.5), lp, lg, ("landmark",),
                  charts=("evs", "landmark"),
                  description="dt 0.9 s (RK4 unstable), min_range 1.5 m, diagonal gains in [0.3, 3.6], headings ±60°; "
-                             "no world-pose rows; evs's batch engine held to the statuses on 99% of the rows (round-off "
-                             "amplified ~1e13: an outcome can hinge on the last bit of one step)",
-                 status_slack=0.01),
+                             "no world-pose rows; evs's batch engine held to the statuses (round-off amplified ~1e13)"),
     ]
 
 
@@ -272,8 +263,7 @@ def agreement(rows: list[Row], cs: CheckSet) -> tuple[list[dict], dict[str, int]
         d["row"], d["set"] = r.name, cs.label
         gate = r.chart in cs.pose_gated
         d["tolerance"] = r.tolerance if gate else None
-        slack = 0 if gate else int(cs.status_slack * len(cs.poses))
-        d["ok"] = bool((not gate or d["final_pose"] <= r.tolerance) and d["status_mismatches"] <= slack)
+        d["ok"] = bool((not gate or d["final_pose"] <= r.tolerance) and d["status_mismatches"] == 0)
         report.append(d)
     return report, counts
 
@@ -477,9 +467,7 @@ def markdown(res: dict[str, Any]) -> str:
     lines += ["## Agreement (checked before timing)", "",
               f"Each implementation against `evs.simulate` (one call per trajectory) on the same trajectories; "
               f"max absolute differences; the bench stops if a final pose differs by more than the row's "
-              f"tolerance (where it has one) or a status differs (on the large-steps set: on more than 1% of the "
-              f"rows not held to the final pose, whose outcome can hinge on the last bit of one unstable step). "
-              f"The landmark-chart rows repeat evs.simulate's "
+              f"tolerance (where it has one) or a status differs. The landmark-chart rows repeat evs.simulate's "
               f"operations in order and match it to the bit. Rows integrating the world pose differ from it by "
               f"RK4's truncation error (~1e-9 on the paper's workload) and are held to the final pose there, to "
               f"the statuses elsewhere. "

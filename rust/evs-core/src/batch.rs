@@ -74,6 +74,7 @@ impl BatchOptions<'_> {
 
 /// The slices a stage's lane loop runs in (see `step_lanes`).
 const SLICES: usize = 8;
+const _: () = assert!(LANES % (SLICES * crate::lanes::GROUP) == 0, "a slice is a whole number of passes");
 
 /// How often (in steps) a running block looks at the cancel flag.
 const CANCEL_POLL_STEPS: usize = 64;
@@ -379,7 +380,10 @@ fn status_code(p: &Params, x: f64, y: f64, e: &Eval<f64>) -> f64 {
 /// Stages 2–4 of one RK4 step from `q = [px, py, θ, arc]` with stage 1 `k1` (as
 /// `integrator::rk4_step`: `q + (k1 + (k2 + k3)·2 + k4)·(dt/6)`, with `θ̇ = −w₂`): the points
 /// the stages are evaluated at, the stages, and the new state. The lane loops of
-/// [`step_lanes`] compute the same, stage by stage.
+/// [`step_lanes`] compute the same, stage by stage, with the same [`stage_point`],
+/// [`rk4_partial`] and [`rk4_sum`] (a stage point that differed by a bit could be outside
+/// the domain for the kernel and inside for [`settle_stops`], which would then find no
+/// reason for the stop).
 #[derive(Clone, Copy)]
 struct Stages<V> {
     at: [(V, V); 3],
@@ -387,22 +391,41 @@ struct Stages<V> {
     next: [V; 4],
 }
 
+/// `p + ṗ h`, the point a later stage is evaluated at. This and [`rk4_partial`], [`rk4_sum`]
+/// are the kernel's RK4 arithmetic, shared with [`rk4_stages`] so that [`settle_stops`],
+/// which redoes a stopped lane's step, finds the very points the kernel stopped at.
+#[inline(always)]
+fn stage_point<V: Num>(p: V, rate: V, h: V) -> V {
+    rate.mul_add(h, p)
+}
+
+/// `k₁ + (k₂ + k₃)·2`, in `rk4_step`'s order.
+#[inline(always)]
+fn rk4_partial<V: Num>(k1: V, k2: V, k3: V) -> V {
+    (k2 + k3).mul_add(V::splat(2.0), k1)
+}
+
+/// `q + (partial + k₄)·h` with `h = dt/6` (or `−dt/6` for `θ`, whose rate is `−w₂`).
+#[inline(always)]
+fn rk4_sum<V: Num>(q: V, partial: V, k4: V, h: V) -> V {
+    (partial + k4).mul_add(h, q)
+}
+
 #[inline(always)]
 fn rk4_stages<V: Num, L: LaneLaw>(sp: &StepParams<L>, k: [V; 4], q: [V; 4], k1: &Eval<V>) -> Stages<V> {
     let (p, law) = (&sp.field, &sp.law);
     let (dt, h2, h6) = (V::splat(sp.dt), V::splat(0.5 * sp.dt), V::splat(sp.dt / 6.0));
-    let two = V::splat(2.0);
     let [px, py, th, arc] = q;
-    let at2 = (px + k1.dpx * h2, py + k1.dpy * h2);
+    let at2 = (stage_point(px, k1.dpx, h2), stage_point(py, k1.dpy, h2));
     let k2 = field(p, law, k, at2.0, at2.1);
-    let at3 = (px + k2.dpx * h2, py + k2.dpy * h2);
+    let at3 = (stage_point(px, k2.dpx, h2), stage_point(py, k2.dpy, h2));
     let k3 = field(p, law, k, at3.0, at3.1);
-    let at4 = (px + k3.dpx * dt, py + k3.dpy * dt);
+    let at4 = (stage_point(px, k3.dpx, dt), stage_point(py, k3.dpy, dt));
     let k4 = field(p, law, k, at4.0, at4.1);
-    let npx = px + ((k1.dpx + (k2.dpx + k3.dpx) * two) + k4.dpx) * h6;
-    let npy = py + ((k1.dpy + (k2.dpy + k3.dpy) * two) + k4.dpy) * h6;
-    let nth = th - ((k1.w2 + (k2.w2 + k3.w2) * two) + k4.w2) * h6;
-    let narc = arc + ((k1.darc + (k2.darc + k3.darc) * two) + k4.darc) * h6;
+    let npx = rk4_sum(px, rk4_partial(k1.dpx, k2.dpx, k3.dpx), k4.dpx, h6);
+    let npy = rk4_sum(py, rk4_partial(k1.dpy, k2.dpy, k3.dpy), k4.dpy, h6);
+    let nth = rk4_sum(th, rk4_partial(k1.w2, k2.w2, k3.w2), k4.w2, -h6);
+    let narc = rk4_sum(arc, rk4_partial(k1.darc, k2.darc, k3.darc), k4.darc, h6);
     Stages { at: [at2, at3, at4], k: [k2, k3, k4], next: [npx, npy, nth, narc] }
 }
 
@@ -592,8 +615,8 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
         for (c, r) in [k1.dpx, k1.dpy, k1.w2, k1.darc].into_iter().enumerate() {
             put(&mut acc[c], i, r);
         }
-        put(&mut at_a[0], i, k1.dpx.mul_add(h2, px));
-        put(&mut at_a[1], i, k1.dpy.mul_add(h2, py));
+        put(&mut at_a[0], i, stage_point(px, k1.dpx, h2));
+        put(&mut at_a[1], i, stage_point(py, k1.dpy, h2));
     });
     if LAST {
         return (false, stopped != 0);
@@ -605,8 +628,8 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
         for (c, r) in [k2.dpx, k2.dpy, k2.w2, k2.darc].into_iter().enumerate() {
             put(&mut k2s[c], i, r);
         }
-        put(&mut at_b[0], i, k2.dpx.mul_add(h2, get(&cur.px, i)));
-        put(&mut at_b[1], i, k2.dpy.mul_add(h2, get(&cur.py, i)));
+        put(&mut at_b[0], i, stage_point(get(&cur.px, i), k2.dpx, h2));
+        put(&mut at_b[1], i, stage_point(get(&cur.py, i), k2.dpy, h2));
     });
     // Stage 3, and `k1 + (k2 + k3)·2` (the order of `rk4_step`).
     stage!(&at_b[0], &at_b[1], |i, x, y, delta, r| {
@@ -615,11 +638,11 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
         let dom = get(doms, i) + V::<L>::select(in_domain(p, x, &k3), zero, nan);
         put(doms, i, dom);
         for (c, r) in [k3.dpx, k3.dpy, k3.w2, k3.darc].into_iter().enumerate() {
-            let a = (get(&k2s[c], i) + r).mul_add(V::<L>::splat(2.0), get(&acc[c], i));
+            let a = rk4_partial(get(&acc[c], i), get(&k2s[c], i), r);
             put(&mut acc[c], i, a);
         }
-        put(&mut at_a[0], i, k3.dpx.mul_add(dt, get(&cur.px, i)));
-        put(&mut at_a[1], i, k3.dpy.mul_add(dt, get(&cur.py, i)));
+        put(&mut at_a[0], i, stage_point(get(&cur.px, i), k3.dpx, dt));
+        put(&mut at_a[1], i, stage_point(get(&cur.py, i), k3.dpy, dt));
     });
     // Stage 4 and the new state. Where stage 1 is defined the state is finite, so a finite new
     // state has finite controls at every stage, and with `in_domain` at each that is exactly
@@ -628,10 +651,10 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
         let k4 = field_with(p, law, k_of(i), x, y, delta, r);
         let q = [get(&cur.px, i), get(&cur.py, i), get(&cur.th, i), get(&cur.arc, i)];
         let n = [
-            (get(&acc[0], i) + k4.dpx).mul_add(h6, q[0]),
-            (get(&acc[1], i) + k4.dpy).mul_add(h6, q[1]),
-            (get(&acc[2], i) + k4.w2).mul_add(-h6, q[2]),
-            (get(&acc[3], i) + k4.darc).mul_add(h6, q[3]),
+            rk4_sum(q[0], get(&acc[0], i), k4.dpx, h6),
+            rk4_sum(q[1], get(&acc[1], i), k4.dpy, h6),
+            rk4_sum(q[2], get(&acc[2], i), k4.w2, -h6),
+            rk4_sum(q[3], get(&acc[3], i), k4.darc, h6),
         ];
         let finite = ((n[0] - n[0]) + (n[1] - n[1]) + (n[2] - n[2]) + (n[3] - n[3])).eq(zero);
         let good = in_domain(p, x, &k4) & get(doms, i).eq(zero) & finite;
@@ -688,6 +711,7 @@ fn settle_stops<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, prev: &LaneSt
             let c = if codes[1] != RUNNING { codes[1] } else { c };
             (if codes[0] != RUNNING { codes[0] } else { c }, q, step + 1)
         };
+        debug_assert_ne!(status, RUNNING, "lane {i} stopped at step {step} for no reason the scalar path finds");
         next.status[i] = status;
         for (r, v) in stop.iter_mut().zip([last[0], last[1], last[2], last[3], samples as f64]) {
             r[i] = v;
@@ -1112,6 +1136,23 @@ mod tests {
             }
         }
         assert!(cases > 20, "{cases}");
+    }
+
+    #[test]
+    fn a_stop_at_a_stage_point_on_the_domain_edge_is_named() {
+        // Step 0's stage-4 range here is 1.5 m, the minimum, exactly by the kernel's fused
+        // arithmetic (a collision) and 1.5 m + 1 ulp by `simulate`'s (which converges).
+        // `settle_stops` must redo the step with the kernel's arithmetic and name the
+        // collision; before it shared the kernel's `stage_point` / `rk4_sum` it found no
+        // reason for the stop and the lane froze at its start (found in review).
+        let c = Controller::new(1.0, Gain::diagonal(1.0, 17.1).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let pose = [-3.004010520022227, 0.0, 0.0];
+        let sc = Scenario::new(Point2::new(0.0, 0.0), Vector3::from(pose), c, 0.1, 1.0, 1e-3, 1.5).unwrap();
+        assert_eq!(simulate(&sc).outcome.status, Status::Converged);
+        for gains in [BatchGains::Diagonal(&[1.0, 17.1]), BatchGains::Full(&[1.0, 0.0, 0.0, 17.1])] {
+            let o = simulate_batch(&sc, &pose, gains, &BatchOptions::default()).unwrap()[0];
+            assert_eq!((o.status, o.samples), (Status::Collision, 1), "{o:?}");
+        }
     }
 
     #[test]
