@@ -150,7 +150,7 @@ impl PyStack {
         let points: Vec<[f64; 3]> =
             (0..lm.nrows()).map(|i| [lm[[i, 0]], lm[[i, 1]], if width == 3 { lm[[i, 2]] } else { 0.0 }]).collect();
         let sensors = sensors.iter().enumerate().map(|(i, d)| sensor_from(i, d, space)).collect::<PyResult<Vec<_>>>()?;
-        // A bad index is a bad value, as `evs.Stack` reports it (the Rust core calls it a shape).
+        // A bad index is a bad value (as in the core), named the way `evs.Stack` names it.
         if let Some((i, s)) = sensors.iter().enumerate().find(|(_, s)| s.landmark >= points.len()) {
             let reason = format!("the stack has {} landmark(s) (indices 0..{})", points.len(), points.len() - 1);
             return Err(bad_sensor(i, "landmark", s.landmark, &reason).into());

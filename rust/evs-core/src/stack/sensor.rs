@@ -170,11 +170,11 @@ impl Sensor {
     pub(crate) fn validate(&self, index: usize, space: Space, landmarks: usize) -> Result<()> {
         let name = self.model.name();
         if self.landmark >= landmarks {
-            return Err(EvsError::Shape {
-                name: "sensors",
-                got: format!("sensor {index} ({name}) on landmark {}", self.landmark),
-                expected: format!("a landmark index < {landmarks}"),
-            });
+            return Err(EvsError::invalid(
+                "sensors",
+                format!("sensor {index} ({name}) on landmark {}", self.landmark),
+                format!("the stack has {landmarks} landmark(s) (indices 0..{})", landmarks.saturating_sub(1)),
+            ));
         }
         if !self.model.supports(space) {
             let hint = if space == Space::Planar { "image_point is SE(3)-only; use bearing" } else { "bearing is SE(2)-only; use image_point" };
@@ -343,7 +343,8 @@ mod tests {
         assert!(e.to_string().contains("sensor 3 (bearing)") && e.to_string().contains("spatial"), "{e}");
         let e = Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0).validate(1, Space::Planar, 1).unwrap_err();
         assert!(e.to_string().contains("sensor 1 (image_point)"), "{e}");
-        assert!(matches!(Sensor::new(SensorModel::Range, 2).validate(0, Space::Planar, 2), Err(EvsError::Shape { .. })));
+        let e = Sensor::new(SensorModel::Range, 2).validate(0, Space::Planar, 2).unwrap_err();
+        assert!(matches!(e, EvsError::InvalidParameter { name: "sensors", .. }) && e.to_string().contains("indices 0..1"), "{e}");
         let e = Sensor::new(SensorModel::Bearing { focal_length: -1.0 }, 0).validate(0, Space::Planar, 1).unwrap_err();
         assert!(e.to_string().contains("focal_length = -1.0"), "{e}");
         assert!(Sensor::new(SensorModel::Bearing { focal_length: f64::NAN }, 0).validate(0, Space::Planar, 1).is_err());

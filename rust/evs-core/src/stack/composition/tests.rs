@@ -153,7 +153,7 @@ fn bad_stacks_are_refused() {
     let bearing = Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0);
     let img = Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0);
     let e = Stack::new(Robot::unicycle(), vec![[1.0, 0.0, 0.0]], vec![bearing, Sensor::new(SensorModel::Range, 1)]).unwrap_err();
-    assert!(matches!(&e, EvsError::Shape { name: "sensors", .. }) && e.to_string().contains("sensor 1 (range) on landmark 1"), "{e}");
+    assert!(matches!(&e, EvsError::InvalidParameter { name: "sensors", .. }) && e.to_string().contains("sensor 1 (range) on landmark 1"), "{e}");
     assert!(Stack::new(Robot::free_flyer(), vec![[1.0, 0.0, 0.0]], vec![bearing]).unwrap_err().to_string().contains("sensor 0 (bearing)"));
     assert!(Stack::new(Robot::omnidirectional(), vec![[1.0, 0.0, 0.0]], vec![img]).unwrap_err().to_string().contains("sensor 0 (image_point)"));
     let e = Stack::new(Robot::unicycle(), vec![[1.0, 0.0, 0.0], [f64::NAN, 0.0, 0.0]], vec![bearing]).unwrap_err();
