@@ -10,12 +10,11 @@
 //! as `d = p_w − R(θ) p`), and it needs no trigonometry inside the loop, which is what makes
 //! the batch engine fast.
 
-use crate::actuation::unicycle_actuation;
 use crate::controller::{Controller, Law};
 use crate::error::{EvsError, Result, finite, nonnegative, positive};
 use crate::feature::{Features, feature_map};
 use crate::integrator::rk4_step_from;
-use crate::landmark::{landmark_jacobian, landmark_map_xyt, pose_from_landmark};
+use crate::landmark::{landmark_map_xyt, pose_from_landmark};
 use nalgebra::{Point2, Vector2, Vector3, Vector4};
 
 /// The integrated state `[p_x, p_y, θ, arc length]`: the target in the body frame (m), the
@@ -244,11 +243,14 @@ impl Scenario {
     }
 }
 
-/// `q̇` of the loop state for the body-frame target `p` under control `u`.
+/// `q̇` of the loop state for the body-frame target `p` under control `u`:
+/// `ṗ = J_ℓ(p) M u = [−u₁ + y u₂, −x u₂]` (eq. 9 with the unicycle's `M`), `θ̇ = u₂` and the
+/// speed `|u₁|`. Written out, because the product of the 2 × 3 and 3 × 2 matrices spends
+/// 16 multiplications on zeros and ones (it made the real loop 15 % slower); equal to the
+/// composed maps (`tests::loop_rate_is_the_composed_maps`).
 #[inline]
 pub(crate) fn loop_rate(p: &Point2<f64>, u: &Vector2<f64>) -> LoopState {
-    let p_dot = landmark_jacobian(p) * unicycle_actuation() * u;
-    Vector4::new(p_dot[0], p_dot[1], u[1], u[0].abs())
+    Vector4::new(-u[0] + p.y * u[1], -p.x * u[1], u[1], u[0].abs())
 }
 
 /// Ranges at or below this are a collision whatever `min_range` says: the bearing and the
@@ -480,6 +482,22 @@ mod tests {
     fn paper(gain: Gain, dt: f64, duration: f64) -> Scenario {
         let c = Controller::new(1.0, gain, Vector2::new(0.0, 2.0)).unwrap();
         Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, dt, duration, 1e-3, 0.0).unwrap()
+    }
+
+    #[test]
+    fn loop_rate_is_the_composed_maps() {
+        use crate::actuation::unicycle_actuation;
+        use crate::landmark::landmark_jacobian;
+        // The written-out ṗ against J_ℓ(p) M u, to the bit (the matrix product's extra terms
+        // are exact zeros), over a spread of points and controls.
+        let mut r = crate::testing::uniform(3);
+        for _ in 0..2000 {
+            let p = Point2::new(20.0 * r() - 10.0, 20.0 * r() - 10.0);
+            let u = Vector2::new(10.0 * r() - 5.0, 10.0 * r() - 5.0);
+            let p_dot = landmark_jacobian(&p) * unicycle_actuation() * u;
+            let q = loop_rate(&p, &u);
+            assert_eq!([q[0], q[1], q[2], q[3]], [p_dot[0], p_dot[1], u[1], u[0].abs()], "p {p:?} u {u:?}");
+        }
     }
 
     fn row<const N: usize>(v: &[f64], k: usize) -> [f64; N] {
