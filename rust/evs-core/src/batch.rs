@@ -995,22 +995,37 @@ mod tests {
         }
     }
 
+    /// The field constants of the awkward-coordinate tests: λ ≠ 1, the goal off the axis.
+    fn awkward_params() -> Params {
+        Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, g_star: 0.1 / 0.7, delta_star: 2.0, range_floor: 0.1 }
+    }
+
+    /// Gains from vanishing to overflowing, one of them rotating.
+    const AWKWARD_GAINS: [[f64; 4]; 4] = [[1.0, 0.0, 0.0, 1.0], [2.0, 3.0, -3.0, 0.5], [1e300, 0.0, 0.0, 1e300], [1e-300, 0.0, 0.0, 1e-300]];
+
+    /// Each coordinate and its negation.
+    fn signed(coords: &[f64]) -> Vec<f64> {
+        coords.iter().flat_map(|&c| [c, -c]).collect()
+    }
+
+    /// The barrier law of `barrier_scenario` with a 1.2 rad field of view.
+    fn fov_barrier() -> BarrierLaw {
+        match *barrier_scenario(1.0, Some(1.2)).controller.law() {
+            Law::Barrier(b) => b,
+            _ => unreachable!(),
+        }
+    }
+
     #[test]
     fn domain_masks_are_the_status_codes() {
         // The kernel's masks against `status_code` (the precedence of `Scenario::observe`) on
         // every combination of awkward coordinates and gains, under both laws' fields.
-        let p = Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, g_star: 0.1 / 0.7, delta_star: 2.0, range_floor: 0.1 };
-        let coords = [0.0, -0.0, 1e-320, 1e-200, 0.05, 0.1, 1.0, 3.0, 1e154, 1e200, 1.7e308, f64::INFINITY, f64::NAN];
-        let coords: Vec<f64> = coords.iter().flat_map(|&c| [c, -c]).collect();
-        let gains = [[1.0, 0.0, 0.0, 1.0], [2.0, 3.0, -3.0, 0.5], [1e300, 0.0, 0.0, 1e300], [1e-300, 0.0, 0.0, 1e-300]];
-        let barrier = match *barrier_scenario(1.0, Some(1.2)).controller.law() {
-            Law::Barrier(b) => b,
-            _ => unreachable!(),
-        };
+        let (p, barrier) = (awkward_params(), fov_barrier());
+        let coords = signed(&[0.0, 1e-320, 1e-200, 0.05, 0.1, 1.0, 3.0, 1e154, 1e200, 1.7e308, f64::INFINITY, f64::NAN]);
         let mut defined = 0;
         for &x in &coords {
             for &y in &coords {
-                for k in gains {
+                for k in AWKWARD_GAINS {
                     for e in [field(&p, &Proportional::<true>, k, x, y), field(&p, &Proportional::<false>, k, x, y), field(&p, &Barrier::<true>(barrier), k, x, y), field(&p, &Barrier::<false>(barrier), k, x, y)] {
                         let mask = in_domain(&p, x, &e) & finite_control(&e);
                         assert_eq!(mask, status_code(&p, x, y, &e) == RUNNING, "x {x:e} y {y:e} k {k:?}");
@@ -1105,14 +1120,8 @@ mod tests {
         // `step_lanes` checks stage 1's control for finiteness only through the new state: on
         // every awkward coordinate where the law is in its domain but the control is not
         // finite, one RK4 step from there must give a non-finite state, under every law.
-        let p = Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, g_star: 0.1 / 0.7, delta_star: 2.0, range_floor: 0.1 };
-        let coords = [1e-320, 1e-300, 1e-200, 1e-160, 0.05, 0.1, 1.0, 3.0, 1e150, 1e154, 1e200, 1e300, 1.7e308];
-        let coords: Vec<f64> = coords.iter().flat_map(|&c| [c, -c]).collect();
-        let gains = [[1.0, 0.0, 0.0, 1.0], [2.0, 3.0, -3.0, 0.5], [1e300, 0.0, 0.0, 1e300], [1e-300, 0.0, 0.0, 1e-300]];
-        let barrier = match *barrier_scenario(1.0, Some(1.2)).controller.law() {
-            Law::Barrier(b) => b,
-            _ => unreachable!(),
-        };
+        let (p, barrier) = (awkward_params(), fov_barrier());
+        let coords = signed(&[1e-320, 1e-300, 1e-200, 1e-160, 0.05, 0.1, 1.0, 3.0, 1e150, 1e154, 1e200, 1e300, 1.7e308]);
         fn check<L: LaneLaw>(p: &Params, law: L, k: [f64; 4], x: f64, y: f64) -> bool {
             let k = law.lane_gain(p, k);
             let k1 = field(p, &law, k, x, y);
@@ -1127,7 +1136,7 @@ mod tests {
         let mut cases = 0;
         for &x in &coords {
             for &y in &coords {
-                for k in gains {
+                for k in AWKWARD_GAINS {
                     cases += check(&p, Proportional::<true>, k, x, y) as usize;
                     cases += check(&p, Proportional::<false>, [k[0], 0.0, 0.0, k[3]], x, y) as usize;
                     cases += check(&p, Barrier::<true>(barrier), k, x, y) as usize;
