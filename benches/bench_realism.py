@@ -42,13 +42,18 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "realism.md"
 
 
-def workload() -> tuple[evs.Scenario, dict[str, evs.Scenario], samplers.Annulus, samplers.UniformGain]:
+def workload() -> tuple[
+    evs.Scenario, dict[str, evs.Scenario], samplers.Annulus, samplers.UniformGain
+]:
     ideal = evs.Scenario.paper()
     rows = {
         "ideal": ideal,
         "real, perfect": ideal.replace(timing=evs.Timing()),
-        "real, noisy": ideal.replace(camera=evs.Camera(pixel_noise=1.0), sonar=evs.Sonar(range_noise=0.01),
-                                     timing=evs.Timing(control_period=0.05, latency=1)),
+        "real, noisy": ideal.replace(
+            camera=evs.Camera(pixel_noise=1.0),
+            sonar=evs.Sonar(range_noise=0.01),
+            timing=evs.Timing(control_period=0.05, latency=1),
+        ),
     }
     poses = samplers.Annulus(radius=(3.0, 8.0), heading_spread=math.radians(30.0))
     gains = samplers.UniformGain(k1=(0.5, 2.0), k2=(0.5, 2.0))
@@ -77,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
             res = evs.sweep(sc, poses, gains, n=n, seed=0, progress=False)
             times[name].append(time.perf_counter() - t0)
             results[name] = res
-            print(f"  repeat {rep + 1}/{repeats} {name:<14} {times[name][-1]:.3f} s", file=sys.stderr)
+            print(
+                f"  repeat {rep + 1}/{repeats} {name:<14} {times[name][-1]:.3f} s", file=sys.stderr
+            )
 
     base = statistics.median(times["ideal"])
     lines = [
@@ -94,8 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in rows:
         med, res = statistics.median(times[name]), results[name]
         simulated = int(np.sum(res.samples))
-        lines.append(f"| {name} | {med:.3f} s | {min(times[name]):.3f} s | {n * steps / med:.3g} | {simulated / med:.3g} | "
-                     f"{med / base:.2f} | {np.mean(res.converged):.3f} |")
+        lines.append(
+            f"| {name} | {med:.3f} s | {min(times[name]):.3f} s | {n * steps / med:.3g} | {simulated / med:.3g} | "
+            f"{med / base:.2f} | {np.mean(res.converged):.3f} |"
+        )
     noisy = rows["real, noisy"]
     lines += [
         "",

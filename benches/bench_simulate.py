@@ -52,7 +52,9 @@ GAIN = ((1.0, 0.0), (0.0, 1.0))
 DT = 0.01
 STEPS = 2000
 
-History = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # t, pose, s, u, landmark
+History = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]  # t, pose, s, u, landmark
 
 
 # -- the numpy loop ------------------------------------------------------------------------------
@@ -68,7 +70,9 @@ def numpy_loop() -> History:
         feat = np.array([LAMBDA * p[1] / p[0], np.hypot(p[0], p[1])])  # h(p) = (λy/x, |p|)
         gamma, delta = feat
         eta = np.hypot(gamma, LAMBDA)
-        jac = np.array([[gamma * eta / (delta * LAMBDA), -eta**2 / LAMBDA], [-LAMBDA / eta, 0.0]])  # eq. 14
+        jac = np.array(
+            [[gamma * eta / (delta * LAMBDA), -(eta**2) / LAMBDA], [-LAMBDA / eta, 0.0]]
+        )  # eq. 14
         u = np.linalg.solve(jac, k @ (s_star - feat))
         return u, feat, p
 
@@ -197,7 +201,10 @@ def core_row() -> Callable[[], History]:
 
 def agreement(reference: History, other: History) -> tuple[float, float]:
     """(max |Δ| of the final pose and features, max |Δ| over the whole history)."""
-    final = max(float(np.max(np.abs(reference[1][-1] - other[1][-1]))), float(np.max(np.abs(reference[2][-1] - other[2][-1]))))
+    final = max(
+        float(np.max(np.abs(reference[1][-1] - other[1][-1]))),
+        float(np.max(np.abs(reference[2][-1] - other[2][-1]))),
+    )
     history = max(float(np.max(np.abs(a - b))) for a, b in zip(reference, other))
     return final, history
 
@@ -239,10 +246,17 @@ def machine() -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=30, help="round-robin rounds (default 30)")
-    parser.add_argument("--budget", type=float, default=0.02,
-                        help="seconds each row gets per round; fast rows repeat within it (default 0.02)")
-    parser.add_argument("--out", default=str(Path(__file__).with_name("results") / "simulate.md"),
-                        help="markdown report ('' to write nothing)")
+    parser.add_argument(
+        "--budget",
+        type=float,
+        default=0.02,
+        help="seconds each row gets per round; fast rows repeat within it (default 0.02)",
+    )
+    parser.add_argument(
+        "--out",
+        default=str(Path(__file__).with_name("results") / "simulate.md"),
+        help="markdown report ('' to write nothing)",
+    )
     args = parser.parse_args(argv)
 
     rows: dict[str, Callable[[], History]] = {
@@ -257,7 +271,9 @@ def main(argv: list[str] | None = None) -> int:
         notes.append("numba is not installed: no numba row (pip install -e '.[bench]').")
     else:
         rows["numba loop"], compile_time = compiled
-        notes.append(f"numba's first call (compilation) took {compile_time:.2f} s and is not timed.")
+        notes.append(
+            f"numba's first call (compilation) took {compile_time:.2f} s and is not timed."
+        )
 
     # 1. Agreement, before any timing.
     reference = rows["evs.simulate"]()
@@ -266,7 +282,10 @@ def main(argv: list[str] | None = None) -> int:
         final, history = agreement(reference, fn())
         agree[name] = (final, history)
         if final > 1e-9:
-            print(f"{name} disagrees with evs.simulate: max |Δ final state| = {final:.3g} > 1e-9", file=sys.stderr)
+            print(
+                f"{name} disagrees with evs.simulate: max |Δ final state| = {final:.3g} > 1e-9",
+                file=sys.stderr,
+            )
             return 1
 
     # 2. Timing, round robin; fast rows repeat within their per-round budget.

@@ -68,8 +68,16 @@ class Model:
         return max(self.min_range, RANGE_FLOOR)
 
 
-def sample_workload(n: int, seed: int, target=(6.0, 3.0), r_min=3.0, r_max=8.0,
-                    heading_spread_deg=30.0, gain_low=0.5, gain_high=2.0):
+def sample_workload(
+    n: int,
+    seed: int,
+    target=(6.0, 3.0),
+    r_min=3.0,
+    r_max=8.0,
+    heading_spread_deg=30.0,
+    gain_low=0.5,
+    gain_high=2.0,
+):
     """N random starts and diagonal gains: positions uniform (by area) in the annulus r_min..r_max
     around the target, heading so that the target lies within ±heading_spread of the optical
     axis, each gain entry uniform in [gain_low, gain_high]. Returns poses (N,3), gains (N,2)."""
@@ -131,6 +139,7 @@ def _check_chart(chart: str) -> None:
 # numpy: vectorized over trajectories
 # ---------------------------------------------------------------------------------------------
 
+
 def _np_law(m: Model, px, py, k):
     """Features, control and the status code (None: all fine) at body-frame targets (px, py)."""
     lam = m.focal_length
@@ -149,7 +158,9 @@ def _np_law(m: Model, px, py, k):
     if not ok.all():  # rare: name the reason, in the order the checks are made
         code = np.select(
             [~(np.isfinite(px) & np.isfinite(py)), ~(px > 0.0), ~(delta > m.range_floor), ~ok],
-            [NUMERICAL_FAILURE, TARGET_LOST, COLLISION, NUMERICAL_FAILURE], 0).astype(np.int8)
+            [NUMERICAL_FAILURE, TARGET_LOST, COLLISION, NUMERICAL_FAILURE],
+            0,
+        ).astype(np.int8)
     return gamma, delta, u1, u2, code
 
 
@@ -215,12 +226,16 @@ def _first_failure(code, new):
 NUMPY_BLOCK = 16384
 
 
-def numpy_sweep(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str = "world",
-                block: int = NUMPY_BLOCK) -> dict[str, np.ndarray]:
+def numpy_sweep(
+    m: Model, poses: np.ndarray, gains: np.ndarray, chart: str = "world", block: int = NUMPY_BLOCK
+) -> dict[str, np.ndarray]:
     """The trajectories in blocks of `block`, each block vectorized over its trajectories."""
     _check_chart(chart)
     n = len(poses)
-    parts = [_numpy_block(m, poses[i:i + block], gains[i:i + block], chart) for i in range(0, n, block)]
+    parts = [
+        _numpy_block(m, poses[i : i + block], gains[i : i + block], chart)
+        for i in range(0, n, block)
+    ]
     if len(parts) == 1:
         return parts[0]
     if not parts:
@@ -228,7 +243,9 @@ def numpy_sweep(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str = "wo
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def _numpy_block(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str) -> dict[str, np.ndarray]:
+def _numpy_block(
+    m: Model, poses: np.ndarray, gains: np.ndarray, chart: str
+) -> dict[str, np.ndarray]:
     """All trajectories advance together; one that stops is written out and leaves the arrays."""
     f = _WorldRate if chart == "world" else _LandmarkRate
     n = len(poses)
@@ -238,12 +255,21 @@ def _numpy_block(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str) -> 
     q = f.start(m, poses)
     st = {  # per running trajectory
         "idx": np.arange(n),
-        "k0": kr[:, 0].copy(), "k1": kr[:, 1].copy(), "k2": kr[:, 2].copy(), "k3": kr[:, 3].copy(),
+        "k0": kr[:, 0].copy(),
+        "k1": kr[:, 1].copy(),
+        "k2": kr[:, 2].copy(),
+        "k3": kr[:, 3].copy(),
         # the state at the last sample recorded (the outcome if the run stops now)
-        "r0": q[0].copy(), "r1": q[1].copy(), "r2": q[2].copy(),
-        "gamma": np.zeros(n), "delta": np.zeros(n),
-        "path": np.zeros(n), "rmin": np.full(n, np.inf), "gmax": np.zeros(n),
-        "u1max": np.zeros(n), "u2max": np.zeros(n),
+        "r0": q[0].copy(),
+        "r1": q[1].copy(),
+        "r2": q[2].copy(),
+        "gamma": np.zeros(n),
+        "delta": np.zeros(n),
+        "path": np.zeros(n),
+        "rmin": np.full(n, np.inf),
+        "gmax": np.zeros(n),
+        "u1max": np.zeros(n),
+        "u2max": np.zeros(n),
         "since": np.full(n, np.nan),  # start of the current stretch inside the tolerance
         "samples": np.zeros(n, np.int64),
     }
@@ -253,7 +279,9 @@ def _numpy_block(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str) -> 
         nonlocal q
         gone = ~keep
         i = st["idx"][gone]
-        out["final_pose"][i] = np.column_stack(f.pose(m, [st["r0"][gone], st["r1"][gone], st["r2"][gone]]))
+        out["final_pose"][i] = np.column_stack(
+            f.pose(m, [st["r0"][gone], st["r1"][gone], st["r2"][gone]])
+        )
         out["final_s"][i] = np.column_stack([st["gamma"][gone], st["delta"][gone]])
         out["path_length"][i] = st["path"][gone]
         out["min_range"][i] = st["rmin"][gone]
@@ -303,7 +331,9 @@ def _numpy_block(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str) -> 
             r2, _, _, _, _, e2 = f.rate(m, [a + b * h for a, b in zip(q, r1)], k)
             r3, _, _, _, _, e3 = f.rate(m, [a + b * h for a, b in zip(q, r2)], k)
             r4, _, _, _, _, e4 = f.rate(m, [a + b * dt for a, b in zip(q, r3)], k)
-            nq = [a + (b1 + (b2 + b3) * 2.0 + b4) * w for a, b1, b2, b3, b4 in zip(q, r1, r2, r3, r4)]
+            nq = [
+                a + (b1 + (b2 + b3) * 2.0 + b4) * w for a, b1, b2, b3, b4 in zip(q, r1, r2, r3, r4)
+            ]
             code = _first_failure(_first_failure(e2, e3), e4)
             finite = np.logical_and.reduce([np.isfinite(c) for c in nq])
             if code is not None or not finite.all():
@@ -322,6 +352,7 @@ def _numpy_block(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str) -> 
 # ---------------------------------------------------------------------------------------------
 # numba: one scalar loop per trajectory, prange over trajectories
 # ---------------------------------------------------------------------------------------------
+
 
 def _build_numba():
     from numba import njit, prange
@@ -359,14 +390,35 @@ def _build_numba():
         s = math.sin(th)
         dx = tx - x
         dy = ty - y
-        code, gamma, delta, u1, u2 = law(lam, g_star, d_star, floor, k0, k1, k2, k3, full,
-                                         c * dx + s * dy, -s * dx + c * dy)
+        code, gamma, delta, u1, u2 = law(
+            lam, g_star, d_star, floor, k0, k1, k2, k3, full, c * dx + s * dy, -s * dx + c * dy
+        )
         return code, u1 * c, u1 * s, u2, gamma, delta, u1, u2
 
     @njit(parallel=True, fastmath=False)
-    def sweep_world(poses, k, full, tx, ty, lam, g_star, d_star, dt, steps, tol, floor,
-                    final_pose, final_s, convergence_time, path_length, min_range, max_abs_bearing,
-                    peak_abs_u, status, samples):
+    def sweep_world(
+        poses,
+        k,
+        full,
+        tx,
+        ty,
+        lam,
+        g_star,
+        d_star,
+        dt,
+        steps,
+        tol,
+        floor,
+        final_pose,
+        final_s,
+        convergence_time,
+        path_length,
+        min_range,
+        max_abs_bearing,
+        peak_abs_u,
+        status,
+        samples,
+    ):
         h = 0.5 * dt
         w = dt / 6.0
         for i in prange(poses.shape[0]):
@@ -379,8 +431,9 @@ def _build_numba():
             stopped = 0
             count = 0
             for step in range(steps + 1):
-                code, ax, ay, at, gamma, delta, u1, u2 = world_rate(tx, ty, lam, g_star, d_star, floor,
-                                                                    k0, k1, k2, k3, full, x, y, th)
+                code, ax, ay, at, gamma, delta, u1, u2 = world_rate(
+                    tx, ty, lam, g_star, d_star, floor, k0, k1, k2, k3, full, x, y, th
+                )
                 if code != 0:
                     stopped = code
                     break
@@ -403,18 +456,60 @@ def _build_numba():
                 count += 1
                 if step == steps:
                     break
-                code, bx, by, bt, _, _, _, _ = world_rate(tx, ty, lam, g_star, d_star, floor, k0, k1, k2, k3, full,
-                                                          x + ax * h, y + ay * h, th + at * h)
+                code, bx, by, bt, _, _, _, _ = world_rate(
+                    tx,
+                    ty,
+                    lam,
+                    g_star,
+                    d_star,
+                    floor,
+                    k0,
+                    k1,
+                    k2,
+                    k3,
+                    full,
+                    x + ax * h,
+                    y + ay * h,
+                    th + at * h,
+                )
                 if code != 0:
                     stopped = code
                     break
-                code, cx_, cy_, ct, _, _, _, _ = world_rate(tx, ty, lam, g_star, d_star, floor, k0, k1, k2, k3, full,
-                                                            x + bx * h, y + by * h, th + bt * h)
+                code, cx_, cy_, ct, _, _, _, _ = world_rate(
+                    tx,
+                    ty,
+                    lam,
+                    g_star,
+                    d_star,
+                    floor,
+                    k0,
+                    k1,
+                    k2,
+                    k3,
+                    full,
+                    x + bx * h,
+                    y + by * h,
+                    th + bt * h,
+                )
                 if code != 0:
                     stopped = code
                     break
-                code, dx_, dy_, dt_, _, _, _, _ = world_rate(tx, ty, lam, g_star, d_star, floor, k0, k1, k2, k3, full,
-                                                             x + cx_ * dt, y + cy_ * dt, th + ct * dt)
+                code, dx_, dy_, dt_, _, _, _, _ = world_rate(
+                    tx,
+                    ty,
+                    lam,
+                    g_star,
+                    d_star,
+                    floor,
+                    k0,
+                    k1,
+                    k2,
+                    k3,
+                    full,
+                    x + cx_ * dt,
+                    y + cy_ * dt,
+                    th + ct * dt,
+                )
                 if code != 0:
                     stopped = code
                     break
@@ -431,13 +526,35 @@ def _build_numba():
             min_range[i], max_abs_bearing[i] = rmin, gmax
             peak_abs_u[i, 0], peak_abs_u[i, 1] = u1max, u2max
             samples[i] = count
-            status[i] = stopped if stopped != 0 else (NOT_CONVERGED if math.isnan(since) else CONVERGED)
+            status[i] = (
+                stopped if stopped != 0 else (NOT_CONVERGED if math.isnan(since) else CONVERGED)
+            )
             convergence_time[i] = since if status[i] == CONVERGED else math.nan
 
     @njit(parallel=True, fastmath=False)
-    def sweep_landmark(poses, k, full, tx, ty, lam, g_star, d_star, dt, steps, tol, floor,
-                       final_pose, final_s, convergence_time, path_length, min_range, max_abs_bearing,
-                       peak_abs_u, status, samples):
+    def sweep_landmark(
+        poses,
+        k,
+        full,
+        tx,
+        ty,
+        lam,
+        g_star,
+        d_star,
+        dt,
+        steps,
+        tol,
+        floor,
+        final_pose,
+        final_s,
+        convergence_time,
+        path_length,
+        min_range,
+        max_abs_bearing,
+        peak_abs_u,
+        status,
+        samples,
+    ):
         h = 0.5 * dt
         w = dt / 6.0
         for i in prange(poses.shape[0]):
@@ -456,7 +573,9 @@ def _build_numba():
             stopped = 0
             count = 0
             for step in range(steps + 1):
-                code, gamma, delta, u1, u2 = law(lam, g_star, d_star, floor, k0, k1, k2, k3, full, px, py)
+                code, gamma, delta, u1, u2 = law(
+                    lam, g_star, d_star, floor, k0, k1, k2, k3, full, px, py
+                )
                 if code != 0:
                     stopped = code
                     break
@@ -500,7 +619,12 @@ def _build_numba():
                 npy = py + (a1 + (b1 + c1) * 2.0 + d1) * w
                 nth = th + (a2 + (b2 + c2) * 2.0 + d2) * w
                 narc = arc + (a3 + (b3 + c3) * 2.0 + d3) * w
-                if not (math.isfinite(npx) and math.isfinite(npy) and math.isfinite(nth) and math.isfinite(narc)):
+                if not (
+                    math.isfinite(npx)
+                    and math.isfinite(npy)
+                    and math.isfinite(nth)
+                    and math.isfinite(narc)
+                ):
                     stopped = NUMERICAL_FAILURE
                     break
                 px, py, th, arc = npx, npy, nth, narc
@@ -511,13 +635,19 @@ def _build_numba():
                 final_pose[i, 1] = ty - (s * rpx + c * rpy)
                 final_pose[i, 2] = rt
             else:
-                final_pose[i, 0], final_pose[i, 1], final_pose[i, 2] = poses[i, 0], poses[i, 1], poses[i, 2]
+                final_pose[i, 0], final_pose[i, 1], final_pose[i, 2] = (
+                    poses[i, 0],
+                    poses[i, 1],
+                    poses[i, 2],
+                )
             final_s[i, 0], final_s[i, 1] = gamma_r, delta_r
             path_length[i] = rarc
             min_range[i], max_abs_bearing[i] = rmin, gmax
             peak_abs_u[i, 0], peak_abs_u[i, 1] = u1max, u2max
             samples[i] = count
-            status[i] = stopped if stopped != 0 else (NOT_CONVERGED if math.isnan(since) else CONVERGED)
+            status[i] = (
+                stopped if stopped != 0 else (NOT_CONVERGED if math.isnan(since) else CONVERGED)
+            )
             convergence_time[i] = since if status[i] == CONVERGED else math.nan
 
     return {"world": sweep_world, "landmark": sweep_landmark}
@@ -526,7 +656,9 @@ def _build_numba():
 _NUMBA_KERNELS = None
 
 
-def numba_sweep(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str = "world") -> dict[str, np.ndarray]:
+def numba_sweep(
+    m: Model, poses: np.ndarray, gains: np.ndarray, chart: str = "world"
+) -> dict[str, np.ndarray]:
     """The first call of each chart compiles its kernel (see the bench's warm-up)."""
     global _NUMBA_KERNELS
     _check_chart(chart)
@@ -537,11 +669,28 @@ def numba_sweep(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str = "wo
     kr = gain_rows(gains)
     full = bool(np.any(kr[:, 1] != 0) or np.any(kr[:, 2] != 0))
     _NUMBA_KERNELS[chart](
-        np.ascontiguousarray(poses, dtype=np.float64), kr, full,
-        float(m.target[0]), float(m.target[1]), float(m.focal_length), float(m.desired[0]), float(m.desired[1]),
-        float(m.dt), int(m.steps), float(m.tolerance), float(m.range_floor),
-        out["final_pose"], out["final_s"], out["convergence_time"], out["path_length"],
-        out["min_range"], out["max_abs_bearing"], out["peak_abs_u"], out["status"], out["samples"])
+        np.ascontiguousarray(poses, dtype=np.float64),
+        kr,
+        full,
+        float(m.target[0]),
+        float(m.target[1]),
+        float(m.focal_length),
+        float(m.desired[0]),
+        float(m.desired[1]),
+        float(m.dt),
+        int(m.steps),
+        float(m.tolerance),
+        float(m.range_floor),
+        out["final_pose"],
+        out["final_s"],
+        out["convergence_time"],
+        out["path_length"],
+        out["min_range"],
+        out["max_abs_bearing"],
+        out["peak_abs_u"],
+        out["status"],
+        out["samples"],
+    )
     return _finish(m, out)
 
 
@@ -549,8 +698,15 @@ def numba_sweep(m: Model, poses: np.ndarray, gains: np.ndarray, chart: str = "wo
 # scipy: solve_ivp per trajectory (adaptive step), outcome sampled on the fixed grid k·dt
 # ---------------------------------------------------------------------------------------------
 
-def scipy_sweep(m: Model, poses: np.ndarray, gains: np.ndarray, method: str = "DOP853",
-                rtol: float = 1e-10, atol: float = 1e-12) -> dict[str, np.ndarray]:
+
+def scipy_sweep(
+    m: Model,
+    poses: np.ndarray,
+    gains: np.ndarray,
+    method: str = "DOP853",
+    rtol: float = 1e-10,
+    atol: float = 1e-12,
+) -> dict[str, np.ndarray]:
     """One `solve_ivp` of the world-pose loop per trajectory, with terminal events for the
     target leaving the half-plane in front of the camera and for the range reaching the floor.
     The solver picks its own steps; the metrics are computed on the samples t = k·dt,
@@ -600,8 +756,16 @@ def scipy_sweep(m: Model, poses: np.ndarray, gains: np.ndarray, method: str = "D
             return (u1 * c, u1 * s, u2)
 
         with np.errstate(all="ignore"):
-            sol = solve_ivp(rhs, (0.0, t_end), poses[i], method=method, t_eval=t_eval, rtol=rtol, atol=atol,
-                            events=(lost, collision))
+            sol = solve_ivp(
+                rhs,
+                (0.0, t_end),
+                poses[i],
+                method=method,
+                t_eval=t_eval,
+                rtol=rtol,
+                atol=atol,
+                events=(lost, collision),
+            )
         q = sol.y.T
         ok = np.all(np.isfinite(q), axis=1)
         q = q[: len(q) if ok.all() else int(np.argmin(ok))]

@@ -30,7 +30,12 @@ class StandinToken:
         return self._event.is_set()
 
 
-def reference_batch(scenario: Scenario, poses: np.ndarray, gains: np.ndarray | None, cancel: StandinToken | None = None) -> dict[str, np.ndarray]:
+def reference_batch(
+    scenario: Scenario,
+    poses: np.ndarray,
+    gains: np.ndarray | None,
+    cancel: StandinToken | None = None,
+) -> dict[str, np.ndarray]:
     n = len(poses)
     out = {
         "final_pose": np.empty((n, 3)),
@@ -57,14 +62,35 @@ def reference_batch(scenario: Scenario, poses: np.ndarray, gains: np.ndarray | N
             tr = simulate(scenario.replace(**changes))
         except OutOfDomainError as exc:
             status = "target_lost" if "behind" in str(exc) else "collision"
-            row = dict(final_pose=poses[i], final_s=np.nan, final_error=np.nan, status=STATUSES.index(status), converged=False,
-                       convergence_time=np.nan, path_length=0.0, min_range=np.nan, max_abs_bearing=np.nan, peak_abs_u=np.nan,
-                       samples=0, end_time=0.0)
+            row = dict(
+                final_pose=poses[i],
+                final_s=np.nan,
+                final_error=np.nan,
+                status=STATUSES.index(status),
+                converged=False,
+                convergence_time=np.nan,
+                path_length=0.0,
+                min_range=np.nan,
+                max_abs_bearing=np.nan,
+                peak_abs_u=np.nan,
+                samples=0,
+                end_time=0.0,
+            )
         else:
-            row = dict(final_pose=tr.final_pose, final_s=tr.final_s, final_error=tr.final_s - desired,
-                       status=STATUSES.index(tr.status), converged=tr.converged, convergence_time=tr.convergence_time,
-                       path_length=tr.path_length, min_range=tr.min_range, max_abs_bearing=tr.max_abs_bearing,
-                       peak_abs_u=tr.peak_abs_u, samples=len(tr), end_time=tr.t[-1])
+            row = dict(
+                final_pose=tr.final_pose,
+                final_s=tr.final_s,
+                final_error=tr.final_s - desired,
+                status=STATUSES.index(tr.status),
+                converged=tr.converged,
+                convergence_time=tr.convergence_time,
+                path_length=tr.path_length,
+                min_range=tr.min_range,
+                max_abs_bearing=tr.max_abs_bearing,
+                peak_abs_u=tr.peak_abs_u,
+                samples=len(tr),
+                end_time=tr.t[-1],
+            )
         for k, v in row.items():
             out[k][i] = v
         if cancel is not None:

@@ -109,7 +109,9 @@ def flow_step(p_body: np.ndarray, xi: np.ndarray, relative: float = 1e-3) -> flo
     return min(1e-3, relative * float(p_body[0]) / speed) if speed > 0 else 1e-3
 
 
-def fd_jacobian(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, step: float = 1e-4) -> np.ndarray:
+def fd_jacobian(
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, step: float = 1e-4
+) -> np.ndarray:
     """∂f/∂x by central differences, one column per coordinate (step scaled to |x_k|)."""
     x = np.asarray(x, dtype=float)
     cols = []
@@ -124,7 +126,9 @@ def fd_interaction_matrix(pose: np.ndarray, target: np.ndarray, focal_length: fl
     """J by finite differences: column k is d/dt s(g · exp(t M e_k))."""
     p = ell(pose, target)
     cols = [
-        central_difference(lambda t, e=e: features(flow(pose, M @ e, t), target, focal_length), flow_step(p, M @ e))
+        central_difference(
+            lambda t, e=e: features(flow(pose, M @ e, t), target, focal_length), flow_step(p, M @ e)
+        )
         for e in np.eye(2)
     ]
     return np.column_stack(cols)

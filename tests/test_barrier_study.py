@@ -27,11 +27,26 @@ def test_outputs(study) -> None:
     mod, out, rows = study
     assert (out / "figures" / "safe_law.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = (out / "results.md").read_text()
-    assert table.count("\n| ") == 2 + 2 * len(mod.SETTINGS)  # header, rule, one row per setting and law
+    assert table.count("\n| ") == 2 + 2 * len(
+        mod.SETTINGS
+    )  # header, rule, one row per setting and law
     with open(out / "results.csv", newline="") as fh:
         assert len(list(csv.DictReader(fh))) == 2 * len(mod.SETTINGS)
     for r in rows.values():
-        assert sum(r[k] for k in ("converged", "not_converged", "target_lost", "collision", "numerical_failure")) == r["n"] == 1500
+        assert (
+            sum(
+                r[k]
+                for k in (
+                    "converged",
+                    "not_converged",
+                    "target_lost",
+                    "collision",
+                    "numerical_failure",
+                )
+            )
+            == r["n"]
+            == 1500
+        )
 
 
 def test_barrier_law_fails_strictly_less_from_the_same_starts(study) -> None:

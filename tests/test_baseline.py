@@ -26,11 +26,14 @@ def s_b(pose: np.ndarray, lam: float) -> np.ndarray:
     return np.array([lam * y / x, x])
 
 
-@pytest.mark.parametrize("pose, u, lam", [
-    ((0.0, 0.0, 0.0), (0.7, -0.3), 1.0),
-    ((1.0, -2.0, 0.5), (-0.4, 1.2), 0.8),
-    ((3.0, 2.5, -0.2), (1.5, 0.1), 2.0),
-])
+@pytest.mark.parametrize(
+    "pose, u, lam",
+    [
+        ((0.0, 0.0, 0.0), (0.7, -0.3), 1.0),
+        ((1.0, -2.0, 0.5), (-0.4, 1.2), 0.8),
+        ((3.0, 2.5, -0.2), (1.5, 0.1), 2.0),
+    ],
+)
 def test_interaction_matrix_against_finite_differences(pose: tuple, u: tuple, lam: float) -> None:
     pose_a, u_a = np.array(pose), np.array(u)
     rate = np.array([u_a[0] * math.cos(pose_a[2]), u_a[0] * math.sin(pose_a[2]), u_a[1]])
@@ -132,17 +135,20 @@ def test_round_trips() -> None:
     assert "law" not in SC.to_dict() and "law" not in repr(SC)
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(target_size=0.0), "baseline.target_size"),
-    (dict(target_size=-0.5), "baseline.target_size"),
-    (dict(assumed_size=0.0), "baseline.assumed_size"),
-    (dict(size_noise=-1.0), "baseline.size_noise"),
-    (dict(size_noise=math.nan), "baseline.size_noise"),
-    (dict(interaction="halfway"), "baseline.interaction"),
-    (dict(interaction=None), "baseline.interaction"),
-    (dict(depth_from="stereo"), "baseline.depth_from"),
-    (dict(target_size="big"), "baseline.target_size"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(target_size=0.0), "baseline.target_size"),
+        (dict(target_size=-0.5), "baseline.target_size"),
+        (dict(assumed_size=0.0), "baseline.assumed_size"),
+        (dict(size_noise=-1.0), "baseline.size_noise"),
+        (dict(size_noise=math.nan), "baseline.size_noise"),
+        (dict(interaction="halfway"), "baseline.interaction"),
+        (dict(interaction=None), "baseline.interaction"),
+        (dict(depth_from="stereo"), "baseline.depth_from"),
+        (dict(target_size="big"), "baseline.target_size"),
+    ],
+)
 def test_bad_baseline_names_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(evs.InvalidParameterError, match=field.replace(".", r"\.")):
         evs.Baseline(**kwargs)

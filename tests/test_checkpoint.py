@@ -36,7 +36,9 @@ print("RESULT", len(res), res.complete, flush=True)
 
 
 def same(a: evs.SweepResult, b: evs.SweepResult) -> bool:
-    return set(a.columns) == set(b.columns) and all(np.array_equal(a.columns[k], b.columns[k], equal_nan=True) for k in a.columns)
+    return set(a.columns) == set(b.columns) and all(
+        np.array_equal(a.columns[k], b.columns[k], equal_nan=True) for k in a.columns
+    )
 
 
 def chunks(d: Path) -> list[Path]:
@@ -49,7 +51,12 @@ def snapshot(d: Path) -> dict[str, bytes]:
 
 def start_child(out: Path, **kw) -> subprocess.Popen:
     code = CHILD.format(**{**LONG, **kw})
-    return subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", code, str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def wait_for_chunks(p: subprocess.Popen, out: Path, k: int = 1, timeout: float = 60.0) -> None:
@@ -62,7 +69,9 @@ def wait_for_chunks(p: subprocess.Popen, out: Path, k: int = 1, timeout: float =
 
 def long_sweep(**kw):
     cfg = {**LONG, **kw}
-    return evs.sweep(evs.Scenario(duration=cfg.pop("duration")), POSES, GAINS, progress=False, **cfg)
+    return evs.sweep(
+        evs.Scenario(duration=cfg.pop("duration")), POSES, GAINS, progress=False, **cfg
+    )
 
 
 def test_resume_after_kill_9(tmp_path):
@@ -76,7 +85,9 @@ def test_resume_after_kill_9(tmp_path):
     before = {f.name: f.read_bytes() for f in kept}
     resumed = long_sweep(n=12_000, out=out, resume=True)
     assert resumed.complete and len(chunks(out)) == 12
-    assert all(f.read_bytes() == before[f.name] for f in kept)  # finished chunks were kept, not redone
+    assert all(
+        f.read_bytes() == before[f.name] for f in kept
+    )  # finished chunks were kept, not redone
     assert not list(out.glob(".*tmp*"))
     assert same(resumed, long_sweep(n=12_000))
     assert same(evs.SweepResult.load(out), resumed)
@@ -109,14 +120,18 @@ def test_resume_in_process_after_interrupt(tmp_path):
     # lose three chunks, as if the run had been stopped after two
     for f in chunks(out)[2:]:
         f.unlink()
-    again = evs.sweep(SC, POSES, GAINS, n=5000, seed=1, out=out, resume=True, progress=False)  # chunk_size from the manifest
+    again = evs.sweep(
+        SC, POSES, GAINS, n=5000, seed=1, out=out, resume=True, progress=False
+    )  # chunk_size from the manifest
     assert same(again, first)
     assert same(evs.sweep(SC, POSES, GAINS, n=5000, seed=1, progress=False), first)
 
 
 def test_resume_a_complete_or_empty_directory(tmp_path):
     out = tmp_path / "ck"
-    a = evs.sweep(SC, POSES, GAINS, n=2000, chunk_size=500, out=out, resume=True, progress=False)  # nothing there yet
+    a = evs.sweep(
+        SC, POSES, GAINS, n=2000, chunk_size=500, out=out, resume=True, progress=False
+    )  # nothing there yet
     snap = snapshot(out)
     b = evs.sweep(SC, POSES, GAINS, n=2000, chunk_size=500, out=out, resume=True, progress=False)
     assert same(a, b) and snapshot(out) == snap
@@ -166,7 +181,9 @@ def test_a_checkpoint_of_another_sweep_is_refused(tmp_path, change, field):
     args = {**base, **change}
     if isinstance(args["initial_poses"], np.ndarray):
         args.pop("n")
-    with pytest.raises(evs.CheckpointError, match=f"belongs to another sweep \\(differs in: {field}"):
+    with pytest.raises(
+        evs.CheckpointError, match=f"belongs to another sweep \\(differs in: {field}"
+    ):
         evs.sweep(out=out, resume=True, progress=False, **args)
     assert snapshot(out) == snap
 
@@ -196,12 +213,16 @@ def test_tampered_manifest_and_foreign_chunks_are_refused(tmp_path):
     (a / "chunk-000001.parquet").unlink()
     shutil.copy(b / "chunk-000001.parquet", a / "chunk-000001.parquet")
     with pytest.raises(evs.CheckpointError, match="chunk-000001.parquet belongs to another sweep"):
-        evs.sweep(SC, POSES, GAINS, n=1000, chunk_size=500, seed=1, out=a, resume=True, progress=False)
+        evs.sweep(
+            SC, POSES, GAINS, n=1000, chunk_size=500, seed=1, out=a, resume=True, progress=False
+        )
     m = json.loads((b / "manifest.json").read_text())
     m["sweep"]["seed"] = 1  # edited by hand without the key
     (b / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(evs.CheckpointError, match="key does not match"):
-        evs.sweep(SC, POSES, GAINS, n=1000, chunk_size=500, seed=1, out=b, resume=True, progress=False)
+        evs.sweep(
+            SC, POSES, GAINS, n=1000, chunk_size=500, seed=1, out=b, resume=True, progress=False
+        )
 
 
 def test_leftover_temporary_files_are_cleaned_on_resume(tmp_path):

@@ -40,7 +40,9 @@ def run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.fixture(scope="module", params=list(COMMANDS))
-def paper_run(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+def paper_run(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, str]:
     work = tmp_path_factory.mktemp(request.param.replace(" ", "_"))
     out = work / "figs" / "nested"  # --out need not exist yet
     proc = run([*COMMANDS[request.param](), "--out", str(out)], cwd=work)

@@ -24,8 +24,16 @@ def same(a, b):
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=40) as cluster, distributed.Client(cluster) as c:
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=40,
+        ) as cluster,
+        distributed.Client(cluster) as c,
+    ):
         yield c
 
 
@@ -35,15 +43,26 @@ def reference():
 
 
 def test_client_as_executor(client, reference):
-    res = evs.sweep(SC, POSES, GAINS, n=4000, seed=8, executor=client, chunk_size=500, progress=False)
+    res = evs.sweep(
+        SC, POSES, GAINS, n=4000, seed=8, executor=client, chunk_size=500, progress=False
+    )
     assert res.complete and same(res, reference)
     # the chunks really ran on the workers: each worker process got some
     assert len(client.scheduler_info()["workers"]) == 2
 
 
 def test_client_executor(client, reference, tmp_path):
-    res = evs.sweep(SC, POSES, GAINS, n=4000, seed=8, executor=client.get_executor(), chunk_size=700, out=tmp_path / "ck",
-                    progress=False)
+    res = evs.sweep(
+        SC,
+        POSES,
+        GAINS,
+        n=4000,
+        seed=8,
+        executor=client.get_executor(),
+        chunk_size=700,
+        out=tmp_path / "ck",
+        progress=False,
+    )
     assert same(res, reference)
     assert same(evs.SweepResult.load(tmp_path / "ck"), reference)
 
@@ -51,15 +70,24 @@ def test_client_executor(client, reference, tmp_path):
 def test_array_inputs_are_shipped(client):
     P = POSES.sample(900, seed=1, scenario=SC)
     G = np.ascontiguousarray(np.broadcast_to(np.array([[1.0, 0.2], [-0.2, 0.8]]), (900, 2, 2)))
-    assert same(evs.sweep(SC, P, G, executor=client, chunk_size=100, progress=False), evs.sweep(SC, P, G, progress=False))
+    assert same(
+        evs.sweep(SC, P, G, executor=client, chunk_size=100, progress=False),
+        evs.sweep(SC, P, G, progress=False),
+    )
 
 
 def test_noisy_scenario_on_the_cluster(client):
     # The real loop's noise is drawn per trajectory index on the workers: the same bits as here.
-    sc = SC.replace(camera=evs.Camera(pixel_noise=1.0, quantize=True), sonar=evs.Sonar(range_noise=0.01),
-                    timing=evs.Timing(control_period=0.05, latency=1), actuator=evs.Actuator(v_max=1.0, mode="scale"))
+    sc = SC.replace(
+        camera=evs.Camera(pixel_noise=1.0, quantize=True),
+        sonar=evs.Sonar(range_noise=0.01),
+        timing=evs.Timing(control_period=0.05, latency=1),
+        actuator=evs.Actuator(v_max=1.0, mode="scale"),
+    )
     local = evs.sweep(sc, POSES, GAINS, n=2000, seed=8, progress=False)
-    res = evs.sweep(sc, POSES, GAINS, n=2000, seed=8, executor=client, chunk_size=300, progress=False)
+    res = evs.sweep(
+        sc, POSES, GAINS, n=2000, seed=8, executor=client, chunk_size=300, progress=False
+    )
     assert res.complete and same(res, local)
     assert not same(local, evs.sweep(sc, POSES, GAINS, n=2000, seed=9, progress=False))
 
@@ -70,7 +98,19 @@ def test_cli_with_scheduler(client, tmp_path, capsys):
 
     example = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
     address = client.scheduler_info()["address"]
-    rc = main(["sweep", str(example), "--out", str(tmp_path), "--n", "300", "--scheduler", address, "--no-progress"])
+    rc = main(
+        [
+            "sweep",
+            str(example),
+            "--out",
+            str(tmp_path),
+            "--n",
+            "300",
+            "--scheduler",
+            address,
+            "--no-progress",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     cfg = sweep_config.load(example)
     cfg.n = 300
@@ -82,7 +122,19 @@ def test_cli_with_an_unreachable_scheduler(tmp_path, capsys):
     from evs.cli import main
 
     example = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
-    rc = main(["sweep", str(example), "--out", str(tmp_path), "--n", "10", "--scheduler", "tcp://127.0.0.1:9",
-               "--scheduler-timeout", "1"])
+    rc = main(
+        [
+            "sweep",
+            str(example),
+            "--out",
+            str(tmp_path),
+            "--n",
+            "10",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+            "--scheduler-timeout",
+            "1",
+        ]
+    )
     assert rc == 2 and "cannot reach the Dask scheduler" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())

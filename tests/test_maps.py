@@ -39,7 +39,9 @@ focal_lengths = st.floats(0.1, 5.0)
 # A landmark in front of the camera, away from the singular x → 0 edge of h.
 body_points = st.tuples(st.floats(0.5, 20.0), st.floats(-20.0, 20.0)).map(np.array)
 any_points = st.tuples(st.floats(-20.0, 20.0), st.floats(-20.0, 20.0)).map(np.array)
-poses = st.tuples(st.floats(-10.0, 10.0), st.floats(-10.0, 10.0), st.floats(-math.pi, math.pi)).map(np.array)
+poses = st.tuples(st.floats(-10.0, 10.0), st.floats(-10.0, 10.0), st.floats(-math.pi, math.pi)).map(
+    np.array
+)
 twists = st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)).map(np.array)
 inputs = st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)).map(np.array)
 desired = st.tuples(st.floats(-2.0, 2.0), st.floats(0.5, 10.0)).map(np.array)
@@ -65,7 +67,9 @@ def assert_close(actual: np.ndarray, expected: np.ndarray, tol: float) -> None:
     actual, expected = np.asarray(actual), np.asarray(expected)
     assert actual.shape == expected.shape
     err = float(np.max(np.abs(actual - expected)))
-    assert err <= tol * (1.0 + float(np.max(np.abs(expected)))), f"{actual} vs {expected} (err {err:.3g})"
+    assert err <= tol * (1.0 + float(np.max(np.abs(expected)))), (
+        f"{actual} vs {expected} (err {err:.3g})"
+    )
 
 
 # -- the oracle itself -----------------------------------------------------------------------
@@ -74,10 +78,17 @@ def assert_close(actual: np.ndarray, expected: np.ndarray, tol: float) -> None:
 def test_reference_se2_exponential_is_a_rotation_and_a_chord() -> None:
     # Turning in place by ω t rotates; a pure drive v t translates along the heading.
     assert_close(expm_taylor(hat(np.array([0.7, 0.0, 0.0])) * 2.0)[:2, :2], rotation(1.4), 1e-14)
-    assert_close(flow(np.array([1.0, 2.0, 0.5]), np.array([0.0, 3.0, 0.0]), 2.0),
-                 np.array([1.0 + 6.0 * math.cos(0.5), 2.0 + 6.0 * math.sin(0.5), 0.5]), 1e-14)
+    assert_close(
+        flow(np.array([1.0, 2.0, 0.5]), np.array([0.0, 3.0, 0.0]), 2.0),
+        np.array([1.0 + 6.0 * math.cos(0.5), 2.0 + 6.0 * math.sin(0.5), 0.5]),
+        1e-14,
+    )
     # A quarter circle of radius 1: drive 1 m/s while turning 1 rad/s for π/2 s.
-    assert_close(flow(np.zeros(3), np.array([1.0, 1.0, 0.0]), math.pi / 2), np.array([1.0, 1.0, math.pi / 2]), 1e-13)
+    assert_close(
+        flow(np.zeros(3), np.array([1.0, 1.0, 0.0]), math.pi / 2),
+        np.array([1.0, 1.0, math.pi / 2]),
+        1e-13,
+    )
 
 
 @property_test
@@ -89,7 +100,11 @@ def test_reference_closed_form_expm2_matches_taylor(entries: list[float]) -> Non
 
 def test_reference_expm2_repeated_eigenvalue() -> None:
     # The q → 0 branch: exp([[a, b], [0, a]]) = e^a [[1, b], [0, 1]].
-    assert_close(expm2(np.array([[-0.5, 2.0], [0.0, -0.5]])), math.exp(-0.5) * np.array([[1.0, 2.0], [0.0, 1.0]]), 1e-14)
+    assert_close(
+        expm2(np.array([[-0.5, 2.0], [0.0, -0.5]])),
+        math.exp(-0.5) * np.array([[1.0, 2.0], [0.0, 1.0]]),
+        1e-14,
+    )
 
 
 # -- h, h⁻¹, J_h -----------------------------------------------------------------------------
@@ -116,7 +131,9 @@ def test_feature_map_inverse_inverts_h(p: np.ndarray, lam: float) -> None:
 
 @property_test
 @given(st.floats(-50.0, 50.0), st.floats(1e-3, 100.0), focal_lengths)
-def test_feature_map_inverse_is_a_right_inverse_in_front_of_the_camera(gamma: float, delta: float, lam: float) -> None:
+def test_feature_map_inverse_is_a_right_inverse_in_front_of_the_camera(
+    gamma: float, delta: float, lam: float
+) -> None:
     s = np.array([gamma, delta])
     p = evs.feature_map_inverse(s, lam)
     assert p[0] > 0.0
@@ -146,7 +163,9 @@ def test_landmark_map_is_the_target_in_the_body_frame(pose: np.ndarray, target: 
 
 @property_test
 @given(poses, any_points, twists)
-def test_landmark_jacobian_is_the_derivative_along_g_exp_t_xi(pose: np.ndarray, target: np.ndarray, xi: np.ndarray) -> None:
+def test_landmark_jacobian_is_the_derivative_along_g_exp_t_xi(
+    pose: np.ndarray, target: np.ndarray, xi: np.ndarray
+) -> None:
     # ṗ_b = J_ℓ ξ for the body twist ξ = (ω, v_x, v_y) = g⁻¹ġ (eq. 9, sign as derived in eq. 6).
     j_l = evs.landmark_jacobian(ell(pose, target))
     assert j_l.shape == (2, 3)
@@ -168,13 +187,17 @@ def test_landmark_jacobian_sign_differs_from_the_print() -> None:
 
 @property_test
 @given(poses, body_points, focal_lengths, inputs)
-def test_interaction_matrix_maps_inputs_to_feature_rates(pose: np.ndarray, p: np.ndarray, lam: float, u: np.ndarray) -> None:
+def test_interaction_matrix_maps_inputs_to_feature_rates(
+    pose: np.ndarray, p: np.ndarray, lam: float, u: np.ndarray
+) -> None:
     # ṡ = J u: differentiate s(t) = h(ℓ(g exp(t M u))) along the unicycle flow.
     target = place_target(pose, p)
     s = features(pose, target, lam)
     j = evs.interaction_matrix(s, lam)
     assert j.shape == (2, 2)
-    numeric = central_difference(lambda t: features(flow(pose, M @ u, t), target, lam), flow_step(p, M @ u))
+    numeric = central_difference(
+        lambda t: features(flow(pose, M @ u, t), target, lam), flow_step(p, M @ u)
+    )
     assert_close(j @ u, numeric, 1e-8)
     assert_close(j, fd_interaction_matrix(pose, target, lam), 1e-8)
 
@@ -212,12 +235,19 @@ def test_printed_inverse_is_not_an_inverse() -> None:
 # -- the control law ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("gain_strategy", [diagonal_gains.map(lambda k: np.diag(k)), non_symmetric_gains()],
-                         ids=["diagonal", "non-symmetric"])
-def test_controller_imposes_sdot_equals_minus_k_error(gain_strategy: st.SearchStrategy[np.ndarray]) -> None:
+@pytest.mark.parametrize(
+    "gain_strategy",
+    [diagonal_gains.map(lambda k: np.diag(k)), non_symmetric_gains()],
+    ids=["diagonal", "non-symmetric"],
+)
+def test_controller_imposes_sdot_equals_minus_k_error(
+    gain_strategy: st.SearchStrategy[np.ndarray],
+) -> None:
     @property_test
     @given(poses, body_points, focal_lengths, gain_strategy, desired)
-    def check(pose: np.ndarray, p: np.ndarray, lam: float, k: np.ndarray, s_star: np.ndarray) -> None:
+    def check(
+        pose: np.ndarray, p: np.ndarray, lam: float, k: np.ndarray, s_star: np.ndarray
+    ) -> None:
         target = place_target(pose, p)
         s = features(pose, target, lam)
         u = evs.Controller(focal_length=lam, gain=k, desired=s_star).step(s)
@@ -227,7 +257,9 @@ def test_controller_imposes_sdot_equals_minus_k_error(gain_strategy: st.SearchSt
         j = evs.interaction_matrix(s, lam)
         assert_close(j @ u, expected, 1e-12 * np.linalg.cond(j))
         # ... and through the forward model: the features really move at −K s̃ under u.
-        numeric = central_difference(lambda t: features(flow(pose, M @ u, t), target, lam), flow_step(p, M @ u))
+        numeric = central_difference(
+            lambda t: features(flow(pose, M @ u, t), target, lam), flow_step(p, M @ u)
+        )
         assert_close(numeric, expected, 1e-7)
 
     check()

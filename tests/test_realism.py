@@ -21,9 +21,13 @@ import pytest
 import evs
 from reference_model import M, features, flow
 
-SC = evs.Scenario.paper()  # target (6, 3), robot at the origin facing +x: bearing 26.57°, range 6.708 m
+SC = (
+    evs.Scenario.paper()
+)  # target (6, 3), robot at the origin facing +x: bearing 26.57°, range 6.708 m
 F_PX = 600.0  # the paper's 5 mm × 120 px/mm
-STILL = evs.Timing(latency=SC.steps + 1)  # no reading ever reaches the law: u = 0, the robot stays put
+STILL = evs.Timing(
+    latency=SC.steps + 1
+)  # no reading ever reaches the law: u = 0, the robot stays put
 
 
 def law(sc: evs.Scenario) -> evs.Controller:
@@ -47,18 +51,34 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 
 def test_defaults_are_the_papers_sensors_and_a_perfect_loop() -> None:
-    cam, sonar, cal, timing, act = evs.Camera(), evs.Sonar(), evs.Calibration(), evs.Timing(), evs.Actuator()
+    cam, sonar, cal, timing, act = (
+        evs.Camera(),
+        evs.Sonar(),
+        evs.Calibration(),
+        evs.Timing(),
+        evs.Actuator(),
+    )
     assert (cam.focal_mm, cam.pixels_per_mm, cam.focal_px) == (5.0, 120.0, 600.0)
     assert (cam.pixel_noise, cam.quantize, cam.fov, cam.offset) == (0.0, False, None, (0.0, 0.0))
-    assert (sonar.speed_of_sound, sonar.ring_radius, sonar.transducers, sonar.range_noise) == (343.0, 0.0, 0, 0.0)
+    assert (sonar.speed_of_sound, sonar.ring_radius, sonar.transducers, sonar.range_noise) == (
+        343.0,
+        0.0,
+        0,
+        0.0,
+    )
     assert sonar.beam_width == pytest.approx(math.radians(25)) and sonar.max_range == math.inf
     assert dataclasses.astuple(cal) == (None, None, None, None)
     assert (timing.control_period, timing.latency) == (None, 0)
     assert (act.v_max, act.w_max, act.mode) == (math.inf, math.inf, "clamp")
     # Any one part makes the loop realistic, and the missing parts take the same defaults:
     # a default part given or omitted is the same loop, bit for bit.
-    runs = [evs.simulate(SC.replace(**{cls.key: cls()})) for cls in (evs.Camera, evs.Sonar, evs.Calibration, evs.Timing, evs.Actuator)]
-    everything = evs.simulate(SC.replace(camera=cam, sonar=sonar, calibration=cal, timing=timing, actuator=act))
+    runs = [
+        evs.simulate(SC.replace(**{cls.key: cls()}))
+        for cls in (evs.Camera, evs.Sonar, evs.Calibration, evs.Timing, evs.Actuator)
+    ]
+    everything = evs.simulate(
+        SC.replace(camera=cam, sonar=sonar, calibration=cal, timing=timing, actuator=act)
+    )
     for tr in runs:
         assert tr.measured is not None
         for name in ("t", "pose", "s", "u", "measured"):
@@ -72,8 +92,19 @@ def test_the_ideal_loop_is_untouched() -> None:
     again = evs.simulate(SC, seed=12345, index=7)  # the ideal loop has no noise: seeds are ignored
     assert all(np.array_equal(getattr(tr, k), getattr(again, k)) for k in ("t", "pose", "s", "u"))
     # Its dict and repr are what they were before the real loop existed (checkpoint keys stay valid).
-    assert sorted(SC.to_dict()) == sorted(["target", "initial_pose", "focal_length", "desired", "gain", "dt", "duration",
-                                           "tolerance", "min_range"])
+    assert sorted(SC.to_dict()) == sorted(
+        [
+            "target",
+            "initial_pose",
+            "focal_length",
+            "desired",
+            "gain",
+            "dt",
+            "duration",
+            "tolerance",
+            "min_range",
+        ]
+    )
     assert "camera" not in repr(SC) and repr(SC).startswith("Scenario(target=(6.0, 3.0)")
 
 
@@ -83,7 +114,12 @@ def test_a_perfect_digital_loop_is_a_first_order_approximation_of_the_ideal_one(
     gaps = []
     for dt in (0.04, 0.02, 0.01):
         sc = SC.replace(dt=dt, duration=4.0)
-        gaps.append(np.linalg.norm(evs.simulate(sc).final_pose - evs.simulate(sc.replace(timing=evs.Timing())).final_pose))
+        gaps.append(
+            np.linalg.norm(
+                evs.simulate(sc).final_pose
+                - evs.simulate(sc.replace(timing=evs.Timing())).final_pose
+            )
+        )
     assert 0 < gaps[-1] < 0.01
     for big, small in zip(gaps, gaps[1:]):
         assert 1.8 < big / small < 2.2, gaps
@@ -91,10 +127,26 @@ def test_a_perfect_digital_loop_is_a_first_order_approximation_of_the_ideal_one(
 
 FULL = SC.replace(
     duration=5.0,
-    camera=evs.Camera(focal_mm=4.0, pixels_per_mm=150.0, pixel_noise=0.5, quantize=True, fov=1.5, offset=(0.1, -0.05)),
-    sonar=evs.Sonar(speed_of_sound=340.0, ring_radius=0.1, transducers=16, beam_width=0.45, range_noise=0.01,
-                    range_resolution=0.002, max_range=12.0),
-    calibration=evs.Calibration(focal_mm=4.2, speed_of_sound=345.0, ring_radius=0.12, camera_offset=(0.1, 0.0)),
+    camera=evs.Camera(
+        focal_mm=4.0,
+        pixels_per_mm=150.0,
+        pixel_noise=0.5,
+        quantize=True,
+        fov=1.5,
+        offset=(0.1, -0.05),
+    ),
+    sonar=evs.Sonar(
+        speed_of_sound=340.0,
+        ring_radius=0.1,
+        transducers=16,
+        beam_width=0.45,
+        range_noise=0.01,
+        range_resolution=0.002,
+        max_range=12.0,
+    ),
+    calibration=evs.Calibration(
+        focal_mm=4.2, speed_of_sound=345.0, ring_radius=0.12, camera_offset=(0.1, 0.0)
+    ),
     timing=evs.Timing(control_period=0.02, latency=2),
     actuator=evs.Actuator(v_max=0.8, w_max=0.6, mode="scale"),
 )
@@ -106,13 +158,21 @@ def test_realistic_scenarios_pickle_and_round_trip_through_dicts_and_json() -> N
     back = pickle.loads(pickle.dumps(FULL))
     assert back == FULL and back.realism is not None and back.realism is not FULL.realism  # rebuilt
     d = FULL.to_dict()
-    assert d["camera"]["offset"] == [0.1, -0.05] and d["actuator"] == {"v_max": 0.8, "w_max": 0.6, "mode": "scale"}
+    assert d["camera"]["offset"] == [0.1, -0.05] and d["actuator"] == {
+        "v_max": 0.8,
+        "w_max": 0.6,
+        "mode": "scale",
+    }
     from_json = evs.Scenario.from_dict(json.loads(json.dumps(d)))
-    ideal_limits = evs.Scenario.from_dict(json.loads(json.dumps(SC.replace(actuator=evs.Actuator()).to_dict())))
+    ideal_limits = evs.Scenario.from_dict(
+        json.loads(json.dumps(SC.replace(actuator=evs.Actuator()).to_dict()))
+    )
     assert from_json == FULL and ideal_limits.actuator.v_max == math.inf  # inf survives JSON
     for sc in (back, from_json, FULL.replace()):
         tr = evs.simulate(sc, seed=4)
-        assert all(np.array_equal(getattr(tr, k), getattr(ref, k)) for k in ("pose", "u", "measured"))
+        assert all(
+            np.array_equal(getattr(tr, k), getattr(ref, k)) for k in ("pose", "u", "measured")
+        )
     # replace() keeps the parts and rebuilds the core's configuration from the new dt
     assert FULL.replace(dt=0.005).timing == FULL.timing
     with pytest.raises(evs.InvalidParameterError, match=r"timing\.control_period.*dt = 0\.003"):
@@ -150,7 +210,11 @@ BAD = [
     (evs.Camera, dict(offset="ahead"), r"camera\.offset"),
     (evs.Sonar, dict(speed_of_sound=0.0), r"sonar\.speed_of_sound"),
     (evs.Sonar, dict(ring_radius=-0.1), r"sonar\.ring_radius = -0\.1"),
-    (evs.Sonar, dict(transducers=-1), r"sonar\.transducers = -1: must be an integer in \[0, 2\*\*32 - 1\]"),
+    (
+        evs.Sonar,
+        dict(transducers=-1),
+        r"sonar\.transducers = -1: must be an integer in \[0, 2\*\*32 - 1\]",
+    ),
     (evs.Sonar, dict(transducers=2.5), r"sonar\.transducers = 2\.5: must be an integer"),
     (evs.Sonar, dict(transducers=True), r"sonar\.transducers"),
     (evs.Sonar, dict(transducers=2**32), r"sonar\.transducers"),
@@ -174,7 +238,11 @@ BAD = [
     (evs.Timing, dict(latency=True), r"timing\.latency"),
     (evs.Timing, dict(latency="1"), r"timing\.latency"),
     (evs.Timing, dict(latency=2**64), r"timing\.latency"),
-    (evs.Timing, dict(control_period=0.0), r"timing\.control_period = 0\.0: must be finite and > 0"),
+    (
+        evs.Timing,
+        dict(control_period=0.0),
+        r"timing\.control_period = 0\.0: must be finite and > 0",
+    ),
     (evs.Timing, dict(control_period=-0.05), r"timing\.control_period"),
     (evs.Timing, dict(control_period=math.nan), r"timing\.control_period"),
     (evs.Timing, dict(control_period=math.inf), r"timing\.control_period"),
@@ -192,28 +260,50 @@ BAD = [
 def test_bad_values_raise_evs_errors_naming_the_field(cls, kwargs, match) -> None:
     with pytest.raises(evs.EvsError, match=match) as info:
         cls(**kwargs)
-    assert isinstance(info.value, (evs.InvalidParameterError, evs.ShapeError))  # never a bare TypeError/OverflowError
+    assert isinstance(
+        info.value, (evs.InvalidParameterError, evs.ShapeError)
+    )  # never a bare TypeError/OverflowError
 
 
 def test_the_good_neighbours_of_the_bad_values_are_accepted() -> None:
-    evs.Camera(fov=math.pi - 1e-9, pixel_noise=0.0, quantize=np.bool_(True), focal_mm=np.float64(5.0), offset=np.array([0.1, 0.0]))
-    evs.Sonar(transducers=np.int64(8), beam_width=2 * math.pi, ring_radius=0.0, range_resolution=0.0, max_range=1e-3)
+    evs.Camera(
+        fov=math.pi - 1e-9,
+        pixel_noise=0.0,
+        quantize=np.bool_(True),
+        focal_mm=np.float64(5.0),
+        offset=np.array([0.1, 0.0]),
+    )
+    evs.Sonar(
+        transducers=np.int64(8),
+        beam_width=2 * math.pi,
+        ring_radius=0.0,
+        range_resolution=0.0,
+        max_range=1e-3,
+    )
     evs.Timing(latency=np.int32(3), control_period=1e-3)
     evs.Timing(latency=2**64 - 1)
     evs.Actuator(v_max=math.inf, mode="scale")
 
 
-@pytest.mark.parametrize("period, ok", [(0.01, True), (0.05, True), (0.3, True), (0.015, False), (0.005, False), (0.0999, False)])
+@pytest.mark.parametrize(
+    "period, ok",
+    [(0.01, True), (0.05, True), (0.3, True), (0.015, False), (0.005, False), (0.0999, False)],
+)
 def test_the_control_period_is_a_whole_multiple_of_dt(period: float, ok: bool) -> None:
     if ok:
         assert SC.replace(timing=evs.Timing(control_period=period)).is_realistic
     else:
-        with pytest.raises(evs.InvalidParameterError, match=rf"timing\.control_period = {period}: must be a whole multiple.*dt = 0\.01"):
+        with pytest.raises(
+            evs.InvalidParameterError,
+            match=rf"timing\.control_period = {period}: must be a whole multiple.*dt = 0\.01",
+        ):
             SC.replace(timing=evs.Timing(control_period=period))
 
 
 def test_scenario_parts_must_be_the_right_class() -> None:
-    with pytest.raises(evs.InvalidParameterError, match=r"invalid camera = Sonar\(.*must be an evs\.Camera or None"):
+    with pytest.raises(
+        evs.InvalidParameterError, match=r"invalid camera = Sonar\(.*must be an evs\.Camera or None"
+    ):
         SC.replace(camera=evs.Sonar())
     with pytest.raises(evs.InvalidParameterError, match=r"invalid timing = \{'latency': 1\}"):
         evs.Scenario(timing={"latency": 1})
@@ -221,7 +311,9 @@ def test_scenario_parts_must_be_the_right_class() -> None:
         evs.Camera().pixel_noise = 1.0  # type: ignore[misc]
 
 
-@pytest.mark.parametrize("kw", [dict(seed=-1), dict(seed=2**64), dict(seed=1.0), dict(index=-3), dict(index=True)])
+@pytest.mark.parametrize(
+    "kw", [dict(seed=-1), dict(seed=2**64), dict(seed=1.0), dict(index=-3), dict(index=True)]
+)
 def test_bad_seeds_and_indices(kw) -> None:
     with pytest.raises(evs.InvalidParameterError, match=next(iter(kw))):
         evs.simulate(FULL, **kw)
@@ -230,8 +322,18 @@ def test_bad_seeds_and_indices(kw) -> None:
 # -- the digital loop against an independent model ---------------------------------------------
 
 
-def reference_digital_loop(sc: evs.Scenario, *, period_steps: int, latency: int, focal_ratio: float, c_ratio: float,
-                           r: float, r_hat: float, v_max: float, w_max: float) -> tuple[np.ndarray, np.ndarray]:
+def reference_digital_loop(
+    sc: evs.Scenario,
+    *,
+    period_steps: int,
+    latency: int,
+    focal_ratio: float,
+    c_ratio: float,
+    r: float,
+    r_hat: float,
+    v_max: float,
+    w_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """The digital loop with noiseless, unquantized sensors, in numpy: the features of the true
     pose (reference_model), read through the calibration (γ̂ = γ f/f̂, δ̂ = ĉ/c (δ − r) + r̂)
     every `period_steps` steps, the law (evs.Controller) on the reading `latency` samples old,
@@ -245,7 +347,11 @@ def reference_digital_loop(sc: evs.Scenario, *, period_steps: int, latency: int,
         if k % period_steps == 0:
             gamma, delta = features(pose, target, sc.focal_length)
             pipeline.append(np.array([gamma * focal_ratio, c_ratio * (delta - r) + r_hat]))
-            u = np.clip(controller.step(pipeline.popleft()), [-v_max, -w_max], [v_max, w_max]) if len(pipeline) > latency else np.zeros(2)
+            u = (
+                np.clip(controller.step(pipeline.popleft()), [-v_max, -w_max], [v_max, w_max])
+                if len(pipeline) > latency
+                else np.zeros(2)
+            )
         poses.append(pose)
         us.append(u)
         pose = flow(pose, M @ u, sc.dt)
@@ -264,7 +370,9 @@ def test_digital_loop_matches_an_independent_model() -> None:
     )
     tr = evs.simulate(sc)
     assert len(tr) == sc.steps + 1
-    model = dict(period_steps=5, focal_ratio=5.0 / 5.5, c_ratio=1.1, r=0.1, r_hat=0.15, v_max=0.6, w_max=0.4)
+    model = dict(
+        period_steps=5, focal_ratio=5.0 / 5.5, c_ratio=1.1, r=0.1, r_hat=0.15, v_max=0.6, w_max=0.4
+    )
     poses, us = reference_digital_loop(sc, latency=2, **model)
     assert np.abs(tr.u).max(axis=0).tolist() == [0.6, 0.4]  # both limits bind somewhere
     # evs integrates the held control by RK4 in the landmark chart; the model moves exactly:
@@ -283,12 +391,16 @@ def test_zero_order_hold_and_latency_shift_are_exact() -> None:
     c = law(sc)
     m, lag = 3, 2  # steps per controller sample, samples of latency
     changes = steps_of(tr.u)
-    assert len(changes) > 50 and np.all(changes % m == 0)  # u moves only at controller samples (ZOH)
+    assert len(changes) > 50 and np.all(
+        changes % m == 0
+    )  # u moves only at controller samples (ZOH)
     assert np.all(steps_of(tr.measured) % m == 0)  # and so do the readings
     assert np.all(tr.u[: m * lag] == 0.0)  # no reading has come through yet: stand still
     for k in range(m * lag, len(tr)):
         j = k - k % m  # the controller sample holding at step k
-        assert np.array_equal(tr.u[k], c.step(tr.measured[j - m * lag])), k  # the law at the reading `lag` samples old
+        assert np.array_equal(tr.u[k], c.step(tr.measured[j - m * lag])), (
+            k
+        )  # the law at the reading `lag` samples old
 
 
 #: A start 55° off the target, so that both limits bind at times, and neither at others.
@@ -319,7 +431,9 @@ def test_saturation_scale_keeps_the_direction() -> None:
     inside = over <= 1
     assert np.array_equal(tr.u[inside], raw[inside])  # within the limits: the law itself
     # beyond them: the law scaled by one factor (its direction kept), so the tighter limit just binds
-    np.testing.assert_allclose(tr.u[~inside], raw[~inside] / over[~inside, None], rtol=1e-14, atol=0)
+    np.testing.assert_allclose(
+        tr.u[~inside], raw[~inside] / over[~inside, None], rtol=1e-14, atol=0
+    )
     np.testing.assert_allclose(np.max(np.abs(tr.u[~inside]) / LIMITS, axis=1), 1.0, rtol=1e-14)
     # while clamping turns u
     clamped = LIMITED.replace(actuator=evs.Actuator(*LIMITS, mode="clamp"))
@@ -342,10 +456,15 @@ def test_time_of_flight_through_the_calibration() -> None:
     # l = c t / 2 on the truth side, δ̂ = ĉ t / 2 + r̂ on the controller's: with ĉ = 1.1 c the
     # controller reads δ̂ = 1.1 (δ − r) + r̂, at every sample, from the true δ of that sample.
     r, r_hat = 0.1, 0.15
-    sc = SC.replace(sonar=evs.Sonar(ring_radius=r), calibration=evs.Calibration(speed_of_sound=1.1 * 343.0, ring_radius=r_hat))
+    sc = SC.replace(
+        sonar=evs.Sonar(ring_radius=r),
+        calibration=evs.Calibration(speed_of_sound=1.1 * 343.0, ring_radius=r_hat),
+    )
     tr = evs.simulate(sc)
     np.testing.assert_allclose(tr.measured[:, 1], 1.1 * (tr.s[:, 1] - r) + r_hat, rtol=1e-14)
-    np.testing.assert_allclose(tr.measured[:, 0], tr.s[:, 0], rtol=1e-14)  # the true focal length: γ̂ = γ
+    np.testing.assert_allclose(
+        tr.measured[:, 0], tr.s[:, 0], rtol=1e-14
+    )  # the true focal length: γ̂ = γ
     # The controller servos δ̂ to δ* = 2: the robot stops where 1.1 (δ − r) + r̂ = 2.
     assert tr.final_s[1] == pytest.approx((2.0 - r_hat) / 1.1 + r, abs=1e-6)
     assert tr.status == "not_converged"  # judged on the truth, which misses δ* by the bias
@@ -353,7 +472,11 @@ def test_time_of_flight_through_the_calibration() -> None:
 
 def test_a_focal_length_error_scales_the_bearing() -> None:
     # γ̂ = λ u / f̂_px with u = f_px y/x: the controller's bearing is γ · f / f̂.
-    sc = SC.replace(desired=(0.1, 2.0), camera=evs.Camera(focal_mm=5.0), calibration=evs.Calibration(focal_mm=4.0))
+    sc = SC.replace(
+        desired=(0.1, 2.0),
+        camera=evs.Camera(focal_mm=5.0),
+        calibration=evs.Calibration(focal_mm=4.0),
+    )
     tr = evs.simulate(sc)
     np.testing.assert_allclose(tr.measured[:, 0], tr.s[:, 0] * 5.0 / 4.0, rtol=1e-13)
     np.testing.assert_allclose(tr.measured[:, 1], tr.s[:, 1], rtol=1e-14)
@@ -364,8 +487,12 @@ def test_a_camera_offset_known_to_the_controller_is_compensated() -> None:
     offset = (0.3, 0.1)
     sc = SC.replace(duration=5.0, camera=evs.Camera(offset=offset))
     knows = evs.simulate(sc.replace(calibration=evs.Calibration(camera_offset=offset)))
-    np.testing.assert_allclose(knows.measured, knows.s, rtol=1e-12, atol=1e-12)  # the body-origin features
-    naive = evs.simulate(sc)  # believes the paper's collocated camera: reads the bearing seen from the camera
+    np.testing.assert_allclose(
+        knows.measured, knows.s, rtol=1e-12, atol=1e-12
+    )  # the body-origin features
+    naive = evs.simulate(
+        sc
+    )  # believes the paper's collocated camera: reads the bearing seen from the camera
     x, y = naive.landmark[:, 0] - offset[0], naive.landmark[:, 1] - offset[1]
     np.testing.assert_allclose(naive.measured[:, 0], y / x, rtol=1e-13)
     np.testing.assert_allclose(naive.measured[:, 1], naive.s[:, 1], rtol=1e-14)
@@ -385,13 +512,18 @@ QUIET = SC.replace(
 
 
 def test_zero_noise_is_exactly_noiseless_whatever_the_seed() -> None:
-    runs = [evs.simulate(QUIET, seed=s, index=i) for s, i in ((0, 0), (1, 0), (2**64 - 1, 0), (7, 123456))]
+    runs = [
+        evs.simulate(QUIET, seed=s, index=i)
+        for s, i in ((0, 0), (1, 0), (2**64 - 1, 0), (7, 123456))
+    ]
     for tr in runs[1:]:
         for k in ("t", "pose", "s", "u", "measured"):
             assert np.array_equal(getattr(tr, k), getattr(runs[0], k)), k
     # the same loop with noise depends on the seed and the index, and only on them
-    noisy = QUIET.replace(camera=dataclasses.replace(QUIET.camera, pixel_noise=0.5),
-                          sonar=dataclasses.replace(QUIET.sonar, range_noise=0.005))
+    noisy = QUIET.replace(
+        camera=dataclasses.replace(QUIET.camera, pixel_noise=0.5),
+        sonar=dataclasses.replace(QUIET.sonar, range_noise=0.005),
+    )
     a, b = evs.simulate(noisy, seed=0), evs.simulate(noisy, seed=0)
     assert np.array_equal(a.pose, b.pose) and np.array_equal(a.measured, b.measured)
     for kw in (dict(seed=1), dict(seed=0, index=1)):
@@ -432,7 +564,9 @@ def test_sonar_noise_has_the_stated_spread() -> None:
 
 def test_noise_is_independent_between_trajectories() -> None:
     a = held_still(camera=evs.Camera(pixel_noise=1.0), seed=5).measured[:, 0]
-    b = evs.simulate(SC.replace(timing=STILL, camera=evs.Camera(pixel_noise=1.0)), seed=5, index=1).measured[:, 0]
+    b = evs.simulate(
+        SC.replace(timing=STILL, camera=evs.Camera(pixel_noise=1.0)), seed=5, index=1
+    ).measured[:, 0]
     assert abs(np.corrcoef(a, b)[0, 1]) < 4 / math.sqrt(len(a))
 
 
@@ -441,12 +575,16 @@ def test_quantized_pixels_are_whole_numbers() -> None:
     tr = evs.simulate(sc)
     pixels = tr.measured[:, 0] * F_PX
     ideal = F_PX * tr.landmark[:, 1] / tr.landmark[:, 0]
-    assert np.array_equal(np.round(pixels, 9), round_half_away(ideal))  # the noiseless reading, rounded
+    assert np.array_equal(
+        np.round(pixels, 9), round_half_away(ideal)
+    )  # the noiseless reading, rounded
     assert len(np.unique(np.round(pixels))) > 100
     noisy = evs.simulate(sc.replace(camera=evs.Camera(quantize=True, pixel_noise=0.7)), seed=2)
     px = noisy.measured[:, 0] * F_PX
     np.testing.assert_allclose(px, np.round(px), rtol=0, atol=1e-9)
-    assert np.abs(px - F_PX * noisy.landmark[:, 1] / noisy.landmark[:, 0]).max() > 1.0  # the noise is there too
+    assert (
+        np.abs(px - F_PX * noisy.landmark[:, 1] / noisy.landmark[:, 0]).max() > 1.0
+    )  # the noise is there too
 
 
 def test_quantized_ranges_are_multiples_of_the_resolution() -> None:
@@ -457,7 +595,9 @@ def test_quantized_ranges_are_multiples_of_the_resolution() -> None:
     np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-9)
     np.testing.assert_allclose(steps, round_half_away((tr.s[:, 1] - r) / res), rtol=0, atol=1e-9)
     assert len(np.unique(np.round(steps))) > 50
-    noisy = evs.simulate(sc.replace(sonar=evs.Sonar(ring_radius=r, range_resolution=res, range_noise=0.03)), seed=3)
+    noisy = evs.simulate(
+        sc.replace(sonar=evs.Sonar(ring_radius=r, range_resolution=res, range_noise=0.03)), seed=3
+    )
     steps = (noisy.measured[:, 1] - r) / res
     np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-9)
     assert np.abs(steps - (noisy.s[:, 1] - r) / res).max() > 1.0
@@ -466,12 +606,20 @@ def test_quantized_ranges_are_multiples_of_the_resolution() -> None:
 # -- what the sensors can see ----------------------------------------------------------------------
 
 #: Initial bearings of the target (deg, from the optical axis), none on a boundary below.
-BEARINGS = np.array([b for b in np.arange(-80.0, 80.5, 2.5) if min(abs(abs(b) - 30.0), abs(abs(b) % 45.0 - 10.0), abs(abs(b) % 45.0 - 35.0)) > 0.2])
+BEARINGS = np.array(
+    [
+        b
+        for b in np.arange(-80.0, 80.5, 2.5)
+        if min(abs(abs(b) - 30.0), abs(abs(b) % 45.0 - 10.0), abs(abs(b) % 45.0 - 35.0)) > 0.2
+    ]
+)
 
 
 def starts_at_bearings(deg: np.ndarray) -> np.ndarray:
     """Poses at the origin turned so that the target (6, 3) is seen at the given bearings."""
-    return np.column_stack([np.zeros(len(deg)), np.zeros(len(deg)), math.atan2(3.0, 6.0) - np.radians(deg)])
+    return np.column_stack(
+        [np.zeros(len(deg)), np.zeros(len(deg)), math.atan2(3.0, 6.0) - np.radians(deg)]
+    )
 
 
 def test_field_of_view_loses_the_target_at_the_start() -> None:
@@ -481,15 +629,24 @@ def test_field_of_view_loses_the_target_at_the_start() -> None:
     assert outside.any() and (~outside).any()
     assert np.array_equal(res.samples == 0, outside)
     assert np.all(res.status[outside] == "target_lost")
-    with pytest.raises(evs.OutOfDomainError, match=r"status target_lost.*field of view.*at 40 deg from the optical axis"):
+    with pytest.raises(
+        evs.OutOfDomainError,
+        match=r"status target_lost.*field of view.*at 40 deg from the optical axis",
+    ):
         evs.simulate(sc.replace(initial_pose=tuple(starts_at_bearings(np.array([40.0]))[0])))
-    assert evs.simulate(sc.replace(initial_pose=tuple(starts_at_bearings(np.array([25.0]))[0]))).status != "target_lost"
+    assert (
+        evs.simulate(sc.replace(initial_pose=tuple(starts_at_bearings(np.array([25.0]))[0]))).status
+        != "target_lost"
+    )
 
 
 def test_field_of_view_loses_the_target_during_the_run() -> None:
     # Servo to a bearing of 35°, beyond the 30° half-width: the run stops as the target crosses it.
-    sc = SC.replace(desired=(math.tan(math.radians(35)), 2.0), initial_pose=tuple(starts_at_bearings(np.array([20.0]))[0]),
-                    camera=evs.Camera(fov=math.radians(60)))
+    sc = SC.replace(
+        desired=(math.tan(math.radians(35)), 2.0),
+        initial_pose=tuple(starts_at_bearings(np.array([20.0]))[0]),
+        camera=evs.Camera(fov=math.radians(60)),
+    )
     tr = evs.simulate(sc)
     assert tr.status == "target_lost" and 10 < len(tr) < sc.steps
     bearing = np.degrees(np.arctan2(tr.landmark[:, 1], tr.landmark[:, 0]))
@@ -515,7 +672,13 @@ def test_sonar_range_limits_at_the_start() -> None:
     sc = SC.replace(duration=0.5, sonar=evs.Sonar(ring_radius=0.3, max_range=5.0))
     distances = np.array([0.3, 0.55, 0.65, 1.0, 3.0, 4.9, 5.1, 8.0])
     bearing = math.atan2(3.0, 6.0)
-    poses = np.column_stack([6.0 - distances * math.cos(bearing), 3.0 - distances * math.sin(bearing), np.full(len(distances), bearing)])
+    poses = np.column_stack(
+        [
+            6.0 - distances * math.cos(bearing),
+            3.0 - distances * math.sin(bearing),
+            np.full(len(distances), bearing),
+        ]
+    )
     res = evs.sweep(sc, poses, progress=False)
     assert np.array_equal(res.samples == 0, (distances < 0.6) | (distances > 5.0))
 
@@ -523,15 +686,22 @@ def test_sonar_range_limits_at_the_start() -> None:
 def test_a_lost_echo_holds_the_last_range() -> None:
     # Servo to a bearing of 25°, between the beams at 0° and 45° (±10°): once the target leaves
     # the front beam, the controller keeps its last range while the true range changes.
-    sc = SC.replace(desired=(math.tan(math.radians(25)), 2.0), initial_pose=(0.0, 0.0, math.atan2(3.0, 6.0)),
-                    sonar=evs.Sonar(transducers=8, beam_width=math.radians(20)))
+    sc = SC.replace(
+        desired=(math.tan(math.radians(25)), 2.0),
+        initial_pose=(0.0, 0.0, math.atan2(3.0, 6.0)),
+        sonar=evs.Sonar(transducers=8, beam_width=math.radians(20)),
+    )
     tr = evs.simulate(sc)
     assert tr.status == "not_converged" and len(tr) == sc.steps + 1
     bearing = np.degrees(np.arctan2(tr.landmark[:, 1], tr.landmark[:, 0]))
     echo = np.abs(bearing - 45.0 * np.round(bearing / 45.0)) <= 10.0
     assert echo[0] and not echo[-1] and (~echo).sum() > 1000
-    np.testing.assert_allclose(tr.measured[echo, 1], tr.s[echo, 1], rtol=1e-14)  # an echo: the true range
-    last = np.maximum.accumulate(np.where(echo, np.arange(len(tr)), 0))  # the latest sample with an echo
+    np.testing.assert_allclose(
+        tr.measured[echo, 1], tr.s[echo, 1], rtol=1e-14
+    )  # an echo: the true range
+    last = np.maximum.accumulate(
+        np.where(echo, np.arange(len(tr)), 0)
+    )  # the latest sample with an echo
     assert np.array_equal(tr.measured[:, 1], tr.measured[last, 1])  # none: that one's range, held
     assert np.abs(tr.s[~echo, 1] - tr.measured[~echo, 1]).max() > 0.5
 
@@ -545,7 +715,10 @@ def test_plots_show_the_measured_features() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tr = evs.simulate(SC.replace(duration=2.0, camera=evs.Camera(focal_mm=4.0, pixel_noise=2.0, quantize=True)), seed=1)
+    tr = evs.simulate(
+        SC.replace(duration=2.0, camera=evs.Camera(focal_mm=4.0, pixel_noise=2.0, quantize=True)),
+        seed=1,
+    )
     ax = tr.plot_image_feature()
     labels = [line.get_label() for line in ax.lines]
     assert labels == [r"$\gamma$", r"$\hat\gamma$ measured", r"$\gamma^*$"]
@@ -557,5 +730,7 @@ def test_plots_show_the_measured_features() -> None:
     fig = tr.plot_features()
     fig.canvas.draw()
     ideal = evs.simulate(SC.replace(duration=2.0)).plot_image_feature()
-    assert len(ideal.lines) == 2 and np.array_equal(ideal.lines[0].get_ydata(), evs.simulate(SC.replace(duration=2.0)).s[:, 0] * 600.0)
+    assert len(ideal.lines) == 2 and np.array_equal(
+        ideal.lines[0].get_ydata(), evs.simulate(SC.replace(duration=2.0)).s[:, 0] * 600.0
+    )
     plt.close("all")

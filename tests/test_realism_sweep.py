@@ -27,13 +27,26 @@ NOISY = evs.Scenario(
     timing=evs.Timing(control_period=0.02, latency=1),
     actuator=evs.Actuator(v_max=1.0, w_max=1.0, mode="scale"),
 )
-QUIET = NOISY.replace(camera=dataclasses.replace(NOISY.camera, pixel_noise=0.0), sonar=dataclasses.replace(NOISY.sonar, range_noise=0.0))
+QUIET = NOISY.replace(
+    camera=dataclasses.replace(NOISY.camera, pixel_noise=0.0),
+    sonar=dataclasses.replace(NOISY.sonar, range_noise=0.0),
+)
 POSES = S.Annulus(radius=(0.5, 6.0), heading_spread=1.0)
 GAINS = S.LogUniformGain(k1=(0.2, 5.0), k2=(0.2, 5.0))
 N = 1200
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "realism.toml"
-OUTCOMES = ("status_code", "samples", "final_pose", "final_s", "convergence_time", "path_length", "min_range",
-            "max_abs_bearing", "peak_abs_u", "end_time")
+OUTCOMES = (
+    "status_code",
+    "samples",
+    "final_pose",
+    "final_s",
+    "convergence_time",
+    "path_length",
+    "min_range",
+    "max_abs_bearing",
+    "peak_abs_u",
+    "end_time",
+)
 
 
 def same(a: evs.SweepResult, b: evs.SweepResult) -> bool:
@@ -60,10 +73,14 @@ def test_the_reference_has_every_kind_of_run(reference):
 def test_rows_are_simulate_with_the_same_seed_and_index(reference):
     rows = [i for i in range(N) if reference.samples[i] > 0][:: N // 12]
     for i in rows:
-        sc = NOISY.replace(initial_pose=tuple(reference.initial_pose[i]), gain=tuple(reference.gain[i]))
+        sc = NOISY.replace(
+            initial_pose=tuple(reference.initial_pose[i]), gain=tuple(reference.gain[i])
+        )
         tr = evs.simulate(sc, seed=3, index=i)
         assert tr.status == reference.status[i] and len(tr) == reference.samples[i]
-        assert np.array_equal(tr.final_pose, reference.final_pose[i]), i  # the same code, the same bits
+        assert np.array_equal(tr.final_pose, reference.final_pose[i]), (
+            i
+        )  # the same code, the same bits
         assert np.array_equal(tr.peak_abs_u, reference.peak_abs_u[i])
         assert tr.path_length == reference.path_length[i]
         assert np.array_equal(tr.convergence_time, reference.convergence_time[i], equal_nan=True)
@@ -71,7 +88,9 @@ def test_rows_are_simulate_with_the_same_seed_and_index(reference):
         assert not np.array_equal(other.final_pose, tr.final_pose)
     lost = int(np.flatnonzero(reference.samples == 0)[0])
     with pytest.raises(evs.OutOfDomainError, match="target_lost"):
-        evs.simulate(NOISY.replace(initial_pose=tuple(reference.initial_pose[lost])), seed=3, index=lost)
+        evs.simulate(
+            NOISY.replace(initial_pose=tuple(reference.initial_pose[lost])), seed=3, index=lost
+        )
 
 
 def test_records_replay_their_rows(reference):
@@ -81,19 +100,31 @@ def test_records_replay_their_rows(reference):
     for i in kept:
         tr = res.records[i]
         assert tr.measured is not None and np.array_equal(tr.final_pose, res.final_pose[i])
-        np.testing.assert_allclose(tr.pose[0], res.initial_pose[i], rtol=0, atol=1e-12)  # via the landmark chart
+        np.testing.assert_allclose(
+            tr.pose[0], res.initial_pose[i], rtol=0, atol=1e-12
+        )  # via the landmark chart
         assert tr.status == res.status[i]
 
 
-@pytest.mark.parametrize("kw", [dict(workers=1), dict(workers=2, chunk_size=77), dict(chunk_size=N), dict(chunk_size=1, n=40),
-                                dict(chunk_size=500, n=500)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(workers=1),
+        dict(workers=2, chunk_size=77),
+        dict(chunk_size=N),
+        dict(chunk_size=1, n=40),
+        dict(chunk_size=500, n=500),
+    ],
+)
 def test_bit_identical_whatever_workers_and_chunk_size(reference, kw):
     n = kw.pop("n", N)
     r = run(n=n, seed=3, **kw)
     ref = reference if n == N else run(n=n, seed=3)
     assert same(r, ref), kw
     # and a shorter sweep is the first rows of a longer one: noise is per index, not per chunk
-    assert all(np.array_equal(r.columns[k], reference.columns[k][:n], equal_nan=True) for k in r.columns)
+    assert all(
+        np.array_equal(r.columns[k], reference.columns[k][:n], equal_nan=True) for k in r.columns
+    )
 
 
 def test_thread_pool_executor(reference):
@@ -103,12 +134,20 @@ def test_thread_pool_executor(reference):
 
 def test_the_seed_fixes_the_noise():
     P, G = POSES.sample(200, seed=1, scenario=NOISY), GAINS.sample(200, seed=1)
-    a, b = evs.sweep(NOISY, P, G, seed=0, progress=False), evs.sweep(NOISY, P, G, seed=1, progress=False)
-    assert np.array_equal(a.initial_pose, b.initial_pose)  # array inputs: the seed only drives the noise
+    a, b = (
+        evs.sweep(NOISY, P, G, seed=0, progress=False),
+        evs.sweep(NOISY, P, G, seed=1, progress=False),
+    )
+    assert np.array_equal(
+        a.initial_pose, b.initial_pose
+    )  # array inputs: the seed only drives the noise
     moved = a.samples > 0
     assert not np.array_equal(a.final_pose[moved], b.final_pose[moved])
     # without noise the seed changes nothing
-    assert same(evs.sweep(QUIET, P, G, seed=0, progress=False), evs.sweep(QUIET, P, G, seed=1, progress=False))
+    assert same(
+        evs.sweep(QUIET, P, G, seed=0, progress=False),
+        evs.sweep(QUIET, P, G, seed=1, progress=False),
+    )
 
 
 def test_the_noise_spreads_identical_starts():
@@ -124,7 +163,9 @@ def test_the_noise_spreads_identical_starts():
 
 
 def test_seeds_beyond_64_bits_are_refused_for_the_real_loop():
-    with pytest.raises(evs.InvalidParameterError, match=r"seed = 18446744073709551616.*below 2\*\*64"):
+    with pytest.raises(
+        evs.InvalidParameterError, match=r"seed = 18446744073709551616.*below 2\*\*64"
+    ):
         run(n=3, seed=2**64)
     run(n=3, seed=2**64 - 1)
 
@@ -141,7 +182,14 @@ def test_checkpoint_and_load_keep_the_real_loop(tmp_path, reference):
         run(QUIET, n=N, seed=3, out=tmp_path / "ck", chunk_size=400, resume=True)
     # the ideal loop's checkpoints are not those of the real one
     with pytest.raises(evs.CheckpointError, match="differs in: scenario"):
-        run(evs.Scenario(duration=4.0, tolerance=0.05), n=N, seed=3, out=tmp_path / "ck", chunk_size=400, resume=True)
+        run(
+            evs.Scenario(duration=4.0, tolerance=0.05),
+            n=N,
+            seed=3,
+            out=tmp_path / "ck",
+            chunk_size=400,
+            resume=True,
+        )
 
 
 # -- the TOML config -------------------------------------------------------------------------------
@@ -153,9 +201,16 @@ def test_example_config_end_to_end(tmp_path, capsys):
     assert sc.is_realistic
     assert sc.camera == evs.Camera(pixel_noise=1.0, quantize=True, fov=math.radians(60))
     assert sc.sonar.transducers == 16 and sc.calibration.speed_of_sound == 345.0
-    assert sc.timing == evs.Timing(control_period=0.05, latency=1) and sc.actuator == evs.Actuator(0.5, 1.0, "scale")
+    assert sc.timing == evs.Timing(control_period=0.05, latency=1) and sc.actuator == evs.Actuator(
+        0.5, 1.0, "scale"
+    )
     out = tmp_path / "out"
-    assert main(["sweep", str(EXAMPLE), "--out", str(out), "--n", "300", "--seed", "2", "--no-progress"]) == 0
+    assert (
+        main(
+            ["sweep", str(EXAMPLE), "--out", str(out), "--n", "300", "--seed", "2", "--no-progress"]
+        )
+        == 0
+    )
     assert "convergence rate" in capsys.readouterr().out
     res = evs.SweepResult.load(out / "results.parquet")
     cfg.n, cfg.seed = 300, 2
@@ -182,10 +237,16 @@ REALISTIC = "[sweep]\nn = 3\n"
         ("[calibration]\nfocus = 5.0\n", r"calibration\.focus"),
         ("[timing]\nlatency = -1\n", r"timing\.latency = -1"),
         ("[timing]\nlatency = 1.5\n", r"timing\.latency = 1\.5"),
-        ("[timing]\ncontrol_period = 0.015\n", r"timing\.control_period = 0\.015: must be a whole multiple .*dt = 0\.01"),
+        (
+            "[timing]\ncontrol_period = 0.015\n",
+            r"timing\.control_period = 0\.015: must be a whole multiple .*dt = 0\.01",
+        ),
         ("[actuator]\nmode = 'clip'\n", r"actuator\.mode = clip"),
         ("[actuator]\nv_max = 0\n", r"actuator\.v_max = 0\.0"),
-        ("[scenario.camera]\npixel_noise = 1.0\n[camera]\npixel_noise = 2.0\n", r"camera is given twice"),
+        (
+            "[scenario.camera]\npixel_noise = 1.0\n[camera]\npixel_noise = 2.0\n",
+            r"camera is given twice",
+        ),
         ("[scenario.camera]\npixel_nois = 1.0\n", r"\[scenario\].*camera\.pixel_nois"),
     ],
 )
@@ -201,8 +262,15 @@ def test_config_errors_name_the_key(tmp_path, capsys, text, match):
 def test_config_tables_and_scenario_subtables_agree(tmp_path):
     a, b = tmp_path / "a.toml", tmp_path / "b.toml"
     a.write_text("[camera]\npixel_noise = 2.0\nfov = 1.0\n[timing]\nlatency = 2\n" + REALISTIC)
-    b.write_text("[scenario.camera]\npixel_noise = 2.0\nfov = 1.0\n[scenario.timing]\nlatency = 2\n" + REALISTIC)
+    b.write_text(
+        "[scenario.camera]\npixel_noise = 2.0\nfov = 1.0\n[scenario.timing]\nlatency = 2\n"
+        + REALISTIC
+    )
     sa, sb = sweep_config.load(a).scenario, sweep_config.load(b).scenario
-    assert sa == sb == evs.Scenario(camera=evs.Camera(pixel_noise=2.0, fov=1.0), timing=evs.Timing(latency=2))
+    assert (
+        sa
+        == sb
+        == evs.Scenario(camera=evs.Camera(pixel_noise=2.0, fov=1.0), timing=evs.Timing(latency=2))
+    )
     (tmp_path / "c.toml").write_text("[sonar]\nmax_range = inf\n" + REALISTIC)
     assert sweep_config.load(tmp_path / "c.toml").scenario.sonar == evs.Sonar()

@@ -38,7 +38,14 @@ def test_chunks_are_slices_of_the_full_draw(sampler):
     n = 2 * B + 123
     full = sampler.sample(n, seed=11, scenario=SC)
     assert full.shape == (n, sampler.width) and full.dtype == np.float64 and full.flags.c_contiguous
-    for a, b in [(0, 1), (5, 17), (B - 3, B + 4), (B, B), (B + 1, 2 * B + 100), (2 * B + 122, 2 * B + 123)]:
+    for a, b in [
+        (0, 1),
+        (5, 17),
+        (B - 3, B + 4),
+        (B, B),
+        (B + 1, 2 * B + 100),
+        (2 * B + 122, 2 * B + 123),
+    ]:
         assert np.array_equal(sampler.draw(11, a, b, SC), full[a:b]), (a, b)
     # any partition reassembles the same rows
     cuts = [0, 1, 999, B - 1, B + 2, 2 * B + 5, n]
@@ -48,7 +55,9 @@ def test_chunks_are_slices_of_the_full_draw(sampler):
 
 @pytest.mark.parametrize("sampler", ALL, ids=lambda s: s.name)
 def test_seeds_give_different_draws(sampler):
-    assert not np.array_equal(sampler.sample(50, seed=0, scenario=SC), sampler.sample(50, seed=1, scenario=SC))
+    assert not np.array_equal(
+        sampler.sample(50, seed=0, scenario=SC), sampler.sample(50, seed=1, scenario=SC)
+    )
 
 
 def test_pose_and_gain_streams_are_independent():
@@ -80,14 +89,18 @@ def test_box_ranges():
 
 
 def test_box_heading_relative_to_the_target():
-    p = S.UniformBox(x=(0, 1), y=(-1, 1), theta=(-0.3, 0.3), heading="target").sample(5000, seed=0, scenario=SC)
+    p = S.UniformBox(x=(0, 1), y=(-1, 1), theta=(-0.3, 0.3), heading="target").sample(
+        5000, seed=0, scenario=SC
+    )
     off = heading_offset(p)
     assert np.all(np.abs(off) <= 0.3 + 1e-12) and off.min() < -0.29 and off.max() > 0.29
 
 
 def test_annulus_radius_angle_and_heading():
     spread = 1.2
-    p = S.Annulus(radius=(1.0, 4.0), heading_spread=spread, angle=(0, math.pi)).sample(40000, seed=2, scenario=SC)
+    p = S.Annulus(radius=(1.0, 4.0), heading_spread=spread, angle=(0, math.pi)).sample(
+        40000, seed=2, scenario=SC
+    )
     d = p[:, :2] - np.array([6.0, 3.0])
     r = np.hypot(d[:, 0], d[:, 1])
     assert np.all((r >= 1.0 - 1e-12) & (r <= 4.0 + 1e-12))
@@ -168,7 +181,9 @@ def test_bad_seed():
 
 
 def test_from_config_names_the_key():
-    s = S.from_config("pose", {"sampler": "annulus", "radius": [1, 2], "heading_spread": 0.5}, "initial_poses")
+    s = S.from_config(
+        "pose", {"sampler": "annulus", "radius": [1, 2], "heading_spread": 0.5}, "initial_poses"
+    )
     assert s == S.Annulus(radius=(1, 2), heading_spread=0.5)
     with pytest.raises(evs.InvalidParameterError, match=r"initial_poses\.radiuss"):
         S.from_config("pose", {"sampler": "annulus", "radiuss": [1, 2]}, "initial_poses")

@@ -60,8 +60,14 @@ def test_portable_and_vector_kernels_agree_bit_for_bit(tmp_path):
 
 def test_sweep_in_process_equals_the_subprocess(tmp_path):
     sc = evs.Scenario.paper().replace(duration=3.0, min_range=0.3)
-    res = evs.sweep(sc, samplers.Annulus(radius=(0.2, 8.0), heading_spread=1.5),
-                    samplers.LogUniformGain(k1=(0.05, 20.0), k2=(0.05, 20.0)), n=3001, seed=11, progress=False)
+    res = evs.sweep(
+        sc,
+        samplers.Annulus(radius=(0.2, 8.0), heading_spread=1.5),
+        samplers.LogUniformGain(k1=(0.05, 20.0), k2=(0.05, 20.0)),
+        n=3001,
+        seed=11,
+        progress=False,
+    )
     other = run_with(None, str(tmp_path / "sub.npz"))
     other.pop("target")
     for k, v in res.columns.items():

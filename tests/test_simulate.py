@@ -33,7 +33,9 @@ def max_deviation_from_exponential(tr: evs.Trajectory) -> float:
     """max_k ‖s̃(t_k) − exp(−K t_k) s̃(0)‖ over the recorded samples."""
     k = tr.scenario.gain_matrix
     e0 = tr.error[0]
-    return max(float(np.linalg.norm(tr.error[i] - expm2(-k * tr.t[i]) @ e0)) for i in range(len(tr)))
+    return max(
+        float(np.linalg.norm(tr.error[i] - expm2(-k * tr.t[i]) @ e0)) for i in range(len(tr))
+    )
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +61,13 @@ def test_paper_scenario_fields() -> None:
 def test_trajectory_fields_and_shapes(paper: evs.Trajectory) -> None:
     n = evs.Scenario.paper().steps + 1
     assert len(paper) == n
-    for name, shape in {"t": (n,), "pose": (n, 3), "s": (n, 2), "u": (n, 2), "landmark": (n, 2)}.items():
+    for name, shape in {
+        "t": (n,),
+        "pose": (n, 3),
+        "s": (n, 2),
+        "u": (n, 2),
+        "landmark": (n, 2),
+    }.items():
         arr = getattr(paper, name)
         assert isinstance(arr, np.ndarray) and arr.dtype == np.float64 and arr.shape == shape, name
         assert np.all(np.isfinite(arr)), name
@@ -67,7 +75,9 @@ def test_trajectory_fields_and_shapes(paper: evs.Trajectory) -> None:
     assert paper.status == "converged" and paper.converged
     assert paper.status in evs.STATUSES
     assert np.array_equal(paper.pose[0], [0.0, 0.0, 0.0])
-    assert np.array_equal(paper.final_pose, paper.pose[-1]) and np.array_equal(paper.final_s, paper.s[-1])
+    assert np.array_equal(paper.final_pose, paper.pose[-1]) and np.array_equal(
+        paper.final_s, paper.s[-1]
+    )
     assert np.array_equal(paper.error, paper.s - np.array([0.0, 2.0]))
 
 
@@ -85,7 +95,9 @@ def test_inputs_are_the_control_law_of_the_features(paper: evs.Trajectory) -> No
         assert np.allclose(u, controller.step(s), rtol=1e-14, atol=1e-14)
 
 
-def reference_flow(sc: evs.Scenario, pose: np.ndarray, duration: float, substeps: int = 16) -> np.ndarray:
+def reference_flow(
+    sc: evs.Scenario, pose: np.ndarray, duration: float, substeps: int = 16
+) -> np.ndarray:
     """The closed loop from `pose` over `duration`, integrated in numpy: the unicycle in world
     coordinates under u = evs.Controller.step(h(ℓ(g))) (the law is tested against the forward
     model in test_maps), classic RK4 with `substeps` steps, whose error is ~16⁴ times smaller
@@ -128,7 +140,12 @@ def test_each_step_has_fifth_order_local_error(gain: str) -> None:
 @pytest.mark.parametrize("gain", list(GAINS))
 @pytest.mark.parametrize(
     "start",
-    [dict(), dict(initial_pose=(1.0, -2.0, 1.2), target=(-3.0, 4.0), desired=(0.3, 1.5), focal_length=0.5)],
+    [
+        dict(),
+        dict(
+            initial_pose=(1.0, -2.0, 1.2), target=(-3.0, 4.0), desired=(0.3, 1.5), focal_length=0.5
+        ),
+    ],
     ids=["paper", "elsewhere"],
 )
 def test_features_decay_as_exact_exponentials(gain: str, start: dict) -> None:
@@ -142,7 +159,9 @@ def test_features_decay_as_exact_exponentials(gain: str, start: dict) -> None:
 def test_the_exponential_is_not_trivially_satisfied() -> None:
     # Control for the previous test: the same check on the wrong K fails by far.
     tr = evs.simulate(evs.Scenario(gain=GAINS["non-normal"]))
-    wrong = evs.Trajectory(**{**tr.__dict__, "scenario": tr.scenario.replace(gain=GAINS["rotating"])})
+    wrong = evs.Trajectory(
+        **{**tr.__dict__, "scenario": tr.scenario.replace(gain=GAINS["rotating"])}
+    )
     assert max_deviation_from_exponential(wrong) > 1e-2
 
 
@@ -162,8 +181,19 @@ def test_rk4_global_error_is_fourth_order(gain: str) -> None:
 
 @pytest.mark.parametrize(
     "start",
-    [dict(), dict(initial_pose=(1.0, -2.0, 1.2), target=(-3.0, 4.0), desired=(0.3, 1.5), focal_length=0.5),
-     dict(initial_pose=(2.0, 1.0, -0.4), target=(9.0, -1.0), desired=(-0.5, 3.0), gain=GAINS["rotating"], duration=40.0)],
+    [
+        dict(),
+        dict(
+            initial_pose=(1.0, -2.0, 1.2), target=(-3.0, 4.0), desired=(0.3, 1.5), focal_length=0.5
+        ),
+        dict(
+            initial_pose=(2.0, 1.0, -0.4),
+            target=(9.0, -1.0),
+            desired=(-0.5, 3.0),
+            gain=GAINS["rotating"],
+            duration=40.0,
+        ),
+    ],
     ids=["paper", "bearing-offset", "rotating-gain"],
 )
 def test_ends_on_the_goal_circle_facing_the_target(start: dict) -> None:
@@ -190,7 +220,11 @@ def test_outcome_metrics_match_the_history(paper: evs.Trajectory) -> None:
     chords = float(np.sum(np.linalg.norm(np.diff(paper.pose[:, :2], axis=0), axis=1)))
     speed = np.abs(paper.u[:, 0])  # u₁ > 0 throughout here, so Simpson's rule is O(dt⁴)
     assert len(speed) % 2 == 1 and np.all(paper.u[:, 0] > 0)
-    arc = float(paper.scenario.dt / 3 * (speed[0] + 4 * speed[1:-1:2].sum() + 2 * speed[2:-1:2].sum() + speed[-1]))
+    arc = float(
+        paper.scenario.dt
+        / 3
+        * (speed[0] + 4 * speed[1:-1:2].sum() + 2 * speed[2:-1:2].sum() + speed[-1])
+    )
     assert chords * (1 - 1e-12) <= paper.path_length
     assert paper.path_length == pytest.approx(arc, rel=2e-6)
     assert paper.min_range == pytest.approx(paper.s[:, 1].min(), rel=1e-15)
@@ -216,7 +250,11 @@ def test_every_keeps_every_kth_sample_and_the_last(paper: evs.Trajectory, every:
         assert np.array_equal(getattr(dec, name), getattr(paper, name)[keep]), name
     # The outcome is computed from every step, not from the kept ones.
     assert dec.status == paper.status
-    assert (dec.convergence_time, dec.path_length, dec.min_range) == (paper.convergence_time, paper.path_length, paper.min_range)
+    assert (dec.convergence_time, dec.path_length, dec.min_range) == (
+        paper.convergence_time,
+        paper.path_length,
+        paper.min_range,
+    )
 
 
 def test_every_keeps_the_last_valid_sample_of_an_early_stop() -> None:
@@ -224,7 +262,9 @@ def test_every_keeps_the_last_valid_sample_of_an_early_stop() -> None:
     full, dec = evs.simulate(sc), evs.simulate(sc, every=7)
     assert dec.status == full.status
     assert dec.t[-1] == full.t[-1]
-    assert np.array_equal(dec.pose, full.pose[sorted(set(range(0, len(full), 7)) | {len(full) - 1})])
+    assert np.array_equal(
+        dec.pose, full.pose[sorted(set(range(0, len(full), 7)) | {len(full) - 1})]
+    )
 
 
 # -- early stops ------------------------------------------------------------------------------------
@@ -248,10 +288,22 @@ def test_strongly_oscillating_gain_loses_the_target_and_stops_cleanly() -> None:
     # The stop is forced, not spurious: the exact closed loop would need δ ≤ 0 (the target at or
     # behind the robot) within a few steps of it, and up to then the history follows it.
     k, e0 = sc.gain_matrix, tr.error[0]
-    exact_delta = [sc.desired[1] + (expm2(-k * t) @ e0)[1] for t in np.arange(0.0, tr.t[-1] + 0.05, 0.001)]
+    exact_delta = [
+        sc.desired[1] + (expm2(-k * t) @ e0)[1] for t in np.arange(0.0, tr.t[-1] + 0.05, 0.001)
+    ]
     assert min(exact_delta) <= 0.0
     early = tr.t <= 0.1
-    assert max_deviation_from_exponential(evs.Trajectory(**{**tr.__dict__, **{f: getattr(tr, f)[early] for f in ("t", "pose", "s", "u", "landmark")}})) < 1e-3
+    assert (
+        max_deviation_from_exponential(
+            evs.Trajectory(
+                **{
+                    **tr.__dict__,
+                    **{f: getattr(tr, f)[early] for f in ("t", "pose", "s", "u", "landmark")},
+                }
+            )
+        )
+        < 1e-3
+    )
 
 
 def test_range_collapsing_below_min_range_is_a_collision() -> None:

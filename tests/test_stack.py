@@ -14,7 +14,17 @@ from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 import evs
-from evs import Bearing, ImagePoint, InvalidParameterError, OutOfDomainError, Range, Robot, ShapeError, Stack, StackScenario
+from evs import (
+    Bearing,
+    ImagePoint,
+    InvalidParameterError,
+    OutOfDomainError,
+    Range,
+    Robot,
+    ShapeError,
+    Stack,
+    StackScenario,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -42,7 +52,11 @@ def reference_measure(stack: Stack, pose) -> np.ndarray:
         w = np.array([*stack.landmarks[sensor.landmark], 0.0][:3])
         p_b = R.T @ (w - d)
         if sensor.mount is None:
-            Rm, tm = (OPTICAL, np.zeros(3)) if isinstance(sensor, ImagePoint) else (np.eye(3), np.zeros(3))
+            Rm, tm = (
+                (OPTICAL, np.zeros(3))
+                if isinstance(sensor, ImagePoint)
+                else (np.eye(3), np.zeros(3))
+            )
         else:
             Rm, tm = rotation(stack.space, sensor.mount)
         p = Rm.T @ (p_b - tm)
@@ -69,14 +83,27 @@ def pose_along(space: str, pose, xi, eps: float) -> np.ndarray:
     return np.concatenate([d + eps * R @ v, Rotation.from_matrix(Rn).as_rotvec()])
 
 
-CUSTOM_PLANAR = Robot.custom([[0.0, 1.0], [1.0, 0.0], [0.3, 0.5]], "planar")  # a unicycle that also slips sideways
-CUSTOM_SPATIAL = Robot.custom(np.eye(6)[:, [0, 2, 3, 5]] + 0.1 * np.eye(6)[:, [1, 1, 4, 4]], "spatial")
+CUSTOM_PLANAR = Robot.custom(
+    [[0.0, 1.0], [1.0, 0.0], [0.3, 0.5]], "planar"
+)  # a unicycle that also slips sideways
+CUSTOM_SPATIAL = Robot.custom(
+    np.eye(6)[:, [0, 2, 3, 5]] + 0.1 * np.eye(6)[:, [1, 1, 4, 4]], "spatial"
+)
 
 PLANAR_LANDMARKS = [(4.0, 1.0), (3.0, -1.5)]
-PLANAR_SENSORS = [Bearing(0, 1.0), Range(0), Bearing(1, 0.8, mount=(0.1, 0.05, 0.2)), Range(1, mount=(-0.2, 0.1, 0.0))]
+PLANAR_SENSORS = [
+    Bearing(0, 1.0),
+    Range(0),
+    Bearing(1, 0.8, mount=(0.1, 0.05, 0.2)),
+    Range(1, mount=(-0.2, 0.1, 0.0)),
+]
 SPATIAL_LANDMARKS = [(3.0, 0.5, 0.2), (3.5, -0.4, -0.3), (2.8, 0.1, 0.6)]
-SPATIAL_SENSORS = [ImagePoint(0, 1.0), ImagePoint(1, 0.9, mount=(0.1, 0.0, 0.05, 0.0, 1.4, 0.0)), Range(2),
-                   Range(0, mount=(0.0, 0.1, 0.0, 0.1, 0.0, 0.0))]
+SPATIAL_SENSORS = [
+    ImagePoint(0, 1.0),
+    ImagePoint(1, 0.9, mount=(0.1, 0.0, 0.05, 0.0, 1.4, 0.0)),
+    Range(2),
+    Range(0, mount=(0.0, 0.1, 0.0, 0.1, 0.0, 0.0)),
+]
 
 STACKS = {
     "unicycle": Stack(Robot.unicycle(), PLANAR_LANDMARKS, PLANAR_SENSORS),
@@ -85,15 +112,19 @@ STACKS = {
     "free_flyer": Stack(Robot.free_flyer(), SPATIAL_LANDMARKS, SPATIAL_SENSORS),
     "custom_spatial": Stack(CUSTOM_SPATIAL, SPATIAL_LANDMARKS, SPATIAL_SENSORS),
 }
-POSES = {"planar": [(0.0, 0.0, 0.0), (0.5, -0.3, 0.25), (-1.0, 0.8, -0.4)],
-         "spatial": [(0.0,) * 6, (0.3, -0.2, 0.1, 0.05, -0.1, 0.2), (-0.5, 0.4, -0.2, -0.2, 0.15, -0.1)]}
+POSES = {
+    "planar": [(0.0, 0.0, 0.0), (0.5, -0.3, 0.25), (-1.0, 0.8, -0.4)],
+    "spatial": [(0.0,) * 6, (0.3, -0.2, 0.1, 0.05, -0.1, 0.2), (-0.5, 0.4, -0.2, -0.2, 0.15, -0.1)],
+}
 
 
 @pytest.mark.parametrize("name", list(STACKS))
 def test_features_match_the_geometry(name):
     st = STACKS[name]
     for pose in POSES[st.space]:
-        np.testing.assert_allclose(st.measure(pose), reference_measure(st, pose), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            st.measure(pose), reference_measure(st, pose), rtol=1e-12, atol=1e-12
+        )
 
 
 @pytest.mark.parametrize("name", list(STACKS))
@@ -106,12 +137,20 @@ def test_interaction_matrix_is_the_derivative_along_the_flow(name):
         assert J.shape == (st.features, st.inputs)
         Jh, Jl, M_core = st.jacobians(pose)
         np.testing.assert_array_equal(M_core, M)
-        assert Jh.shape == (st.features, st.point_dim * len(st.landmarks)) and Jl.shape == (st.point_dim * len(st.landmarks), M.shape[0])
+        assert Jh.shape == (st.features, st.point_dim * len(st.landmarks)) and Jl.shape == (
+            st.point_dim * len(st.landmarks),
+            M.shape[0],
+        )
         np.testing.assert_allclose(Jh @ Jl @ M, J, rtol=1e-12, atol=1e-12)
         for j in range(st.inputs):
             xi = M[:, j]
-            fd = (st.measure(pose_along(st.space, pose, xi, eps)) - st.measure(pose_along(st.space, pose, xi, -eps))) / (2 * eps)
-            np.testing.assert_allclose(J[:, j], fd, rtol=1e-6, atol=1e-7, err_msg=f"{name} input {j} at {pose}")
+            fd = (
+                st.measure(pose_along(st.space, pose, xi, eps))
+                - st.measure(pose_along(st.space, pose, xi, -eps))
+            ) / (2 * eps)
+            np.testing.assert_allclose(
+                J[:, j], fd, rtol=1e-6, atol=1e-7, err_msg=f"{name} input {j} at {pose}"
+            )
 
 
 def test_the_paper_as_a_stack_is_the_paper():
@@ -122,13 +161,20 @@ def test_the_paper_as_a_stack_is_the_paper():
     for a, b in ((tr.pose, ref.pose), (tr.s, ref.s), (tr.u, ref.u)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
     assert tr.status == ref.status == "converged" and tr.converged
-    for a, b in ((tr.convergence_time, ref.convergence_time), (tr.path_length, ref.path_length), (tr.min_range, ref.min_range)):
+    for a, b in (
+        (tr.convergence_time, ref.convergence_time),
+        (tr.path_length, ref.path_length),
+        (tr.min_range, ref.min_range),
+    ):
         assert abs(a - b) <= 1e-9
     np.testing.assert_allclose(tr.peak_u, ref.peak_abs_u, atol=1e-9)
     assert abs(tr.final_error - np.linalg.norm(ref.final_error)) <= 1e-9
     # J of the stack is the paper's closed-form J at the same features
-    np.testing.assert_allclose(StackScenario.paper().stack.interaction_matrix((0.5, -1.0, 0.3)),
-                               evs.interaction_matrix(StackScenario.paper().stack.measure((0.5, -1.0, 0.3)), 1.0), atol=1e-12)
+    np.testing.assert_allclose(
+        StackScenario.paper().stack.interaction_matrix((0.5, -1.0, 0.3)),
+        evs.interaction_matrix(StackScenario.paper().stack.measure((0.5, -1.0, 0.3)), 1.0),
+        atol=1e-12,
+    )
     assert evs.Scenario.paper() == evs.Scenario()  # and the 2×2 path is untouched
 
 
@@ -136,18 +182,29 @@ def _decay(sc: StackScenario, tr: evs.StackTrajectory) -> None:
     K = sc.gain_matrix
     e0 = tr.s[0] - sc.desired_features
     for i in (50, 150, 300):
-        np.testing.assert_allclose(tr.s[i] - sc.desired_features, expm(-K * tr.t[i]) @ e0, atol=1e-8)
+        np.testing.assert_allclose(
+            tr.s[i] - sc.desired_features, expm(-K * tr.t[i]) @ e0, atol=1e-8
+        )
 
 
 def test_square_planar_stack_decays_exponentially():
     # omnidirectional robot, 3 features on 2 landmarks: J is 3 × 3, the law is exact.
     st = Stack(Robot.omnidirectional(), [(3.0, 1.0), (1.0, 3.0)], [Bearing(0), Range(0), Range(1)])
-    sc = StackScenario(st, (0.0, 0.0, 0.1), desired_pose=(0.8, 0.5, 0.2), gain=(1.0, 0.5, 2.0), duration=3.0, inversion="exact")
+    sc = StackScenario(
+        st,
+        (0.0, 0.0, 0.1),
+        desired_pose=(0.8, 0.5, 0.2),
+        gain=(1.0, 0.5, 2.0),
+        duration=3.0,
+        inversion="exact",
+    )
     tr = evs.simulate(sc)
     assert tr.status == "not_converged" and np.all(tr.condition < 10)
     _decay(sc, tr)
     # the features fix the pose: the robot ends at desired_pose (error e^-10 of the start after 20 s)
-    np.testing.assert_allclose(evs.simulate(sc.replace(duration=20.0)).final_pose, sc.desired_pose, atol=1e-4)
+    np.testing.assert_allclose(
+        evs.simulate(sc.replace(duration=20.0)).final_pose, sc.desired_pose, atol=1e-4
+    )
 
 
 def test_square_spatial_stack_decays_exponentially():
@@ -155,8 +212,16 @@ def test_square_spatial_stack_decays_exponentially():
     # three points): J is 6 × 6 with cond(J) ≈ 40.
     lm = [(2.0, 0.5, 0.3), (3.0, -0.5, 0.3), (2.5, 0.0, -0.4)]
     st = Stack(Robot.free_flyer(), lm, [ImagePoint(i) for i in range(3)])
-    K = np.diag([1.0, 1.0, 0.7, 0.7, 1.5, 1.5]) + 0.1 * (np.eye(6, k=1) - np.eye(6, k=-1))  # skew part: still PD
-    sc = StackScenario(st, (0.2, 0.1, -0.1, 0.05, -0.05, 0.1), desired_pose=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0), gain=K, duration=3.0)
+    K = np.diag([1.0, 1.0, 0.7, 0.7, 1.5, 1.5]) + 0.1 * (
+        np.eye(6, k=1) - np.eye(6, k=-1)
+    )  # skew part: still PD
+    sc = StackScenario(
+        st,
+        (0.2, 0.1, -0.1, 0.05, -0.05, 0.1),
+        desired_pose=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0),
+        gain=K,
+        duration=3.0,
+    )
     tr = evs.simulate(sc)
     assert tr.pose.shape[1] == 6 and tr.u.shape[1] == 6 and tr.max_condition < 100
     _decay(sc, tr)
@@ -168,20 +233,29 @@ def test_trajectory_and_plots():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sc = StackScenario(STACKS["free_flyer"], (0.0,) * 6, desired_pose=(0.5, 0.1, 0.0, 0.0, 0.0, 0.1), duration=2.0)
+    sc = StackScenario(
+        STACKS["free_flyer"], (0.0,) * 6, desired_pose=(0.5, 0.1, 0.0, 0.0, 0.0, 0.1), duration=2.0
+    )
     tr = evs.simulate(sc, every=10)
-    assert len(tr) == 21 and tr.t[-1] == 2.0 and tr.s.shape == (21, 6) and tr.condition.shape == (21,)
+    assert (
+        len(tr) == 21 and tr.t[-1] == 2.0 and tr.s.shape == (21, 6) and tr.condition.shape == (21,)
+    )
     assert tr.error.shape == (21, 6) and tr.error_norm[-1] < tr.error_norm[0]
     assert tr.steps_run == sc.steps and tr.max_condition >= tr.condition.max()
     for plot in (tr.plot_features, tr.plot_controls, tr.plot_condition, tr.plot_path):
         assert plot() is not None
-    assert evs.simulate(StackScenario.paper().replace(duration=1.0)).plot_path().get_xlabel() == "x (m)"
+    assert (
+        evs.simulate(StackScenario.paper().replace(duration=1.0)).plot_path().get_xlabel()
+        == "x (m)"
+    )
     plt.close("all")
 
 
 def test_inversion_policies():
     # 4 features, 3 inputs: pinv; dls with a big damping slows the decay; exact refuses a non-square J.
-    st = Stack(Robot.omnidirectional(), PLANAR_LANDMARKS, [Bearing(0), Range(0), Bearing(1), Range(1)])
+    st = Stack(
+        Robot.omnidirectional(), PLANAR_LANDMARKS, [Bearing(0), Range(0), Bearing(1), Range(1)]
+    )
     sc = StackScenario(st, (0.0, 0.0, 0.0), desired_pose=(0.5, 0.3, 0.1), duration=10.0)
     auto, pinv = evs.simulate(sc), evs.simulate(sc.replace(inversion="pinv"))
     np.testing.assert_array_equal(auto.s, pinv.s)
@@ -198,20 +272,34 @@ def test_inversion_policies():
 
 
 def test_dict_pickle_and_toml_round_trips():
-    for sc in (StackScenario.paper(),
-               StackScenario(STACKS["custom_spatial"], (0.0,) * 6, desired_pose=(0.1,) * 6, gain=np.diag(np.arange(1.0, 7.0)),
-                             inversion="dls", min_range=0.1),
-               StackScenario(STACKS["custom_planar"], (0, 0, 0), desired=[0.1, 4.0, 0.0, 3.0], gain=[1, 2, 3, 4])):
+    for sc in (
+        StackScenario.paper(),
+        StackScenario(
+            STACKS["custom_spatial"],
+            (0.0,) * 6,
+            desired_pose=(0.1,) * 6,
+            gain=np.diag(np.arange(1.0, 7.0)),
+            inversion="dls",
+            min_range=0.1,
+        ),
+        StackScenario(
+            STACKS["custom_planar"], (0, 0, 0), desired=[0.1, 4.0, 0.0, 3.0], gain=[1, 2, 3, 4]
+        ),
+    ):
         assert StackScenario.from_dict(sc.to_dict()) == sc
         back = pickle.loads(pickle.dumps(sc))
         assert back == sc and back.steps == sc.steps
-        np.testing.assert_array_equal(evs.simulate(back.replace(duration=0.5)).s, evs.simulate(sc.replace(duration=0.5)).s)
+        np.testing.assert_array_equal(
+            evs.simulate(back.replace(duration=0.5)).s, evs.simulate(sc.replace(duration=0.5)).s
+        )
         assert StackScenario.from_config(tomllib.loads(sc.to_toml())["stack"]) == sc
     # replace: desired and desired_pose exclude each other
     sc = StackScenario(STACKS["unicycle"], (0, 0, 0), desired_pose=(0.5, 0.0, 0.0))
     np.testing.assert_allclose(sc.desired_features, STACKS["unicycle"].measure((0.5, 0, 0)))
     assert sc.replace(desired=[0.0, 3.0, 0.0, 2.0]).desired_pose is None
-    assert sc.replace(desired=[0.0, 3.0, 0.0, 2.0]).replace(desired_pose=(0.1, 0, 0)).desired is None
+    assert (
+        sc.replace(desired=[0.0, 3.0, 0.0, 2.0]).replace(desired_pose=(0.1, 0, 0)).desired is None
+    )
 
 
 def test_toml_config_parses_into_the_same_scenario():
@@ -245,28 +333,114 @@ heading_spread = 0.5
 n = 10
 """)
     cfg = sweep_config.parse(doc)
-    expected = StackScenario(Stack(Robot.omnidirectional(), [(4.0, 1.0), (3.0, -1.5)], [Bearing(0), Range(1, mount=(0.1, 0.0, 0.0))]),
-                             (0, 0, 0), desired_pose=(0.5, 0.3, 0.1), gain=2.0, inversion="pinv", duration=5.0)
+    expected = StackScenario(
+        Stack(
+            Robot.omnidirectional(),
+            [(4.0, 1.0), (3.0, -1.5)],
+            [Bearing(0), Range(1, mount=(0.1, 0.0, 0.0))],
+        ),
+        (0, 0, 0),
+        desired_pose=(0.5, 0.3, 0.1),
+        gain=2.0,
+        inversion="pinv",
+        duration=5.0,
+    )
     assert cfg.scenario == expected and cfg.n == 10
 
 
 @pytest.mark.parametrize(
     "change, exc, match",
     [
-        ({"stack": {"robot": "unicycle", "landmarks": [[1, 0]], "sensors": [{"model": "range"}], "initial_pose": [0, 0, 0],
-                    "desired": [1.0], "gian": 1.0}}, InvalidParameterError, r"stack\.gian"),
-        ({"stack": {"robot": "unicycle", "landmarks": [[1, 0]], "sensors": [{"model": "sonar"}], "initial_pose": [0, 0, 0],
-                    "desired": [1.0]}}, InvalidParameterError, r"sensors\[0\]\.model = 'sonar'"),
-        ({"stack": {"robot": "unicycle", "landmarks": [[1, 0]], "sensors": [{"model": "range", "focal_length": 1.0}],
-                    "initial_pose": [0, 0, 0], "desired": [1.0]}}, InvalidParameterError, r"sensors\[0\]\.focal_length"),
-        ({"stack": {"robot": "unicycle", "landmarks": [[1, 0]], "sensors": [{"model": "range"}], "initial_pose": [0, 0, 0]}},
-         InvalidParameterError, "exactly one of desired"),
-        ({"stack": {"robot": "unicycle", "landmarks": [[1, 0]], "sensors": [{"model": "range"}], "desired": [1.0]}},
-         InvalidParameterError, r"stack\.initial_pose is missing"),
-        ({"stack": {"robot": "walker", "landmarks": [[1, 0]], "sensors": [{"model": "range"}], "initial_pose": [0, 0, 0],
-                    "desired": [1.0]}}, InvalidParameterError, "robot = 'walker'"),
-        ({"stack": {"landmarks": [[1, 0]], "sensors": [{"model": "range"}], "initial_pose": [0, 0, 0], "desired": [1.0]},
-          "scenario": {"dt": 0.1}}, InvalidParameterError, r"remove \[scenario\]"),
+        (
+            {
+                "stack": {
+                    "robot": "unicycle",
+                    "landmarks": [[1, 0]],
+                    "sensors": [{"model": "range"}],
+                    "initial_pose": [0, 0, 0],
+                    "desired": [1.0],
+                    "gian": 1.0,
+                }
+            },
+            InvalidParameterError,
+            r"stack\.gian",
+        ),
+        (
+            {
+                "stack": {
+                    "robot": "unicycle",
+                    "landmarks": [[1, 0]],
+                    "sensors": [{"model": "sonar"}],
+                    "initial_pose": [0, 0, 0],
+                    "desired": [1.0],
+                }
+            },
+            InvalidParameterError,
+            r"sensors\[0\]\.model = 'sonar'",
+        ),
+        (
+            {
+                "stack": {
+                    "robot": "unicycle",
+                    "landmarks": [[1, 0]],
+                    "sensors": [{"model": "range", "focal_length": 1.0}],
+                    "initial_pose": [0, 0, 0],
+                    "desired": [1.0],
+                }
+            },
+            InvalidParameterError,
+            r"sensors\[0\]\.focal_length",
+        ),
+        (
+            {
+                "stack": {
+                    "robot": "unicycle",
+                    "landmarks": [[1, 0]],
+                    "sensors": [{"model": "range"}],
+                    "initial_pose": [0, 0, 0],
+                }
+            },
+            InvalidParameterError,
+            "exactly one of desired",
+        ),
+        (
+            {
+                "stack": {
+                    "robot": "unicycle",
+                    "landmarks": [[1, 0]],
+                    "sensors": [{"model": "range"}],
+                    "desired": [1.0],
+                }
+            },
+            InvalidParameterError,
+            r"stack\.initial_pose is missing",
+        ),
+        (
+            {
+                "stack": {
+                    "robot": "walker",
+                    "landmarks": [[1, 0]],
+                    "sensors": [{"model": "range"}],
+                    "initial_pose": [0, 0, 0],
+                    "desired": [1.0],
+                }
+            },
+            InvalidParameterError,
+            "robot = 'walker'",
+        ),
+        (
+            {
+                "stack": {
+                    "landmarks": [[1, 0]],
+                    "sensors": [{"model": "range"}],
+                    "initial_pose": [0, 0, 0],
+                    "desired": [1.0],
+                },
+                "scenario": {"dt": 0.1},
+            },
+            InvalidParameterError,
+            r"remove \[scenario\]",
+        ),
     ],
 )
 def test_toml_errors_name_the_key(change, exc, match):
@@ -287,40 +461,106 @@ PLANAR = Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(0)])
     [
         (lambda: PAPER.replace(gain=[1.0, 2.0, 3.0]), ShapeError, r"gain has shape \(3,\)"),
         (lambda: PAPER.replace(gain=np.eye(3)), ShapeError, r"gain has shape \(3, 3\)"),
-        (lambda: PAPER.replace(gain=[[1.0, 0.0], [0.0, -1.0]]), InvalidParameterError, "gain.*positive definite"),
+        (
+            lambda: PAPER.replace(gain=[[1.0, 0.0], [0.0, -1.0]]),
+            InvalidParameterError,
+            "gain.*positive definite",
+        ),
         (lambda: PAPER.replace(gain=[1.0, np.nan]), InvalidParameterError, "gain.*finite"),
         (lambda: PAPER.replace(desired=[0.0, 2.0, 1.0]), ShapeError, r"desired has shape \(3,\)"),
         (lambda: PAPER.replace(desired=[0.0, -2.0]), InvalidParameterError, "desired.*range"),
-        (lambda: PAPER.replace(desired_pose=(0, 0, 0), desired=(0.0, 2.0)), InvalidParameterError, "exactly one"),
+        (
+            lambda: PAPER.replace(desired_pose=(0, 0, 0), desired=(0.0, 2.0)),
+            InvalidParameterError,
+            "exactly one",
+        ),
         (lambda: PAPER.replace(desired_pose=(0.0, 0.0, math.pi)), OutOfDomainError, "desired_pose"),
-        (lambda: PAPER.replace(initial_pose=(0.0, 0.0)), ShapeError, r"initial_pose has shape \(2,\), expected \(3,\)"),
-        (lambda: PAPER.replace(initial_pose=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)), ShapeError, "initial_pose"),
-        (lambda: PAPER.replace(initial_pose=(0.0, np.inf, 0.0)), InvalidParameterError, "initial_pose.*finite"),
-        (lambda: PAPER.replace(initial_pose=(0.0, 0.0, math.pi)), OutOfDomainError, r"landmark 0|sensor 0"),
-        (lambda: PAPER.replace(initial_pose=(6.0, 3.0, 0.0)), OutOfDomainError,
-         r"^landmark 0 is behind sensor 0 \(bearing\): depth 0\.0 <= 0 at the start \(at pose = \[6\.0, 3\.0, 0\.0\]\)"),
+        (
+            lambda: PAPER.replace(initial_pose=(0.0, 0.0)),
+            ShapeError,
+            r"initial_pose has shape \(2,\), expected \(3,\)",
+        ),
+        (
+            lambda: PAPER.replace(initial_pose=(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+            ShapeError,
+            "initial_pose",
+        ),
+        (
+            lambda: PAPER.replace(initial_pose=(0.0, np.inf, 0.0)),
+            InvalidParameterError,
+            "initial_pose.*finite",
+        ),
+        (
+            lambda: PAPER.replace(initial_pose=(0.0, 0.0, math.pi)),
+            OutOfDomainError,
+            r"landmark 0|sensor 0",
+        ),
+        (
+            lambda: PAPER.replace(initial_pose=(6.0, 3.0, 0.0)),
+            OutOfDomainError,
+            r"^landmark 0 is behind sensor 0 \(bearing\): depth 0\.0 <= 0 at the start \(at pose = \[6\.0, 3\.0, 0\.0\]\)",
+        ),
         (lambda: PAPER.replace(inversion="lu"), InvalidParameterError, "inversion = 'lu'"),
         (lambda: PAPER.replace(dt=0.0), InvalidParameterError, "dt"),
         (lambda: PAPER.replace(max_condition=0.5), InvalidParameterError, "max_condition"),
         (lambda: PAPER.replace(stack="unicycle"), InvalidParameterError, "must be an evs.Stack"),
-        (lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(1)]), InvalidParameterError, r"sensors\[1\]\.landmark = 1"),
-        (lambda: Stack(Robot.free_flyer(), [(6.0, 3.0, 0.0)], [Bearing(0)]), InvalidParameterError, r"sensors\[0\].*bearing.*free_flyer"),
-        (lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [ImagePoint(0)]), InvalidParameterError, r"sensors\[0\].*image_point"),
-        (lambda: Stack(Robot.free_flyer(), [(6.0, 3.0)], [Range(0)]), ShapeError, r"landmarks has shape \(1, 2\), expected \(L, 3\)"),
-        (lambda: Stack(Robot.unicycle(), [(6.0, np.nan)], [Range(0)]), InvalidParameterError, r"landmarks\[0\].*finite"),
+        (
+            lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(1)]),
+            InvalidParameterError,
+            r"sensors\[1\]\.landmark = 1",
+        ),
+        (
+            lambda: Stack(Robot.free_flyer(), [(6.0, 3.0, 0.0)], [Bearing(0)]),
+            InvalidParameterError,
+            r"sensors\[0\].*bearing.*free_flyer",
+        ),
+        (
+            lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [ImagePoint(0)]),
+            InvalidParameterError,
+            r"sensors\[0\].*image_point",
+        ),
+        (
+            lambda: Stack(Robot.free_flyer(), [(6.0, 3.0)], [Range(0)]),
+            ShapeError,
+            r"landmarks has shape \(1, 2\), expected \(L, 3\)",
+        ),
+        (
+            lambda: Stack(Robot.unicycle(), [(6.0, np.nan)], [Range(0)]),
+            InvalidParameterError,
+            r"landmarks\[0\].*finite",
+        ),
         (lambda: Stack(Robot.unicycle(), np.zeros((0, 2)), [Range(0)]), ShapeError, "landmarks"),
         (lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], []), InvalidParameterError, "sensors"),
-        (lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [Range(0, mount=(0.0,) * 6)]), ShapeError, r"sensors\[0\]\.mount"),
-        (lambda: Robot.custom([[1.0, 2.0], [2.0, 4.0], [0.0, 0.0]]), InvalidParameterError, "singular"),
+        (
+            lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [Range(0, mount=(0.0,) * 6)]),
+            ShapeError,
+            r"sensors\[0\]\.mount",
+        ),
+        (
+            lambda: Robot.custom([[1.0, 2.0], [2.0, 4.0], [0.0, 0.0]]),
+            InvalidParameterError,
+            "singular",
+        ),
         (lambda: Robot.custom(np.ones((3, 4))), ShapeError, "actuation"),
-        (lambda: Robot.custom([[1.0], [np.inf], [0.0]]), InvalidParameterError, "actuation.*finite"),
-        (lambda: Robot("free_flyer", space="planar"), InvalidParameterError, "free_flyer robot is spatial"),
+        (
+            lambda: Robot.custom([[1.0], [np.inf], [0.0]]),
+            InvalidParameterError,
+            "actuation.*finite",
+        ),
+        (
+            lambda: Robot("free_flyer", space="planar"),
+            InvalidParameterError,
+            "free_flyer robot is spatial",
+        ),
         (lambda: Bearing(0, focal_length=0.0), InvalidParameterError, "focal_length"),
         (lambda: Bearing(-1), InvalidParameterError, "landmark = -1"),
         (lambda: ImagePoint(0, fov=4.0), InvalidParameterError, "fov"),
         (lambda: PLANAR.measure((0.0, 0.0)), ShapeError, r"pose has shape \(2,\), expected \(3,\)"),
-        (lambda: PLANAR.measure((0.0, 0.0, math.pi)), OutOfDomainError,
-         r"^landmark 0 is behind sensor 0 \(bearing\): depth -6\.0 <= 0 \(at pose = \[0\.0, 0\.0, 3\.14159"),
+        (
+            lambda: PLANAR.measure((0.0, 0.0, math.pi)),
+            OutOfDomainError,
+            r"^landmark 0 is behind sensor 0 \(bearing\): depth -6\.0 <= 0 \(at pose = \[0\.0, 0\.0, 3\.14159",
+        ),
         (lambda: evs.simulate(PAPER, every=0), InvalidParameterError, "every"),
     ],
 )
@@ -332,36 +572,65 @@ def test_bad_input_names_the_value(build, exc, match):
 def test_core_refuses_what_python_did_not_check():
     # The binding validates on its own too (the Python layer is not the only caller).
     with pytest.raises(InvalidParameterError, match="singular"):
-        evs._core.Stack("custom", np.array([[1.0, 2.0], [2.0, 4.0], [0.0, 0.0]]), "planar", np.array([[1.0, 0.0]]), [{"model": "range"}])
+        evs._core.Stack(
+            "custom",
+            np.array([[1.0, 2.0], [2.0, 4.0], [0.0, 0.0]]),
+            "planar",
+            np.array([[1.0, 0.0]]),
+            [{"model": "range"}],
+        )
     with pytest.raises(InvalidParameterError, match="model"):
         evs._core.Stack("unicycle", None, "planar", np.array([[1.0, 0.0]]), [{"model": "sonar"}])
     with pytest.raises(InvalidParameterError, match="space"):
-        evs._core.Stack("unicycle", None, "spatial", np.array([[1.0, 0.0, 0.0]]), [{"model": "range"}])
+        evs._core.Stack(
+            "unicycle", None, "spatial", np.array([[1.0, 0.0, 0.0]]), [{"model": "range"}]
+        )
     with pytest.raises(ShapeError, match="pose"):
         PLANAR._core_stack.measure(np.zeros(6))
     # A landmark index out of range is a bad value in the binding too, as in evs.Stack.
-    with pytest.raises(InvalidParameterError, match=r"sensors\[1\]\.landmark = 2: the stack has 2 landmark\(s\) \(indices 0\.\.1\)"):
-        evs._core.Stack("unicycle", None, "planar", np.array([[1.0, 0.0], [2.0, 0.0]]), [{"model": "range"}, {"model": "range", "landmark": 2}])
+    with pytest.raises(
+        InvalidParameterError,
+        match=r"sensors\[1\]\.landmark = 2: the stack has 2 landmark\(s\) \(indices 0\.\.1\)",
+    ):
+        evs._core.Stack(
+            "unicycle",
+            None,
+            "planar",
+            np.array([[1.0, 0.0], [2.0, 0.0]]),
+            [{"model": "range"}, {"model": "range", "landmark": 2}],
+        )
 
 
 def test_recording_guard_is_a_byte_budget_scaled_by_the_row_width():
     # 16 image points on a free flyer: a sample is t + pose (6) + s (32) + u (6) + cond = 46
     # floats, 368 bytes. 49 M samples (under the 2×2 loop's 50 M of 88 bytes) would be 18 GB.
     points = [(3.0, y, z) for y in np.linspace(-0.6, 0.6, 4) for z in np.linspace(-0.6, 0.6, 4)]
-    wide = StackScenario(Stack(Robot.free_flyer(), points, [ImagePoint(i) for i in range(16)]), (0.0,) * 6,
-                         desired_pose=(0.3, 0.0, 0.0, 0.0, 0.0, 0.0), dt=1e-3, duration=4.9e4)
+    wide = StackScenario(
+        Stack(Robot.free_flyer(), points, [ImagePoint(i) for i in range(16)]),
+        (0.0,) * 6,
+        desired_pose=(0.3, 0.0, 0.0, 0.0, 0.0, 0.0),
+        dt=1e-3,
+        duration=4.9e4,
+    )
     assert (wide.features, wide.inputs, wide.steps) == (32, 6, 49_000_000)
     budget = 50_000_000 * 88
     limit = budget // 368
-    with pytest.raises(InvalidParameterError, match=(
+    with pytest.raises(
+        InvalidParameterError,
+        match=(
             r"^invalid every = 1: duration / dt = 49000000 steps would record 49000002 samples of 368 bytes \(18\.0 GB, "
-            rf"over the 4\.4 GB budget: {limit} samples of this stack\); decimate with every >= 5 or shorten duration")):
+            rf"over the 4\.4 GB budget: {limit} samples of this stack\); decimate with every >= 5 or shorten duration"
+        ),
+    ):
         evs.simulate(wide)
     with pytest.raises(InvalidParameterError, match=r"every = 4: .* every >= 5"):
         evs.simulate(wide, every=4)
     # the paper's stack (t + 3 + 2 + 2 + cond = 72 bytes) may record more than 50 M samples
     assert budget // 72 == 61_111_111
-    with pytest.raises(InvalidParameterError, match=r"^invalid every = 1: .* samples of 72 bytes .*: 61111111 samples of this stack\); .*every >= 2 "):
+    with pytest.raises(
+        InvalidParameterError,
+        match=r"^invalid every = 1: .* samples of 72 bytes .*: 61111111 samples of this stack\); .*every >= 2 ",
+    ):
         evs.simulate(PAPER.replace(dt=1e-3, duration=1e5))
 
 
@@ -369,20 +638,43 @@ def test_unknown_keys_are_named_alike_everywhere():
     from evs import samplers, sweep_config
     from evs._validate import check_keys
 
-    with pytest.raises(InvalidParameterError, match=r"^unknown key\(s\) t\.a, t\.b for X; known: \['c', 'd'\]$"):
+    with pytest.raises(
+        InvalidParameterError, match=r"^unknown key\(s\) t\.a, t\.b for X; known: \['c', 'd'\]$"
+    ):
         check_keys("t", {"b": 1, "c": 2, "a": 3}, ("c", "d"), " for X")
     check_keys("t", {"c": 1}, ["c", "d"])
     d = PAPER.to_dict()
     cases = [
-        (lambda: StackScenario.from_dict({**d, "gian": 1}), r"^unknown key\(s\) scenario\.gian for a stack scenario; known: \[.*'damping'"),
-        (lambda: Stack.from_dict({**d["stack"], "landmark": 1}), r"^unknown key\(s\) stack\.landmark; known: \['robot'"),
-        (lambda: StackScenario.from_config({**PAPER.to_config(), "gian": 1}), r"^unknown key\(s\) stack\.gian; known: \['robot'"),
-        (lambda: evs.stack.sensor_from_dict({"model": "range", "fov": 1.0}, "sensors[1]"),
-         r"^unknown key\(s\) sensors\[1\]\.fov for a range sensor; known: \['model', 'landmark', 'mount'\]$"),
-        (lambda: evs.Scenario.from_dict({"gian": 1}), r"^unknown key\(s\) scenario\.gian; known: \["),
-        (lambda: evs.Camera.from_dict({"pixel_nois": 1}), r"^unknown key\(s\) camera\.pixel_nois; known: \["),
-        (lambda: samplers.from_config("pose", {"sampler": "annulus", "radus": 1}, "initial_poses"),
-         r"^unknown key\(s\) initial_poses\.radus for sampler 'annulus'; known: \["),
+        (
+            lambda: StackScenario.from_dict({**d, "gian": 1}),
+            r"^unknown key\(s\) scenario\.gian for a stack scenario; known: \[.*'damping'",
+        ),
+        (
+            lambda: Stack.from_dict({**d["stack"], "landmark": 1}),
+            r"^unknown key\(s\) stack\.landmark; known: \['robot'",
+        ),
+        (
+            lambda: StackScenario.from_config({**PAPER.to_config(), "gian": 1}),
+            r"^unknown key\(s\) stack\.gian; known: \['robot'",
+        ),
+        (
+            lambda: evs.stack.sensor_from_dict({"model": "range", "fov": 1.0}, "sensors[1]"),
+            r"^unknown key\(s\) sensors\[1\]\.fov for a range sensor; known: \['model', 'landmark', 'mount'\]$",
+        ),
+        (
+            lambda: evs.Scenario.from_dict({"gian": 1}),
+            r"^unknown key\(s\) scenario\.gian; known: \[",
+        ),
+        (
+            lambda: evs.Camera.from_dict({"pixel_nois": 1}),
+            r"^unknown key\(s\) camera\.pixel_nois; known: \[",
+        ),
+        (
+            lambda: samplers.from_config(
+                "pose", {"sampler": "annulus", "radus": 1}, "initial_poses"
+            ),
+            r"^unknown key\(s\) initial_poses\.radus for sampler 'annulus'; known: \[",
+        ),
         (lambda: sweep_config.parse({"sweeep": {}}), r"^unknown key\(s\) sweeep; known: \["),
     ]
     for build, match in cases:
@@ -394,15 +686,21 @@ def test_both_batch_bindings_share_their_checks():
     # workers = 0, a misaligned buffer, and a cancelled token, alike for the 2×2 loop and a stack.
     sc2 = evs.Scenario(duration=0.05)
     poses2, poses_s = np.zeros((2, 3)) + (0.0, 0.0, 0.0), np.array([PAPER.initial_pose] * 2)
-    calls = [lambda p, **kw: evs._core.batch_simulate(sc2._core_scenario, p, **kw),
-             lambda p, **kw: evs._core.stack_batch_simulate(PAPER._core_scenario, p, **kw)]
+    calls = [
+        lambda p, **kw: evs._core.batch_simulate(sc2._core_scenario, p, **kw),
+        lambda p, **kw: evs._core.stack_batch_simulate(PAPER._core_scenario, p, **kw),
+    ]
     for call, poses in zip(calls, (poses2, poses_s)):
-        with pytest.raises(InvalidParameterError, match=r"^invalid workers = 0: must be >= 1 or None$"):
+        with pytest.raises(
+            InvalidParameterError, match=r"^invalid workers = 0: must be >= 1 or None$"
+        ):
             call(poses, workers=0)
         buf = np.zeros(poses.size * 8 + 1, np.uint8)[1:].view(np.float64).reshape(poses.shape)
         buf[:] = poses
         assert not buf.flags.aligned
-        with pytest.raises(ShapeError, match=r"^initial_poses: got a misaligned array, expected an aligned array"):
+        with pytest.raises(
+            ShapeError, match=r"^initial_poses: got a misaligned array, expected an aligned array"
+        ):
             call(buf)
         token = evs._core.CancelToken()
         token.cancel()

@@ -19,16 +19,33 @@ from evs import Bearing, ImagePoint, Range, Robot, Stack, StackScenario
 from evs import samplers as S
 
 # An omnidirectional robot on two landmarks, bearing + range on each: 4 features, 3 inputs (pinv).
-PLANAR = StackScenario(Stack(Robot.omnidirectional(), [(6.0, 3.0), (5.0, 0.0)], [Bearing(0), Range(0), Bearing(1), Range(1)]),
-                       (0.0, 0.0, 0.0), desired_pose=(3.0, 1.0, 0.2), duration=2.0, min_range=0.2, tolerance=0.05)
+PLANAR = StackScenario(
+    Stack(
+        Robot.omnidirectional(),
+        [(6.0, 3.0), (5.0, 0.0)],
+        [Bearing(0), Range(0), Bearing(1), Range(1)],
+    ),
+    (0.0, 0.0, 0.0),
+    desired_pose=(3.0, 1.0, 0.2),
+    duration=2.0,
+    min_range=0.2,
+    tolerance=0.05,
+)
 POSES = S.Annulus(radius=(1.0, 4.0), heading_spread=0.6)
 GAINS = S.LogUniformGain(k1=(0.3, 3.0))  # isotropic: scalar gains K = k I
 N = 400
 
 # A free flyer on four image points (8 features, 6 inputs).
-SPATIAL = StackScenario(Stack(Robot.free_flyer(), [(2.0, 0.5, 0.3), (3.0, -0.5, 0.3), (2.5, 0.0, -0.4), (2.2, -0.3, 0.5)],
-                              [ImagePoint(i) for i in range(4)]),
-                        (0.0,) * 6, desired_pose=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0), duration=2.0)
+SPATIAL = StackScenario(
+    Stack(
+        Robot.free_flyer(),
+        [(2.0, 0.5, 0.3), (3.0, -0.5, 0.3), (2.5, 0.0, -0.4), (2.2, -0.3, 0.5)],
+        [ImagePoint(i) for i in range(4)],
+    ),
+    (0.0,) * 6,
+    desired_pose=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0),
+    duration=2.0,
+)
 SPATIAL_POSES = S.SpatialBox(low=(-0.3, -0.3, -0.3), high=(0.3, 0.3, 0.3), rotation_spread=0.2)
 
 
@@ -45,12 +62,27 @@ def reference():
 def test_columns_and_agreement_with_simulate(reference):
     res = reference
     d, k, m = 3, 4, 3
-    shapes = {"initial_pose": (N, d), "gain": (N,), "final_pose": (N, d), "final_s": (N, k), "final_error": (N,), "status_code": (N,),
-              "converged": (N,), "convergence_time": (N,), "path_length": (N,), "min_range": (N,), "max_condition": (N,),
-              "peak_u": (N, m), "steps_run": (N,), "end_time": (N,)}
+    shapes = {
+        "initial_pose": (N, d),
+        "gain": (N,),
+        "final_pose": (N, d),
+        "final_s": (N, k),
+        "final_error": (N,),
+        "status_code": (N,),
+        "converged": (N,),
+        "convergence_time": (N,),
+        "path_length": (N,),
+        "min_range": (N,),
+        "max_condition": (N,),
+        "peak_u": (N, m),
+        "steps_run": (N,),
+        "end_time": (N,),
+    }
     assert {name: res.columns[name].shape for name in shapes} == shapes
     assert set(res.status) <= set(evs.STATUSES) and res.converged.any()
-    valid = np.flatnonzero(res.steps_run > 0)  # a start outside the domain has no trajectory to compare
+    valid = np.flatnonzero(
+        res.steps_run > 0
+    )  # a start outside the domain has no trajectory to compare
     assert len(valid) > N // 2
     for i in valid[[0, 1, 7, 123, -1]]:
         tr = evs.simulate(PLANAR.replace(initial_pose=res.initial_pose[i], gain=float(res.gain[i])))
@@ -64,15 +96,35 @@ def test_columns_and_agreement_with_simulate(reference):
 
 
 def test_bit_identical_whatever_workers_chunks_and_executor(reference):
-    assert same(evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, workers=1, chunk_size=100, progress=False), reference)
-    assert same(evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, workers=2, chunk_size=77, progress=False), reference)
+    assert same(
+        evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, workers=1, chunk_size=100, progress=False),
+        reference,
+    )
+    assert same(
+        evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, workers=2, chunk_size=77, progress=False),
+        reference,
+    )
     with ThreadPoolExecutor(2) as ex:
-        assert same(evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, executor=ex, chunk_size=150, progress=False), reference)
+        assert same(
+            evs.sweep(
+                PLANAR, POSES, GAINS, n=N, seed=3, executor=ex, chunk_size=150, progress=False
+            ),
+            reference,
+        )
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
-        assert same(evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, executor=ex, chunk_size=200, progress=False), reference)
+        assert same(
+            evs.sweep(
+                PLANAR, POSES, GAINS, n=N, seed=3, executor=ex, chunk_size=200, progress=False
+            ),
+            reference,
+        )
     # the first rows of a sweep are the smaller sweep; arrays give what the samplers drew
-    assert same(evs.sweep(PLANAR, POSES, GAINS, n=50, seed=3, progress=False),
-                evs.sweep(PLANAR, reference.initial_pose[:50].copy(), reference.gain[:50].copy(), progress=False))
+    assert same(
+        evs.sweep(PLANAR, POSES, GAINS, n=50, seed=3, progress=False),
+        evs.sweep(
+            PLANAR, reference.initial_pose[:50].copy(), reference.gain[:50].copy(), progress=False
+        ),
+    )
 
 
 def test_gain_forms():
@@ -81,7 +133,9 @@ def test_gain_forms():
     scalar = evs.sweep(PLANAR, P, k, progress=False)
     diag = evs.sweep(PLANAR, P, np.repeat(k[:, None], 4, axis=1), progress=False)
     full = evs.sweep(PLANAR, P, k[:, None, None] * np.eye(4), progress=False)
-    assert scalar.gain.shape == (60,) and diag.gain.shape == (60, 4) and full.gain.shape == (60, 4, 4)
+    assert (
+        scalar.gain.shape == (60,) and diag.gain.shape == (60, 4) and full.gain.shape == (60, 4, 4)
+    )
     for other in (diag, full):
         np.testing.assert_allclose(other.final_s, scalar.final_s, atol=1e-12)
         np.testing.assert_array_equal(other.status_code, scalar.status_code)
@@ -105,7 +159,9 @@ def test_resume_after_an_interrupted_sweep(tmp_path, reference):
     resumed = evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, out=out, resume=True, progress=False)
     assert resumed.complete and same(resumed, reference)
     # the key includes the stack: another landmark is another sweep
-    moved = PLANAR.replace(stack=Stack(Robot.omnidirectional(), [(6.0, 3.1), (5.0, 0.0)], PLANAR.stack.sensors))
+    moved = PLANAR.replace(
+        stack=Stack(Robot.omnidirectional(), [(6.0, 3.1), (5.0, 0.0)], PLANAR.stack.sensors)
+    )
     with pytest.raises(evs.CheckpointError, match="another sweep.*scenario"):
         evs.sweep(moved, POSES, GAINS, n=N, seed=3, out=out, resume=True, progress=False)
 
@@ -124,10 +180,22 @@ def test_keyboard_interrupt_returns_the_finished_chunks(monkeypatch, tmp_path, r
 
     monkeypatch.setattr(_sweep, "_batch", interrupted)
     with pytest.warns(RuntimeWarning, match="interrupted"):
-        res = evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, chunk_size=100, out=tmp_path / "ck", progress=False)
+        res = evs.sweep(
+            PLANAR, POSES, GAINS, n=N, seed=3, chunk_size=100, out=tmp_path / "ck", progress=False
+        )
     assert not res.complete and len(res) == 200
     monkeypatch.setattr(_sweep, "_batch", real)
-    resumed = evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, chunk_size=100, out=tmp_path / "ck", resume=True, progress=False)
+    resumed = evs.sweep(
+        PLANAR,
+        POSES,
+        GAINS,
+        n=N,
+        seed=3,
+        chunk_size=100,
+        out=tmp_path / "ck",
+        resume=True,
+        progress=False,
+    )
     assert same(resumed, reference)
 
 
@@ -136,12 +204,16 @@ def test_ctrl_c_stops_a_running_stack_sweep(tmp_path):
     import signal
     import threading
 
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # interrupt_main needs Python's handler
+    previous = signal.signal(
+        signal.SIGINT, signal.default_int_handler
+    )  # interrupt_main needs Python's handler
     import time
 
     stop = threading.Event()
 
-    def interrupt_after_two_chunks() -> None:  # Ctrl-C once some chunks are on disk, however loaded the machine
+    def interrupt_after_two_chunks() -> (
+        None
+    ):  # Ctrl-C once some chunks are on disk, however loaded the machine
         while not stop.is_set():
             if len(list((tmp_path / "ck").glob("chunk-*.parquet"))) >= 2:
                 _thread.interrupt_main()
@@ -153,8 +225,16 @@ def test_ctrl_c_stops_a_running_stack_sweep(tmp_path):
     timer.start()
     try:
         with pytest.warns(RuntimeWarning, match="interrupted"):
-            res = evs.sweep(PLANAR.replace(duration=20.0), POSES, GAINS, n=200_000, seed=3, chunk_size=20, out=tmp_path / "ck",
-                            progress=False)
+            res = evs.sweep(
+                PLANAR.replace(duration=20.0),
+                POSES,
+                GAINS,
+                n=200_000,
+                seed=3,
+                chunk_size=20,
+                out=tmp_path / "ck",
+                progress=False,
+            )
     finally:
         stop.set()
         timer.join()
@@ -174,8 +254,9 @@ def test_spatial_box_is_counter_based():
     assert angle.max() <= 0.7 and angle.max() > 0.6
     with pytest.raises(evs.InvalidParameterError, match="rotation_spread"):
         S.SpatialBox(rotation_spread=4.0)
-    assert S.from_config("pose", {"sampler": "spatial_box", "low": [0, 0, 0], "high": [1, 1, 1]}, "initial_poses") == \
-        S.SpatialBox((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    assert S.from_config(
+        "pose", {"sampler": "spatial_box", "low": [0, 0, 0], "high": [1, 1, 1]}, "initial_poses"
+    ) == S.SpatialBox((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 
 
 def test_tables_summary_and_plots(tmp_path, reference):
@@ -189,7 +270,9 @@ def test_tables_summary_and_plots(tmp_path, reference):
     back = evs.SweepResult.load(tmp_path / "r.parquet")
     assert same(back, res) and back.scenario == PLANAR
     df = res.to_pandas()
-    assert {"final_s_3", "peak_u_2", "gain", "max_condition", "status"} <= set(df.columns) and len(df) == N
+    assert {"final_s_3", "peak_u_2", "gain", "max_condition", "status"} <= set(df.columns) and len(
+        df
+    ) == N
     s = res.summary()
     assert s["n"] == N and sum(s["status_counts"].values()) == N
     json.dumps(s)
@@ -197,22 +280,52 @@ def test_tables_summary_and_plots(tmp_path, reference):
     for plot in (res.plot_basin, res.plot_convergence_time_histogram, res.plot_success_vs_gain):
         assert plot() is not None
     res.plot_basin(color="convergence_time")
-    grid = evs.sweep(PLANAR.replace(duration=0.5), S.PoseGrid(x=(0.0, 4.0, 5), y=(-1.0, 2.0, 4), theta=0.0, heading="target"), progress=False)
+    grid = evs.sweep(
+        PLANAR.replace(duration=0.5),
+        S.PoseGrid(x=(0.0, 4.0, 5), y=(-1.0, 2.0, 4), theta=0.0, heading="target"),
+        progress=False,
+    )
     grid.plot_basin()
     plt.close("all")
     # a checkpoint of full-matrix gains reads back too
     P = POSES.sample(20, seed=0, scenario=PLANAR)
-    full = evs.sweep(PLANAR, P, np.broadcast_to(np.eye(4), (20, 4, 4)).copy(), out=tmp_path / "full", progress=False)
+    full = evs.sweep(
+        PLANAR,
+        P,
+        np.broadcast_to(np.eye(4), (20, 4, 4)).copy(),
+        out=tmp_path / "full",
+        progress=False,
+    )
     assert same(evs.SweepResult.load(tmp_path / "full"), full)
 
 
 def test_spatial_stack_sweep(tmp_path):
-    res = evs.sweep(SPATIAL, SPATIAL_POSES, S.UniformGain(k1=(0.5, 2.0)), n=40, seed=1, chunk_size=16, out=tmp_path / "ck",
-                    record=[0, 5], progress=False)
-    assert res.initial_pose.shape == (40, 6) and res.final_s.shape == (40, 8) and res.peak_u.shape == (40, 6)
+    res = evs.sweep(
+        SPATIAL,
+        SPATIAL_POSES,
+        S.UniformGain(k1=(0.5, 2.0)),
+        n=40,
+        seed=1,
+        chunk_size=16,
+        out=tmp_path / "ck",
+        record=[0, 5],
+        progress=False,
+    )
+    assert (
+        res.initial_pose.shape == (40, 6)
+        and res.final_s.shape == (40, 8)
+        and res.peak_u.shape == (40, 6)
+    )
     assert np.all(np.linalg.norm(res.initial_pose[:, 3:], axis=1) <= 0.2 + 1e-12)
-    start_error = np.array([np.linalg.norm(SPATIAL.stack.measure(p) - SPATIAL.desired_features) for p in res.initial_pose])
-    assert np.all(res.final_error < 0.6 * start_error)  # K ≥ 0.5 I for 2 s: e^-1 of the start, about
+    start_error = np.array(
+        [
+            np.linalg.norm(SPATIAL.stack.measure(p) - SPATIAL.desired_features)
+            for p in res.initial_pose
+        ]
+    )
+    assert np.all(
+        res.final_error < 0.6 * start_error
+    )  # K ≥ 0.5 I for 2 s: e^-1 of the start, about
     assert same(evs.SweepResult.load(tmp_path / "ck"), res)
     assert set(res.records) == {0, 5} and isinstance(res.records[5], evs.StackTrajectory)
     np.testing.assert_array_equal(res.records[5].final_s, res.final_s[5])
@@ -229,21 +342,61 @@ def test_start_outside_the_domain_is_a_row_not_an_error():
     res = evs.sweep(PLANAR, poses, progress=False)
     assert res.status[0] not in ("target_lost", "collision") and res.status[1] == "target_lost"
     assert res.status[2] in ("target_lost", "collision") and res.steps_run[2] == 0
-    assert np.isnan(res.final_s[1]).all() and np.array_equal(res.final_pose[1], poses[1]) and res.steps_run[1] == 0
+    assert (
+        np.isnan(res.final_s[1]).all()
+        and np.array_equal(res.final_pose[1], poses[1])
+        and res.steps_run[1] == 0
+    )
 
 
 @pytest.mark.parametrize(
     "poses, gains, sc, exc, match",
     [
-        (np.zeros((4, 6)), None, PLANAR, evs.ShapeError, r"initial_poses has shape \(4, 6\), expected \(N, 3\)"),
+        (
+            np.zeros((4, 6)),
+            None,
+            PLANAR,
+            evs.ShapeError,
+            r"initial_poses has shape \(4, 6\), expected \(N, 3\)",
+        ),
         (np.zeros((4, 3)), None, SPATIAL, evs.ShapeError, r"expected \(N, 6\)"),
-        (np.zeros((4, 3)), np.ones((4, 3)), PLANAR, evs.ShapeError, r"gains has shape \(4, 3\), expected \(N,\) or \(N, 4\) or \(N, 4, 4\)"),
-        (np.zeros((4, 3)), np.array([1.0, 1.0, -1.0, 1.0]), PLANAR, evs.InvalidParameterError, r"gains\[2\].*positive definite"),
-        (np.zeros((2, 3)), np.array([np.eye(4), -np.eye(4)]), PLANAR, evs.InvalidParameterError, r"gains\[1\].*positive definite"),
-        (np.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]), None, PLANAR, evs.InvalidParameterError, r"initial_poses\[1\].*finite"),
+        (
+            np.zeros((4, 3)),
+            np.ones((4, 3)),
+            PLANAR,
+            evs.ShapeError,
+            r"gains has shape \(4, 3\), expected \(N,\) or \(N, 4\) or \(N, 4, 4\)",
+        ),
+        (
+            np.zeros((4, 3)),
+            np.array([1.0, 1.0, -1.0, 1.0]),
+            PLANAR,
+            evs.InvalidParameterError,
+            r"gains\[2\].*positive definite",
+        ),
+        (
+            np.zeros((2, 3)),
+            np.array([np.eye(4), -np.eye(4)]),
+            PLANAR,
+            evs.InvalidParameterError,
+            r"gains\[1\].*positive definite",
+        ),
+        (
+            np.array([[0.0, 0.0, 0.0], [np.nan, 0.0, 0.0]]),
+            None,
+            PLANAR,
+            evs.InvalidParameterError,
+            r"initial_poses\[1\].*finite",
+        ),
         (POSES, None, SPATIAL, evs.InvalidParameterError, "SpatialBox"),
         (SPATIAL_POSES, None, PLANAR, evs.InvalidParameterError, "6-value poses"),
-        (POSES, S.UniformGain(k1=(1.0, 2.0), k2=(1.0, 2.0)), PLANAR, evs.InvalidParameterError, "leave k2 out"),
+        (
+            POSES,
+            S.UniformGain(k1=(1.0, 2.0), k2=(1.0, 2.0)),
+            PLANAR,
+            evs.InvalidParameterError,
+            "leave k2 out",
+        ),
     ],
 )
 def test_bad_input(poses, gains, sc, exc, match):
@@ -258,14 +411,22 @@ def test_a_gain_row_the_core_refuses_is_named_up_front():
     poses = np.tile(PLANAR.initial_pose, (12, 1))
     gains = np.ones((12, 4))
     gains[9] = (1.0, 1e-20, 1.0, 1.0)
-    with pytest.raises(evs.InvalidParameterError, match=r"^invalid gains\[9\] = \[1\.0, 1e-20, 1\.0, 1\.0\]: must be positive definite") as info:
+    with pytest.raises(
+        evs.InvalidParameterError,
+        match=r"^invalid gains\[9\] = \[1\.0, 1e-20, 1\.0, 1\.0\]: must be positive definite",
+    ) as info:
         evs.sweep(PLANAR, poses, gains, chunk_size=4, progress=False)
     assert "trajectories" not in str(info.value) and "row 1" not in str(info.value)
 
 
 def _core_accepts(sc: StackScenario, gain: np.ndarray) -> bool:
     try:
-        evs._core.stack_batch_simulate(sc._core_scenario, np.array([sc.initial_pose]), np.ascontiguousarray(gain[None]), workers=1)
+        evs._core.stack_batch_simulate(
+            sc._core_scenario,
+            np.array([sc.initial_pose]),
+            np.ascontiguousarray(gain[None]),
+            workers=1,
+        )
     except evs.InvalidParameterError:
         return False
     return True
@@ -297,7 +458,9 @@ def test_gain_row_check_is_the_cores(form):
             else:
                 rows.append(np.diag(d) + scale * 3.0 * (np.eye(4, k=1) - np.eye(4, k=-1)))
     verdicts = [(_python_accepts(g), _core_accepts(sc, g)) for g in rows]
-    assert all(py == core for py, core in verdicts), [(g.tolist(), v) for g, v in zip(rows, verdicts) if v[0] != v[1]]
+    assert all(py == core for py, core in verdicts), [
+        (g.tolist(), v) for g, v in zip(rows, verdicts) if v[0] != v[1]
+    ]
     assert any(py for py, _ in verdicts) and not all(py for py, _ in verdicts)
 
 
@@ -315,7 +478,9 @@ def test_checkpoint_manifest_is_standard_json_with_an_infinite_max_condition(tmp
     manifest = json.loads(text, parse_constant=refuse)  # no Infinity / NaN literals
     assert manifest["sweep"]["scenario"]["max_condition"] == {"$float": "inf"}
     decoded = read_manifest(out)
-    assert decoded["sweep"]["scenario"]["max_condition"] == np.inf and decoded["key"] == sweep_key(decoded["sweep"])
+    assert decoded["sweep"]["scenario"]["max_condition"] == np.inf and decoded["key"] == sweep_key(
+        decoded["sweep"]
+    )
     # the Parquet metadata of the chunks too
     import pyarrow.parquet as pq
 
@@ -324,7 +489,9 @@ def test_checkpoint_manifest_is_standard_json_with_an_infinite_max_condition(tmp
     assert loaded.scenario == sc and same(loaded, res)
     # resumable: the key of the same sweep is the same
     (out / "chunk-000001.parquet").unlink()
-    assert same(evs.sweep(sc, POSES, GAINS, n=40, seed=3, out=out, resume=True, progress=False), res)
+    assert same(
+        evs.sweep(sc, POSES, GAINS, n=40, seed=3, out=out, resume=True, progress=False), res
+    )
 
 
 def test_a_checkpoint_written_with_infinity_literals_is_still_read_and_resumed(tmp_path):
@@ -338,7 +505,9 @@ def test_a_checkpoint_written_with_infinity_literals_is_still_read_and_resumed(t
     (out / "manifest.json").write_text(json.dumps(old, indent=1, sort_keys=True))
     assert "Infinity" in (out / "manifest.json").read_text()
     (out / "chunk-000001.parquet").unlink()
-    assert same(evs.sweep(sc, POSES, GAINS, n=40, seed=3, out=out, resume=True, progress=False), res)
+    assert same(
+        evs.sweep(sc, POSES, GAINS, n=40, seed=3, out=out, resume=True, progress=False), res
+    )
     # a finite max_condition: the manifest and its key are what they were
     fin = tmp_path / "fin"
     evs.sweep(PLANAR.replace(duration=0.5), POSES, GAINS, n=20, seed=3, out=fin, progress=False)
@@ -356,7 +525,22 @@ def test_example_config_end_to_end(tmp_path, capsys):
     from evs.cli import main
 
     out = tmp_path / "out"
-    assert main(["sweep", str(EXAMPLE), "--out", str(out), "--n", "24", "--chunk-size", "8", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                str(EXAMPLE),
+                "--out",
+                str(out),
+                "--n",
+                "24",
+                "--chunk-size",
+                "8",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "convergence rate" in capsys.readouterr().out
     for f in ("results.parquet", "summary.json", "basin.png", "convergence_time.png"):
         assert (out / f).is_file()
@@ -364,8 +548,13 @@ def test_example_config_end_to_end(tmp_path, capsys):
     assert isinstance(cfg.scenario, StackScenario)
     cfg.n, cfg.chunk_size = 24, 8
     res = evs.SweepResult.load(out / "results.parquet")
-    assert res.scenario == cfg.scenario and same(res, evs.sweep(cfg.scenario, progress=False, **cfg.sweep_kwargs()))
-    assert json.loads((out / "summary.json").read_text())["scenario"]["stack"]["robot"] == cfg.scenario.stack.robot.name
+    assert res.scenario == cfg.scenario and same(
+        res, evs.sweep(cfg.scenario, progress=False, **cfg.sweep_kwargs())
+    )
+    assert (
+        json.loads((out / "summary.json").read_text())["scenario"]["stack"]["robot"]
+        == cfg.scenario.stack.robot.name
+    )
 
 
 # -- a real Dask cluster (two worker processes) --
@@ -373,7 +562,17 @@ def test_example_config_end_to_end(tmp_path, capsys):
 
 def test_dask_cluster_gives_the_same_bits(reference):
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=40) as cluster, distributed.Client(cluster) as client:
-        res = evs.sweep(PLANAR, POSES, GAINS, n=N, seed=3, executor=client, chunk_size=100, progress=False)
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=40,
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        res = evs.sweep(
+            PLANAR, POSES, GAINS, n=N, seed=3, executor=client, chunk_size=100, progress=False
+        )
     assert res.complete and same(res, reference)

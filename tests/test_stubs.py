@@ -34,8 +34,20 @@ def test_stubtest_passes(tmp_path: Path) -> None:
     config.write_text(MYPY_CONFIG)
     # Run from a scratch directory so that mypy's cache does not land in the repository.
     proc = subprocess.run(
-        [sys.executable, "-m", "mypy.stubtest", "evs._core", "--mypy-config-file", str(config),
-         "--allowlist", str(ALLOWLIST), "--ignore-unused-allowlist"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "mypy.stubtest",
+            "evs._core",
+            "--mypy-config-file",
+            str(config),
+            "--allowlist",
+            str(ALLOWLIST),
+            "--ignore-unused-allowlist",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -47,7 +47,11 @@ STATUS_CASES = {
     "target_lost": ((0.0, 0.0, 0.0), (1e3, 1e3), {}),
     "collision_at_start": ((5.9, 3.0, 0.0), (1.0, 1.0), dict(min_range=0.5)),
     "collision": ((0.0, 0.0, 0.0), ((0.05, 8.0), (-8.0, 0.05)), dict(min_range=1.0)),
-    "numerical_failure": ((4.5, 3.0, 0.0), (1e200, 1e200), {}),  # backs off so fast that u overflows
+    "numerical_failure": (
+        (4.5, 3.0, 0.0),
+        (1e200, 1e200),
+        {},
+    ),  # backs off so fast that u overflows
 }
 
 
@@ -63,7 +67,11 @@ def test_each_status(case):
     assert res.converged[0] == (expected == "converged")
     assert np.isnan(res.convergence_time[0]) == (expected != "converged")
     if case.endswith("_at_start"):
-        assert res.samples[0] == 0 and np.array_equal(res.final_pose[0], pose) and np.isnan(res.final_s[0]).all()
+        assert (
+            res.samples[0] == 0
+            and np.array_equal(res.final_pose[0], pose)
+            and np.isnan(res.final_s[0]).all()
+        )
     else:
         assert res.samples[0] >= 1
 
@@ -71,24 +79,48 @@ def test_each_status(case):
 def test_one_bad_trajectory_does_not_spoil_the_others():
     cases = list(STATUS_CASES.values())
     poses = np.array([c[0] for c in cases] * 3)
-    gains = np.array([np.diag(c[1]) if np.ndim(c[1]) == 1 else c[1] for c in cases] * 3, dtype=np.float64)
+    gains = np.array(
+        [np.diag(c[1]) if np.ndim(c[1]) == 1 else c[1] for c in cases] * 3, dtype=np.float64
+    )
     res = evs.sweep(SC.replace(min_range=0.5), poses, gains, progress=False, chunk_size=5)
-    alone = [evs.sweep(SC.replace(min_range=0.5), poses[i : i + 1], gains[i : i + 1], progress=False) for i in range(len(cases))]
+    alone = [
+        evs.sweep(SC.replace(min_range=0.5), poses[i : i + 1], gains[i : i + 1], progress=False)
+        for i in range(len(cases))
+    ]
     for i, r in enumerate(alone):
         for k in res.columns:
             if k != "index":
                 assert np.array_equal(res.columns[k][i], r.columns[k][0], equal_nan=True), (i, k)
-                assert np.array_equal(res.columns[k][i + len(cases)], r.columns[k][0], equal_nan=True), (i, k)
+                assert np.array_equal(
+                    res.columns[k][i + len(cases)], r.columns[k][0], equal_nan=True
+                ), (i, k)
 
 
 def test_agrees_with_per_trajectory_simulate():
     """The batch engine against a loop of evs.simulate on 60 trajectories of every kind."""
     sc = SC.replace(duration=4.0, min_range=0.3)
-    poses = np.concatenate([S.Annulus(radius=(0.1, 6.0), heading_spread=1.9).sample(50, seed=9, scenario=sc),
-                            [c[0] for c in STATUS_CASES.values()][:5]])
-    gains = np.concatenate([np.array([np.diag(k) for k in S.LogUniformGain(k1=(0.1, 5), k2=(0.1, 5)).sample(50, seed=9)]),
-                            np.array([[[0.05, 8.0], [-8.0, 0.05]], [[0.8, 0.3], [-0.3, 0.6]], [[1.2, -0.4], [0.7, 0.9]],
-                                      [[1e3, 0], [0, 1e3]], [[1.0, 0.5], [0.0, 1.0]]])])
+    poses = np.concatenate(
+        [
+            S.Annulus(radius=(0.1, 6.0), heading_spread=1.9).sample(50, seed=9, scenario=sc),
+            [c[0] for c in STATUS_CASES.values()][:5],
+        ]
+    )
+    gains = np.concatenate(
+        [
+            np.array(
+                [np.diag(k) for k in S.LogUniformGain(k1=(0.1, 5), k2=(0.1, 5)).sample(50, seed=9)]
+            ),
+            np.array(
+                [
+                    [[0.05, 8.0], [-8.0, 0.05]],
+                    [[0.8, 0.3], [-0.3, 0.6]],
+                    [[1.2, -0.4], [0.7, 0.9]],
+                    [[1e3, 0], [0, 1e3]],
+                    [[1.0, 0.5], [0.0, 1.0]],
+                ]
+            ),
+        ]
+    )
     res = evs.sweep(sc, poses, gains, progress=False, chunk_size=16)
     ref = reference_batch(sc, poses, gains)
     assert len(set(res.status.tolist())) >= 4
@@ -96,7 +128,16 @@ def test_agrees_with_per_trajectory_simulate():
     assert np.array_equal(res.samples, ref["samples"])
     assert np.array_equal(res.end_time, ref["end_time"])
     assert np.array_equal(np.isnan(res.convergence_time), np.isnan(ref["convergence_time"]))
-    for k in ("final_pose", "final_s", "final_error", "path_length", "min_range", "max_abs_bearing", "peak_abs_u", "convergence_time"):
+    for k in (
+        "final_pose",
+        "final_s",
+        "final_error",
+        "path_length",
+        "min_range",
+        "max_abs_bearing",
+        "peak_abs_u",
+        "convergence_time",
+    ):
         np.testing.assert_allclose(res.columns[k], ref[k], rtol=1e-9, atol=1e-9, err_msg=k)
     assert np.array_equal(res.initial_pose, poses) and np.array_equal(res.gain, gains)
 
@@ -116,7 +157,12 @@ def test_records_are_the_same_trajectories():
 
 
 def test_bit_identical_whatever_workers_and_chunk_size(reference):
-    for kw in (dict(workers=1), dict(workers=2, chunk_size=77), dict(chunk_size=3000), dict(chunk_size=1, n=40)):
+    for kw in (
+        dict(workers=1),
+        dict(workers=2, chunk_size=77),
+        dict(chunk_size=3000),
+        dict(chunk_size=1, n=40),
+    ):
         n = kw.pop("n", 3000)
         r = run(n=n, seed=4, **kw)
         ref = reference if n == 3000 else run(n=n, seed=4)
@@ -127,7 +173,9 @@ def test_bit_identical_whatever_workers_and_chunk_size(reference):
 def test_prefix_of_a_longer_sweep(reference):
     # counter-based inputs: the first 1000 trajectories of a sweep of 3000 are a sweep of 1000
     r = run(n=1000, seed=4)
-    assert all(np.array_equal(r.columns[k], reference.columns[k][:1000], equal_nan=True) for k in r.columns)
+    assert all(
+        np.array_equal(r.columns[k], reference.columns[k][:1000], equal_nan=True) for k in r.columns
+    )
 
 
 def test_seed_changes_the_draw(reference):
@@ -146,7 +194,9 @@ def test_process_pool_executor(reference):
 
 def test_arrays_give_the_same_result_as_the_samplers(reference):
     P, G = reference.initial_pose.copy(), reference.gain.copy()
-    assert same(evs.sweep(SC, P, G, seed=123, progress=False, chunk_size=999), reference)  # seed unused by arrays
+    assert same(
+        evs.sweep(SC, P, G, seed=123, progress=False, chunk_size=999), reference
+    )  # seed unused by arrays
 
 
 def test_progress_bar_runs(capsys):
@@ -181,7 +231,9 @@ def test_keyboard_interrupt_returns_the_finished_chunks(reference, sigint_raises
     assert 0 < len(res) < full_n and len(res) % 500 == 0
     assert np.array_equal(res.index, np.arange(len(res)))
     again = evs.sweep(sc, POSES, GAINS, n=len(res), seed=4, progress=False)
-    assert all(np.array_equal(res.columns[k], again.columns[k], equal_nan=True) for k in res.columns)
+    assert all(
+        np.array_equal(res.columns[k], again.columns[k], equal_nan=True) for k in res.columns
+    )
 
 
 def test_keyboard_interrupt_with_a_thread_pool(sigint_raises):
@@ -189,7 +241,16 @@ def test_keyboard_interrupt_with_a_thread_pool(sigint_raises):
     timer.start()
     try:
         with ThreadPoolExecutor(2) as ex, pytest.warns(RuntimeWarning, match="interrupted"):
-            res = evs.sweep(SC.replace(duration=20.0), POSES, GAINS, n=400_000, executor=ex, chunk_size=2000, workers=1, progress=False)
+            res = evs.sweep(
+                SC.replace(duration=20.0),
+                POSES,
+                GAINS,
+                n=400_000,
+                executor=ex,
+                chunk_size=2000,
+                workers=1,
+                progress=False,
+            )
     finally:
         timer.cancel()
     assert not res.complete and len(res) < 400_000
@@ -204,26 +265,62 @@ G2 = np.ones((4, 2))
 @pytest.mark.parametrize(
     "poses, gains, kw, exc, match",
     [
-        (np.zeros((4, 2)), G2, {}, evs.ShapeError, r"initial_poses has shape \(4, 2\), expected \(N, 3\)"),
+        (
+            np.zeros((4, 2)),
+            G2,
+            {},
+            evs.ShapeError,
+            r"initial_poses has shape \(4, 2\), expected \(N, 3\)",
+        ),
         (np.zeros(3), G2, {}, evs.ShapeError, "initial_poses has shape"),
         (np.zeros((4, 3), np.float32), G2, {}, evs.ShapeError, "dtype float32"),
         (np.zeros((4, 3), np.int64), G2, {}, evs.ShapeError, "dtype int64"),
         (np.zeros((3, 4)).T, G2, {}, evs.ShapeError, "C-contiguous"),
         (np.zeros((4, 6))[:, ::2], G2, {}, evs.ShapeError, "C-contiguous"),
-        (np.array([[0, 0, 0], [0, np.nan, 0.0]]), None, {}, evs.InvalidParameterError, r"initial_poses\[1\].*finite"),
+        (
+            np.array([[0, 0, 0], [0, np.nan, 0.0]]),
+            None,
+            {},
+            evs.InvalidParameterError,
+            r"initial_poses\[1\].*finite",
+        ),
         (np.zeros((0, 3)), None, {}, evs.InvalidParameterError, "N = 0"),
         (P3, np.ones((4, 3)), {}, evs.ShapeError, r"gains has shape \(4, 3\)"),
         (P3, np.ones((3, 2)), {}, evs.ShapeError, "4 rows but gains has 3"),
-        (P3, np.array([[1, 1], [1, 1], [1, -1], [1, 1.0]]), {}, evs.InvalidParameterError, r"gains\[2\].*positive definite"),
-        (P3, np.array([np.eye(2), np.eye(2), np.eye(2), [[0, 1], [-1, 0]]]), {}, evs.InvalidParameterError, r"gains\[3\].*positive definite"),
-        (P3, np.array([np.eye(2)] * 3 + [[[1, 0], [0, np.inf]]]), {}, evs.InvalidParameterError, r"gains\[3\].*finite"),
+        (
+            P3,
+            np.array([[1, 1], [1, 1], [1, -1], [1, 1.0]]),
+            {},
+            evs.InvalidParameterError,
+            r"gains\[2\].*positive definite",
+        ),
+        (
+            P3,
+            np.array([np.eye(2), np.eye(2), np.eye(2), [[0, 1], [-1, 0]]]),
+            {},
+            evs.InvalidParameterError,
+            r"gains\[3\].*positive definite",
+        ),
+        (
+            P3,
+            np.array([np.eye(2)] * 3 + [[[1, 0], [0, np.inf]]]),
+            {},
+            evs.InvalidParameterError,
+            r"gains\[3\].*finite",
+        ),
         (P3, G2, dict(n=5), evs.ShapeError, "n = 5 but initial_poses has 4"),
         (POSES, GAINS, {}, evs.InvalidParameterError, "n is required"),
         (POSES, None, dict(n=0), evs.InvalidParameterError, "invalid n = 0"),
         (GAINS, None, dict(n=3), evs.InvalidParameterError, "initial_poses got a gain sampler"),
         (P3, POSES, {}, evs.InvalidParameterError, "gains got a pose sampler"),
         (P3, G2, dict(executor=object()), evs.InvalidParameterError, "invalid executor"),
-        (P3, G2, dict(executor="tcp://127.0.0.1:8786"), evs.InvalidParameterError, "invalid executor"),
+        (
+            P3,
+            G2,
+            dict(executor="tcp://127.0.0.1:8786"),
+            evs.InvalidParameterError,
+            "invalid executor",
+        ),
         (P3, G2, dict(seed=-1), evs.InvalidParameterError, "seed"),
         (P3, G2, dict(seed=1.5), evs.InvalidParameterError, "seed"),
         (P3, G2, dict(chunk_size=0), evs.InvalidParameterError, "chunk_size"),
@@ -260,9 +357,23 @@ def test_errors_from_the_engine_name_the_trajectories(monkeypatch):
 def test_columns_and_status(reference):
     r = reference
     n = len(r)
-    shapes = dict(index=(n,), initial_pose=(n, 3), gain=(n, 2), final_pose=(n, 3), final_s=(n, 2), final_error=(n, 2),
-                  status_code=(n,), converged=(n,), convergence_time=(n,), path_length=(n,), min_range=(n,),
-                  max_abs_bearing=(n,), peak_abs_u=(n, 2), samples=(n,), end_time=(n,))
+    shapes = dict(
+        index=(n,),
+        initial_pose=(n, 3),
+        gain=(n, 2),
+        final_pose=(n, 3),
+        final_s=(n, 2),
+        final_error=(n, 2),
+        status_code=(n,),
+        converged=(n,),
+        convergence_time=(n,),
+        path_length=(n,),
+        min_range=(n,),
+        max_abs_bearing=(n,),
+        peak_abs_u=(n, 2),
+        samples=(n,),
+        end_time=(n,),
+    )
     assert {k: v.shape for k, v in r.columns.items()} == shapes
     assert r.status.dtype.kind == "U" and set(r.status) <= set(evs.STATUSES)
     assert np.array_equal(r.converged, r.status == "converged")
@@ -280,7 +391,9 @@ def test_summary(reference):
     assert s["convergence_rate"] == pytest.approx(counts["converged"] / 3000)
     q = s["time_by_status"]["converged"]
     t = reference.convergence_time[reference.converged]
-    assert q["median"] == pytest.approx(np.median(t)) and q["min"] <= q["q05"] <= q["q95"] <= q["max"]
+    assert (
+        q["median"] == pytest.approx(np.median(t)) and q["min"] <= q["q05"] <= q["q95"] <= q["max"]
+    )
     import json
 
     json.dumps(s, allow_nan=False)  # JSON-able as is
@@ -307,7 +420,9 @@ def test_save_load_full_gain_matrices(tmp_path):
 def test_scenario_gain_when_gains_is_none():
     r = evs.sweep(SC.replace(gain=(0.5, 2.0)), np.zeros((3, 3)), progress=False)
     assert np.array_equal(r.gain, [[0.5, 2.0]] * 3)
-    r2 = evs.sweep(SC.replace(gain=(0.5, 2.0)), np.zeros((3, 3)), np.array([[0.5, 2.0]] * 3), progress=False)
+    r2 = evs.sweep(
+        SC.replace(gain=(0.5, 2.0)), np.zeros((3, 3)), np.array([[0.5, 2.0]] * 3), progress=False
+    )
     assert same(r, r2)
 
 
@@ -326,8 +441,17 @@ def test_load_rejects_foreign_files(tmp_path):
 def test_to_pandas(reference):
     df = reference.to_pandas()
     assert len(df) == 3000
-    assert list(df.columns[:6]) == ["index", "initial_pose_x", "initial_pose_y", "initial_pose_theta", "gain_k1", "gain_k2"]
-    assert str(df["status"].dtype) == "category" and list(df["status"].cat.categories) == list(evs.STATUSES)
+    assert list(df.columns[:6]) == [
+        "index",
+        "initial_pose_x",
+        "initial_pose_y",
+        "initial_pose_theta",
+        "gain_k1",
+        "gain_k2",
+    ]
+    assert str(df["status"].dtype) == "category" and list(df["status"].cat.categories) == list(
+        evs.STATUSES
+    )
     assert np.array_equal(df["status"].astype(str).to_numpy(), reference.status)
     assert np.array_equal(df["final_s_delta"].to_numpy(), reference.final_s[:, 1], equal_nan=True)
 
@@ -338,13 +462,22 @@ def test_plots(reference):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    for draw in (lambda ax: reference.plot_basin(ax), lambda ax: reference.plot_basin(ax, color="convergence_time"),
-                 reference.plot_convergence_time_histogram, reference.plot_success_vs_gain):
+    for draw in (
+        lambda ax: reference.plot_basin(ax),
+        lambda ax: reference.plot_basin(ax, color="convergence_time"),
+        reference.plot_convergence_time_histogram,
+        reference.plot_success_vs_gain,
+    ):
         fig, ax = plt.subplots()
         assert draw(ax) is ax
         fig.canvas.draw()
         plt.close(fig)
-    grid = evs.sweep(SC, S.PoseGrid(x=(0, 4, 5), y=(0, 2, 3)), S.GainGrid(k1=(0.5, 2, 3), k2=(0.5, 2, 5)), progress=False)
+    grid = evs.sweep(
+        SC,
+        S.PoseGrid(x=(0, 4, 5), y=(0, 2, 3)),
+        S.GainGrid(k1=(0.5, 2, 3), k2=(0.5, 2, 5)),
+        progress=False,
+    )
     ax = grid.plot_success_vs_gain()
     assert len(ax.lines) == 2
     from matplotlib.collections import QuadMesh
@@ -362,8 +495,12 @@ def test_grids_set_n():
     r = evs.sweep(SC, S.PoseGrid(x=(0, 4, 5), y=(0, 2, 3)), progress=False)
     assert len(r) == 15
     with pytest.raises(evs.ShapeError, match="must agree"):
-        evs.sweep(SC, S.PoseGrid(x=(0, 4, 5), y=(0, 2, 3)), S.GainGrid(k1=(1, 2, 4)), progress=False)
-    r = evs.sweep(SC, S.PoseGrid(x=(0, 4, 2), y=(0, 2, 2)), S.GainGrid(k1=(1, 2, 4)), progress=False)
+        evs.sweep(
+            SC, S.PoseGrid(x=(0, 4, 5), y=(0, 2, 3)), S.GainGrid(k1=(1, 2, 4)), progress=False
+        )
+    r = evs.sweep(
+        SC, S.PoseGrid(x=(0, 4, 2), y=(0, 2, 2)), S.GainGrid(k1=(1, 2, 4)), progress=False
+    )
     assert len(r) == 4
 
 

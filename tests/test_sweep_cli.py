@@ -18,7 +18,14 @@ from evs import sweep_config
 from evs.cli import main
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
-OUTPUTS = ["basin.png", "checkpoint", "convergence_time.png", "results.parquet", "success_vs_gain.png", "summary.json"]
+OUTPUTS = [
+    "basin.png",
+    "checkpoint",
+    "convergence_time.png",
+    "results.parquet",
+    "success_vs_gain.png",
+    "summary.json",
+]
 
 
 def same(a, b):
@@ -27,7 +34,24 @@ def same(a, b):
 
 def test_example_end_to_end(tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["sweep", str(EXAMPLE), "--out", str(out), "--n", "400", "--seed", "5", "--workers", "2", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                str(EXAMPLE),
+                "--out",
+                str(out),
+                "--n",
+                "400",
+                "--seed",
+                "5",
+                "--workers",
+                "2",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "convergence rate" in printed and "wrote" in printed
     assert sorted(p.name for p in out.iterdir()) == OUTPUTS
@@ -45,7 +69,17 @@ def test_example_end_to_end(tmp_path, capsys):
 
 def test_rerun_needs_resume_and_resume_completes(tmp_path, capsys):
     out = tmp_path / "out"
-    args = ["sweep", str(EXAMPLE), "--out", str(out), "--n", "300", "--chunk-size", "100", "--no-progress"]
+    args = [
+        "sweep",
+        str(EXAMPLE),
+        "--out",
+        str(out),
+        "--n",
+        "300",
+        "--chunk-size",
+        "100",
+        "--no-progress",
+    ]
     assert main(args) == 0
     before = (out / "results.parquet").read_bytes()
     capsys.readouterr()
@@ -57,15 +91,34 @@ def test_rerun_needs_resume_and_resume_completes(tmp_path, capsys):
     (out / "results.parquet").unlink()
     (out / "checkpoint" / "chunk-000001.parquet").unlink()
     assert main(args + ["--resume"]) == 0
-    assert same(evs.SweepResult.load(out / "results.parquet"), evs.SweepResult.load(out / "checkpoint"))
+    assert same(
+        evs.SweepResult.load(out / "results.parquet"), evs.SweepResult.load(out / "checkpoint")
+    )
     capsys.readouterr()
-    assert main(args[:-3] + ["--seed", "9", "--resume", "--no-progress"]) == 2  # another sweep in that checkpoint
+    assert (
+        main(args[:-3] + ["--seed", "9", "--resume", "--no-progress"]) == 2
+    )  # another sweep in that checkpoint
     assert "belongs to another sweep (differs in: seed" in capsys.readouterr().err
 
 
 def test_python_dash_m(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "evs", "sweep", str(EXAMPLE), "--out", str(tmp_path), "--n", "50", "--no-progress"],
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "evs",
+            "sweep",
+            str(EXAMPLE),
+            "--out",
+            str(tmp_path),
+            "--n",
+            "50",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "results.parquet").exists()
 
@@ -88,8 +141,12 @@ def test_grid_config_without_gains(tmp_path, capsys):
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
     res = evs.SweepResult.load(tmp_path / "o" / "results.parquet")
     assert len(res) == 20 and np.array_equal(res.gain, [[1.0, 1.0]] * 20)
-    assert not (tmp_path / "o" / "success_vs_gain.png").exists()  # one gain: nothing to plot against
-    assert main(["sweep", str(cfg), "--out", str(tmp_path / "p"), "--n", "21", "--no-progress"]) == 2
+    assert not (
+        tmp_path / "o" / "success_vs_gain.png"
+    ).exists()  # one gain: nothing to plot against
+    assert (
+        main(["sweep", str(cfg), "--out", str(tmp_path / "p"), "--n", "21", "--no-progress"]) == 2
+    )
     assert "n = 21 but initial_poses has 20" in capsys.readouterr().err
 
 
@@ -104,9 +161,18 @@ def test_grid_config_without_gains(tmp_path, capsys):
         ("[scenario]\ndt = -1.0\n[sweep]\nn = 3\n", r"\[scenario\].*dt"),
         ("[scenario]\ntargett = [1, 2]\n[sweep]\nn = 3\n", r"\[scenario\].*targett"),
         ("[scenario]\ntarget = 'x'\n[sweep]\nn = 3\n", r"\[scenario\].*target"),
-        ("[initial_poses]\nsampler = 'sphere'\n[sweep]\nn = 3\n", r"initial_poses\.sampler = 'sphere'"),
-        ("[initial_poses]\nsampler = 'annulus'\nradius = [3, 1]\n[sweep]\nn = 3\n", r"initial_poses: invalid radius"),
-        ("[initial_poses]\nsampler = 'annulus'\nradios = [1, 3]\n[sweep]\nn = 3\n", r"initial_poses\.radios"),
+        (
+            "[initial_poses]\nsampler = 'sphere'\n[sweep]\nn = 3\n",
+            r"initial_poses\.sampler = 'sphere'",
+        ),
+        (
+            "[initial_poses]\nsampler = 'annulus'\nradius = [3, 1]\n[sweep]\nn = 3\n",
+            r"initial_poses: invalid radius",
+        ),
+        (
+            "[initial_poses]\nsampler = 'annulus'\nradios = [1, 3]\n[sweep]\nn = 3\n",
+            r"initial_poses\.radios",
+        ),
         ("[gains]\nsampler = 'uniform'\nk1 = [0, 1]\n[sweep]\nn = 3\n", r"gains: invalid k1"),
         ("[output]\nbasin_color = 'red'\n[sweep]\nn = 3\n", r"output\.basin_color"),
         ("gains = 3\n[sweep]\nn = 3\n", r"\[gains\] must be a table"),
@@ -150,10 +216,16 @@ def test_interrupted_cli_keeps_the_finished_chunks(tmp_path, sig):
     cfg = tmp_path / "long.toml"
     cfg.write_text(LONG)
     out = tmp_path / "o"
-    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from evs.cli import main; "
-            "raise SystemExit(main(sys.argv[1:]))")
-    p = subprocess.Popen([sys.executable, "-c", code, "sweep", str(cfg), "--out", str(out), "--no-progress"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    code = (
+        "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from evs.cli import main; "
+        "raise SystemExit(main(sys.argv[1:]))"
+    )
+    p = subprocess.Popen(
+        [sys.executable, "-c", code, "sweep", str(cfg), "--out", str(out), "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     t0 = time.monotonic()
     while not list((out / "checkpoint").glob("chunk-*.parquet")):
         assert p.poll() is None and time.monotonic() - t0 < 60, p.communicate()

@@ -33,17 +33,22 @@ def test_a_target_at_rest_is_the_fixed_target_loop_bit_for_bit() -> None:
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert np.array_equal(b.target_path, np.tile(SC.target, (len(b), 1)))
     # The ideal loop reports its fixed target too.
-    assert np.array_equal(evs.simulate(SC).target_path, np.tile(SC.target, (len(evs.simulate(SC)), 1)))
+    assert np.array_equal(
+        evs.simulate(SC).target_path, np.tile(SC.target, (len(evs.simulate(SC)), 1))
+    )
     ra = evs.sweep(noisy, n=20, seed=1, progress=False)
     rb = evs.sweep(noisy.replace(target_motion=linear(0.0)), n=20, seed=1, progress=False)
     assert np.array_equal(ra.final_pose, rb.final_pose)
 
 
-@pytest.mark.parametrize("motion", [
-    linear(0.4, -0.25),
-    evs.TargetMotion(kind="circular", radius=1.5, rate=0.6, phase=0.4),
-    evs.TargetMotion(kind="circular", center=(5.0, 2.0), radius=1.0, rate=-0.8),
-])
+@pytest.mark.parametrize(
+    "motion",
+    [
+        linear(0.4, -0.25),
+        evs.TargetMotion(kind="circular", radius=1.5, rate=0.6, phase=0.4),
+        evs.TargetMotion(kind="circular", center=(5.0, 2.0), radius=1.0, rate=-0.8),
+    ],
+)
 def test_body_frame_kinematics_against_finite_differences(motion: evs.TargetMotion) -> None:
     # A 10-step hold: inside a hold u is constant, so a central difference of the recorded
     # body-frame path is the rate J_l M u + R(theta)^T p_w'(t) to O(dt^2).
@@ -51,7 +56,9 @@ def test_body_frame_kinematics_against_finite_differences(motion: evs.TargetMoti
     tr = evs.simulate(sc)
     # The recorded world pose sees the target where the chart says: d = p_w(t) - R p_b.
     for k in range(0, len(tr), 37):
-        assert np.allclose(evs.landmark_map(tr.pose[k], tr.target_path[k]), tr.landmark[k], atol=1e-9)
+        assert np.allclose(
+            evs.landmark_map(tr.pose[k], tr.target_path[k]), tr.landmark[k], atol=1e-9
+        )
     assert np.allclose(tr.target_path, sc.target_path(tr.t), atol=1e-12)
     dt, h = sc.dt, 1e-6
     inside = [k for k in range(1, len(tr) - 1) if k % 10 not in (0, 9)]
@@ -62,7 +69,9 @@ def test_body_frame_kinematics_against_finite_differences(motion: evs.TargetMoti
         v_w = (sc.target_path(tr.t[k] + h) - sc.target_path(tr.t[k] - h))[0] / (2 * h)
         c, s = math.cos(th), math.sin(th)
         p = tr.landmark[k]
-        rate = np.array([-u1 + p[1] * u2, -p[0] * u2]) + np.array([c * v_w[0] + s * v_w[1], -s * v_w[0] + c * v_w[1]])
+        rate = np.array([-u1 + p[1] * u2, -p[0] * u2]) + np.array(
+            [c * v_w[0] + s * v_w[1], -s * v_w[0] + c * v_w[1]]
+        )
         assert np.allclose(row, rate, atol=5e-4), (k, row, rate)
 
 
@@ -91,7 +100,9 @@ def test_circular_target_world_path_is_its_circle() -> None:
     m = evs.TargetMotion(kind="circular", radius=1.2, rate=0.5, phase=0.7, feedforward=True)
     sc = SC.replace(duration=15.0, target_motion=m, tolerance=0.05)
     tr = evs.simulate(sc)
-    c = np.asarray(SC.target) - 1.2 * np.array([math.cos(0.7), math.sin(0.7)])  # through the target at t = 0
+    c = np.asarray(SC.target) - 1.2 * np.array(
+        [math.cos(0.7), math.sin(0.7)]
+    )  # through the target at t = 0
     assert np.allclose(tr.target_path[0], SC.target, atol=1e-12)
     assert np.allclose(np.hypot(*(tr.target_path - c).T), 1.2, atol=1e-12)
     angle = np.unwrap(np.arctan2(tr.target_path[:, 1] - c[1], tr.target_path[:, 0] - c[0]))
@@ -124,16 +135,22 @@ def test_plot_world_path_draws_the_target_path() -> None:
 
 
 def test_round_trips_and_toml() -> None:
-    m = evs.TargetMotion(kind="circular", center=(1.0, 2.0), radius=0.5, rate=1.0, phase=0.1, feedforward=True)
+    m = evs.TargetMotion(
+        kind="circular", center=(1.0, 2.0), radius=0.5, rate=1.0, phase=0.1, feedforward=True
+    )
     sc = SC.replace(target_motion=m)
     assert sc.is_realistic
     assert evs.Scenario.from_dict(sc.to_dict()) == sc
     assert sc.to_dict()["target_motion"]["center"] == [1.0, 2.0]
     back = pickle.loads(pickle.dumps(sc))
     assert back == sc and np.array_equal(evs.simulate(back).pose, evs.simulate(sc).pose)
-    cfg = sweep_config.parse({"scenario": {"duration": 5.0},
-                              "target_motion": {"kind": "linear", "velocity": [0.1, 0.0], "feedforward": True},
-                              "sweep": {"n": 4}})
+    cfg = sweep_config.parse(
+        {
+            "scenario": {"duration": 5.0},
+            "target_motion": {"kind": "linear", "velocity": [0.1, 0.0], "feedforward": True},
+            "sweep": {"n": 4},
+        }
+    )
     assert cfg.scenario.target_motion == linear(0.1, feedforward=True)
     with pytest.raises(evs.InvalidParameterError, match="target_motion.speed"):
         sweep_config.parse({"target_motion": {"kind": "linear", "speed": 1.0}})
@@ -141,18 +158,21 @@ def test_round_trips_and_toml() -> None:
     assert cfg.scenario.target_motion is not None and cfg.scenario.target_motion.kind == "linear"
 
 
-@pytest.mark.parametrize("kwargs, field", [
-    (dict(kind="spiral"), "target_motion.kind"),
-    (dict(kind=3), "target_motion.kind"),
-    (dict(kind="circular", radius=0.0), "target_motion.radius"),
-    (dict(kind="circular", radius=-1.0), "target_motion.radius"),
-    (dict(kind="circular", rate=math.inf), "target_motion.rate"),
-    (dict(kind="circular", phase=math.nan), "target_motion.phase"),
-    (dict(kind="linear", velocity=(math.nan, 0.0)), "target_motion.velocity"),
-    (dict(kind="linear", velocity="fast"), "target_motion.velocity"),
-    (dict(kind="circular", center=(0.0, math.inf)), "target_motion.center"),
-    (dict(feedforward=1), "target_motion.feedforward"),
-])
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(kind="spiral"), "target_motion.kind"),
+        (dict(kind=3), "target_motion.kind"),
+        (dict(kind="circular", radius=0.0), "target_motion.radius"),
+        (dict(kind="circular", radius=-1.0), "target_motion.radius"),
+        (dict(kind="circular", rate=math.inf), "target_motion.rate"),
+        (dict(kind="circular", phase=math.nan), "target_motion.phase"),
+        (dict(kind="linear", velocity=(math.nan, 0.0)), "target_motion.velocity"),
+        (dict(kind="linear", velocity="fast"), "target_motion.velocity"),
+        (dict(kind="circular", center=(0.0, math.inf)), "target_motion.center"),
+        (dict(feedforward=1), "target_motion.feedforward"),
+    ],
+)
 def test_bad_target_motion_names_the_field(kwargs: dict, field: str) -> None:
     with pytest.raises(evs.EvsError, match=field.replace(".", r"\.")):
         evs.TargetMotion(**kwargs)
@@ -172,6 +192,12 @@ def test_feedforward_with_sampling_latency_and_the_baseline() -> None:
     # tracking error by more than an order of magnitude.
     circ = dict(kind="circular", radius=1.0, rate=0.2)
     ib = sc.replace(law="ibvs")
-    e_plain = np.abs(evs.simulate(ib.replace(target_motion=evs.TargetMotion(**circ))).error[-1000:]).max()
-    e_ff = np.abs(evs.simulate(ib.replace(target_motion=evs.TargetMotion(**circ, feedforward=True))).error[-1000:]).max()
+    e_plain = np.abs(
+        evs.simulate(ib.replace(target_motion=evs.TargetMotion(**circ))).error[-1000:]
+    ).max()
+    e_ff = np.abs(
+        evs.simulate(ib.replace(target_motion=evs.TargetMotion(**circ, feedforward=True))).error[
+            -1000:
+        ]
+    ).max()
     assert e_ff < 0.1 * e_plain

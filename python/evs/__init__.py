@@ -19,7 +19,14 @@ from .controller import (
     landmark_jacobian,
     landmark_map,
 )
-from .errors import CancelledError, CheckpointError, EvsError, InvalidParameterError, OutOfDomainError, ShapeError
+from .errors import (
+    CancelledError,
+    CheckpointError,
+    EvsError,
+    InvalidParameterError,
+    OutOfDomainError,
+    ShapeError,
+)
 from .realism import Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
 from .scenario import Scenario
 from .stack import Bearing, ImagePoint, Range, Robot, Stack, StackScenario, StackTrajectory

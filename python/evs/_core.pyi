@@ -124,7 +124,12 @@ class _Simulation(TypedDict):
     target_path: NotRequired[_Array]
 
 def simulate(
-    scenario: Scenario, every: int = 1, *, realism: Realism | None = None, seed: int = 0, index: int = 0
+    scenario: Scenario,
+    every: int = 1,
+    *,
+    realism: Realism | None = None,
+    seed: int = 0,
+    index: int = 0,
 ) -> _Simulation:
     """RK4 closed loop recording every `every`-th step and the last; releases the GIL. With
     `realism`, the digital loop with real sensors, noise from (seed, index); the dict then also

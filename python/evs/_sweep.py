@@ -53,7 +53,9 @@ def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.nda
     expected = " or ".join(str(("N", *t)).replace("'", "") for t in shapes)
     if isinstance(value, np.ndarray):
         if value.dtype != np.float64:
-            raise ShapeError(f"{name} has dtype {value.dtype}, expected float64 (use np.asarray({name}, dtype=np.float64))")
+            raise ShapeError(
+                f"{name} has dtype {value.dtype}, expected float64 (use np.asarray({name}, dtype=np.float64))"
+            )
         if not value.flags.c_contiguous:
             raise ShapeError(f"{name} is not C-contiguous (use np.ascontiguousarray({name}))")
         arr = value
@@ -61,7 +63,9 @@ def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.nda
         try:
             arr = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise InvalidParameterError(f"invalid {name}: must be an array of real numbers of shape {expected}, or a sampler") from exc
+            raise InvalidParameterError(
+                f"invalid {name}: must be an array of real numbers of shape {expected}, or a sampler"
+            ) from exc
     if arr.ndim == 0 or arr.shape[1:] not in shapes:
         raise ShapeError(f"{name} has shape {arr.shape}, expected {expected}")
     if len(arr) == 0:
@@ -69,7 +73,9 @@ def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.nda
     bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
     if bad.any():
         i = int(np.argmax(bad))
-        raise InvalidParameterError(f"invalid {name}[{i}] = {arr[i].tolist()}: must be finite ({int(bad.sum())} row(s) are not)")
+        raise InvalidParameterError(
+            f"invalid {name}[{i}] = {arr[i].tolist()}: must be finite ({int(bad.sum())} row(s) are not)"
+        )
     return arr
 
 
@@ -107,7 +113,9 @@ def _check_stack_gain_rows(gains: np.ndarray) -> None:
             # Diagonal: the eigenvalues of K / scale are its entries divided by the scale.
             low = (flat / unit[:, None]).min(axis=1)
         else:
-            sym = 0.5 * (gains / unit[:, None, None] + np.swapaxes(gains / unit[:, None, None], 1, 2))
+            sym = 0.5 * (
+                gains / unit[:, None, None] + np.swapaxes(gains / unit[:, None, None], 1, 2)
+            )
             low = np.linalg.eigvalsh(sym)[:, 0]
     ok = (scale > 0) & (low > 1e-14)
     if not ok.all():
@@ -130,42 +138,72 @@ def _fingerprint(value: Input) -> dict[str, Any]:
     return {"array": h.hexdigest(), "shape": list(value.shape)}
 
 
-def _prepare(name: str, value: Any, kind: type[Sampler], shapes: Sequence[tuple[int, ...]], scenario: Any = None) -> Input:
+def _prepare(
+    name: str,
+    value: Any,
+    kind: type[Sampler],
+    shapes: Sequence[tuple[int, ...]],
+    scenario: Any = None,
+) -> Input:
     stack = isinstance(scenario, StackScenario)
     if isinstance(value, PoseSampler) and kind is PoseSampler:
         width = scenario.pose_dim if stack else 3
         if value.width != width:
-            raise InvalidParameterError(f"{name}: {type(value).__name__} draws {value.width}-value poses, but the scenario's poses have {width} values"
-                                        + (" (use samplers.SpatialBox for a spatial stack)" if width == 6 else ""))
-    if isinstance(value, GainSampler) and kind is GainSampler and stack and getattr(value, "k2", None) is not None and scenario.features != 2:
-        raise InvalidParameterError(f"{name}: {type(value).__name__} with k2 draws 2 diagonal entries, but the stack has {scenario.features} "
-                                    "features; leave k2 out (K = k1 I) or pass an (N, k) array")
+            raise InvalidParameterError(
+                f"{name}: {type(value).__name__} draws {value.width}-value poses, but the scenario's poses have {width} values"
+                + (" (use samplers.SpatialBox for a spatial stack)" if width == 6 else "")
+            )
+    if (
+        isinstance(value, GainSampler)
+        and kind is GainSampler
+        and stack
+        and getattr(value, "k2", None) is not None
+        and scenario.features != 2
+    ):
+        raise InvalidParameterError(
+            f"{name}: {type(value).__name__} with k2 draws 2 diagonal entries, but the stack has {scenario.features} "
+            "features; leave k2 out (K = k1 I) or pass an (N, k) array"
+        )
     if value is None or isinstance(value, kind):
         return value
     if isinstance(value, Sampler):
         other = "gain" if kind is PoseSampler else "pose"
-        raise InvalidParameterError(f"{name} got a {other} sampler ({type(value).__name__}); use evs.samplers' {'pose' if kind is PoseSampler else 'gain'} samplers")
+        raise InvalidParameterError(
+            f"{name} got a {other} sampler ({type(value).__name__}); use evs.samplers' {'pose' if kind is PoseSampler else 'gain'} samplers"
+        )
     arr = _as_rows(name, value, shapes)
     if kind is GainSampler:
         (_check_stack_gain_rows if stack else _check_gain_rows)(arr)
     return arr
 
 
-def _rows(value: Input, start: int, stop: int, seed: int, scenario: Scenario, default: np.ndarray) -> np.ndarray:
+def _rows(
+    value: Input, start: int, stop: int, seed: int, scenario: Scenario, default: np.ndarray
+) -> np.ndarray:
     """Rows [start, stop) of an input (an array holding exactly those rows, a sampler, None)."""
     if value is None:
         return np.ascontiguousarray(np.broadcast_to(default, (stop - start, *default.shape)))
     if isinstance(value, Sampler):
         rows = value.draw(seed, start, stop, scenario)
-        if isinstance(value, GainSampler) and isinstance(scenario, StackScenario) and getattr(value, "k2", None) is None:
-            rows = np.ascontiguousarray(rows[:, 0])  # an isotropic sampler gives a stack scalar gains: K = k I
+        if (
+            isinstance(value, GainSampler)
+            and isinstance(scenario, StackScenario)
+            and getattr(value, "k2", None) is None
+        ):
+            rows = np.ascontiguousarray(
+                rows[:, 0]
+            )  # an isotropic sampler gives a stack scalar gains: K = k I
         return rows
     return value
 
 
 def empty_columns(n: int, gain_shape: Sequence[int], scenario: Any = None) -> dict[str, np.ndarray]:
     inputs, outputs = column_specs(scenario)
-    cols = {"index": np.empty(n, np.int64), "initial_pose": np.empty((n, *inputs["initial_pose"][0])), "gain": np.empty((n, *gain_shape))}
+    cols = {
+        "index": np.empty(n, np.int64),
+        "initial_pose": np.empty((n, *inputs["initial_pose"][0])),
+        "gain": np.empty((n, *gain_shape)),
+    }
     for name, (trail, dtype, _) in outputs.items():
         cols[name] = np.empty((n, *trail), dtype)
     return cols
@@ -192,7 +230,11 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
     """Simulates one chunk; returns the engine's columns."""
     sc = task.scenario
     poses = _rows(task.poses, task.start, task.stop, task.seed, sc, np.asarray(sc.initial_pose))
-    gains = None if task.gains is None else _rows(task.gains, task.start, task.stop, task.seed, sc, sc.gain_matrix)
+    gains = (
+        None
+        if task.gains is None
+        else _rows(task.gains, task.start, task.stop, task.seed, sc, sc.gain_matrix)
+    )
     # Arrays shipped by Dask can arrive in unaligned or read-only buffers; the engine reads
     # aligned C-contiguous float64 (a copy only when needed).
     poses = np.require(poses, np.float64, ["C", "A"])
@@ -200,17 +242,34 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
     return _batch(sc, poses, gains, task.workers, cancel, task.seed, task.start)
 
 
-def _batch(sc: "Scenario | StackScenario", poses: np.ndarray, gains: np.ndarray | None, workers: int | None, cancel: Any,
-           seed: int = 0, first_index: int = 0) -> dict[str, np.ndarray]:
+def _batch(
+    sc: "Scenario | StackScenario",
+    poses: np.ndarray,
+    gains: np.ndarray | None,
+    workers: int | None,
+    cancel: Any,
+    seed: int = 0,
+    first_index: int = 0,
+) -> dict[str, np.ndarray]:
     if isinstance(sc, StackScenario):
-        cols = _core.stack_batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
+        cols = _core.stack_batch_simulate(
+            sc._core_scenario, poses, gains, workers=workers, cancel=cancel
+        )
         cols["end_time"] = _stack_end_time(cols["steps_run"], sc.dt)
         return cols
     if sc.realism is None:
         return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
     # Row j of the chunk is trajectory first_index + j: its noise stream is (seed, that index).
-    return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel,
-                                realism=sc.realism, seed=seed, first_index=first_index)
+    return _core.batch_simulate(
+        sc._core_scenario,
+        poses,
+        gains,
+        workers=workers,
+        cancel=cancel,
+        realism=sc.realism,
+        seed=seed,
+        first_index=first_index,
+    )
 
 
 def _stack_end_time(steps_run: np.ndarray, dt: float) -> np.ndarray:
@@ -229,7 +288,9 @@ def _coerce_executor(executor: Any) -> tuple[cf.Executor | None, bool]:
     """(executor, owned): a Dask client becomes its `get_executor()`, which we then own."""
     if executor is None or isinstance(executor, cf.Executor):
         return executor, False
-    if type(executor).__module__.split(".")[0] == "distributed" and hasattr(executor, "get_executor"):
+    if type(executor).__module__.split(".")[0] == "distributed" and hasattr(
+        executor, "get_executor"
+    ):
         # pure=False: every chunk is a distinct computation; no hashing of the task arguments.
         return executor.get_executor(pure=False), True
     raise InvalidParameterError(
@@ -371,11 +432,15 @@ def sweep(
     below 2**64), and row i is ``evs.simulate(..., seed=seed, index=i)`` exactly.
     """
     if not isinstance(scenario, (Scenario, StackScenario)):
-        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario")
+        raise InvalidParameterError(
+            f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario"
+        )
     stack = isinstance(scenario, StackScenario)
     seed = check_seed(seed)
     if scenario.is_realistic and seed > U64_MAX:
-        raise InvalidParameterError(f"invalid seed = {seed!r}: a realistic scenario's noise needs a seed below 2**64")
+        raise InvalidParameterError(
+            f"invalid seed = {seed!r}: a realistic scenario's noise needs a seed below 2**64"
+        )
     n = _int_or_none("n", n, 1)
     workers = _int_or_none("workers", workers, 1)
     chunk_size = _int_or_none("chunk_size", chunk_size, 1)
@@ -391,27 +456,38 @@ def sweep(
     poses = _prepare("initial_poses", initial_poses, PoseSampler, pose_shapes, scenario)
     gain_in = _prepare("gains", gains, GainSampler, gain_shapes, scenario)
 
-    sizes = {name: (len(v) if isinstance(v, np.ndarray) else v.size) for name, v in (("initial_poses", poses), ("gains", gain_in))
-             if v is not None and (isinstance(v, np.ndarray) or v.size is not None)}
+    sizes = {
+        name: (len(v) if isinstance(v, np.ndarray) else v.size)
+        for name, v in (("initial_poses", poses), ("gains", gain_in))
+        if v is not None and (isinstance(v, np.ndarray) or v.size is not None)
+    }
     if len(set(sizes.values())) > 1:
-        raise ShapeError(f"initial_poses has {sizes['initial_poses']} rows but gains has {sizes['gains']}: they must agree")
+        raise ShapeError(
+            f"initial_poses has {sizes['initial_poses']} rows but gains has {sizes['gains']}: they must agree"
+        )
     if sizes:
         (fixed_name, fixed), *_ = sizes.items()
         if n is not None and n != fixed:
             raise ShapeError(f"n = {n} but {fixed_name} has {fixed} rows")
         n = fixed
     elif n is None:
-        raise InvalidParameterError("n is required when neither initial_poses nor gains is an array or a grid (how many trajectories?)")
+        raise InvalidParameterError(
+            "n is required when neither initial_poses nor gains is an array or a grid (how many trajectories?)"
+        )
     assert n is not None
     try:
         record = sorted({int(r) for r in (record or ())})
     except (TypeError, ValueError):
-        raise InvalidParameterError(f"invalid record = {record!r}: must be a sequence of trajectory indices") from None
+        raise InvalidParameterError(
+            f"invalid record = {record!r}: must be a sequence of trajectory indices"
+        ) from None
     if record and not (0 <= record[0] and record[-1] < n):
         raise InvalidParameterError(f"invalid record = {record!r}: indices must lie in [0, {n})")
 
     if gain_in is None and isinstance(scenario, StackScenario):
-        gain_default = np.asarray(scenario.gain, dtype=np.float64)  # as given: scalar, diagonal or matrix
+        gain_default = np.asarray(
+            scenario.gain, dtype=np.float64
+        )  # as given: scalar, diagonal or matrix
         gain_shape: tuple[int, ...] = gain_default.shape
     elif gain_in is None:
         g = scenario.gain_matrix
@@ -423,7 +499,12 @@ def sweep(
         gain_default = np.zeros(gain_shape)
 
     ck: Checkpoint | None = None
-    if out is not None and resume and chunk_size is None and os.path.isfile(os.path.join(out, "manifest.json")):
+    if (
+        out is not None
+        and resume
+        and chunk_size is None
+        and os.path.isfile(os.path.join(out, "manifest.json"))
+    ):
         chunk_size = int(read_manifest(Path(out))["sweep"]["chunk_size"])  # resume what was started
     chunk_size = chunk_size or default_chunk_size(n)
     inputs = {"initial_poses": _fingerprint(poses), "gains": _fingerprint(gain_in)}
@@ -444,20 +525,41 @@ def sweep(
     outputs = column_specs(scenario)[1]
     done = np.zeros(len(ranges), bool)
 
-    def store(i: int, engine: dict[str, np.ndarray] | None, piece: dict[str, np.ndarray] | None = None) -> None:
+    def store(
+        i: int, engine: dict[str, np.ndarray] | None, piece: dict[str, np.ndarray] | None = None
+    ) -> None:
         a, b = ranges[i]
         if piece is None:
             assert engine is not None
             piece = {
                 "index": np.arange(a, b, dtype=np.int64),
-                "initial_pose": _rows(poses if not isinstance(poses, np.ndarray) else poses[a:b], a, b, seed, scenario, np.asarray(scenario.initial_pose)),
-                "gain": _rows(gain_in if not isinstance(gain_in, np.ndarray) else gain_in[a:b], a, b, seed, scenario, gain_default),
+                "initial_pose": _rows(
+                    poses if not isinstance(poses, np.ndarray) else poses[a:b],
+                    a,
+                    b,
+                    seed,
+                    scenario,
+                    np.asarray(scenario.initial_pose),
+                ),
+                "gain": _rows(
+                    gain_in if not isinstance(gain_in, np.ndarray) else gain_in[a:b],
+                    a,
+                    b,
+                    seed,
+                    scenario,
+                    gain_default,
+                ),
             }
             for name, (trail, dtype, _) in outputs.items():
                 src = engine["status" if name == "status_code" else name]
                 piece[name] = np.asarray(src, dtype=dtype).reshape(b - a, *trail)
             if ck is not None:
-                ck.write_chunk(i, SweepResult(scenario, piece, seed=seed, complete=False, n_total=n, inputs=inputs))
+                ck.write_chunk(
+                    i,
+                    SweepResult(
+                        scenario, piece, seed=seed, complete=False, n_total=n, inputs=inputs
+                    ),
+                )
         for k, v in piece.items():
             cols[k][a:b] = v
         done[i] = True
@@ -477,8 +579,15 @@ def sweep(
 
     def task(i: int) -> ChunkTask:
         a, b = ranges[i]
-        return ChunkTask(scenario, poses[a:b] if isinstance(poses, np.ndarray) else poses,
-                         gain_in[a:b] if isinstance(gain_in, np.ndarray) else gain_in, seed, a, b, per_task_workers)
+        return ChunkTask(
+            scenario,
+            poses[a:b] if isinstance(poses, np.ndarray) else poses,
+            gain_in[a:b] if isinstance(gain_in, np.ndarray) else gain_in,
+            seed,
+            a,
+            b,
+            per_task_workers,
+        )
 
     bar = _progress_bar(progress, n, int(sum(b - a for (a, b), d in zip(ranges, done) if d)))
     finished_rows = [bar.n if bar is not None else 0]
@@ -505,20 +614,40 @@ def sweep(
         if local:
             ex.shutdown(wait=True, cancel_futures=True)
         elif owned:
-            ex.shutdown(wait=False)  # the Dask client's executor: cancels what is left; the client stays open
+            ex.shutdown(
+                wait=False
+            )  # the Dask client's executor: cancels what is left; the client stays open
 
     complete = bool(done.all())
     if not complete:
-        rows = np.concatenate([np.arange(a, b) for (a, b), d in zip(ranges, done) if d] or [np.arange(0)])
+        rows = np.concatenate(
+            [np.arange(a, b) for (a, b), d in zip(ranges, done) if d] or [np.arange(0)]
+        )
         cols = {k: v[rows] for k, v in cols.items()}
-        where = f"; finished chunks are in {str(out)!r}, continue with resume=True" if out is not None else ""
-        warnings.warn(f"sweep interrupted: returning {len(rows)} of {n} trajectories (complete=False){where}", RuntimeWarning, stacklevel=2)
+        where = (
+            f"; finished chunks are in {str(out)!r}, continue with resume=True"
+            if out is not None
+            else ""
+        )
+        warnings.warn(
+            f"sweep interrupted: returning {len(rows)} of {n} trajectories (complete=False){where}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     records = _record(scenario, cols, record, record_every, gain_in is not None, seed)
-    return SweepResult(scenario, cols, seed=seed, complete=complete, n_total=n, inputs=inputs, records=records)
+    return SweepResult(
+        scenario, cols, seed=seed, complete=complete, n_total=n, inputs=inputs, records=records
+    )
 
 
-def _record(scenario: "Scenario | StackScenario", cols: dict[str, np.ndarray], record: list[int], every: int, own_gain: bool,
-            seed: int) -> dict[int, Any]:
+def _record(
+    scenario: "Scenario | StackScenario",
+    cols: dict[str, np.ndarray],
+    record: list[int],
+    every: int,
+    own_gain: bool,
+    seed: int,
+) -> dict[int, Any]:
     """Decimated histories of a few chosen trajectories, by `evs.simulate` (a handful of calls)."""
     from .trajectory import simulate
 
@@ -535,7 +664,9 @@ def _record(scenario: "Scenario | StackScenario", cols: dict[str, np.ndarray], r
         changes: dict[str, Any] = {"initial_pose": cols["initial_pose"][j]}
         if own_gain:
             changes["gain"] = cols["gain"][j]
-        noise = dict(seed=seed, index=r) if scenario.is_realistic else {}  # the ideal loop takes any seed
+        noise = (
+            dict(seed=seed, index=r) if scenario.is_realistic else {}
+        )  # the ideal loop takes any seed
         out[r] = simulate(scenario.replace(**changes), every=every, **noise)
     return out
 
@@ -545,7 +676,9 @@ def _progress_bar(progress: bool, total: int, initial: int) -> Any:
         return None
     from tqdm.auto import tqdm
 
-    return tqdm(total=total, initial=initial, unit="traj", unit_scale=True, desc="evs sweep", smoothing=0.1)
+    return tqdm(
+        total=total, initial=initial, unit="traj", unit_scale=True, desc="evs sweep", smoothing=0.1
+    )
 
 
 __all__ = ["sweep", "default_chunk_size", "ChunkTask", "run_chunk", "STATUSES"]

@@ -20,7 +20,9 @@ def as_vector(name: str, value: Any, n: int) -> tuple[float, ...]:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InvalidParameterError(f"invalid {name} = {value!r}: must be {n} real numbers") from exc
+        raise InvalidParameterError(
+            f"invalid {name} = {value!r}: must be {n} real numbers"
+        ) from exc
     if arr.shape != (n,):
         raise ShapeError(f"{name} has shape {arr.shape}, expected ({n},)")
     if not np.all(np.isfinite(arr)):
@@ -33,7 +35,9 @@ def as_gain(value: Any) -> tuple[tuple[float, float], tuple[float, float]]:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InvalidParameterError(f"invalid gain = {value!r}: must be a pair or a 2x2 matrix") from exc
+        raise InvalidParameterError(
+            f"invalid gain = {value!r}: must be a pair or a 2x2 matrix"
+        ) from exc
     if arr.shape == (2,):
         arr = np.diag(arr)
     elif arr.shape == ():

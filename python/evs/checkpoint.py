@@ -21,8 +21,17 @@ import numpy as np
 
 from . import _core
 from .errors import CheckpointError, EvsError
-from .result import (SweepResult, columns_from_arrow, from_json, read_parquet, scenario_from_dict, table_metadata, to_json, write_atomic,
-                     write_parquet_atomic)
+from .result import (
+    SweepResult,
+    columns_from_arrow,
+    from_json,
+    read_parquet,
+    scenario_from_dict,
+    table_metadata,
+    to_json,
+    write_atomic,
+    write_parquet_atomic,
+)
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "evs.sweep-checkpoint"
@@ -38,7 +47,9 @@ def chunk_name(i: int) -> str:
 def sweep_key(description: dict[str, Any]) -> str:
     """SHA-256 of the description as Python values (whatever the manifest's encoding of them:
     the key of a sweep with ``max_condition = inf`` is the one earlier versions computed)."""
-    return hashlib.sha256(json.dumps(description, sort_keys=True, allow_nan=True).encode()).hexdigest()
+    return hashlib.sha256(
+        json.dumps(description, sort_keys=True, allow_nan=True).encode()
+    ).hexdigest()
 
 
 def chunk_ranges(n: int, chunk_size: int) -> list[tuple[int, int]]:
@@ -53,12 +64,20 @@ def read_manifest(path: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path} is not an evs checkpoint directory: no {MANIFEST}") from None
     except (OSError, ValueError) as exc:
         raise CheckpointError(f"corrupt checkpoint manifest {f}: {exc}") from exc
-    if not isinstance(m, dict) or m.get("format") != MANIFEST_FORMAT or m.get("version") != MANIFEST_VERSION:
-        raise CheckpointError(f"{f} is not an evs checkpoint manifest of version {MANIFEST_VERSION}")
+    if (
+        not isinstance(m, dict)
+        or m.get("format") != MANIFEST_FORMAT
+        or m.get("version") != MANIFEST_VERSION
+    ):
+        raise CheckpointError(
+            f"{f} is not an evs checkpoint manifest of version {MANIFEST_VERSION}"
+        )
     try:
         desc = m["sweep"]
         if m["key"] != sweep_key(desc):
-            raise CheckpointError(f"corrupt checkpoint manifest {f}: its key does not match its content")
+            raise CheckpointError(
+                f"corrupt checkpoint manifest {f}: its key does not match its content"
+            )
         int(desc["n"]), int(desc["chunk_size"])
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"corrupt checkpoint manifest {f}: {exc!r}") from exc
@@ -97,7 +116,9 @@ class Checkpoint:
         return self._scenario
 
     @classmethod
-    def open(cls, path: str | os.PathLike[str], description: dict[str, Any], resume: bool) -> "Checkpoint":
+    def open(
+        cls, path: str | os.PathLike[str], description: dict[str, Any], resume: bool
+    ) -> "Checkpoint":
         """Creates the directory for a new sweep, or reopens it to resume the same sweep.
 
         Refuses (`CheckpointError`) a non-empty directory without ``resume``, and a directory
@@ -156,7 +177,9 @@ class Checkpoint:
     def read_chunk(self, i: int) -> dict[str, np.ndarray]:
         f = self.path / chunk_name(i)
         if i >= len(self.ranges):
-            raise CheckpointError(f"corrupt checkpoint: {f} is beyond the sweep's {len(self.ranges)} chunks")
+            raise CheckpointError(
+                f"corrupt checkpoint: {f} is beyond the sweep's {len(self.ranges)} chunks"
+            )
         table = read_parquet(f)
         table_metadata(table, f)
         try:
@@ -166,18 +189,26 @@ class Checkpoint:
         start, stop = self.ranges[i]
         if info.get("key") != self.key:
             raise CheckpointError(f"checkpoint chunk {f} belongs to another sweep (key mismatch)")
-        if (info.get("chunk"), info.get("start"), info.get("stop")) != (i, start, stop) or table.num_rows != stop - start:
+        if (info.get("chunk"), info.get("start"), info.get("stop")) != (
+            i,
+            start,
+            stop,
+        ) or table.num_rows != stop - start:
             raise CheckpointError(f"corrupt checkpoint chunk {f}: expected rows [{start}, {stop})")
         cols = columns_from_arrow(table, f, self.scenario)
         if not np.array_equal(cols["index"], np.arange(start, stop)):
-            raise CheckpointError(f"corrupt checkpoint chunk {f}: its index column is not {start}..{stop - 1}")
+            raise CheckpointError(
+                f"corrupt checkpoint chunk {f}: its index column is not {start}..{stop - 1}"
+            )
         return cols
 
     def write_chunk(self, i: int, piece: SweepResult) -> None:
         start, stop = self.ranges[i]
         table = piece.to_arrow()
         meta = dict(table.schema.metadata or {})
-        meta[b"evs_chunk"] = json.dumps({"key": self.key, "chunk": i, "start": start, "stop": stop}).encode()
+        meta[b"evs_chunk"] = json.dumps(
+            {"key": self.key, "chunk": i, "start": start, "stop": stop}
+        ).encode()
         f = self.path / chunk_name(i)
         if f.exists():  # never overwrite data; a resumed sweep only writes missing chunks
             raise CheckpointError(f"refusing to overwrite existing checkpoint chunk {f}")
@@ -198,5 +229,11 @@ def load_checkpoint_dir(path: Path) -> SweepResult:
         from ._sweep import empty_columns
 
         cols = empty_columns(0, desc["gain_shape"], scenario)
-    return SweepResult(scenario, cols, seed=desc.get("seed"), complete=len(order) == len(ck.ranges), n_total=int(desc["n"]),
-                       inputs={"initial_poses": desc.get("initial_poses"), "gains": desc.get("gains")})
+    return SweepResult(
+        scenario,
+        cols,
+        seed=desc.get("seed"),
+        complete=len(order) == len(ck.ranges),
+        n_total=int(desc["n"]),
+        inputs={"initial_poses": desc.get("initial_poses"), "gains": desc.get("gains")},
+    )

@@ -37,9 +37,15 @@ def _paper(args: argparse.Namespace) -> int:
     g, d = tr.final_s
     eg, ed = tr.final_error
     print(f"evs paper: {sc}")
-    print(f"status: {tr.status} after {tr.t[-1]:g} s ({len(tr)} samples), convergence time {tr.convergence_time:.3f} s")
-    print(f"final pose:     x = {x:.6f} m, y = {y:.6f} m, theta = {th:.6f} rad ({np.degrees(th):.3f} deg)")
-    print(f"final features: gamma = {g:.3e} (= {tr.bearing_pixels()[-1]:.3e} px), delta = {d:.9f} m")
+    print(
+        f"status: {tr.status} after {tr.t[-1]:g} s ({len(tr)} samples), convergence time {tr.convergence_time:.3f} s"
+    )
+    print(
+        f"final pose:     x = {x:.6f} m, y = {y:.6f} m, theta = {th:.6f} rad ({np.degrees(th):.3f} deg)"
+    )
+    print(
+        f"final features: gamma = {g:.3e} (= {tr.bearing_pixels()[-1]:.3e} px), delta = {d:.9f} m"
+    )
     print(f"final errors:   gamma - gamma* = {eg:.3e}, delta - delta* = {ed:.3e} m")
     for p in paths:
         print(f"wrote {p}")
@@ -47,7 +53,13 @@ def _paper(args: argparse.Namespace) -> int:
 
 
 #: What `evs sweep` writes into --out, besides the checkpoint directory.
-SWEEP_OUTPUTS = ("results.parquet", "summary.json", "basin.png", "convergence_time.png", "success_vs_gain.png")
+SWEEP_OUTPUTS = (
+    "results.parquet",
+    "summary.json",
+    "basin.png",
+    "convergence_time.png",
+    "success_vs_gain.png",
+)
 
 
 def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
@@ -95,16 +107,25 @@ def _sweep(args: argparse.Namespace) -> int:
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="sweep interrupted", category=RuntimeWarning)
-            res = sweep(cfg.scenario, executor=client, out=out / "checkpoint", resume=args.resume,
-                        progress=not args.no_progress, **cfg.sweep_kwargs())
+            res = sweep(
+                cfg.scenario,
+                executor=client,
+                out=out / "checkpoint",
+                resume=args.resume,
+                progress=not args.no_progress,
+                **cfg.sweep_kwargs(),
+            )
     finally:
         if on_main_thread:
             signal.signal(signal.SIGTERM, previous)
         if client is not None:
             client.close()
     if not res.complete:
-        print(f"evs sweep: interrupted after {len(res)} of {res.n_total} trajectories; the finished chunks are kept in "
-              f"{out / 'checkpoint'}; continue with: evs sweep {args.config} --out {out} --resume", file=sys.stderr)
+        print(
+            f"evs sweep: interrupted after {len(res)} of {res.n_total} trajectories; the finished chunks are kept in "
+            f"{out / 'checkpoint'}; continue with: evs sweep {args.config} --out {out} --resume",
+            file=sys.stderr,
+        )
         return 130
 
     import matplotlib
@@ -119,8 +140,10 @@ def _sweep(args: argparse.Namespace) -> int:
     # Standard JSON, as the checkpoint manifest: max_condition = inf is written {"$float": "inf"}.
     (out / "summary.json").write_text(to_json(summary, indent=2) + "\n")
     written.append(out / "summary.json")
-    plots = [("basin.png", lambda ax: res.plot_basin(ax, color=cfg.basin_color)),
-             ("convergence_time.png", res.plot_convergence_time_histogram)]
+    plots = [
+        ("basin.png", lambda ax: res.plot_basin(ax, color=cfg.basin_color)),
+        ("convergence_time.png", res.plot_convergence_time_histogram),
+    ]
     if cfg.gains is not None:
         plots.append(("success_vs_gain.png", res.plot_success_vs_gain))
     for name, draw in plots:
@@ -136,22 +159,45 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="evs", description="Extended visual servoing (camera + sonar).")
+    parser = argparse.ArgumentParser(
+        prog="evs", description="Extended visual servoing (camera + sonar)."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="reproduce the paper's Section 5 example (Figures 5 and 6)")
-    p.add_argument("--out", default="figures", help="directory for figure5.png and figure6.png (default: figures)")
+    p.add_argument(
+        "--out",
+        default="figures",
+        help="directory for figure5.png and figure6.png (default: figures)",
+    )
     p.add_argument("--dpi", type=int, default=120)
     p.set_defaults(func=_paper)
 
-    q = sub.add_parser("sweep", help="Monte-Carlo sweep over initial poses and gains from a TOML config (docs/sweep.md)")
+    q = sub.add_parser(
+        "sweep",
+        help="Monte-Carlo sweep over initial poses and gains from a TOML config (docs/sweep.md)",
+    )
     q.add_argument("config", help="the sweep's TOML file (see examples/sweep.toml)")
-    q.add_argument("--out", required=True, help="directory for results.parquet, summary.json, the plots and checkpoint/")
+    q.add_argument(
+        "--out",
+        required=True,
+        help="directory for results.parquet, summary.json, the plots and checkpoint/",
+    )
     q.add_argument("--n", type=int, help="number of trajectories (overrides sweep.n)")
     q.add_argument("--seed", type=int, help="seed of the samplers (overrides sweep.seed)")
-    q.add_argument("--workers", type=int, help="threads per chunk (overrides sweep.workers; default: all cores)")
-    q.add_argument("--chunk-size", type=int, help="trajectories per chunk (overrides sweep.chunk_size)")
+    q.add_argument(
+        "--workers",
+        type=int,
+        help="threads per chunk (overrides sweep.workers; default: all cores)",
+    )
+    q.add_argument(
+        "--chunk-size", type=int, help="trajectories per chunk (overrides sweep.chunk_size)"
+    )
     q.add_argument("--resume", action="store_true", help="continue the interrupted sweep in --out")
-    q.add_argument("--scheduler", metavar="ADDRESS", help="run the chunks on this Dask scheduler (e.g. tcp://host:8786)")
+    q.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the chunks on this Dask scheduler (e.g. tcp://host:8786)",
+    )
     q.add_argument("--scheduler-timeout", type=float, default=30.0, help=argparse.SUPPRESS)
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.set_defaults(func=_sweep)

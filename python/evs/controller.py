@@ -64,17 +64,28 @@ class Controller:
     `evs.Barrier`; its None fields mean no bearing bound and a minimum range of 0).
     """
 
-    def __init__(self, focal_length: float = 1.0, gain: Any = (1.0, 1.0), desired: Any = (0.0, 2.0), *,
-                 law: str = "evs", barrier: Any = None) -> None:
+    def __init__(
+        self,
+        focal_length: float = 1.0,
+        gain: Any = (1.0, 1.0),
+        desired: Any = (0.0, 2.0),
+        *,
+        law: str = "evs",
+        barrier: Any = None,
+    ) -> None:
         from .realism import Barrier
 
         self.focal_length = as_float("focal_length", focal_length)
         self.gain = np.array(as_gain(gain))
         self.desired = _vec("desired", desired, 2)
         if law not in ("evs", "barrier"):
-            raise InvalidParameterError(f"invalid law = {law!r}: must be 'evs' or 'barrier' (the baseline needs a Scenario)")
+            raise InvalidParameterError(
+                f"invalid law = {law!r}: must be 'evs' or 'barrier' (the baseline needs a Scenario)"
+            )
         if barrier is not None and not isinstance(barrier, Barrier):
-            raise InvalidParameterError(f"invalid barrier = {barrier!r}: must be an evs.Barrier or None")
+            raise InvalidParameterError(
+                f"invalid barrier = {barrier!r}: must be an evs.Barrier or None"
+            )
         self.law = law
         self.barrier = barrier
         extra: dict[str, Any] = {}

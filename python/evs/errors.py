@@ -27,4 +27,11 @@ class CheckpointError(EvsError):
     """A checkpoint directory is corrupt or belongs to another sweep."""
 
 
-__all__ = ["EvsError", "InvalidParameterError", "ShapeError", "OutOfDomainError", "CancelledError", "CheckpointError"]
+__all__ = [
+    "EvsError",
+    "InvalidParameterError",
+    "ShapeError",
+    "OutOfDomainError",
+    "CancelledError",
+    "CheckpointError",
+]

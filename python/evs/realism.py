@@ -46,7 +46,9 @@ def as_int(name: str, value: Any, lo: int, hi: int) -> int:
         raise InvalidParameterError(f"invalid {name} = {value!r}: must be an integer")
     if not lo <= int(value) <= hi:
         top = {U64_MAX: "2**64 - 1", U32_MAX: "2**32 - 1"}.get(hi, str(hi))
-        raise InvalidParameterError(f"invalid {name} = {value!r}: must be an integer in [{lo}, {top}]")
+        raise InvalidParameterError(
+            f"invalid {name} = {value!r}: must be an integer in [{lo}, {top}]"
+        )
     return int(value)
 
 
@@ -79,7 +81,9 @@ class _Part:
         if isinstance(d, cls):
             return d
         if not isinstance(d, dict):
-            raise InvalidParameterError(f"invalid {cls.key} = {d!r}: must be a table (dict) of {cls.__name__} fields")
+            raise InvalidParameterError(
+                f"invalid {cls.key} = {d!r}: must be a table (dict) of {cls.__name__} fields"
+            )
         check_keys(cls.key, d, [f.name for f in fields(cls)])  # type: ignore[arg-type]
         return cls(**d)
 
@@ -125,8 +129,14 @@ class Camera(_Part):
         return self.focal_mm * self.pixels_per_mm
 
     def core_kwargs(self) -> dict[str, Any]:
-        return dict(focal_mm=self.focal_mm, pixels_per_mm=self.pixels_per_mm, pixel_noise=self.pixel_noise,
-                    quantize=self.quantize, fov=self.fov, camera_offset=self.offset)
+        return dict(
+            focal_mm=self.focal_mm,
+            pixels_per_mm=self.pixels_per_mm,
+            pixel_noise=self.pixel_noise,
+            quantize=self.quantize,
+            fov=self.fov,
+            camera_offset=self.offset,
+        )
 
 
 @dataclass(frozen=True)
@@ -161,15 +171,28 @@ class Sonar(_Part):
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        for name in ("speed_of_sound", "ring_radius", "beam_width", "range_noise", "range_resolution", "max_range"):
+        for name in (
+            "speed_of_sound",
+            "ring_radius",
+            "beam_width",
+            "range_noise",
+            "range_resolution",
+            "max_range",
+        ):
             set_(self, name, as_float(f"sonar.{name}", getattr(self, name)))
         set_(self, "transducers", as_int("sonar.transducers", self.transducers, 0, U32_MAX))
         _check_in_core(**self.core_kwargs())
 
     def core_kwargs(self) -> dict[str, Any]:
-        return dict(speed_of_sound=self.speed_of_sound, ring_radius=self.ring_radius, transducers=self.transducers,
-                    beam_width=self.beam_width, range_noise=self.range_noise, range_resolution=self.range_resolution,
-                    max_range=self.max_range)
+        return dict(
+            speed_of_sound=self.speed_of_sound,
+            ring_radius=self.ring_radius,
+            transducers=self.transducers,
+            beam_width=self.beam_width,
+            range_noise=self.range_noise,
+            range_resolution=self.range_resolution,
+            max_range=self.max_range,
+        )
 
 
 @dataclass(frozen=True)
@@ -203,12 +226,18 @@ class Calibration(_Part):
         for name in ("focal_mm", "speed_of_sound", "ring_radius"):
             set_(self, name, _optional_float(f"calibration.{name}", getattr(self, name)))
         if self.camera_offset is not None:
-            set_(self, "camera_offset", as_vector("calibration.camera_offset", self.camera_offset, 2))
+            set_(
+                self, "camera_offset", as_vector("calibration.camera_offset", self.camera_offset, 2)
+            )
         _check_in_core(**self.core_kwargs())
 
     def core_kwargs(self) -> dict[str, Any]:
-        return dict(est_focal_mm=self.focal_mm, est_speed_of_sound=self.speed_of_sound, est_ring_radius=self.ring_radius,
-                    est_camera_offset=self.camera_offset)
+        return dict(
+            est_focal_mm=self.focal_mm,
+            est_speed_of_sound=self.speed_of_sound,
+            est_ring_radius=self.ring_radius,
+            est_camera_offset=self.camera_offset,
+        )
 
 
 @dataclass(frozen=True)
@@ -236,7 +265,9 @@ class Timing(_Part):
         set_(self, "latency", as_int("timing.latency", self.latency, 0, U64_MAX))
         if self.control_period is not None:
             # A period is its own whole multiple: this checks only that it is finite and > 0.
-            _core.Realism(dt=self.control_period, control_period=self.control_period, latency=self.latency)
+            _core.Realism(
+                dt=self.control_period, control_period=self.control_period, latency=self.latency
+            )
 
     def core_kwargs(self) -> dict[str, Any]:
         return dict(control_period=self.control_period, latency=self.latency)
@@ -264,7 +295,9 @@ class Actuator(_Part):
         for name in ("v_max", "w_max"):
             object.__setattr__(self, name, as_float(f"actuator.{name}", getattr(self, name)))
         if not isinstance(self.mode, str):
-            raise InvalidParameterError(f"invalid actuator.mode = {self.mode!r}: must be one of {list(SATURATION_MODES)}")
+            raise InvalidParameterError(
+                f"invalid actuator.mode = {self.mode!r}: must be one of {list(SATURATION_MODES)}"
+            )
         _check_in_core(**self.core_kwargs())
 
     def core_kwargs(self) -> dict[str, Any]:
@@ -314,7 +347,9 @@ class TargetMotion(_Part):
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         if not isinstance(self.kind, str):
-            raise InvalidParameterError(f"invalid target_motion.kind = {self.kind!r}: must be one of {list(TARGET_MOTION_KINDS)}")
+            raise InvalidParameterError(
+                f"invalid target_motion.kind = {self.kind!r}: must be one of {list(TARGET_MOTION_KINDS)}"
+            )
         set_(self, "velocity", as_vector("target_motion.velocity", self.velocity, 2))
         if self.center is not None:
             set_(self, "center", as_vector("target_motion.center", self.center, 2))
@@ -326,7 +361,9 @@ class TargetMotion(_Part):
     def _center(self, target: Any) -> np.ndarray:
         if self.center is not None:
             return np.asarray(self.center, dtype=np.float64)
-        return np.asarray(target, dtype=np.float64) - self.radius * np.array([math.cos(self.phase), math.sin(self.phase)])
+        return np.asarray(target, dtype=np.float64) - self.radius * np.array(
+            [math.cos(self.phase), math.sin(self.phase)]
+        )
 
     def position(self, t: Any, target: Any) -> np.ndarray:
         """p_w(t), (n, 2) for times t (n,), given the scenario's target (the start)."""
@@ -345,8 +382,15 @@ class TargetMotion(_Part):
         return (float(x), float(y))
 
     def core_kwargs(self) -> dict[str, Any]:
-        return dict(target_motion=self.kind, target_velocity=self.velocity, target_center=self.center,
-                    target_radius=self.radius, target_rate=self.rate, target_phase=self.phase, feedforward=self.feedforward)
+        return dict(
+            target_motion=self.kind,
+            target_velocity=self.velocity,
+            target_center=self.center,
+            target_radius=self.radius,
+            target_rate=self.rate,
+            target_phase=self.phase,
+            feedforward=self.feedforward,
+        )
 
 
 #: Where `Baseline` evaluates its interaction matrix.
@@ -387,20 +431,34 @@ class Baseline(_Part):
         set_ = object.__setattr__
         for name, allowed in (("depth_from", ("size",)), ("interaction", INTERACTION_MODES)):
             if not isinstance(getattr(self, name), str):
-                raise InvalidParameterError(f"invalid baseline.{name} = {getattr(self, name)!r}: must be one of {list(allowed)}")
+                raise InvalidParameterError(
+                    f"invalid baseline.{name} = {getattr(self, name)!r}: must be one of {list(allowed)}"
+                )
         for name in ("target_size", "size_noise"):
             set_(self, name, as_float(f"baseline.{name}", getattr(self, name)))
         set_(self, "assumed_size", _optional_float("baseline.assumed_size", self.assumed_size))
         _check_in_core(**self.core_kwargs())
 
     def core_kwargs(self) -> dict[str, Any]:
-        return dict(baseline_depth_from=self.depth_from, baseline_target_size=self.target_size,
-                    baseline_assumed_size=self.assumed_size, baseline_size_noise=self.size_noise,
-                    baseline_interaction=self.interaction)
+        return dict(
+            baseline_depth_from=self.depth_from,
+            baseline_target_size=self.target_size,
+            baseline_assumed_size=self.assumed_size,
+            baseline_size_noise=self.size_noise,
+            baseline_interaction=self.interaction,
+        )
 
 
 #: The parts, in the order of `Scenario`'s fields.
-PARTS: tuple[type[_Part], ...] = (Camera, Sonar, Calibration, Timing, Actuator, TargetMotion, Baseline)
+PARTS: tuple[type[_Part], ...] = (
+    Camera,
+    Sonar,
+    Calibration,
+    Timing,
+    Actuator,
+    TargetMotion,
+    Baseline,
+)
 
 
 @dataclass(frozen=True)
@@ -432,9 +490,15 @@ class Barrier(_Part):
         # The core's criteria (`SafeSet::from_fov`), checked here so the message names the
         # field as given; the goal s* is checked against Ω by the Scenario that uses it.
         if self.fov is not None and not 0.0 < self.fov < math.pi:
-            raise InvalidParameterError(f"invalid barrier.fov = {self.fov!r}: must lie in (0, π) rad (None: no bearing bound)")
-        if self.min_range is not None and not (math.isfinite(self.min_range) and self.min_range >= 0.0):
-            raise InvalidParameterError(f"invalid barrier.min_range = {self.min_range!r}: must be finite and >= 0 (None: the scenario's min_range)")
+            raise InvalidParameterError(
+                f"invalid barrier.fov = {self.fov!r}: must lie in (0, π) rad (None: no bearing bound)"
+            )
+        if self.min_range is not None and not (
+            math.isfinite(self.min_range) and self.min_range >= 0.0
+        ):
+            raise InvalidParameterError(
+                f"invalid barrier.min_range = {self.min_range!r}: must be finite and >= 0 (None: the scenario's min_range)"
+            )
 
     def resolve(self, camera: Camera | None, min_range: float) -> tuple[float | None, float]:
         """(fov, min_range) with the defaults filled in from the scenario."""
@@ -442,7 +506,9 @@ class Barrier(_Part):
         return fov, (self.min_range if self.min_range is not None else min_range)
 
     def core_kwargs(self) -> dict[str, Any]:  # pragma: no cover - resolved by the Scenario instead
-        raise NotImplementedError("a Barrier's defaults come from its Scenario: use Barrier.resolve")
+        raise NotImplementedError(
+            "a Barrier's defaults come from its Scenario: use Barrier.resolve"
+        )
 
 
 def build_realism(dt: float, parts: dict[str, _Part | None], law: str = "evs") -> Any:
@@ -458,6 +524,19 @@ def build_realism(dt: float, parts: dict[str, _Part | None], law: str = "evs") -
     return _core.Realism(dt=dt, **kwargs)
 
 
-__all__ = ["Camera", "Sonar", "Calibration", "Timing", "Actuator", "TargetMotion", "Baseline", "Barrier", "PARTS", "LAWS",
-           "INTERACTION_MODES", "SATURATION_MODES",
-           "TARGET_MOTION_KINDS", "build_realism"]
+__all__ = [
+    "Camera",
+    "Sonar",
+    "Calibration",
+    "Timing",
+    "Actuator",
+    "TargetMotion",
+    "Baseline",
+    "Barrier",
+    "PARTS",
+    "LAWS",
+    "INTERACTION_MODES",
+    "SATURATION_MODES",
+    "TARGET_MOTION_KINDS",
+    "build_realism",
+]

@@ -232,7 +232,9 @@ class SweepResult:
         at = names.index("converged")
         arrays.insert(at, status)
         names.insert(at, "status")
-        return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata({"evs": to_json(self.metadata())})
+        return pa.Table.from_arrays(arrays, names=names).replace_schema_metadata(
+            {"evs": to_json(self.metadata())}
+        )
 
     def to_pandas(self) -> "pandas.DataFrame":
         """A flat DataFrame (as `to_arrow`), ``status`` categorical; needs pandas."""
@@ -241,7 +243,11 @@ class SweepResult:
         except ImportError as exc:  # pragma: no cover - depends on the environment
             raise EvsError("to_pandas needs pandas: pip install 'evs[pandas]'") from exc
         df = pd.DataFrame({name: col for name, col in self._flat()})
-        df.insert(df.columns.get_loc("converged"), "status", pd.Categorical.from_codes(self.columns["status_code"], categories=list(STATUSES)))
+        df.insert(
+            df.columns.get_loc("converged"),
+            "status",
+            pd.Categorical.from_codes(self.columns["status_code"], categories=list(STATUSES)),
+        )
         return df
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -269,7 +275,11 @@ class SweepResult:
         and of the time the run ended (``end_time``) for the others.
         """
         codes = self.columns["status_code"]
-        counts = np.bincount(codes, minlength=len(STATUSES)) if len(codes) else np.zeros(len(STATUSES), int)
+        counts = (
+            np.bincount(codes, minlength=len(STATUSES))
+            if len(codes)
+            else np.zeros(len(STATUSES), int)
+        )
         n = len(self)
         times: dict[str, Any] = {}
         for code, name in enumerate(STATUSES):
@@ -292,9 +302,14 @@ class SweepResult:
     def summary_text(self) -> str:
         """`summary` as aligned lines, for printing."""
         s = self.summary()
-        lines = [f"trajectories: {s['n']}" + ("" if s["complete"] else f" of {s['n_total']} (incomplete)")]
+        lines = [
+            f"trajectories: {s['n']}"
+            + ("" if s["complete"] else f" of {s['n_total']} (incomplete)")
+        ]
         if s["n"]:
-            lines.append(f"convergence rate: {s['convergence_rate']:.4f} ({s['converged']} converged)")
+            lines.append(
+                f"convergence rate: {s['convergence_rate']:.4f} ({s['converged']} converged)"
+            )
         for name in STATUSES:
             c = s["status_counts"][name]
             line = f"  {name:<18} {c:>10}  {c / s['n'] if s['n'] else 0:7.2%}"
@@ -307,7 +322,9 @@ class SweepResult:
 
     # -- plots (matplotlib imported lazily) --
 
-    def plot_basin(self, ax: "Axes | None" = None, color: str = "status", max_points: int = 250_000) -> "Axes":
+    def plot_basin(
+        self, ax: "Axes | None" = None, color: str = "status", max_points: int = 250_000
+    ) -> "Axes":
         """Basin of convergence: initial positions coloured by status or by convergence time
         (``color="convergence_time"``; runs that did not converge in grey), with the target
         and the goal circle. A `PoseGrid` sweep with one heading is drawn as an image; other
@@ -315,7 +332,9 @@ class SweepResult:
         import matplotlib.patches as mpatches
 
         if color not in ("status", "convergence_time"):
-            raise InvalidParameterError(f"invalid color = {color!r}: must be 'status' or 'convergence_time'")
+            raise InvalidParameterError(
+                f"invalid color = {color!r}: must be 'status' or 'convergence_time'"
+            )
         ax = _axes(ax)
         if not self._plot_basin_grid(ax, color):
             self._plot_basin_scatter(ax, color, max_points)
@@ -323,12 +342,23 @@ class SweepResult:
             return self._finish_stack_basin(ax)
         tx, ty = self.scenario.target
         ax.plot(tx, ty, "r*", ms=12, label="target")
-        ax.add_patch(mpatches.Circle((tx, ty), self.scenario.desired[1], fill=False, ls="--", ec="k", label=r"$\delta = \delta^*$"))
+        ax.add_patch(
+            mpatches.Circle(
+                (tx, ty),
+                self.scenario.desired[1],
+                fill=False,
+                ls="--",
+                ec="k",
+                label=r"$\delta = \delta^*$",
+            )
+        )
         ax.set(title="Basin of convergence (initial positions)", xlabel="x (m)", ylabel="y (m)")
         ax.set_aspect("equal", adjustable="datalim")
         legend = ax.legend(loc="upper right", fontsize="small")
         for h in legend.legend_handles:
-            if h is not None and hasattr(h, "set_sizes"):  # scatter handles: legible whatever the marker size
+            if h is not None and hasattr(
+                h, "set_sizes"
+            ):  # scatter handles: legible whatever the marker size
                 h.set_sizes([25.0])
         return ax
 
@@ -340,8 +370,12 @@ class SweepResult:
         lm = np.array(sc.stack.landmarks)
         ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
         if sc.desired_pose is not None:
-            ax.plot(sc.desired_pose[0], sc.desired_pose[1], "kx", ms=10, mew=2, label="desired pose")
-        title = "Basin of convergence (initial positions" + (")" if sc.stack.space == "planar" else ", x–y projection)")
+            ax.plot(
+                sc.desired_pose[0], sc.desired_pose[1], "kx", ms=10, mew=2, label="desired pose"
+            )
+        title = "Basin of convergence (initial positions" + (
+            ")" if sc.stack.space == "planar" else ", x–y projection)"
+        )
         ax.set(title=title, xlabel="x (m)", ylabel="y (m)")
         ax.set_aspect("equal", adjustable="datalim")
         legend = ax.legend(loc="upper right", fontsize="small")
@@ -356,7 +390,13 @@ class SweepResult:
         from matplotlib.colors import BoundaryNorm, ListedColormap
 
         fp = self.inputs.get("initial_poses") or {}
-        if not (self.complete and fp.get("sampler") == "grid" and fp["theta"][2] == 1 and fp["x"][2] > 1 and fp["y"][2] > 1):
+        if not (
+            self.complete
+            and fp.get("sampler") == "grid"
+            and fp["theta"][2] == 1
+            and fp["x"][2] > 1
+            and fp["y"][2] > 1
+        ):
             return False
         (x0, x1, nx), (y0, y1, ny) = fp["x"], fp["y"]
         if len(self) != nx * ny:
@@ -365,12 +405,27 @@ class SweepResult:
         if color == "status":
             cmap = ListedColormap([STATUS_COLORS[s] for s in STATUSES])
             codes = self.columns["status_code"].reshape(nx, ny).T
-            ax.pcolormesh(xs, ys, codes, shading="nearest", cmap=cmap, norm=BoundaryNorm(np.arange(len(STATUSES) + 1) - 0.5, len(STATUSES)),
-                          rasterized=True)
+            ax.pcolormesh(
+                xs,
+                ys,
+                codes,
+                shading="nearest",
+                cmap=cmap,
+                norm=BoundaryNorm(np.arange(len(STATUSES) + 1) - 0.5, len(STATUSES)),
+                rasterized=True,
+            )
             counts = np.bincount(codes.ravel(), minlength=len(STATUSES))
             for code, name in enumerate(STATUSES):
                 if counts[code]:
-                    ax.add_patch(mpatches.Rectangle((np.nan, np.nan), 0, 0, color=STATUS_COLORS[name], label=f"{name} ({counts[code]})"))
+                    ax.add_patch(
+                        mpatches.Rectangle(
+                            (np.nan, np.nan),
+                            0,
+                            0,
+                            color=STATUS_COLORS[name],
+                            label=f"{name} ({counts[code]})",
+                        )
+                    )
         else:
             import matplotlib
 
@@ -389,13 +444,39 @@ class SweepResult:
             for code, name in enumerate(STATUSES):
                 sel = codes == code
                 if sel.any():
-                    ax.scatter(p[sel, 0], p[sel, 1], s=size, c=STATUS_COLORS[name], label=f"{name} ({sel.sum() * stride if stride > 1 else sel.sum()})",
-                               marker="s", linewidths=0, rasterized=True)
+                    ax.scatter(
+                        p[sel, 0],
+                        p[sel, 1],
+                        s=size,
+                        c=STATUS_COLORS[name],
+                        label=f"{name} ({sel.sum() * stride if stride > 1 else sel.sum()})",
+                        marker="s",
+                        linewidths=0,
+                        rasterized=True,
+                    )
         else:
             t = self.columns["convergence_time"][::stride]
             ok = np.isfinite(t)
-            ax.scatter(p[~ok, 0], p[~ok, 1], s=size, c="0.8", marker="s", linewidths=0, rasterized=True, label="not converged")
-            sc = ax.scatter(p[ok, 0], p[ok, 1], s=size, c=t[ok], cmap="viridis", marker="s", linewidths=0, rasterized=True)
+            ax.scatter(
+                p[~ok, 0],
+                p[~ok, 1],
+                s=size,
+                c="0.8",
+                marker="s",
+                linewidths=0,
+                rasterized=True,
+                label="not converged",
+            )
+            sc = ax.scatter(
+                p[ok, 0],
+                p[ok, 1],
+                s=size,
+                c=t[ok],
+                cmap="viridis",
+                marker="s",
+                linewidths=0,
+                rasterized=True,
+            )
             ax.figure.colorbar(sc, ax=ax, label="convergence time (s)")
 
     def plot_convergence_time_histogram(self, ax: "Axes | None" = None, bins: int = 50) -> "Axes":
@@ -404,7 +485,11 @@ class SweepResult:
         t = self.columns["convergence_time"]
         t = t[np.isfinite(t)]
         ax.hist(t, bins=bins, color="tab:green")
-        ax.set(title=f"Convergence time ({len(t)} of {len(self)} converged)", xlabel="convergence time (s)", ylabel="trajectories")
+        ax.set(
+            title=f"Convergence time ({len(t)} of {len(self)} converged)",
+            xlabel="convergence time (s)",
+            ylabel="trajectories",
+        )
         ax.grid(True, alpha=0.3)
         return ax
 
@@ -418,7 +503,11 @@ class SweepResult:
         k = g[:, None] if g.ndim == 1 else g if g.ndim == 2 else np.diagonal(g, axis1=1, axis2=2)
         conv = self.columns["converged"]
         isotropic = all(np.array_equal(k[:, 0], k[:, j]) for j in range(1, k.shape[1]))
-        curves = [("k", k[:, 0])] if isotropic else [(f"$k_{j + 1}$", k[:, j]) for j in range(k.shape[1])]
+        curves = (
+            [("k", k[:, 0])]
+            if isotropic
+            else [(f"$k_{j + 1}$", k[:, j]) for j in range(k.shape[1])]
+        )
         logx = False
         for label, v in curves:
             x, rate, logv = _binned_rate(v, conv, bins)
@@ -426,7 +515,12 @@ class SweepResult:
             ax.plot(x, rate, "o-", label=label)
         if logx:
             ax.set_xscale("log")
-        ax.set(title="Convergence rate against gain", xlabel="gain", ylabel="convergence rate", ylim=(-0.03, 1.03))
+        ax.set(
+            title="Convergence rate against gain",
+            xlabel="gain",
+            ylabel="convergence rate",
+            ylim=(-0.03, 1.03),
+        )
         ax.legend()
         ax.grid(True, alpha=0.3)
         return ax
@@ -440,7 +534,11 @@ def _binned_rate(v: np.ndarray, conv: np.ndarray, bins: int) -> tuple[np.ndarray
     if len(uniq) <= 2 * bins:
         centres, idx = uniq, inv
     else:
-        edges = np.geomspace(uniq[0], uniq[-1], bins + 1) if log else np.linspace(uniq[0], uniq[-1], bins + 1)
+        edges = (
+            np.geomspace(uniq[0], uniq[-1], bins + 1)
+            if log
+            else np.linspace(uniq[0], uniq[-1], bins + 1)
+        )
         idx = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
         centres = np.sqrt(edges[:-1] * edges[1:]) if log else 0.5 * (edges[:-1] + edges[1:])
     total = np.bincount(idx, minlength=len(centres))
@@ -454,8 +552,16 @@ def _quantiles(t: np.ndarray) -> dict[str, float | None]:
     if len(t) == 0:
         return {}
     q = np.quantile(t, [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0])
-    return {"mean": float(t.mean()), "min": float(q[0]), "q05": float(q[1]), "q25": float(q[2]), "median": float(q[3]),
-            "q75": float(q[4]), "q95": float(q[5]), "max": float(q[6])}
+    return {
+        "mean": float(t.mean()),
+        "min": float(q[0]),
+        "q05": float(q[1]),
+        "q25": float(q[2]),
+        "median": float(q[3]),
+        "q75": float(q[4]),
+        "q95": float(q[5]),
+        "max": float(q[6]),
+    }
 
 
 def _axes(ax: "Axes | None") -> "Axes":
@@ -545,11 +651,15 @@ def table_metadata(table: "pyarrow.Table", path: Any = "table") -> dict[str, Any
     except (KeyError, ValueError) as exc:
         raise CheckpointError(f"{path} is not an evs sweep result (no evs metadata)") from exc
     if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
-        raise CheckpointError(f"{path} has format {d.get('format')!r} version {d.get('version')!r}, expected {FORMAT!r} {FORMAT_VERSION}")
+        raise CheckpointError(
+            f"{path} has format {d.get('format')!r} version {d.get('version')!r}, expected {FORMAT!r} {FORMAT_VERSION}"
+        )
     return d
 
 
-def columns_from_arrow(table: "pyarrow.Table", path: Any = "table", scenario: Any = None) -> dict[str, np.ndarray]:
+def columns_from_arrow(
+    table: "pyarrow.Table", path: Any = "table", scenario: Any = None
+) -> dict[str, np.ndarray]:
     """The numpy columns of a table written by `SweepResult.to_arrow` (of a sweep of
     ``scenario``: a `StackScenario` has its own columns; None: the 2×2 loop's)."""
     import pyarrow as pa
@@ -590,7 +700,10 @@ def columns_from_arrow(table: "pyarrow.Table", path: Any = "table", scenario: An
     for trail in trails:
         flat_names = gain_names(scenario, trail)
         if flat_names[0] in names:
-            out["gain"] = np.ascontiguousarray(np.stack([col(p) for p in flat_names], axis=1).reshape((-1, *trail)), dtype=np.float64)
+            out["gain"] = np.ascontiguousarray(
+                np.stack([col(p) for p in flat_names], axis=1).reshape((-1, *trail)),
+                dtype=np.float64,
+            )
             break
     else:
         raise CheckpointError(f"{path} lacks the gain columns")
@@ -603,8 +716,14 @@ def from_arrow(table: "pyarrow.Table", path: Any = "table") -> SweepResult:
         scenario = scenario_from_dict(meta["scenario"])
     except (KeyError, TypeError, EvsError) as exc:
         raise CheckpointError(f"{path}: bad scenario metadata: {exc}") from exc
-    return SweepResult(scenario, columns_from_arrow(table, path, scenario), seed=meta.get("seed"), complete=meta.get("complete", True),
-                       n_total=meta.get("n_total"), inputs=meta.get("inputs"))
+    return SweepResult(
+        scenario,
+        columns_from_arrow(table, path, scenario),
+        seed=meta.get("seed"),
+        complete=meta.get("complete", True),
+        n_total=meta.get("n_total"),
+        inputs=meta.get("inputs"),
+    )
 
 
 __all__ = ["SweepResult", "STATUSES"]

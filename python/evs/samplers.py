@@ -54,11 +54,15 @@ def check_seed(seed: Any) -> int:
     return int(seed)
 
 
-def _range(name: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> tuple[float, float]:
+def _range(
+    name: str, value: Any, *, positive: bool = False, nonneg: bool = False
+) -> tuple[float, float]:
     try:
         lo, hi = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise InvalidParameterError(f"invalid {name} = {value!r}: must be a pair (low, high) of real numbers") from None
+        raise InvalidParameterError(
+            f"invalid {name} = {value!r}: must be a pair (low, high) of real numbers"
+        ) from None
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
         raise InvalidParameterError(f"invalid {name} = {value!r}: must be finite with low <= high")
     if positive and lo <= 0:
@@ -77,9 +81,13 @@ def _axis(name: str, value: Any, *, positive: bool = False) -> tuple[float, floa
         try:
             lo, hi, n = value
         except (TypeError, ValueError):
-            raise InvalidParameterError(f"invalid {name} = {value!r}: must be a number or (low, high, count)") from None
+            raise InvalidParameterError(
+                f"invalid {name} = {value!r}: must be a number or (low, high, count)"
+            ) from None
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise InvalidParameterError(f"invalid {name} = {value!r}: count must be an integer >= 1")
+            raise InvalidParameterError(
+                f"invalid {name} = {value!r}: count must be an integer >= 1"
+            )
         lo, hi = _range(name, (lo, hi))
         n = int(n)
     if not math.isfinite(lo):
@@ -91,7 +99,9 @@ def _axis(name: str, value: Any, *, positive: bool = False) -> tuple[float, floa
 
 def _heading(value: Any) -> str:
     if value not in ("world", "target"):
-        raise InvalidParameterError(f"invalid heading = {value!r}: must be 'world' (theta absolute) or 'target' (theta relative to the bearing to the target)")
+        raise InvalidParameterError(
+            f"invalid heading = {value!r}: must be 'world' (theta absolute) or 'target' (theta relative to the bearing to the target)"
+        )
     return str(value)
 
 
@@ -103,7 +113,9 @@ def _target(scenario: "Scenario | None", center: Any, who: str) -> np.ndarray:
     if center is not None:
         return np.asarray(center, dtype=np.float64)
     if scenario is None:
-        raise InvalidParameterError(f"{who} needs the scenario (its target) to draw: pass scenario=")
+        raise InvalidParameterError(
+            f"{who} needs the scenario (its target) to draw: pass scenario="
+        )
     return np.asarray(scenario.target, dtype=np.float64)
 
 
@@ -118,13 +130,17 @@ class Sampler:
     def size(self) -> int | None:
         return None
 
-    def draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None" = None) -> np.ndarray:
+    def draw(
+        self, seed: int, start: int, stop: int, scenario: "Scenario | None" = None
+    ) -> np.ndarray:
         """Rows ``[start, stop)`` of this sampler's sequence for ``seed``, float64, C-contiguous."""
         seed = check_seed(seed)
         if not (0 <= start <= stop):
             raise InvalidParameterError(f"invalid row range [{start}, {stop})")
         if self.size is not None and stop > self.size:
-            raise InvalidParameterError(f"{self.name} has {self.size} rows, asked for rows up to {stop}")
+            raise InvalidParameterError(
+                f"{self.name} has {self.size} rows, asked for rows up to {stop}"
+            )
         return np.ascontiguousarray(self._draw(seed, start, stop, scenario), dtype=np.float64)
 
     def sample(self, n: int, seed: int = 0, scenario: "Scenario | None" = None) -> np.ndarray:
@@ -178,7 +194,9 @@ class UniformBox(PoseSampler):
         for j, (lo, hi) in enumerate((self.x, self.y, self.theta)):
             out[:, j] = lo + (hi - lo) * u[:, j]
         if self.heading == "target":
-            out[:, 2] += _bearing_to(_target(scenario, None, "UniformBox(heading='target')"), out[:, 0], out[:, 1])
+            out[:, 2] += _bearing_to(
+                _target(scenario, None, "UniformBox(heading='target')"), out[:, 0], out[:, 1]
+            )
         return out
 
 
@@ -205,8 +223,14 @@ class Annulus(PoseSampler):
         object.__setattr__(self, "radius", r)
         object.__setattr__(self, "angle", _range("angle", self.angle))
         s = self.heading_spread
-        if isinstance(s, bool) or not isinstance(s, (int, float, np.integer, np.floating)) or not (0 <= s <= math.pi):
-            raise InvalidParameterError(f"invalid heading_spread = {s!r}: must be a number in [0, pi]")
+        if (
+            isinstance(s, bool)
+            or not isinstance(s, (int, float, np.integer, np.floating))
+            or not (0 <= s <= math.pi)
+        ):
+            raise InvalidParameterError(
+                f"invalid heading_spread = {s!r}: must be a number in [0, pi]"
+            )
         object.__setattr__(self, "heading_spread", float(s))
         if self.center is not None:
             object.__setattr__(self, "center", _two("center", self.center))
@@ -230,7 +254,9 @@ def _two(name: str, value: Any) -> tuple[float, float]:
     try:
         a, b = (float(v) for v in value)
     except (TypeError, ValueError):
-        raise InvalidParameterError(f"invalid {name} = {value!r}: must be a pair of real numbers") from None
+        raise InvalidParameterError(
+            f"invalid {name} = {value!r}: must be a pair of real numbers"
+        ) from None
     if not (math.isfinite(a) and math.isfinite(b)):
         raise InvalidParameterError(f"invalid {name} = {value!r}: must be finite")
     return a, b
@@ -270,7 +296,9 @@ class PoseGrid(PoseSampler):
         ax, ay, at = self.axes()
         out = np.stack([ax[ix], ay[iy], at[it]], axis=1)
         if self.heading == "target":
-            out[:, 2] += _bearing_to(_target(scenario, None, "PoseGrid(heading='target')"), out[:, 0], out[:, 1])
+            out[:, 2] += _bearing_to(
+                _target(scenario, None, "PoseGrid(heading='target')"), out[:, 0], out[:, 1]
+            )
         return out
 
 
@@ -366,15 +394,27 @@ class SpatialBox(PoseSampler):
             try:
                 t = tuple(float(x) for x in v)
             except (TypeError, ValueError):
-                raise InvalidParameterError(f"invalid {f} = {v!r}: must be three real numbers (x, y, z)") from None
+                raise InvalidParameterError(
+                    f"invalid {f} = {v!r}: must be three real numbers (x, y, z)"
+                ) from None
             if len(t) != 3 or not all(math.isfinite(x) for x in t):
-                raise InvalidParameterError(f"invalid {f} = {v!r}: must be three finite numbers (x, y, z)")
+                raise InvalidParameterError(
+                    f"invalid {f} = {v!r}: must be three finite numbers (x, y, z)"
+                )
             object.__setattr__(self, f, t)
         if any(lo > hi for lo, hi in zip(self.low, self.high)):
-            raise InvalidParameterError(f"invalid low = {list(self.low)}, high = {list(self.high)}: must have low <= high")
+            raise InvalidParameterError(
+                f"invalid low = {list(self.low)}, high = {list(self.high)}: must have low <= high"
+            )
         s = self.rotation_spread
-        if isinstance(s, bool) or not isinstance(s, (int, float, np.integer, np.floating)) or not (0 <= s <= math.pi):
-            raise InvalidParameterError(f"invalid rotation_spread = {s!r}: must be an angle in [0, pi] rad")
+        if (
+            isinstance(s, bool)
+            or not isinstance(s, (int, float, np.integer, np.floating))
+            or not (0 <= s <= math.pi)
+        ):
+            raise InvalidParameterError(
+                f"invalid rotation_spread = {s!r}: must be an angle in [0, pi] rad"
+            )
         object.__setattr__(self, "rotation_spread", float(s))
 
     def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
@@ -392,8 +432,12 @@ class SpatialBox(PoseSampler):
         return out
 
 
-POSE_SAMPLERS: dict[str, type[PoseSampler]] = {c.name: c for c in (UniformBox, Annulus, PoseGrid, SpatialBox)}
-GAIN_SAMPLERS: dict[str, type[GainSampler]] = {c.name: c for c in (UniformGain, LogUniformGain, GainGrid)}
+POSE_SAMPLERS: dict[str, type[PoseSampler]] = {
+    c.name: c for c in (UniformBox, Annulus, PoseGrid, SpatialBox)
+}
+GAIN_SAMPLERS: dict[str, type[GainSampler]] = {
+    c.name: c for c in (UniformGain, LogUniformGain, GainGrid)
+}
 
 
 def from_config(kind: str, d: dict[str, Any], where: str) -> Sampler:

@@ -11,7 +11,20 @@ import numpy as np
 from . import _core
 from ._validate import as_float, as_gain, as_vector, check_keys
 from .errors import InvalidParameterError
-from .realism import LAWS, PARTS, Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing, _Part, build_realism
+from .realism import (
+    LAWS,
+    PARTS,
+    Actuator,
+    Barrier,
+    Baseline,
+    Calibration,
+    Camera,
+    Sonar,
+    TargetMotion,
+    Timing,
+    _Part,
+    build_realism,
+)
 
 Gain = tuple[tuple[float, float], tuple[float, float]]
 
@@ -85,11 +98,15 @@ class Scenario:
         for cls in PARTS:
             part = getattr(self, cls.key)
             if part is not None and not isinstance(part, cls):
-                raise InvalidParameterError(f"invalid {cls.key} = {part!r}: must be an evs.{cls.__name__} or None")
+                raise InvalidParameterError(
+                    f"invalid {cls.key} = {part!r}: must be an evs.{cls.__name__} or None"
+                )
         if not isinstance(self.law, str) or self.law not in LAWS:
             raise InvalidParameterError(f"invalid law = {self.law!r}: must be one of {list(LAWS)}")
         if self.barrier is not None and not isinstance(self.barrier, Barrier):
-            raise InvalidParameterError(f"invalid barrier = {self.barrier!r}: must be an evs.Barrier or None")
+            raise InvalidParameterError(
+                f"invalid barrier = {self.barrier!r}: must be an evs.Barrier or None"
+            )
         set_(self, "_core_scenario", self._build_core())
         # After the scenario: dt is valid here, and the control period is checked against it.
         set_(self, "_core_realism", build_realism(self.dt, self._parts(), self.law))
@@ -134,8 +151,14 @@ class Scenario:
 
     def __repr__(self) -> str:
         # The parts of the real loop only when given: an ideal scenario reads as it always did.
-        shown = [f for f in dataclasses.fields(self) if f.repr and (f.name not in self._parts() or getattr(self, f.name) is not None)
-                 and not (f.name == "law" and self.law == "evs") and not (f.name == "barrier" and self.barrier is None)]
+        shown = [
+            f
+            for f in dataclasses.fields(self)
+            if f.repr
+            and (f.name not in self._parts() or getattr(self, f.name) is not None)
+            and not (f.name == "law" and self.law == "evs")
+            and not (f.name == "barrier" and self.barrier is None)
+        ]
         return f"Scenario({', '.join(f'{f.name}={getattr(self, f.name)!r}' for f in shown)})"
 
     @property
@@ -218,7 +241,9 @@ class Scenario:
     def from_dict(cls, d: dict[str, Any]) -> "Scenario":
         """The inverse of `to_dict`: the real loop's parts may be nested dicts (or the objects)."""
         if not isinstance(d, dict):
-            raise InvalidParameterError(f"invalid scenario = {d!r}: must be a dict of Scenario fields")
+            raise InvalidParameterError(
+                f"invalid scenario = {d!r}: must be a dict of Scenario fields"
+            )
         check_keys("scenario", d, sorted(f.name for f in dataclasses.fields(cls) if f.init))
         d = dict(d)
         parts: tuple[type[_Part], ...] = (*PARTS, Barrier)

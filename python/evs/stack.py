@@ -34,16 +34,25 @@ _TWIST_DIM = {"planar": 3, "spatial": 6}
 #: The named robots: their space, their actuation matrix M (twist (ω, v) ← u) and input names.
 _NAMED_ROBOTS: dict[str, tuple[str, tuple[tuple[float, ...], ...], tuple[str, ...]]] = {
     "unicycle": ("planar", ((0.0, 1.0), (1.0, 0.0), (0.0, 0.0)), ("v", "ω")),
-    "omnidirectional": ("planar", tuple(tuple(float(i == j) for j in range(3)) for i in range(3)), ("ω", "v_x", "v_y")),
-    "free_flyer": ("spatial", tuple(tuple(float(i == j) for j in range(6)) for i in range(6)),
-                   ("ω_x", "ω_y", "ω_z", "v_x", "v_y", "v_z")),
+    "omnidirectional": (
+        "planar",
+        tuple(tuple(float(i == j) for j in range(3)) for i in range(3)),
+        ("ω", "v_x", "v_y"),
+    ),
+    "free_flyer": (
+        "spatial",
+        tuple(tuple(float(i == j) for j in range(6)) for i in range(6)),
+        ("ω_x", "ω_y", "ω_z", "v_x", "v_y", "v_z"),
+    ),
 }
 ROBOTS = (*_NAMED_ROBOTS, "custom")
 
 
 def _space(value: Any, name: str = "space") -> str:
     if value not in SPACES:
-        raise InvalidParameterError(f"invalid {name} = {value!r}: must be 'planar' (SE(2)) or 'spatial' (SE(3))")
+        raise InvalidParameterError(
+            f"invalid {name} = {value!r}: must be 'planar' (SE(2)) or 'spatial' (SE(3))"
+        )
     return str(value)
 
 
@@ -51,7 +60,9 @@ def _matrix(name: str, value: Any) -> np.ndarray:
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InvalidParameterError(f"invalid {name} = {value!r}: must be a matrix of real numbers") from exc
+        raise InvalidParameterError(
+            f"invalid {name} = {value!r}: must be a matrix of real numbers"
+        ) from exc
     return arr
 
 
@@ -86,29 +97,41 @@ class Robot:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         if self.name not in ROBOTS:
-            raise InvalidParameterError(f"invalid robot = {self.name!r}: must be one of {list(ROBOTS)}")
+            raise InvalidParameterError(
+                f"invalid robot = {self.name!r}: must be one of {list(ROBOTS)}"
+            )
         if self.name != "custom":
             own = _NAMED_ROBOTS[self.name][0]
             if self.actuation is not None:
-                raise InvalidParameterError(f"invalid actuation for the {self.name} robot: only a 'custom' robot takes an actuation matrix")
+                raise InvalidParameterError(
+                    f"invalid actuation for the {self.name} robot: only a 'custom' robot takes an actuation matrix"
+                )
             if self.space is not None and _space(self.space) != own:
-                raise InvalidParameterError(f"invalid space = {self.space!r}: the {self.name} robot is {own}")
+                raise InvalidParameterError(
+                    f"invalid space = {self.space!r}: the {self.name} robot is {own}"
+                )
             set_(self, "space", own)
             return
         space = _space("planar" if self.space is None else self.space)
         set_(self, "space", space)
         if self.actuation is None:
-            raise InvalidParameterError("a 'custom' robot needs its actuation matrix M (twist_dim x m)")
+            raise InvalidParameterError(
+                "a 'custom' robot needs its actuation matrix M (twist_dim x m)"
+            )
         m = _matrix("actuation", self.actuation)
         if m.ndim == 1:
             m = m.reshape(-1, 1)  # a single input: one column
         n = _TWIST_DIM[space]
         if m.ndim != 2 or m.shape[0] != n or not 1 <= m.shape[1] <= n:
-            raise ShapeError(f"actuation has shape {m.shape}, expected ({n}, m) with 1 <= m <= {n} for a {space} robot")
+            raise ShapeError(
+                f"actuation has shape {m.shape}, expected ({n}, m) with 1 <= m <= {n} for a {space} robot"
+            )
         if not np.all(np.isfinite(m)):
             raise InvalidParameterError(f"invalid actuation = {m.tolist()}: must be finite")
         if np.linalg.matrix_rank(m) < m.shape[1]:
-            raise InvalidParameterError(f"invalid actuation = {m.tolist()}: singular (its columns are not independent; M must have full column rank)")
+            raise InvalidParameterError(
+                f"invalid actuation = {m.tolist()}: singular (its columns are not independent; M must have full column rank)"
+            )
         set_(self, "actuation", _nested(m))
 
     @classmethod
@@ -169,27 +192,39 @@ class _Sensor:
         set_ = object.__setattr__
         lm = self.landmark
         if isinstance(lm, (bool, np.bool_)) or not isinstance(lm, (int, np.integer)) or lm < 0:
-            raise InvalidParameterError(f"invalid {self.model}.landmark = {lm!r}: must be an integer >= 0 (an index into the landmarks)")
+            raise InvalidParameterError(
+                f"invalid {self.model}.landmark = {lm!r}: must be an integer >= 0 (an index into the landmarks)"
+            )
         set_(self, "landmark", int(lm))
         if self.mount is not None:
             try:
                 m = np.asarray(self.mount, dtype=np.float64)
             except (TypeError, ValueError) as exc:
-                raise InvalidParameterError(f"invalid {self.model}.mount = {self.mount!r}: must be a pose vector") from exc
+                raise InvalidParameterError(
+                    f"invalid {self.model}.mount = {self.mount!r}: must be a pose vector"
+                ) from exc
             if m.shape not in ((3,), (6,)):
-                raise ShapeError(f"{self.model}.mount has shape {m.shape}, expected (3,) [x, y, θ] or (6,) [x, y, z, rx, ry, rz]")
+                raise ShapeError(
+                    f"{self.model}.mount has shape {m.shape}, expected (3,) [x, y, θ] or (6,) [x, y, z, rx, ry, rz]"
+                )
             if not np.all(np.isfinite(m)):
-                raise InvalidParameterError(f"invalid {self.model}.mount = {self.mount!r}: must be finite")
+                raise InvalidParameterError(
+                    f"invalid {self.model}.mount = {self.mount!r}: must be finite"
+                )
             set_(self, "mount", tuple(float(v) for v in m))
         if hasattr(self, "focal_length"):
             f = as_float(f"{self.model}.focal_length", getattr(self, "focal_length"))
             if not (math.isfinite(f) and f > 0):
-                raise InvalidParameterError(f"invalid {self.model}.focal_length = {f!r}: must be finite and > 0")
+                raise InvalidParameterError(
+                    f"invalid {self.model}.focal_length = {f!r}: must be finite and > 0"
+                )
             set_(self, "focal_length", f)
         if getattr(self, "fov", None) is not None:
             fov = as_float(f"{self.model}.fov", getattr(self, "fov"))
             if not 0 < fov < math.pi:
-                raise InvalidParameterError(f"invalid {self.model}.fov = {fov!r}: must be a full angle in (0, π) rad")
+                raise InvalidParameterError(
+                    f"invalid {self.model}.fov = {fov!r}: must be a full angle in (0, π) rad"
+                )
             set_(self, "fov", fov)
 
     def to_dict(self) -> dict[str, Any]:
@@ -275,13 +310,19 @@ def sensor_from_dict(d: Any, where: str = "sensor") -> _Sensor:
     if isinstance(d, _Sensor):
         return d
     if not isinstance(d, dict):
-        raise InvalidParameterError(f"invalid {where} = {d!r}: must be a table (dict) with a model and its fields")
+        raise InvalidParameterError(
+            f"invalid {where} = {d!r}: must be a table (dict) with a model and its fields"
+        )
     d = dict(d)
     model = d.pop("model", None)
     if model not in SENSORS:
-        raise InvalidParameterError(f"invalid {where}.model = {model!r}: must be one of {list(SENSORS)}")
+        raise InvalidParameterError(
+            f"invalid {where}.model = {model!r}: must be one of {list(SENSORS)}"
+        )
     cls = SENSORS[model]
-    check_keys(where, d, ["model", *(f.name for f in dataclasses.fields(cls))], f" for a {model} sensor")  # type: ignore[arg-type]
+    check_keys(
+        where, d, ["model", *(f.name for f in dataclasses.fields(cls))], f" for a {model} sensor"
+    )  # type: ignore[arg-type]
     try:
         return cls(**d)
     except InvalidParameterError as exc:
@@ -308,7 +349,9 @@ class Stack:
         if isinstance(robot, str):
             robot = Robot(robot)
         if not isinstance(robot, Robot):
-            raise InvalidParameterError(f"invalid robot = {robot!r}: must be an evs.Robot (Robot.unicycle(), ...)")
+            raise InvalidParameterError(
+                f"invalid robot = {robot!r}: must be an evs.Robot (Robot.unicycle(), ...)"
+            )
         set_(self, "robot", robot)
         space = robot.space
         assert space is not None
@@ -317,34 +360,51 @@ class Stack:
         if lm.ndim == 1 and lm.shape == (pd,):
             lm = lm.reshape(1, pd)  # one landmark
         if lm.ndim != 2 or lm.shape[1] != pd or lm.shape[0] == 0:
-            raise ShapeError(f"landmarks has shape {lm.shape}, expected (L, {pd}) with L >= 1 for a {space} robot")
+            raise ShapeError(
+                f"landmarks has shape {lm.shape}, expected (L, {pd}) with L >= 1 for a {space} robot"
+            )
         bad = ~np.isfinite(lm).all(axis=1)
         if bad.any():
             i = int(np.argmax(bad))
-            raise InvalidParameterError(f"invalid landmarks[{i}] = {lm[i].tolist()}: must be finite")
+            raise InvalidParameterError(
+                f"invalid landmarks[{i}] = {lm[i].tolist()}: must be finite"
+            )
         set_(self, "landmarks", _nested(lm))
         sensors = self.sensors
         if isinstance(sensors, (_Sensor, dict)):
             sensors = [sensors]
         if not isinstance(sensors, (list, tuple)) or not sensors:
-            raise InvalidParameterError(f"invalid sensors = {sensors!r}: must be a non-empty list of evs.Bearing, evs.Range, evs.ImagePoint")
+            raise InvalidParameterError(
+                f"invalid sensors = {sensors!r}: must be a non-empty list of evs.Bearing, evs.Range, evs.ImagePoint"
+            )
         sensors = tuple(sensor_from_dict(s, f"sensors[{i}]") for i, s in enumerate(sensors))
         for i, s in enumerate(sensors):
             if s.landmark >= len(lm):
-                raise InvalidParameterError(f"invalid sensors[{i}].landmark = {s.landmark}: the stack has {len(lm)} landmark(s) (indices 0..{len(lm) - 1})")
+                raise InvalidParameterError(
+                    f"invalid sensors[{i}].landmark = {s.landmark}: the stack has {len(lm)} landmark(s) (indices 0..{len(lm) - 1})"
+                )
             if space not in s.spaces:
                 raise InvalidParameterError(
                     f"invalid sensors[{i}] = {type(s).__name__}: a {s.model} sensor works on a {' or '.join(s.spaces)} robot, "
-                    f"not on the {space} {robot.name} robot")
+                    f"not on the {space} {robot.name} robot"
+                )
             if s.mount is not None and len(s.mount) != _TWIST_DIM[space]:
-                raise ShapeError(f"sensors[{i}].mount has {len(s.mount)} values, expected {_TWIST_DIM[space]} (a {space} pose vector)")
+                raise ShapeError(
+                    f"sensors[{i}].mount has {len(s.mount)} values, expected {_TWIST_DIM[space]} (a {space} pose vector)"
+                )
         set_(self, "sensors", sensors)
         set_(self, "_core_stack", self._build_core())
 
     def _build_core(self) -> Any:
         r = self.robot
         m = None if r.name != "custom" else np.ascontiguousarray(r.matrix)
-        return _core.Stack(r.name, m, r.space, np.array(self.landmarks, dtype=np.float64), [s.to_dict() for s in self.sensors])
+        return _core.Stack(
+            r.name,
+            m,
+            r.space,
+            np.array(self.landmarks, dtype=np.float64),
+            [s.to_dict() for s in self.sensors],
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         return {"robot": self.robot, "landmarks": self.landmarks, "sensors": self.sensors}
@@ -399,7 +459,11 @@ class Stack:
         return jh, jl, m
 
     def to_dict(self) -> dict[str, Any]:
-        return {**self.robot.to_dict(), "landmarks": _lists(self.landmarks), "sensors": [s.to_dict() for s in self.sensors]}
+        return {
+            **self.robot.to_dict(),
+            "landmarks": _lists(self.landmarks),
+            "sensors": [s.to_dict() for s in self.sensors],
+        }
 
     @classmethod
     def from_dict(cls, d: Any, where: str = "stack") -> "Stack":
@@ -408,7 +472,9 @@ class Stack:
         if isinstance(d, Stack):
             return d
         if not isinstance(d, dict):
-            raise InvalidParameterError(f"invalid {where} = {d!r}: must be a table (dict) with robot, landmarks, sensors")
+            raise InvalidParameterError(
+                f"invalid {where} = {d!r}: must be a table (dict) with robot, landmarks, sensors"
+            )
         check_keys(where, d, ["robot", "actuation", "space", "landmarks", "sensors"])
         for key in ("landmarks", "sensors"):
             if key not in d:
@@ -468,7 +534,12 @@ class StackScenario:
         if (self.desired is None) == (self.desired_pose is None):
             raise InvalidParameterError(
                 "give exactly one of desired (s*, the features to servo to) and desired_pose (a pose whose features are s*)"
-                + ("" if self.desired is None else f"; got desired = {self.desired!r} and desired_pose = {self.desired_pose!r}"))
+                + (
+                    ""
+                    if self.desired is None
+                    else f"; got desired = {self.desired!r} and desired_pose = {self.desired_pose!r}"
+                )
+            )
         if self.desired is not None:
             set_(self, "desired", as_vector("desired", self.desired, k))
             s_star = self.desired
@@ -483,13 +554,25 @@ class StackScenario:
         for name in _SCALARS:
             set_(self, name, as_float(name, getattr(self, name)))
         if self.inversion not in INVERSIONS:
-            raise InvalidParameterError(f"invalid inversion = {self.inversion!r}: must be one of {list(INVERSIONS)}")
+            raise InvalidParameterError(
+                f"invalid inversion = {self.inversion!r}: must be one of {list(INVERSIONS)}"
+            )
         set_(self, "_core_scenario", self._build_core())
 
     def _build_core(self) -> Any:
-        return _core.StackScenario(self.stack._core_stack, np.array(self.initial_pose), self.gain_matrix,
-                                   np.array(self._desired), self.dt, self.duration, self.tolerance, self.min_range,
-                                   self.inversion, self.max_condition, self.damping)
+        return _core.StackScenario(
+            self.stack._core_stack,
+            np.array(self.initial_pose),
+            self.gain_matrix,
+            np.array(self._desired),
+            self.dt,
+            self.duration,
+            self.tolerance,
+            self.min_range,
+            self.inversion,
+            self.max_condition,
+            self.damping,
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         # The core objects are rebuilt on unpickling (Dask ships scenarios to workers).
@@ -504,8 +587,12 @@ class StackScenario:
     def paper(cls) -> "StackScenario":
         """The paper's Section 5 example as a stack: a unicycle, one landmark at (6, 3), a
         bearing (λ = 1) and a range on it, s* = (0, 2), K = I, 20 s (as `Scenario.paper`)."""
-        return cls(Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0, 1.0), Range(0)]),
-                   initial_pose=(0.0, 0.0, 0.0), desired=(0.0, 2.0), gain=1.0)
+        return cls(
+            Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0, 1.0), Range(0)]),
+            initial_pose=(0.0, 0.0, 0.0),
+            desired=(0.0, 2.0),
+            gain=1.0,
+        )
 
     # -- derived --
 
@@ -545,7 +632,9 @@ class StackScenario:
         """The first landmark's (x, y): what the planar pose samplers aim at (``heading="target"``,
         `samplers.Annulus`)."""
         if self.stack.space != "planar":
-            raise InvalidParameterError("the planar pose samplers need a planar stack; use samplers.SpatialBox for a spatial one")
+            raise InvalidParameterError(
+                "the planar pose samplers need a planar stack; use samplers.SpatialBox for a spatial one"
+            )
         x, y = self.stack.landmarks[0]
         return (x, y)
 
@@ -579,8 +668,15 @@ class StackScenario:
     def from_dict(cls, d: Any) -> "StackScenario":
         """The inverse of `to_dict`."""
         if not isinstance(d, dict):
-            raise InvalidParameterError(f"invalid stack scenario = {d!r}: must be a dict of StackScenario fields")
-        check_keys("scenario", d, sorted(f.name for f in dataclasses.fields(cls) if f.init), " for a stack scenario")
+            raise InvalidParameterError(
+                f"invalid stack scenario = {d!r}: must be a dict of StackScenario fields"
+            )
+        check_keys(
+            "scenario",
+            d,
+            sorted(f.name for f in dataclasses.fields(cls) if f.init),
+            " for a stack scenario",
+        )
         d = dict(d)
         if "stack" not in d:
             raise InvalidParameterError("stack scenario: 'stack' is missing")
@@ -601,7 +697,14 @@ class StackScenario:
         if not isinstance(table, dict):
             raise InvalidParameterError(f"[{where}] must be a table, got {table!r}")
         stack_keys = ("robot", "actuation", "space", "landmarks", "sensors")
-        check_keys(where, table, [*stack_keys, *(f.name for f in dataclasses.fields(cls) if f.init and f.name != "stack")])
+        check_keys(
+            where,
+            table,
+            [
+                *stack_keys,
+                *(f.name for f in dataclasses.fields(cls) if f.init and f.name != "stack"),
+            ],
+        )
         rest = {k: v for k, v in table.items() if k not in stack_keys}
         if "initial_pose" not in rest:
             raise InvalidParameterError(f"{where}.initial_pose is missing")
@@ -626,7 +729,11 @@ def _toml(v: Any) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        return repr(v) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+        return (
+            repr(v)
+            if math.isfinite(v)
+            else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+        )
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml(x) for x in v) + "]"
     raise InvalidParameterError(f"cannot write {v!r} as TOML")
@@ -636,7 +743,9 @@ def _gain(value: Any, k: int) -> Any:
     """A scalar, k diagonal entries or a k × k matrix, finite; definiteness is checked by the core."""
     g = _matrix("gain", value)
     if g.shape not in ((), (k,), (k, k)):
-        raise ShapeError(f"gain has shape {g.shape}, expected () (K = k I), ({k},) (a diagonal) or ({k}, {k}) for {k} features")
+        raise ShapeError(
+            f"gain has shape {g.shape}, expected () (K = k I), ({k},) (a diagonal) or ({k}, {k}) for {k} features"
+        )
     if not np.all(np.isfinite(g)):
         raise InvalidParameterError(f"invalid gain = {g.tolist()}: must be finite")
     return _nested(g)
@@ -690,8 +799,10 @@ class StackTrajectory:
         return len(self.t)
 
     def __repr__(self) -> str:
-        return (f"StackTrajectory(samples={len(self)}, t_end={self.t[-1]:g}, status={self.status!r}, "
-                f"final_error={self.final_error:.3g})")
+        return (
+            f"StackTrajectory(samples={len(self)}, t_end={self.t[-1]:g}, status={self.status!r}, "
+            f"final_error={self.final_error:.3g})"
+        )
 
     # -- plots (matplotlib imported lazily) --
 
@@ -736,7 +847,15 @@ class StackTrajectory:
             ax = _axes(ax)
             ax.plot(p[:, 0], p[:, 1], label="robot")
             step = max(1, len(p) // 12)
-            ax.quiver(p[::step, 0], p[::step, 1], np.cos(p[::step, 2]), np.sin(p[::step, 2]), angles="xy", width=0.004, alpha=0.6)
+            ax.quiver(
+                p[::step, 0],
+                p[::step, 1],
+                np.cos(p[::step, 2]),
+                np.sin(p[::step, 2]),
+                angles="xy",
+                width=0.004,
+                alpha=0.6,
+            )
             ax.plot(*p[0, :2], "o", label="start")
             ax.plot(*p[-1, :2], "s", label="end")
             ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
@@ -779,5 +898,16 @@ def simulate_stack(scenario: StackScenario, every: int = 1) -> StackTrajectory:
     return StackTrajectory(scenario=scenario, **d)
 
 
-__all__ = ["Bearing", "ImagePoint", "Range", "Robot", "Stack", "StackScenario", "StackTrajectory", "simulate_stack",
-           "INVERSIONS", "SENSORS", "sensor_from_dict"]
+__all__ = [
+    "Bearing",
+    "ImagePoint",
+    "Range",
+    "Robot",
+    "Stack",
+    "StackScenario",
+    "StackTrajectory",
+    "simulate_stack",
+    "INVERSIONS",
+    "SENSORS",
+    "sensor_from_dict",
+]

@@ -16,7 +16,16 @@ from .scenario import Scenario
 
 #: The tables of the real loop (docs/realism.md), one per part of `Scenario`.
 REALISM_TABLES = tuple(cls.key for cls in PARTS)
-TABLES = ("scenario", "sweep", "initial_poses", "gains", "output", *REALISM_TABLES, "barrier", "stack")
+TABLES = (
+    "scenario",
+    "sweep",
+    "initial_poses",
+    "gains",
+    "output",
+    *REALISM_TABLES,
+    "barrier",
+    "stack",
+)
 SWEEP_KEYS = ("n", "seed", "chunk_size", "workers", "record", "record_every")
 OUTPUT_KEYS = ("basin_color", "dpi")
 
@@ -36,8 +45,16 @@ class SweepConfig:
     dpi: int = 120
 
     def sweep_kwargs(self) -> dict[str, Any]:
-        return dict(initial_poses=self.initial_poses, gains=self.gains, n=self.n, seed=self.seed, chunk_size=self.chunk_size,
-                    workers=self.workers, record=self.record, record_every=self.record_every)
+        return dict(
+            initial_poses=self.initial_poses,
+            gains=self.gains,
+            n=self.n,
+            seed=self.seed,
+            chunk_size=self.chunk_size,
+            workers=self.workers,
+            record=self.record,
+            record_every=self.record_every,
+        )
 
 
 def _table(doc: dict[str, Any], name: str) -> dict[str, Any] | None:
@@ -74,12 +91,18 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
         if table is None:
             continue
         if cls.key in sc_table:
-            raise InvalidParameterError(f"{cls.key} is given twice, as [{cls.key}] and as scenario.{cls.key}: keep one")
-        parts[cls.key] = cls.from_dict(table)  # errors name the key (camera.fov, timing.latency, ...)
+            raise InvalidParameterError(
+                f"{cls.key} is given twice, as [{cls.key}] and as scenario.{cls.key}: keep one"
+            )
+        parts[cls.key] = cls.from_dict(
+            table
+        )  # errors name the key (camera.fov, timing.latency, ...)
     barrier = _table(doc, "barrier")  # the safe set of law = "barrier" (docs/safe_law.md)
     if barrier is not None:
         if "barrier" in sc_table:
-            raise InvalidParameterError("barrier is given twice, as [barrier] and as scenario.barrier: keep one")
+            raise InvalidParameterError(
+                "barrier is given twice, as [barrier] and as scenario.barrier: keep one"
+            )
         parts["barrier"] = Barrier.from_dict(barrier)  # errors name the key (barrier.fov, ...)
     if parts:
         # Apart from [scenario]: a control period that is no multiple of dt names timing.control_period.
@@ -95,14 +118,21 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
     sw = _table(doc, "sweep") or {}
     check_keys("sweep", sw, SWEEP_KEYS)
     record = sw.get("record", [])
-    if not (isinstance(record, list) and all(isinstance(r, int) and not isinstance(r, bool) and r >= 0 for r in record)):
-        raise InvalidParameterError(f"invalid sweep.record = {record!r}: must be a list of trajectory indices (integers >= 0)")
+    if not (
+        isinstance(record, list)
+        and all(isinstance(r, int) and not isinstance(r, bool) and r >= 0 for r in record)
+    ):
+        raise InvalidParameterError(
+            f"invalid sweep.record = {record!r}: must be a list of trajectory indices (integers >= 0)"
+        )
 
     out = _table(doc, "output") or {}
     check_keys("output", out, OUTPUT_KEYS)
     color = out.get("basin_color", "status")
     if color not in ("status", "convergence_time"):
-        raise InvalidParameterError(f"invalid output.basin_color = {color!r}: must be 'status' or 'convergence_time'")
+        raise InvalidParameterError(
+            f"invalid output.basin_color = {color!r}: must be 'status' or 'convergence_time'"
+        )
     return SweepConfig(
         scenario=scenario,
         initial_poses=poses,  # type: ignore[arg-type]
@@ -125,7 +155,9 @@ def _stack_scenario(doc: dict[str, Any]) -> Any:
 
     clash = [t for t in ("scenario", *REALISM_TABLES, "barrier") if t in doc]
     if clash:
-        raise InvalidParameterError(f"[stack] replaces the camera + sonar scenario: remove [{'], ['.join(clash)}] (they do not apply to a stack)")
+        raise InvalidParameterError(
+            f"[stack] replaces the camera + sonar scenario: remove [{'], ['.join(clash)}] (they do not apply to a stack)"
+        )
     table = _table(doc, "stack")
     try:
         return StackScenario.from_config(table, "stack")

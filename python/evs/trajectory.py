@@ -88,11 +88,21 @@ class Trajectory:
         """Pixels per unit of gamma: focal_mm * pixels_per_mm / lambda, each None taken from the
         scenario's camera (the paper's 5 mm and 120 px/mm without one)."""
         cam = self.scenario.camera
-        f = focal_mm if focal_mm is not None else (cam.focal_mm if cam is not None else PAPER_FOCAL_MM)
-        ppm = pixels_per_mm if pixels_per_mm is not None else (cam.pixels_per_mm if cam is not None else PAPER_PIXELS_PER_MM)
+        f = (
+            focal_mm
+            if focal_mm is not None
+            else (cam.focal_mm if cam is not None else PAPER_FOCAL_MM)
+        )
+        ppm = (
+            pixels_per_mm
+            if pixels_per_mm is not None
+            else (cam.pixels_per_mm if cam is not None else PAPER_PIXELS_PER_MM)
+        )
         return f * ppm / self.scenario.focal_length
 
-    def bearing_pixels(self, focal_mm: float | None = None, pixels_per_mm: float | None = None) -> np.ndarray:
+    def bearing_pixels(
+        self, focal_mm: float | None = None, pixels_per_mm: float | None = None
+    ) -> np.ndarray:
         """gamma in pixels for a real lens: gamma / lambda * focal_mm * pixels_per_mm (by default
         the scenario's camera, or the paper's 5 mm and 120 px/mm)."""
         return self.s[:, 0] * self._pixel_scale(focal_mm, pixels_per_mm)
@@ -109,8 +119,12 @@ class Trajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_image_feature(self, ax: "Axes | None" = None, focal_mm: float | None = None,
-                           pixels_per_mm: float | None = None) -> "Axes":
+    def plot_image_feature(
+        self,
+        ax: "Axes | None" = None,
+        focal_mm: float | None = None,
+        pixels_per_mm: float | None = None,
+    ) -> "Axes":
         """Bearing gamma in pixels against time, with its goal (paper Fig. 5, middle). For a
         realistic run, also the controller's measured bearing on the same scale (its noise,
         quantization and calibration error show against the truth)."""
@@ -118,7 +132,14 @@ class Trajectory:
         scale = self._pixel_scale(focal_mm, pixels_per_mm)
         ax.plot(self.t, self.bearing_pixels(focal_mm, pixels_per_mm), label=r"$\gamma$")
         if self.measured is not None:
-            ax.plot(self.t, self.measured[:, 0] * scale, lw=0.7, alpha=0.8, drawstyle="steps-post", label=r"$\hat\gamma$ measured")
+            ax.plot(
+                self.t,
+                self.measured[:, 0] * scale,
+                lw=0.7,
+                alpha=0.8,
+                drawstyle="steps-post",
+                label=r"$\hat\gamma$ measured",
+            )
         ax.axhline(self.scenario.desired[0] * scale, ls="--", c="k", lw=0.8, label=r"$\gamma^*$")
         ax.set(title="Image Feature", xlabel="t (s)", ylabel="pixels")
         ax.legend()
@@ -130,8 +151,14 @@ class Trajectory:
         ax = _axes(ax)
         ax.plot(self.t, self.s[:, 1], label=r"$\delta$")
         if self.measured is not None:
-            label = r"$\hat Z$ measured (depth)" if self.scenario.law == "ibvs" else r"$\hat\delta$ measured"
-            ax.plot(self.t, self.measured[:, 1], lw=0.7, alpha=0.8, drawstyle="steps-post", label=label)
+            label = (
+                r"$\hat Z$ measured (depth)"
+                if self.scenario.law == "ibvs"
+                else r"$\hat\delta$ measured"
+            )
+            ax.plot(
+                self.t, self.measured[:, 1], lw=0.7, alpha=0.8, drawstyle="steps-post", label=label
+            )
         ax.axhline(self.scenario.desired[1], ls="--", c="k", lw=0.8, label=r"$\delta^*$")
         ax.set(title="Distance", xlabel="t (s)", ylabel="m")
         ax.legend()
@@ -160,14 +187,33 @@ class Trajectory:
         x, y, th = self.pose[:, 0], self.pose[:, 1], self.pose[:, 2]
         ax.plot(x, y, label="robot")
         step = max(1, len(x) // 12)
-        ax.quiver(x[::step], y[::step], np.cos(th[::step]), np.sin(th[::step]), angles="xy", width=0.004, alpha=0.6)
-        path = self.target_path if self.target_path is not None else self.scenario.target_path(self.t)
+        ax.quiver(
+            x[::step],
+            y[::step],
+            np.cos(th[::step]),
+            np.sin(th[::step]),
+            angles="xy",
+            width=0.004,
+            alpha=0.6,
+        )
+        path = (
+            self.target_path if self.target_path is not None else self.scenario.target_path(self.t)
+        )
         tx, ty = path[-1]
         if len(path) and np.any(path != path[0]):
             ax.plot(path[:, 0], path[:, 1], "r:", lw=1.2, label="target path")
             ax.plot(*path[0], "rx", label="target start")
         ax.plot(tx, ty, "r*", ms=12, label="target")
-        ax.add_patch(mpatches.Circle((tx, ty), self.scenario.desired[1], fill=False, ls="--", ec="gray", label=r"$\delta = \delta^*$"))
+        ax.add_patch(
+            mpatches.Circle(
+                (tx, ty),
+                self.scenario.desired[1],
+                fill=False,
+                ls="--",
+                ec="gray",
+                label=r"$\delta = \delta^*$",
+            )
+        )
         ax.set(title="Global", xlabel="x (m)", ylabel="y (m)")
         ax.set_aspect("equal", adjustable="datalim")
         ax.legend()
@@ -209,14 +255,16 @@ def _axes(ax: "Axes | None") -> "Axes":
 #: Why a realistic loop can have no sample at all, by status.
 _NO_SAMPLE_REASONS = {
     "target_lost": "the camera does not see the target (behind it or outside its field of view) or the sonar has "
-                   "no echo (outside every beam, beyond max_range, or closer than twice the ring radius), or, for the "
-                   "vision-only baseline, the target's apparent width is not positive",
+    "no echo (outside every beam, beyond max_range, or closer than twice the ring radius), or, for the "
+    "vision-only baseline, the target's apparent width is not positive",
     "collision": "the controller's first range estimate is not positive",
     "numerical_failure": "the control law overflows at the first reading",
 }
 
 
-def simulate(scenario: "Scenario | StackScenario", every: int = 1, seed: int = 0, *, index: int = 0) -> "Trajectory | StackTrajectory":
+def simulate(
+    scenario: "Scenario | StackScenario", every: int = 1, seed: int = 0, *, index: int = 0
+) -> "Trajectory | StackTrajectory":
     """Simulate one closed loop with classic RK4 at ``scenario.dt``, recording every
     ``every``-th step (and the last). The GIL is released while the core runs.
 
@@ -232,10 +280,14 @@ def simulate(scenario: "Scenario | StackScenario", every: int = 1, seed: int = 0
     """
     from .stack import StackScenario, simulate_stack
 
-    if isinstance(scenario, StackScenario):  # a general stack (docs/stacks.md): the ideal loop, no noise
+    if isinstance(
+        scenario, StackScenario
+    ):  # a general stack (docs/stacks.md): the ideal loop, no noise
         return simulate_stack(scenario, every)  # type: ignore[return-value]
     if not isinstance(scenario, Scenario):
-        raise InvalidParameterError(f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario")
+        raise InvalidParameterError(
+            f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario"
+        )
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
     seed, index = as_int("seed", seed, 0, U64_MAX), as_int("index", index, 0, U64_MAX)
@@ -245,7 +297,9 @@ def simulate(scenario: "Scenario | StackScenario", every: int = 1, seed: int = 0
     if scenario.realism is None:
         d = _core.simulate(scenario._core_scenario, every)
     else:
-        d = _core.simulate(scenario._core_scenario, every, realism=scenario.realism, seed=seed, index=index)
+        d = _core.simulate(
+            scenario._core_scenario, every, realism=scenario.realism, seed=seed, index=index
+        )
         if len(d["t"]) == 0:
             status = d["status"]
             x, y, _ = scenario.initial_pose

@@ -33,9 +33,22 @@ HERE = Path(__file__).resolve().parent
 FACTORS = ("focal_error", "sonar_noise", "latency")
 #: Statuses of runs that lasted the whole duration: their final error says where the loop settled.
 FINISHED = ("converged", "not_converged")
-COLUMNS = ("factor", "value", "law", "n", "convergence_rate", "converged", "not_converged", "target_lost",
-           "collision", "numerical_failure", "median_abs_delta_error", "median_abs_gamma_error",
-           "p90_abs_delta_error", "median_convergence_time")
+COLUMNS = (
+    "factor",
+    "value",
+    "law",
+    "n",
+    "convergence_rate",
+    "converged",
+    "not_converged",
+    "target_lost",
+    "collision",
+    "numerical_failure",
+    "median_abs_delta_error",
+    "median_abs_gamma_error",
+    "p90_abs_delta_error",
+    "median_convergence_time",
+)
 
 
 def load_toml(path: Path) -> dict[str, Any]:
@@ -61,12 +74,17 @@ def run_setting(doc: dict[str, Any], n: int | None) -> dict[str, Any]:
     s = res.summary()
     status = np.asarray(evs.STATUSES)[res.columns["status_code"]]
     done = np.isin(status, FINISHED)
-    err = np.abs(res.columns["final_error"][done])  # true features: (|gamma - gamma*|, |delta - delta*|)
+    err = np.abs(
+        res.columns["final_error"][done]
+    )  # true features: (|gamma - gamma*|, |delta - delta*|)
     med = np.median(err, axis=0) if done.any() else np.array([np.nan, np.nan])
     t = res.columns["convergence_time"][res.columns["converged"]]
     return {
-        "n": s["n"], "convergence_rate": s["convergence_rate"], **s["status_counts"],
-        "median_abs_gamma_error": float(med[0]), "median_abs_delta_error": float(med[1]),
+        "n": s["n"],
+        "convergence_rate": s["convergence_rate"],
+        **s["status_counts"],
+        "median_abs_gamma_error": float(med[0]),
+        "median_abs_delta_error": float(med[1]),
         "p90_abs_delta_error": float(np.quantile(err[:, 1], 0.9)) if done.any() else float("nan"),
         "median_convergence_time": float(np.median(t)) if len(t) else float("nan"),
     }
@@ -79,12 +97,18 @@ def run(out: Path, n: int | None, base: Path, factors: Path) -> list[dict[str, A
         f = spec[factor]
         for value in f["values"]:
             for law in spec["laws"]:
-                row = {"factor": factor, "value": value, "law": law,
-                       **run_setting(override(doc, law, f["set"], value), n)}
+                row = {
+                    "factor": factor,
+                    "value": value,
+                    "law": law,
+                    **run_setting(override(doc, law, f["set"], value), n),
+                }
                 rows.append(row)
-                print(f"{factor:12s} {value:>6g} {law:5s} rate {row['convergence_rate']:.3f}  "
-                      f"|d-d*| {row['median_abs_delta_error']:.4f} m  |g-g*| {row['median_abs_gamma_error']:.2e}",
-                      flush=True)
+                print(
+                    f"{factor:12s} {value:>6g} {law:5s} rate {row['convergence_rate']:.3f}  "
+                    f"|d-d*| {row['median_abs_delta_error']:.4f} m  |g-g*| {row['median_abs_gamma_error']:.2e}",
+                    flush=True,
+                )
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
@@ -95,7 +119,9 @@ def run(out: Path, n: int | None, base: Path, factors: Path) -> list[dict[str, A
     return rows
 
 
-def plot(rows: list[dict[str, Any]], spec: dict[str, Any], doc: dict[str, Any], figdir: Path) -> None:
+def plot(
+    rows: list[dict[str, Any]], spec: dict[str, Any], doc: dict[str, Any], figdir: Path
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -103,8 +129,10 @@ def plot(rows: list[dict[str, Any]], spec: dict[str, Any], doc: dict[str, Any], 
 
     figdir.mkdir(parents=True, exist_ok=True)
     tol = doc["scenario"]["tolerance"]
-    style = {"evs": dict(color="tab:blue", marker="o", label="EVS (camera + sonar)"),
-             "ibvs": dict(color="tab:red", marker="s", label="IBVS baseline (camera, depth from size)")}
+    style = {
+        "evs": dict(color="tab:blue", marker="o", label="EVS (camera + sonar)"),
+        "ibvs": dict(color="tab:red", marker="s", label="IBVS baseline (camera, depth from size)"),
+    }
     for factor in FACTORS:
         fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
         for law in spec["laws"]:
@@ -130,23 +158,36 @@ def plot(rows: list[dict[str, Any]], spec: dict[str, Any], doc: dict[str, Any], 
         axes[0].legend(loc="lower left", fontsize=8)
         axes[1].legend(loc="best", fontsize=8)
         n = sel[0]["n"] if sel else 0
-        fig.suptitle(f"{factor.replace('_', ' ')}: EVS vs IBVS, n = {n} random starts per point (true features)")
+        fig.suptitle(
+            f"{factor.replace('_', ' ')}: EVS vs IBVS, n = {n} random starts per point (true features)"
+        )
         fig.savefig(figdir / f"{factor}.png", dpi=110)
         plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, default=HERE, help="directory for results.csv and figures/ (default: %(default)s)")
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=HERE,
+        help="directory for results.csv and figures/ (default: %(default)s)",
+    )
     p.add_argument("--n", type=int, help="trajectories per setting (default: sweep.n of base.toml)")
-    p.add_argument("--quick", action="store_true", help="a smoke test: n = 64 per setting unless --n is given")
+    p.add_argument(
+        "--quick", action="store_true", help="a smoke test: n = 64 per setting unless --n is given"
+    )
     p.add_argument("--base", type=Path, default=HERE / "base.toml")
     p.add_argument("--factors", type=Path, default=HERE / "factors.toml")
     args = p.parse_args(argv)
     n = args.n if args.n is not None else (64 if args.quick else None)
     t0 = time.perf_counter()
     run(args.out, n, args.base, args.factors)
-    print(f"wrote {args.out / 'results.csv'} and {args.out / 'figures'}/*.png in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"wrote {args.out / 'results.csv'} and {args.out / 'figures'}/*.png in {time.perf_counter() - t0:.1f} s"
+    )
     return 0
 
 

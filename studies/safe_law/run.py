@@ -47,12 +47,32 @@ SETTINGS: tuple[tuple[str, str, dict[str, Any]], ...] = (
     ("ideal", "ideal continuous loop (no camera: the view is not judged)", {}),
     ("camera", "70° camera, perfect sensors, sampled every dt", {"camera": _CAMERA}),
     ("digital", "20 Hz, 1 sample late, 0.5 px + 1 cm noise", _DIGITAL),
-    ("clamp", "as digital, actuators clamped (0.5 m/s, 1 rad/s)", {**_DIGITAL, "actuator": {"v_max": 0.5, "w_max": 1.0, "mode": "clamp"}}),
-    ("scale", "as digital, actuators scaled (0.5 m/s, 1 rad/s)", {**_DIGITAL, "actuator": {"v_max": 0.5, "w_max": 1.0, "mode": "scale"}}),
+    (
+        "clamp",
+        "as digital, actuators clamped (0.5 m/s, 1 rad/s)",
+        {**_DIGITAL, "actuator": {"v_max": 0.5, "w_max": 1.0, "mode": "clamp"}},
+    ),
+    (
+        "scale",
+        "as digital, actuators scaled (0.5 m/s, 1 rad/s)",
+        {**_DIGITAL, "actuator": {"v_max": 0.5, "w_max": 1.0, "mode": "scale"}},
+    ),
 )
 FAILURES = ("target_lost", "collision")
-COLUMNS = ("setting", "law", "n", "converged", "not_converged", "target_lost", "collision", "numerical_failure",
-           "failures", "left_view", "median_convergence_time", "median_path_length")
+COLUMNS = (
+    "setting",
+    "law",
+    "n",
+    "converged",
+    "not_converged",
+    "target_lost",
+    "collision",
+    "numerical_failure",
+    "failures",
+    "left_view",
+    "median_convergence_time",
+    "median_path_length",
+)
 
 
 def load_toml(path: Path) -> dict[str, Any]:
@@ -85,7 +105,14 @@ def setting_doc(base: dict[str, Any], tables: dict[str, Any], law: str) -> dict[
 
 def run_setting(doc: dict[str, Any], gains: np.ndarray, n: int) -> dict[str, Any]:
     cfg = sweep_config.parse(doc)
-    res = evs.sweep(cfg.scenario, initial_poses=cfg.initial_poses, gains=gains[:n], n=n, seed=cfg.seed, progress=False)
+    res = evs.sweep(
+        cfg.scenario,
+        initial_poses=cfg.initial_poses,
+        gains=gains[:n],
+        n=n,
+        seed=cfg.seed,
+        progress=False,
+    )
     counts = res.summary()["status_counts"]
     cols = res.columns
     # The safe set's bearing bound, the same for both laws: how many runs saw the target beyond
@@ -93,7 +120,8 @@ def run_setting(doc: dict[str, Any], gains: np.ndarray, n: int) -> dict[str, Any
     bound = float(math.tan(0.5 * doc["barrier"]["fov"]) * doc["scenario"]["focal_length"])
     conv = cols["convergence_time"][cols["converged"]]
     return {
-        "n": n, **counts,
+        "n": n,
+        **counts,
         "failures": sum(counts[k] for k in FAILURES),
         "left_view": int(np.sum(cols["max_abs_bearing"] >= bound)),
         "median_convergence_time": float(np.median(conv)) if len(conv) else float("nan"),
@@ -102,7 +130,13 @@ def run_setting(doc: dict[str, Any], gains: np.ndarray, n: int) -> dict[str, Any
     }
 
 
-def run(out: Path, n: int | None, base_path: Path, settings: tuple[str, ...] | None = None, figure: bool = True) -> list[dict[str, Any]]:
+def run(
+    out: Path,
+    n: int | None,
+    base_path: Path,
+    settings: tuple[str, ...] | None = None,
+    figure: bool = True,
+) -> list[dict[str, Any]]:
     base = load_toml(base_path)
     n = n or base["sweep"]["n"]
     gains = non_normal_gains(n, base["sweep"]["seed"])
@@ -112,11 +146,18 @@ def run(out: Path, n: int | None, base_path: Path, settings: tuple[str, ...] | N
             continue
         for law in LAWS:
             t0 = time.perf_counter()
-            row = {"setting": name, "label": label, "law": law, **run_setting(setting_doc(base, tables, law), gains, n)}
+            row = {
+                "setting": name,
+                "label": label,
+                "law": law,
+                **run_setting(setting_doc(base, tables, law), gains, n),
+            }
             rows.append(row)
-            print(f"{name:8s} {LAW_LABELS[law]:12s} lost {row['target_lost']:6d}  collision {row['collision']:6d}  "
-                  f"converged {row['converged']:6d}  left view {row['left_view']:6d}  ({time.perf_counter() - t0:.1f} s)",
-                  flush=True)
+            print(
+                f"{name:8s} {LAW_LABELS[law]:12s} lost {row['target_lost']:6d}  collision {row['collision']:6d}  "
+                f"converged {row['converged']:6d}  left view {row['left_view']:6d}  ({time.perf_counter() - t0:.1f} s)",
+                flush=True,
+            )
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
@@ -157,7 +198,11 @@ def example(rows: list[dict[str, Any]]) -> dict[str, Any]:
     bad = np.flatnonzero(cols["status_code"] == evs.STATUSES.index("collision"))
     i = int(bad[0]) if len(bad) else int(np.argmax(cols["max_abs_bearing"]))
     sc = res.scenario.replace(initial_pose=tuple(cols["initial_pose"][i]), gain=cols["gain"][i])
-    return {"barrier": evs.simulate(sc.replace(law="barrier")), "evs": evs.simulate(sc), "scenario": sc.replace(law="barrier")}
+    return {
+        "barrier": evs.simulate(sc.replace(law="barrier")),
+        "evs": evs.simulate(sc),
+        "scenario": sc.replace(law="barrier"),
+    }
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
@@ -167,7 +212,9 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(14, 4.8), constrained_layout=True, gridspec_kw={"width_ratios": [1.4, 1]})
+    fig, (ax, bx) = plt.subplots(
+        1, 2, figsize=(14, 4.8), constrained_layout=True, gridspec_kw={"width_ratios": [1.4, 1]}
+    )
     names = list(dict.fromkeys(r["setting"] for r in rows))
     x = np.arange(len(names))
     colors = {"evs": "tab:red", "barrier": "tab:blue"}
@@ -177,7 +224,16 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
         coll = np.array([100.0 * sel[s]["collision"] / sel[s]["n"] for s in names])
         xs = x + (j - 0.5) * 0.38
         ax.bar(xs, lost, 0.36, color=colors[law], label=f"{LAW_LABELS[law]}: target lost")
-        ax.bar(xs, coll, 0.36, bottom=lost, color=colors[law], alpha=0.45, hatch="//", label=f"{LAW_LABELS[law]}: collision")
+        ax.bar(
+            xs,
+            coll,
+            0.36,
+            bottom=lost,
+            color=colors[law],
+            alpha=0.45,
+            hatch="//",
+            label=f"{LAW_LABELS[law]}: collision",
+        )
         for xi, v in zip(xs, lost + coll):
             ax.text(xi, v + 0.3, f"{v:.1f}", ha="center", va="bottom", fontsize=8)
     ax.set_xticks(x, names)
@@ -190,7 +246,10 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     ex = example(rows)
     sc = ex["scenario"]
     law = sc.barrier_law
-    for key, style in (("evs", dict(color="tab:red", label="proportional")), ("barrier", dict(color="tab:blue", label="barrier"))):
+    for key, style in (
+        ("evs", dict(color="tab:red", label="proportional")),
+        ("barrier", dict(color="tab:blue", label="barrier")),
+    ):
         tr = ex[key]
         bx.plot(tr.s[:, 0], tr.s[:, 1], **style)
         bx.plot(*tr.s[-1], "x", color=style["color"])
@@ -203,8 +262,11 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     bx.set_xlabel("bearing γ (units of λ)")
     bx.set_ylabel("range δ (m)")
     k = np.round(np.asarray(sc.gain), 2).tolist()
-    bx.set_title(f"one start of '{rows[0]['setting']}': proportional {ex['evs'].status}, barrier {ex['barrier'].status}\n"
-                 f"K = {k}; Ω = {{|γ| < {g:.2f}, δ > {dmin:g}}}", fontsize=10)
+    bx.set_title(
+        f"one start of '{rows[0]['setting']}': proportional {ex['evs'].status}, barrier {ex['barrier'].status}\n"
+        f"K = {k}; Ω = {{|γ| < {g:.2f}, δ > {dmin:g}}}",
+        fontsize=10,
+    )
     bx.legend(fontsize=8)
     bx.grid(True, alpha=0.3)
     fig.savefig(path, dpi=110)
@@ -212,14 +274,23 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", type=Path, default=HERE, help="directory for results.md, results.csv and figures/ (default: %(default)s)")
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=HERE,
+        help="directory for results.md, results.csv and figures/ (default: %(default)s)",
+    )
     p.add_argument("--n", type=int, help="trajectories per setting (default: sweep.n of base.toml)")
     p.add_argument("--base", type=Path, default=HERE / "base.toml")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     run(args.out, args.n, args.base)
-    print(f"wrote {args.out / 'results.md'} and {args.out / 'figures' / 'safe_law.png'} in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"wrote {args.out / 'results.md'} and {args.out / 'figures' / 'safe_law.png'} in {time.perf_counter() - t0:.1f} s"
+    )
     return 0
 
 

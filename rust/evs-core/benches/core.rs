@@ -13,8 +13,22 @@ use std::hint::black_box;
 
 /// Target (6, 3) m, robot at the origin facing +x, λ = 1 m, s* = (0, 2 m), K = I, 0.01 s × 2000.
 fn paper() -> Scenario {
-    let controller = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-    Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), controller, 0.01, 20.0, 1e-3, 0.0).unwrap()
+    let controller = Controller::new(
+        1.0,
+        Gain::diagonal(1.0, 1.0).unwrap(),
+        Vector2::new(0.0, 2.0),
+    )
+    .unwrap();
+    Scenario::new(
+        Point2::new(6.0, 3.0),
+        Vector3::zeros(),
+        controller,
+        0.01,
+        20.0,
+        1e-3,
+        0.0,
+    )
+    .unwrap()
 }
 
 fn controller_step(c: &mut Criterion) {
@@ -25,7 +39,9 @@ fn controller_step(c: &mut Criterion) {
     group.bench_function("step_unchecked", |b| {
         b.iter(|| black_box(&sc.controller).step_unchecked(black_box(&s)))
     });
-    group.bench_function("step", |b| b.iter(|| black_box(&sc.controller).step(black_box(&s))));
+    group.bench_function("step", |b| {
+        b.iter(|| black_box(&sc.controller).step(black_box(&s)))
+    });
     group.finish();
 }
 
@@ -62,12 +78,20 @@ fn whole_simulation(c: &mut Criterion) {
 /// RK4 step is four of them (without `cond J`) plus the chart; a 200-step simulation (`cond J`
 /// at every sample) is what one batch row of 200 steps costs.
 fn stack_paths(c: &mut Criterion) {
-    use evs_core::stack::{Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackScenario, simulate_stack};
+    use evs_core::stack::{
+        Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackScenario,
+        simulate_stack,
+    };
     use nalgebra::{DMatrix, DVector};
 
     let bearing_range = |landmarks: &[[f64; 3]]| {
         let sensors = (0..landmarks.len())
-            .flat_map(|l| [Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, l), Sensor::new(SensorModel::Range, l)])
+            .flat_map(|l| {
+                [
+                    Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, l),
+                    Sensor::new(SensorModel::Range, l),
+                ]
+            })
             .collect();
         Stack::new(Robot::unicycle(), landmarks.to_vec(), sensors).unwrap()
     };
@@ -78,21 +102,59 @@ fn stack_paths(c: &mut Criterion) {
                 [5.0 + 0.3 * (i % 2) as f64, a.cos(), 0.7 * a.sin()]
             })
             .collect();
-        let sensors = (0..n).map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l)).collect();
+        let sensors = (0..n)
+            .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
+            .collect();
         Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap()
     };
     let cases = [
-        ("paper_2x2", bearing_range(&[[6.0, 3.0, 0.0]]), vec![0.0, 2.0], vec![0.0; 3]),
-        ("planar_3_landmarks_6x2", bearing_range(&[[6.0, 3.0, 0.0], [7.0, -1.0, 0.0], [5.0, 0.5, 0.0]]), vec![], vec![0.0; 3]),
-        ("free_flyer_4_points_8x6", image_points(4), vec![], vec![0.0; 6]),
-        ("free_flyer_8_points_16x6", image_points(8), vec![], vec![0.0; 6]),
+        (
+            "paper_2x2",
+            bearing_range(&[[6.0, 3.0, 0.0]]),
+            vec![0.0, 2.0],
+            vec![0.0; 3],
+        ),
+        (
+            "planar_3_landmarks_6x2",
+            bearing_range(&[[6.0, 3.0, 0.0], [7.0, -1.0, 0.0], [5.0, 0.5, 0.0]]),
+            vec![],
+            vec![0.0; 3],
+        ),
+        (
+            "free_flyer_4_points_8x6",
+            image_points(4),
+            vec![],
+            vec![0.0; 6],
+        ),
+        (
+            "free_flyer_8_points_16x6",
+            image_points(8),
+            vec![],
+            vec![0.0; 6],
+        ),
     ];
     let mut group = c.benchmark_group("stack");
     for (name, stack, desired, pose) in cases {
         let k = stack.features();
-        let goal: Vec<f64> = pose.iter().enumerate().map(|(i, p)| p + [0.5, 0.2, 0.1, 0.05, -0.05, 0.1][i]).collect();
-        let desired = if desired.is_empty() { stack.measure(&goal).unwrap() } else { DVector::from_vec(desired) };
-        let controller = StackController::new(&stack, DMatrix::identity(k, k), desired, Inversion::Auto, 1e6, 1e-3).unwrap();
+        let goal: Vec<f64> = pose
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p + [0.5, 0.2, 0.1, 0.05, -0.05, 0.1][i])
+            .collect();
+        let desired = if desired.is_empty() {
+            stack.measure(&goal).unwrap()
+        } else {
+            DVector::from_vec(desired)
+        };
+        let controller = StackController::new(
+            &stack,
+            DMatrix::identity(k, k),
+            desired,
+            Inversion::Auto,
+            1e6,
+            1e-3,
+        )
+        .unwrap();
         let sc = StackScenario::new(stack, controller, &pose, 0.01, 20.0, 1e-3, 0.0).unwrap();
         group.bench_function(format!("{name}/controller_step"), |b| {
             b.iter(|| {
@@ -103,14 +165,27 @@ fn stack_paths(c: &mut Criterion) {
             })
         });
         let q = sc.initial_state();
-        group.bench_function(format!("{name}/rk4_step"), |b| b.iter(|| black_box(&sc).rk4_step(black_box(&q))));
+        group.bench_function(format!("{name}/rk4_step"), |b| {
+            b.iter(|| black_box(&sc).rk4_step(black_box(&q)))
+        });
         // A whole 200-step closed loop as a batch row runs it (cond J at every sample, only
         // the first and last samples recorded).
-        let short = StackScenario { steps: 200, ..sc.clone() };
-        group.bench_function(format!("{name}/simulate_200_steps"), |b| b.iter(|| simulate_stack(black_box(&short), usize::MAX)));
+        let short = StackScenario {
+            steps: 200,
+            ..sc.clone()
+        };
+        group.bench_function(format!("{name}/simulate_200_steps"), |b| {
+            b.iter(|| simulate_stack(black_box(&short), usize::MAX))
+        });
     }
     group.finish();
 }
 
-criterion_group!(benches, controller_step, closed_loop_rk4_step, whole_simulation, stack_paths);
+criterion_group!(
+    benches,
+    controller_step,
+    closed_loop_rk4_step,
+    whole_simulation,
+    stack_paths
+);
 criterion_main!(benches);

@@ -10,18 +10,41 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let n: usize = args.next().map_or(20_000, |a| a.parse().expect("N"));
     let threads: Option<usize> = args.next().map(|a| a.parse().expect("threads"));
-    let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-    let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 20.0, 1e-3, 0.0).unwrap();
+    let c = Controller::new(
+        1.0,
+        Gain::diagonal(1.0, 1.0).unwrap(),
+        Vector2::new(0.0, 2.0),
+    )
+    .unwrap();
+    let sc = Scenario::new(
+        Point2::new(6.0, 3.0),
+        Vector3::zeros(),
+        c,
+        0.01,
+        20.0,
+        1e-3,
+        0.0,
+    )
+    .unwrap();
     // A low-discrepancy spread of starts on an annulus 3–8 m around the target, facing it ±0.5 rad.
     let (mut poses, mut gains) = (Vec::with_capacity(3 * n), Vec::with_capacity(2 * n));
     for i in 0..n {
         let f = |a: f64| (i as f64 * a).fract();
-        let (rho, phi) = (3.0 + 5.0 * f(0.618_033_988_7), std::f64::consts::TAU * f(0.754_877_666_2));
+        let (rho, phi) = (
+            3.0 + 5.0 * f(0.618_033_988_7),
+            std::f64::consts::TAU * f(0.754_877_666_2),
+        );
         let (x, y) = (6.0 + rho * phi.cos(), 3.0 + rho * phi.sin());
         poses.extend_from_slice(&[x, y, (3.0 - y).atan2(6.0 - x) + (f(0.569_840_290_9) - 0.5)]);
-        gains.extend_from_slice(&[0.5 + 1.5 * f(0.412_454_033_6), 0.5 + 1.5 * f(0.303_123_897_1)]);
+        gains.extend_from_slice(&[
+            0.5 + 1.5 * f(0.412_454_033_6),
+            0.5 + 1.5 * f(0.303_123_897_1),
+        ]);
     }
-    let opts = BatchOptions { threads, ..Default::default() };
+    let opts = BatchOptions {
+        threads,
+        ..Default::default()
+    };
     let mut times = Vec::new();
     for _ in 0..5 {
         let t = Instant::now();
@@ -33,6 +56,11 @@ fn main() {
     let median = times[times.len() / 2];
     println!(
         "{} trajectories × {} steps on {:?} threads ({}): median {:.3} s, {:.1} M trajectory-steps/s",
-        n, sc.steps, threads, simd_target(), median, (n * sc.steps) as f64 / median / 1e6
+        n,
+        sc.steps,
+        threads,
+        simd_target(),
+        median,
+        (n * sc.steps) as f64 / median / 1e6
     );
 }

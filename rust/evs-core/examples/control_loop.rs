@@ -11,7 +11,10 @@ use nalgebra::{Point2, Vector2};
 fn main() -> Result<(), evs_core::EvsError> {
     // What the robot knows: its law (λ = 1, K = I, goal 2 m straight ahead) and its sensors.
     let law = Controller::new(1.0, Gain::diagonal(1.0, 1.0)?, Vector2::new(0.0, 2.0))?;
-    let camera = Camera { quantize: true, ..Camera::default() };
+    let camera = Camera {
+        quantize: true,
+        ..Camera::default()
+    };
     let sonar = Sonar::default();
     let calibration = Calibration::default();
     camera.validate()?;
@@ -27,10 +30,24 @@ fn main() -> Result<(), evs_core::EvsError> {
             break;
         };
         // 2. Turn readings into features with the controller's calibration, 3. apply the law.
-        let s = controller_features(pixel, tof, law.focal_length(), &camera, &sonar, &calibration).expect("in view");
+        let s = controller_features(
+            pixel,
+            tof,
+            law.focal_length(),
+            &camera,
+            &sonar,
+            &calibration,
+        )
+        .expect("in view");
         let u = law.step(&s)?; // allocation-free: u = J(s)⁻¹ K (s* − s)
         if cycle % 40 == 0 {
-            println!("t = {:5.2} s  pixel {pixel:6.0}  range {:6.3} m  u = ({:+.3} m/s, {:+.3} rad/s)", cycle as f64 * period, s[1], u[0], u[1]);
+            println!(
+                "t = {:5.2} s  pixel {pixel:6.0}  range {:6.3} m  u = ({:+.3} m/s, {:+.3} rad/s)",
+                cycle as f64 * period,
+                s[1],
+                u[0],
+                u[1]
+            );
         }
         // 4. Send u to the wheels; the stand-in moves the target in the body frame by
         //    ṗ = J_ℓ M u = [−u₁ + u₂ y, −u₂ x] over one period (explicit Euler substeps).
@@ -40,6 +57,9 @@ fn main() -> Result<(), evs_core::EvsError> {
             target = Point2::new(x + h * (-u[0] + u[1] * y), y + h * (-u[1] * x));
         }
     }
-    println!("final body-frame target: ({:.4}, {:.4}) m", target.x, target.y);
+    println!(
+        "final body-frame target: ({:.4}, {:.4}) m",
+        target.x, target.y
+    );
     Ok(())
 }

@@ -13,11 +13,7 @@ use nalgebra::ComplexField as _;
 /// `M` with rows ordered `[ω, v_x, v_y]` like `J_ℓ`'s columns (§4).
 #[inline]
 pub fn unicycle_actuation() -> Matrix3x2<f64> {
-    Matrix3x2::new(
-        0.0, 1.0,
-        1.0, 0.0,
-        0.0, 0.0,
-    )
+    Matrix3x2::new(0.0, 1.0, 1.0, 0.0, 0.0, 0.0)
 }
 
 /// World-frame pose rate `[ẋ, ẏ, θ̇] = [u₁ cos θ, u₁ sin θ, u₂]` of the unicycle at heading `θ`:

@@ -72,31 +72,34 @@ impl Baseline {
 #[inline]
 pub fn ibvs_interaction_matrix(s: &Features, focal_length: f64) -> Matrix2<f64> {
     let (g, z, l) = (s[0], s[1], focal_length);
-    Matrix2::new(
-        g / z, -(l * l + g * g) / l,
-        -1.0, g * z / l,
-    )
+    Matrix2::new(g / z, -(l * l + g * g) / l, -1.0, g * z / l)
 }
 
 /// `L(s_b)⁻¹` in closed form; defined whenever `Z ≠ 0` (`det L = −λ`).
 #[inline]
 pub fn ibvs_interaction_matrix_inverse(s: &Features, focal_length: f64) -> Matrix2<f64> {
     let (g, z, l) = (s[0], s[1], focal_length);
-    Matrix2::new(
-        g * z / l, (l * l + g * g) / l,
-        1.0, g / z,
-    ) * (-1.0 / l)
+    Matrix2::new(g * z / l, (l * l + g * g) / l, 1.0, g / z) * (-1.0 / l)
 }
 
 /// The baseline's goal `[γ*, Z*]` for the EVS goal `[γ*, δ*]`: `Z* = δ* λ / η*`.
 #[inline]
 pub fn ibvs_desired(desired: &Features, focal_length: f64) -> Features {
-    Vector2::new(desired[0], desired[1] * focal_length / eta(desired[0], focal_length))
+    Vector2::new(
+        desired[0],
+        desired[1] * focal_length / eta(desired[0], focal_length),
+    )
 }
 
 /// `u = −L̂⁻¹ K (ŝ_b − s_b*)`.
 #[inline]
-pub fn ibvs_law(s: &Features, desired: &Features, gain: &Matrix2<f64>, focal_length: f64, at: InteractionAt) -> Vector2<f64> {
+pub fn ibvs_law(
+    s: &Features,
+    desired: &Features,
+    gain: &Matrix2<f64>,
+    focal_length: f64,
+    at: InteractionAt,
+) -> Vector2<f64> {
     let l_at = match at {
         InteractionAt::Current => *s,
         InteractionAt::Desired => *desired,
@@ -151,21 +154,47 @@ mod tests {
         let s = Vector2::new(-0.3, 4.0);
         let u = ibvs_law(&s, &d, &k, 1.0, InteractionAt::Current);
         assert!((ibvs_interaction_matrix(&s, 1.0) * u + k * (s - d)).norm() < 1e-13);
-        assert_eq!(ibvs_law(&d, &d, &k, 1.0, InteractionAt::Desired), Vector2::zeros());
+        assert_eq!(
+            ibvs_law(&d, &d, &k, 1.0, InteractionAt::Desired),
+            Vector2::zeros()
+        );
     }
 
     #[test]
     fn width_and_depth_arithmetic() {
-        let b = Baseline { target_size: 0.5, assumed_size: 0.6, size_noise: 2.0, interaction: InteractionAt::Current };
+        let b = Baseline {
+            target_size: 0.5,
+            assumed_size: 0.6,
+            size_noise: 2.0,
+            interaction: InteractionAt::Current,
+        };
         assert_eq!(b.read_width(600.0, 3.0, 0.0, false), 100.0);
         assert_eq!(b.read_width(600.0, 3.0, 0.3, true), 101.0); // 100.6
         // A 20 % larger assumed size reads a 20 % larger depth.
         assert!((b.depth(600.0, 100.0).unwrap() - 3.6).abs() < 1e-12);
         assert!(b.depth(600.0, 0.0).is_none());
         for (bad, name) in [
-            (Baseline { target_size: 0.0, ..b }, "baseline.target_size"),
-            (Baseline { assumed_size: -1.0, ..b }, "baseline.assumed_size"),
-            (Baseline { size_noise: -1.0, ..b }, "baseline.size_noise"),
+            (
+                Baseline {
+                    target_size: 0.0,
+                    ..b
+                },
+                "baseline.target_size",
+            ),
+            (
+                Baseline {
+                    assumed_size: -1.0,
+                    ..b
+                },
+                "baseline.assumed_size",
+            ),
+            (
+                Baseline {
+                    size_noise: -1.0,
+                    ..b
+                },
+                "baseline.size_noise",
+            ),
         ] {
             match bad.validate() {
                 Err(EvsError::InvalidParameter { name: got, .. }) => assert_eq!(got, name),

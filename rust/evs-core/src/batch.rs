@@ -74,7 +74,10 @@ impl BatchOptions<'_> {
 
 /// The slices a stage's lane loop runs in (see `step_lanes`).
 const SLICES: usize = 8;
-const _: () = assert!(LANES % (SLICES * crate::lanes::GROUP) == 0, "a slice is a whole number of passes");
+const _: () = assert!(
+    LANES % (SLICES * crate::lanes::GROUP) == 0,
+    "a slice is a whole number of passes"
+);
 
 /// How often (in steps) a running block looks at the cancel flag.
 const CANCEL_POLL_STEPS: usize = 64;
@@ -95,7 +98,12 @@ fn code(s: Status) -> f64 {
 /// definite, no rows) naming the row. A start outside the law's domain (target behind the
 /// camera or at the robot) is not an error: that trajectory gets status `TargetLost` or
 /// `Collision` with `samples = 0`, `final_pose` = the start and NaN features.
-pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts: &BatchOptions<'_>) -> Result<Vec<Outcome>> {
+pub fn simulate_batch(
+    sc: &Scenario,
+    poses: &[f64],
+    gains: BatchGains<'_>,
+    opts: &BatchOptions<'_>,
+) -> Result<Vec<Outcome>> {
     let n = validate_poses(poses)?;
     let k = gain_rows(sc, gains, n)?;
     let diagonal = match gains {
@@ -105,26 +113,38 @@ pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts:
     };
     let mut out = vec![placeholder(sc); n];
     let run = |out: &mut [Outcome]| {
-        out.par_chunks_mut(LANES).enumerate().try_for_each(|(b, chunk)| {
-            let first = b * LANES;
-            let block = Block::load(sc, &poses[3 * first..3 * (first + chunk.len())], &k[first..first + chunk.len()]);
-            run_block(sc, block, diagonal, chunk, opts.cancel)?;
-            for (o, pose) in chunk.iter_mut().zip(poses[3 * first..].chunks_exact(3)) {
-                let pose = Vector3::new(pose[0], pose[1], pose[2]);
-                let barrier = matches!(sc.controller.law(), Law::Barrier(_));
-                if let Some(status) = barrier.then(|| sc.outside_safe_set(&landmark_map_xyt(&pose, &sc.target))).flatten() {
-                    // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
-                    *o = Outcome { status, ..placeholder(sc) };
+        out.par_chunks_mut(LANES)
+            .enumerate()
+            .try_for_each(|(b, chunk)| {
+                let first = b * LANES;
+                let block = Block::load(
+                    sc,
+                    &poses[3 * first..3 * (first + chunk.len())],
+                    &k[first..first + chunk.len()],
+                );
+                run_block(sc, block, diagonal, chunk, opts.cancel)?;
+                for (o, pose) in chunk.iter_mut().zip(poses[3 * first..].chunks_exact(3)) {
+                    let pose = Vector3::new(pose[0], pose[1], pose[2]);
+                    let barrier = matches!(sc.controller.law(), Law::Barrier(_));
+                    if let Some(status) = barrier
+                        .then(|| sc.outside_safe_set(&landmark_map_xyt(&pose, &sc.target)))
+                        .flatten()
+                    {
+                        // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
+                        *o = Outcome {
+                            status,
+                            ..placeholder(sc)
+                        };
+                    }
+                    if o.samples == 0 {
+                        o.final_pose = pose; // exactly the start
+                    }
                 }
-                if o.samples == 0 {
-                    o.final_pose = pose; // exactly the start
+                if let Some(c) = opts.completed {
+                    c.fetch_add(chunk.len(), Ordering::Relaxed);
                 }
-            }
-            if let Some(c) = opts.completed {
-                c.fetch_add(chunk.len(), Ordering::Relaxed);
-            }
-            Ok(())
-        })
+                Ok(())
+            })
     };
     opts.run(|| run(&mut out))?;
     Ok(out)
@@ -132,11 +152,19 @@ pub fn simulate_batch(sc: &Scenario, poses: &[f64], gains: BatchGains<'_>, opts:
 
 pub(crate) fn validate_poses(poses: &[f64]) -> Result<usize> {
     if poses.is_empty() || poses.len() % 3 != 0 {
-        return Err(EvsError::Shape { name: "initial_poses", got: format!("{} values", poses.len()), expected: "N × 3 with N ≥ 1".into() });
+        return Err(EvsError::Shape {
+            name: "initial_poses",
+            got: format!("{} values", poses.len()),
+            expected: "N × 3 with N ≥ 1".into(),
+        });
     }
     if let Some(i) = poses.iter().position(|v| !v.is_finite()) {
         let row = &poses[3 * (i / 3)..3 * (i / 3) + 3];
-        return Err(EvsError::invalid("initial_poses", format!("row {} {row:?}", i / 3), "must be finite"));
+        return Err(EvsError::invalid(
+            "initial_poses",
+            format!("row {} {row:?}", i / 3),
+            "must be finite",
+        ));
     }
     Ok(poses.len() / 3)
 }
@@ -152,19 +180,26 @@ pub(crate) fn gain_rows(sc: &Scenario, gains: BatchGains<'_>, n: usize) -> Resul
         return Err(EvsError::Shape {
             name: "gains",
             got: format!("{} values", rows.len()),
-            expected: format!("{n} × {} (one row per initial pose)", if width == 2 { "2" } else { "2 × 2" }),
+            expected: format!(
+                "{n} × {} (one row per initial pose)",
+                if width == 2 { "2" } else { "2 × 2" }
+            ),
         });
     }
     rows.chunks_exact(width)
         .enumerate()
         .map(|(i, r)| {
-            let m = if width == 2 { Matrix2::new(r[0], 0.0, 0.0, r[1]) } else { Matrix2::new(r[0], r[1], r[2], r[3]) };
-            Gain::new(m)
-                .map(|g| flat(g.matrix()))
-                .map_err(|e| match e {
-                    EvsError::InvalidParameter { reason, .. } => EvsError::invalid("gains", format!("row {i} {r:?}"), reason),
-                    other => other,
-                })
+            let m = if width == 2 {
+                Matrix2::new(r[0], 0.0, 0.0, r[1])
+            } else {
+                Matrix2::new(r[0], r[1], r[2], r[3])
+            };
+            Gain::new(m).map(|g| flat(g.matrix())).map_err(|e| match e {
+                EvsError::InvalidParameter { reason, .. } => {
+                    EvsError::invalid("gains", format!("row {i} {r:?}"), reason)
+                }
+                other => other,
+            })
         })
         .collect()
 }
@@ -197,7 +232,12 @@ struct Block {
 
 impl Block {
     fn load(sc: &Scenario, poses: &[f64], gains: &[[f64; 4]]) -> Block {
-        let mut b = Block { px: [0.0; LANES], py: [0.0; LANES], th: [0.0; LANES], k: [[0.0; LANES]; 4] };
+        let mut b = Block {
+            px: [0.0; LANES],
+            py: [0.0; LANES],
+            th: [0.0; LANES],
+            k: [[0.0; LANES]; 4],
+        };
         let n = gains.len();
         for i in 0..LANES {
             let j = i.min(n - 1);
@@ -277,7 +317,11 @@ impl<const FULL: bool> LaneLaw for Proportional<FULL> {
     #[inline(always)]
     fn scaled_rate<V: Num>(&self, p: &Params, k: [V; 4], g: V, delta: V) -> (V, V) {
         let (e0, e1) = (V::splat(p.g_star) - g, V::splat(p.delta_star) - delta);
-        if FULL { (k[0].mul_add(e0, k[1] * e1), k[2].mul_add(e0, k[3] * e1)) } else { (k[0] * e0, k[3] * e1) }
+        if FULL {
+            (k[0].mul_add(e0, k[1] * e1), k[2].mul_add(e0, k[3] * e1))
+        } else {
+            (k[0] * e0, k[3] * e1)
+        }
     }
 }
 
@@ -294,11 +338,16 @@ macro_rules! barrier_law {
             type V = $v;
             #[inline(always)]
             fn scaled_rate<V: Num>(&self, p: &Params, k: [V; 4], g: V, delta: V) -> (V, V) {
-                let [v0, v1] = V::map([k[0], k[1], k[2], k[3], g, delta], #[inline(always)] |[k0, k1, k2, k3, g, delta]| {
-                    let [w1, w2, d1, d2] = self.0.parts_of::<$fov>(p.lambda * g, delta, ln_lane);
-                    let v = crate::safe::barrier_rate([k0, k1, k2, k3], w1, w2, d1, d2);
-                    [v[0] * p.inv_lambda, v[1]]
-                });
+                let [v0, v1] = V::map(
+                    [k[0], k[1], k[2], k[3], g, delta],
+                    #[inline(always)]
+                    |[k0, k1, k2, k3, g, delta]| {
+                        let [w1, w2, d1, d2] =
+                            self.0.parts_of::<$fov>(p.lambda * g, delta, ln_lane);
+                        let v = crate::safe::barrier_rate([k0, k1, k2, k3], w1, w2, d1, d2);
+                        [v[0] * p.inv_lambda, v[1]]
+                    },
+                );
                 (v0, v1)
             }
         }
@@ -337,14 +386,30 @@ fn roots<V: Num>(x: V, y: V) -> (V, V) {
 
 /// [`field`] given its [`roots`].
 #[inline(always)]
-fn field_with<V: Num, L: LaneLaw>(p: &Params, law: &L, k: [V; 4], x: V, y: V, delta: V, r: V) -> Eval<V> {
+fn field_with<V: Num, L: LaneLaw>(
+    p: &Params,
+    law: &L,
+    k: [V; 4],
+    x: V,
+    y: V,
+    delta: V,
+    r: V,
+) -> Eval<V> {
     let inv_x = delta * r;
     let g = y * inv_x;
     let (v0, v1) = law.scaled_rate(p, k, g, delta);
     let w1 = (delta * inv_x) * v1;
     let cos = (x * x) * r;
     let w2 = (cos * cos).mul_add(v0, (y * r) * v1);
-    Eval { gamma: V::splat(p.lambda) * g, delta, w1, w2, dpx: (-y).mul_add(w2, w1), dpy: x * w2, darc: w1.abs() }
+    Eval {
+        gamma: V::splat(p.lambda) * g,
+        delta,
+        w1,
+        w2,
+        dpx: (-y).mul_add(w2, w1),
+        dpy: x * w2,
+        darc: w1.abs(),
+    }
 }
 
 /// The target in front of the camera (`x > 0`) and farther than the minimum range: false
@@ -371,10 +436,26 @@ fn finite_control<V: Num>(e: &Eval<V>) -> V::Mask {
 fn status_code(p: &Params, x: f64, y: f64, e: &Eval<f64>) -> f64 {
     let finite_p = (x - x == 0.0) & (y - y == 0.0);
     let finite_u = (e.w1 - e.w1 == 0.0) & (e.w2 - e.w2 == 0.0);
-    let c = if !finite_u { code(Status::NumericalFailure) } else { RUNNING };
-    let c = if e.delta <= p.range_floor { code(Status::Collision) } else { c };
-    let c = if x <= 0.0 { code(Status::TargetLost) } else { c };
-    if !finite_p { code(Status::NumericalFailure) } else { c }
+    let c = if !finite_u {
+        code(Status::NumericalFailure)
+    } else {
+        RUNNING
+    };
+    let c = if e.delta <= p.range_floor {
+        code(Status::Collision)
+    } else {
+        c
+    };
+    let c = if x <= 0.0 {
+        code(Status::TargetLost)
+    } else {
+        c
+    };
+    if !finite_p {
+        code(Status::NumericalFailure)
+    } else {
+        c
+    }
 }
 
 /// Stages 2–4 of one RK4 step from `q = [px, py, θ, arc]` with stage 1 `k1` (as
@@ -412,9 +493,18 @@ fn rk4_sum<V: Num>(q: V, partial: V, k4: V, h: V) -> V {
 }
 
 #[inline(always)]
-fn rk4_stages<V: Num, L: LaneLaw>(sp: &StepParams<L>, k: [V; 4], q: [V; 4], k1: &Eval<V>) -> Stages<V> {
+fn rk4_stages<V: Num, L: LaneLaw>(
+    sp: &StepParams<L>,
+    k: [V; 4],
+    q: [V; 4],
+    k1: &Eval<V>,
+) -> Stages<V> {
     let (p, law) = (&sp.field, &sp.law);
-    let (dt, h2, h6) = (V::splat(sp.dt), V::splat(0.5 * sp.dt), V::splat(sp.dt / 6.0));
+    let (dt, h2, h6) = (
+        V::splat(sp.dt),
+        V::splat(0.5 * sp.dt),
+        V::splat(sp.dt / 6.0),
+    );
     let [px, py, th, arc] = q;
     let at2 = (stage_point(px, k1.dpx, h2), stage_point(py, k1.dpy, h2));
     let k2 = field(p, law, k, at2.0, at2.1);
@@ -426,7 +516,11 @@ fn rk4_stages<V: Num, L: LaneLaw>(sp: &StepParams<L>, k: [V; 4], q: [V; 4], k1: 
     let npy = rk4_sum(py, rk4_partial(k1.dpy, k2.dpy, k3.dpy), k4.dpy, h6);
     let nth = rk4_sum(th, rk4_partial(k1.w2, k2.w2, k3.w2), k4.w2, -h6);
     let narc = rk4_sum(arc, rk4_partial(k1.darc, k2.darc, k3.darc), k4.darc, h6);
-    Stages { at: [at2, at3, at4], k: [k2, k3, k4], next: [npx, npy, nth, narc] }
+    Stages {
+        at: [at2, at3, at4],
+        k: [k2, k3, k4],
+        next: [npx, npy, nth, narc],
+    }
 }
 
 /// Whether every component of the new state is finite.
@@ -514,7 +608,14 @@ impl Lanes {
             states: [LaneState::new(b); 3],
             stop: [zero; 5],
             end: 0,
-            scratch: Scratch { at: [[zero; 2]; 2], acc: [zero; 4], k2: [zero; 4], ok: zero, dom: zero, roots: [zero; 2] },
+            scratch: Scratch {
+                at: [[zero; 2]; 2],
+                acc: [zero; 4],
+                k2: [zero; 4],
+                ok: zero,
+                dom: zero,
+                roots: [zero; 2],
+            },
         }
     }
 }
@@ -544,20 +645,51 @@ struct StepParams<L> {
 /// lane stops all the same, and [`settle_stops`] finds the cause and takes back the metrics
 /// this sample offered.
 #[inline(always)]
-fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGains, cur: &LaneState, next: &mut LaneState, sc: &mut Scratch, t: f64) -> (bool, bool) {
+fn step_lanes<L: LaneLaw, const LAST: bool>(
+    sp: &StepParams<L>,
+    gains: &LaneGains,
+    cur: &LaneState,
+    next: &mut LaneState,
+    sc: &mut Scratch,
+    t: f64,
+) -> (bool, bool) {
     type V<L> = <L as LaneLaw>::V;
     let (p, law) = (&sp.field, &sp.law);
-    let (dt, h2, h6) = (V::<L>::splat(sp.dt), V::<L>::splat(0.5 * sp.dt), V::<L>::splat(sp.dt / 6.0));
-    let (tol2, t, zero, inf, nan) = (V::<L>::splat(sp.tolerance * sp.tolerance), V::<L>::splat(t), V::<L>::splat(0.0), V::<L>::splat(f64::INFINITY), V::<L>::splat(f64::NAN));
+    let (dt, h2, h6) = (
+        V::<L>::splat(sp.dt),
+        V::<L>::splat(0.5 * sp.dt),
+        V::<L>::splat(sp.dt / 6.0),
+    );
+    let (tol2, t, zero, inf, nan) = (
+        V::<L>::splat(sp.tolerance * sp.tolerance),
+        V::<L>::splat(t),
+        V::<L>::splat(0.0),
+        V::<L>::splat(f64::INFINITY),
+        V::<L>::splat(f64::NAN),
+    );
     let get = |a: &Lane, i: usize| V::<L>::load(a, i);
     let put = |a: &mut Lane, i: usize, v: V<L>| v.store(a, i);
-    let k_of = |i: usize| [get(&gains[0], i), get(&gains[1], i), get(&gains[2], i), get(&gains[3], i)];
+    let k_of = |i: usize| {
+        [
+            get(&gains[0], i),
+            get(&gains[1], i),
+            get(&gains[2], i),
+            get(&gains[3], i),
+        ]
+    };
     let max = |a: V<L>, b: V<L>| V::<L>::select(a.gt(b), a, b);
     let min = |a: V<L>, b: V<L>| V::<L>::select(a.lt(b), a, b);
     // Each stage's lane loop runs in slices, the roots of slice q + 1 issued before the body
     // of slice q: the square roots and divisions then run while the multiplications of the
     // slice before do (measured 5 % faster than a roots loop, then a body loop).
-    let Scratch { at: [at_a, at_b], acc, k2: k2s, ok: oks, dom: doms, roots: rb } = sc;
+    let Scratch {
+        at: [at_a, at_b],
+        acc,
+        k2: k2s,
+        ok: oks,
+        dom: doms,
+        roots: rb,
+    } = sc;
     let passes = LANES / V::<L>::WIDTH / SLICES;
     let fill_roots = |buf: &mut [Lane; 2], xs: &Lane, ys: &Lane, q: usize| {
         for i in q * passes..(q + 1) * passes {
@@ -589,24 +721,59 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
         let ok = run & in_domain(p, px, &k1);
         let ok = if LAST { ok & finite_control(&k1) } else { ok };
         // `s* − s` is the proportional law's own error (LLVM shares it); its square is that of `s − s*`.
-        let (e0, e1) = (V::<L>::splat(p.gamma_star) - k1.gamma, V::<L>::splat(p.delta_star) - k1.delta);
+        let (e0, e1) = (
+            V::<L>::splat(p.gamma_star) - k1.gamma,
+            V::<L>::splat(p.delta_star) - k1.delta,
+        );
         let inside = e0.mul_add(e0, e1 * e1).lt(tol2);
         let since = get(&cur.inside_since, i);
         // Inside: the start of the stretch, `min(since, t)` (t where `since` is NaN, since
         // `since < t` is false); outside: NaN.
-        put(&mut next.inside_since, i, V::<L>::select(ok, V::<L>::select(inside, min(since, t), nan), since));
+        put(
+            &mut next.inside_since,
+            i,
+            V::<L>::select(ok, V::<L>::select(inside, min(since, t), nan), since),
+        );
         // Running maxima and minimum as max / min: a lane that records nothing offers 0 (the
         // maxima are ≥ 0) or +∞, which never wins.
-        put(&mut next.peak_u1, i, max(V::<L>::select(ok, k1.w1.abs(), zero), get(&cur.peak_u1, i)));
-        put(&mut next.peak_u2, i, max(V::<L>::select(ok, k1.w2.abs(), zero), get(&cur.peak_u2, i)));
-        put(&mut next.max_abs_gamma, i, max(V::<L>::select(ok, k1.gamma.abs(), zero), get(&cur.max_abs_gamma, i)));
-        put(&mut next.min_range, i, min(V::<L>::select(ok, k1.delta, inf), get(&cur.min_range, i)));
+        put(
+            &mut next.peak_u1,
+            i,
+            max(V::<L>::select(ok, k1.w1.abs(), zero), get(&cur.peak_u1, i)),
+        );
+        put(
+            &mut next.peak_u2,
+            i,
+            max(V::<L>::select(ok, k1.w2.abs(), zero), get(&cur.peak_u2, i)),
+        );
+        put(
+            &mut next.max_abs_gamma,
+            i,
+            max(
+                V::<L>::select(ok, k1.gamma.abs(), zero),
+                get(&cur.max_abs_gamma, i),
+            ),
+        );
+        put(
+            &mut next.min_range,
+            i,
+            min(V::<L>::select(ok, k1.delta, inf), get(&cur.min_range, i)),
+        );
         put(oks, i, V::<L>::select(ok, zero, nan));
         if LAST {
             // Nothing advances; a running lane whose sample is undefined stops.
             let stops = run & !ok;
-            put(&mut next.status, i, V::<L>::select(stops, V::<L>::splat(STOPPING), get(&cur.status, i)));
-            for (n, c) in [(&mut next.px, &cur.px), (&mut next.py, &cur.py), (&mut next.th, &cur.th), (&mut next.arc, &cur.arc)] {
+            put(
+                &mut next.status,
+                i,
+                V::<L>::select(stops, V::<L>::splat(STOPPING), get(&cur.status, i)),
+            );
+            for (n, c) in [
+                (&mut next.px, &cur.px),
+                (&mut next.py, &cur.py),
+                (&mut next.th, &cur.th),
+                (&mut next.arc, &cur.arc),
+            ] {
                 put(n, i, get(c, i));
             }
             stopped |= V::<L>::any(stops) as u64;
@@ -649,7 +816,12 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
     // "every stage's status is RUNNING" (see `status_code`).
     stage!(&at_a[0], &at_a[1], |i, x, y, delta, r| {
         let k4 = field_with(p, law, k_of(i), x, y, delta, r);
-        let q = [get(&cur.px, i), get(&cur.py, i), get(&cur.th, i), get(&cur.arc, i)];
+        let q = [
+            get(&cur.px, i),
+            get(&cur.py, i),
+            get(&cur.th, i),
+            get(&cur.arc, i),
+        ];
         let n = [
             rk4_sum(q[0], get(&acc[0], i), k4.dpx, h6),
             rk4_sum(q[1], get(&acc[1], i), k4.dpy, h6),
@@ -663,7 +835,11 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
         // A lane stops at the first failure.
         let advance = ok & good;
         let stops = run & !advance;
-        put(&mut next.status, i, V::<L>::select(stops, V::<L>::splat(STOPPING), status));
+        put(
+            &mut next.status,
+            i,
+            V::<L>::select(stops, V::<L>::splat(STOPPING), status),
+        );
         put(&mut next.px, i, V::<L>::select(advance, n[0], q[0]));
         put(&mut next.py, i, V::<L>::select(advance, n[1], q[1]));
         put(&mut next.th, i, V::<L>::select(advance, n[2], q[2]));
@@ -681,7 +857,15 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(sp: &StepParams<L>, gains: &LaneGain
 /// `rk4_step`) the first failing later stage's, else a non-finite new state's.
 #[cold]
 #[inline(never)]
-fn settle_stops<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, prev: &LaneState, cur: &LaneState, next: &mut LaneState, stop: &mut [Lane; 5], step: usize) {
+fn settle_stops<L: LaneLaw>(
+    sp: &StepParams<L>,
+    gains: &LaneGains,
+    prev: &LaneState,
+    cur: &LaneState,
+    next: &mut LaneState,
+    stop: &mut [Lane; 5],
+    step: usize,
+) {
     let p = &sp.field;
     for i in 0..LANES {
         if next.status[i] != STOPPING {
@@ -705,15 +889,25 @@ fn settle_stops<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, prev: &LaneSt
             (c1, [prev.px[i], prev.py[i], prev.th[i], prev.arc[i]], step)
         } else {
             let s = rk4_stages(sp, k, q, &k1);
-            let c = if !finite_state(&s) { code(Status::NumericalFailure) } else { RUNNING };
+            let c = if !finite_state(&s) {
+                code(Status::NumericalFailure)
+            } else {
+                RUNNING
+            };
             let codes = [0, 1, 2].map(|j| status_code(p, s.at[j].0, s.at[j].1, &s.k[j]));
             let c = if codes[2] != RUNNING { codes[2] } else { c };
             let c = if codes[1] != RUNNING { codes[1] } else { c };
             (if codes[0] != RUNNING { codes[0] } else { c }, q, step + 1)
         };
-        debug_assert_ne!(status, RUNNING, "lane {i} stopped at step {step} for no reason the scalar path finds");
+        debug_assert_ne!(
+            status, RUNNING,
+            "lane {i} stopped at step {step} for no reason the scalar path finds"
+        );
         next.status[i] = status;
-        for (r, v) in stop.iter_mut().zip([last[0], last[1], last[2], last[3], samples as f64]) {
+        for (r, v) in stop
+            .iter_mut()
+            .zip([last[0], last[1], last[2], last[3], samples as f64])
+        {
             r[i] = v;
         }
     }
@@ -721,8 +915,18 @@ fn settle_stops<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, prev: &LaneSt
 
 /// Runs a block's lanes to the end, or until every lane has stopped.
 #[inline(always)]
-fn run_lanes<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
-    let Lanes { states: [s0, s1, s2], stop, end, scratch } = lanes;
+fn run_lanes<L: LaneLaw>(
+    sp: &StepParams<L>,
+    gains: &LaneGains,
+    lanes: &mut Lanes,
+    cancel: Option<&AtomicBool>,
+) -> Result<()> {
+    let Lanes {
+        states: [s0, s1, s2],
+        stop,
+        end,
+        scratch,
+    } = lanes;
     for step in 0..=sp.steps {
         if step % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
             return Err(EvsError::Cancelled);
@@ -734,7 +938,11 @@ fn run_lanes<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lane
         };
         let last = step == sp.steps;
         let t = step as f64 * sp.dt;
-        let (alive, stopped) = if last { step_lanes::<L, true>(sp, gains, cur, next, scratch, t) } else { step_lanes::<L, false>(sp, gains, cur, next, scratch, t) };
+        let (alive, stopped) = if last {
+            step_lanes::<L, true>(sp, gains, cur, next, scratch, t)
+        } else {
+            step_lanes::<L, false>(sp, gains, cur, next, scratch, t)
+        };
         if stopped {
             settle_stops(sp, gains, prev, cur, next, stop, step);
         }
@@ -755,7 +963,12 @@ type KernelFn<L> = fn(&StepParams<L>, &LaneGains, &mut Lanes, Option<&AtomicBool
 mod kernels {
     use super::*;
 
-    pub fn portable<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
+    pub fn portable<L: LaneLaw>(
+        sp: &StepParams<L>,
+        gains: &LaneGains,
+        lanes: &mut Lanes,
+        cancel: Option<&AtomicBool>,
+    ) -> Result<()> {
         run_lanes(sp, gains, lanes, cancel)
     }
 
@@ -764,18 +977,32 @@ mod kernels {
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = $features)]
             #[inline(never)]
-            unsafe fn $unchecked<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
+            unsafe fn $unchecked<L: LaneLaw>(
+                sp: &StepParams<L>,
+                gains: &LaneGains,
+                lanes: &mut Lanes,
+                cancel: Option<&AtomicBool>,
+            ) -> Result<()> {
                 run_lanes(sp, gains, lanes, cancel)
             }
             #[cfg(target_arch = "x86_64")]
-            pub fn $safe<L: LaneLaw>(sp: &StepParams<L>, gains: &LaneGains, lanes: &mut Lanes, cancel: Option<&AtomicBool>) -> Result<()> {
+            pub fn $safe<L: LaneLaw>(
+                sp: &StepParams<L>,
+                gains: &LaneGains,
+                lanes: &mut Lanes,
+                cancel: Option<&AtomicBool>,
+            ) -> Result<()> {
                 // SAFETY: `select` hands this function out only when the CPU has the features.
                 unsafe { $unchecked(sp, gains, lanes, cancel) }
             }
         };
     }
     featured!(avx2_unchecked, avx2, "avx2,fma");
-    featured!(avx512_unchecked, avx512, "avx512f,avx512dq,avx512vl,avx2,fma");
+    featured!(
+        avx512_unchecked,
+        avx512,
+        "avx512f,avx512dq,avx512vl,avx2,fma"
+    );
 
     /// The instruction sets a kernel is compiled for.
     #[derive(Clone, Copy, PartialEq, Eq, Debug)]
@@ -820,26 +1047,74 @@ mod kernels {
                 }
             }
             let _ = cap;
-            (Isa::Portable, if cfg!(target_arch = "x86_64") { "x86_64 (baseline)" } else { std::env::consts::ARCH })
+            (
+                Isa::Portable,
+                if cfg!(target_arch = "x86_64") {
+                    "x86_64 (baseline)"
+                } else {
+                    std::env::consts::ARCH
+                },
+            )
         })
     }
 }
 
 /// Runs one block to the end (or until every lane has stopped) and writes its outcomes,
 /// with the kernel of the scenario's law on the best instruction set.
-fn run_block(sc: &Scenario, b: Block, diagonal: bool, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
+fn run_block(
+    sc: &Scenario,
+    b: Block,
+    diagonal: bool,
+    out: &mut [Outcome],
+    cancel: Option<&AtomicBool>,
+) -> Result<()> {
     run_block_on(kernels::select().0, sc, b, diagonal, out, cancel)
 }
 
 /// `diagonal`: every gain of the batch is diagonal, so the proportional law may skip the
 /// off-diagonal terms (a property of the batch, not of the block, so that the lanes a
 /// trajectory shares a block with never change its bits).
-fn run_block_on(isa: kernels::Isa, sc: &Scenario, b: Block, diagonal: bool, out: &mut [Outcome], cancel: Option<&AtomicBool>) -> Result<()> {
+fn run_block_on(
+    isa: kernels::Isa,
+    sc: &Scenario,
+    b: Block,
+    diagonal: bool,
+    out: &mut [Outcome],
+    cancel: Option<&AtomicBool>,
+) -> Result<()> {
     match *sc.controller.law() {
-        Law::Proportional if diagonal => run_block_with(kernels::kernel(isa), Proportional::<false>, sc, b, out, cancel),
-        Law::Proportional => run_block_with(kernels::kernel(isa), Proportional::<true>, sc, b, out, cancel),
-        Law::Barrier(law) if law.set().bounds_bearing() => run_block_with(kernels::kernel(isa), Barrier::<true>(law), sc, b, out, cancel),
-        Law::Barrier(law) => run_block_with(kernels::kernel(isa), Barrier::<false>(law), sc, b, out, cancel),
+        Law::Proportional if diagonal => run_block_with(
+            kernels::kernel(isa),
+            Proportional::<false>,
+            sc,
+            b,
+            out,
+            cancel,
+        ),
+        Law::Proportional => run_block_with(
+            kernels::kernel(isa),
+            Proportional::<true>,
+            sc,
+            b,
+            out,
+            cancel,
+        ),
+        Law::Barrier(law) if law.set().bounds_bearing() => run_block_with(
+            kernels::kernel(isa),
+            Barrier::<true>(law),
+            sc,
+            b,
+            out,
+            cancel,
+        ),
+        Law::Barrier(law) => run_block_with(
+            kernels::kernel(isa),
+            Barrier::<false>(law),
+            sc,
+            b,
+            out,
+            cancel,
+        ),
     }
 }
 
@@ -877,10 +1152,17 @@ fn run_block_with<L: LaneLaw>(
     kernel(&sp, &gains, &mut lanes, cancel)?;
     let st = &lanes.states[lanes.end];
     for (i, o) in out.iter_mut().enumerate() {
-        let stopped = if st.status[i] == RUNNING { None } else { Status::from_code(st.status[i] as u8) };
+        let stopped = if st.status[i] == RUNNING {
+            None
+        } else {
+            Status::from_code(st.status[i] as u8)
+        };
         // The last recorded sample: where the lane stopped, or the end of the run.
         let (q, samples) = match stopped {
-            Some(_) => ([0, 1, 2, 3].map(|c| lanes.stop[c][i]), lanes.stop[4][i] as usize),
+            Some(_) => (
+                [0, 1, 2, 3].map(|c| lanes.stop[c][i]),
+                lanes.stop[4][i] as usize,
+            ),
             None => ([st.px[i], st.py[i], st.th[i], st.arc[i]], sc.steps + 1),
         };
         o.final_pose = pose_from_landmark(&Point2::new(q[0], q[1]), q[2], &sc.target);
@@ -891,7 +1173,13 @@ fn run_block_with<L: LaneLaw>(
             continue;
         }
         // Its features, evaluated again (the same operations as the kernel's, so the same bits).
-        let s = field(&sp.field, &sp.law, [0, 1, 2, 3].map(|c| gains[c][i]), q[0], q[1]);
+        let s = field(
+            &sp.field,
+            &sp.law,
+            [0, 1, 2, 3].map(|c| gains[c][i]),
+            q[0],
+            q[1],
+        );
         o.final_s = Vector2::new(s.gamma, s.delta);
         o.final_error = Vector2::new(s.gamma - sp.field.gamma_star, s.delta - sp.field.delta_star);
         o.peak_abs_u = Vector2::new(st.peak_u1[i], st.peak_u2[i]);
@@ -916,12 +1204,26 @@ mod tests {
     use super::*;
     use crate::controller::Controller;
     use crate::simulation::simulate;
-    use nalgebra::Point2;
     use crate::testing::uniform;
+    use nalgebra::Point2;
 
     fn scenario(duration: f64) -> Scenario {
-        let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, duration, 1e-3, 0.1).unwrap()
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(1.0, 1.0).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            c,
+            0.01,
+            duration,
+            1e-3,
+            0.1,
+        )
+        .unwrap()
     }
 
     /// Starts around the target, some with the target far off-axis or behind, and gains
@@ -943,10 +1245,23 @@ mod tests {
     }
 
     fn reference(sc: &Scenario, pose: &[f64], k: &[f64]) -> Option<Outcome> {
-        let c = Controller::new(1.0, Gain::new(Matrix2::new(k[0], k[1], k[2], k[3])).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        Scenario::new(sc.target, Vector3::new(pose[0], pose[1], pose[2]), c, sc.dt, sc.duration(), sc.tolerance, sc.min_range)
-            .ok()
-            .map(|s| simulate(&s).outcome)
+        let c = Controller::new(
+            1.0,
+            Gain::new(Matrix2::new(k[0], k[1], k[2], k[3])).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        Scenario::new(
+            sc.target,
+            Vector3::new(pose[0], pose[1], pose[2]),
+            c,
+            sc.dt,
+            sc.duration(),
+            sc.tolerance,
+            sc.min_range,
+        )
+        .ok()
+        .map(|s| simulate(&s).outcome)
     }
 
     fn close(a: f64, b: f64) -> bool {
@@ -959,7 +1274,12 @@ mod tests {
         assert_eq!(o.status, r.status, "{what}");
         assert_eq!(o.samples, r.samples, "{what}");
         for (a, b) in o.final_pose.iter().zip(r.final_pose.iter()) {
-            assert!(close(*a, *b), "{what} pose {} vs {}", o.final_pose, r.final_pose);
+            assert!(
+                close(*a, *b),
+                "{what} pose {} vs {}",
+                o.final_pose,
+                r.final_pose
+            );
         }
         for (a, b) in [
             (o.final_s[0], r.final_s[0]),
@@ -979,7 +1299,13 @@ mod tests {
     fn agrees_with_simulate_to_round_off() {
         let sc = scenario(8.0);
         let (poses, gains) = inputs(203);
-        let out = simulate_batch(&sc, &poses, BatchGains::Full(&gains), &BatchOptions::default()).unwrap();
+        let out = simulate_batch(
+            &sc,
+            &poses,
+            BatchGains::Full(&gains),
+            &BatchOptions::default(),
+        )
+        .unwrap();
         let mut seen = std::collections::HashSet::new();
         for (i, o) in out.iter().enumerate() {
             seen.insert(o.status);
@@ -990,18 +1316,35 @@ mod tests {
             };
             assert_outcomes_close(o, &r, &format!("row {i}"));
         }
-        for s in [Status::Converged, Status::NotConverged, Status::TargetLost, Status::Collision] {
+        for s in [
+            Status::Converged,
+            Status::NotConverged,
+            Status::TargetLost,
+            Status::Collision,
+        ] {
             assert!(seen.contains(&s), "no trajectory ended {s:?}: {seen:?}");
         }
     }
 
     /// The field constants of the awkward-coordinate tests: λ ≠ 1, the goal off the axis.
     fn awkward_params() -> Params {
-        Params { lambda: 0.7, inv_lambda: 1.0 / 0.7, gamma_star: 0.1, g_star: 0.1 / 0.7, delta_star: 2.0, range_floor: 0.1 }
+        Params {
+            lambda: 0.7,
+            inv_lambda: 1.0 / 0.7,
+            gamma_star: 0.1,
+            g_star: 0.1 / 0.7,
+            delta_star: 2.0,
+            range_floor: 0.1,
+        }
     }
 
     /// Gains from vanishing to overflowing, one of them rotating.
-    const AWKWARD_GAINS: [[f64; 4]; 4] = [[1.0, 0.0, 0.0, 1.0], [2.0, 3.0, -3.0, 0.5], [1e300, 0.0, 0.0, 1e300], [1e-300, 0.0, 0.0, 1e-300]];
+    const AWKWARD_GAINS: [[f64; 4]; 4] = [
+        [1.0, 0.0, 0.0, 1.0],
+        [2.0, 3.0, -3.0, 0.5],
+        [1e300, 0.0, 0.0, 1e300],
+        [1e-300, 0.0, 0.0, 1e-300],
+    ];
 
     /// Each coordinate and its negation.
     fn signed(coords: &[f64]) -> Vec<f64> {
@@ -1021,14 +1364,36 @@ mod tests {
         // The kernel's masks against `status_code` (the precedence of `Scenario::observe`) on
         // every combination of awkward coordinates and gains, under both laws' fields.
         let (p, barrier) = (awkward_params(), fov_barrier());
-        let coords = signed(&[0.0, 1e-320, 1e-200, 0.05, 0.1, 1.0, 3.0, 1e154, 1e200, 1.7e308, f64::INFINITY, f64::NAN]);
+        let coords = signed(&[
+            0.0,
+            1e-320,
+            1e-200,
+            0.05,
+            0.1,
+            1.0,
+            3.0,
+            1e154,
+            1e200,
+            1.7e308,
+            f64::INFINITY,
+            f64::NAN,
+        ]);
         let mut defined = 0;
         for &x in &coords {
             for &y in &coords {
                 for k in AWKWARD_GAINS {
-                    for e in [field(&p, &Proportional::<true>, k, x, y), field(&p, &Proportional::<false>, k, x, y), field(&p, &Barrier::<true>(barrier), k, x, y), field(&p, &Barrier::<false>(barrier), k, x, y)] {
+                    for e in [
+                        field(&p, &Proportional::<true>, k, x, y),
+                        field(&p, &Proportional::<false>, k, x, y),
+                        field(&p, &Barrier::<true>(barrier), k, x, y),
+                        field(&p, &Barrier::<false>(barrier), k, x, y),
+                    ] {
                         let mask = in_domain(&p, x, &e) & finite_control(&e);
-                        assert_eq!(mask, status_code(&p, x, y, &e) == RUNNING, "x {x:e} y {y:e} k {k:?}");
+                        assert_eq!(
+                            mask,
+                            status_code(&p, x, y, &e) == RUNNING,
+                            "x {x:e} y {y:e} k {k:?}"
+                        );
                         defined += mask as usize;
                     }
                 }
@@ -1041,11 +1406,35 @@ mod tests {
     fn bit_identical_across_threads_and_chunking() {
         let sc = scenario(3.0);
         let (poses, gains) = inputs(77);
-        let all = simulate_batch(&sc, &poses, BatchGains::Full(&gains), &BatchOptions { threads: Some(1), ..Default::default() }).unwrap();
-        let two = simulate_batch(&sc, &poses, BatchGains::Full(&gains), &BatchOptions { threads: Some(2), ..Default::default() }).unwrap();
+        let all = simulate_batch(
+            &sc,
+            &poses,
+            BatchGains::Full(&gains),
+            &BatchOptions {
+                threads: Some(1),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let two = simulate_batch(
+            &sc,
+            &poses,
+            BatchGains::Full(&gains),
+            &BatchOptions {
+                threads: Some(2),
+                ..Default::default()
+            },
+        )
+        .unwrap();
         assert_eq!(format!("{all:?}"), format!("{two:?}"));
         // Shifting the rows by 3 changes every trajectory's lane; the outcomes must not move.
-        let tail = simulate_batch(&sc, &poses[9..], BatchGains::Full(&gains[12..]), &BatchOptions::default()).unwrap();
+        let tail = simulate_batch(
+            &sc,
+            &poses[9..],
+            BatchGains::Full(&gains[12..]),
+            &BatchOptions::default(),
+        )
+        .unwrap();
         assert_eq!(format!("{:?}", &all[3..]), format!("{tail:?}"));
     }
 
@@ -1059,10 +1448,27 @@ mod tests {
         // The proportional law's kernels for full and for diagonal gains.
         for (sc, diagonal) in [(base, false), (base, true), (fov, false), (free, false)] {
             let (poses, gains) = inputs(LANES);
-            let rows: Vec<[f64; 4]> = gains.chunks(4).map(|g| if diagonal { [g[0], 0.0, 0.0, g[3]] } else { [g[0], g[1], g[2], g[3]] }).collect();
+            let rows: Vec<[f64; 4]> = gains
+                .chunks(4)
+                .map(|g| {
+                    if diagonal {
+                        [g[0], 0.0, 0.0, g[3]]
+                    } else {
+                        [g[0], g[1], g[2], g[3]]
+                    }
+                })
+                .collect();
             let run = |isa: Isa| {
                 let mut out = vec![placeholder(&sc); LANES];
-                run_block_on(isa, &sc, Block::load(&sc, &poses, &rows), diagonal, &mut out, None).unwrap();
+                run_block_on(
+                    isa,
+                    &sc,
+                    Block::load(&sc, &poses, &rows),
+                    diagonal,
+                    &mut out,
+                    None,
+                )
+                .unwrap();
                 format!("{out:?}")
             };
             let portable = run(Isa::Portable);
@@ -1071,7 +1477,10 @@ mod tests {
                 if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
                     assert_eq!(run(Isa::Avx2), portable);
                 }
-                if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512dq") && is_x86_feature_detected!("avx512vl") {
+                if is_x86_feature_detected!("avx512f")
+                    && is_x86_feature_detected!("avx512dq")
+                    && is_x86_feature_detected!("avx512vl")
+                {
                     assert_eq!(run(Isa::Avx512), portable);
                 }
             }
@@ -1084,8 +1493,14 @@ mod tests {
     fn barrier_scenario(duration: f64, fov: Option<f64>) -> Scenario {
         use crate::safe::SafeSet;
         let sc = scenario(duration);
-        let c = sc.controller.with_barrier(SafeSet::from_fov(fov, 1.0, sc.min_range).unwrap()).unwrap();
-        Scenario { controller: c, ..sc }
+        let c = sc
+            .controller
+            .with_barrier(SafeSet::from_fov(fov, 1.0, sc.min_range).unwrap())
+            .unwrap();
+        Scenario {
+            controller: c,
+            ..sc
+        }
     }
 
     #[test]
@@ -1095,14 +1510,33 @@ mod tests {
         for fov in [Some(1.6), None] {
             let sc = barrier_scenario(8.0, fov);
             let (poses, gains) = inputs(203);
-            let out = simulate_batch(&sc, &poses, BatchGains::Full(&gains), &BatchOptions::default()).unwrap();
+            let out = simulate_batch(
+                &sc,
+                &poses,
+                BatchGains::Full(&gains),
+                &BatchOptions::default(),
+            )
+            .unwrap();
             let mut compared = 0;
             for (i, o) in out.iter().enumerate() {
                 let k = &gains[4 * i..4 * i + 4];
-                let c = sc.controller.with_gain(Gain::new(Matrix2::new(k[0], k[1], k[2], k[3])).unwrap());
+                let c = sc
+                    .controller
+                    .with_gain(Gain::new(Matrix2::new(k[0], k[1], k[2], k[3])).unwrap());
                 let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
-                let Ok(row) = Scenario::new(sc.target, pose, c, sc.dt, sc.duration(), sc.tolerance, sc.min_range) else {
-                    assert_eq!(o.samples, 0, "{fov:?} row {i}: a refused start must not be simulated");
+                let Ok(row) = Scenario::new(
+                    sc.target,
+                    pose,
+                    c,
+                    sc.dt,
+                    sc.duration(),
+                    sc.tolerance,
+                    sc.min_range,
+                ) else {
+                    assert_eq!(
+                        o.samples, 0,
+                        "{fov:?} row {i}: a refused start must not be simulated"
+                    );
                     assert!(matches!(o.status, Status::TargetLost | Status::Collision));
                     assert_eq!(o.final_pose, pose);
                     continue;
@@ -1121,15 +1555,27 @@ mod tests {
         // every awkward coordinate where the law is in its domain but the control is not
         // finite, one RK4 step from there must give a non-finite state, under every law.
         let (p, barrier) = (awkward_params(), fov_barrier());
-        let coords = signed(&[1e-320, 1e-300, 1e-200, 1e-160, 0.05, 0.1, 1.0, 3.0, 1e150, 1e154, 1e200, 1e300, 1.7e308]);
+        let coords = signed(&[
+            1e-320, 1e-300, 1e-200, 1e-160, 0.05, 0.1, 1.0, 3.0, 1e150, 1e154, 1e200, 1e300,
+            1.7e308,
+        ]);
         fn check<L: LaneLaw>(p: &Params, law: L, k: [f64; 4], x: f64, y: f64) -> bool {
             let k = law.lane_gain(p, k);
             let k1 = field(p, &law, k, x, y);
             let undefined = in_domain(p, x, &k1) && !finite_control(&k1);
             for dt in [1e-3, 0.01, 1.0] {
-                let sp = StepParams { field: *p, law, dt, tolerance: 1e-3, steps: 1 };
+                let sp = StepParams {
+                    field: *p,
+                    law,
+                    dt,
+                    tolerance: 1e-3,
+                    steps: 1,
+                };
                 let s = rk4_stages(&sp, k, [x, y, 0.3, 1.0], &k1);
-                assert!(!undefined || !finite_state(&s), "x {x:e} y {y:e} k {k:?} dt {dt}");
+                assert!(
+                    !undefined || !finite_state(&s),
+                    "x {x:e} y {y:e} k {k:?} dt {dt}"
+                );
             }
             undefined
         }
@@ -1138,7 +1584,8 @@ mod tests {
             for &y in &coords {
                 for k in AWKWARD_GAINS {
                     cases += check(&p, Proportional::<true>, k, x, y) as usize;
-                    cases += check(&p, Proportional::<false>, [k[0], 0.0, 0.0, k[3]], x, y) as usize;
+                    cases +=
+                        check(&p, Proportional::<false>, [k[0], 0.0, 0.0, k[3]], x, y) as usize;
                     cases += check(&p, Barrier::<true>(barrier), k, x, y) as usize;
                     cases += check(&p, Barrier::<false>(barrier), k, x, y) as usize;
                 }
@@ -1154,11 +1601,28 @@ mod tests {
         // `settle_stops` must redo the step with the kernel's arithmetic and name the
         // collision; before it shared the kernel's `stage_point` / `rk4_sum` it found no
         // reason for the stop and the lane froze at its start (found in review).
-        let c = Controller::new(1.0, Gain::diagonal(1.0, 17.1).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(1.0, 17.1).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
         let pose = [-3.004010520022227, 0.0, 0.0];
-        let sc = Scenario::new(Point2::new(0.0, 0.0), Vector3::from(pose), c, 0.1, 1.0, 1e-3, 1.5).unwrap();
+        let sc = Scenario::new(
+            Point2::new(0.0, 0.0),
+            Vector3::from(pose),
+            c,
+            0.1,
+            1.0,
+            1e-3,
+            1.5,
+        )
+        .unwrap();
         assert_eq!(simulate(&sc).outcome.status, Status::Converged);
-        for gains in [BatchGains::Diagonal(&[1.0, 17.1]), BatchGains::Full(&[1.0, 0.0, 0.0, 17.1])] {
+        for gains in [
+            BatchGains::Diagonal(&[1.0, 17.1]),
+            BatchGains::Full(&[1.0, 0.0, 0.0, 17.1]),
+        ] {
             let o = simulate_batch(&sc, &pose, gains, &BatchOptions::default()).unwrap()[0];
             assert_eq!((o.status, o.samples), (Status::Collision, 1), "{o:?}");
         }
@@ -1170,9 +1634,24 @@ mod tests {
         let sc = scenario(8.0);
         let (poses, gains) = inputs(203);
         let diag: Vec<f64> = gains.chunks(4).flat_map(|g| [g[0], g[3]]).collect();
-        let full: Vec<f64> = gains.chunks(4).flat_map(|g| [g[0], 0.0, 0.0, g[3]]).collect();
-        let a = simulate_batch(&sc, &poses, BatchGains::Diagonal(&diag), &BatchOptions::default()).unwrap();
-        let b = simulate_batch(&sc, &poses, BatchGains::Full(&full), &BatchOptions::default()).unwrap();
+        let full: Vec<f64> = gains
+            .chunks(4)
+            .flat_map(|g| [g[0], 0.0, 0.0, g[3]])
+            .collect();
+        let a = simulate_batch(
+            &sc,
+            &poses,
+            BatchGains::Diagonal(&diag),
+            &BatchOptions::default(),
+        )
+        .unwrap();
+        let b = simulate_batch(
+            &sc,
+            &poses,
+            BatchGains::Full(&full),
+            &BatchOptions::default(),
+        )
+        .unwrap();
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
     }
 
@@ -1180,12 +1659,30 @@ mod tests {
     fn bad_input_names_the_row() {
         let sc = scenario(1.0);
         let opts = BatchOptions::default();
-        let err = simulate_batch(&sc, &[0.0, 0.0, 0.0, 1.0, f64::NAN, 0.0], BatchGains::Scenario, &opts).unwrap_err();
+        let err = simulate_batch(
+            &sc,
+            &[0.0, 0.0, 0.0, 1.0, f64::NAN, 0.0],
+            BatchGains::Scenario,
+            &opts,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("row 1"), "{err}");
-        let err = simulate_batch(&sc, &[0.0; 6], BatchGains::Diagonal(&[1.0, 1.0, 1.0, -1.0]), &opts).unwrap_err();
+        let err = simulate_batch(
+            &sc,
+            &[0.0; 6],
+            BatchGains::Diagonal(&[1.0, 1.0, 1.0, -1.0]),
+            &opts,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("row 1"), "{err}");
-        assert!(matches!(simulate_batch(&sc, &[], BatchGains::Scenario, &opts), Err(EvsError::Shape { .. })));
-        assert!(matches!(simulate_batch(&sc, &[0.0; 6], BatchGains::Diagonal(&[1.0; 2]), &opts), Err(EvsError::Shape { .. })));
+        assert!(matches!(
+            simulate_batch(&sc, &[], BatchGains::Scenario, &opts),
+            Err(EvsError::Shape { .. })
+        ));
+        assert!(matches!(
+            simulate_batch(&sc, &[0.0; 6], BatchGains::Diagonal(&[1.0; 2]), &opts),
+            Err(EvsError::Shape { .. })
+        ));
     }
 
     #[test]
@@ -1193,10 +1690,27 @@ mod tests {
         let sc = scenario(20.0);
         let (poses, gains) = inputs(64);
         let flag = AtomicBool::new(true);
-        let r = simulate_batch(&sc, &poses, BatchGains::Full(&gains), &BatchOptions { cancel: Some(&flag), ..Default::default() });
+        let r = simulate_batch(
+            &sc,
+            &poses,
+            BatchGains::Full(&gains),
+            &BatchOptions {
+                cancel: Some(&flag),
+                ..Default::default()
+            },
+        );
         assert!(matches!(r, Err(EvsError::Cancelled)));
         let done = AtomicUsize::new(0);
-        simulate_batch(&sc, &poses[..30], BatchGains::Full(&gains[..40]), &BatchOptions { completed: Some(&done), ..Default::default() }).unwrap();
+        simulate_batch(
+            &sc,
+            &poses[..30],
+            BatchGains::Full(&gains[..40]),
+            &BatchOptions {
+                completed: Some(&done),
+                ..Default::default()
+            },
+        )
+        .unwrap();
         assert_eq!(done.load(Ordering::Relaxed), 10);
     }
 }

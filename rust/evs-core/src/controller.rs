@@ -27,7 +27,11 @@ impl Gain {
         let unit = k / scale;
         let sym = (unit + unit.transpose()) * 0.5;
         if !(scale > 0.0 && sym[(0, 0)] > 0.0 && sym.determinant() > 1e-14) {
-            return Err(EvsError::invalid("gain", fmt_matrix(&k), "must be positive definite (xᵀKx > 0 for all x ≠ 0)"));
+            return Err(EvsError::invalid(
+                "gain",
+                fmt_matrix(&k),
+                "must be positive definite (xᵀKx > 0 for all x ≠ 0)",
+            ));
         }
         Ok(Gain(k))
     }
@@ -46,7 +50,13 @@ impl Gain {
 }
 
 fn fmt_matrix(k: &Matrix2<f64>) -> String {
-    format!("[[{:?}, {:?}], [{:?}, {:?}]]", k[(0, 0)], k[(0, 1)], k[(1, 0)], k[(1, 1)])
+    format!(
+        "[[{:?}, {:?}], [{:?}, {:?}]]",
+        k[(0, 0)],
+        k[(0, 1)],
+        k[(1, 0)],
+        k[(1, 1)]
+    )
 }
 
 /// Which feature-space law a [`Controller`] applies.
@@ -75,13 +85,21 @@ impl Controller {
         positive("focal_length", focal_length)?;
         finite("desired[0] (gamma*)", desired[0])?;
         positive("desired[1] (delta*)", desired[1])?;
-        Ok(Controller { focal_length, gain, desired, law: Law::Proportional })
+        Ok(Controller {
+            focal_length,
+            gain,
+            desired,
+            law: Law::Proportional,
+        })
     }
 
     /// The same controller under the barrier law for the safe set `set`. Errors
     /// (`OutOfDomain`) if `s*` is not inside it.
     pub fn with_barrier(self, set: SafeSet) -> Result<Self> {
-        Ok(Controller { law: Law::Barrier(BarrierLaw::new(set, self.desired)?), ..self })
+        Ok(Controller {
+            law: Law::Barrier(BarrierLaw::new(set, self.desired)?),
+            ..self
+        })
     }
 
     /// The same controller (and law) with another gain.
@@ -110,7 +128,11 @@ impl Controller {
     #[inline]
     pub fn step(&self, s: &Features) -> Result<Vector2<f64>> {
         if !(s[0].is_finite() && s[1].is_finite()) {
-            return Err(EvsError::invalid("s", format!("[{:?}, {:?}]", s[0], s[1]), "features must be finite"));
+            return Err(EvsError::invalid(
+                "s",
+                format!("[{:?}, {:?}]", s[0], s[1]),
+                "features must be finite",
+            ));
         }
         if s[1] <= 0.0 {
             return Err(EvsError::invalid("s[1] (delta)", s[1], "range must be > 0"));
@@ -122,8 +144,13 @@ impl Controller {
     #[inline]
     pub fn step_unchecked(&self, s: &Features) -> Vector2<f64> {
         match &self.law {
-            Law::Proportional => interaction_matrix_inverse(s, self.focal_length) * (self.gain.0 * (self.desired - s)),
-            Law::Barrier(b) => interaction_matrix_inverse(s, self.focal_length) * b.feature_rate(&self.gain.0, s),
+            Law::Proportional => {
+                interaction_matrix_inverse(s, self.focal_length)
+                    * (self.gain.0 * (self.desired - s))
+            }
+            Law::Barrier(b) => {
+                interaction_matrix_inverse(s, self.focal_length) * b.feature_rate(&self.gain.0, s)
+            }
         }
     }
 
@@ -171,11 +198,30 @@ mod tests {
 
     #[test]
     fn step_rejects_bad_features() {
-        let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(1.0, 1.0).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
         assert!(c.step(&Vector2::new(0.0, 0.0)).is_err());
         assert!(c.step(&Vector2::new(f64::NAN, 1.0)).is_err());
         assert!(c.step(&Vector2::new(0.0, 2.0)).unwrap().norm() == 0.0);
-        assert!(Controller::new(0.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).is_err());
-        assert!(Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 0.0)).is_err());
+        assert!(
+            Controller::new(
+                0.0,
+                Gain::diagonal(1.0, 1.0).unwrap(),
+                Vector2::new(0.0, 2.0)
+            )
+            .is_err()
+        );
+        assert!(
+            Controller::new(
+                1.0,
+                Gain::diagonal(1.0, 1.0).unwrap(),
+                Vector2::new(0.0, 0.0)
+            )
+            .is_err()
+        );
     }
 }

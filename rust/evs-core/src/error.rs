@@ -2,7 +2,10 @@
 //! Python layer can raise an exception that says exactly what was wrong.
 
 #[cfg(not(feature = "std"))]
-use alloc::{format, string::{String, ToString}};
+use alloc::{
+    format,
+    string::{String, ToString},
+};
 use thiserror::Error;
 
 /// Errors raised by the core. The bindings map each variant to one class of the
@@ -35,7 +38,11 @@ pub type Result<T> = core::result::Result<T, EvsError>;
 
 impl EvsError {
     pub fn invalid(name: &'static str, value: impl ShowValue, reason: impl Into<String>) -> Self {
-        EvsError::InvalidParameter { name, value: value.show(), reason: reason.into() }
+        EvsError::InvalidParameter {
+            name,
+            value: value.show(),
+            reason: reason.into(),
+        }
     }
 }
 
@@ -58,7 +65,11 @@ show_by_display!(usize, u64, i64, i32, &str, String);
 
 /// `Ok(x)` if `x` is finite, else an `InvalidParameter` naming it.
 pub fn finite(name: &'static str, x: f64) -> Result<f64> {
-    if x.is_finite() { Ok(x) } else { Err(EvsError::invalid(name, x, "must be finite")) }
+    if x.is_finite() {
+        Ok(x)
+    } else {
+        Err(EvsError::invalid(name, x, "must be finite"))
+    }
 }
 
 /// `Ok(x)` if `x` is finite and strictly positive.
@@ -72,5 +83,9 @@ pub fn positive(name: &'static str, x: f64) -> Result<f64> {
 
 /// `Ok(x)` if `x` is finite and `>= 0`.
 pub fn nonnegative(name: &'static str, x: f64) -> Result<f64> {
-    if x.is_finite() && x >= 0.0 { Ok(x) } else { Err(EvsError::invalid(name, x, "must be finite and >= 0")) }
+    if x.is_finite() && x >= 0.0 {
+        Ok(x)
+    } else {
+        Err(EvsError::invalid(name, x, "must be finite and >= 0"))
+    }
 }

@@ -55,8 +55,10 @@ pub fn feature_jacobian(s: &Features, focal_length: f64) -> Matrix2<f64> {
     let (gamma, delta, lambda) = (s[0], s[1], focal_length);
     let eta = eta(gamma, lambda);
     Matrix2::new(
-        -gamma * eta / (lambda * delta), eta / delta,
-        lambda / eta, gamma / eta,
+        -gamma * eta / (lambda * delta),
+        eta / delta,
+        lambda / eta,
+        gamma / eta,
     )
 }
 

@@ -75,7 +75,13 @@ mod tests {
             let dt = 2.0 / n as f64;
             let mut q = nalgebra::Vector1::new(0.0);
             for i in 0..n {
-                q = rk4_step_t(|t, _q: &nalgebra::Vector1<f64>| Ok::<_, ()>(nalgebra::Vector1::new(t.cos())), i as f64 * dt, &q, dt).unwrap();
+                q = rk4_step_t(
+                    |t, _q: &nalgebra::Vector1<f64>| Ok::<_, ()>(nalgebra::Vector1::new(t.cos())),
+                    i as f64 * dt,
+                    &q,
+                    dt,
+                )
+                .unwrap();
             }
             (q[0] - 2f64.sin()).abs()
         };

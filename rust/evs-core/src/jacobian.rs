@@ -25,8 +25,10 @@ pub fn interaction_matrix(s: &Features, focal_length: f64) -> Matrix2<f64> {
     let (gamma, delta, lambda) = (s[0], s[1], focal_length);
     let eta = eta(gamma, lambda);
     Matrix2::new(
-        gamma * eta / (delta * lambda), -eta * eta / lambda,
-        -lambda / eta, 0.0,
+        gamma * eta / (delta * lambda),
+        -eta * eta / lambda,
+        -lambda / eta,
+        0.0,
     )
 }
 
@@ -36,8 +38,10 @@ pub fn interaction_matrix_inverse(s: &Features, focal_length: f64) -> Matrix2<f6
     let (gamma, delta, lambda) = (s[0], s[1], focal_length);
     let eta = eta(gamma, lambda);
     Matrix2::new(
-        0.0, -eta / lambda,
-        -lambda / (eta * eta), -gamma / (delta * lambda),
+        0.0,
+        -eta / lambda,
+        -lambda / (eta * eta),
+        -gamma / (delta * lambda),
     )
 }
 
@@ -131,7 +135,12 @@ mod tests {
         let s = features(g, d);
         let eta = eta(g, l);
         let printed = Matrix2::new(0.0, -eta / l, l * l / eta, eta * g / d);
-        assert!((interaction_matrix(&s, l) * printed - Matrix2::identity()).abs().max() > 0.1);
+        assert!(
+            (interaction_matrix(&s, l) * printed - Matrix2::identity())
+                .abs()
+                .max()
+                > 0.1
+        );
     }
 
     #[test]

@@ -56,10 +56,7 @@ pub fn pose_from_landmark(p_body: &Point2<f64>, theta: f64, p_world: &Point2<f64
 /// ```
 #[inline]
 pub fn landmark_jacobian(p_body: &Point2<f64>) -> Matrix2x3<f64> {
-    Matrix2x3::new(
-        p_body.y, -1.0, 0.0,
-        -p_body.x, 0.0, -1.0,
-    )
+    Matrix2x3::new(p_body.y, -1.0, 0.0, -p_body.x, 0.0, -1.0)
 }
 
 /// `ℓ(g) = g⁻¹ p_w` on SE(3) (eq. 7).
@@ -72,8 +69,10 @@ pub fn landmark_map_se3(g: &Isometry3<f64>, p_world: &Point3<f64>) -> Point3<f64
 #[inline]
 pub fn landmark_jacobian_se3(p_body: &Point3<f64>) -> Matrix3x6<f64> {
     let mut j = Matrix3x6::zeros();
-    j.fixed_view_mut::<3, 3>(0, 0).copy_from(&p_body.coords.cross_matrix());
-    j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-nalgebra::Matrix3::identity()));
+    j.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&p_body.coords.cross_matrix());
+    j.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&(-nalgebra::Matrix3::identity()));
     j
 }
 
@@ -87,7 +86,11 @@ mod tests {
     fn flow_se2(g: &Isometry2<f64>, xi: &Vector3<f64>, t: f64) -> Isometry2<f64> {
         let (w, v) = (xi[0] * t, Vector2::new(xi[1], xi[2]) * t);
         // exp of se(2): translation V(w) v with V = [[sin w, -(1-cos w)], [1-cos w, sin w]] / w.
-        let (a, b) = if w.abs() < 1e-9 { (1.0, 0.0) } else { (w.sin() / w, (1.0 - w.cos()) / w) };
+        let (a, b) = if w.abs() < 1e-9 {
+            (1.0, 0.0)
+        } else {
+            (w.sin() / w, (1.0 - w.cos()) / w)
+        };
         let step = Isometry2::new(Vector2::new(a * v.x - b * v.y, b * v.x + a * v.y), w);
         g * step
     }

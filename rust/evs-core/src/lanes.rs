@@ -22,9 +22,17 @@ pub(crate) const GROUP: usize = 2;
 /// The numbers the batch kernel computes with: one lane (`f64`; the lane loop vectorizes it)
 /// or [`Group`]. The same expression gives the same bits in both, lane by lane.
 pub(crate) trait Num:
-    Copy + Add<Output = Self> + Sub<Output = Self> + Mul<Output = Self> + Div<Output = Self> + Neg<Output = Self>
+    Copy
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + Neg<Output = Self>
 {
-    type Mask: Copy + BitAnd<Output = Self::Mask> + BitOr<Output = Self::Mask> + Not<Output = Self::Mask>;
+    type Mask: Copy
+        + BitAnd<Output = Self::Mask>
+        + BitOr<Output = Self::Mask>
+        + Not<Output = Self::Mask>;
     fn splat(v: f64) -> Self;
     fn sqrt(self) -> Self;
     /// `self · a + b` rounded once (IEEE 754 fused multiply-add).
@@ -43,7 +51,10 @@ pub(crate) trait Num:
     fn store(self, a: &mut Lane, i: usize);
     fn any(m: Self::Mask) -> bool;
     /// Applies a scalar function lane by lane.
-    fn map<const N: usize, const M: usize>(args: [Self; N], f: impl Fn([f64; N]) -> [f64; M]) -> [Self; M];
+    fn map<const N: usize, const M: usize>(
+        args: [Self; N],
+        f: impl Fn([f64; N]) -> [f64; M],
+    ) -> [Self; M];
 }
 
 impl Num for f64 {
@@ -94,7 +105,10 @@ impl Num for f64 {
         core::hint::select_unpredictable(m, a, b)
     }
     #[inline(always)]
-    fn map<const N: usize, const M: usize>(args: [Self; N], f: impl Fn([f64; N]) -> [f64; M]) -> [Self; M] {
+    fn map<const N: usize, const M: usize>(
+        args: [Self; N],
+        f: impl Fn([f64; N]) -> [f64; M],
+    ) -> [Self; M] {
         f(args)
     }
 }
@@ -112,7 +126,16 @@ pub(crate) struct GroupMask(pub [bool; GROUP]);
 /// it vectorizes them instead of the lane loop around them.
 macro_rules! per_lane {
     (|$g:ident| $e:expr) => {
-        [{ let $g = 0; $e }, { let $g = 1; $e }]
+        [
+            {
+                let $g = 0;
+                $e
+            },
+            {
+                let $g = 1;
+                $e
+            },
+        ]
     };
 }
 const _: () = assert!(GROUP == 2, "per_lane! writes out GROUP lanes");
@@ -200,10 +223,15 @@ impl Num for Group {
     }
     #[inline(always)]
     fn select(m: GroupMask, a: Self, b: Self) -> Self {
-        Group(per_lane!(|g| core::hint::select_unpredictable(m.0[g], a.0[g], b.0[g])))
+        Group(per_lane!(|g| core::hint::select_unpredictable(
+            m.0[g], a.0[g], b.0[g]
+        )))
     }
     #[inline(always)]
-    fn map<const N: usize, const M: usize>(args: [Self; N], f: impl Fn([f64; N]) -> [f64; M]) -> [Self; M] {
+    fn map<const N: usize, const M: usize>(
+        args: [Self; N],
+        f: impl Fn([f64; N]) -> [f64; M],
+    ) -> [Self; M] {
         let per_lane: [[f64; M]; GROUP] = per_lane!(|g| f(args.map(|a| a.0[g])));
         core::array::from_fn(|m| Group(per_lane!(|g| per_lane[g][m])))
     }

@@ -14,14 +14,26 @@
 //! | [`controller`] | `u = J⁻¹ K (s* − s)` | eqs. 15, 16 |
 //! | [`safe`] | the barrier law `ṡ* = −Dψ⁻¹ K (ψ(s) − ψ(s*))` on the safe set `Ω` | §4, issue 5 |
 //! | [`integrator`] | classic RK4 | |
-#![cfg_attr(feature = "std", doc = "| [`simulation`] | the closed loop, outcome metrics | §5 |")]
-#![cfg_attr(feature = "std", doc = "| [`batch`] | the vectorized, parallel batch engine | |")]
+#![cfg_attr(
+    feature = "std",
+    doc = "| [`simulation`] | the closed loop, outcome metrics | §5 |"
+)]
+#![cfg_attr(
+    feature = "std",
+    doc = "| [`batch`] | the vectorized, parallel batch engine | |"
+)]
 #![cfg_attr(
     feature = "std",
     doc = "| [`realism`], [`sensors`] | the real loop: sensors, calibration, timing, limits, moving targets | §2, issue 4 |"
 )]
-#![cfg_attr(feature = "std", doc = "| [`baseline`] | the vision-only IBVS baseline `(γ, Z)` | issue 4 |")]
-#![cfg_attr(feature = "std", doc = "| [`stack`] | general stacks: SE(2)/SE(3) robots, many landmarks and sensors, `J = J_h J_ℓ M`, exact / pinv / DLS law, RK4 loop, batch | §3, eqs. 7–13, issue 5 |")]
+#![cfg_attr(
+    feature = "std",
+    doc = "| [`baseline`] | the vision-only IBVS baseline `(γ, Z)` | issue 4 |"
+)]
+#![cfg_attr(
+    feature = "std",
+    doc = "| [`stack`] | general stacks: SE(2)/SE(3) robots, many landmarks and sensors, `J = J_h J_ℓ M`, exact / pinv / DLS law, RK4 loop, batch | §3, eqs. 7–13, issue 5 |"
+)]
 //!
 //! Pure Rust: no Python anywhere in the dependency tree.
 //!
@@ -64,7 +76,9 @@
 extern crate alloc;
 
 #[cfg(not(any(feature = "std", feature = "libm")))]
-compile_error!("evs-core needs its `std` feature (the default) or, without std, its `libm` feature for float math");
+compile_error!(
+    "evs-core needs its `std` feature (the default) or, without std, its `libm` feature for float math"
+);
 
 pub mod actuation;
 #[cfg(feature = "std")]
@@ -78,12 +92,12 @@ pub mod integrator;
 pub mod jacobian;
 pub mod landmark;
 #[cfg(feature = "std")]
+pub mod lanes;
+#[cfg(feature = "std")]
 pub mod realism;
 pub mod safe;
 #[cfg(feature = "std")]
 pub mod sensors;
-#[cfg(feature = "std")]
-pub mod lanes;
 #[cfg(feature = "std")]
 pub mod simulation;
 #[cfg(feature = "std")]

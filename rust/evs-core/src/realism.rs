@@ -19,16 +19,21 @@
 //! controller says; `Realism::baseline = Some(..)` runs the vision-only baseline of
 //! [`crate::baseline`] on the same sensors, noise and calibration instead.
 
-use crate::baseline::{Baseline, InteractionAt, ibvs_desired, ibvs_interaction_matrix, ibvs_interaction_matrix_inverse, ibvs_law};
+use crate::baseline::{
+    Baseline, InteractionAt, ibvs_desired, ibvs_interaction_matrix,
+    ibvs_interaction_matrix_inverse, ibvs_law,
+};
 use crate::batch::{BatchGains, BatchOptions, gain_rows, validate_poses};
 use crate::controller::{Controller, Gain};
-use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
-use crate::integrator::rk4_step_t;
-use crate::landmark::landmark_map_xyt;
 use crate::error::{EvsError, Result, finite, positive};
 use crate::feature::Features;
+use crate::integrator::rk4_step_t;
+use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
+use crate::landmark::landmark_map_xyt;
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
-use crate::simulation::{LoopState, Outcome, OutcomeTracker, Scenario, Status, Trajectory, loop_rate};
+use crate::simulation::{
+    LoopState, Outcome, OutcomeTracker, Scenario, Status, Trajectory, loop_rate,
+};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
@@ -55,13 +60,20 @@ pub struct Actuator {
 
 impl Default for Actuator {
     fn default() -> Self {
-        Actuator { v_max: f64::INFINITY, w_max: f64::INFINITY, mode: Saturation::Clamp }
+        Actuator {
+            v_max: f64::INFINITY,
+            w_max: f64::INFINITY,
+            mode: Saturation::Clamp,
+        }
     }
 }
 
 impl Actuator {
     pub fn validate(&self) -> Result<()> {
-        for (name, v) in [("actuator.v_max", self.v_max), ("actuator.w_max", self.w_max)] {
+        for (name, v) in [
+            ("actuator.v_max", self.v_max),
+            ("actuator.w_max", self.w_max),
+        ] {
             if !(v > 0.0) {
                 return Err(EvsError::invalid(name, v, "must be > 0 (inf for no limit)"));
             }
@@ -72,11 +84,19 @@ impl Actuator {
     /// `u` within the limits.
     pub fn apply(&self, u: Vector2<f64>) -> Vector2<f64> {
         match self.mode {
-            Saturation::Clamp => Vector2::new(u[0].clamp(-self.v_max, self.v_max), u[1].clamp(-self.w_max, self.w_max)),
+            Saturation::Clamp => Vector2::new(
+                u[0].clamp(-self.v_max, self.v_max),
+                u[1].clamp(-self.w_max, self.w_max),
+            ),
             Saturation::Scale => {
-                let f = (self.v_max / u[0].abs()).min(self.w_max / u[1].abs()).min(1.0);
+                let f = (self.v_max / u[0].abs())
+                    .min(self.w_max / u[1].abs())
+                    .min(1.0);
                 // The product can round one ulp past the limit; the clamp removes only that.
-                Vector2::new((u[0] * f).clamp(-self.v_max, self.v_max), (u[1] * f).clamp(-self.w_max, self.w_max))
+                Vector2::new(
+                    (u[0] * f).clamp(-self.v_max, self.v_max),
+                    (u[1] * f).clamp(-self.w_max, self.w_max),
+                )
             }
         }
     }
@@ -94,7 +114,11 @@ impl Timing {
     /// From a controller period (s): a whole number of plant steps `dt`, at least one.
     pub fn from_period(period: f64, dt: f64, latency: usize) -> Result<Timing> {
         if !(period.is_finite() && period > 0.0) {
-            return Err(EvsError::invalid("timing.control_period", period, "must be finite and > 0"));
+            return Err(EvsError::invalid(
+                "timing.control_period",
+                period,
+                "must be finite and > 0",
+            ));
         }
         positive("dt", dt)?;
         let m = (period / dt).round();
@@ -105,7 +129,10 @@ impl Timing {
                 format!("must be a whole multiple (>= 1) of the plant step dt = {dt:?}"),
             ));
         }
-        Ok(Timing { steps_per_sample: m as usize, latency })
+        Ok(Timing {
+            steps_per_sample: m as usize,
+            latency,
+        })
     }
 }
 
@@ -121,7 +148,12 @@ pub enum TargetMotion {
     Linear { velocity: Vector2<f64> },
     /// `p_w(t) = c + ρ (cos(ω t + φ₀), sin(ω t + φ₀))`; `center = None` puts the circle
     /// through `p₀` at `t = 0`, i.e. `c = p₀ − ρ (cos φ₀, sin φ₀)`.
-    Circular { center: Option<Point2<f64>>, radius: f64, rate: f64, phase: f64 },
+    Circular {
+        center: Option<Point2<f64>>,
+        radius: f64,
+        rate: f64,
+        phase: f64,
+    },
 }
 
 impl TargetMotion {
@@ -132,7 +164,12 @@ impl TargetMotion {
                 finite("target_motion.velocity[0]", velocity.x)?;
                 finite("target_motion.velocity[1]", velocity.y).map(|_| ())
             }
-            TargetMotion::Circular { center, radius, rate, phase } => {
+            TargetMotion::Circular {
+                center,
+                radius,
+                rate,
+                phase,
+            } => {
                 if let Some(c) = center {
                     finite("target_motion.center[0]", c.x)?;
                     finite("target_motion.center[1]", c.y)?;
@@ -155,8 +192,14 @@ impl TargetMotion {
         match *self {
             TargetMotion::Static => *p0,
             TargetMotion::Linear { velocity } => p0 + velocity * t,
-            TargetMotion::Circular { center, radius, rate, phase } => {
-                let c = center.unwrap_or_else(|| p0 - Vector2::new(phase.cos(), phase.sin()) * radius);
+            TargetMotion::Circular {
+                center,
+                radius,
+                rate,
+                phase,
+            } => {
+                let c =
+                    center.unwrap_or_else(|| p0 - Vector2::new(phase.cos(), phase.sin()) * radius);
                 let (sin, cos) = (rate * t + phase).sin_cos();
                 c + Vector2::new(cos, sin) * radius
             }
@@ -169,7 +212,12 @@ impl TargetMotion {
         match *self {
             TargetMotion::Static => Vector2::zeros(),
             TargetMotion::Linear { velocity } => velocity,
-            TargetMotion::Circular { radius, rate, phase, .. } => {
+            TargetMotion::Circular {
+                radius,
+                rate,
+                phase,
+                ..
+            } => {
                 let (sin, cos) = (rate * t + phase).sin_cos();
                 Vector2::new(-sin, cos) * (radius * rate)
             }
@@ -208,7 +256,10 @@ impl Realism {
     }
 
     fn timing(&self) -> Timing {
-        self.timing.unwrap_or(Timing { steps_per_sample: 1, latency: 0 })
+        self.timing.unwrap_or(Timing {
+            steps_per_sample: 1,
+            latency: 0,
+        })
     }
 }
 
@@ -222,7 +273,8 @@ pub fn trajectory_rng(seed: u64, index: u64) -> Pcg64Mcg {
 /// same `(seed, index)` exactly as the EVS loop sees them.
 pub fn stream_rng(seed: u64, index: u64, stream: u64) -> Pcg64Mcg {
     // SplitMix64 of the pair gives well-separated 64-bit seeds for neighbouring indices.
-    let mut z = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_add(0xD1B5_4A32_D192_ED03);
+    let mut z =
+        seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_add(0xD1B5_4A32_D192_ED03);
     z ^= stream.wrapping_mul(0x2545_F491_4F6C_DD1D);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -239,7 +291,14 @@ pub fn stream_rng(seed: u64, index: u64, stream: u64) -> Pcg64Mcg {
 /// latest readings the law has acted on, `T` the controller period and `u_{k−1}` the
 /// control that was applied between those two readings. The first reading has no estimate
 /// (plain law). The finite difference amplifies measurement noise by `√2 / T`.
-pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, seed: u64, index: u64, record_every: usize) -> RealRun {
+pub fn simulate_real(
+    sc: &Scenario,
+    real: &Realism,
+    controller: &Controller,
+    seed: u64,
+    index: u64,
+    record_every: usize,
+) -> RealRun {
     let timing = real.timing();
     let mut rng = trajectory_rng(seed, index);
     let mut size_rng = real.baseline.map(|_| stream_rng(seed, index, 1));
@@ -266,7 +325,8 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
     // Readings waiting out the latency, oldest first; the last valid range for dropouts.
     // A latency longer than the run never delivers a reading: no need to hold more than that.
     let samples = sc.steps / timing.steps_per_sample + 1;
-    let mut pipeline: std::collections::VecDeque<Features> = std::collections::VecDeque::with_capacity(timing.latency.min(samples) + 1);
+    let mut pipeline: std::collections::VecDeque<Features> =
+        std::collections::VecDeque::with_capacity(timing.latency.min(samples) + 1);
     // Feed-forward: the last reading acted on, and the controls applied at the last
     // `latency + 1` samples (the oldest is the one applied between the two readings acted on).
     let mut previous_used: Option<Features> = None;
@@ -303,7 +363,12 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
             };
             let s_hat = if let Some(b) = real.baseline {
                 // Vision only: bearing and depth from the apparent width, no sonar.
-                let width = b.read_width(real.camera.focal_px(), p.x - real.camera.offset.x, zw, real.camera.quantize);
+                let width = b.read_width(
+                    real.camera.focal_px(),
+                    p.x - real.camera.offset.x,
+                    zw,
+                    real.camera.quantize,
+                );
                 let Some(depth) = b.depth(est_focal_px, width) else {
                     stopped = Some(Status::TargetLost);
                     break;
@@ -317,7 +382,14 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
                     break;
                 };
                 last_tof = Some(tof);
-                let Some(s_hat) = controller_features(pixel, tof, lambda, &real.camera, &real.sonar, &real.calibration) else {
+                let Some(s_hat) = controller_features(
+                    pixel,
+                    tof,
+                    lambda,
+                    &real.camera,
+                    &real.sonar,
+                    &real.calibration,
+                ) else {
                     stopped = Some(Status::TargetLost);
                     break;
                 };
@@ -335,15 +407,34 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
                 }
                 let mut law = match real.baseline {
                     None => controller.step_unchecked(&s_used),
-                    Some(b) => ibvs_law(&s_used, &ibvs_goal, controller.gain().matrix(), lambda, b.interaction),
+                    Some(b) => ibvs_law(
+                        &s_used,
+                        &ibvs_goal,
+                        controller.gain().matrix(),
+                        lambda,
+                        b.interaction,
+                    ),
                 };
                 if real.feedforward {
-                    if let (Some(prev), Some(u_between)) = (previous_used, applied.front().filter(|_| applied.len() > timing.latency)) {
+                    if let (Some(prev), Some(u_between)) = (
+                        previous_used,
+                        applied.front().filter(|_| applied.len() > timing.latency),
+                    ) {
                         let (l, l_inv) = match real.baseline {
-                            None => (interaction_matrix(&s_used, lambda), interaction_matrix_inverse(&s_used, lambda)),
+                            None => (
+                                interaction_matrix(&s_used, lambda),
+                                interaction_matrix_inverse(&s_used, lambda),
+                            ),
                             Some(b) => {
-                                let at = if b.interaction == InteractionAt::Current { s_used } else { ibvs_goal };
-                                (ibvs_interaction_matrix(&s_used, lambda), ibvs_interaction_matrix_inverse(&at, lambda))
+                                let at = if b.interaction == InteractionAt::Current {
+                                    s_used
+                                } else {
+                                    ibvs_goal
+                                };
+                                (
+                                    ibvs_interaction_matrix(&s_used, lambda),
+                                    ibvs_interaction_matrix_inverse(&at, lambda),
+                                )
                             }
                         };
                         let target_rate = (s_used - prev) / period - l * u_between;
@@ -386,9 +477,19 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
         // The plant under the held control: the unicycle needs no features, so no domain.
         let held = u;
         let next = if moving {
-            rk4_step_t(|ts, x: &LoopState| Ok::<_, ()>(moving_plant_rate(x, &held, &motion.velocity(ts))), t, &q, sc.dt)
+            rk4_step_t(
+                |ts, x: &LoopState| Ok::<_, ()>(moving_plant_rate(x, &held, &motion.velocity(ts))),
+                t,
+                &q,
+                sc.dt,
+            )
         } else {
-            rk4_step_t(|_, x: &LoopState| Ok::<_, ()>(plant_rate(x, &held)), t, &q, sc.dt)
+            rk4_step_t(
+                |_, x: &LoopState| Ok::<_, ()>(plant_rate(x, &held)),
+                t,
+                &q,
+                sc.dt,
+            )
         }
         .expect("infallible");
         if !next.iter().all(|v| v.is_finite()) {
@@ -401,7 +502,12 @@ pub fn simulate_real(sc: &Scenario, real: &Realism, controller: &Controller, see
     if let Some(h) = history.as_mut() {
         h.outcome = outcome;
     }
-    RealRun { outcome, history, measured: measured_rows, target_path: target_rows }
+    RealRun {
+        outcome,
+        history,
+        measured: measured_rows,
+        target_path: target_rows,
+    }
 }
 
 /// The result of [`simulate_real`].
@@ -458,12 +564,19 @@ pub fn simulate_batch_real(
                 let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
                 let g = Gain::new(Matrix2::new(k[i][0], k[i][1], k[i][2], k[i][3]))?;
                 let controller = sc.controller.with_gain(g); // the scenario's law, this row's gain
-                let row = Scenario { initial_pose: pose, controller, ..*sc };
+                let row = Scenario {
+                    initial_pose: pose,
+                    controller,
+                    ..*sc
+                };
                 let p = landmark_map_xyt(&pose, &real.target.initial_position(&sc.target));
                 let out = match row.outside_safe_set(&p) {
                     // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
                     Some(status) => OutcomeTracker::new(&row).finish(Some(status)),
-                    None => simulate_real(&row, real, &controller, seed, first_index + i as u64, 0).outcome,
+                    None => {
+                        simulate_real(&row, real, &controller, seed, first_index + i as u64, 0)
+                            .outcome
+                    }
                 };
                 if let Some(c) = opts.completed {
                     c.fetch_add(1, Ordering::Relaxed);
@@ -482,8 +595,22 @@ mod tests {
     use crate::simulation::simulate;
 
     fn paper() -> Scenario {
-        let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 10.0, 1e-3, 0.0).unwrap()
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(1.0, 1.0).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            c,
+            0.01,
+            10.0,
+            1e-3,
+            0.0,
+        )
+        .unwrap()
     }
 
     fn run(real: &Realism, seed: u64) -> RealRun {
@@ -499,12 +626,23 @@ mod tests {
         let cont = simulate(&sc).outcome;
         let dig = run(&Realism::default(), 0).outcome;
         assert_eq!(dig.status, Status::Converged);
-        assert!((dig.final_pose - cont.final_pose).norm() < 1e-2, "{} vs {}", dig.final_pose, cont.final_pose);
+        assert!(
+            (dig.final_pose - cont.final_pose).norm() < 1e-2,
+            "{} vs {}",
+            dig.final_pose,
+            cont.final_pose
+        );
     }
 
     #[test]
     fn zero_noise_is_exactly_noiseless() {
-        let quiet = Realism { camera: Camera { pixel_noise: 0.0, ..Camera::default() }, ..Realism::default() };
+        let quiet = Realism {
+            camera: Camera {
+                pixel_noise: 0.0,
+                ..Camera::default()
+            },
+            ..Realism::default()
+        };
         let a = run(&quiet, 1).history.unwrap();
         let b = run(&Realism::default(), 99).history.unwrap();
         assert_eq!(a.pose, b.pose);
@@ -514,7 +652,13 @@ mod tests {
     #[test]
     fn zero_order_hold_and_latency() {
         let sc = paper();
-        let zoh = Realism { timing: Some(Timing { steps_per_sample: 5, latency: 0 }), ..Realism::default() };
+        let zoh = Realism {
+            timing: Some(Timing {
+                steps_per_sample: 5,
+                latency: 0,
+            }),
+            ..Realism::default()
+        };
         let r = simulate_real(&sc, &zoh, &sc.controller, 0, 0, 1);
         let (h, m) = (r.history.unwrap(), r.measured);
         // u changes only at controller samples, and then equals the law at that reading.
@@ -529,25 +673,52 @@ mod tests {
         }
         // A latency of 3 samples: zero control until the first reading comes through, then
         // the law at the reading taken 3 samples earlier.
-        let late = Realism { timing: Some(Timing { steps_per_sample: 5, latency: 3 }), ..Realism::default() };
+        let late = Realism {
+            timing: Some(Timing {
+                steps_per_sample: 5,
+                latency: 3,
+            }),
+            ..Realism::default()
+        };
         let r = simulate_real(&sc, &late, &sc.controller, 0, 0, 1);
         let (h, m) = (r.history.unwrap(), r.measured);
         assert!(h.u[..2 * 15].iter().all(|&v| v == 0.0));
         for j in 3..20 {
             let k = 5 * j;
             let s = Vector2::new(m[2 * (k - 15)], m[2 * (k - 15) + 1]);
-            assert_eq!(&h.u[2 * k..2 * k + 2], sc.controller.step_unchecked(&s).as_slice(), "sample {k}");
+            assert_eq!(
+                &h.u[2 * k..2 * k + 2],
+                sc.controller.step_unchecked(&s).as_slice(),
+                "sample {k}"
+            );
         }
     }
 
     #[test]
     fn saturation_modes() {
-        let clamp = Actuator { v_max: 1.0, w_max: 0.5, mode: Saturation::Clamp };
-        assert_eq!(clamp.apply(Vector2::new(3.0, -0.2)), Vector2::new(1.0, -0.2));
-        assert_eq!(clamp.apply(Vector2::new(-3.0, 2.0)), Vector2::new(-1.0, 0.5));
-        let scale = Actuator { mode: Saturation::Scale, ..clamp };
+        let clamp = Actuator {
+            v_max: 1.0,
+            w_max: 0.5,
+            mode: Saturation::Clamp,
+        };
+        assert_eq!(
+            clamp.apply(Vector2::new(3.0, -0.2)),
+            Vector2::new(1.0, -0.2)
+        );
+        assert_eq!(
+            clamp.apply(Vector2::new(-3.0, 2.0)),
+            Vector2::new(-1.0, 0.5)
+        );
+        let scale = Actuator {
+            mode: Saturation::Scale,
+            ..clamp
+        };
         // 2.34 · (0.3 / 2.34) rounds to 0.30000000000000004 without the final clamp.
-        let tight = Actuator { v_max: 0.3, w_max: f64::INFINITY, mode: Saturation::Scale };
+        let tight = Actuator {
+            v_max: 0.3,
+            w_max: f64::INFINITY,
+            mode: Saturation::Scale,
+        };
         assert_eq!(tight.apply(Vector2::new(2.34, 0.0))[0], 0.3);
         let u = scale.apply(Vector2::new(3.0, -0.2));
         assert!((u - Vector2::new(1.0, -0.2 / 3.0)).norm() < 1e-15);
@@ -555,19 +726,39 @@ mod tests {
         assert!((u - Vector2::new(0.125, 0.5)).norm() < 1e-15);
         assert_eq!(scale.apply(Vector2::new(0.5, 0.1)), Vector2::new(0.5, 0.1));
         // In the loop: the applied control never exceeds the limits.
-        let real = Realism { actuator: clamp, ..Realism::default() };
+        let real = Realism {
+            actuator: clamp,
+            ..Realism::default()
+        };
         let h = run(&real, 0).history.unwrap();
-        assert!(h.u.chunks(2).all(|u| u[0].abs() <= 1.0 && u[1].abs() <= 0.5));
+        assert!(
+            h.u.chunks(2)
+                .all(|u| u[0].abs() <= 1.0 && u[1].abs() <= 0.5)
+        );
         assert!(h.u.chunks(2).any(|u| u[0].abs() == 1.0));
     }
 
     #[test]
     fn pixel_noise_has_the_stated_spread() {
         // Hold the robot still (huge latency): the readings are the truth plus noise.
-        let cam = Camera { pixel_noise: 3.0, ..Camera::default() };
-        let real = Realism { camera: cam, timing: Some(Timing { steps_per_sample: 1, latency: 5000 }), ..Realism::default() };
+        let cam = Camera {
+            pixel_noise: 3.0,
+            ..Camera::default()
+        };
+        let real = Realism {
+            camera: cam,
+            timing: Some(Timing {
+                steps_per_sample: 1,
+                latency: 5000,
+            }),
+            ..Realism::default()
+        };
         let r = run(&real, 7);
-        let px: Vec<f64> = r.measured.chunks(2).map(|s| s[0] * cam.focal_px() - 300.0).collect();
+        let px: Vec<f64> = r
+            .measured
+            .chunks(2)
+            .map(|s| s[0] * cam.focal_px() - 300.0)
+            .collect();
         let n = px.len() as f64;
         let mean = px.iter().sum::<f64>() / n;
         let sd = (px.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
@@ -579,11 +770,23 @@ mod tests {
     #[test]
     fn field_of_view_loses_the_target() {
         // The target starts 26.6° off the axis: a 40° field of view does not contain it.
-        let real = Realism { camera: Camera { fov: Some(40f64.to_radians()), ..Camera::default() }, ..Realism::default() };
+        let real = Realism {
+            camera: Camera {
+                fov: Some(40f64.to_radians()),
+                ..Camera::default()
+            },
+            ..Realism::default()
+        };
         let r = run(&real, 0);
         assert_eq!(r.outcome.status, Status::TargetLost);
         assert_eq!(r.outcome.samples, 0);
-        let wide = Realism { camera: Camera { fov: Some(60f64.to_radians()), ..Camera::default() }, ..Realism::default() };
+        let wide = Realism {
+            camera: Camera {
+                fov: Some(60f64.to_radians()),
+                ..Camera::default()
+            },
+            ..Realism::default()
+        };
         assert_eq!(run(&wide, 0).outcome.status, Status::Converged);
     }
 
@@ -591,30 +794,92 @@ mod tests {
     fn batch_rows_equal_single_runs_whatever_the_threads() {
         let sc = paper();
         let real = Realism {
-            camera: Camera { pixel_noise: 2.0, quantize: true, fov: Some(100f64.to_radians()), ..Camera::default() },
-            sonar: Sonar { range_noise: 0.02, range_resolution: 0.005, ..Sonar::default() },
-            timing: Some(Timing { steps_per_sample: 2, latency: 1 }),
+            camera: Camera {
+                pixel_noise: 2.0,
+                quantize: true,
+                fov: Some(100f64.to_radians()),
+                ..Camera::default()
+            },
+            sonar: Sonar {
+                range_noise: 0.02,
+                range_resolution: 0.005,
+                ..Sonar::default()
+            },
+            timing: Some(Timing {
+                steps_per_sample: 2,
+                latency: 1,
+            }),
             ..Realism::default()
         };
-        let poses: Vec<f64> = (0..40).flat_map(|i| [0.1 * i as f64, -0.05 * i as f64, 0.01 * i as f64]).collect();
+        let poses: Vec<f64> = (0..40)
+            .flat_map(|i| [0.1 * i as f64, -0.05 * i as f64, 0.01 * i as f64])
+            .collect();
         let gains: Vec<f64> = (0..40).flat_map(|i| [0.5 + 0.05 * i as f64, 1.0]).collect();
-        let one = BatchOptions { threads: Some(1), ..Default::default() };
-        let two = BatchOptions { threads: Some(2), ..Default::default() };
-        let a = simulate_batch_real(&sc, &real, &poses, BatchGains::Diagonal(&gains), 3, 100, &one).unwrap();
-        let b = simulate_batch_real(&sc, &real, &poses, BatchGains::Diagonal(&gains), 3, 100, &two).unwrap();
+        let one = BatchOptions {
+            threads: Some(1),
+            ..Default::default()
+        };
+        let two = BatchOptions {
+            threads: Some(2),
+            ..Default::default()
+        };
+        let a = simulate_batch_real(
+            &sc,
+            &real,
+            &poses,
+            BatchGains::Diagonal(&gains),
+            3,
+            100,
+            &one,
+        )
+        .unwrap();
+        let b = simulate_batch_real(
+            &sc,
+            &real,
+            &poses,
+            BatchGains::Diagonal(&gains),
+            3,
+            100,
+            &two,
+        )
+        .unwrap();
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
         // Row i of the batch is trajectory 100 + i: a chunk starting at row 10 reproduces it.
-        let tail = simulate_batch_real(&sc, &real, &poses[30..], BatchGains::Diagonal(&gains[20..]), 3, 110, &one).unwrap();
+        let tail = simulate_batch_real(
+            &sc,
+            &real,
+            &poses[30..],
+            BatchGains::Diagonal(&gains[20..]),
+            3,
+            110,
+            &one,
+        )
+        .unwrap();
         assert_eq!(format!("{:?}", &a[10..]), format!("{tail:?}"));
-        let c = Controller::new(1.0, Gain::diagonal(gains[14], gains[15]).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        let row = Scenario { initial_pose: Vector3::new(poses[21], poses[22], poses[23]), controller: c, ..sc };
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(gains[14], gains[15]).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        let row = Scenario {
+            initial_pose: Vector3::new(poses[21], poses[22], poses[23]),
+            controller: c,
+            ..sc
+        };
         let single = simulate_real(&row, &real, &c, 3, 107, 0).outcome;
         assert_eq!(format!("{:?}", a[7]), format!("{single:?}"));
     }
 
     #[test]
     fn seeds_are_per_trajectory() {
-        let real = Realism { camera: Camera { pixel_noise: 1.0, ..Camera::default() }, ..Realism::default() };
+        let real = Realism {
+            camera: Camera {
+                pixel_noise: 1.0,
+                ..Camera::default()
+            },
+            ..Realism::default()
+        };
         let sc = paper();
         let a = simulate_real(&sc, &real, &sc.controller, 5, 17, 0).outcome;
         let b = simulate_real(&sc, &real, &sc.controller, 5, 17, 0).outcome;
@@ -624,12 +889,21 @@ mod tests {
     }
 
     fn moving(target: TargetMotion, feedforward: bool) -> Realism {
-        Realism { target, feedforward, ..Realism::default() }
+        Realism {
+            target,
+            feedforward,
+            ..Realism::default()
+        }
     }
 
     #[test]
     fn linear_target_at_rest_is_the_static_loop_bit_for_bit() {
-        let still = moving(TargetMotion::Linear { velocity: Vector2::zeros() }, false);
+        let still = moving(
+            TargetMotion::Linear {
+                velocity: Vector2::zeros(),
+            },
+            false,
+        );
         let a = run(&still, 0);
         let b = run(&Realism::default(), 0);
         let (ha, hb) = (a.history.unwrap(), b.history.unwrap());
@@ -648,9 +922,21 @@ mod tests {
         // J_ℓ M u + R(θ)ᵀ ṗ_w(t).
         use crate::actuation::unicycle_pose_rate;
         let motions = [
-            TargetMotion::Linear { velocity: Vector2::new(0.4, -0.7) },
-            TargetMotion::Circular { center: Some(Point2::new(1.0, 2.0)), radius: 1.5, rate: 0.8, phase: 0.3 },
-            TargetMotion::Circular { center: None, radius: 0.5, rate: -2.0, phase: -1.0 },
+            TargetMotion::Linear {
+                velocity: Vector2::new(0.4, -0.7),
+            },
+            TargetMotion::Circular {
+                center: Some(Point2::new(1.0, 2.0)),
+                radius: 1.5,
+                rate: 0.8,
+                phase: 0.3,
+            },
+            TargetMotion::Circular {
+                center: None,
+                radius: 0.5,
+                rate: -2.0,
+                phase: -1.0,
+            },
         ];
         let p0 = Point2::new(6.0, 3.0);
         for motion in motions {
@@ -677,9 +963,28 @@ mod tests {
 
     /// The paper's loop after a transient, chasing a target that moves at 0.3 m/s along +x.
     fn chase(feedforward: bool, k2: f64) -> RealRun {
-        let c = Controller::new(1.0, Gain::diagonal(1.0, k2).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 40.0, 1e-3, 0.0).unwrap();
-        let real = moving(TargetMotion::Linear { velocity: Vector2::new(0.3, 0.0) }, feedforward);
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(1.0, k2).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        let sc = Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            c,
+            0.01,
+            40.0,
+            1e-3,
+            0.0,
+        )
+        .unwrap();
+        let real = moving(
+            TargetMotion::Linear {
+                velocity: Vector2::new(0.3, 0.0),
+            },
+            feedforward,
+        );
         simulate_real(&sc, &real, &c, 0, 0, 1)
     }
 
@@ -690,19 +995,39 @@ mod tests {
         for k2 in [0.5, 1.0, 2.0] {
             let plain = chase(false, k2).outcome;
             let lag = 0.3 / k2;
-            assert!(plain.final_error[0].abs() < 5e-3 * lag, "{k2}: {}", plain.final_error);
-            assert!((plain.final_error[1] - lag).abs() < 0.02 * lag, "{k2}: {} vs {lag}", plain.final_error);
+            assert!(
+                plain.final_error[0].abs() < 5e-3 * lag,
+                "{k2}: {}",
+                plain.final_error
+            );
+            assert!(
+                (plain.final_error[1] - lag).abs() < 0.02 * lag,
+                "{k2}: {} vs {lag}",
+                plain.final_error
+            );
             // With it the error decays to the O(T) error of the estimator (here ~1e-6, 4 orders below the lag).
             let ff = chase(true, k2).outcome;
-            assert!(ff.final_error.norm() < 1e-4 * lag, "{k2}: {}", ff.final_error);
+            assert!(
+                ff.final_error.norm() < 1e-4 * lag,
+                "{k2}: {}",
+                ff.final_error
+            );
         }
     }
 
     #[test]
     fn circular_target_draws_its_circle() {
-        let motion = TargetMotion::Circular { center: Some(Point2::new(6.0, 2.0)), radius: 1.0, rate: 0.5, phase: std::f64::consts::FRAC_PI_2 };
+        let motion = TargetMotion::Circular {
+            center: Some(Point2::new(6.0, 2.0)),
+            radius: 1.0,
+            rate: 0.5,
+            phase: std::f64::consts::FRAC_PI_2,
+        };
         let sc = paper(); // target (6, 3): the circle's point at t = 0
-        assert_eq!(motion.initial_position(&sc.target), Point2::new(6.0 + std::f64::consts::FRAC_PI_2.cos(), 3.0));
+        assert_eq!(
+            motion.initial_position(&sc.target),
+            Point2::new(6.0 + std::f64::consts::FRAC_PI_2.cos(), 3.0)
+        );
         let r = simulate_real(&sc, &moving(motion, true), &sc.controller, 0, 0, 1);
         let h = r.history.unwrap();
         assert_eq!(r.target_path.len(), 2 * h.t.len());
@@ -715,17 +1040,49 @@ mod tests {
             let pose = Vector3::new(h.pose[3 * k], h.pose[3 * k + 1], h.pose[3 * k + 2]);
             let p_w = Point2::new(r.target_path[2 * k], r.target_path[2 * k + 1]);
             let p = landmark_map_xyt(&pose, &p_w);
-            assert!((p.x - h.landmark[2 * k]).abs() < 1e-9 && (p.y - h.landmark[2 * k + 1]).abs() < 1e-9);
+            assert!(
+                (p.x - h.landmark[2 * k]).abs() < 1e-9
+                    && (p.y - h.landmark[2 * k + 1]).abs() < 1e-9
+            );
         }
     }
 
     #[test]
     fn bad_target_motion_names_the_field() {
         let bad = [
-            (TargetMotion::Linear { velocity: Vector2::new(f64::NAN, 0.0) }, "target_motion.velocity[0]"),
-            (TargetMotion::Circular { center: None, radius: 0.0, rate: 1.0, phase: 0.0 }, "target_motion.radius"),
-            (TargetMotion::Circular { center: None, radius: 1.0, rate: f64::INFINITY, phase: 0.0 }, "target_motion.rate"),
-            (TargetMotion::Circular { center: Some(Point2::new(0.0, f64::NAN)), radius: 1.0, rate: 1.0, phase: 0.0 }, "target_motion.center[1]"),
+            (
+                TargetMotion::Linear {
+                    velocity: Vector2::new(f64::NAN, 0.0),
+                },
+                "target_motion.velocity[0]",
+            ),
+            (
+                TargetMotion::Circular {
+                    center: None,
+                    radius: 0.0,
+                    rate: 1.0,
+                    phase: 0.0,
+                },
+                "target_motion.radius",
+            ),
+            (
+                TargetMotion::Circular {
+                    center: None,
+                    radius: 1.0,
+                    rate: f64::INFINITY,
+                    phase: 0.0,
+                },
+                "target_motion.rate",
+            ),
+            (
+                TargetMotion::Circular {
+                    center: Some(Point2::new(0.0, f64::NAN)),
+                    radius: 1.0,
+                    rate: 1.0,
+                    phase: 0.0,
+                },
+                "target_motion.center[1]",
+            ),
         ];
         for (m, name) in bad {
             match moving(m, false).validate() {
@@ -736,8 +1093,16 @@ mod tests {
     }
 
     fn ibvs(assumed: f64, at: InteractionAt) -> Realism {
-        let b = Baseline { target_size: 0.5, assumed_size: assumed, size_noise: 0.0, interaction: at };
-        Realism { baseline: Some(b), ..Realism::default() }
+        let b = Baseline {
+            target_size: 0.5,
+            assumed_size: assumed,
+            size_noise: 0.0,
+            interaction: at,
+        };
+        Realism {
+            baseline: Some(b),
+            ..Realism::default()
+        }
     }
 
     #[test]
@@ -748,13 +1113,26 @@ mod tests {
             let r = simulate_real(&sc, &ibvs(0.5, at), &sc.controller, 0, 0, 1);
             assert_eq!(r.outcome.status, Status::Converged, "{at:?}");
             let m = &r.measured[r.measured.len() - 2..];
-            assert!((m[0] - goal[0]).abs() < 1e-3 && (m[1] - goal[1]).abs() < 1e-3, "{at:?}: {m:?}"); // e⁻¹⁰ of the start after 10 s
+            assert!(
+                (m[0] - goal[0]).abs() < 1e-3 && (m[1] - goal[1]).abs() < 1e-3,
+                "{at:?}: {m:?}"
+            ); // e⁻¹⁰ of the start after 10 s
             assert!(r.outcome.final_error.norm() < 1e-3);
         }
         // With L at the current features the estimated features decay as exp(−K t) up to the
         // O(dt) of the held control: after 1 s the error is e⁻¹ of the start.
-        let r = simulate_real(&sc, &ibvs(0.5, InteractionAt::Current), &sc.controller, 0, 0, 1);
-        let (m0, m1) = (Vector2::new(r.measured[0], r.measured[1]), Vector2::new(r.measured[200], r.measured[201]));
+        let r = simulate_real(
+            &sc,
+            &ibvs(0.5, InteractionAt::Current),
+            &sc.controller,
+            0,
+            0,
+            1,
+        );
+        let (m0, m1) = (
+            Vector2::new(r.measured[0], r.measured[1]),
+            Vector2::new(r.measured[200], r.measured[201]),
+        );
         let ratio = (m1 - goal).norm() / (m0 - goal).norm();
         assert!((ratio - (-1.0f64).exp()).abs() < 0.01, "{ratio}");
     }
@@ -763,9 +1141,21 @@ mod tests {
     fn a_size_error_biases_the_baseline_and_not_evs() {
         // D̂ = 1.2 D reads Ẑ = 1.2 Z: the baseline stops where Ẑ = Z*, i.e. at Z = Z* / 1.2.
         let sc = paper();
-        let b = simulate_real(&sc, &ibvs(0.6, InteractionAt::Current), &sc.controller, 0, 0, 1).outcome;
+        let b = simulate_real(
+            &sc,
+            &ibvs(0.6, InteractionAt::Current),
+            &sc.controller,
+            0,
+            0,
+            1,
+        )
+        .outcome;
         assert_eq!(b.status, Status::NotConverged);
-        assert!((b.final_s[1] - 2.0 / 1.2).abs() < 1e-4 && b.final_s[0].abs() < 1e-4, "{}", b.final_s);
+        assert!(
+            (b.final_s[1] - 2.0 / 1.2).abs() < 1e-4 && b.final_s[0].abs() < 1e-4,
+            "{}",
+            b.final_s
+        );
         let evs = simulate_real(&sc, &Realism::default(), &sc.controller, 0, 0, 1).outcome;
         assert_eq!(evs.status, Status::Converged);
         assert!((evs.final_s[1] - 2.0).abs() < 1e-3);
@@ -775,13 +1165,41 @@ mod tests {
     fn the_baseline_sees_the_same_pixel_noise() {
         // Same (seed, index): the first bearing reading is the same for both laws.
         let sc = paper();
-        let cam = Camera { pixel_noise: 3.0, ..Camera::default() };
+        let cam = Camera {
+            pixel_noise: 3.0,
+            ..Camera::default()
+        };
         // The robot held still (no reading reaches the law), so both see the same target.
-        let still = Some(Timing { steps_per_sample: 1, latency: 5000 });
+        let still = Some(Timing {
+            steps_per_sample: 1,
+            latency: 5000,
+        });
         let mut noisy = ibvs(0.5, InteractionAt::Current);
         noisy.baseline.as_mut().unwrap().size_noise = 1.0;
-        let a = simulate_real(&sc, &Realism { camera: cam, timing: still, ..Realism::default() }, &sc.controller, 9, 4, 1);
-        let b = simulate_real(&sc, &Realism { camera: cam, timing: still, ..noisy }, &sc.controller, 9, 4, 1);
+        let a = simulate_real(
+            &sc,
+            &Realism {
+                camera: cam,
+                timing: still,
+                ..Realism::default()
+            },
+            &sc.controller,
+            9,
+            4,
+            1,
+        );
+        let b = simulate_real(
+            &sc,
+            &Realism {
+                camera: cam,
+                timing: still,
+                ..noisy
+            },
+            &sc.controller,
+            9,
+            4,
+            1,
+        );
         let gammas = |m: &[f64]| m.chunks(2).map(|r| r[0]).collect::<Vec<_>>();
         assert_eq!(gammas(&a.measured), gammas(&b.measured));
         assert!(a.measured[0] != 0.5);

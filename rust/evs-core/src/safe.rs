@@ -83,10 +83,17 @@ impl SafeSet {
     /// `Ω` with bearing bound `γ_b > 0` (`f64::INFINITY`: none) and minimum range `δ_min ≥ 0`.
     pub fn new(bearing_bound: f64, min_range: f64) -> Result<Self> {
         if bearing_bound.is_nan() || bearing_bound <= 0.0 {
-            return Err(EvsError::invalid("barrier.bearing_bound", bearing_bound, "must be > 0 (inf for no bound)"));
+            return Err(EvsError::invalid(
+                "barrier.bearing_bound",
+                bearing_bound,
+                "must be > 0 (inf for no bound)",
+            ));
         }
         nonnegative("barrier.min_range", min_range)?;
-        Ok(SafeSet { bearing_bound, min_range })
+        Ok(SafeSet {
+            bearing_bound,
+            min_range,
+        })
     }
 
     /// `Ω` for a camera of full horizontal field of view `fov` (rad, in `(0, π)`; `None`: no
@@ -96,7 +103,13 @@ impl SafeSet {
         let bound = match fov {
             None => f64::INFINITY,
             Some(f) if f > 0.0 && f < core::f64::consts::PI => focal_length * (0.5 * f).tan(),
-            Some(f) => return Err(EvsError::invalid("barrier.fov", f, "must lie in (0, π) rad")),
+            Some(f) => {
+                return Err(EvsError::invalid(
+                    "barrier.fov",
+                    f,
+                    "must lie in (0, π) rad",
+                ));
+            }
         };
         SafeSet::new(bound, min_range)
     }
@@ -156,7 +169,12 @@ impl BarrierLaw {
         let (gb, dmin) = (set.bearing_bound, set.min_range);
         let (c1, inv_bound, z_scale, inv_edge_star) = if gb.is_finite() {
             let b = desired[0] / gb;
-            (gb * ((1.0 - b) * (1.0 + b)), 1.0 / gb, 2.0 / (gb * (1.0 + b)), 1.0 / ((1.0 - b) * (1.0 + b)))
+            (
+                gb * ((1.0 - b) * (1.0 + b)),
+                1.0 / gb,
+                2.0 / (gb * (1.0 + b)),
+                1.0 / ((1.0 - b) * (1.0 + b)),
+            )
         } else {
             (1.0, 0.0, 0.0, 1.0)
         };
@@ -185,8 +203,15 @@ impl BarrierLaw {
 
     /// `ψ(s)`; NaN or infinite outside `Ω`.
     pub fn psi(&self, s: &Features) -> Vector2<f64> {
-        let w1 = if self.set.bounds_bearing() { self.c1 * (s[0] * self.inv_bound).atanh() } else { s[0] };
-        Vector2::new(w1, self.c2 * ((s[1] - self.set.min_range) * self.inv_c2).ln())
+        let w1 = if self.set.bounds_bearing() {
+            self.c1 * (s[0] * self.inv_bound).atanh()
+        } else {
+            s[0]
+        };
+        Vector2::new(
+            w1,
+            self.c2 * ((s[1] - self.set.min_range) * self.inv_c2).ln(),
+        )
     }
 
     /// `Dψ(s) = diag(c₁ γ_b / (γ_b² − γ²), c₂ / (δ − δ_min)) = diag((1 − b²)/(1 − a²), c₂ / (δ − δ_min))`
@@ -212,12 +237,22 @@ impl BarrierLaw {
     #[inline]
     pub fn feature_rate(&self, gain: &Matrix2<f64>, s: &Features) -> Vector2<f64> {
         let [w1, w2, d1, d2] = self.parts(s[0], s[1], |x: f64| x.ln());
-        barrier_rate([gain[(0, 0)], gain[(0, 1)], gain[(1, 0)], gain[(1, 1)]], w1, w2, d1, d2)
+        barrier_rate(
+            [gain[(0, 0)], gain[(0, 1)], gain[(1, 0)], gain[(1, 1)]],
+            w1,
+            w2,
+            d1,
+            d2,
+        )
     }
 
     #[inline(always)]
     fn parts(&self, gamma: f64, delta: f64, ln: impl Fn(f64) -> f64) -> [f64; 4] {
-        if self.set.bounds_bearing() { self.parts_of::<true>(gamma, delta, ln) } else { self.parts_of::<false>(gamma, delta, ln) }
+        if self.set.bounds_bearing() {
+            self.parts_of::<true>(gamma, delta, ln)
+        } else {
+            self.parts_of::<false>(gamma, delta, ln)
+        }
     }
 
     /// `[ψ₁(s̄) − ψ₁(s*), ψ₂(s̄) − ψ₂(s*), (Dψ⁻¹)₁₁, (Dψ⁻¹)₂₂]`, branch-free (selects only), with
@@ -229,18 +264,36 @@ impl BarrierLaw {
     /// `a = γ/γ_b`, `b = γ*/γ_b`. The `log1p` form keeps its digits however wide the field of
     /// view (`ln` of the product would cancel to 0 once `|γ − γ*| / γ_b` nears round-off).
     #[inline(always)]
-    pub(crate) fn parts_of<const FOV: bool>(&self, gamma: f64, delta: f64, ln: impl Fn(f64) -> f64) -> [f64; 4] {
+    pub(crate) fn parts_of<const FOV: bool>(
+        &self,
+        gamma: f64,
+        delta: f64,
+        ln: impl Fn(f64) -> f64,
+    ) -> [f64; 4] {
         let (w1, d1) = if FOV {
             // NaN falls through both selects, so it reaches the control (and is reported).
-            let g = if gamma > self.gamma_edge { self.gamma_edge } else if gamma < -self.gamma_edge { -self.gamma_edge } else { gamma };
+            let g = if gamma > self.gamma_edge {
+                self.gamma_edge
+            } else if gamma < -self.gamma_edge {
+                -self.gamma_edge
+            } else {
+                gamma
+            };
             let a = g * self.inv_bound;
             let (p, m) = (1.0 + a, 1.0 - a);
             let z = (g - self.desired[0]) * self.z_scale / m;
-            (0.5 * self.c1 * log1p_from(z, &ln), (m * p) * self.inv_edge_star)
+            (
+                0.5 * self.c1 * log1p_from(z, &ln),
+                (m * p) * self.inv_edge_star,
+            )
         } else {
             (gamma - self.desired[0], 1.0)
         };
-        let d = if delta < self.delta_edge { self.delta_edge } else { delta };
+        let d = if delta < self.delta_edge {
+            self.delta_edge
+        } else {
+            delta
+        };
         let r = (d - self.set.min_range) * self.inv_c2;
         [w1, self.c2 * ln(r), d1, r]
     }
@@ -260,7 +313,10 @@ fn log1p_from(z: f64, ln: &impl Fn(f64) -> f64) -> f64 {
 /// `ṡ* = −diag(d₁, d₂) K w̃` for `K = [k₀ k₁; k₂ k₃]`.
 #[inline(always)]
 pub(crate) fn barrier_rate(k: [f64; 4], w1: f64, w2: f64, d1: f64, d2: f64) -> Vector2<f64> {
-    Vector2::new(-(d1 * (k[0] * w1 + k[1] * w2)), -(d2 * (k[2] * w1 + k[3] * w2)))
+    Vector2::new(
+        -(d1 * (k[0] * w1 + k[1] * w2)),
+        -(d2 * (k[2] * w1 + k[3] * w2)),
+    )
 }
 
 /// The natural logarithm with only IEEE-exact operations (+, −, ×, ÷) and integer bit
@@ -283,7 +339,9 @@ pub fn ln_lane(x: f64) -> f64 {
     const LG6: f64 = 0.153_138_376_992_093_73; // 0x3fc39a09_d078c69f
     const LG7: f64 = 0.147_981_986_051_165_86; // 0x3fc2f112_df3e5244
     // Shift the exponent so that the mantissa lands in [√2/2, √2) (musl: on the high word).
-    let ix = x.to_bits().wrapping_add((0x3ff0_0000u64 - 0x3fe6_a09e) << 32);
+    let ix = x
+        .to_bits()
+        .wrapping_add((0x3ff0_0000u64 - 0x3fe6_a09e) << 32);
     let e = ix >> 52; // biased exponent (x > 0: 0 ..= 2047)
     // e as f64 without an int→float conversion (not vectorizable before AVX-512): 2⁵² + e.
     let k = f64::from_bits(0x4330_0000_0000_0000 | e) - 4_503_599_627_370_496.0 - 1023.0;
@@ -310,17 +368,30 @@ mod tests {
     use crate::jacobian::interaction_matrix;
 
     fn law(fov: Option<f64>, min_range: f64, desired: (f64, f64)) -> BarrierLaw {
-        BarrierLaw::new(SafeSet::from_fov(fov, 1.0, min_range).unwrap(), Vector2::new(desired.0, desired.1)).unwrap()
+        BarrierLaw::new(
+            SafeSet::from_fov(fov, 1.0, min_range).unwrap(),
+            Vector2::new(desired.0, desired.1),
+        )
+        .unwrap()
     }
 
     fn laws() -> [BarrierLaw; 3] {
-        [law(Some(1.0471975511965976), 0.5, (0.1, 2.0)), law(None, 0.0, (-0.2, 1.5)), law(Some(2.5), 0.25, (0.0, 2.0))]
+        [
+            law(Some(1.0471975511965976), 0.5, (0.1, 2.0)),
+            law(None, 0.0, (-0.2, 1.5)),
+            law(Some(2.5), 0.25, (0.0, 2.0)),
+        ]
     }
 
     #[test]
     fn psi_jacobian_matches_finite_differences() {
         for b in laws() {
-            for s in [Vector2::new(0.3, 3.0), Vector2::new(-0.5, 0.9), Vector2::new(0.55, 7.0), Vector2::new(0.0, 2.0)] {
+            for s in [
+                Vector2::new(0.3, 3.0),
+                Vector2::new(-0.5, 0.9),
+                Vector2::new(0.55, 7.0),
+                Vector2::new(0.0, 2.0),
+            ] {
                 let h = 1e-6;
                 let mut fd = Matrix2::zeros();
                 for j in 0..2 {
@@ -328,7 +399,10 @@ mod tests {
                     fd.set_column(j, &((b.psi(&(s + e)) - b.psi(&(s - e))) / (2.0 * h)));
                 }
                 let dpsi = b.psi_jacobian(&s);
-                assert!((fd - dpsi).norm() < 1e-7 * (1.0 + dpsi.norm()), "{b:?} {s}: {fd} vs {dpsi}");
+                assert!(
+                    (fd - dpsi).norm() < 1e-7 * (1.0 + dpsi.norm()),
+                    "{b:?} {s}: {fd} vs {dpsi}"
+                );
             }
             // The scaling makes Dψ(s*) = I (so the law is the proportional one to first order).
             assert!((b.psi_jacobian(b.desired()) - Matrix2::identity()).norm() < 1e-15);
@@ -338,9 +412,16 @@ mod tests {
     #[test]
     fn psi_error_is_psi_minus_psi_of_the_goal() {
         for b in laws() {
-            for s in [Vector2::new(0.3, 3.0), Vector2::new(-0.5, 0.9), Vector2::new(0.55, 7.0)] {
+            for s in [
+                Vector2::new(0.3, 3.0),
+                Vector2::new(-0.5, 0.9),
+                Vector2::new(0.55, 7.0),
+            ] {
                 let direct = b.psi(&s) - b.psi(b.desired());
-                assert!((b.psi_error(&s) - direct).norm() < 1e-14 * (1.0 + direct.norm()), "{s}");
+                assert!(
+                    (b.psi_error(&s) - direct).norm() < 1e-14 * (1.0 + direct.norm()),
+                    "{s}"
+                );
             }
             assert!(b.psi_error(b.desired()).norm() < 1e-15);
         }
@@ -351,10 +432,16 @@ mod tests {
         // d/dt ψ(s) = Dψ ṡ = Dψ J u = −K (ψ(s) − ψ(s*)), for a non-normal K too.
         let k = Matrix2::new(1.0, 1.8, 0.0, 1.0);
         for b in laws() {
-            let c = Controller::new(1.0, Gain::new(k).unwrap(), *b.desired()).unwrap().with_barrier(*b.set()).unwrap();
+            let c = Controller::new(1.0, Gain::new(k).unwrap(), *b.desired())
+                .unwrap()
+                .with_barrier(*b.set())
+                .unwrap();
             for s in [Vector2::new(0.3, 3.0), Vector2::new(-0.5, 0.9)] {
                 let wdot = b.psi_jacobian(&s) * interaction_matrix(&s, 1.0) * c.step(&s).unwrap();
-                assert!((wdot + k * b.psi_error(&s)).norm() < 1e-12 * (1.0 + wdot.norm()), "{s}");
+                assert!(
+                    (wdot + k * b.psi_error(&s)).norm() < 1e-12 * (1.0 + wdot.norm()),
+                    "{s}"
+                );
             }
         }
     }
@@ -365,7 +452,12 @@ mod tests {
         let k = Matrix2::new(1.0, 0.3, 0.3, 1.0);
         let (gb, dmin) = (b.set().bearing_bound(), b.set().min_range());
         let (g_edge, d_edge) = ((1.0 - EDGE_MARGIN) * gb, dmin + EDGE_MARGIN * (2.0 - dmin));
-        for s in [Vector2::new(0.8, 3.0), Vector2::new(-5.0, 3.0), Vector2::new(0.1, 0.4), Vector2::new(2.0, 0.1)] {
+        for s in [
+            Vector2::new(0.8, 3.0),
+            Vector2::new(-5.0, 3.0),
+            Vector2::new(0.1, 0.4),
+            Vector2::new(2.0, 0.1),
+        ] {
             assert!(!b.set().contains(&s));
             let v = b.feature_rate(&k, &s);
             assert!(v.iter().all(|x| x.is_finite()), "{s}: {v}");
@@ -381,18 +473,30 @@ mod tests {
                 assert!(v[1].abs() < 1e-6, "{s}: {v}");
             }
         }
-        assert!(b.feature_rate(&k, &Vector2::new(f64::NAN, 3.0)).iter().any(|x| x.is_nan()));
+        assert!(
+            b.feature_rate(&k, &Vector2::new(f64::NAN, 3.0))
+                .iter()
+                .any(|x| x.is_nan())
+        );
     }
 
     #[test]
     fn psi_error_keeps_its_digits_for_a_field_of_view_near_pi() {
         // ψ₁(γ) − ψ₁(γ*) → γ − γ* as γ_b → ∞; the one-logarithm form must not cancel to 0.
-        for fov in [3.0, core::f64::consts::PI - 1e-9, core::f64::consts::PI - 1e-15] {
+        for fov in [
+            3.0,
+            core::f64::consts::PI - 1e-9,
+            core::f64::consts::PI - 1e-15,
+        ] {
             let b = law(Some(fov), 0.0, (0.0, 2.0));
             let w = b.psi_error(&Vector2::new(1e-3, 2.0));
             let gb = b.set().bearing_bound();
             let exact = gb * (1e-3 / gb).atanh(); // c₁ = γ_b when γ* = 0
-            assert!((w[0] - exact).abs() <= 1e-12 * exact, "fov {fov}: {} vs {exact}", w[0]);
+            assert!(
+                (w[0] - exact).abs() <= 1e-12 * exact,
+                "fov {fov}: {} vs {exact}",
+                w[0]
+            );
         }
     }
 
@@ -405,8 +509,14 @@ mod tests {
         assert!(SafeSet::from_fov(Some(0.0), 1.0, 0.0).is_err());
         let set = SafeSet::from_fov(Some(1.0471975511965976), 1.0, 0.5).unwrap();
         assert!((set.bearing_bound() - 1.0 / 3f64.sqrt()).abs() < 1e-15);
-        assert!(matches!(BarrierLaw::new(set, Vector2::new(0.6, 2.0)), Err(EvsError::OutOfDomain(_))));
-        assert!(matches!(BarrierLaw::new(set, Vector2::new(0.0, 0.5)), Err(EvsError::OutOfDomain(_))));
+        assert!(matches!(
+            BarrierLaw::new(set, Vector2::new(0.6, 2.0)),
+            Err(EvsError::OutOfDomain(_))
+        ));
+        assert!(matches!(
+            BarrierLaw::new(set, Vector2::new(0.0, 0.5)),
+            Err(EvsError::OutOfDomain(_))
+        ));
     }
 
     #[test]

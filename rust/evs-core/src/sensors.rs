@@ -28,7 +28,14 @@ pub struct Camera {
 
 impl Default for Camera {
     fn default() -> Self {
-        Camera { focal_mm: 5.0, pixels_per_mm: 120.0, pixel_noise: 0.0, quantize: false, fov: None, offset: Vector2::zeros() }
+        Camera {
+            focal_mm: 5.0,
+            pixels_per_mm: 120.0,
+            pixel_noise: 0.0,
+            quantize: false,
+            fov: None,
+            offset: Vector2::zeros(),
+        }
     }
 }
 
@@ -39,7 +46,11 @@ impl Camera {
         nonnegative("camera.pixel_noise", self.pixel_noise)?;
         if let Some(fov) = self.fov {
             if !(fov > 0.0 && fov < std::f64::consts::PI) {
-                return Err(EvsError::invalid("camera.fov", fov, "must lie in (0, π) rad"));
+                return Err(EvsError::invalid(
+                    "camera.fov",
+                    fov,
+                    "must lie in (0, π) rad",
+                ));
             }
         }
         finite("camera.offset[0]", self.offset.x)?;
@@ -109,12 +120,20 @@ impl Sonar {
         positive("sonar.speed_of_sound", self.speed_of_sound)?;
         nonnegative("sonar.ring_radius", self.ring_radius)?;
         if !(self.beam_width > 0.0 && self.beam_width <= std::f64::consts::TAU) {
-            return Err(EvsError::invalid("sonar.beam_width", self.beam_width, "must lie in (0, 2π] rad"));
+            return Err(EvsError::invalid(
+                "sonar.beam_width",
+                self.beam_width,
+                "must lie in (0, 2π] rad",
+            ));
         }
         nonnegative("sonar.range_noise", self.range_noise)?;
         nonnegative("sonar.range_resolution", self.range_resolution)?;
         if !(self.max_range > 0.0) {
-            return Err(EvsError::invalid("sonar.max_range", self.max_range, "must be > 0 (inf for no limit)"));
+            return Err(EvsError::invalid(
+                "sonar.max_range",
+                self.max_range,
+                "must be > 0 (inf for no limit)",
+            ));
         }
         Ok(())
     }
@@ -136,7 +155,8 @@ impl Sonar {
     pub fn read(&self, p: &Point2<f64>, z: f64) -> Option<f64> {
         let delta = (p.x * p.x + p.y * p.y).sqrt();
         let l_true = delta - self.ring_radius;
-        if !(l_true >= self.ring_radius) || delta > self.max_range || !self.in_beam(p.y.atan2(p.x)) {
+        if !(l_true >= self.ring_radius) || delta > self.max_range || !self.in_beam(p.y.atan2(p.x))
+        {
             return None;
         }
         let mut l = l_true + self.range_noise * z;
@@ -222,7 +242,6 @@ pub fn controller_features(
     Some(Vector2::new(lambda * p.y / p.x, delta))
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,21 +250,35 @@ mod tests {
     fn time_of_flight_arithmetic_is_exact() {
         // l = c t / 2 (eq. 2), δ = l + r (eq. 3): with the true calibration the controller
         // recovers δ; a wrong speed of sound scales l, a wrong ring radius shifts δ.
-        let sonar = Sonar { speed_of_sound: 340.0, ring_radius: 0.2, ..Sonar::default() };
+        let sonar = Sonar {
+            speed_of_sound: 340.0,
+            ring_radius: 0.2,
+            ..Sonar::default()
+        };
         let p = Point2::new(3.0, 4.0); // δ = 5
         let t = sonar.read(&p, 0.0).unwrap();
         assert_eq!(t, 2.0 * (5.0 - 0.2) / 340.0);
         let cam = Camera::default();
         let s = controller_features(0.0, t, 1.0, &cam, &sonar, &Calibration::default()).unwrap();
         assert!((s[1] - 5.0).abs() < 1e-15);
-        let cal = Calibration { speed_of_sound: Some(357.0), ring_radius: Some(0.25), ..Default::default() };
+        let cal = Calibration {
+            speed_of_sound: Some(357.0),
+            ring_radius: Some(0.25),
+            ..Default::default()
+        };
         let s = controller_features(0.0, t, 1.0, &cam, &sonar, &cal).unwrap();
         assert!((s[1] - (357.0 / 340.0 * 4.8 + 0.25)).abs() < 1e-14);
     }
 
     #[test]
     fn sonar_validity_beams_and_range() {
-        let sonar = Sonar { ring_radius: 0.3, transducers: 8, beam_width: 20f64.to_radians(), max_range: 6.0, ..Sonar::default() };
+        let sonar = Sonar {
+            ring_radius: 0.3,
+            transducers: 8,
+            beam_width: 20f64.to_radians(),
+            max_range: 6.0,
+            ..Sonar::default()
+        };
         assert!(sonar.read(&Point2::new(0.5, 0.0), 0.0).is_none()); // l = 0.2 < r
         assert!(sonar.read(&Point2::new(0.6, 0.0), 0.0).is_some()); // l = r
         assert!(sonar.read(&Point2::new(6.5, 0.0), 0.0).is_none()); // beyond max range
@@ -258,7 +291,10 @@ mod tests {
 
     #[test]
     fn range_quantization_steps() {
-        let sonar = Sonar { range_resolution: 0.01, ..Sonar::default() };
+        let sonar = Sonar {
+            range_resolution: 0.01,
+            ..Sonar::default()
+        };
         let t = sonar.read(&Point2::new(2.0, 0.0044), 0.0).unwrap(); // δ = 2.0000048…
         assert_eq!(t * sonar.speed_of_sound / 2.0, 2.0);
         let t = sonar.read(&Point2::new(2.0, 0.0), 0.7).unwrap(); // noise 0.7 σ = 0: exact
@@ -267,7 +303,12 @@ mod tests {
 
     #[test]
     fn camera_pixels_field_of_view_and_quantization() {
-        let cam = Camera { fov: Some(60f64.to_radians()), quantize: true, pixel_noise: 2.0, ..Camera::default() };
+        let cam = Camera {
+            fov: Some(60f64.to_radians()),
+            quantize: true,
+            pixel_noise: 2.0,
+            ..Camera::default()
+        };
         // The paper's figure scaling: 5 mm · 120 px/mm = 600 px per unit of y/x.
         assert_eq!(cam.ideal_pixel(&Point2::new(6.0, 3.0)), Some(300.0));
         assert_eq!(cam.read(&Point2::new(6.0, 3.0), 0.3), Some(301.0)); // 300.6 rounds up
@@ -282,13 +323,22 @@ mod tests {
         // A camera 0.3 m ahead and 0.1 m left of the sonar: the controller that knows it
         // recovers the body-origin bearing; the one that assumes the paper's collocated
         // camera does not.
-        let cam = Camera { offset: Vector2::new(0.3, 0.1), ..Camera::default() };
+        let cam = Camera {
+            offset: Vector2::new(0.3, 0.1),
+            ..Camera::default()
+        };
         let sonar = Sonar::default();
         let p = Point2::new(4.0, 1.5);
         let (u, t) = (cam.read(&p, 0.0).unwrap(), sonar.read(&p, 0.0).unwrap());
-        let known = Calibration { camera_offset: Some(cam.offset), ..Default::default() };
+        let known = Calibration {
+            camera_offset: Some(cam.offset),
+            ..Default::default()
+        };
         let s = controller_features(u, t, 1.0, &cam, &sonar, &known).unwrap();
-        assert!((s[0] - 1.5 / 4.0).abs() < 1e-12 && (s[1] - p.coords.norm()).abs() < 1e-12, "{s}");
+        assert!(
+            (s[0] - 1.5 / 4.0).abs() < 1e-12 && (s[1] - p.coords.norm()).abs() < 1e-12,
+            "{s}"
+        );
         let naive = controller_features(u, t, 1.0, &cam, &sonar, &Calibration::default()).unwrap();
         assert!((naive[0] - 1.4 / 3.7).abs() < 1e-12);
     }

@@ -38,8 +38,13 @@ pub enum Status {
 }
 
 impl Status {
-    pub const ALL: [Status; 5] =
-        [Status::Converged, Status::NotConverged, Status::TargetLost, Status::Collision, Status::NumericalFailure];
+    pub const ALL: [Status; 5] = [
+        Status::Converged,
+        Status::NotConverged,
+        Status::TargetLost,
+        Status::Collision,
+        Status::NumericalFailure,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -59,11 +64,20 @@ impl Status {
 /// The checks every closed loop (the 2×2 [`Scenario`] and the general stacks') makes of its
 /// step, duration, tolerance and minimum range: `dt > 0`, `duration ≥ dt`, `tolerance > 0`,
 /// `min_range ≥ 0`, all finite.
-pub(crate) fn check_loop_parameters(dt: f64, duration: f64, tolerance: f64, min_range: f64) -> Result<()> {
+pub(crate) fn check_loop_parameters(
+    dt: f64,
+    duration: f64,
+    tolerance: f64,
+    min_range: f64,
+) -> Result<()> {
     positive("dt", dt)?;
     finite("duration", duration)?;
     if duration < dt {
-        return Err(EvsError::invalid("duration", duration, format!("must be at least one step (dt = {dt:?})")));
+        return Err(EvsError::invalid(
+            "duration",
+            duration,
+            format!("must be at least one step (dt = {dt:?})"),
+        ));
     }
     positive("tolerance", tolerance)?;
     nonnegative("min_range", min_range)?;
@@ -74,7 +88,11 @@ pub(crate) fn check_loop_parameters(dt: f64, duration: f64, tolerance: f64, min_
 pub(crate) fn step_count(dt: f64, duration: f64) -> Result<usize> {
     let steps = (duration / dt).round();
     if steps > 1e9 {
-        return Err(EvsError::invalid("duration", duration, format!("duration / dt = {steps:e} steps is too many")));
+        return Err(EvsError::invalid(
+            "duration",
+            duration,
+            format!("duration / dt = {steps:e} steps is too many"),
+        ));
     }
     Ok(steps as usize)
 }
@@ -110,7 +128,14 @@ impl Scenario {
     ) -> Result<Self> {
         finite("target[0]", target.x)?;
         finite("target[1]", target.y)?;
-        for (k, name) in ["initial_pose[0] (x)", "initial_pose[1] (y)", "initial_pose[2] (theta)"].iter().enumerate() {
+        for (k, name) in [
+            "initial_pose[0] (x)",
+            "initial_pose[1] (y)",
+            "initial_pose[2] (theta)",
+        ]
+        .iter()
+        .enumerate()
+        {
             finite(name, initial_pose[k])?;
         }
         check_loop_parameters(dt, duration, tolerance, min_range)?;
@@ -122,7 +147,15 @@ impl Scenario {
             ));
         }
         let steps = step_count(dt, duration)?;
-        let sc = Scenario { target, initial_pose, controller, dt, steps, tolerance, min_range };
+        let sc = Scenario {
+            target,
+            initial_pose,
+            controller,
+            dt,
+            steps,
+            tolerance,
+            min_range,
+        };
         sc.check_start(&initial_pose)?;
         Ok(sc)
     }
@@ -132,9 +165,19 @@ impl Scenario {
     /// that they overflow is refused rather than simulated for zero samples).
     pub fn check_start(&self, pose: &Vector3<f64>) -> Result<()> {
         let p = landmark_map_xyt(pose, &self.target);
-        let at = || format!("initial_pose = [{:?}, {:?}, {:?}]", pose[0], pose[1], pose[2]);
+        let at = || {
+            format!(
+                "initial_pose = [{:?}, {:?}, {:?}]",
+                pose[0], pose[1], pose[2]
+            )
+        };
         if !(p.x.is_finite() && p.y.is_finite()) {
-            return Err(EvsError::OutOfDomain(format!("the target's body-frame position overflows at the start: p = [{:?}, {:?}] ({})", p.x, p.y, at())));
+            return Err(EvsError::OutOfDomain(format!(
+                "the target's body-frame position overflows at the start: p = [{:?}, {:?}] ({})",
+                p.x,
+                p.y,
+                at()
+            )));
         }
         let range = (p.x * p.x + p.y * p.y).sqrt();
         if range <= self.min_range.max(RANGE_FLOOR) {
@@ -145,11 +188,27 @@ impl Scenario {
             )));
         }
         if p.x <= 0.0 {
-            return Err(EvsError::OutOfDomain(format!("target is behind the camera at the start: body x = {:?} <= 0 ({})", p.x, at())));
+            return Err(EvsError::OutOfDomain(format!(
+                "target is behind the camera at the start: body x = {:?} <= 0 ({})",
+                p.x,
+                at()
+            )));
         }
-        let (_, s) = self.observe(&Vector4::new(p.x, p.y, pose[2], 0.0)).map_err(|_| EvsError::OutOfDomain(format!("the features are not finite at the start ({})", at())))?;
+        let (_, s) = self
+            .observe(&Vector4::new(p.x, p.y, pose[2], 0.0))
+            .map_err(|_| {
+                EvsError::OutOfDomain(format!(
+                    "the features are not finite at the start ({})",
+                    at()
+                ))
+            })?;
         if !(s[0].is_finite() && s[1].is_finite()) {
-            return Err(EvsError::OutOfDomain(format!("the features overflow at the start: s = [{:?}, {:?}] ({})", s[0], s[1], at())));
+            return Err(EvsError::OutOfDomain(format!(
+                "the features overflow at the start: s = [{:?}, {:?}] ({})",
+                s[0],
+                s[1],
+                at()
+            )));
         }
         if let Law::Barrier(b) = self.controller.law()
             && !b.set().contains(&s)
@@ -166,7 +225,12 @@ impl Scenario {
         }
         let u = self.controller.step_unchecked(&s);
         if !(u[0].is_finite() && u[1].is_finite()) {
-            return Err(EvsError::OutOfDomain(format!("the control overflows at the start: u = [{:?}, {:?}] ({})", u[0], u[1], at())));
+            return Err(EvsError::OutOfDomain(format!(
+                "the control overflows at the start: u = [{:?}, {:?}] ({})",
+                u[0],
+                u[1],
+                at()
+            )));
         }
         Ok(())
     }
@@ -177,8 +241,12 @@ impl Scenario {
     /// start inside the set, and for one outside the feature map's domain (`observe` says why).
     /// The sweeps report such starts as they report starts behind the camera: no samples.
     pub fn outside_safe_set(&self, p: &Point2<f64>) -> Option<Status> {
-        let Law::Barrier(b) = self.controller.law() else { return None };
-        let Ok((_, s)) = self.observe(&Vector4::new(p.x, p.y, 0.0, 0.0)) else { return None };
+        let Law::Barrier(b) = self.controller.law() else {
+            return None;
+        };
+        let Ok((_, s)) = self.observe(&Vector4::new(p.x, p.y, 0.0, 0.0)) else {
+            return None;
+        };
         let set = b.set();
         if !(s[0].abs() < set.bearing_bound()) {
             Some(Status::TargetLost)
@@ -314,7 +382,14 @@ impl OutcomeTracker {
     }
 
     /// Records the sample at time `t`: world pose, arc length so far, features, control.
-    pub fn record(&mut self, t: f64, pose: &Vector3<f64>, arc: f64, s: &Features, u: &Vector2<f64>) {
+    pub fn record(
+        &mut self,
+        t: f64,
+        pose: &Vector3<f64>,
+        arc: f64,
+        s: &Features,
+        u: &Vector2<f64>,
+    ) {
         let o = &mut self.out;
         o.path_length = arc;
         o.final_pose = *pose;
@@ -355,7 +430,10 @@ impl OutcomeTracker {
 /// stretch within tolerance (`inside_since`): the stop reason if any, else `Converged` (with
 /// its convergence time, the second entry) if the run ended within tolerance, else
 /// `NotConverged`. Shared by [`OutcomeTracker::finish`] and the stack loop's tracker.
-pub(crate) fn resolve_status(stopped: Option<Status>, inside_since: Option<f64>) -> (Status, Option<f64>) {
+pub(crate) fn resolve_status(
+    stopped: Option<Status>,
+    inside_since: Option<f64>,
+) -> (Status, Option<f64>) {
     match (stopped, inside_since) {
         (Some(reason), _) => (reason, None),
         (None, Some(t)) => (Status::Converged, Some(t)),
@@ -465,7 +543,14 @@ pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
     tr
 }
 
-fn push_row(tr: &mut Trajectory, t: f64, q: &Vector3<f64>, p: &Point2<f64>, s: &Features, u: &Vector2<f64>) {
+fn push_row(
+    tr: &mut Trajectory,
+    t: f64,
+    q: &Vector3<f64>,
+    p: &Point2<f64>,
+    s: &Features,
+    u: &Vector2<f64>,
+) {
     tr.t.push(t);
     tr.pose.extend_from_slice(q.as_slice());
     tr.s.extend_from_slice(s.as_slice());
@@ -481,7 +566,16 @@ mod tests {
 
     fn paper(gain: Gain, dt: f64, duration: f64) -> Scenario {
         let c = Controller::new(1.0, gain, Vector2::new(0.0, 2.0)).unwrap();
-        Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, dt, duration, 1e-3, 0.0).unwrap()
+        Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            c,
+            dt,
+            duration,
+            1e-3,
+            0.0,
+        )
+        .unwrap()
     }
 
     #[test]
@@ -496,7 +590,11 @@ mod tests {
             let u = Vector2::new(10.0 * r() - 5.0, 10.0 * r() - 5.0);
             let p_dot = landmark_jacobian(&p) * unicycle_actuation() * u;
             let q = loop_rate(&p, &u);
-            assert_eq!([q[0], q[1], q[2], q[3]], [p_dot[0], p_dot[1], u[1], u[0].abs()], "p {p:?} u {u:?}");
+            assert_eq!(
+                [q[0], q[1], q[2], q[3]],
+                [p_dot[0], p_dot[1], u[1], u[0].abs()],
+                "p {p:?} u {u:?}"
+            );
         }
     }
 
@@ -544,7 +642,10 @@ mod tests {
         };
         let (e1, e2, e3) = (err(0.2), err(0.1), err(0.05));
         let (r1, r2) = (e1 / e2, e2 / e3);
-        assert!((12.0..20.0).contains(&r1) && (14.0..18.0).contains(&r2), "ratios {r1} {r2} ({e1} {e2} {e3})");
+        assert!(
+            (12.0..20.0).contains(&r1) && (14.0..18.0).contains(&r2),
+            "ratios {r1} {r2} ({e1} {e2} {e3})"
+        );
     }
 
     #[test]
@@ -560,19 +661,46 @@ mod tests {
     #[test]
     fn target_lost_stops_without_nan_rows() {
         // A strong, oscillatory gain drives the bearing through the image edge.
-        let c = Controller::new(1.0, Gain::new(Matrix2::new(0.05, 8.0, -8.0, 0.05)).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 20.0, 1e-3, 0.0).unwrap();
+        let c = Controller::new(
+            1.0,
+            Gain::new(Matrix2::new(0.05, 8.0, -8.0, 0.05)).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        let sc = Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            c,
+            0.01,
+            20.0,
+            1e-3,
+            0.0,
+        )
+        .unwrap();
         let tr = simulate(&sc);
         assert_ne!(tr.outcome.status, Status::Converged);
         assert!(tr.samples() < 2001);
-        assert!(tr.pose.iter().chain(&tr.s).chain(&tr.u).all(|v| v.is_finite()));
+        assert!(
+            tr.pose
+                .iter()
+                .chain(&tr.s)
+                .chain(&tr.u)
+                .all(|v| v.is_finite())
+        );
         assert!(tr.landmark.chunks(2).all(|p| p[0] > 0.0));
     }
 
     #[test]
     fn rejects_bad_scenarios() {
-        let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        let mk = |pose: Vector3<f64>, dt: f64, dur: f64| Scenario::new(Point2::new(6.0, 3.0), pose, c, dt, dur, 1e-3, 0.0);
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(1.0, 1.0).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        let mk = |pose: Vector3<f64>, dt: f64, dur: f64| {
+            Scenario::new(Point2::new(6.0, 3.0), pose, c, dt, dur, 1e-3, 0.0)
+        };
         assert!(mk(Vector3::new(0.0, 0.0, std::f64::consts::PI), 0.01, 1.0).is_err()); // behind
         assert!(mk(Vector3::new(6.0, 3.0, 0.0), 0.01, 1.0).is_err()); // at the target
         assert!(mk(Vector3::zeros(), 0.0, 1.0).is_err());
@@ -584,7 +712,9 @@ mod tests {
     fn barrier_deviation(tr: &Trajectory, k: &Matrix2<f64>, b: &crate::safe::BarrierLaw) -> f64 {
         let w0 = b.psi_error(&Vector2::from(row::<2>(&tr.s, 0)));
         (0..tr.samples())
-            .map(|i| (b.psi_error(&Vector2::from(row::<2>(&tr.s, i))) - (-k * tr.t[i]).exp() * w0).norm())
+            .map(|i| {
+                (b.psi_error(&Vector2::from(row::<2>(&tr.s, i))) - (-k * tr.t[i]).exp() * w0).norm()
+            })
             .fold(0.0, f64::max)
     }
 
@@ -593,18 +723,39 @@ mod tests {
         use crate::safe::SafeSet;
         // A 90° field of view (γ_b = 1 > γ₀ = 0.5) and a 0.5 m minimum range; diagonal and
         // non-normal gains (the second with transient growth: ‖exp(−K t)‖ > 1).
-        for k in [Matrix2::new(1.0, 0.0, 0.0, 0.5), Matrix2::new(2.0, 2.5, 0.0, 1.0), Matrix2::new(0.8, 0.3, -0.3, 0.6)] {
+        for k in [
+            Matrix2::new(1.0, 0.0, 0.0, 0.5),
+            Matrix2::new(2.0, 2.5, 0.0, 1.0),
+            Matrix2::new(0.8, 0.3, -0.3, 0.6),
+        ] {
             for fov in [Some(std::f64::consts::FRAC_PI_2), None] {
-                let c = Controller::new(1.0, Gain::new(k).unwrap(), Vector2::new(0.1, 2.0)).unwrap();
-                let c = c.with_barrier(SafeSet::from_fov(fov, 1.0, 0.5).unwrap()).unwrap();
+                let c =
+                    Controller::new(1.0, Gain::new(k).unwrap(), Vector2::new(0.1, 2.0)).unwrap();
+                let c = c
+                    .with_barrier(SafeSet::from_fov(fov, 1.0, 0.5).unwrap())
+                    .unwrap();
                 // dt = 5 ms: the non-normal gain runs close to the bearing bound, where ψ bends most.
-                let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.005, 15.0, 1e-2, 0.5).unwrap();
+                let sc = Scenario::new(
+                    Point2::new(6.0, 3.0),
+                    Vector3::zeros(),
+                    c,
+                    0.005,
+                    15.0,
+                    1e-2,
+                    0.5,
+                )
+                .unwrap();
                 let tr = simulate(&sc);
-                let Law::Barrier(b) = sc.controller.law() else { unreachable!() };
+                let Law::Barrier(b) = sc.controller.law() else {
+                    unreachable!()
+                };
                 assert_eq!(tr.outcome.status, Status::Converged, "{k} {fov:?}");
                 let dev = barrier_deviation(&tr, &k, b);
                 assert!(dev < 1e-8, "{k} {fov:?}: {dev}");
-                assert!(tr.s.chunks(2).all(|s| b.set().contains(&Vector2::new(s[0], s[1]))));
+                assert!(
+                    tr.s.chunks(2)
+                        .all(|s| b.set().contains(&Vector2::new(s[0], s[1])))
+                );
             }
         }
     }
@@ -613,14 +764,51 @@ mod tests {
     fn barrier_start_outside_the_safe_set_is_refused() {
         use crate::safe::SafeSet;
         // The paper's start sees γ₀ = 0.5: outside a 40° field of view (γ_b = 0.364).
-        let c = Controller::new(1.0, Gain::diagonal(1.0, 1.0).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
-        let narrow = c.with_barrier(SafeSet::from_fov(Some(40f64.to_radians()), 1.0, 0.0).unwrap()).unwrap();
-        let err = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), narrow, 0.01, 1.0, 1e-3, 0.0).unwrap_err();
-        assert!(matches!(err, EvsError::OutOfDomain(ref m) if m.contains("safe set")), "{err}");
-        let sc = Scenario { controller: c, ..Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), c, 0.01, 1.0, 1e-3, 0.0).unwrap() };
+        let c = Controller::new(
+            1.0,
+            Gain::diagonal(1.0, 1.0).unwrap(),
+            Vector2::new(0.0, 2.0),
+        )
+        .unwrap();
+        let narrow = c
+            .with_barrier(SafeSet::from_fov(Some(40f64.to_radians()), 1.0, 0.0).unwrap())
+            .unwrap();
+        let err = Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            narrow,
+            0.01,
+            1.0,
+            1e-3,
+            0.0,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(err, EvsError::OutOfDomain(ref m) if m.contains("safe set")),
+            "{err}"
+        );
+        let sc = Scenario {
+            controller: c,
+            ..Scenario::new(
+                Point2::new(6.0, 3.0),
+                Vector3::zeros(),
+                c,
+                0.01,
+                1.0,
+                1e-3,
+                0.0,
+            )
+            .unwrap()
+        };
         assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 3.0)), None); // the proportional law has no safe set
-        let sc = Scenario { controller: narrow, ..sc };
-        assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 3.0)), Some(Status::TargetLost));
+        let sc = Scenario {
+            controller: narrow,
+            ..sc
+        };
+        assert_eq!(
+            sc.outside_safe_set(&Point2::new(6.0, 3.0)),
+            Some(Status::TargetLost)
+        );
         assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 0.0)), None);
     }
 
@@ -629,7 +817,13 @@ mod tests {
         let sc = paper(Gain::diagonal(1.0, 1.0).unwrap(), 0.01, 1.0);
         let full = simulate(&sc);
         let dec = simulate_decimated(&sc, 30);
-        assert_eq!(dec.t, vec![0.0, 0.3, 0.6, 0.9, 1.0].iter().map(|t| (t / 0.01f64).round() * 0.01).collect::<Vec<_>>());
+        assert_eq!(
+            dec.t,
+            vec![0.0, 0.3, 0.6, 0.9, 1.0]
+                .iter()
+                .map(|t| (t / 0.01f64).round() * 0.01)
+                .collect::<Vec<_>>()
+        );
         assert_eq!(format!("{:?}", dec.outcome), format!("{:?}", full.outcome)); // NaN-safe equality
         assert_eq!(row::<3>(&dec.pose, 4), row::<3>(&full.pose, 100));
     }

@@ -3,7 +3,10 @@
 use nalgebra::{Matrix2, Vector2};
 
 pub fn assert_close(a: f64, b: f64, tol: f64) {
-    assert!((a - b).abs() <= tol * (1.0 + b.abs()), "{a} vs {b} (tol {tol})");
+    assert!(
+        (a - b).abs() <= tol * (1.0 + b.abs()),
+        "{a} vs {b} (tol {tol})"
+    );
 }
 
 /// Central-difference Jacobian of `f : R² → R²` at `p`.

@@ -104,13 +104,18 @@ fn controller_step_does_not_allocate() {
         sum
     });
     assert!(sum.iter().all(|v| v.is_finite()));
-    assert_eq!(n, 0, "Controller::step / step_unchecked allocated {n} times in 10 000 calls each");
+    assert_eq!(
+        n, 0,
+        "Controller::step / step_unchecked allocated {n} times in 10 000 calls each"
+    );
 }
 
 #[test]
 fn barrier_law_step_does_not_allocate() {
     let set = evs_core::safe::SafeSet::new(1.0, 0.5).unwrap(); // |γ| < λ, δ > 0.5 m
-    let law = paper_controller(Matrix2::new(1.5, 0.4, -0.2, 0.7)).with_barrier(set).unwrap();
+    let law = paper_controller(Matrix2::new(1.5, 0.4, -0.2, 0.7))
+        .with_barrier(set)
+        .unwrap();
     let (sum, n) = allocations_in(|| {
         let mut sum = Vector2::zeros();
         for i in 0..10_000 {
@@ -121,7 +126,10 @@ fn barrier_law_step_does_not_allocate() {
         sum
     });
     assert!(sum.iter().all(|v| v.is_finite()));
-    assert_eq!(n, 0, "the barrier law's step allocated {n} times in 10 000 calls each");
+    assert_eq!(
+        n, 0,
+        "the barrier law's step allocated {n} times in 10 000 calls each"
+    );
 }
 
 #[test]
@@ -134,7 +142,10 @@ fn embedded_rk4_closed_loop_does_not_allocate() {
         }
         q
     });
-    assert_eq!(n, 0, "2000 RK4 steps of the closed loop allocated {n} times");
+    assert_eq!(
+        n, 0,
+        "2000 RK4 steps of the closed loop allocated {n} times"
+    );
     // And it is the paper's loop: 20 time constants later the target is 2 m straight ahead.
     let s = feature_map(&Point2::new(q[0], q[1]), 1.0);
     assert!((s - Vector2::new(0.0, 2.0)).norm() < 1e-6, "{s}");
@@ -145,7 +156,16 @@ fn embedded_rk4_closed_loop_does_not_allocate() {
 fn scenario_rk4_closed_loop_does_not_allocate() {
     use evs_core::Scenario;
     let law = paper_controller(Matrix2::new(1.5, 0.4, -0.2, 0.7));
-    let sc = Scenario::new(Point2::new(6.0, 3.0), Vector3::zeros(), law, 0.01, 20.0, 1e-3, 0.0).unwrap();
+    let sc = Scenario::new(
+        Point2::new(6.0, 3.0),
+        Vector3::zeros(),
+        law,
+        0.01,
+        20.0,
+        1e-3,
+        0.0,
+    )
+    .unwrap();
     let (q, n) = allocations_in(|| {
         let mut q = sc.initial_state();
         for _ in 0..sc.steps {
@@ -153,7 +173,11 @@ fn scenario_rk4_closed_loop_does_not_allocate() {
         }
         q
     });
-    assert_eq!(n, 0, "{} RK4 steps of Scenario::closed_loop_rate allocated {n} times", sc.steps);
+    assert_eq!(
+        n, 0,
+        "{} RK4 steps of Scenario::closed_loop_rate allocated {n} times",
+        sc.steps
+    );
     assert!(q.iter().all(|v| v.is_finite()));
 }
 
@@ -162,30 +186,86 @@ fn scenario_rk4_closed_loop_does_not_allocate() {
 #[cfg(feature = "std")]
 #[test]
 fn stack_simulation_allocates_per_trajectory_not_per_step() {
-    use evs_core::stack::{Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackScenario, simulate_stack};
+    use evs_core::stack::{
+        Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackScenario,
+        simulate_stack,
+    };
     use nalgebra::{DMatrix, DVector};
-    let run = |duration: f64, robot: Robot, landmarks: Vec<[f64; 3]>, sensors: Vec<Sensor>, desired: Vec<f64>, pose: &[f64]| {
+    let run = |duration: f64,
+               robot: Robot,
+               landmarks: Vec<[f64; 3]>,
+               sensors: Vec<Sensor>,
+               desired: Vec<f64>,
+               pose: &[f64]| {
         let stack = Stack::new(robot, landmarks, sensors).unwrap();
         let k = stack.features();
-        let c = StackController::new(&stack, DMatrix::identity(k, k), DVector::from_vec(desired), Inversion::Auto, 1e8, 1e-3).unwrap();
+        let c = StackController::new(
+            &stack,
+            DMatrix::identity(k, k),
+            DVector::from_vec(desired),
+            Inversion::Auto,
+            1e8,
+            1e-3,
+        )
+        .unwrap();
         let sc = StackScenario::new(stack, c, pose, 0.01, duration, 1e-3, 0.0).unwrap();
         let (tr, n) = allocations_in(|| simulate_stack(&sc, sc.steps + 1));
-        assert_eq!(tr.outcome.steps_run, sc.steps, "the run must not stop early");
+        assert_eq!(
+            tr.outcome.steps_run, sc.steps,
+            "the run must not stop early"
+        );
         n
     };
     let paper = |duration| {
-        let sensors = vec![Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0), Sensor::new(SensorModel::Range, 0)];
-        run(duration, Robot::unicycle(), vec![[6.0, 3.0, 0.0]], sensors, vec![0.0, 2.0], &[0.0, 0.0, 0.0])
+        let sensors = vec![
+            Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0),
+            Sensor::new(SensorModel::Range, 0),
+        ];
+        run(
+            duration,
+            Robot::unicycle(),
+            vec![[6.0, 3.0, 0.0]],
+            sensors,
+            vec![0.0, 2.0],
+            &[0.0, 0.0, 0.0],
+        )
     };
     // A tall stack (6×2): the QR least-squares path.
     let tall = |duration| {
         let landmarks = vec![[6.0, 3.0, 0.0], [7.0, 2.0, 0.0], [6.5, 4.0, 0.0]];
         let sensors = (0..3)
-            .flat_map(|i| [Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, i), Sensor::new(SensorModel::Range, i)])
+            .flat_map(|i| {
+                [
+                    Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, i),
+                    Sensor::new(SensorModel::Range, i),
+                ]
+            })
             .collect();
-        let s0 = [0.5, 45f64.sqrt(), 2.0 / 7.0, 53f64.sqrt(), 4.0 / 6.5, 58.25f64.sqrt()];
-        run(duration, Robot::unicycle(), landmarks, sensors, s0.to_vec(), &[0.0, 0.0, 0.0])
+        let s0 = [
+            0.5,
+            45f64.sqrt(),
+            2.0 / 7.0,
+            53f64.sqrt(),
+            4.0 / 6.5,
+            58.25f64.sqrt(),
+        ];
+        run(
+            duration,
+            Robot::unicycle(),
+            landmarks,
+            sensors,
+            s0.to_vec(),
+            &[0.0, 0.0, 0.0],
+        )
     };
-    assert_eq!(paper(2.0), paper(20.0), "paper stack: allocations grew with the number of steps");
-    assert_eq!(tall(2.0), tall(20.0), "tall stack: allocations grew with the number of steps");
+    assert_eq!(
+        paper(2.0),
+        paper(20.0),
+        "paper stack: allocations grew with the number of steps"
+    );
+    assert_eq!(
+        tall(2.0),
+        tall(20.0),
+        "tall stack: allocations grew with the number of steps"
+    );
 }

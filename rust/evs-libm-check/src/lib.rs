@@ -12,8 +12,12 @@ mod tests {
     use evs_core::actuation::unicycle_actuation;
     use evs_core::feature::{Features, eta, feature_jacobian, feature_map, feature_map_inverse};
     use evs_core::integrator::rk4_step;
-    use evs_core::jacobian::{composed_interaction_matrix, interaction_matrix, interaction_matrix_inverse};
-    use evs_core::landmark::{landmark_jacobian, landmark_map, landmark_map_xyt, pose_from_landmark, pose_se2};
+    use evs_core::jacobian::{
+        composed_interaction_matrix, interaction_matrix, interaction_matrix_inverse,
+    };
+    use evs_core::landmark::{
+        landmark_jacobian, landmark_map, landmark_map_xyt, pose_from_landmark, pose_se2,
+    };
     use evs_core::safe::{BarrierLaw, SafeSet};
     use evs_core::{Controller, Gain};
     use nalgebra::{Isometry2, Matrix2, Point2, Vector2, Vector3};
@@ -39,25 +43,35 @@ mod tests {
     fn libm_agrees_with_std_to_round_off() {
         // The same formulas on std's f64 methods: libm's sqrt is correctly rounded like std's,
         // its sin/cos are within an ulp or so.
-        for (x, y, th) in grid(0.1, 20.0, 9).flat_map(|x| grid(-20.0, 20.0, 9).flat_map(move |y| grid(-7.0, 7.0, 9).map(move |t| (x, y, t)))) {
+        for (x, y, th) in grid(0.1, 20.0, 9).flat_map(|x| {
+            grid(-20.0, 20.0, 9).flat_map(move |y| grid(-7.0, 7.0, 9).map(move |t| (x, y, t)))
+        }) {
             let s = feature_map(&Point2::new(x, y), 1.3);
             assert_eq!(s[1], (x * x + y * y).sqrt());
             let p = landmark_map_xyt(&Vector3::new(0.0, 0.0, th), &Point2::new(x, y));
             let (sin, cos) = th.sin_cos();
             let q = Vector2::new(cos * x + sin * y, -sin * x + cos * y);
-            assert!((p.coords - q).norm() <= 4.0 * f64::EPSILON * (x.abs() + y.abs()), "{p} vs {q}");
+            assert!(
+                (p.coords - q).norm() <= 4.0 * f64::EPSILON * (x.abs() + y.abs()),
+                "{p} vs {q}"
+            );
         }
     }
 
     #[test]
     fn feature_inverse_inverts_and_jacobian_matches_finite_differences() {
-        for (x, y, l) in grid(0.2, 20.0, 12).flat_map(|x| grid(-20.0, 20.0, 12).flat_map(move |y| grid(0.1, 5.0, 5).map(move |l| (x, y, l)))) {
+        for (x, y, l) in grid(0.2, 20.0, 12).flat_map(|x| {
+            grid(-20.0, 20.0, 12).flat_map(move |y| grid(0.1, 5.0, 5).map(move |l| (x, y, l)))
+        }) {
             let p = Point2::new(x, y);
             let s = feature_map(&p, l);
             assert!((feature_map_inverse(&s, l) - p).norm() <= 1e-12 * (1.0 + p.coords.norm()));
             let analytic = feature_jacobian(&s, l);
             let numeric = fd_jacobian2(|q| feature_map(&Point2::from(q), l), p.coords);
-            assert!((analytic - numeric).abs().max() <= 1e-6 * (1.0 + analytic.abs().max()), "{analytic} vs {numeric}");
+            assert!(
+                (analytic - numeric).abs().max() <= 1e-6 * (1.0 + analytic.abs().max()),
+                "{analytic} vs {numeric}"
+            );
         }
     }
 
@@ -66,26 +80,39 @@ mod tests {
         // For a small time h, g · exp(hξ) is g · (rotation hω, translation hv) to O(h²), which
         // the central difference cancels.
         let h = 1e-6;
-        for (th, px, w) in grid(-3.0, 3.0, 7).flat_map(|t| grid(-10.0, 10.0, 7).flat_map(move |p| grid(-2.0, 2.0, 5).map(move |w| (t, p, w)))) {
+        for (th, px, w) in grid(-3.0, 3.0, 7).flat_map(|t| {
+            grid(-10.0, 10.0, 7).flat_map(move |p| grid(-2.0, 2.0, 5).map(move |w| (t, p, w)))
+        }) {
             let g = pose_se2(0.7, -1.2, th);
             let pw = Point2::new(px, 2.5);
             let xi = Vector3::new(w, 0.8, -0.3);
             let step = |t: f64| g * Isometry2::new(Vector2::new(xi[1], xi[2]) * t, xi[0] * t);
             let fd = (landmark_map(&step(h), &pw) - landmark_map(&step(-h), &pw)) / (2.0 * h);
             let analytic = landmark_jacobian(&landmark_map(&g, &pw)) * xi;
-            assert!((fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()), "{fd} vs {analytic}");
+            assert!(
+                (fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()),
+                "{fd} vs {analytic}"
+            );
             let q = Vector3::new(0.7, -1.2, th);
-            assert!((pose_from_landmark(&landmark_map_xyt(&q, &pw), th, &pw) - q).norm() <= 1e-12 * (1.0 + q.norm() + pw.coords.norm()));
+            assert!(
+                (pose_from_landmark(&landmark_map_xyt(&q, &pw), th, &pw) - q).norm()
+                    <= 1e-12 * (1.0 + q.norm() + pw.coords.norm())
+            );
         }
     }
 
     #[test]
     fn closed_form_j_is_the_product_of_the_maps_and_inverts() {
-        for (g, d, l) in grid(-20.0, 20.0, 15).flat_map(|g| grid(0.01, 50.0, 15).flat_map(move |d| grid(0.05, 10.0, 5).map(move |l| (g, d, l)))) {
+        for (g, d, l) in grid(-20.0, 20.0, 15).flat_map(|g| {
+            grid(0.01, 50.0, 15).flat_map(move |d| grid(0.05, 10.0, 5).map(move |l| (g, d, l)))
+        }) {
             let s = Vector2::new(g, d);
             let j = interaction_matrix(&s, l);
             let b = composed_interaction_matrix(&s, l);
-            assert!((j - b).abs().max() <= 1e-12 * (1.0 + j.abs().max()), "{j} vs {b}");
+            assert!(
+                (j - b).abs().max() <= 1e-12 * (1.0 + j.abs().max()),
+                "{j} vs {b}"
+            );
             let ji = interaction_matrix_inverse(&s, l);
             let cond = j.norm() * ji.norm();
             assert!((j * ji - Matrix2::identity()).abs().max() <= 1e-14 * cond);
@@ -102,7 +129,10 @@ mod tests {
             let s = Vector2::new(g, d);
             let sdot = interaction_matrix(&s, 1.3) * law.step(&s).unwrap();
             let expected = -k * (s - law.desired());
-            assert!((sdot - expected).norm() <= 1e-12 * (1.0 + expected.norm()), "{sdot} vs {expected}");
+            assert!(
+                (sdot - expected).norm() <= 1e-12 * (1.0 + expected.norm()),
+                "{sdot} vs {expected}"
+            );
         }
     }
 
@@ -115,10 +145,16 @@ mod tests {
             let s = Vector2::new(g, d);
             let dpsi = law.psi_jacobian(&s);
             let numeric = fd_jacobian2(|q| law.psi(&q), s);
-            assert!((dpsi - numeric).abs().max() <= 1e-5 * (1.0 + dpsi.abs().max()), "{dpsi} vs {numeric}");
+            assert!(
+                (dpsi - numeric).abs().max() <= 1e-5 * (1.0 + dpsi.abs().max()),
+                "{dpsi} vs {numeric}"
+            );
             let lhs = dpsi * law.feature_rate(&k, &s);
             let rhs = -k * law.psi_error(&s);
-            assert!((lhs - rhs).norm() <= 1e-12 * (1.0 + rhs.norm()), "{lhs} vs {rhs}");
+            assert!(
+                (lhs - rhs).norm() <= 1e-12 * (1.0 + rhs.norm()),
+                "{lhs} vs {rhs}"
+            );
         }
     }
 
@@ -128,7 +164,8 @@ mod tests {
         // With K = diag(k₁, k₂) the features obey s̃(t) = e^{−Kt} s̃(0) exactly; RK4 at
         // dt = 0.01 s follows it to 1e-8.
         let (k1, k2) = (1.0, 0.6);
-        let law = Controller::new(1.0, Gain::diagonal(k1, k2).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
+        let law =
+            Controller::new(1.0, Gain::diagonal(k1, k2).unwrap(), Vector2::new(0.0, 2.0)).unwrap();
         let rate = |q: &Vector3<f64>| -> Result<Vector3<f64>, evs_core::EvsError> {
             let p = Point2::new(q[0], q[1]);
             let u = law.step(&feature_map(&p, 1.0))?;
@@ -141,7 +178,10 @@ mod tests {
             q = rk4_step(rate, &q, 0.01).unwrap();
             let t = i as f64 * 0.01;
             let s = feature_map(&Point2::new(q[0], q[1]), 1.0);
-            let exact = Vector2::new(s0[0] * (-k1 * t).exp(), 2.0 + (s0[1] - 2.0) * (-k2 * t).exp());
+            let exact = Vector2::new(
+                s0[0] * (-k1 * t).exp(),
+                2.0 + (s0[1] - 2.0) * (-k2 * t).exp(),
+            );
             assert!((s - exact).norm() < 1e-8, "t = {t}: {s} vs {exact}");
         }
     }

@@ -5,7 +5,9 @@ use evs_core::controller::{Controller, Gain, Law};
 use evs_core::safe::SafeSet;
 use evs_core::{EvsError, Scenario, feature, jacobian, landmark, simulation};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3};
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -33,7 +35,11 @@ impl From<PyEvsErr> for PyErr {
         };
         let msg = e.to_string();
         Python::attach(|py| {
-            match py.import("evs.errors").and_then(|m| m.getattr(class)).and_then(|c| c.call1((msg.clone(),))) {
+            match py
+                .import("evs.errors")
+                .and_then(|m| m.getattr(class))
+                .and_then(|c| c.call1((msg.clone(),)))
+            {
                 Ok(exc) => PyErr::from_value(exc),
                 Err(_) => PyRuntimeError::new_err(msg),
             }
@@ -44,7 +50,11 @@ impl From<PyEvsErr> for PyErr {
 type EvsResult<T> = Result<T, PyEvsErr>;
 
 fn shape_err(name: &'static str, got: &[usize], expected: &str) -> PyEvsErr {
-    PyEvsErr(EvsError::Shape { name, got: format!("{got:?}"), expected: expected.into() })
+    PyEvsErr(EvsError::Shape {
+        name,
+        got: format!("{got:?}"),
+        expected: expected.into(),
+    })
 }
 
 fn vec2(name: &'static str, a: &PyReadonlyArray1<'_, f64>) -> EvsResult<Vector2<f64>> {
@@ -58,10 +68,15 @@ fn vec2(name: &'static str, a: &PyReadonlyArray1<'_, f64>) -> EvsResult<Vector2<
 /// vector: a `ShapeError` naming it for another shape, an `InvalidParameterError` for values
 /// that are not numbers. Non-finite entries pass (the maps say what they give for them).
 fn vec2_like(name: &'static str, a: &Bound<'_, PyAny>) -> EvsResult<Vector2<f64>> {
-    let arr = a.extract::<numpy::PyArrayLikeDyn<'_, f64, numpy::AllowTypeChange>>().map_err(|_| {
-        let shown = a.repr().map(|r| r.to_string()).unwrap_or_else(|_| a.get_type().to_string());
-        PyEvsErr(EvsError::invalid(name, shown, "must be 2 real numbers"))
-    })?;
+    let arr = a
+        .extract::<numpy::PyArrayLikeDyn<'_, f64, numpy::AllowTypeChange>>()
+        .map_err(|_| {
+            let shown = a
+                .repr()
+                .map(|r| r.to_string())
+                .unwrap_or_else(|_| a.get_type().to_string());
+            PyEvsErr(EvsError::invalid(name, shown, "must be 2 real numbers"))
+        })?;
     let v = arr.as_array();
     match v.shape() {
         [2] => Ok(Vector2::new(v[[0]], v[[1]])),
@@ -91,17 +106,29 @@ fn finite_out<'py, const R: usize, const C: usize>(
     m: &nalgebra::SMatrix<f64, R, C>,
 ) -> EvsResult<Bound<'py, PyAny>> {
     if !m.iter().all(|v| v.is_finite()) {
-        return Err(EvsError::OutOfDomain(format!("{what} overflows at this input (result {:?})", m.as_slice())).into());
+        return Err(EvsError::OutOfDomain(format!(
+            "{what} overflows at this input (result {:?})",
+            m.as_slice()
+        ))
+        .into());
     }
     Ok(if C == 1 {
         PyArray1::from_slice(py, m.as_slice()).into_any()
     } else {
-        let rows: Vec<Vec<f64>> = (0..R).map(|i| (0..C).map(|j| m[(i, j)]).collect()).collect();
-        PyArray2::from_vec2(py, &rows).expect("rectangular by construction").into_any()
+        let rows: Vec<Vec<f64>> = (0..R)
+            .map(|i| (0..C).map(|j| m[(i, j)]).collect())
+            .collect();
+        PyArray2::from_vec2(py, &rows)
+            .expect("rectangular by construction")
+            .into_any()
     })
 }
 
-fn rows_out<'py>(py: Python<'py>, flat: Vec<f64>, cols: usize) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn rows_out<'py>(
+    py: Python<'py>,
+    flat: Vec<f64>,
+    cols: usize,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let n = flat.len() / cols;
     PyArray1::from_vec(py, flat).reshape([n, cols])
 }
@@ -116,10 +143,18 @@ fn controller_of(
     barrier_fov: Option<f64>,
     barrier_min_range: f64,
 ) -> EvsResult<Controller> {
-    let c = Controller::new(focal_length, Gain::new(mat2("gain", gain)?)?, vec2("desired", desired)?)?;
+    let c = Controller::new(
+        focal_length,
+        Gain::new(mat2("gain", gain)?)?,
+        vec2("desired", desired)?,
+    )?;
     match law {
         "evs" => Ok(c),
-        "barrier" => Ok(c.with_barrier(SafeSet::from_fov(barrier_fov, focal_length, barrier_min_range)?)?),
+        "barrier" => Ok(c.with_barrier(SafeSet::from_fov(
+            barrier_fov,
+            focal_length,
+            barrier_min_range,
+        )?)?),
         other => Err(EvsError::invalid("law", other, "must be \"evs\" or \"barrier\"").into()),
     }
 }
@@ -148,10 +183,19 @@ impl PyScenario {
         barrier_fov: Option<f64>,
         barrier_min_range: f64,
     ) -> EvsResult<Self> {
-        let controller = controller_of(focal_length, &gain, &desired, law, barrier_fov, barrier_min_range)?;
+        let controller = controller_of(
+            focal_length,
+            &gain,
+            &desired,
+            law,
+            barrier_fov,
+            barrier_min_range,
+        )?;
         let target = Point2::from(vec2("target", &target)?);
         let pose = vec3("initial_pose", &initial_pose)?;
-        Ok(PyScenario(Scenario::new(target, pose, controller, dt, duration, tolerance, min_range)?))
+        Ok(PyScenario(Scenario::new(
+            target, pose, controller, dt, duration, tolerance, min_range,
+        )?))
     }
 
     #[getter]
@@ -191,15 +235,33 @@ impl PyBarrierLaw {
         Ok(self.0.set().contains(&vec2_like("s", s)?))
     }
     /// ψ(s), (2,); NaN or inf outside Ω.
-    fn psi<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
-        Ok(PyArray1::from_slice(py, self.0.psi(&vec2_like("s", s)?).as_slice()))
+    fn psi<'py>(
+        &self,
+        py: Python<'py>,
+        s: &Bound<'py, PyAny>,
+    ) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+        Ok(PyArray1::from_slice(
+            py,
+            self.0.psi(&vec2_like("s", s)?).as_slice(),
+        ))
     }
     /// ψ(s) − ψ(s*), (2,), the reading clamped into Ω.
-    fn psi_error<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
-        Ok(PyArray1::from_slice(py, self.0.psi_error(&vec2_like("s", s)?).as_slice()))
+    fn psi_error<'py>(
+        &self,
+        py: Python<'py>,
+        s: &Bound<'py, PyAny>,
+    ) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+        Ok(PyArray1::from_slice(
+            py,
+            self.0.psi_error(&vec2_like("s", s)?).as_slice(),
+        ))
     }
     /// Dψ(s), (2, 2); `OutOfDomainError` outside Ω, where it means nothing.
-    fn psi_jacobian<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyAny>> {
+    fn psi_jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        s: &Bound<'py, PyAny>,
+    ) -> EvsResult<Bound<'py, PyAny>> {
         let s = vec2_like("s", s)?;
         let set = self.0.set();
         if !set.contains(&s) {
@@ -215,8 +277,15 @@ impl PyBarrierLaw {
         finite_out(py, "Dψ", &self.0.psi_jacobian(&s))
     }
     /// ṡ* = −Dψ(s)⁻¹ K (ψ(s) − ψ(s*)), (2,), with the scenario's K.
-    fn feature_rate<'py>(&self, py: Python<'py>, s: &Bound<'py, PyAny>) -> EvsResult<Bound<'py, PyArray1<f64>>> {
-        Ok(PyArray1::from_slice(py, self.1.feature_rate(&vec2_like("s", s)?).as_slice()))
+    fn feature_rate<'py>(
+        &self,
+        py: Python<'py>,
+        s: &Bound<'py, PyAny>,
+    ) -> EvsResult<Bound<'py, PyArray1<f64>>> {
+        Ok(PyArray1::from_slice(
+            py,
+            self.1.feature_rate(&vec2_like("s", s)?).as_slice(),
+        ))
     }
 }
 
@@ -232,7 +301,12 @@ struct PyRealism {
 impl PyRealism {
     fn for_scenario(&self, sc: &Scenario) -> EvsResult<evs_core::realism::Realism> {
         if self.dt != sc.dt {
-            return Err(EvsError::invalid("realism.dt", self.dt, format!("must equal the scenario's dt = {:?}", sc.dt)).into());
+            return Err(EvsError::invalid(
+                "realism.dt",
+                self.dt,
+                format!("must equal the scenario's dt = {:?}", sc.dt),
+            )
+            .into());
         }
         Ok(self.real)
     }
@@ -291,12 +365,24 @@ impl PyRealism {
     ) -> EvsResult<Self> {
         use evs_core::baseline::{Baseline, InteractionAt};
         if baseline_depth_from != "size" {
-            return Err(EvsError::invalid("baseline.depth_from", baseline_depth_from, "must be \"size\" (depth from the apparent size)").into());
+            return Err(EvsError::invalid(
+                "baseline.depth_from",
+                baseline_depth_from,
+                "must be \"size\" (depth from the apparent size)",
+            )
+            .into());
         }
         let interaction = match baseline_interaction {
             "current" => InteractionAt::Current,
             "desired" => InteractionAt::Desired,
-            other => return Err(EvsError::invalid("baseline.interaction", other, "must be \"current\" or \"desired\"").into()),
+            other => {
+                return Err(EvsError::invalid(
+                    "baseline.interaction",
+                    other,
+                    "must be \"current\" or \"desired\"",
+                )
+                .into());
+            }
         };
         let baseline = Baseline {
             target_size: baseline_target_size,
@@ -308,18 +394,29 @@ impl PyRealism {
         let baseline = match law {
             "evs" => None,
             "ibvs" => Some(baseline),
-            other => return Err(EvsError::invalid("law", other, "must be \"evs\" or \"ibvs\"").into()),
+            other => {
+                return Err(EvsError::invalid("law", other, "must be \"evs\" or \"ibvs\"").into());
+            }
         };
         use evs_core::realism::{Actuator, Realism, Saturation, TargetMotion, Timing};
         use evs_core::sensors::{Calibration, Camera, Sonar};
         let mode = match saturation {
             "clamp" => Saturation::Clamp,
             "scale" => Saturation::Scale,
-            other => return Err(EvsError::invalid("actuator.mode", other, "must be \"clamp\" or \"scale\"").into()),
+            other => {
+                return Err(EvsError::invalid(
+                    "actuator.mode",
+                    other,
+                    "must be \"clamp\" or \"scale\"",
+                )
+                .into());
+            }
         };
         let target = match target_motion {
             "static" => TargetMotion::Static,
-            "linear" => TargetMotion::Linear { velocity: Vector2::new(target_velocity.0, target_velocity.1) },
+            "linear" => TargetMotion::Linear {
+                velocity: Vector2::new(target_velocity.0, target_velocity.1),
+            },
             "circular" => TargetMotion::Circular {
                 center: target_center.map(|(x, y)| Point2::new(x, y)),
                 radius: target_radius,
@@ -327,17 +424,40 @@ impl PyRealism {
                 phase: target_phase,
             },
             other => {
-                return Err(EvsError::invalid("target_motion.kind", other, "must be \"static\", \"linear\" or \"circular\"").into());
+                return Err(EvsError::invalid(
+                    "target_motion.kind",
+                    other,
+                    "must be \"static\", \"linear\" or \"circular\"",
+                )
+                .into());
             }
         };
         let timing = match control_period {
             Some(period) => Some(Timing::from_period(period, dt, latency)?),
-            None => Some(Timing { steps_per_sample: 1, latency }),
+            None => Some(Timing {
+                steps_per_sample: 1,
+                latency,
+            }),
         };
         evs_core::error::positive("dt", dt)?;
         let real = Realism {
-            camera: Camera { focal_mm, pixels_per_mm, pixel_noise, quantize, fov, offset: Vector2::new(camera_offset.0, camera_offset.1) },
-            sonar: Sonar { speed_of_sound, ring_radius, transducers, beam_width, range_noise, range_resolution, max_range },
+            camera: Camera {
+                focal_mm,
+                pixels_per_mm,
+                pixel_noise,
+                quantize,
+                fov,
+                offset: Vector2::new(camera_offset.0, camera_offset.1),
+            },
+            sonar: Sonar {
+                speed_of_sound,
+                ring_radius,
+                transducers,
+                beam_width,
+                range_noise,
+                range_resolution,
+                max_range,
+            },
             calibration: Calibration {
                 focal_mm: est_focal_mm,
                 speed_of_sound: est_speed_of_sound,
@@ -388,8 +508,12 @@ fn simulate<'py>(
     let (tr, measured) = py.detach(|| match real {
         None => (simulation::simulate_decimated(&sc, every), None),
         Some(real) => {
-            let run = evs_core::realism::simulate_real(&sc, &real, &sc.controller, seed, index, every);
-            (run.history.expect("recorded"), Some((run.measured, run.target_path)))
+            let run =
+                evs_core::realism::simulate_real(&sc, &real, &sc.controller, seed, index, every);
+            (
+                run.history.expect("recorded"),
+                Some((run.measured, run.target_path)),
+            )
         }
     });
     let o = tr.outcome;
@@ -408,18 +532,33 @@ fn simulate<'py>(
     d.set_item("path_length", o.path_length)?;
     d.set_item("min_range", o.min_range)?;
     d.set_item("max_abs_bearing", o.max_abs_bearing)?;
-    d.set_item("peak_abs_u", PyArray1::from_slice(py, o.peak_abs_u.as_slice()))?;
+    d.set_item(
+        "peak_abs_u",
+        PyArray1::from_slice(py, o.peak_abs_u.as_slice()),
+    )?;
     Ok(d)
 }
 
 #[pyfunction]
-fn feature_map<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
+fn feature_map<'py>(
+    py: Python<'py>,
+    p: PyReadonlyArray1<'py, f64>,
+    focal_length: f64,
+) -> EvsResult<Bound<'py, PyAny>> {
     evs_core::error::positive("focal_length", focal_length)?;
     let p = vec2("p", &p)?;
     if !(p.x > 0.0 && p.y.is_finite() && p.x.is_finite()) {
-        return Err(EvsError::OutOfDomain(format!("h is defined for x > 0 (target in front of the camera), got p = [{}, {}]", p.x, p.y)).into());
+        return Err(EvsError::OutOfDomain(format!(
+            "h is defined for x > 0 (target in front of the camera), got p = [{}, {}]",
+            p.x, p.y
+        ))
+        .into());
     }
-    finite_out(py, "h(p)", &feature::feature_map(&Point2::from(p), focal_length))
+    finite_out(
+        py,
+        "h(p)",
+        &feature::feature_map(&Point2::from(p), focal_length),
+    )
 }
 
 fn checked_features(s: &PyReadonlyArray1<'_, f64>, focal_length: f64) -> EvsResult<Vector2<f64>> {
@@ -431,50 +570,98 @@ fn checked_features(s: &PyReadonlyArray1<'_, f64>, focal_length: f64) -> EvsResu
 }
 
 #[pyfunction]
-fn feature_map_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
+fn feature_map_inverse<'py>(
+    py: Python<'py>,
+    s: PyReadonlyArray1<'py, f64>,
+    focal_length: f64,
+) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
-    finite_out(py, "h⁻¹(s)", &feature::feature_map_inverse(&s, focal_length).coords)
+    finite_out(
+        py,
+        "h⁻¹(s)",
+        &feature::feature_map_inverse(&s, focal_length).coords,
+    )
 }
 
 #[pyfunction]
-fn feature_jacobian<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
+fn feature_jacobian<'py>(
+    py: Python<'py>,
+    s: PyReadonlyArray1<'py, f64>,
+    focal_length: f64,
+) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
     finite_out(py, "J_h", &feature::feature_jacobian(&s, focal_length))
 }
 
 #[pyfunction]
-fn interaction_matrix<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
+fn interaction_matrix<'py>(
+    py: Python<'py>,
+    s: PyReadonlyArray1<'py, f64>,
+    focal_length: f64,
+) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
     finite_out(py, "J", &jacobian::interaction_matrix(&s, focal_length))
 }
 
 #[pyfunction]
-fn interaction_matrix_inverse<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
+fn interaction_matrix_inverse<'py>(
+    py: Python<'py>,
+    s: PyReadonlyArray1<'py, f64>,
+    focal_length: f64,
+) -> EvsResult<Bound<'py, PyAny>> {
     let s = checked_features(&s, focal_length)?;
-    finite_out(py, "J⁻¹", &jacobian::interaction_matrix_inverse(&s, focal_length))
+    finite_out(
+        py,
+        "J⁻¹",
+        &jacobian::interaction_matrix_inverse(&s, focal_length),
+    )
 }
 
 #[pyfunction]
-fn landmark_map<'py>(py: Python<'py>, pose: PyReadonlyArray1<'py, f64>, target: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyAny>> {
+fn landmark_map<'py>(
+    py: Python<'py>,
+    pose: PyReadonlyArray1<'py, f64>,
+    target: PyReadonlyArray1<'py, f64>,
+) -> EvsResult<Bound<'py, PyAny>> {
     let pose = vec3("pose", &pose)?;
     let target = vec2("target", &target)?;
     if !(pose.iter().chain(target.iter()).all(|v| v.is_finite())) {
-        return Err(EvsError::invalid("pose/target", format!("{pose:?} {target:?}"), "must be finite").into());
+        return Err(EvsError::invalid(
+            "pose/target",
+            format!("{pose:?} {target:?}"),
+            "must be finite",
+        )
+        .into());
     }
-    finite_out(py, "ℓ(g)", &landmark::landmark_map_xyt(&pose, &Point2::from(target)).coords)
+    finite_out(
+        py,
+        "ℓ(g)",
+        &landmark::landmark_map_xyt(&pose, &Point2::from(target)).coords,
+    )
 }
 
 #[pyfunction]
-fn ibvs_interaction_matrix<'py>(py: Python<'py>, s: PyReadonlyArray1<'py, f64>, focal_length: f64) -> EvsResult<Bound<'py, PyAny>> {
+fn ibvs_interaction_matrix<'py>(
+    py: Python<'py>,
+    s: PyReadonlyArray1<'py, f64>,
+    focal_length: f64,
+) -> EvsResult<Bound<'py, PyAny>> {
     evs_core::error::positive("focal_length", focal_length)?;
     let s = vec2("s", &s)?;
     evs_core::error::finite("s[0] (gamma)", s[0])?;
     evs_core::error::positive("s[1] (Z)", s[1])?;
-    finite_out(py, "L", &evs_core::baseline::ibvs_interaction_matrix(&s, focal_length))
+    finite_out(
+        py,
+        "L",
+        &evs_core::baseline::ibvs_interaction_matrix(&s, focal_length),
+    )
 }
 
 #[pyfunction]
-fn landmark_jacobian<'py>(py: Python<'py>, p: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyAny>> {
+fn landmark_jacobian<'py>(
+    py: Python<'py>,
+    p: PyReadonlyArray1<'py, f64>,
+) -> EvsResult<Bound<'py, PyAny>> {
     let p = vec2("p", &p)?;
     finite_out(py, "J_ℓ", &landmark::landmark_jacobian(&Point2::from(p)))
 }
@@ -495,11 +682,22 @@ impl PyController {
         barrier_fov: Option<f64>,
         barrier_min_range: f64,
     ) -> EvsResult<Self> {
-        Ok(PyController(controller_of(focal_length, &gain, &desired, law, barrier_fov, barrier_min_range)?))
+        Ok(PyController(controller_of(
+            focal_length,
+            &gain,
+            &desired,
+            law,
+            barrier_fov,
+            barrier_min_range,
+        )?))
     }
 
     /// `u = J(s)⁻¹ K (s* − s)`, or `u = J(s)⁻¹ ṡ*` of the barrier law.
-    fn step<'py>(&self, py: Python<'py>, s: PyReadonlyArray1<'py, f64>) -> EvsResult<Bound<'py, PyAny>> {
+    fn step<'py>(
+        &self,
+        py: Python<'py>,
+        s: PyReadonlyArray1<'py, f64>,
+    ) -> EvsResult<Bound<'py, PyAny>> {
         let s = vec2("s", &s)?;
         finite_out(py, "u", &self.0.step(&s)?)
     }
@@ -535,10 +733,22 @@ impl CancelToken {
 
 /// A C-contiguous float64 array of the given trailing shape, as a flat slice, or a
 /// `ShapeError` that says what was wrong.
-fn rows<'a>(name: &'static str, a: &'a Bound<'_, PyAny>, trailing: &[usize], expected: &str) -> EvsResult<numpy::PyReadonlyArrayDyn<'a, f64>> {
+fn rows<'a>(
+    name: &'static str,
+    a: &'a Bound<'_, PyAny>,
+    trailing: &[usize],
+    expected: &str,
+) -> EvsResult<numpy::PyReadonlyArrayDyn<'a, f64>> {
     let arr = a.cast::<numpy::PyArrayDyn<f64>>().map_err(|_| {
-        let dtype = a.getattr("dtype").map(|d| d.to_string()).unwrap_or_else(|_| a.get_type().to_string());
-        PyEvsErr(EvsError::Shape { name, got: format!("dtype {dtype}"), expected: format!("a float64 numpy array {expected}") })
+        let dtype = a
+            .getattr("dtype")
+            .map(|d| d.to_string())
+            .unwrap_or_else(|_| a.get_type().to_string());
+        PyEvsErr(EvsError::Shape {
+            name,
+            got: format!("dtype {dtype}"),
+            expected: format!("a float64 numpy array {expected}"),
+        })
     })?;
     let ro = arr.readonly();
     let shape = ro.shape();
@@ -546,34 +756,62 @@ fn rows<'a>(name: &'static str, a: &'a Bound<'_, PyAny>, trailing: &[usize], exp
         return Err(shape_err(name, shape, expected));
     }
     if !ro.is_c_contiguous() {
-        return Err(PyEvsErr(EvsError::Shape { name, got: "a non-contiguous array".into(), expected: format!("C-contiguous {expected} (use numpy.ascontiguousarray)") }));
+        return Err(PyEvsErr(EvsError::Shape {
+            name,
+            got: "a non-contiguous array".into(),
+            expected: format!("C-contiguous {expected} (use numpy.ascontiguousarray)"),
+        }));
     }
     Ok(ro)
 }
 
 /// A batch's per-row gains: the form (an index into `forms`, the trailing shapes) chosen by
 /// the array's number of dimensions (the last form if none has it), validated by [`rows`].
-fn gain_rows<'a>(g: &'a Bound<'_, PyAny>, forms: &[&[usize]], expected: &str) -> EvsResult<(numpy::PyReadonlyArrayDyn<'a, f64>, usize)> {
-    let ndim = g.getattr("ndim").and_then(|d| d.extract::<usize>()).unwrap_or(0);
-    let form = forms.iter().position(|t| t.len() + 1 == ndim).unwrap_or(forms.len() - 1);
+fn gain_rows<'a>(
+    g: &'a Bound<'_, PyAny>,
+    forms: &[&[usize]],
+    expected: &str,
+) -> EvsResult<(numpy::PyReadonlyArrayDyn<'a, f64>, usize)> {
+    let ndim = g
+        .getattr("ndim")
+        .and_then(|d| d.extract::<usize>())
+        .unwrap_or(0);
+    let form = forms
+        .iter()
+        .position(|t| t.len() + 1 == ndim)
+        .unwrap_or(forms.len() - 1);
     Ok((rows("gains", g, forms[form], expected)?, form))
 }
 
 /// The core's options of a batch: `workers` threads (None: all cores; 0 refused) and the
 /// token's cancel flag and progress counter.
-fn batch_options<'a>(workers: Option<usize>, cancel: Option<&'a Bound<'_, CancelToken>>) -> EvsResult<evs_core::batch::BatchOptions<'a>> {
+fn batch_options<'a>(
+    workers: Option<usize>,
+    cancel: Option<&'a Bound<'_, CancelToken>>,
+) -> EvsResult<evs_core::batch::BatchOptions<'a>> {
     if workers == Some(0) {
         return Err(EvsError::invalid("workers", 0, "must be >= 1 or None").into());
     }
     let token = cancel.map(|c| c.get());
-    Ok(evs_core::batch::BatchOptions { threads: workers, cancel: token.map(|t| &*t.cancelled), completed: token.map(|t| &*t.completed) })
+    Ok(evs_core::batch::BatchOptions {
+        threads: workers,
+        cancel: token.map(|t| &*t.cancelled),
+        completed: token.map(|t| &*t.completed),
+    })
 }
 
 /// The data of an array validated by [`rows`], as a slice; a `ShapeError` naming it if its
 /// buffer is misaligned (the engine reads aligned float64).
-fn aligned_slice<'a>(name: &'static str, a: &'a numpy::PyReadonlyArrayDyn<'_, f64>) -> EvsResult<&'a [f64]> {
+fn aligned_slice<'a>(
+    name: &'static str,
+    a: &'a numpy::PyReadonlyArrayDyn<'_, f64>,
+) -> EvsResult<&'a [f64]> {
     a.as_slice().map_err(|_| {
-        PyEvsErr(EvsError::Shape { name, got: "a misaligned array".into(), expected: "an aligned array (use numpy.require(a, requirements='CA'))".into() })
+        PyEvsErr(EvsError::Shape {
+            name,
+            got: "a misaligned array".into(),
+            expected: "an aligned array (use numpy.require(a, requirements='CA'))".into(),
+        })
     })
 }
 
@@ -596,43 +834,119 @@ fn batch_simulate<'py>(
     use evs_core::batch::{BatchGains, simulate_batch};
     let sc = scenario.get().0;
     let poses = rows("initial_poses", poses, &[3], "of shape (N, 3)")?;
-    let gains = gains.map(|g| gain_rows(g, &[&[2], &[2, 2]], "of shape (N, 2) or (N, 2, 2)")).transpose()?;
+    let gains = gains
+        .map(|g| gain_rows(g, &[&[2], &[2, 2]], "of shape (N, 2) or (N, 2, 2)"))
+        .transpose()?;
     let opts = batch_options(workers, cancel)?;
     let pose_slice = aligned_slice("initial_poses", &poses)?;
     let gain_sel = match &gains {
         None => BatchGains::Scenario,
         Some((g, form)) => {
             let sl = aligned_slice("gains", g)?;
-            if *form == 1 { BatchGains::Full(sl) } else { BatchGains::Diagonal(sl) }
+            if *form == 1 {
+                BatchGains::Full(sl)
+            } else {
+                BatchGains::Diagonal(sl)
+            }
         }
     };
     let real = realism.map(|r| r.get().for_scenario(&sc)).transpose()?;
     let outcomes = py
         .detach(|| match real {
             None => simulate_batch(&sc, pose_slice, gain_sel, &opts),
-            Some(real) => evs_core::realism::simulate_batch_real(&sc, &real, pose_slice, gain_sel, seed, first_index, &opts),
+            Some(real) => evs_core::realism::simulate_batch_real(
+                &sc,
+                &real,
+                pose_slice,
+                gain_sel,
+                seed,
+                first_index,
+                &opts,
+            ),
         })
         .map_err(PyEvsErr)?;
     outcome_columns(py, &outcomes, sc.dt)
 }
 
-fn outcome_columns<'py>(py: Python<'py>, outcomes: &[evs_core::Outcome], dt: f64) -> PyResult<Bound<'py, PyDict>> {
-    let col = |f: &dyn Fn(&evs_core::Outcome) -> f64| -> Vec<f64> { outcomes.iter().map(f).collect() };
-    let col2 = |f: &dyn Fn(&evs_core::Outcome) -> [f64; 2]| -> Vec<f64> { outcomes.iter().flat_map(f).collect() };
+fn outcome_columns<'py>(
+    py: Python<'py>,
+    outcomes: &[evs_core::Outcome],
+    dt: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let col =
+        |f: &dyn Fn(&evs_core::Outcome) -> f64| -> Vec<f64> { outcomes.iter().map(f).collect() };
+    let col2 = |f: &dyn Fn(&evs_core::Outcome) -> [f64; 2]| -> Vec<f64> {
+        outcomes.iter().flat_map(f).collect()
+    };
     let d = PyDict::new(py);
-    d.set_item("final_pose", rows_out(py, outcomes.iter().flat_map(|o| o.final_pose.iter().copied()).collect(), 3)?)?;
-    d.set_item("final_s", rows_out(py, col2(&|o| [o.final_s[0], o.final_s[1]]), 2)?)?;
-    d.set_item("final_error", rows_out(py, col2(&|o| [o.final_error[0], o.final_error[1]]), 2)?)?;
-    d.set_item("status", PyArray1::from_vec(py, outcomes.iter().map(|o| o.status as u8).collect::<Vec<u8>>()))?;
-    d.set_item("converged", PyArray1::from_vec(py, outcomes.iter().map(|o| o.converged()).collect::<Vec<bool>>()))?;
-    d.set_item("convergence_time", PyArray1::from_vec(py, col(&|o| o.convergence_time)))?;
-    d.set_item("path_length", PyArray1::from_vec(py, col(&|o| o.path_length)))?;
+    d.set_item(
+        "final_pose",
+        rows_out(
+            py,
+            outcomes
+                .iter()
+                .flat_map(|o| o.final_pose.iter().copied())
+                .collect(),
+            3,
+        )?,
+    )?;
+    d.set_item(
+        "final_s",
+        rows_out(py, col2(&|o| [o.final_s[0], o.final_s[1]]), 2)?,
+    )?;
+    d.set_item(
+        "final_error",
+        rows_out(py, col2(&|o| [o.final_error[0], o.final_error[1]]), 2)?,
+    )?;
+    d.set_item(
+        "status",
+        PyArray1::from_vec(
+            py,
+            outcomes.iter().map(|o| o.status as u8).collect::<Vec<u8>>(),
+        ),
+    )?;
+    d.set_item(
+        "converged",
+        PyArray1::from_vec(
+            py,
+            outcomes
+                .iter()
+                .map(|o| o.converged())
+                .collect::<Vec<bool>>(),
+        ),
+    )?;
+    d.set_item(
+        "convergence_time",
+        PyArray1::from_vec(py, col(&|o| o.convergence_time)),
+    )?;
+    d.set_item(
+        "path_length",
+        PyArray1::from_vec(py, col(&|o| o.path_length)),
+    )?;
     d.set_item("min_range", PyArray1::from_vec(py, col(&|o| o.min_range)))?;
-    d.set_item("max_abs_bearing", PyArray1::from_vec(py, col(&|o| o.max_abs_bearing)))?;
-    d.set_item("peak_abs_u", rows_out(py, col2(&|o| [o.peak_abs_u[0], o.peak_abs_u[1]]), 2)?)?;
-    d.set_item("samples", PyArray1::from_vec(py, outcomes.iter().map(|o| o.samples as i64).collect::<Vec<i64>>()))?;
+    d.set_item(
+        "max_abs_bearing",
+        PyArray1::from_vec(py, col(&|o| o.max_abs_bearing)),
+    )?;
+    d.set_item(
+        "peak_abs_u",
+        rows_out(py, col2(&|o| [o.peak_abs_u[0], o.peak_abs_u[1]]), 2)?,
+    )?;
+    d.set_item(
+        "samples",
+        PyArray1::from_vec(
+            py,
+            outcomes
+                .iter()
+                .map(|o| o.samples as i64)
+                .collect::<Vec<i64>>(),
+        ),
+    )?;
     // Time of the last simulated sample (0 for a start outside the domain).
-    d.set_item("end_time", PyArray1::from_vec(py, col(&|o| o.samples.saturating_sub(1) as f64 * dt)))?;
+    d.set_item(
+        "end_time",
+        PyArray1::from_vec(py, col(&|o| o.samples.saturating_sub(1) as f64 * dt)),
+    )?;
     Ok(d)
 }
 
@@ -661,7 +975,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(landmark_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(ibvs_interaction_matrix, m)?)?;
     stack::register(m)?;
-    m.add("STATUS_NAMES", simulation::Status::ALL.map(|s| s.name()).to_vec())?;
+    m.add(
+        "STATUS_NAMES",
+        simulation::Status::ALL.map(|s| s.name()).to_vec(),
+    )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

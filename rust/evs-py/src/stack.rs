@@ -2,15 +2,21 @@
 //! `stack_batch_simulate` over `evs_core::stack`. Conversion, GIL release and error mapping
 //! only (docs/dev/stack-api.md, "Python bindings").
 
-use super::{CancelToken, EvsResult, PyEvsErr, aligned_slice, batch_options, gain_rows, rows, rows_out, shape_err};
+use super::{
+    CancelToken, EvsResult, PyEvsErr, aligned_slice, batch_options, gain_rows, rows, rows_out,
+    shape_err,
+};
 use evs_core::EvsError;
 use evs_core::simulation::MAX_RECORDED_SAMPLES;
 use evs_core::stack::{
-    Inversion, Mount, Robot, Sensor, SensorModel, Space, Stack, StackController, StackGains, StackOutcome, StackScenario,
-    recorded_samples, simulate_stack, simulate_stack_batch,
+    Inversion, Mount, Robot, Sensor, SensorModel, Space, Stack, StackController, StackGains,
+    StackOutcome, StackScenario, recorded_samples, simulate_stack, simulate_stack_batch,
 };
 use nalgebra::{DMatrix, DVector};
-use numpy::{IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
@@ -18,7 +24,12 @@ fn space_from(name: &str) -> EvsResult<Space> {
     match name {
         "planar" => Ok(Space::Planar),
         "spatial" => Ok(Space::Spatial),
-        other => Err(EvsError::invalid("space", other, "must be \"planar\" (SE(2)) or \"spatial\" (SE(3))").into()),
+        other => Err(EvsError::invalid(
+            "space",
+            other,
+            "must be \"planar\" (SE(2)) or \"spatial\" (SE(3))",
+        )
+        .into()),
     }
 }
 
@@ -28,13 +39,25 @@ fn inversion_from(name: &str) -> EvsResult<Inversion> {
         "exact" => Ok(Inversion::Exact),
         "pinv" => Ok(Inversion::PseudoInverse),
         "dls" => Ok(Inversion::DampedLeastSquares),
-        other => Err(EvsError::invalid("inversion", other, "must be \"auto\", \"exact\", \"pinv\" or \"dls\"").into()),
+        other => Err(EvsError::invalid(
+            "inversion",
+            other,
+            "must be \"auto\", \"exact\", \"pinv\" or \"dls\"",
+        )
+        .into()),
     }
 }
 
 /// A contiguous 1-D array as a slice, or a `ShapeError` naming it.
-fn slice<'a>(name: &'static str, a: &'a PyReadonlyArray1<'_, f64>, len: Option<usize>) -> EvsResult<&'a [f64]> {
-    let expected = len.map_or_else(|| "a C-contiguous 1-D array".to_string(), |n| format!("({n},)"));
+fn slice<'a>(
+    name: &'static str,
+    a: &'a PyReadonlyArray1<'_, f64>,
+    len: Option<usize>,
+) -> EvsResult<&'a [f64]> {
+    let expected = len.map_or_else(
+        || "a C-contiguous 1-D array".to_string(),
+        |n| format!("({n},)"),
+    );
     match a.as_slice() {
         Ok(s) if len.is_none_or(|n| s.len() == n) => Ok(s),
         _ => Err(shape_err(name, a.shape(), &expected)),
@@ -50,51 +73,99 @@ fn matrix_in(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
 /// A `DMatrix` as a C-ordered (rows, cols) array.
 fn matrix_out<'py>(py: Python<'py>, m: &DMatrix<f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (r, c) = m.shape();
-    let flat: Vec<f64> = (0..r).flat_map(|i| (0..c).map(move |j| m[(i, j)])).collect();
+    let flat: Vec<f64> = (0..r)
+        .flat_map(|i| (0..c).map(move |j| m[(i, j)]))
+        .collect();
     flat.into_pyarray(py).reshape([r, c])
 }
 
 fn bad_sensor(i: usize, key: &str, value: impl std::fmt::Debug, reason: &str) -> PyEvsErr {
-    PyEvsErr(EvsError::invalid("sensor", format!("sensors[{i}].{key} = {value:?}"), reason.to_string()))
+    PyEvsErr(EvsError::invalid(
+        "sensor",
+        format!("sensors[{i}].{key} = {value:?}"),
+        reason.to_string(),
+    ))
 }
 
 const SENSOR_KEYS: [&str; 5] = ["model", "landmark", "focal_length", "mount", "fov"];
 
 /// One sensor from its dict (`model`, `landmark`, `focal_length`, `mount`, `fov`).
 fn sensor_from(i: usize, d: &Bound<'_, PyAny>, space: Space) -> PyResult<Sensor> {
-    let d = d.cast::<PyDict>().map_err(|_| bad_sensor(i, "", d.to_string(), "must be a dict of model, landmark, ..."))?;
+    let d = d.cast::<PyDict>().map_err(|_| {
+        bad_sensor(
+            i,
+            "",
+            d.to_string(),
+            "must be a dict of model, landmark, ...",
+        )
+    })?;
     for key in d.keys() {
         let k: String = key.extract().unwrap_or_default();
         if !SENSOR_KEYS.contains(&k.as_str()) {
-            return Err(bad_sensor(i, &k, key.to_string(), &format!("unknown key; known: {SENSOR_KEYS:?}")).into());
+            return Err(bad_sensor(
+                i,
+                &k,
+                key.to_string(),
+                &format!("unknown key; known: {SENSOR_KEYS:?}"),
+            )
+            .into());
         }
     }
-    let get = |key: &str| -> PyResult<Option<Bound<'_, PyAny>>> { Ok(d.get_item(key)?.filter(|v| !v.is_none())) };
+    let get = |key: &str| -> PyResult<Option<Bound<'_, PyAny>>> {
+        Ok(d.get_item(key)?.filter(|v| !v.is_none()))
+    };
     let model: String = match get("model")? {
-        Some(v) => v.extract().map_err(|_| bad_sensor(i, "model", v.to_string(), "must be a string"))?,
-        None => return Err(bad_sensor(i, "model", "missing", "is required (\"bearing\", \"range\" or \"image_point\")").into()),
+        Some(v) => v
+            .extract()
+            .map_err(|_| bad_sensor(i, "model", v.to_string(), "must be a string"))?,
+        None => {
+            return Err(bad_sensor(
+                i,
+                "model",
+                "missing",
+                "is required (\"bearing\", \"range\" or \"image_point\")",
+            )
+            .into());
+        }
     };
     let landmark: usize = match get("landmark")? {
-        Some(v) => v.extract().map_err(|_| bad_sensor(i, "landmark", v.to_string(), "must be an integer >= 0"))?,
+        Some(v) => v
+            .extract()
+            .map_err(|_| bad_sensor(i, "landmark", v.to_string(), "must be an integer >= 0"))?,
         None => 0,
     };
     let focal_length: f64 = match get("focal_length")? {
-        Some(v) => v.extract().map_err(|_| bad_sensor(i, "focal_length", v.to_string(), "must be a real number"))?,
+        Some(v) => v
+            .extract()
+            .map_err(|_| bad_sensor(i, "focal_length", v.to_string(), "must be a real number"))?,
         None => 1.0,
     };
     let model = match model.as_str() {
         "bearing" => SensorModel::Bearing { focal_length },
         "range" => SensorModel::Range,
         "image_point" => SensorModel::ImagePoint { focal_length },
-        other => return Err(bad_sensor(i, "model", other, "must be \"bearing\", \"range\" or \"image_point\"").into()),
+        other => {
+            return Err(bad_sensor(
+                i,
+                "model",
+                other,
+                "must be \"bearing\", \"range\" or \"image_point\"",
+            )
+            .into());
+        }
     };
     let mut sensor = Sensor::new(model, landmark);
     if let Some(v) = get("mount")? {
-        let m: Vec<f64> = v.extract().map_err(|_| bad_sensor(i, "mount", v.to_string(), "must be a list of real numbers"))?;
+        let m: Vec<f64> = v
+            .extract()
+            .map_err(|_| bad_sensor(i, "mount", v.to_string(), "must be a list of real numbers"))?;
         sensor.mount = Mount::from_vector(space, &m).map_err(PyEvsErr)?;
     }
     if let Some(v) = get("fov")? {
-        sensor.fov = Some(v.extract().map_err(|_| bad_sensor(i, "fov", v.to_string(), "must be a real number"))?);
+        sensor.fov = Some(
+            v.extract()
+                .map_err(|_| bad_sensor(i, "fov", v.to_string(), "must be a real number"))?,
+        );
     }
     Ok(sensor)
 }
@@ -123,10 +194,20 @@ impl PyStack {
         let space = space_from(space)?;
         let named = |r: Robot| -> EvsResult<Robot> {
             if actuation.is_some() {
-                return Err(EvsError::invalid("actuation", "given", format!("only a \"custom\" robot takes an actuation matrix, not {robot:?}")).into());
+                return Err(EvsError::invalid(
+                    "actuation",
+                    "given",
+                    format!("only a \"custom\" robot takes an actuation matrix, not {robot:?}"),
+                )
+                .into());
             }
             if r.space() != space {
-                return Err(EvsError::invalid("space", space.name(), format!("the {robot} robot is {}", r.space().name())).into());
+                return Err(EvsError::invalid(
+                    "space",
+                    space.name(),
+                    format!("the {robot} robot is {}", r.space().name()),
+                )
+                .into());
             }
             Ok(r)
         };
@@ -136,26 +217,64 @@ impl PyStack {
             "free_flyer" => named(Robot::free_flyer())?,
             "custom" => match &actuation {
                 Some(m) => Robot::custom(space, matrix_in(m)).map_err(PyEvsErr)?,
-                None => return Err(PyEvsErr(EvsError::invalid("actuation", "None", "a \"custom\" robot needs its actuation matrix M")).into()),
+                None => {
+                    return Err(PyEvsErr(EvsError::invalid(
+                        "actuation",
+                        "None",
+                        "a \"custom\" robot needs its actuation matrix M",
+                    ))
+                    .into());
+                }
             },
             other => {
-                return Err(PyEvsErr(EvsError::invalid("robot", other, "must be \"unicycle\", \"omnidirectional\", \"free_flyer\" or \"custom\"")).into());
+                return Err(PyEvsErr(EvsError::invalid(
+                    "robot",
+                    other,
+                    "must be \"unicycle\", \"omnidirectional\", \"free_flyer\" or \"custom\"",
+                ))
+                .into());
             }
         };
         let width = if space == Space::Planar { 2 } else { 3 };
         if landmarks.shape()[1] != width || landmarks.shape()[0] == 0 {
-            return Err(shape_err("landmarks", landmarks.shape(), &format!("(L, {width}) with L >= 1 for a {} stack", space.name())).into());
+            return Err(shape_err(
+                "landmarks",
+                landmarks.shape(),
+                &format!("(L, {width}) with L >= 1 for a {} stack", space.name()),
+            )
+            .into());
         }
         let lm = landmarks.as_array();
-        let points: Vec<[f64; 3]> =
-            (0..lm.nrows()).map(|i| [lm[[i, 0]], lm[[i, 1]], if width == 3 { lm[[i, 2]] } else { 0.0 }]).collect();
-        let sensors = sensors.iter().enumerate().map(|(i, d)| sensor_from(i, d, space)).collect::<PyResult<Vec<_>>>()?;
+        let points: Vec<[f64; 3]> = (0..lm.nrows())
+            .map(|i| {
+                [
+                    lm[[i, 0]],
+                    lm[[i, 1]],
+                    if width == 3 { lm[[i, 2]] } else { 0.0 },
+                ]
+            })
+            .collect();
+        let sensors = sensors
+            .iter()
+            .enumerate()
+            .map(|(i, d)| sensor_from(i, d, space))
+            .collect::<PyResult<Vec<_>>>()?;
         // A bad index is a bad value (as in the core), named the way `evs.Stack` names it.
-        if let Some((i, s)) = sensors.iter().enumerate().find(|(_, s)| s.landmark >= points.len()) {
-            let reason = format!("the stack has {} landmark(s) (indices 0..{})", points.len(), points.len() - 1);
+        if let Some((i, s)) = sensors
+            .iter()
+            .enumerate()
+            .find(|(_, s)| s.landmark >= points.len())
+        {
+            let reason = format!(
+                "the stack has {} landmark(s) (indices 0..{})",
+                points.len(),
+                points.len() - 1
+            );
             return Err(bad_sensor(i, "landmark", s.landmark, &reason).into());
         }
-        Ok(PyStack(Stack::new(robot, points, sensors).map_err(PyEvsErr)?))
+        Ok(PyStack(
+            Stack::new(robot, points, sensors).map_err(PyEvsErr)?,
+        ))
     }
 
     /// Number of features k.
@@ -181,20 +300,42 @@ impl PyStack {
     }
 
     /// s = h(ℓ(g)), (k,), at a world pose.
-    fn measure<'py>(&self, py: Python<'py>, pose: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyAny>> {
+    fn measure<'py>(
+        &self,
+        py: Python<'py>,
+        pose: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let s = self.0.measure(self.pose(&pose)?).map_err(PyEvsErr)?;
         Ok(s.as_slice().to_vec().into_pyarray(py).into_any())
     }
 
     /// (J_h, J_ℓ, M) at a world pose.
-    fn jacobians<'py>(&self, py: Python<'py>, pose: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyTuple>> {
+    fn jacobians<'py>(
+        &self,
+        py: Python<'py>,
+        pose: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
         let (jh, jl, m) = self.0.jacobians(self.pose(&pose)?).map_err(PyEvsErr)?;
-        PyTuple::new(py, [matrix_out(py, &jh)?, matrix_out(py, &jl)?, matrix_out(py, &m)?])
+        PyTuple::new(
+            py,
+            [
+                matrix_out(py, &jh)?,
+                matrix_out(py, &jl)?,
+                matrix_out(py, &m)?,
+            ],
+        )
     }
 
     /// J = J_h J_ℓ M, (k, m), at a world pose.
-    fn interaction_matrix<'py>(&self, py: Python<'py>, pose: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        let j = self.0.interaction_matrix(self.pose(&pose)?).map_err(PyEvsErr)?;
+    fn interaction_matrix<'py>(
+        &self,
+        py: Python<'py>,
+        pose: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let j = self
+            .0
+            .interaction_matrix(self.pose(&pose)?)
+            .map_err(PyEvsErr)?;
         matrix_out(py, &j)
     }
 }
@@ -224,12 +365,29 @@ impl PyStackScenario {
         let stack = stack.get().0.clone();
         let k = stack.features();
         if gain.shape() != [k, k] {
-            return Err(shape_err("gain", gain.shape(), &format!("({k}, {k}) (one row and column per feature)")));
+            return Err(shape_err(
+                "gain",
+                gain.shape(),
+                &format!("({k}, {k}) (one row and column per feature)"),
+            ));
         }
         let desired = DVector::from_column_slice(slice("desired", &desired, Some(k))?);
-        let pose = slice("initial_pose", &initial_pose, Some(stack.space().pose_dim()))?;
-        let controller = StackController::new(&stack, matrix_in(&gain), desired, inversion_from(inversion)?, max_condition, damping)?;
-        Ok(PyStackScenario(StackScenario::new(stack, controller, pose, dt, duration, tolerance, min_range)?))
+        let pose = slice(
+            "initial_pose",
+            &initial_pose,
+            Some(stack.space().pose_dim()),
+        )?;
+        let controller = StackController::new(
+            &stack,
+            matrix_in(&gain),
+            desired,
+            inversion_from(inversion)?,
+            max_condition,
+            damping,
+        )?;
+        Ok(PyStackScenario(StackScenario::new(
+            stack, controller, pose, dt, duration, tolerance, min_range,
+        )?))
     }
 
     /// Number of RK4 steps, round(duration / dt).
@@ -258,12 +416,20 @@ fn max_recorded_samples(d: usize, k: usize, m: usize) -> usize {
 /// Simulates one closed loop of a stack, recording every `every`-th step and the last.
 #[pyfunction]
 #[pyo3(signature = (scenario, every = 1))]
-fn stack_simulate<'py>(py: Python<'py>, scenario: &Bound<'py, PyStackScenario>, every: usize) -> PyResult<Bound<'py, PyDict>> {
+fn stack_simulate<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyStackScenario>,
+    every: usize,
+) -> PyResult<Bound<'py, PyDict>> {
     let sc = &scenario.get().0;
     if every == 0 {
         return Err(PyEvsErr(EvsError::invalid("every", 0, "must be >= 1")).into());
     }
-    let (d, k, m) = (sc.stack.space().pose_dim(), sc.stack.features(), sc.stack.inputs());
+    let (d, k, m) = (
+        sc.stack.space().pose_dim(),
+        sc.stack.features(),
+        sc.stack.inputs(),
+    );
     let samples = recorded_samples(sc, every);
     let limit = max_recorded_samples(d, k, m);
     if samples > limit {
@@ -319,10 +485,16 @@ fn stack_batch_simulate<'py>(
     cancel: Option<&Bound<'py, CancelToken>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sc = &scenario.get().0;
-    let (d, k, m) = (sc.stack.space().pose_dim(), sc.stack.features(), sc.stack.inputs());
+    let (d, k, m) = (
+        sc.stack.space().pose_dim(),
+        sc.stack.features(),
+        sc.stack.inputs(),
+    );
     let poses = rows("initial_poses", poses, &[d], &format!("of shape (N, {d})"))?;
     let expected = format!("of shape (N,), (N, {k}) or (N, {k}, {k})");
-    let gains = gains.map(|g| gain_rows(g, &[&[], &[k], &[k, k]], &expected)).transpose()?;
+    let gains = gains
+        .map(|g| gain_rows(g, &[&[], &[k], &[k, k]], &expected))
+        .transpose()?;
     let opts = batch_options(workers, cancel)?;
     let pose_slice = aligned_slice("initial_poses", &poses)?;
     let gain_sel = match &gains {
@@ -336,25 +508,59 @@ fn stack_batch_simulate<'py>(
             }
         }
     };
-    let outcomes = py.detach(|| simulate_stack_batch(sc, pose_slice, gain_sel, &opts)).map_err(PyEvsErr)?;
+    let outcomes = py
+        .detach(|| simulate_stack_batch(sc, pose_slice, gain_sel, &opts))
+        .map_err(PyEvsErr)?;
     stack_columns(py, &outcomes, d, k, m)
 }
 
-fn stack_columns<'py>(py: Python<'py>, outcomes: &[StackOutcome], d: usize, k: usize, m: usize) -> PyResult<Bound<'py, PyDict>> {
+fn stack_columns<'py>(
+    py: Python<'py>,
+    outcomes: &[StackOutcome],
+    d: usize,
+    k: usize,
+    m: usize,
+) -> PyResult<Bound<'py, PyDict>> {
     let col = |f: &dyn Fn(&StackOutcome) -> f64| -> Vec<f64> { outcomes.iter().map(f).collect() };
-    let flat = |f: &dyn Fn(&StackOutcome) -> &[f64]| -> Vec<f64> { outcomes.iter().flat_map(|o| f(o).iter().copied()).collect() };
+    let flat = |f: &dyn Fn(&StackOutcome) -> &[f64]| -> Vec<f64> {
+        outcomes.iter().flat_map(|o| f(o).iter().copied()).collect()
+    };
     let out = PyDict::new(py);
     out.set_item("final_pose", rows_out(py, flat(&|o| &o.final_pose), d)?)?;
     out.set_item("final_s", rows_out(py, flat(&|o| &o.final_features), k)?)?;
     out.set_item("final_error", col(&|o| o.final_error).into_pyarray(py))?;
-    out.set_item("status", outcomes.iter().map(|o| o.status as u8).collect::<Vec<u8>>().into_pyarray(py))?;
-    out.set_item("converged", outcomes.iter().map(|o| o.converged).collect::<Vec<bool>>().into_pyarray(py))?;
-    out.set_item("convergence_time", col(&|o| o.convergence_time).into_pyarray(py))?;
+    out.set_item(
+        "status",
+        outcomes
+            .iter()
+            .map(|o| o.status as u8)
+            .collect::<Vec<u8>>()
+            .into_pyarray(py),
+    )?;
+    out.set_item(
+        "converged",
+        outcomes
+            .iter()
+            .map(|o| o.converged)
+            .collect::<Vec<bool>>()
+            .into_pyarray(py),
+    )?;
+    out.set_item(
+        "convergence_time",
+        col(&|o| o.convergence_time).into_pyarray(py),
+    )?;
     out.set_item("path_length", col(&|o| o.path_length).into_pyarray(py))?;
     out.set_item("min_range", col(&|o| o.min_range).into_pyarray(py))?;
     out.set_item("max_condition", col(&|o| o.max_condition).into_pyarray(py))?;
     out.set_item("peak_u", rows_out(py, flat(&|o| &o.peak_input), m)?)?;
-    out.set_item("steps_run", outcomes.iter().map(|o| o.steps_run as i64).collect::<Vec<i64>>().into_pyarray(py))?;
+    out.set_item(
+        "steps_run",
+        outcomes
+            .iter()
+            .map(|o| o.steps_run as i64)
+            .collect::<Vec<i64>>()
+            .into_pyarray(py),
+    )?;
     Ok(out)
 }
 

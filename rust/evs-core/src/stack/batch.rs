@@ -8,8 +8,8 @@
 //! `steps_run = 0` and NaN features. A row that fails mid-run just gets its status.
 
 use super::inversion::{StackController, check_gain};
-use super::{Frame, Space};
 use super::simulate::{StackOutcome, StackScenario};
+use super::{Frame, Space};
 use crate::batch::BatchOptions;
 use crate::error::{EvsError, Result};
 use nalgebra::DMatrix;
@@ -33,7 +33,12 @@ pub enum StackGains<'a> {
 /// outcome each, in row order. Errors on malformed input (no rows, a length that is not a
 /// multiple, a non-finite entry, a gain row of the wrong size or not positive definite),
 /// naming the row, and with [`EvsError::Cancelled`] if `opts.cancel` is set.
-pub fn simulate_stack_batch(sc: &StackScenario, poses: &[f64], gains: StackGains<'_>, opts: &BatchOptions<'_>) -> Result<Vec<StackOutcome>> {
+pub fn simulate_stack_batch(
+    sc: &StackScenario,
+    poses: &[f64],
+    gains: StackGains<'_>,
+    opts: &BatchOptions<'_>,
+) -> Result<Vec<StackOutcome>> {
     let d = sc.stack.pose_dim();
     let n = validate_rows(poses, sc.stack.space())?;
     let controllers = row_controllers(&sc.controller, gains, n)?;
@@ -45,7 +50,11 @@ pub fn simulate_stack_batch(sc: &StackScenario, poses: &[f64], gains: StackGains
                 if opts.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
                     return Err(EvsError::Cancelled);
                 }
-                let out = sc.closed_loop(controller(i)).run(&poses[d * i..d * (i + 1)], None, opts.cancel)?;
+                let out = sc.closed_loop(controller(i)).run(
+                    &poses[d * i..d * (i + 1)],
+                    None,
+                    opts.cancel,
+                )?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(1, Ordering::Relaxed);
                 }
@@ -59,21 +68,40 @@ pub fn simulate_stack_batch(sc: &StackScenario, poses: &[f64], gains: StackGains
 fn validate_rows(poses: &[f64], space: Space) -> Result<usize> {
     let d = space.pose_dim();
     if poses.is_empty() || !poses.len().is_multiple_of(d) {
-        return Err(EvsError::Shape { name: "initial_poses", got: format!("{} values", poses.len()), expected: format!("N × {d} with N ≥ 1") });
+        return Err(EvsError::Shape {
+            name: "initial_poses",
+            got: format!("{} values", poses.len()),
+            expected: format!("N × {d} with N ≥ 1"),
+        });
     }
     if let Some(i) = poses.iter().position(|v| !v.is_finite()) {
         let row = &poses[d * (i / d)..d * (i / d + 1)];
-        return Err(EvsError::invalid("initial_poses", format!("row {} {row:?}", i / d), "must be finite"));
+        return Err(EvsError::invalid(
+            "initial_poses",
+            format!("row {} {row:?}", i / d),
+            "must be finite",
+        ));
     }
-    if let Some(i) = poses.chunks_exact(d).position(|row| !Frame::from_vector(space, row).is_finite()) {
+    if let Some(i) = poses
+        .chunks_exact(d)
+        .position(|row| !Frame::from_vector(space, row).is_finite())
+    {
         let row = &poses[d * i..d * (i + 1)];
-        return Err(EvsError::invalid("initial_poses", format!("row {i} {row:?}"), "its rotation vector overflows (the norm is not finite): the rotation is undefined"));
+        return Err(EvsError::invalid(
+            "initial_poses",
+            format!("row {i} {row:?}"),
+            "its rotation vector overflows (the norm is not finite): the rotation is undefined",
+        ));
     }
     Ok(poses.len() / d)
 }
 
 /// One validated controller per row, or `None` for the scenario's.
-fn row_controllers(base: &StackController, gains: StackGains<'_>, n: usize) -> Result<Option<Vec<StackController>>> {
+fn row_controllers(
+    base: &StackController,
+    gains: StackGains<'_>,
+    n: usize,
+) -> Result<Option<Vec<StackController>>> {
     let k = base.features();
     let (values, width, what) = match gains {
         StackGains::Scenario => return Ok(None),
@@ -82,7 +110,11 @@ fn row_controllers(base: &StackController, gains: StackGains<'_>, n: usize) -> R
         StackGains::Full(g) => (g, k * k, format!("N × {k} × {k}")),
     };
     if values.len() != width * n {
-        return Err(EvsError::Shape { name: "gains", got: format!("{} values", values.len()), expected: format!("{what} with N = {n} (one per initial pose)") });
+        return Err(EvsError::Shape {
+            name: "gains",
+            got: format!("{} values", values.len()),
+            expected: format!("{what} with N = {n} (one per initial pose)"),
+        });
     }
     values
         .chunks_exact(width)
@@ -90,7 +122,9 @@ fn row_controllers(base: &StackController, gains: StackGains<'_>, n: usize) -> R
         .map(|(i, r)| {
             let gain = match gains {
                 StackGains::Scalar(_) => DMatrix::from_diagonal_element(k, k, r[0]),
-                StackGains::Diagonal(_) => DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(r)),
+                StackGains::Diagonal(_) => {
+                    DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(r))
+                }
                 _ => DMatrix::from_row_slice(k, k, r),
             };
             check_gain(&gain, k, Some(i))?;

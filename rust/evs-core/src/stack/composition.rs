@@ -41,9 +41,17 @@ pub(crate) enum Violation {
     /// A landmark's body-frame position is not finite.
     NonFinite { landmark: usize },
     /// A sensor cannot see its landmark.
-    Blind { sensor: usize, landmark: usize, why: Blind },
+    Blind {
+        sensor: usize,
+        landmark: usize,
+        why: Blind,
+    },
     /// A landmark within the collision range of the body origin.
-    Collision { landmark: usize, range: f64, limit: f64 },
+    Collision {
+        landmark: usize,
+        range: f64,
+        limit: f64,
+    },
     /// The features, `J` or `u` overflowed.
     Overflow(&'static str),
 }
@@ -52,33 +60,57 @@ impl Violation {
     /// The closed loop's status when a run meets this violation (as the 2×2 path).
     pub(crate) fn status(&self) -> Status {
         match self {
-            Violation::Blind { why: Blind::Behind(_) | Blind::OutsideFov(_), .. } => Status::TargetLost,
+            Violation::Blind {
+                why: Blind::Behind(_) | Blind::OutsideFov(_),
+                ..
+            } => Status::TargetLost,
             Violation::Collision { .. } => Status::Collision,
-            Violation::NonFinite { .. } | Violation::Blind { why: Blind::AtSensor | Blind::NotFinite, .. } | Violation::Overflow(_) => {
-                Status::NumericalFailure
+            Violation::NonFinite { .. }
+            | Violation::Blind {
+                why: Blind::AtSensor | Blind::NotFinite,
+                ..
             }
+            | Violation::Overflow(_) => Status::NumericalFailure,
         }
     }
 
     pub(crate) fn describe(&self, stack: &Stack) -> String {
         match *self {
-            Violation::NonFinite { landmark } => format!("landmark {landmark}'s body-frame position is not finite"),
-            Violation::Blind { sensor, landmark, why } => {
+            Violation::NonFinite { landmark } => {
+                format!("landmark {landmark}'s body-frame position is not finite")
+            }
+            Violation::Blind {
+                sensor,
+                landmark,
+                why,
+            } => {
                 let name = stack.sensors[sensor].model.name();
                 match why {
                     Blind::Behind(depth) => {
-                        format!("landmark {landmark} is behind sensor {sensor} ({name}): depth {depth:?} <= 0")
+                        format!(
+                            "landmark {landmark} is behind sensor {sensor} ({name}): depth {depth:?} <= 0"
+                        )
                     }
                     Blind::OutsideFov(angle) => format!(
                         "landmark {landmark} is outside sensor {sensor}'s ({name}) field of view: {angle:?} rad off axis > fov/2 = {:?}",
                         0.5 * stack.sensors[sensor].fov.unwrap_or(f64::NAN)
                     ),
-                    Blind::AtSensor => format!("landmark {landmark} is at sensor {sensor} ({name}): the range Jacobian is undefined"),
-                    Blind::NotFinite => format!("landmark {landmark}'s position in sensor {sensor}'s ({name}) frame is not finite"),
+                    Blind::AtSensor => format!(
+                        "landmark {landmark} is at sensor {sensor} ({name}): the range Jacobian is undefined"
+                    ),
+                    Blind::NotFinite => format!(
+                        "landmark {landmark}'s position in sensor {sensor}'s ({name}) frame is not finite"
+                    ),
                 }
             }
-            Violation::Collision { landmark, range, limit } => {
-                format!("landmark {landmark} is at the robot: range {range:?} <= min_range {limit:?}")
+            Violation::Collision {
+                landmark,
+                range,
+                limit,
+            } => {
+                format!(
+                    "landmark {landmark} is at the robot: range {range:?} <= min_range {limit:?}"
+                )
             }
             Violation::Overflow(what) => format!("the {what} overflows (not finite)"),
         }
@@ -97,22 +129,38 @@ impl Stack {
     pub fn new(robot: Robot, landmarks: Vec<[f64; 3]>, sensors: Vec<Sensor>) -> Result<Stack> {
         let space = robot.space();
         if landmarks.is_empty() {
-            return Err(EvsError::Shape { name: "landmarks", got: "0 rows".into(), expected: "at least one landmark".into() });
+            return Err(EvsError::Shape {
+                name: "landmarks",
+                got: "0 rows".into(),
+                expected: "at least one landmark".into(),
+            });
         }
         let landmarks: Vec<Vector3<f64>> = landmarks
             .iter()
             .enumerate()
             .map(|(i, w)| {
-                let w = if space == Space::Planar { Vector3::new(w[0], w[1], 0.0) } else { Vector3::from(*w) };
+                let w = if space == Space::Planar {
+                    Vector3::new(w[0], w[1], 0.0)
+                } else {
+                    Vector3::from(*w)
+                };
                 if w.iter().all(|x| x.is_finite()) {
                     Ok(w)
                 } else {
-                    Err(EvsError::invalid("landmarks", format!("row {i} {:?}", &w.as_slice()[..space.point_dim()]), "must be finite"))
+                    Err(EvsError::invalid(
+                        "landmarks",
+                        format!("row {i} {:?}", &w.as_slice()[..space.point_dim()]),
+                        "must be finite",
+                    ))
                 }
             })
             .collect::<Result<_>>()?;
         if sensors.is_empty() {
-            return Err(EvsError::Shape { name: "sensors", got: "0 sensors".into(), expected: "at least one sensor".into() });
+            return Err(EvsError::Shape {
+                name: "sensors",
+                got: "0 sensors".into(),
+                expected: "at least one sensor".into(),
+            });
         }
         for (i, s) in sensors.iter().enumerate() {
             s.validate(i, space, landmarks.len())?;
@@ -124,8 +172,17 @@ impl Stack {
             features += s.features();
         }
         let offsets = landmarks.iter().map(|w| w - landmarks[0]).collect();
-        let identity_actuation = robot.actuation().is_square() && *robot.actuation() == DMatrix::identity(robot.inputs(), robot.inputs());
-        Ok(Stack { robot, landmarks, offsets, sensors, rows, features, identity_actuation })
+        let identity_actuation = robot.actuation().is_square()
+            && *robot.actuation() == DMatrix::identity(robot.inputs(), robot.inputs());
+        Ok(Stack {
+            robot,
+            landmarks,
+            offsets,
+            sensors,
+            rows,
+            features,
+            identity_actuation,
+        })
     }
 
     /// `k`, the number of features.
@@ -176,7 +233,11 @@ impl Stack {
     pub fn measure(&self, pose: &[f64]) -> Result<DVector<f64>> {
         let points = self.points_at(pose)?;
         let s = self.evaluate(&points, false).0;
-        if s.iter().all(|x| x.is_finite()) { Ok(s) } else { Err(Violation::Overflow("feature vector").into_error(self, &pose_at(pose))) }
+        if s.iter().all(|x| x.is_finite()) {
+            Ok(s)
+        } else {
+            Err(Violation::Overflow("feature vector").into_error(self, &pose_at(pose)))
+        }
     }
 
     /// `(J_h, J_ℓ, M)` at `pose`: `k × (point_dim·L)`, `(point_dim·L) × twist_dim`,
@@ -187,11 +248,13 @@ impl Stack {
         let mut jh = DMatrix::zeros(self.features, pd * self.landmarks.len());
         let mut jl = DMatrix::zeros(pd * self.landmarks.len(), td);
         for (l, p) in points.iter().enumerate() {
-            jl.view_mut((pd * l, 0), (pd, td)).copy_from(&self.landmark_jacobian(p));
+            jl.view_mut((pd * l, 0), (pd, td))
+                .copy_from(&self.landmark_jacobian(p));
         }
         for (i, s) in self.sensors.iter().enumerate() {
             let block = s.body_jacobian(&s.in_sensor_frame(&points[s.landmark]));
-            jh.view_mut((self.rows[i], pd * s.landmark), (s.features(), pd)).copy_from(&block.view((0, 0), (s.features(), pd)));
+            jh.view_mut((self.rows[i], pd * s.landmark), (s.features(), pd))
+                .copy_from(&block.view((0, 0), (s.features(), pd)));
         }
         self.check_finite(&jh, pose)?;
         Ok((jh, jl, self.robot.actuation().clone()))
@@ -206,27 +269,47 @@ impl Stack {
     }
 
     fn check_finite(&self, j: &DMatrix<f64>, pose: &[f64]) -> Result<()> {
-        if j.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(Violation::Overflow("interaction matrix").into_error(self, &pose_at(pose))) }
+        if j.iter().all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err(Violation::Overflow("interaction matrix").into_error(self, &pose_at(pose)))
+        }
     }
 
     /// The landmarks in the body frame at a validated pose, in the sensors' domain.
     fn points_at(&self, pose: &[f64]) -> Result<Vec<Vector3<f64>>> {
         let g = checked_frame("pose", self.space(), pose)?;
-        let points: Vec<_> = self.landmarks.iter().map(|w| g.inverse_transform(w)).collect();
-        self.check(&points, None).map_err(|v| v.into_error(self, &pose_at(pose)))?;
+        let points: Vec<_> = self
+            .landmarks
+            .iter()
+            .map(|w| g.inverse_transform(w))
+            .collect();
+        self.check(&points, None)
+            .map_err(|v| v.into_error(self, &pose_at(pose)))?;
         Ok(points)
     }
 
     /// `ℓ(g)` for every landmark, given the body frame's pose `(R, d)`: `p_i = Rᵀ (w_i − d)`.
     pub(crate) fn body_points(&self, g: &Frame) -> Vec<Vector3<f64>> {
-        self.landmarks.iter().map(|w| g.inverse_transform(w)).collect()
+        self.landmarks
+            .iter()
+            .map(|w| g.inverse_transform(w))
+            .collect()
     }
 
     /// `J_ℓ(p)` of one landmark: `point_dim × twist_dim`.
     fn landmark_jacobian(&self, p: &Vector3<f64>) -> DMatrix<f64> {
         match self.space() {
-            Space::Planar => DMatrix::from_column_slice(2, 3, landmark_jacobian(&Point2::new(p.x, p.y)).as_slice()),
-            Space::Spatial => DMatrix::from_column_slice(3, 6, landmark_jacobian_se3(&Point3::from(*p)).as_slice()),
+            Space::Planar => DMatrix::from_column_slice(
+                2,
+                3,
+                landmark_jacobian(&Point2::new(p.x, p.y)).as_slice(),
+            ),
+            Space::Spatial => DMatrix::from_column_slice(
+                3,
+                6,
+                landmark_jacobian_se3(&Point3::from(*p)).as_slice(),
+            ),
         }
     }
 
@@ -234,12 +317,28 @@ impl Stack {
     /// path's order: finite state, then every camera's view (`TargetLost`), then the
     /// collision range `range_floor` if given (`Collision`), then range sensors at their
     /// landmark. Returns the least landmark distance `min ‖p_b‖`.
-    pub(crate) fn check(&self, points: &[Vector3<f64>], range_floor: Option<f64>) -> std::result::Result<f64, Violation> {
+    pub(crate) fn check(
+        &self,
+        points: &[Vector3<f64>],
+        range_floor: Option<f64>,
+    ) -> std::result::Result<f64, Violation> {
         if let Some(landmark) = points.iter().position(|p| !p.iter().all(|x| x.is_finite())) {
             return Err(Violation::NonFinite { landmark });
         }
-        let blind = |i: usize, s: &Sensor| s.blind(&s.in_sensor_frame(&points[s.landmark])).map(|why| Violation::Blind { sensor: i, landmark: s.landmark, why });
-        for (i, s) in self.sensors.iter().enumerate().filter(|(_, s)| s.model.is_camera()) {
+        let blind = |i: usize, s: &Sensor| {
+            s.blind(&s.in_sensor_frame(&points[s.landmark]))
+                .map(|why| Violation::Blind {
+                    sensor: i,
+                    landmark: s.landmark,
+                    why,
+                })
+        };
+        for (i, s) in self
+            .sensors
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.model.is_camera())
+        {
             if let Some(v) = blind(i, s) {
                 return Err(v);
             }
@@ -250,11 +349,20 @@ impl Stack {
             if let Some(limit) = range_floor
                 && range <= limit
             {
-                return Err(Violation::Collision { landmark, range, limit });
+                return Err(Violation::Collision {
+                    landmark,
+                    range,
+                    limit,
+                });
             }
             nearest = nearest.min(range);
         }
-        for (i, s) in self.sensors.iter().enumerate().filter(|(_, s)| !s.model.is_camera()) {
+        for (i, s) in self
+            .sensors
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| !s.model.is_camera())
+        {
             if let Some(v) = blind(i, s) {
                 return Err(v);
             }
@@ -264,14 +372,22 @@ impl Stack {
 
     /// `s` and, if `with_j`, `J = J_h J_ℓ M` (else an empty matrix) from the landmarks in the
     /// body frame, assumed checked ([`Stack::evaluate_into`] into new buffers).
-    pub(crate) fn evaluate(&self, points: &[Vector3<f64>], with_j: bool) -> (DVector<f64>, DMatrix<f64>) {
+    pub(crate) fn evaluate(
+        &self,
+        points: &[Vector3<f64>],
+        with_j: bool,
+    ) -> (DVector<f64>, DMatrix<f64>) {
         let mut s = DVector::zeros(self.features);
         if !with_j {
             self.evaluate_into(points, &mut s, None);
             return (s, DMatrix::zeros(0, 0));
         }
         let mut j = DMatrix::zeros(self.features, self.inputs());
-        self.evaluate_into(points, &mut s, Some((&mut j, &mut JacobianScratch::new(self))));
+        self.evaluate_into(
+            points,
+            &mut s,
+            Some((&mut j, &mut JacobianScratch::new(self))),
+        );
         (s, j)
     }
 
@@ -279,7 +395,12 @@ impl Stack {
     /// landmarks in the body frame, assumed checked. One pass over the sensors: each sensor's
     /// rows are `J_s(p_s) R_mᵀ (J_ℓ(p) M)`, with `J_ℓ M` (`point_dim × m`) computed once per
     /// landmark; `J_h` and `J_ℓ` are never formed.
-    pub(crate) fn evaluate_into(&self, points: &[Vector3<f64>], s: &mut DVector<f64>, with_j: Option<(&mut DMatrix<f64>, &mut JacobianScratch)>) {
+    pub(crate) fn evaluate_into(
+        &self,
+        points: &[Vector3<f64>],
+        s: &mut DVector<f64>,
+        with_j: Option<(&mut DMatrix<f64>, &mut JacobianScratch)>,
+    ) {
         match self.space() {
             Space::Planar => self.evaluate_with::<2>(points, s, with_j),
             Space::Spatial => self.evaluate_with::<3>(points, s, with_j),
@@ -287,7 +408,12 @@ impl Stack {
     }
 
     /// [`Stack::evaluate_into`] for points of dimension `PD`.
-    fn evaluate_with<const PD: usize>(&self, points: &[Vector3<f64>], s: &mut DVector<f64>, mut with_j: Option<(&mut DMatrix<f64>, &mut JacobianScratch)>) {
+    fn evaluate_with<const PD: usize>(
+        &self,
+        points: &[Vector3<f64>],
+        s: &mut DVector<f64>,
+        mut with_j: Option<(&mut DMatrix<f64>, &mut JacobianScratch)>,
+    ) {
         let inputs = self.inputs();
         if let Some((_, scratch)) = with_j.as_mut() {
             scratch.jlm.iter_mut().for_each(|(ready, _)| *ready = false);
@@ -296,7 +422,8 @@ impl Stack {
             let p = sensor.in_sensor_frame(&points[sensor.landmark]);
             let (row, n) = (self.rows[i], sensor.features());
             let Some((j, scratch)) = with_j.as_mut() else {
-                s.rows_mut(row, n).copy_from_slice(&sensor.feature_values(&p)[..n]);
+                s.rows_mut(row, n)
+                    .copy_from_slice(&sensor.feature_values(&p)[..n]);
                 continue;
             };
             let (v, jh) = sensor.values_and_body_jacobian(&p);
@@ -312,7 +439,8 @@ impl Stack {
                 }
                 for r in 0..n {
                     for c in 0..inputs {
-                        let column: &[f64; PD] = jlm[PD * c..PD * (c + 1)].try_into().expect("PD entries");
+                        let column: &[f64; PD] =
+                            jlm[PD * c..PD * (c + 1)].try_into().expect("PD entries");
                         j[(row + r, c)] = (0..PD).fold(0.0, |acc, a| acc + jh[(r, a)] * column[a]);
                     }
                 }
@@ -322,7 +450,12 @@ impl Stack {
 
     /// `J_ℓ(p) M`, `point_dim × m`, column-major into `out`.
     fn landmark_actuation(&self, p: &Vector3<f64>, out: &mut [f64; 3 * MAX_INPUTS]) {
-        fn product<const R: usize, const T: usize>(jl: &nalgebra::SMatrix<f64, R, T>, m: &DMatrix<f64>, identity: bool, out: &mut [f64]) {
+        fn product<const R: usize, const T: usize>(
+            jl: &nalgebra::SMatrix<f64, R, T>,
+            m: &DMatrix<f64>,
+            identity: bool,
+            out: &mut [f64],
+        ) {
             if identity {
                 // M = I (omnidirectional, free flyer): J_ℓ M = J_ℓ, the same numbers.
                 out[..R * T].copy_from_slice(jl.as_slice());
@@ -352,7 +485,9 @@ pub(crate) struct JacobianScratch {
 impl JacobianScratch {
     pub(crate) fn new(stack: &Stack) -> JacobianScratch {
         let l = stack.landmarks.len();
-        JacobianScratch { jlm: vec![(false, [0.0; 3 * MAX_INPUTS]); l] }
+        JacobianScratch {
+            jlm: vec![(false, [0.0; 3 * MAX_INPUTS]); l],
+        }
     }
 
     /// The number of landmarks it has room for.

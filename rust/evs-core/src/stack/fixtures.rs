@@ -1,24 +1,42 @@
 //! Stacks, flows and helpers shared by the stack module's tests.
 
 use super::*;
-use nalgebra::{DMatrix, DVector, Isometry2, Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{
+    DMatrix, DVector, Isometry2, Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion,
+    Vector2, Vector3,
+};
 
 /// The paper's §4–5 stack: unicycle, target (6, 3), `[Bearing(λ = 1), Range]`.
 pub fn paper_stack() -> Stack {
-    let sensors = vec![Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0), Sensor::new(SensorModel::Range, 0)];
+    let sensors = vec![
+        Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0),
+        Sensor::new(SensorModel::Range, 0),
+    ];
     Stack::new(Robot::unicycle(), vec![[6.0, 3.0, 0.0]], sensors).unwrap()
 }
 
 /// The paper's scenario through the general path: s* = (0, 2), dt 0.01, tolerance 1e-3.
 pub fn paper_scenario(gain: DMatrix<f64>, duration: f64) -> StackScenario {
     let stack = paper_stack();
-    let c = StackController::new(&stack, gain, DVector::from_vec(vec![0.0, 2.0]), Inversion::Auto, 1e8, 1e-3).unwrap();
+    let c = StackController::new(
+        &stack,
+        gain,
+        DVector::from_vec(vec![0.0, 2.0]),
+        Inversion::Auto,
+        1e8,
+        1e-3,
+    )
+    .unwrap();
     StackScenario::new(stack, c, &[0.0, 0.0, 0.0], 0.01, duration, 1e-3, 0.0).unwrap()
 }
 
 /// A planar custom robot: `ξ = (u₁/2 + u₂, u₁, u₁/5 − 0.3 u₂)`.
 pub fn custom_planar() -> Robot {
-    Robot::custom(Space::Planar, DMatrix::from_row_slice(3, 2, &[0.5, 1.0, 1.0, 0.0, 0.2, -0.3])).unwrap()
+    Robot::custom(
+        Space::Planar,
+        DMatrix::from_row_slice(3, 2, &[0.5, 1.0, 1.0, 0.0, 0.2, -0.3]),
+    )
+    .unwrap()
 }
 
 /// A spatial custom robot with 4 inputs mixing rotation and translation.
@@ -37,7 +55,8 @@ pub fn custom_spatial() -> Robot {
 
 /// The optical mount turned by a further small rotation `r` (body axes) and moved to `t`.
 pub fn tilted_optical(t: [f64; 3], r: [f64; 3]) -> Mount {
-    let rm = Rotation3::from_scaled_axis(Vector3::from(r)) * Rotation3::from_matrix_unchecked(*Mount::optical().rotation());
+    let rm = Rotation3::from_scaled_axis(Vector3::from(r))
+        * Rotation3::from_matrix_unchecked(*Mount::optical().rotation());
     let a = rm.scaled_axis();
     Mount::from_vector(Space::Spatial, &[t[0], t[1], t[2], a.x, a.y, a.z]).unwrap()
 }
@@ -60,11 +79,19 @@ pub fn planar_stack(robot: Robot) -> Stack {
 pub fn spatial_stack(robot: Robot) -> Stack {
     let sensors = vec![
         Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0),
-        Sensor::new(SensorModel::ImagePoint { focal_length: 1.5 }, 1).with_mount(tilted_optical([0.2, 0.1, 0.3], [0.1, -0.2, 0.15])),
-        Sensor::new(SensorModel::Range, 2).with_mount(Mount::from_vector(Space::Spatial, &[0.1, -0.3, 0.2, 0.3, -0.2, 0.1]).unwrap()),
+        Sensor::new(SensorModel::ImagePoint { focal_length: 1.5 }, 1)
+            .with_mount(tilted_optical([0.2, 0.1, 0.3], [0.1, -0.2, 0.15])),
+        Sensor::new(SensorModel::Range, 2).with_mount(
+            Mount::from_vector(Space::Spatial, &[0.1, -0.3, 0.2, 0.3, -0.2, 0.1]).unwrap(),
+        ),
         Sensor::new(SensorModel::Range, 0),
     ];
-    Stack::new(robot, vec![[6.0, 3.0, 1.0], [5.0, -2.0, -1.0], [7.0, 0.5, 2.0]], sensors).unwrap()
+    Stack::new(
+        robot,
+        vec![[6.0, 3.0, 1.0], [5.0, -2.0, -1.0], [7.0, 0.5, 2.0]],
+        sensors,
+    )
+    .unwrap()
 }
 
 pub fn iso3(pose: &[f64]) -> Isometry3<f64> {
@@ -79,23 +106,35 @@ pub fn flow(space: Space, pose: &[f64], xi: &DVector<f64>, t: f64) -> Vec<f64> {
     match space {
         Space::Planar => {
             let (w, v) = (xi[0] * t, Vector2::new(xi[1], xi[2]) * t);
-            let (a, b) = if w.abs() < 1e-12 { (1.0, 0.0) } else { (w.sin() / w, (1.0 - w.cos()) / w) };
+            let (a, b) = if w.abs() < 1e-12 {
+                (1.0, 0.0)
+            } else {
+                (w.sin() / w, (1.0 - w.cos()) / w)
+            };
             let step = Isometry2::new(Vector2::new(a * v.x - b * v.y, b * v.x + a * v.y), w);
             let g = Isometry2::new(Vector2::new(pose[0], pose[1]), pose[2]) * step;
             // Keep the heading continuous with the start (no wrap), like the loop's θ.
             vec![g.translation.x, g.translation.y, pose[2] + w]
         }
         Space::Spatial => {
-            let (w, v) = (Vector3::new(xi[0], xi[1], xi[2]) * t, Vector3::new(xi[3], xi[4], xi[5]) * t);
+            let (w, v) = (
+                Vector3::new(xi[0], xi[1], xi[2]) * t,
+                Vector3::new(xi[3], xi[4], xi[5]) * t,
+            );
             // exp on se(3): translation V(ω) v with V = I + (1 − cos θ)/θ² ω̂ + (θ − sin θ)/θ³ ω̂².
             let th = w.norm();
             let wh = w.cross_matrix();
             let vm = if th < 1e-9 {
                 Matrix3::identity() + wh * 0.5
             } else {
-                Matrix3::identity() + wh * ((1.0 - th.cos()) / (th * th)) + wh * wh * ((th - th.sin()) / (th * th * th))
+                Matrix3::identity()
+                    + wh * ((1.0 - th.cos()) / (th * th))
+                    + wh * wh * ((th - th.sin()) / (th * th * th))
             };
-            let step = Isometry3::from_parts(Translation3::from(vm * v), UnitQuaternion::from_scaled_axis(w));
+            let step = Isometry3::from_parts(
+                Translation3::from(vm * v),
+                UnitQuaternion::from_scaled_axis(w),
+            );
             let g = iso3(pose) * step;
             spatial_pose_vector(&g.rotation, &g.translation.vector)
         }

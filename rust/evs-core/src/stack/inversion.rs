@@ -21,7 +21,9 @@
 //! `J` take the SVD path (`control_svd`), as before.
 
 use super::composition::Stack;
-use super::small::{MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve};
+use super::small::{
+    MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve,
+};
 use crate::error::{EvsError, Result, nonnegative};
 use nalgebra::{DMatrix, DVector, SVD};
 
@@ -85,15 +87,30 @@ impl StackController {
         let (k, m) = (stack.features(), stack.inputs());
         check_gain(&gain, k, None)?;
         if desired.len() != k {
-            return Err(EvsError::Shape { name: "desired", got: format!("{} values", desired.len()), expected: format!("{k} (one per feature)") });
+            return Err(EvsError::Shape {
+                name: "desired",
+                got: format!("{} values", desired.len()),
+                expected: format!("{k} (one per feature)"),
+            });
         }
         if let Some(i) = desired.iter().position(|x| !x.is_finite()) {
-            return Err(EvsError::invalid("desired", format!("{:?} (entry {i})", desired.as_slice()), "must be finite"));
+            return Err(EvsError::invalid(
+                "desired",
+                format!("{:?} (entry {i})", desired.as_slice()),
+                "must be finite",
+            ));
         }
         for (i, s) in stack.sensors().iter().enumerate() {
             let d = desired[stack.feature_offset(i)];
             if matches!(s.model, super::SensorModel::Range) && d <= 0.0 {
-                return Err(EvsError::invalid("desired", format!("entry {} = {d:?} (range of sensor {i})", stack.feature_offset(i)), "a range must be > 0"));
+                return Err(EvsError::invalid(
+                    "desired",
+                    format!(
+                        "entry {} = {d:?} (range of sensor {i})",
+                        stack.feature_offset(i)
+                    ),
+                    "a range must be > 0",
+                ));
             }
         }
         if inversion == Inversion::Exact && k != m {
@@ -104,15 +121,31 @@ impl StackController {
             });
         }
         if max_condition.is_nan() || max_condition < 1.0 {
-            return Err(EvsError::invalid("max_condition", max_condition, "must be >= 1 (inf: never damp)"));
+            return Err(EvsError::invalid(
+                "max_condition",
+                max_condition,
+                "must be >= 1 (inf: never damp)",
+            ));
         }
         nonnegative("damping", damping)?;
         if !(damping * damping).is_finite() {
             // The law divides by σ² + μ²: an infinite μ² makes every input NaN.
-            return Err(EvsError::invalid("damping", damping, "is too large: damping² overflows (keep damping <= 1e154)"));
+            return Err(EvsError::invalid(
+                "damping",
+                damping,
+                "is too large: damping² overflows (keep damping <= 1e154)",
+            ));
         }
         let diagonal_gain = is_diagonal(&gain);
-        Ok(StackController { gain, desired, inversion, max_condition, damping, inputs: m, diagonal_gain })
+        Ok(StackController {
+            gain,
+            desired,
+            inversion,
+            max_condition,
+            damping,
+            inputs: m,
+            diagonal_gain,
+        })
     }
 
     /// The same law with another gain (validated): one row of a batch.
@@ -122,7 +155,12 @@ impl StackController {
     }
 
     pub(crate) fn with_gain_unchecked(&self, gain: DMatrix<f64>) -> StackController {
-        StackController { diagonal_gain: is_diagonal(&gain), gain, desired: self.desired.clone(), ..*self }
+        StackController {
+            diagonal_gain: is_diagonal(&gain),
+            gain,
+            desired: self.desired.clone(),
+            ..*self
+        }
     }
 
     pub fn gain(&self) -> &DMatrix<f64> {
@@ -164,13 +202,20 @@ impl StackController {
 
     /// [`StackController::step`]; `want_condition = false` lets the law skip `cond J` where
     /// it does not decide anything (the condition is then NaN), as the RK4 stages need only `u`.
-    pub(crate) fn control(&self, j: &DMatrix<f64>, s: &DVector<f64>, want_condition: bool) -> (DVector<f64>, f64) {
+    pub(crate) fn control(
+        &self,
+        j: &DMatrix<f64>,
+        s: &DVector<f64>,
+        want_condition: bool,
+    ) -> (DVector<f64>, f64) {
         thread_local! {
             // The last call's buffers on this thread (`fit` resizes them for another shape),
             // so that a user's loop over `step` allocates only `u`.
             static SPARE: std::cell::RefCell<Option<LawScratch>> = const { std::cell::RefCell::new(None) };
         }
-        let mut scratch = SPARE.with(|c| c.borrow_mut().take()).unwrap_or_else(|| LawScratch::new(self.features(), self.inputs));
+        let mut scratch = SPARE
+            .with(|c| c.borrow_mut().take())
+            .unwrap_or_else(|| LawScratch::new(self.features(), self.inputs));
         let mut u = DVector::zeros(self.inputs);
         let cond = self.control_into(j, s, want_condition, &mut scratch, &mut u);
         SPARE.with(|c| *c.borrow_mut() = Some(scratch));
@@ -180,12 +225,23 @@ impl StackController {
     /// [`StackController::control`] into `u` (length `m`) with the caller's buffers: no heap
     /// allocation unless the law needs a full SVD (DLS, or `cond J` beyond what the fast path
     /// certifies). Returns `cond J`.
-    pub(crate) fn control_into(&self, j: &DMatrix<f64>, s: &DVector<f64>, want_condition: bool, ws: &mut LawScratch, u: &mut DVector<f64>) -> f64 {
+    pub(crate) fn control_into(
+        &self,
+        j: &DMatrix<f64>,
+        s: &DVector<f64>,
+        want_condition: bool,
+        ws: &mut LawScratch,
+        u: &mut DVector<f64>,
+    ) -> f64 {
         let m = self.inputs;
         if u.len() != m
             || j.shape() != (self.desired.len(), m)
             || s.len() != self.desired.len()
-            || !j.as_slice().iter().chain(s.as_slice()).all(|x| x.is_finite())
+            || !j
+                .as_slice()
+                .iter()
+                .chain(s.as_slice())
+                .all(|x| x.is_finite())
         {
             u.fill(f64::NAN);
             return f64::NAN;
@@ -194,11 +250,18 @@ impl StackController {
         // ṡ* = K (s* − s), in the order of `desired_rate`'s `gemv` (same bits).
         ws.diff.copy_from(&self.desired);
         ws.diff -= s;
-        let (gain, diff, rate) = (self.gain.as_slice(), ws.diff.as_slice(), ws.rate.as_mut_slice());
+        let (gain, diff, rate) = (
+            self.gain.as_slice(),
+            ws.diff.as_slice(),
+            ws.rate.as_mut_slice(),
+        );
         if self.diagonal_gain {
             // The off-diagonal terms are exact zeros (finite `s* − s`): the same sums.
             let k = rate.len();
-            rate.iter_mut().zip(diff).enumerate().for_each(|(r, (out, d))| *out = gain[r * (k + 1)] * d);
+            rate.iter_mut()
+                .zip(diff)
+                .enumerate()
+                .for_each(|(r, (out, d))| *out = gain[r * (k + 1)] * d);
         } else {
             gemv_columns(gain, diff, rate);
         }
@@ -219,7 +282,13 @@ impl StackController {
     /// decides exactly as [`StackController::control_svd`]; without it, `Auto` decides on the
     /// upper bound `‖A‖_F ‖A⁻¹‖_F` of the square factor and leaves the rare undecided cases to
     /// the SVD. `None` hands the step to [`StackController::control_svd`].
-    fn control_fast(&self, j: &DMatrix<f64>, want_condition: bool, ws: &mut LawScratch, u: &mut [f64]) -> Option<f64> {
+    fn control_fast(
+        &self,
+        j: &DMatrix<f64>,
+        want_condition: bool,
+        ws: &mut LawScratch,
+        u: &mut [f64],
+    ) -> Option<f64> {
         let (k, m) = j.shape();
         let square = k == m;
         if m > MAX_INPUTS {
@@ -233,9 +302,14 @@ impl StackController {
             Inversion::PseudoInverse => FAST_PINV_LIMIT,
         };
         let rate = ws.rate.as_slice();
-        let exact = self.inversion == Inversion::Exact || (self.inversion == Inversion::Auto && square);
+        let exact =
+            self.inversion == Inversion::Exact || (self.inversion == Inversion::Auto && square);
         if exact {
-            let cond = if want_condition { condition_square(j.as_slice(), m) } else { Some(f64::NAN) };
+            let cond = if want_condition {
+                condition_square(j.as_slice(), m)
+            } else {
+                Some(f64::NAN)
+            };
             if self.inversion == Inversion::Exact {
                 // Never damped: LU whatever cond J is; NaN if singular (or the SVD failed).
                 let Some(cond) = cond else {
@@ -268,7 +342,9 @@ impl StackController {
             buffer.copy_from_slice(j.as_slice());
         } else {
             for (c, col) in buffer.chunks_exact_mut(rows).enumerate() {
-                col.iter_mut().zip(j.row(c).iter()).for_each(|(x, v)| *x = *v);
+                col.iter_mut()
+                    .zip(j.row(c).iter())
+                    .for_each(|(x, v)| *x = *v);
             }
         }
         let qr = Qr::new(buffer, rows, cols)?;
@@ -309,7 +385,12 @@ impl StackController {
 
     /// The contract's law by a `DMatrix` SVD: `cond J` ([`condition_number`]) to decide,
     /// then LU, or the pseudo-inverse or DLS from the SVD with its singular vectors.
-    fn control_svd(&self, j: &DMatrix<f64>, rate: &DVector<f64>, want_condition: bool) -> (DVector<f64>, f64) {
+    fn control_svd(
+        &self,
+        j: &DMatrix<f64>,
+        rate: &DVector<f64>,
+        want_condition: bool,
+    ) -> (DVector<f64>, f64) {
         let m = self.inputs;
         let bad = || (DVector::from_element(m, f64::NAN), f64::NAN);
         let (policy, mut cond) = match self.inversion {
@@ -334,7 +415,9 @@ impl StackController {
         let u = match policy {
             Inversion::Exact => solve_exact(j, rate),
             _ => {
-                let Some(svd) = SVD::try_new(j.clone(), true, true, f64::EPSILON, SVD_MAX_ITERATIONS) else {
+                let Some(svd) =
+                    SVD::try_new(j.clone(), true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
+                else {
                     return bad();
                 };
                 if cond.is_nan() {
@@ -359,12 +442,17 @@ fn gemv_columns(gain: &[f64], diff: &[f64], rate: &mut [f64]) {
         rate.iter_mut().zip(first).for_each(|(out, g)| *out = g * d);
     }
     for (column, d) in columns {
-        rate.iter_mut().zip(column).for_each(|(out, g)| *out += g * d);
+        rate.iter_mut()
+            .zip(column)
+            .for_each(|(out, g)| *out += g * d);
     }
 }
 
 fn is_diagonal(k: &DMatrix<f64>) -> bool {
-    k.is_square() && k.iter().enumerate().all(|(i, &x)| x == 0.0 || i % (k.nrows() + 1) == 0)
+    k.is_square()
+        && k.iter()
+            .enumerate()
+            .all(|(i, &x)| x == 0.0 || i % (k.nrows() + 1) == 0)
 }
 
 /// Above this `cond J` the pseudo-inverse is left to the SVD (which drops singular values
@@ -395,7 +483,13 @@ pub(crate) struct LawScratch {
 
 impl LawScratch {
     pub(crate) fn new(k: usize, m: usize) -> LawScratch {
-        LawScratch { diff: DVector::zeros(k), rate: DVector::zeros(k), qr: vec![0.0; k * m], work: vec![0.0; k.max(m)], square: [0.0; MAX_INPUTS * MAX_INPUTS] }
+        LawScratch {
+            diff: DVector::zeros(k),
+            rate: DVector::zeros(k),
+            qr: vec![0.0; k * m],
+            work: vec![0.0; k.max(m)],
+            square: [0.0; MAX_INPUTS * MAX_INPUTS],
+        }
     }
 
     fn fit(&mut self, k: usize, m: usize) {
@@ -407,7 +501,10 @@ impl LawScratch {
 
 /// `J u = b` by LU; NaN if `J` is singular.
 fn solve_exact(j: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
-    j.clone().lu().solve(b).unwrap_or_else(|| DVector::from_element(j.ncols(), f64::NAN))
+    j.clone()
+        .lu()
+        .solve(b)
+        .unwrap_or_else(|| DVector::from_element(j.ncols(), f64::NAN))
 }
 
 /// `x = Σᵢ σᵢ/(σᵢ² + μ²) vᵢ (uᵢᵀ b)` over the singular values `σᵢ > eps` (the others, and a
@@ -419,14 +516,26 @@ fn solve_exact(j: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
 /// digits on well-conditioned matrices (dimforge/nalgebra#1612: a 2 × 2 with `cond ≈ 4` solved
 /// to 7e-10 only), and the refinement restores them with three products by `J` and `V`
 /// (`tests::pinv_is_accurate_where_the_svd_is_not`).
-fn regularised(j: &DMatrix<f64>, svd: &SVD<f64, nalgebra::Dyn, nalgebra::Dyn>, b: &DVector<f64>, mu: f64, eps: f64) -> DVector<f64> {
-    let (Some(u), Some(v_t)) = (&svd.u, &svd.v_t) else { unreachable!("SVD computed with U and Vᵀ") };
+fn regularised(
+    j: &DMatrix<f64>,
+    svd: &SVD<f64, nalgebra::Dyn, nalgebra::Dyn>,
+    b: &DVector<f64>,
+    mu: f64,
+    eps: f64,
+) -> DVector<f64> {
+    let (Some(u), Some(v_t)) = (&svd.u, &svd.v_t) else {
+        unreachable!("SVD computed with U and Vᵀ")
+    };
     let weights: Vec<(f64, f64)> = svd
         .singular_values
         .iter()
         .map(|&sigma| {
             let d = sigma * sigma + mu * mu;
-            if sigma > eps && d > 0.0 { (sigma / d, 1.0 / d) } else { (0.0, 0.0) }
+            if sigma > eps && d > 0.0 {
+                (sigma / d, 1.0 / d)
+            } else {
+                (0.0, 0.0)
+            }
         })
         .collect();
     let mut c = u.tr_mul(b);
@@ -454,7 +563,11 @@ pub fn condition_number(j: &DMatrix<f64>) -> f64 {
     }
     if k.min(m) <= MAX_INPUTS {
         let (rows, cols) = (k.max(m), k.min(m));
-        let mut buffer = if k >= m { j.as_slice().to_vec() } else { j.transpose().as_slice().to_vec() };
+        let mut buffer = if k >= m {
+            j.as_slice().to_vec()
+        } else {
+            j.transpose().as_slice().to_vec()
+        };
         if let Some(qr) = Qr::new(&mut buffer, rows, cols) {
             let mut r = [0.0; MAX_INPUTS * MAX_INPUTS];
             qr.r_dense(&mut r[..cols * cols]);
@@ -476,7 +589,11 @@ pub fn condition_number(j: &DMatrix<f64>) -> f64 {
 pub(crate) fn check_gain(k: &DMatrix<f64>, n: usize, row: Option<usize>) -> Result<()> {
     let at = || row.map(|r| format!("row {r} ")).unwrap_or_default();
     if k.shape() != (n, n) {
-        return Err(EvsError::Shape { name: "gain", got: format!("{}{} × {}", at(), k.nrows(), k.ncols()), expected: format!("{n} × {n} (features × features)") });
+        return Err(EvsError::Shape {
+            name: "gain",
+            got: format!("{}{} × {}", at(), k.nrows(), k.ncols()),
+            expected: format!("{n} × {n} (features × features)"),
+        });
     }
     let show = || format!("{}{:?} (column-major)", at(), k.as_slice());
     if !k.iter().all(|x| x.is_finite()) {
@@ -486,7 +603,11 @@ pub(crate) fn check_gain(k: &DMatrix<f64>, n: usize, row: Option<usize>) -> Resu
     let unit = k / scale;
     let sym = (&unit + unit.transpose()) * 0.5;
     if !(scale > 0.0 && sym.symmetric_eigenvalues().min() > 1e-14) {
-        return Err(EvsError::invalid("gain", show(), "must be positive definite (xᵀKx > 0 for all x ≠ 0)"));
+        return Err(EvsError::invalid(
+            "gain",
+            show(),
+            "must be positive definite (xᵀKx > 0 for all x ≠ 0)",
+        ));
     }
     Ok(())
 }

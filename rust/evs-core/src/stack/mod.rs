@@ -33,7 +33,9 @@ pub use composition::Stack;
 pub use inversion::{Inversion, StackController, condition_number};
 pub use robot::Robot;
 pub use sensor::{Mount, Sensor, SensorModel};
-pub use simulate::{StackOutcome, StackScenario, StackTrajectory, recorded_samples, simulate_stack};
+pub use simulate::{
+    StackOutcome, StackScenario, StackTrajectory, recorded_samples, simulate_stack,
+};
 
 use crate::error::{EvsError, Result};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
@@ -90,13 +92,19 @@ pub(crate) struct Frame {
 
 impl Frame {
     pub(crate) fn identity() -> Frame {
-        Frame { rotation: Matrix3::identity(), translation: Vector3::zeros() }
+        Frame {
+            rotation: Matrix3::identity(),
+            translation: Vector3::zeros(),
+        }
     }
 
     /// The frame of a pose vector of `space` (length checked by the caller).
     pub(crate) fn from_vector(space: Space, v: &[f64]) -> Frame {
         match space {
-            Space::Planar => Frame { rotation: planar_rotation(v[2]), translation: Vector3::new(v[0], v[1], 0.0) },
+            Space::Planar => Frame {
+                rotation: planar_rotation(v[2]),
+                translation: Vector3::new(v[0], v[1], 0.0),
+            },
             Space::Spatial => Frame {
                 rotation: *Rotation3::from_scaled_axis(Vector3::new(v[3], v[4], v[5])).matrix(),
                 translation: Vector3::new(v[0], v[1], v[2]),
@@ -106,7 +114,10 @@ impl Frame {
 
     /// Whether every entry of `R` and `d` is finite.
     pub(crate) fn is_finite(&self) -> bool {
-        self.rotation.iter().chain(self.translation.iter()).all(|x| x.is_finite())
+        self.rotation
+            .iter()
+            .chain(self.translation.iter())
+            .all(|x| x.is_finite())
     }
 
     /// A point of the outer frame in this frame: `Rᵀ (p − d)` (eq. 7 for the robot's pose).
@@ -147,7 +158,11 @@ pub(crate) fn check_pose(name: &'static str, space: Space, v: &[f64]) -> Result<
         });
     }
     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-        return Err(EvsError::invalid(name, format!("{v:?} (entry {i})"), "must be finite"));
+        return Err(EvsError::invalid(
+            name,
+            format!("{v:?} (entry {i})"),
+            "must be finite",
+        ));
     }
     Ok(())
 }
@@ -160,7 +175,11 @@ pub(crate) fn checked_frame(name: &'static str, space: Space, v: &[f64]) -> Resu
     if frame.is_finite() {
         Ok(frame)
     } else {
-        Err(EvsError::invalid(name, format!("{v:?}"), "its rotation vector overflows (the norm is not finite): the rotation is undefined"))
+        Err(EvsError::invalid(
+            name,
+            format!("{v:?}"),
+            "its rotation vector overflows (the norm is not finite): the rotation is undefined",
+        ))
     }
 }
 

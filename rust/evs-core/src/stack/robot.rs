@@ -31,17 +31,29 @@ impl Robot {
     /// (rad/s); `M = [[0, 1], [1, 0], [0, 0]]`, so `ξ = (u₂, u₁, 0)`.
     pub fn unicycle() -> Robot {
         let m = unicycle_actuation();
-        Robot { space: Space::Planar, actuation: DMatrix::from_column_slice(3, 2, m.as_slice()), kind: Kind::Unicycle }
+        Robot {
+            space: Space::Planar,
+            actuation: DMatrix::from_column_slice(3, 2, m.as_slice()),
+            kind: Kind::Unicycle,
+        }
     }
 
     /// A planar robot that commands its body twist directly: `M = I₃`, `u = (ω, v_x, v_y)`.
     pub fn omnidirectional() -> Robot {
-        Robot { space: Space::Planar, actuation: DMatrix::identity(3, 3), kind: Kind::Omnidirectional }
+        Robot {
+            space: Space::Planar,
+            actuation: DMatrix::identity(3, 3),
+            kind: Kind::Omnidirectional,
+        }
     }
 
     /// A rigid body that commands its body twist directly: `M = I₆`, `u = (ω, v)`.
     pub fn free_flyer() -> Robot {
-        Robot { space: Space::Spatial, actuation: DMatrix::identity(6, 6), kind: Kind::FreeFlyer }
+        Robot {
+            space: Space::Spatial,
+            actuation: DMatrix::identity(6, 6),
+            kind: Kind::FreeFlyer,
+        }
     }
 
     /// Any constant `M` of `twist_dim × m` with `1 ≤ m ≤ twist_dim`, finite, of full column
@@ -53,11 +65,20 @@ impl Robot {
             return Err(EvsError::Shape {
                 name: "actuation",
                 got: format!("{rows} × {m}"),
-                expected: format!("{} × m with 1 ≤ m ≤ {} ({} twist rows (ω, v))", space.twist_dim(), space.twist_dim(), space.name()),
+                expected: format!(
+                    "{} × m with 1 ≤ m ≤ {} ({} twist rows (ω, v))",
+                    space.twist_dim(),
+                    space.twist_dim(),
+                    space.name()
+                ),
             });
         }
         if actuation.iter().any(|x| !x.is_finite()) {
-            return Err(EvsError::invalid("actuation", format!("{:?}", actuation.as_slice()), "must be finite"));
+            return Err(EvsError::invalid(
+                "actuation",
+                format!("{:?}", actuation.as_slice()),
+                "must be finite",
+            ));
         }
         let sv = actuation.singular_values();
         let tol = sv.max() * rows as f64 * f64::EPSILON;
@@ -69,7 +90,11 @@ impl Robot {
                 format!("singular: rank {rank} < {m} inputs (M must have full column rank)"),
             ));
         }
-        Ok(Robot { space, actuation, kind: Kind::Custom })
+        Ok(Robot {
+            space,
+            actuation,
+            kind: Kind::Custom,
+        })
     }
 
     pub fn space(&self) -> Space {
@@ -106,8 +131,14 @@ mod tests {
         let u = Robot::unicycle();
         assert_eq!((u.space(), u.inputs()), (Space::Planar, 2));
         // ξ = M (v, ω) = (ω, v, 0).
-        assert_eq!((u.actuation() * nalgebra::DVector::from_vec(vec![2.0, 3.0])).as_slice(), &[3.0, 2.0, 0.0]);
-        assert_eq!(Robot::omnidirectional().actuation(), &DMatrix::identity(3, 3));
+        assert_eq!(
+            (u.actuation() * nalgebra::DVector::from_vec(vec![2.0, 3.0])).as_slice(),
+            &[3.0, 2.0, 0.0]
+        );
+        assert_eq!(
+            Robot::omnidirectional().actuation(),
+            &DMatrix::identity(3, 3)
+        );
         assert_eq!(Robot::free_flyer().actuation(), &DMatrix::identity(6, 6));
         assert_eq!(Robot::free_flyer().name(), "free_flyer");
     }
@@ -117,15 +148,36 @@ mod tests {
         // A planar robot that can only turn and drive sideways.
         let m = DMatrix::from_row_slice(3, 2, &[1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
         assert_eq!(Robot::custom(Space::Planar, m).unwrap().inputs(), 2);
-        let shape = |r, c| Robot::custom(Space::Planar, DMatrix::from_element(r, c, 1.0)).unwrap_err();
-        assert!(matches!(shape(2, 2), EvsError::Shape { name: "actuation", .. }));
+        let shape =
+            |r, c| Robot::custom(Space::Planar, DMatrix::from_element(r, c, 1.0)).unwrap_err();
+        assert!(matches!(
+            shape(2, 2),
+            EvsError::Shape {
+                name: "actuation",
+                ..
+            }
+        ));
         assert!(matches!(shape(3, 4), EvsError::Shape { .. }));
         assert!(matches!(shape(3, 0), EvsError::Shape { .. }));
-        let singular = Robot::custom(Space::Planar, DMatrix::from_row_slice(3, 2, &[1.0, 2.0, 0.0, 0.0, 1.0, 2.0])).unwrap_err();
+        let singular = Robot::custom(
+            Space::Planar,
+            DMatrix::from_row_slice(3, 2, &[1.0, 2.0, 0.0, 0.0, 1.0, 2.0]),
+        )
+        .unwrap_err();
         assert!(singular.to_string().contains("singular"), "{singular}");
-        assert!(Robot::custom(Space::Spatial, DMatrix::zeros(6, 1)).unwrap_err().to_string().contains("singular"));
+        assert!(
+            Robot::custom(Space::Spatial, DMatrix::zeros(6, 1))
+                .unwrap_err()
+                .to_string()
+                .contains("singular")
+        );
         let mut nan = DMatrix::identity(6, 6);
         nan[(2, 3)] = f64::NAN;
-        assert!(Robot::custom(Space::Spatial, nan).unwrap_err().to_string().contains("finite"));
+        assert!(
+            Robot::custom(Space::Spatial, nan)
+                .unwrap_err()
+                .to_string()
+                .contains("finite")
+        );
     }
 }

@@ -52,7 +52,9 @@ impl SensorModel {
 
     pub const fn focal_length(&self) -> Option<f64> {
         match *self {
-            SensorModel::Bearing { focal_length } | SensorModel::ImagePoint { focal_length } => Some(focal_length),
+            SensorModel::Bearing { focal_length } | SensorModel::ImagePoint { focal_length } => {
+                Some(focal_length)
+            }
             SensorModel::Range => None,
         }
     }
@@ -61,7 +63,9 @@ impl SensorModel {
     pub const fn supports(&self, space: Space) -> bool {
         matches!(
             (self, space),
-            (SensorModel::Range, _) | (SensorModel::Bearing { .. }, Space::Planar) | (SensorModel::ImagePoint { .. }, Space::Spatial)
+            (SensorModel::Range, _)
+                | (SensorModel::Bearing { .. }, Space::Planar)
+                | (SensorModel::ImagePoint { .. }, Space::Spatial)
         )
     }
 
@@ -82,24 +86,32 @@ pub struct Mount {
 impl Mount {
     /// The sensor frame is the body frame (the paper's §4 camera and sonar).
     pub fn identity() -> Mount {
-        Mount { frame: Frame::identity(), space: None }
+        Mount {
+            frame: Frame::identity(),
+            space: None,
+        }
     }
 
     /// The optical frame of a camera looking along the body `x` axis (ROS REP-103): camera
     /// `z` = body `x`, camera `x` = −body `y`, camera `y` = −body `z`. Spatial only.
     pub fn optical() -> Mount {
         // Columns: the camera axes in the body frame.
-        let rotation = Matrix3::new(
-            0.0, 0.0, 1.0,
-            -1.0, 0.0, 0.0,
-            0.0, -1.0, 0.0,
-        );
-        Mount { frame: Frame { rotation, translation: Vector3::zeros() }, space: Some(Space::Spatial) }
+        let rotation = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+        Mount {
+            frame: Frame {
+                rotation,
+                translation: Vector3::zeros(),
+            },
+            space: Some(Space::Spatial),
+        }
     }
 
     /// From a pose-layout vector: planar `[x, y, θ]`, spatial `[x, y, z, rx, ry, rz]`.
     pub fn from_vector(space: Space, v: &[f64]) -> Result<Mount> {
-        Ok(Mount { frame: checked_frame("mount", space, v)?, space: Some(space) })
+        Ok(Mount {
+            frame: checked_frame("mount", space, v)?,
+            space: Some(space),
+        })
     }
 
     /// `R_m`: the sensor axes as columns in the body frame.
@@ -149,8 +161,17 @@ impl Sensor {
     /// A sensor with the default mount: [`Mount::optical`] for an image point, the identity
     /// otherwise; no field-of-view limit.
     pub fn new(model: SensorModel, landmark: usize) -> Sensor {
-        let mount = if matches!(model, SensorModel::ImagePoint { .. }) { Mount::optical() } else { Mount::identity() };
-        Sensor { model, landmark, mount, fov: None }
+        let mount = if matches!(model, SensorModel::ImagePoint { .. }) {
+            Mount::optical()
+        } else {
+            Mount::identity()
+        };
+        Sensor {
+            model,
+            landmark,
+            mount,
+            fov: None,
+        }
     }
 
     pub fn with_mount(self, mount: Mount) -> Sensor {
@@ -158,7 +179,10 @@ impl Sensor {
     }
 
     pub fn with_fov(self, fov: f64) -> Sensor {
-        Sensor { fov: Some(fov), ..self }
+        Sensor {
+            fov: Some(fov),
+            ..self
+        }
     }
 
     /// Number of features this sensor contributes.
@@ -173,28 +197,55 @@ impl Sensor {
             return Err(EvsError::invalid(
                 "sensors",
                 format!("sensor {index} ({name}) on landmark {}", self.landmark),
-                format!("the stack has {landmarks} landmark(s) (indices 0..{})", landmarks.saturating_sub(1)),
+                format!(
+                    "the stack has {landmarks} landmark(s) (indices 0..{})",
+                    landmarks.saturating_sub(1)
+                ),
             ));
         }
         if !self.model.supports(space) {
-            let hint = if space == Space::Planar { "image_point is SE(3)-only; use bearing" } else { "bearing is SE(2)-only; use image_point" };
-            return Err(EvsError::invalid("sensors", format!("sensor {index} ({name})"), format!("not defined on a {} robot: {hint}", space.name())));
+            let hint = if space == Space::Planar {
+                "image_point is SE(3)-only; use bearing"
+            } else {
+                "bearing is SE(2)-only; use image_point"
+            };
+            return Err(EvsError::invalid(
+                "sensors",
+                format!("sensor {index} ({name})"),
+                format!("not defined on a {} robot: {hint}", space.name()),
+            ));
         }
         if let Some(f) = self.model.focal_length()
             && !(f.is_finite() && f > 0.0)
         {
-            return Err(EvsError::invalid("sensors", format!("sensor {index} ({name}) focal_length = {f:?}"), "must be finite and > 0"));
+            return Err(EvsError::invalid(
+                "sensors",
+                format!("sensor {index} ({name}) focal_length = {f:?}"),
+                "must be finite and > 0",
+            ));
         }
         if let Some(fov) = self.fov {
             if !self.model.is_camera() {
-                return Err(EvsError::invalid("sensors", format!("sensor {index} (range) fov = {fov:?}"), "a range sensor has no field of view"));
+                return Err(EvsError::invalid(
+                    "sensors",
+                    format!("sensor {index} (range) fov = {fov:?}"),
+                    "a range sensor has no field of view",
+                ));
             }
             if !(fov > 0.0 && fov < std::f64::consts::PI) {
-                return Err(EvsError::invalid("sensors", format!("sensor {index} ({name}) fov = {fov:?}"), "must be a full angle in (0, π) rad"));
+                return Err(EvsError::invalid(
+                    "sensors",
+                    format!("sensor {index} ({name}) fov = {fov:?}"),
+                    "must be a full angle in (0, π) rad",
+                ));
             }
         }
         if !self.mount.frame.is_finite() {
-            return Err(EvsError::invalid("sensors", format!("sensor {index} ({name}) mount"), "is not finite (its rotation vector overflows)"));
+            return Err(EvsError::invalid(
+                "sensors",
+                format!("sensor {index} ({name}) mount"),
+                "is not finite (its rotation vector overflows)",
+            ));
         }
         if let Some(s) = self.mount.space
             && s != space
@@ -211,7 +262,11 @@ impl Sensor {
     /// The landmark in the sensor frame, `p_s = R_mᵀ (p_b − t_m)`.
     #[inline]
     pub(crate) fn in_sensor_frame(&self, p_body: &Vector3<f64>) -> Vector3<f64> {
-        if self.mount.space.is_none() { *p_body } else { self.mount.frame.inverse_transform(p_body) }
+        if self.mount.space.is_none() {
+            *p_body
+        } else {
+            self.mount.frame.inverse_transform(p_body)
+        }
     }
 
     /// Whether the landmark at `p_s` is in this sensor's domain.
@@ -226,7 +281,9 @@ impl Sensor {
                     return Some(Blind::Behind(p.x));
                 }
                 match self.fov {
-                    Some(fov) if p.y.atan2(p.x).abs() > 0.5 * fov => Some(Blind::OutsideFov(p.y.atan2(p.x))),
+                    Some(fov) if p.y.atan2(p.x).abs() > 0.5 * fov => {
+                        Some(Blind::OutsideFov(p.y.atan2(p.x)))
+                    }
                     _ => None,
                 }
             }
@@ -238,7 +295,9 @@ impl Sensor {
                 let off = (p.x / p.z).atan().abs().max((p.y / p.z).atan().abs());
                 (off > 0.5 * fov).then_some(Blind::OutsideFov(off))
             }
-            SensorModel::Range => (p.x == 0.0 && p.y == 0.0 && p.z == 0.0).then_some(Blind::AtSensor),
+            SensorModel::Range => {
+                (p.x == 0.0 && p.y == 0.0 && p.z == 0.0).then_some(Blind::AtSensor)
+            }
         }
     }
 
@@ -248,7 +307,9 @@ impl Sensor {
         match self.model {
             SensorModel::Bearing { focal_length } => [focal_length * p.y / p.x, 0.0],
             SensorModel::Range => [p.norm(), 0.0],
-            SensorModel::ImagePoint { focal_length } => [focal_length * p.x / p.z, focal_length * p.y / p.z],
+            SensorModel::ImagePoint { focal_length } => {
+                [focal_length * p.x / p.z, focal_length * p.y / p.z]
+            }
         }
     }
 
@@ -267,8 +328,12 @@ impl Sensor {
             SensorModel::ImagePoint { focal_length: l } => {
                 let inv_z = 1.0 / p.z;
                 Matrix2x3::new(
-                    l * inv_z, 0.0, -l * p.x * inv_z * inv_z,
-                    0.0, l * inv_z, -l * p.y * inv_z * inv_z,
+                    l * inv_z,
+                    0.0,
+                    -l * p.x * inv_z * inv_z,
+                    0.0,
+                    l * inv_z,
+                    -l * p.y * inv_z * inv_z,
                 )
             }
         }
@@ -281,18 +346,32 @@ impl Sensor {
         let (values, js) = match self.model {
             SensorModel::Range => {
                 let d = p.norm();
-                ([d, 0.0], Matrix2x3::new(p.x / d, p.y / d, p.z / d, 0.0, 0.0, 0.0))
+                (
+                    [d, 0.0],
+                    Matrix2x3::new(p.x / d, p.y / d, p.z / d, 0.0, 0.0, 0.0),
+                )
             }
             _ => (self.feature_values(p), self.sensor_jacobian(p)),
         };
-        (values, if self.mount.space.is_none() { js } else { js * self.mount.frame.rotation.transpose() })
+        (
+            values,
+            if self.mount.space.is_none() {
+                js
+            } else {
+                js * self.mount.frame.rotation.transpose()
+            },
+        )
     }
 
     /// `J_h(body) = J_s(p_s) R_mᵀ`: feature rates per body-frame landmark velocity `ṗ_b`.
     #[inline]
     pub(crate) fn body_jacobian(&self, p_sensor: &Vector3<f64>) -> Matrix2x3<f64> {
         let js = self.sensor_jacobian(p_sensor);
-        if self.mount.space.is_none() { js } else { js * self.mount.frame.rotation.transpose() }
+        if self.mount.space.is_none() {
+            js
+        } else {
+            js * self.mount.frame.rotation.transpose()
+        }
     }
 }
 
@@ -315,7 +394,8 @@ mod tests {
     fn mounted_sensor_sees_the_point_in_its_frame() {
         // A sonar 0.5 m ahead of the body origin, turned left by 90°: a point at body (0.5, 2)
         // is 2 m straight ahead of it.
-        let m = Mount::from_vector(Space::Planar, &[0.5, 0.0, std::f64::consts::FRAC_PI_2]).unwrap();
+        let m =
+            Mount::from_vector(Space::Planar, &[0.5, 0.0, std::f64::consts::FRAC_PI_2]).unwrap();
         let s = Sensor::new(SensorModel::Range, 0).with_mount(m);
         let p = s.in_sensor_frame(&Vector3::new(0.5, 2.0, 0.0));
         assert!((p - Vector3::new(2.0, 0.0, 0.0)).norm() < 1e-15);
@@ -326,13 +406,28 @@ mod tests {
     fn fields_of_view() {
         let cam = Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0).with_fov(1.0);
         assert_eq!(cam.blind(&Vector3::new(1.0, 0.5, 0.0)), None); // atan 0.5 = 0.46 < 0.5
-        assert!(matches!(cam.blind(&Vector3::new(1.0, 0.6, 0.0)), Some(Blind::OutsideFov(_))));
-        assert!(matches!(cam.blind(&Vector3::new(-1.0, 0.0, 0.0)), Some(Blind::Behind(_))));
+        assert!(matches!(
+            cam.blind(&Vector3::new(1.0, 0.6, 0.0)),
+            Some(Blind::OutsideFov(_))
+        ));
+        assert!(matches!(
+            cam.blind(&Vector3::new(-1.0, 0.0, 0.0)),
+            Some(Blind::Behind(_))
+        ));
         let img = Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0).with_fov(1.0);
         assert_eq!(img.blind(&Vector3::new(0.5, -0.5, 1.0)), None);
-        assert!(matches!(img.blind(&Vector3::new(0.1, -0.6, 1.0)), Some(Blind::OutsideFov(_))));
-        assert!(matches!(img.blind(&Vector3::new(0.0, 0.0, 0.0)), Some(Blind::Behind(_))));
-        assert_eq!(Sensor::new(SensorModel::Range, 0).blind(&Vector3::zeros()), Some(Blind::AtSensor));
+        assert!(matches!(
+            img.blind(&Vector3::new(0.1, -0.6, 1.0)),
+            Some(Blind::OutsideFov(_))
+        ));
+        assert!(matches!(
+            img.blind(&Vector3::new(0.0, 0.0, 0.0)),
+            Some(Blind::Behind(_))
+        ));
+        assert_eq!(
+            Sensor::new(SensorModel::Range, 0).blind(&Vector3::zeros()),
+            Some(Blind::AtSensor)
+        );
     }
 
     #[test]
@@ -340,46 +435,141 @@ mod tests {
         let bearing = Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0);
         assert!(bearing.validate(0, Space::Planar, 1).is_ok());
         let e = bearing.validate(3, Space::Spatial, 1).unwrap_err();
-        assert!(e.to_string().contains("sensor 3 (bearing)") && e.to_string().contains("spatial"), "{e}");
-        let e = Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0).validate(1, Space::Planar, 1).unwrap_err();
+        assert!(
+            e.to_string().contains("sensor 3 (bearing)") && e.to_string().contains("spatial"),
+            "{e}"
+        );
+        let e = Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0)
+            .validate(1, Space::Planar, 1)
+            .unwrap_err();
         assert!(e.to_string().contains("sensor 1 (image_point)"), "{e}");
-        let e = Sensor::new(SensorModel::Range, 2).validate(0, Space::Planar, 2).unwrap_err();
-        assert!(matches!(e, EvsError::InvalidParameter { name: "sensors", .. }) && e.to_string().contains("indices 0..1"), "{e}");
-        let e = Sensor::new(SensorModel::Bearing { focal_length: -1.0 }, 0).validate(0, Space::Planar, 1).unwrap_err();
+        let e = Sensor::new(SensorModel::Range, 2)
+            .validate(0, Space::Planar, 2)
+            .unwrap_err();
+        assert!(
+            matches!(
+                e,
+                EvsError::InvalidParameter {
+                    name: "sensors",
+                    ..
+                }
+            ) && e.to_string().contains("indices 0..1"),
+            "{e}"
+        );
+        let e = Sensor::new(SensorModel::Bearing { focal_length: -1.0 }, 0)
+            .validate(0, Space::Planar, 1)
+            .unwrap_err();
         assert!(e.to_string().contains("focal_length = -1.0"), "{e}");
-        assert!(Sensor::new(SensorModel::Bearing { focal_length: f64::NAN }, 0).validate(0, Space::Planar, 1).is_err());
+        assert!(
+            Sensor::new(
+                SensorModel::Bearing {
+                    focal_length: f64::NAN
+                },
+                0
+            )
+            .validate(0, Space::Planar, 1)
+            .is_err()
+        );
         for fov in [0.0, -1.0, 3.2, f64::NAN, f64::INFINITY] {
-            assert!(bearing.with_fov(fov).validate(0, Space::Planar, 1).is_err(), "fov {fov}");
+            assert!(
+                bearing.with_fov(fov).validate(0, Space::Planar, 1).is_err(),
+                "fov {fov}"
+            );
         }
-        assert!(Sensor::new(SensorModel::Range, 0).with_fov(1.0).validate(0, Space::Planar, 1).is_err());
+        assert!(
+            Sensor::new(SensorModel::Range, 0)
+                .with_fov(1.0)
+                .validate(0, Space::Planar, 1)
+                .is_err()
+        );
         // The default optical mount is spatial: a range sensor with it on a planar robot is refused.
-        let e = Sensor::new(SensorModel::Range, 0).with_mount(Mount::optical()).validate(0, Space::Planar, 1).unwrap_err();
-        assert!(e.to_string().contains("spatial mount on a planar robot"), "{e}");
-        assert!(Mount::from_vector(Space::Planar, &[0.0, f64::INFINITY, 0.0]).unwrap_err().to_string().contains("mount"));
-        assert!(matches!(Mount::from_vector(Space::Spatial, &[0.0; 3]), Err(EvsError::Shape { .. })));
+        let e = Sensor::new(SensorModel::Range, 0)
+            .with_mount(Mount::optical())
+            .validate(0, Space::Planar, 1)
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("spatial mount on a planar robot"),
+            "{e}"
+        );
+        assert!(
+            Mount::from_vector(Space::Planar, &[0.0, f64::INFINITY, 0.0])
+                .unwrap_err()
+                .to_string()
+                .contains("mount")
+        );
+        assert!(matches!(
+            Mount::from_vector(Space::Spatial, &[0.0; 3]),
+            Err(EvsError::Shape { .. })
+        ));
     }
 
     #[test]
     fn overflowing_mount_rotation_is_refused() {
         // ‖r‖ overflows beyond ~1.3e154 and the rotation matrix would be NaN.
         let e = Mount::from_vector(Space::Spatial, &[0.0, 0.0, 0.0, 2e154, 0.0, 0.0]).unwrap_err();
-        assert!(matches!(&e, EvsError::InvalidParameter { name: "mount", .. }) && e.to_string().contains("overflows"), "{e}");
-        assert!(Mount::from_vector(Space::Spatial, &[0.0, 0.0, 0.0, 1e150, 0.0, 0.0]).unwrap().rotation().iter().all(|x| x.is_finite()));
+        assert!(
+            matches!(&e, EvsError::InvalidParameter { name: "mount", .. })
+                && e.to_string().contains("overflows"),
+            "{e}"
+        );
+        assert!(
+            Mount::from_vector(Space::Spatial, &[0.0, 0.0, 0.0, 1e150, 0.0, 0.0])
+                .unwrap()
+                .rotation()
+                .iter()
+                .all(|x| x.is_finite())
+        );
         // A mount that is not finite however it was made is refused by the stack, by sensor.
-        let nan = Mount { frame: Frame { rotation: Matrix3::from_element(f64::NAN), translation: Vector3::zeros() }, space: Some(Space::Spatial) };
-        let e = Sensor::new(SensorModel::Range, 0).with_mount(nan).validate(2, Space::Spatial, 1).unwrap_err();
-        assert!(matches!(&e, EvsError::InvalidParameter { name: "sensors", .. }) && e.to_string().contains("sensor 2 (range) mount"), "{e}");
+        let nan = Mount {
+            frame: Frame {
+                rotation: Matrix3::from_element(f64::NAN),
+                translation: Vector3::zeros(),
+            },
+            space: Some(Space::Spatial),
+        };
+        let e = Sensor::new(SensorModel::Range, 0)
+            .with_mount(nan)
+            .validate(2, Space::Spatial, 1)
+            .unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                EvsError::InvalidParameter {
+                    name: "sensors",
+                    ..
+                }
+            ) && e.to_string().contains("sensor 2 (range) mount"),
+            "{e}"
+        );
     }
 
     #[test]
     fn nan_points_are_never_in_view() {
         let nan = f64::NAN;
-        let models = [SensorModel::Bearing { focal_length: 1.0 }, SensorModel::ImagePoint { focal_length: 1.0 }, SensorModel::Range];
+        let models = [
+            SensorModel::Bearing { focal_length: 1.0 },
+            SensorModel::ImagePoint { focal_length: 1.0 },
+            SensorModel::Range,
+        ];
         for model in models {
-            let sensors = if model.is_camera() { vec![Sensor::new(model, 0), Sensor::new(model, 0).with_fov(1.0)] } else { vec![Sensor::new(model, 0)] };
+            let sensors = if model.is_camera() {
+                vec![Sensor::new(model, 0), Sensor::new(model, 0).with_fov(1.0)]
+            } else {
+                vec![Sensor::new(model, 0)]
+            };
             for s in sensors {
-                for p in [Vector3::new(nan, 0.1, 1.0), Vector3::new(1.0, nan, 1.0), Vector3::new(1.0, 0.1, nan), Vector3::repeat(nan)] {
-                    assert_eq!(s.blind(&p), Some(Blind::NotFinite), "{model:?} fov {:?} at {p}", s.fov);
+                for p in [
+                    Vector3::new(nan, 0.1, 1.0),
+                    Vector3::new(1.0, nan, 1.0),
+                    Vector3::new(1.0, 0.1, nan),
+                    Vector3::repeat(nan),
+                ] {
+                    assert_eq!(
+                        s.blind(&p),
+                        Some(Blind::NotFinite),
+                        "{model:?} fov {:?} at {p}",
+                        s.fov
+                    );
                 }
             }
         }

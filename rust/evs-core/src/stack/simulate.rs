@@ -115,7 +115,11 @@ impl StackScenario {
         if (controller.features(), controller.inputs()) != (stack.features(), stack.inputs()) {
             return Err(EvsError::Shape {
                 name: "controller",
-                got: format!("{} features × {} inputs", controller.features(), controller.inputs()),
+                got: format!(
+                    "{} features × {} inputs",
+                    controller.features(),
+                    controller.inputs()
+                ),
                 expected: format!("{} × {} (the stack's)", stack.features(), stack.inputs()),
             });
         }
@@ -131,13 +135,30 @@ impl StackScenario {
                 let reason = if offset == 0.0 {
                     format!("must exceed min_range = {min_range:?}")
                 } else {
-                    format!("plus the mount offset ‖t_m‖ = {offset:?} must exceed min_range = {min_range:?} (else the goal is a collision)")
+                    format!(
+                        "plus the mount offset ‖t_m‖ = {offset:?} must exceed min_range = {min_range:?} (else the goal is a collision)"
+                    )
                 };
-                return Err(EvsError::invalid("desired", format!("entry {} = {d:?} (range of sensor {i})", stack.feature_offset(i)), reason));
+                return Err(EvsError::invalid(
+                    "desired",
+                    format!(
+                        "entry {} = {d:?} (range of sensor {i})",
+                        stack.feature_offset(i)
+                    ),
+                    reason,
+                ));
             }
         }
         let steps = step_count(dt, duration)?;
-        let sc = StackScenario { stack, controller, initial_pose: initial_pose.to_vec(), dt, steps, tolerance, min_range };
+        let sc = StackScenario {
+            stack,
+            controller,
+            initial_pose: initial_pose.to_vec(),
+            dt,
+            steps,
+            tolerance,
+            min_range,
+        };
         sc.check_start(initial_pose)?;
         Ok(sc)
     }
@@ -151,11 +172,15 @@ impl StackScenario {
         let at = format!("at the start {}", pose_at(pose));
         let stack = &self.stack;
         let points = stack.body_points(&g);
-        stack.check(&points, Some(self.range_floor())).map_err(|v| v.into_error(stack, &at))?;
+        stack
+            .check(&points, Some(self.range_floor()))
+            .map_err(|v| v.into_error(stack, &at))?;
         let (s, j) = stack.evaluate(&points, true);
         for (i, sensor) in stack.sensors().iter().enumerate() {
             let rows = stack.feature_offset(i)..stack.feature_offset(i) + sensor.features();
-            let bad = rows.clone().any(|r| !s[r].is_finite() || j.row(r).iter().any(|x| !x.is_finite()));
+            let bad = rows
+                .clone()
+                .any(|r| !s[r].is_finite() || j.row(r).iter().any(|x| !x.is_finite()));
             if bad {
                 return Err(EvsError::OutOfDomain(format!(
                     "sensor {i} ({}) on landmark {}: features or Jacobian overflow (not finite) {at}",
@@ -166,7 +191,10 @@ impl StackScenario {
         }
         let (u, cond) = self.controller.control(&j, &s, true);
         if !u.iter().all(|x| x.is_finite()) {
-            return Err(EvsError::OutOfDomain(format!("the control is not finite: u = {:?}, cond(J) = {cond:?} {at}", u.as_slice())));
+            return Err(EvsError::OutOfDomain(format!(
+                "the control is not finite: u = {:?}, cond(J) = {cond:?} {at}",
+                u.as_slice()
+            )));
         }
         Ok(())
     }
@@ -227,7 +255,14 @@ impl StackScenario {
     }
 
     pub(crate) fn closed_loop<'a>(&'a self, controller: &'a StackController) -> ClosedLoop<'a> {
-        ClosedLoop { chart: Chart { stack: &self.stack }, controller, dt: self.dt, steps: self.steps, tolerance: self.tolerance, floor: self.range_floor() }
+        ClosedLoop {
+            chart: Chart { stack: &self.stack },
+            controller,
+            dt: self.dt,
+            steps: self.steps,
+            tolerance: self.tolerance,
+            floor: self.range_floor(),
+        }
     }
 }
 
@@ -247,15 +282,24 @@ pub fn recorded_samples(sc: &StackScenario, every: usize) -> usize {
 pub fn simulate_stack(sc: &StackScenario, every: usize) -> StackTrajectory {
     let mut rec = Recorder::new(sc, every.max(1));
     let consistent = check_pose("initial_pose", sc.stack.space(), &sc.initial_pose).is_ok()
-        && (sc.controller.features(), sc.controller.inputs()) == (sc.stack.features(), sc.stack.inputs());
+        && (sc.controller.features(), sc.controller.inputs())
+            == (sc.stack.features(), sc.stack.inputs());
     let outcome = if consistent {
         sc.closed_loop(&sc.controller)
             .run(&sc.initial_pose, Some(&mut rec), None)
             .expect("no cancel flag, so the run cannot be cancelled")
     } else {
-        Tracker::new(&sc.controller, sc.tolerance, &sc.initial_pose).finish(Some(Status::NumericalFailure))
+        Tracker::new(&sc.controller, sc.tolerance, &sc.initial_pose)
+            .finish(Some(Status::NumericalFailure))
     };
-    StackTrajectory { time: rec.time, poses: rec.poses, features: rec.features, controls: rec.controls, condition: rec.condition, outcome }
+    StackTrajectory {
+        time: rec.time,
+        poses: rec.poses,
+        features: rec.features,
+        controls: rec.controls,
+        condition: rec.condition,
+        outcome,
+    }
 }
 
 /// The landmark chart of the loop state (module docs).
@@ -329,7 +373,13 @@ impl Chart<'_> {
     }
 
     /// `q̇` for the body twist `ξ = M u` (module docs), into `out` (state length).
-    fn rate_into(&self, q: &DVector<f64>, p0: &Vector3<f64>, u: &DVector<f64>, out: &mut DVector<f64>) {
+    fn rate_into(
+        &self,
+        q: &DVector<f64>,
+        p0: &Vector3<f64>,
+        u: &DVector<f64>,
+        out: &mut DVector<f64>,
+    ) {
         let m = self.stack.robot().actuation();
         let mut xi = [0.0; 6];
         for (t, x) in xi.iter_mut().enumerate().take(m.nrows()) {
@@ -337,14 +387,22 @@ impl Chart<'_> {
         }
         match self.space() {
             Space::Planar => {
-                let p_dot = crate::landmark::landmark_jacobian(&nalgebra::Point2::new(p0.x, p0.y)) * Vector3::new(xi[0], xi[1], xi[2]);
-                out.copy_from_slice(&[p_dot[0], p_dot[1], xi[0], (xi[1] * xi[1] + xi[2] * xi[2]).sqrt()]);
+                let p_dot = crate::landmark::landmark_jacobian(&nalgebra::Point2::new(p0.x, p0.y))
+                    * Vector3::new(xi[0], xi[1], xi[2]);
+                out.copy_from_slice(&[
+                    p_dot[0],
+                    p_dot[1],
+                    xi[0],
+                    (xi[1] * xi[1] + xi[2] * xi[2]).sqrt(),
+                ]);
             }
             Space::Spatial => {
                 let xi6 = nalgebra::Vector6::from_column_slice(&xi);
-                let p_dot = crate::landmark::landmark_jacobian_se3(&nalgebra::Point3::from(*p0)) * xi6;
+                let p_dot =
+                    crate::landmark::landmark_jacobian_se3(&nalgebra::Point3::from(*p0)) * xi6;
                 let quat = Quaternion::from(Vector4::new(q[3], q[4], q[5], q[6]));
-                let q_dot = (quat * Quaternion::from_imag(xi6.fixed_rows::<3>(0).into_owned())) * 0.5;
+                let q_dot =
+                    (quat * Quaternion::from_imag(xi6.fixed_rows::<3>(0).into_owned())) * 0.5;
                 let c = q_dot.coords;
                 let v = (xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5]).sqrt();
                 out.copy_from_slice(&[p_dot[0], p_dot[1], p_dot[2], c[0], c[1], c[2], c[3], v]);
@@ -429,7 +487,9 @@ impl Workspace {
         thread_local! {
             static SPARE: std::cell::RefCell<Option<Workspace>> = const { std::cell::RefCell::new(None) };
         }
-        let spare = SPARE.with(|s| s.borrow_mut().take()).filter(|ws| ws.fits(stack, state_dim));
+        let spare = SPARE
+            .with(|s| s.borrow_mut().take())
+            .filter(|ws| ws.fits(stack, state_dim));
         let mut ws = spare.unwrap_or_else(|| Workspace::new(stack, state_dim));
         let out = f(&mut ws);
         SPARE.with(|s| *s.borrow_mut() = Some(ws));
@@ -453,13 +513,23 @@ const CANCEL_POLL_STEPS: usize = 64;
 impl ClosedLoop<'_> {
     /// The field at `q` into `e` and its rate into `rate`; `want_condition` asks for `cond J`
     /// even where the law does not need it.
-    pub(crate) fn eval(&self, q: &DVector<f64>, want_condition: bool, e: &mut Eval, rate: &mut DVector<f64>) -> std::result::Result<(), Status> {
+    pub(crate) fn eval(
+        &self,
+        q: &DVector<f64>,
+        want_condition: bool,
+        e: &mut Eval,
+        rate: &mut DVector<f64>,
+    ) -> std::result::Result<(), Status> {
         let stack = self.chart.stack;
         self.chart.body_points_into(q, &mut e.points);
-        e.nearest = stack.check(&e.points, Some(self.floor)).map_err(|v| v.status())?;
+        e.nearest = stack
+            .check(&e.points, Some(self.floor))
+            .map_err(|v| v.status())?;
         stack.evaluate_into(&e.points, &mut e.s, Some((&mut e.j, &mut e.jacobian)));
         // A non-finite s or J (an overflow) gives NaN inputs: NumericalFailure either way.
-        e.condition = self.controller.control_into(&e.j, &e.s, want_condition, &mut e.law, &mut e.u);
+        e.condition =
+            self.controller
+                .control_into(&e.j, &e.s, want_condition, &mut e.law, &mut e.u);
         if !e.u.as_slice().iter().all(|x| x.is_finite()) {
             return Err(Status::NumericalFailure);
         }
@@ -470,12 +540,25 @@ impl ClosedLoop<'_> {
     /// One RK4 step from `q` whose first stage `ws.k[0]` is known (as
     /// `integrator::rk4_step_from`, same arithmetic) into `ws.next`, then the quaternion
     /// renormalised; a non-finite result is a failure.
-    pub(crate) fn step(&self, q: &DVector<f64>, ws: &mut Workspace) -> std::result::Result<(), Status> {
+    pub(crate) fn step(
+        &self,
+        q: &DVector<f64>,
+        ws: &mut Workspace,
+    ) -> std::result::Result<(), Status> {
         let dt = self.dt;
-        let Workspace { eval, k, stage, next, .. } = ws;
+        let Workspace {
+            eval,
+            k,
+            stage,
+            next,
+            ..
+        } = ws;
         for (i, h) in [(1, 0.5 * dt), (2, 0.5 * dt), (3, dt)] {
             let (done, rest) = k.split_at_mut(i);
-            stage.iter_mut().zip(q.iter().zip(done[i - 1].iter())).for_each(|(x, (q, r))| *x = q + r * h);
+            stage
+                .iter_mut()
+                .zip(q.iter().zip(done[i - 1].iter()))
+                .for_each(|(x, (q, r))| *x = q + r * h);
             self.eval(stage, false, eval, &mut rest[0])?;
         }
         let (k1, k2, k3, k4) = (&k[0], &k[1], &k[2], &k[3]);
@@ -483,12 +566,21 @@ impl ClosedLoop<'_> {
             next[i] = q[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * (dt / 6.0);
         }
         self.chart.renormalise(next);
-        if next.iter().all(|x| x.is_finite()) { Ok(()) } else { Err(Status::NumericalFailure) }
+        if next.iter().all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err(Status::NumericalFailure)
+        }
     }
 
     /// Runs the loop from `pose` (validated by the caller) to the end or the first failure.
     /// `Err` only if `cancel` was set.
-    pub(crate) fn run(&self, pose: &[f64], mut rec: Option<&mut Recorder>, cancel: Option<&AtomicBool>) -> Result<StackOutcome> {
+    pub(crate) fn run(
+        &self,
+        pose: &[f64],
+        mut rec: Option<&mut Recorder>,
+        cancel: Option<&AtomicBool>,
+    ) -> Result<StackOutcome> {
         let mut tracker = Tracker::new(self.controller, self.tolerance, pose);
         let mut q = self.chart.initial_state(pose);
         let mut ws = Workspace::new(self.chart.stack, q.len());

@@ -30,8 +30,10 @@ pub(crate) fn condition_from(sv: &[f64]) -> f64 {
 pub(crate) fn condition_square(a: &[f64], n: usize) -> Option<f64> {
     macro_rules! padded {
         ($n:literal, $rows:literal) => {{
-            let m = SMatrix::<f64, $rows, $n>::from_fn(|i, j| if i < $n { a[i + $n * j] } else { 0.0 });
-            SVD::try_new(m, false, false, f64::EPSILON, SVD_MAX_ITERATIONS).map(|svd| condition_from(svd.singular_values.as_slice()))
+            let m =
+                SMatrix::<f64, $rows, $n>::from_fn(|i, j| if i < $n { a[i + $n * j] } else { 0.0 });
+            SVD::try_new(m, false, false, f64::EPSILON, SVD_MAX_ITERATIONS)
+                .map(|svd| condition_from(svd.singular_values.as_slice()))
         }};
     }
     // Only 2 × 2 and 3 × 3 have special cases; the other sizes run the general SVD as they are.
@@ -91,7 +93,10 @@ fn lu_solve_n<const N: usize>(a: &[f64], b: &[f64], x: &mut [f64], bound: bool) 
         let multipliers = &done[i][i + 1..];
         for col in rest {
             let p = col[i];
-            col[i + 1..].iter_mut().zip(multipliers).for_each(|(x, l)| *x -= p * l);
+            col[i + 1..]
+                .iter_mut()
+                .zip(multipliers)
+                .for_each(|(x, l)| *x -= p * l);
         }
     }
     let solve = |v: &mut [f64; N]| {
@@ -168,10 +173,18 @@ impl<'a> Qr<'a> {
                 col[j] = beta;
                 // H = I − τ v vᵀ on the remaining columns.
                 for c in rest.chunks_exact_mut(rows) {
-                    let w = c[j] + col[j + 1..].iter().zip(&c[j + 1..]).map(|(v, x)| v * x).sum::<f64>();
+                    let w = c[j]
+                        + col[j + 1..]
+                            .iter()
+                            .zip(&c[j + 1..])
+                            .map(|(v, x)| v * x)
+                            .sum::<f64>();
                     let tw = tau[j] * w;
                     c[j] -= tw;
-                    c[j + 1..].iter_mut().zip(&col[j + 1..]).for_each(|(x, v)| *x -= tw * v);
+                    c[j + 1..]
+                        .iter_mut()
+                        .zip(&col[j + 1..])
+                        .for_each(|(x, v)| *x -= tw * v);
                 }
             }
             if !(col[j] != 0.0 && col[j].is_finite()) {
@@ -187,7 +200,10 @@ impl<'a> Qr<'a> {
         let w = b[j] + v.iter().zip(&b[j + 1..]).map(|(v, x)| v * x).sum::<f64>();
         let tw = self.tau[j] * w;
         b[j] -= tw;
-        b[j + 1..self.rows].iter_mut().zip(v).for_each(|(x, v)| *x -= tw * v);
+        b[j + 1..self.rows]
+            .iter_mut()
+            .zip(v)
+            .for_each(|(x, v)| *x -= tw * v);
     }
 
     /// `b ← Qᵀ b` (`b` of length `rows`).
@@ -269,7 +285,9 @@ mod tests {
     /// A random `n × n` with singular values spread over `10^-decades .. 1`.
     fn conditioned(n: usize, decades: f64, seed: u64) -> DMatrix<f64> {
         let (u, v) = (random(n, n, seed).qr().q(), random(n, n, seed + 1).qr().q());
-        let d = DVector::from_fn(n, |i, _| 10f64.powf(-decades * i as f64 / (n.max(2) - 1) as f64));
+        let d = DVector::from_fn(n, |i, _| {
+            10f64.powf(-decades * i as f64 / (n.max(2) - 1) as f64)
+        });
         u * DMatrix::from_diagonal(&d) * v
     }
 
@@ -283,8 +301,14 @@ mod tests {
         for n in 1..=MAX_INPUTS {
             for seed in 0..40 {
                 let j = conditioned(n, (seed % 9) as f64, 100 * seed);
-                let (fast, slow) = (condition_square(j.as_slice(), n).unwrap(), dynamic_condition(&j));
-                assert!((fast - slow).abs() <= 1e-14 * slow, "{n}×{n} seed {seed}: {fast} vs {slow}");
+                let (fast, slow) = (
+                    condition_square(j.as_slice(), n).unwrap(),
+                    dynamic_condition(&j),
+                );
+                assert!(
+                    (fast - slow).abs() <= 1e-14 * slow,
+                    "{n}×{n} seed {seed}: {fast} vs {slow}"
+                );
             }
         }
         assert_eq!(condition_square(&[0.0], 1), Some(f64::INFINITY));
@@ -300,18 +324,34 @@ mod tests {
                 let mut x = [0.0; MAX_INPUTS];
                 let bound = lu_solve(j.as_slice(), n, b.as_slice(), &mut x, true).unwrap();
                 let reference = j.clone().lu().solve(&b).unwrap();
-                let err = (DVector::from_column_slice(&x[..n]) - &reference).amax() / reference.amax();
+                let err =
+                    (DVector::from_column_slice(&x[..n]) - &reference).amax() / reference.amax();
                 assert!(err <= 1e-12, "{n}×{n} seed {seed}: {err:e}");
                 let cond = dynamic_condition(&j);
-                assert!(bound >= cond * (1.0 - 1e-9) && bound <= n as f64 * cond * (1.0 + 1e-9), "{n}: {bound} vs {cond}");
+                assert!(
+                    bound >= cond * (1.0 - 1e-9) && bound <= n as f64 * cond * (1.0 + 1e-9),
+                    "{n}: {bound} vs {cond}"
+                );
             }
         }
-        assert_eq!(lu_solve(&[1.0, 2.0, 2.0, 4.0], 2, &[1.0, 1.0], &mut [0.0; 2], false), None);
+        assert_eq!(
+            lu_solve(&[1.0, 2.0, 2.0, 4.0], 2, &[1.0, 1.0], &mut [0.0; 2], false),
+            None
+        );
     }
 
     #[test]
     fn qr_solves_least_squares_and_keeps_the_singular_values() {
-        for (k, m) in [(1, 1), (3, 1), (2, 2), (6, 2), (5, 3), (8, 6), (16, 6), (6, 6)] {
+        for (k, m) in [
+            (1, 1),
+            (3, 1),
+            (2, 2),
+            (6, 2),
+            (5, 3),
+            (8, 6),
+            (16, 6),
+            (6, 6),
+        ] {
             let j = random(k, m, (k * 10 + m) as u64);
             let b = DVector::from_fn(k, |i, _| 0.1 * i as f64 - 0.3);
             let mut buf = j.as_slice().to_vec();
@@ -327,7 +367,10 @@ mod tests {
             let (cr, cj) = (condition_square(&r, m).unwrap(), dynamic_condition(&j));
             assert!((cr - cj).abs() <= 1e-12 * cj, "{k}×{m}: {cr} vs {cj}");
             let bound = qr.condition_bound();
-            assert!(bound >= cj * (1.0 - 1e-9) && bound <= m as f64 * cj * (1.0 + 1e-9), "{k}×{m}: {bound} vs {cj}");
+            assert!(
+                bound >= cj * (1.0 - 1e-9) && bound <= m as f64 * cj * (1.0 + 1e-9),
+                "{k}×{m}: {bound} vs {cj}"
+            );
             // Q is orthogonal: Q Qᵀ b = b.
             let mut y = b.as_slice().to_vec();
             qr.apply_qt(&mut y);

@@ -21,7 +21,14 @@ fn pose_for(space: Space, a: &[f64; 6]) -> Vec<f64> {
         // Heading within ±0.3 rad and the robot within 2 m of the origin keep every
         // landmark in front of every camera.
         Space::Planar => vec![2.0 * a[0], 2.0 * a[1], 0.3 * a[2]],
-        Space::Spatial => vec![a[0], a[1], 0.5 * a[2], 0.25 * a[3], 0.25 * a[4], 0.25 * a[5]],
+        Space::Spatial => vec![
+            a[0],
+            a[1],
+            0.5 * a[2],
+            0.25 * a[3],
+            0.25 * a[4],
+            0.25 * a[5],
+        ],
     }
 }
 
@@ -103,8 +110,14 @@ proptest! {
 #[test]
 fn stacks_are_assembled_in_sensor_order() {
     let stack = spatial_stack(Robot::free_flyer());
-    assert_eq!((stack.features(), stack.inputs(), stack.pose_dim()), (6, 6, 6));
-    assert_eq!((0..4).map(|i| stack.feature_offset(i)).collect::<Vec<_>>(), vec![0, 2, 4, 5]);
+    assert_eq!(
+        (stack.features(), stack.inputs(), stack.pose_dim()),
+        (6, 6, 6)
+    );
+    assert_eq!(
+        (0..4).map(|i| stack.feature_offset(i)).collect::<Vec<_>>(),
+        vec![0, 2, 4, 5]
+    );
     // Planar landmarks drop z.
     assert_eq!(planar_stack(Robot::unicycle()).landmarks()[1].z, 0.0);
     // J_h is block-sparse: sensor 0 (landmark 0) has no entries on landmark 1's columns.
@@ -116,7 +129,15 @@ fn stacks_are_assembled_in_sensor_order() {
 #[test]
 fn optical_default_sees_the_paper_target() {
     // One image point on a free flyer at the origin: the target (6, 3, 0) is at X = −3, Z = 6.
-    let stack = Stack::new(Robot::free_flyer(), vec![[6.0, 3.0, 0.0]], vec![Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0)]).unwrap();
+    let stack = Stack::new(
+        Robot::free_flyer(),
+        vec![[6.0, 3.0, 0.0]],
+        vec![Sensor::new(
+            SensorModel::ImagePoint { focal_length: 1.0 },
+            0,
+        )],
+    )
+    .unwrap();
     assert_eq!(stack.measure(&[0.0; 6]).unwrap().as_slice(), &[-0.5, 0.0]);
     // Yawing left by atan(1/2) centres it.
     let yaw = 0.5f64.atan();
@@ -130,21 +151,62 @@ fn out_of_domain_names_landmark_and_sensor() {
     // Facing away: every camera has its landmark behind.
     let e = stack.measure(&[0.0, 0.0, 3.0]).unwrap_err();
     let msg = e.to_string();
-    assert!(matches!(e, EvsError::OutOfDomain(_)) && msg.contains("landmark 0") && msg.contains("sensor 0 (bearing)"), "{msg}");
-    let fov = Stack::new(Robot::unicycle(), vec![[6.0, 3.0, 0.0]], vec![Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0).with_fov(0.5)]).unwrap();
-    let msg = fov.interaction_matrix(&[0.0, 0.0, 0.0]).unwrap_err().to_string();
-    assert!(msg.contains("field of view") && msg.contains("sensor 0"), "{msg}");
+    assert!(
+        matches!(e, EvsError::OutOfDomain(_))
+            && msg.contains("landmark 0")
+            && msg.contains("sensor 0 (bearing)"),
+        "{msg}"
+    );
+    let fov = Stack::new(
+        Robot::unicycle(),
+        vec![[6.0, 3.0, 0.0]],
+        vec![Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0).with_fov(0.5)],
+    )
+    .unwrap();
+    let msg = fov
+        .interaction_matrix(&[0.0, 0.0, 0.0])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("field of view") && msg.contains("sensor 0"),
+        "{msg}"
+    );
     assert!(fov.measure(&[0.0, 0.0, 0.5f64.atan()]).is_ok());
     // A range sensor exactly at its landmark.
-    let r = Stack::new(Robot::unicycle(), vec![[1.0, 0.0, 0.0]], vec![Sensor::new(SensorModel::Range, 0)]).unwrap();
-    assert!(r.jacobians(&[1.0, 0.0, 0.0]).unwrap_err().to_string().contains("at sensor 0"));
+    let r = Stack::new(
+        Robot::unicycle(),
+        vec![[1.0, 0.0, 0.0]],
+        vec![Sensor::new(SensorModel::Range, 0)],
+    )
+    .unwrap();
+    assert!(
+        r.jacobians(&[1.0, 0.0, 0.0])
+            .unwrap_err()
+            .to_string()
+            .contains("at sensor 0")
+    );
     // 6 − 1e-300 rounds to 6: the landmark is at depth 0, behind the camera (not an overflow).
-    let e = paper_stack().measure(&[6.0 - 1e-300, 3.0 - 1e10, 0.0]).unwrap_err();
-    assert!(matches!(e, EvsError::OutOfDomain(_)) && e.to_string().contains("landmark 0 is behind sensor 0 (bearing): depth 0.0"), "{e}");
+    let e = paper_stack()
+        .measure(&[6.0 - 1e-300, 3.0 - 1e10, 0.0])
+        .unwrap_err();
+    assert!(
+        matches!(e, EvsError::OutOfDomain(_))
+            && e.to_string()
+                .contains("landmark 0 is behind sensor 0 (bearing): depth 0.0"),
+        "{e}"
+    );
     // Overflow of the features is refused, not returned: γ = 1e10 / 1e-300.
-    let origin = Stack::new(Robot::unicycle(), vec![[0.0, 0.0, 0.0]], vec![Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0)]).unwrap();
+    let origin = Stack::new(
+        Robot::unicycle(),
+        vec![[0.0, 0.0, 0.0]],
+        vec![Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0)],
+    )
+    .unwrap();
     let e = origin.measure(&[-1e-300, -1e10, 0.0]).unwrap_err();
-    assert!(matches!(e, EvsError::OutOfDomain(_)) && e.to_string().contains("feature vector overflows"), "{e}");
+    assert!(
+        matches!(e, EvsError::OutOfDomain(_)) && e.to_string().contains("feature vector overflows"),
+        "{e}"
+    );
     assert!(paper_stack().measure(&[6.0 - 1e-310, -1e300, 0.0]).is_err());
 }
 
@@ -152,19 +214,71 @@ fn out_of_domain_names_landmark_and_sensor() {
 fn bad_stacks_are_refused() {
     let bearing = Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0);
     let img = Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, 0);
-    let e = Stack::new(Robot::unicycle(), vec![[1.0, 0.0, 0.0]], vec![bearing, Sensor::new(SensorModel::Range, 1)]).unwrap_err();
-    assert!(matches!(&e, EvsError::InvalidParameter { name: "sensors", .. }) && e.to_string().contains("sensor 1 (range) on landmark 1"), "{e}");
-    assert!(Stack::new(Robot::free_flyer(), vec![[1.0, 0.0, 0.0]], vec![bearing]).unwrap_err().to_string().contains("sensor 0 (bearing)"));
-    assert!(Stack::new(Robot::omnidirectional(), vec![[1.0, 0.0, 0.0]], vec![img]).unwrap_err().to_string().contains("sensor 0 (image_point)"));
-    let e = Stack::new(Robot::unicycle(), vec![[1.0, 0.0, 0.0], [f64::NAN, 0.0, 0.0]], vec![bearing]).unwrap_err();
-    assert!(e.to_string().contains("landmarks") && e.to_string().contains("row 1"), "{e}");
-    assert!(matches!(Stack::new(Robot::unicycle(), vec![], vec![bearing]), Err(EvsError::Shape { name: "landmarks", .. })));
-    assert!(matches!(Stack::new(Robot::unicycle(), vec![[1.0, 0.0, 0.0]], vec![]), Err(EvsError::Shape { name: "sensors", .. })));
+    let e = Stack::new(
+        Robot::unicycle(),
+        vec![[1.0, 0.0, 0.0]],
+        vec![bearing, Sensor::new(SensorModel::Range, 1)],
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            EvsError::InvalidParameter {
+                name: "sensors",
+                ..
+            }
+        ) && e.to_string().contains("sensor 1 (range) on landmark 1"),
+        "{e}"
+    );
+    assert!(
+        Stack::new(Robot::free_flyer(), vec![[1.0, 0.0, 0.0]], vec![bearing])
+            .unwrap_err()
+            .to_string()
+            .contains("sensor 0 (bearing)")
+    );
+    assert!(
+        Stack::new(Robot::omnidirectional(), vec![[1.0, 0.0, 0.0]], vec![img])
+            .unwrap_err()
+            .to_string()
+            .contains("sensor 0 (image_point)")
+    );
+    let e = Stack::new(
+        Robot::unicycle(),
+        vec![[1.0, 0.0, 0.0], [f64::NAN, 0.0, 0.0]],
+        vec![bearing],
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("landmarks") && e.to_string().contains("row 1"),
+        "{e}"
+    );
+    assert!(matches!(
+        Stack::new(Robot::unicycle(), vec![], vec![bearing]),
+        Err(EvsError::Shape {
+            name: "landmarks",
+            ..
+        })
+    ));
+    assert!(matches!(
+        Stack::new(Robot::unicycle(), vec![[1.0, 0.0, 0.0]], vec![]),
+        Err(EvsError::Shape {
+            name: "sensors",
+            ..
+        })
+    ));
     // Planar z is ignored, even if not finite.
     assert!(Stack::new(Robot::unicycle(), vec![[1.0, 0.0, f64::NAN]], vec![bearing]).is_ok());
     let s = paper_stack();
-    assert!(matches!(s.measure(&[0.0; 6]), Err(EvsError::Shape { name: "pose", .. })));
-    assert!(s.interaction_matrix(&[0.0, f64::INFINITY, 0.0]).unwrap_err().to_string().contains("pose"));
+    assert!(matches!(
+        s.measure(&[0.0; 6]),
+        Err(EvsError::Shape { name: "pose", .. })
+    ));
+    assert!(
+        s.interaction_matrix(&[0.0, f64::INFINITY, 0.0])
+            .unwrap_err()
+            .to_string()
+            .contains("pose")
+    );
 }
 
 #[test]
@@ -183,12 +297,26 @@ fn overflowing_rotations_name_the_pose_or_mount() {
     // reported as a landmark or feature overflow.
     let stack = spatial_stack(Robot::free_flyer());
     let pose = [0.0, 0.0, 0.0, 0.0, 1e155, 0.0];
-    for e in [stack.measure(&pose).unwrap_err(), stack.interaction_matrix(&pose).unwrap_err(), stack.jacobians(&pose).unwrap_err()] {
-        assert!(matches!(&e, EvsError::InvalidParameter { name: "pose", .. }) && e.to_string().contains("rotation vector overflows"), "{e}");
+    for e in [
+        stack.measure(&pose).unwrap_err(),
+        stack.interaction_matrix(&pose).unwrap_err(),
+        stack.jacobians(&pose).unwrap_err(),
+    ] {
+        assert!(
+            matches!(&e, EvsError::InvalidParameter { name: "pose", .. })
+                && e.to_string().contains("rotation vector overflows"),
+            "{e}"
+        );
     }
     // A huge rotation vector whose norm is finite is a valid pose (the frame is defined).
-    assert!(!matches!(stack.measure(&[0.0, 0.0, 0.0, 0.0, 0.0, 1e150]), Err(EvsError::InvalidParameter { .. })));
+    assert!(!matches!(
+        stack.measure(&[0.0, 0.0, 0.0, 0.0, 0.0, 1e150]),
+        Err(EvsError::InvalidParameter { .. })
+    ));
     // The reviewer's case: a mount whose rotation overflows never reaches `measure`.
     let e = Mount::from_vector(Space::Spatial, &[0.0, 0.0, 0.0, 1e155, 0.0, 0.0]).unwrap_err();
-    assert!(matches!(&e, EvsError::InvalidParameter { name: "mount", .. }), "{e}");
+    assert!(
+        matches!(&e, EvsError::InvalidParameter { name: "mount", .. }),
+        "{e}"
+    );
 }

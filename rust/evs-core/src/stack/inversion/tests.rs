@@ -11,8 +11,22 @@ fn shaped(k: usize, m: usize) -> Stack {
     Stack::new(robot, vec![[1.0, 2.0, 3.0]], sensors).unwrap()
 }
 
-fn controller(k: usize, m: usize, inversion: Inversion, max_condition: f64, damping: f64) -> StackController {
-    StackController::new(&shaped(k, m), skewed_gain(k, 3), DVector::from_element(k, 1.0), inversion, max_condition, damping).unwrap()
+fn controller(
+    k: usize,
+    m: usize,
+    inversion: Inversion,
+    max_condition: f64,
+    damping: f64,
+) -> StackController {
+    StackController::new(
+        &shaped(k, m),
+        skewed_gain(k, 3),
+        DVector::from_element(k, 1.0),
+        inversion,
+        max_condition,
+        damping,
+    )
+    .unwrap()
 }
 
 fn random(k: usize, m: usize, seed: u64) -> DMatrix<f64> {
@@ -22,7 +36,11 @@ fn random(k: usize, m: usize, seed: u64) -> DMatrix<f64> {
 
 /// `cond J` from the eigenvalues of the Gram matrix of the smaller side, not from an SVD.
 fn gram_condition(j: &DMatrix<f64>) -> f64 {
-    let g = if j.nrows() <= j.ncols() { j * j.transpose() } else { j.transpose() * j };
+    let g = if j.nrows() <= j.ncols() {
+        j * j.transpose()
+    } else {
+        j.transpose() * j
+    };
     let ev = g.symmetric_eigenvalues();
     (ev.max() / ev.min()).sqrt()
 }
@@ -64,10 +82,20 @@ fn damped_least_squares_tends_to_the_pseudo_inverse() {
         let (up, _) = controller(k, m, Inversion::PseudoInverse, 1e8, 0.0).step(&j, &s);
         let errs: Vec<f64> = [1e-1, 1e-2, 1e-3, 1e-8]
             .iter()
-            .map(|&mu| vrel(&controller(k, m, Inversion::DampedLeastSquares, 1e8, mu).step(&j, &s).0, &up))
+            .map(|&mu| {
+                vrel(
+                    &controller(k, m, Inversion::DampedLeastSquares, 1e8, mu)
+                        .step(&j, &s)
+                        .0,
+                    &up,
+                )
+            })
             .collect();
         // The bias is O(μ²): each decade of damping cuts it a hundredfold.
-        assert!(errs[1] < errs[0] / 50.0 && errs[2] < errs[1] / 50.0 && errs[3] < 1e-12, "{k}×{m}: {errs:?}");
+        assert!(
+            errs[1] < errs[0] / 50.0 && errs[2] < errs[1] / 50.0 && errs[3] < 1e-12,
+            "{k}×{m}: {errs:?}"
+        );
         // Damping bounds the inputs: ‖u_dls‖ ≤ ‖u⁺‖.
         let (ud, _) = controller(k, m, Inversion::DampedLeastSquares, 1e8, 0.1).step(&j, &s);
         assert!(ud.norm() <= up.norm());
@@ -79,20 +107,38 @@ fn auto_switches_to_damping_above_max_condition() {
     let s = DVector::from_vec(vec![0.3, -0.2, 0.5]);
     let well = DMatrix::from_row_slice(3, 3, &[2.0, 0.1, 0.0, 0.0, 1.5, 0.2, 0.1, 0.0, 1.0]);
     let mut ill = well.clone();
-    ill.set_row(2, &(well.row(0) * 1.0 + well.row(1) * 1e-7 + nalgebra::RowDVector::from_row_slice(&[0.0, 0.0, 1e-9])));
+    ill.set_row(
+        2,
+        &(well.row(0) * 1.0
+            + well.row(1) * 1e-7
+            + nalgebra::RowDVector::from_row_slice(&[0.0, 0.0, 1e-9])),
+    );
     let (c_well, c_ill) = (condition_number(&well), condition_number(&ill));
     assert!(c_well < 10.0 && c_ill > 1e6, "{c_well} {c_ill}");
     let run = |inv, j: &DMatrix<f64>| controller(3, 3, inv, 1e4, 1e-2).step(j, &s);
     // Same inputs bit for bit; the condition numbers agree to round-off (Auto judges a square
     // J from its singular values alone, the SVD with vectors may differ in the last bits).
-    let same = |(ua, ca): (DVector<f64>, f64), (ub, cb): (DVector<f64>, f64)| ua == ub && (ca - cb).abs() <= 1e-12 * cb;
-    assert!(same(run(Inversion::Auto, &well), run(Inversion::Exact, &well)));
-    assert!(same(run(Inversion::Auto, &ill), run(Inversion::DampedLeastSquares, &ill)));
-    assert!(run(Inversion::Auto, &ill).0.norm() < 1e3 && run(Inversion::Exact, &ill).0.norm() > 1e5);
+    let same = |(ua, ca): (DVector<f64>, f64), (ub, cb): (DVector<f64>, f64)| {
+        ua == ub && (ca - cb).abs() <= 1e-12 * cb
+    };
+    assert!(same(
+        run(Inversion::Auto, &well),
+        run(Inversion::Exact, &well)
+    ));
+    assert!(same(
+        run(Inversion::Auto, &ill),
+        run(Inversion::DampedLeastSquares, &ill)
+    ));
+    assert!(
+        run(Inversion::Auto, &ill).0.norm() < 1e3 && run(Inversion::Exact, &ill).0.norm() > 1e5
+    );
     // Wide: Auto below the limit is the pseudo-inverse.
     let wide = random(2, 4, 5);
     let s2 = DVector::from_vec(vec![0.1, 0.7]);
-    assert_eq!(controller(2, 4, Inversion::Auto, 1e4, 1e-2).step(&wide, &s2), controller(2, 4, Inversion::PseudoInverse, 1e4, 1e-2).step(&wide, &s2));
+    assert_eq!(
+        controller(2, 4, Inversion::Auto, 1e4, 1e-2).step(&wide, &s2),
+        controller(2, 4, Inversion::PseudoInverse, 1e4, 1e-2).step(&wide, &s2)
+    );
 }
 
 #[test]
@@ -102,13 +148,17 @@ fn singular_and_malformed_steps_never_panic() {
     let (u, cond) = c.step(&singular, &DVector::zeros(2));
     assert!(u.iter().all(|x| x.is_nan()) && cond.is_infinite());
     // The pseudo-inverse drops the null direction instead.
-    let (u, _) = controller(2, 2, Inversion::PseudoInverse, 1e8, 0.0).step(&singular, &DVector::zeros(2));
+    let (u, _) =
+        controller(2, 2, Inversion::PseudoInverse, 1e8, 0.0).step(&singular, &DVector::zeros(2));
     assert!(u.iter().all(|x| x.is_finite()));
     for (j, s) in [
         (DMatrix::zeros(3, 2), DVector::zeros(2)),
         (DMatrix::zeros(2, 2), DVector::zeros(3)),
         (DMatrix::from_element(2, 2, f64::NAN), DVector::zeros(2)),
-        (DMatrix::identity(2, 2), DVector::from_element(2, f64::INFINITY)),
+        (
+            DMatrix::identity(2, 2),
+            DVector::from_element(2, f64::INFINITY),
+        ),
     ] {
         let (u, cond) = c.step(&j, &s);
         assert!(u.len() == 2 && u.iter().all(|x| x.is_nan()) && cond.is_nan());
@@ -120,34 +170,121 @@ fn singular_and_malformed_steps_never_panic() {
 #[test]
 fn controllers_are_validated() {
     let stack = paper_stack();
-    let ok = |g: DMatrix<f64>, d: Vec<f64>, inv, mc, mu| StackController::new(&stack, g, DVector::from_vec(d), inv, mc, mu);
+    let ok = |g: DMatrix<f64>, d: Vec<f64>, inv, mc, mu| {
+        StackController::new(&stack, g, DVector::from_vec(d), inv, mc, mu)
+    };
     let i2 = DMatrix::identity(2, 2);
-    assert!(ok(i2.clone(), vec![0.0, 2.0], Inversion::Exact, f64::INFINITY, 0.0).is_ok());
-    let e = ok(DMatrix::identity(3, 3), vec![0.0, 2.0], Inversion::Auto, 1e6, 0.0).unwrap_err();
+    assert!(
+        ok(
+            i2.clone(),
+            vec![0.0, 2.0],
+            Inversion::Exact,
+            f64::INFINITY,
+            0.0
+        )
+        .is_ok()
+    );
+    let e = ok(
+        DMatrix::identity(3, 3),
+        vec![0.0, 2.0],
+        Inversion::Auto,
+        1e6,
+        0.0,
+    )
+    .unwrap_err();
     assert!(matches!(e, EvsError::Shape { name: "gain", .. }), "{e}");
-    assert!(matches!(ok(i2.clone(), vec![0.0], Inversion::Auto, 1e6, 0.0), Err(EvsError::Shape { name: "desired", .. })));
-    assert!(ok(i2.clone(), vec![f64::NAN, 2.0], Inversion::Auto, 1e6, 0.0).unwrap_err().to_string().contains("desired"));
-    assert!(ok(i2.clone(), vec![0.0, -2.0], Inversion::Auto, 1e6, 0.0).unwrap_err().to_string().contains("range"));
+    assert!(matches!(
+        ok(i2.clone(), vec![0.0], Inversion::Auto, 1e6, 0.0),
+        Err(EvsError::Shape {
+            name: "desired",
+            ..
+        })
+    ));
+    assert!(
+        ok(i2.clone(), vec![f64::NAN, 2.0], Inversion::Auto, 1e6, 0.0)
+            .unwrap_err()
+            .to_string()
+            .contains("desired")
+    );
+    assert!(
+        ok(i2.clone(), vec![0.0, -2.0], Inversion::Auto, 1e6, 0.0)
+            .unwrap_err()
+            .to_string()
+            .contains("range")
+    );
     for bad in [
         DMatrix::from_row_slice(2, 2, &[1.0, 3.0, 3.0, 1.0]), // eigenvalues 4, −2
         DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]),
         DMatrix::zeros(2, 2),
         DMatrix::from_row_slice(2, 2, &[f64::NAN, 0.0, 0.0, 1.0]),
     ] {
-        assert!(ok(bad, vec![0.0, 2.0], Inversion::Auto, 1e6, 0.0).unwrap_err().to_string().contains("gain"));
+        assert!(
+            ok(bad, vec![0.0, 2.0], Inversion::Auto, 1e6, 0.0)
+                .unwrap_err()
+                .to_string()
+                .contains("gain")
+        );
     }
     // A skew part does not matter; magnitude alone never decides.
-    assert!(ok(DMatrix::from_row_slice(2, 2, &[1.0, 5.0, -5.0, 1.0]), vec![0.0, 2.0], Inversion::Auto, 1e6, 0.0).is_ok());
-    assert!(ok(i2.clone() * 1e-300, vec![0.0, 2.0], Inversion::Auto, 1e6, 0.0).is_ok());
-    assert!(ok(i2.clone(), vec![0.0, 2.0], Inversion::Auto, 0.5, 0.0).unwrap_err().to_string().contains("max_condition"));
+    assert!(
+        ok(
+            DMatrix::from_row_slice(2, 2, &[1.0, 5.0, -5.0, 1.0]),
+            vec![0.0, 2.0],
+            Inversion::Auto,
+            1e6,
+            0.0
+        )
+        .is_ok()
+    );
+    assert!(
+        ok(
+            i2.clone() * 1e-300,
+            vec![0.0, 2.0],
+            Inversion::Auto,
+            1e6,
+            0.0
+        )
+        .is_ok()
+    );
+    assert!(
+        ok(i2.clone(), vec![0.0, 2.0], Inversion::Auto, 0.5, 0.0)
+            .unwrap_err()
+            .to_string()
+            .contains("max_condition")
+    );
     assert!(ok(i2.clone(), vec![0.0, 2.0], Inversion::Auto, f64::NAN, 0.0).is_err());
-    assert!(ok(i2.clone(), vec![0.0, 2.0], Inversion::Auto, 1e6, -1.0).unwrap_err().to_string().contains("damping"));
+    assert!(
+        ok(i2.clone(), vec![0.0, 2.0], Inversion::Auto, 1e6, -1.0)
+            .unwrap_err()
+            .to_string()
+            .contains("damping")
+    );
     let tall = planar_stack(Robot::unicycle());
-    let e = StackController::new(&tall, DMatrix::identity(4, 4), DVector::from_element(4, 1.0), Inversion::Exact, 1e6, 0.0).unwrap_err();
-    assert!(matches!(e, EvsError::Shape { name: "inversion", .. }), "{e}");
+    let e = StackController::new(
+        &tall,
+        DMatrix::identity(4, 4),
+        DVector::from_element(4, 1.0),
+        Inversion::Exact,
+        1e6,
+        0.0,
+    )
+    .unwrap_err();
+    assert!(
+        matches!(
+            e,
+            EvsError::Shape {
+                name: "inversion",
+                ..
+            }
+        ),
+        "{e}"
+    );
     let c = ok(i2, vec![0.0, 2.0], Inversion::Auto, 1e6, 0.0).unwrap();
     assert!(c.with_gain(DMatrix::identity(2, 2) * -1.0).is_err());
-    assert_eq!(c.with_gain(DMatrix::identity(2, 2) * 2.0).unwrap().gain()[(1, 1)], 2.0);
+    assert_eq!(
+        c.with_gain(DMatrix::identity(2, 2) * 2.0).unwrap().gain()[(1, 1)],
+        2.0
+    );
 }
 /// dimforge/nalgebra#1612: the `DMatrix` SVD of this well-conditioned 2 × 2 reconstructs it
 /// to ~1e-8 only; the refined pseudo-inverse and DLS solutions still agree with LU to round-off.
@@ -158,7 +295,12 @@ fn pinv_is_accurate_where_the_svd_is_not() {
     let (ue, _) = controller(2, 2, Inversion::Exact, 1e8, 0.0).step(&j, &s);
     let (up, _) = controller(2, 2, Inversion::PseudoInverse, 1e8, 0.0).step(&j, &s);
     let (ud, _) = controller(2, 2, Inversion::DampedLeastSquares, 1e8, 1e-12).step(&j, &s);
-    assert!(vrel(&ue, &up) < 1e-15 && vrel(&ue, &ud) < 1e-15, "{:e} {:e}", vrel(&ue, &up), vrel(&ue, &ud));
+    assert!(
+        vrel(&ue, &up) < 1e-15 && vrel(&ue, &ud) < 1e-15,
+        "{:e} {:e}",
+        vrel(&ue, &up),
+        vrel(&ue, &ud)
+    );
     // Tall and wide: the least-squares normal equations Jᵀ(J u − ṡ*) = 0, and J u = ṡ*.
     for (k, m) in [(5, 2), (2, 5)] {
         let j = random(k, m, 21);
@@ -166,7 +308,10 @@ fn pinv_is_accurate_where_the_svd_is_not() {
         let c = controller(k, m, Inversion::PseudoInverse, 1e8, 0.0);
         let (u, _) = c.step(&j, &s);
         let r = &j * &u - c.desired_rate(&s);
-        assert!((j.transpose() * &r).amax() < 1e-14 && (k > m || r.amax() < 1e-14), "{k}×{m}: {r}");
+        assert!(
+            (j.transpose() * &r).amax() < 1e-14 && (k > m || r.amax() < 1e-14),
+            "{k}×{m}: {r}"
+        );
         if k < m {
             assert_least_norm(&j, &u, "2×5");
         }
@@ -178,12 +323,31 @@ fn pinv_is_accurate_where_the_svd_is_not() {
 /// policy it serves, with and without `cond J`.
 #[test]
 fn fast_law_agrees_with_the_svd_law() {
-    let shapes = [(1, 1), (2, 2), (3, 3), (4, 4), (5, 5), (6, 6), (3, 1), (6, 2), (5, 3), (8, 6), (16, 6), (1, 3), (2, 5), (4, 6)];
+    let shapes = [
+        (1, 1),
+        (2, 2),
+        (3, 3),
+        (4, 4),
+        (5, 5),
+        (6, 6),
+        (3, 1),
+        (6, 2),
+        (5, 3),
+        (8, 6),
+        (16, 6),
+        (1, 3),
+        (2, 5),
+        (4, 6),
+    ];
     for (k, m) in shapes {
         for seed in 0..5 {
             let j = random(k, m, 100 + seed) + DMatrix::identity(k, m) * 2.0;
             let s = DVector::from_fn(k, |i, _| 0.2 * i as f64 - 0.3);
-            let policies: &[Inversion] = if k == m { &[Inversion::Auto, Inversion::Exact, Inversion::PseudoInverse] } else { &[Inversion::Auto, Inversion::PseudoInverse] };
+            let policies: &[Inversion] = if k == m {
+                &[Inversion::Auto, Inversion::Exact, Inversion::PseudoInverse]
+            } else {
+                &[Inversion::Auto, Inversion::PseudoInverse]
+            };
             for &inv in policies {
                 let c = controller(k, m, inv, 1e8, 1e-3);
                 for want in [true, false] {
@@ -191,11 +355,21 @@ fn fast_law_agrees_with_the_svd_law() {
                     let mut u = DVector::zeros(m);
                     let cond = c.control_into(&j, &s, want, &mut ws, &mut u);
                     let mut again = DVector::zeros(m);
-                    assert!(c.control_fast(&j, want, &mut ws, again.as_mut_slice()).is_some(), "{k}×{m} {inv:?}: not on the fast path");
+                    assert!(
+                        c.control_fast(&j, want, &mut ws, again.as_mut_slice())
+                            .is_some(),
+                        "{k}×{m} {inv:?}: not on the fast path"
+                    );
                     let (u_svd, cond_svd) = c.control_svd(&j, &c.desired_rate(&s), true);
-                    assert!(vrel(&u, &u_svd) < 1e-12, "{k}×{m} {inv:?} want {want}: {u} vs {u_svd}");
+                    assert!(
+                        vrel(&u, &u_svd) < 1e-12,
+                        "{k}×{m} {inv:?} want {want}: {u} vs {u_svd}"
+                    );
                     if want {
-                        assert!((cond - cond_svd).abs() <= 1e-12 * cond_svd, "{k}×{m} {inv:?}: {cond} vs {cond_svd}");
+                        assert!(
+                            (cond - cond_svd).abs() <= 1e-12 * cond_svd,
+                            "{k}×{m} {inv:?}: {cond} vs {cond_svd}"
+                        );
                         assert_eq!(cond, condition_number(&j), "{k}×{m} {inv:?}");
                     }
                 }
@@ -215,17 +389,32 @@ fn undecided_bounds_defer_to_the_svd() {
     assert!((cond - 100.0).abs() < 1e-9, "{cond}");
     let s = DVector::from_vec(vec![0.3, -0.2, 0.5]);
     let exact = controller(3, 3, Inversion::Exact, 1e8, 1e-3).step(&j, &s).0;
-    let dls = controller(3, 3, Inversion::DampedLeastSquares, 1e8, 1e-3).step(&j, &s).0;
-    assert!(vrel(&exact, &dls) > 1e-6, "the test needs DLS to differ from LU");
+    let dls = controller(3, 3, Inversion::DampedLeastSquares, 1e8, 1e-3)
+        .step(&j, &s)
+        .0;
+    assert!(
+        vrel(&exact, &dls) > 1e-6,
+        "the test needs DLS to differ from LU"
+    );
     // cond = 100 ≤ 120 < bound ≈ 141: exact, decided by the SVD without cond; cond = 100 > 90: DLS.
     for (max_condition, expected) in [(120.0, &exact), (90.0, &dls)] {
         let c = controller(3, 3, Inversion::Auto, max_condition, 1e-3);
         let mut ws = LawScratch::new(3, 3);
         let mut u = DVector::zeros(3);
         c.control_into(&j, &s, false, &mut ws, &mut u);
-        assert!(c.control_fast(&j, false, &mut ws, DVector::zeros(3).as_mut_slice()).is_none(), "max_condition {max_condition}: decided by the bound");
-        assert!(vrel(&u, expected) < 1e-14, "max_condition {max_condition}: {u} vs {expected}");
-        assert!(vrel(&c.step(&j, &s).0, expected) < 1e-14, "max_condition {max_condition} with cond");
+        assert!(
+            c.control_fast(&j, false, &mut ws, DVector::zeros(3).as_mut_slice())
+                .is_none(),
+            "max_condition {max_condition}: decided by the bound"
+        );
+        assert!(
+            vrel(&u, expected) < 1e-14,
+            "max_condition {max_condition}: {u} vs {expected}"
+        );
+        assert!(
+            vrel(&c.step(&j, &s).0, expected) < 1e-14,
+            "max_condition {max_condition} with cond"
+        );
     }
 }
 
@@ -234,10 +423,28 @@ fn undecided_bounds_defer_to_the_svd() {
 #[test]
 fn overflowing_damping_is_refused() {
     let stack = paper_stack();
-    let mk = |mu| StackController::new(&stack, DMatrix::identity(2, 2), DVector::from_vec(vec![0.0, 2.0]), Inversion::DampedLeastSquares, 1e8, mu);
+    let mk = |mu| {
+        StackController::new(
+            &stack,
+            DMatrix::identity(2, 2),
+            DVector::from_vec(vec![0.0, 2.0]),
+            Inversion::DampedLeastSquares,
+            1e8,
+            mu,
+        )
+    };
     for mu in [1.4e154, 1e200, f64::MAX] {
         let e = mk(mu).unwrap_err();
-        assert!(matches!(&e, EvsError::InvalidParameter { name: "damping", .. }), "{mu:e}: {e}");
+        assert!(
+            matches!(
+                &e,
+                EvsError::InvalidParameter {
+                    name: "damping",
+                    ..
+                }
+            ),
+            "{mu:e}: {e}"
+        );
     }
     let j = stack.interaction_matrix(&[0.0; 3]).unwrap();
     let s = stack.measure(&[0.0; 3]).unwrap();
@@ -247,17 +454,26 @@ fn overflowing_damping_is_refused() {
     }
     // And a scenario with a large damping is accepted at the start.
     let c = mk(1e154).unwrap();
-    assert!(crate::stack::StackScenario::new(stack.clone(), c, &[0.0; 3], 0.01, 1.0, 1e-3, 0.0).is_ok());
+    assert!(
+        crate::stack::StackScenario::new(stack.clone(), c, &[0.0; 3], 0.01, 1.0, 1e-3, 0.0).is_ok()
+    );
 }
 
 /// `u` lies in the row space of `J` (`u = Jᵀ y`): no component in the null space of a
 /// wide `J`, so `u` is the least-norm solution of `J u = ṡ*`.
 fn assert_least_norm(j: &DMatrix<f64>, u: &DVector<f64>, what: &str) {
-    let y = (j * j.transpose()).lu().solve(&(j * u)).expect("full row rank");
+    let y = (j * j.transpose())
+        .lu()
+        .solve(&(j * u))
+        .expect("full row rank");
     let off = (u - j.transpose() * y).amax();
-    assert!(off <= 1e-13 * (1.0 + u.amax()), "{what}: u has a null-space component {off:e}: {u}");
+    assert!(
+        off <= 1e-13 * (1.0 + u.amax()),
+        "{what}: u has a null-space component {off:e}: {u}"
+    );
     // Equivalently ‖u‖ ≤ ‖u + n‖ for a null-space direction n.
-    let n = DMatrix::identity(j.ncols(), j.ncols()) - j.transpose() * (j * j.transpose()).try_inverse().unwrap() * j;
+    let n = DMatrix::identity(j.ncols(), j.ncols())
+        - j.transpose() * (j * j.transpose()).try_inverse().unwrap() * j;
     let dir = n * DVector::from_fn(j.ncols(), |i, _| 1.0 + i as f64);
     for t in [-1e-3, 1e-3] {
         assert!(u.norm() <= (u + &dir * t).norm(), "{what}: not least-norm");
