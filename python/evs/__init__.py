@@ -7,7 +7,8 @@ The mathematics and the simulation run in a Rust core (``evs._core``).
 
 from __future__ import annotations
 
-from . import _core
+from . import _core, samplers
+from ._sweep import sweep
 from .controller import (
     Controller,
     feature_jacobian,
@@ -28,12 +29,10 @@ from .errors import (
     ShapeError,
 )
 from .realism import Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
+from .result import SweepResult
 from .scenario import Scenario
 from .stack import Bearing, ImagePoint, Range, Robot, Stack, StackScenario, StackTrajectory
 from .trajectory import Trajectory, simulate
-from . import samplers
-from .result import SweepResult
-from ._sweep import sweep
 
 __version__: str = _core.__version__
 

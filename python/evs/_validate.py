@@ -31,7 +31,8 @@ def as_vector(name: str, value: Any, n: int) -> tuple[float, ...]:
 
 
 def as_gain(value: Any) -> tuple[tuple[float, float], tuple[float, float]]:
-    """A pair (diagonal K) or a 2×2 matrix, as a nested tuple. Definiteness is checked by the core."""
+    """A pair (diagonal K) or a 2×2 matrix, as a nested tuple. Definiteness is checked by the
+    core."""
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

@@ -21,7 +21,8 @@ def feature_map(p: Any, focal_length: float) -> np.ndarray:
 
 
 def feature_map_inverse(s: Any, focal_length: float) -> np.ndarray:
-    """h^-1(s) = (delta lambda / eta, delta gamma / eta), eta = sqrt(gamma^2 + lambda^2) (eq. 12)."""
+    """h^-1(s) = (delta lambda / eta, delta gamma / eta), eta = sqrt(gamma^2 + lambda^2)
+    (eq. 12)."""
     return _core.feature_map_inverse(_vec("s", s, 2), as_float("focal_length", focal_length))
 
 
@@ -41,17 +42,20 @@ def landmark_jacobian(p: Any) -> np.ndarray:
 
 
 def interaction_matrix(s: Any, focal_length: float) -> np.ndarray:
-    """J = J_h J_l M of the camera + sonar unicycle at features s = (gamma, delta), (2, 2) (eq. 14)."""
+    """J = J_h J_l M of the camera + sonar unicycle at features s = (gamma, delta), (2, 2)
+    (eq. 14)."""
     return _core.interaction_matrix(_vec("s", s, 2), as_float("focal_length", focal_length))
 
 
 def ibvs_interaction_matrix(s: Any, focal_length: float) -> np.ndarray:
-    """L of the vision-only baseline at s_b = (gamma, Z), Z > 0: d(s_b)/dt = L u (docs/realism.md)."""
+    """L of the vision-only baseline at s_b = (gamma, Z), Z > 0: d(s_b)/dt = L u
+    (docs/realism.md)."""
     return _core.ibvs_interaction_matrix(_vec("s", s, 2), as_float("focal_length", focal_length))
 
 
 def interaction_matrix_inverse(s: Any, focal_length: float) -> np.ndarray:
-    """J^-1 in closed form (corrected eq. 14): [[0, -eta/lambda], [-lambda/eta^2, -gamma/(delta lambda)]]."""
+    """J^-1 in closed form (corrected eq. 14):
+    [[0, -eta/lambda], [-lambda/eta^2, -gamma/(delta lambda)]]."""
     return _core.interaction_matrix_inverse(_vec("s", s, 2), as_float("focal_length", focal_length))
 
 
@@ -100,4 +104,7 @@ class Controller:
 
     def __repr__(self) -> str:
         law = "" if self.law == "evs" else f", law={self.law!r}, barrier={self.barrier!r}"
-        return f"Controller(focal_length={self.focal_length}, gain={self.gain.tolist()}, desired={self.desired.tolist()}{law})"
+        return (
+            f"Controller(focal_length={self.focal_length}, gain={self.gain.tolist()}, "
+            f"desired={self.desired.tolist()}{law})"
+        )

@@ -16,7 +16,8 @@ class ShapeError(EvsError, ValueError):
 
 
 class OutOfDomainError(EvsError, ValueError):
-    """The feature map or the control law is undefined here (target behind the camera, at the robot)."""
+    """The feature map or the control law is undefined here (the target behind the camera, or
+    at the robot)."""
 
 
 class CancelledError(EvsError):
@@ -28,10 +29,10 @@ class CheckpointError(EvsError):
 
 
 __all__ = [
-    "EvsError",
-    "InvalidParameterError",
-    "ShapeError",
-    "OutOfDomainError",
     "CancelledError",
     "CheckpointError",
+    "EvsError",
+    "InvalidParameterError",
+    "OutOfDomainError",
+    "ShapeError",
 ]

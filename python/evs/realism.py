@@ -348,7 +348,8 @@ class TargetMotion(_Part):
         set_ = object.__setattr__
         if not isinstance(self.kind, str):
             raise InvalidParameterError(
-                f"invalid target_motion.kind = {self.kind!r}: must be one of {list(TARGET_MOTION_KINDS)}"
+                f"invalid target_motion.kind = {self.kind!r}: "
+                f"must be one of {list(TARGET_MOTION_KINDS)}"
             )
         set_(self, "velocity", as_vector("target_motion.velocity", self.velocity, 2))
         if self.center is not None:
@@ -432,7 +433,8 @@ class Baseline(_Part):
         for name, allowed in (("depth_from", ("size",)), ("interaction", INTERACTION_MODES)):
             if not isinstance(getattr(self, name), str):
                 raise InvalidParameterError(
-                    f"invalid baseline.{name} = {getattr(self, name)!r}: must be one of {list(allowed)}"
+                    f"invalid baseline.{name} = {getattr(self, name)!r}: "
+                    f"must be one of {list(allowed)}"
                 )
         for name in ("target_size", "size_noise"):
             set_(self, name, as_float(f"baseline.{name}", getattr(self, name)))
@@ -491,13 +493,15 @@ class Barrier(_Part):
         # field as given; the goal s* is checked against Ω by the Scenario that uses it.
         if self.fov is not None and not 0.0 < self.fov < math.pi:
             raise InvalidParameterError(
-                f"invalid barrier.fov = {self.fov!r}: must lie in (0, π) rad (None: no bearing bound)"
+                f"invalid barrier.fov = {self.fov!r}: "
+                "must lie in (0, π) rad (None: no bearing bound)"
             )
         if self.min_range is not None and not (
             math.isfinite(self.min_range) and self.min_range >= 0.0
         ):
             raise InvalidParameterError(
-                f"invalid barrier.min_range = {self.min_range!r}: must be finite and >= 0 (None: the scenario's min_range)"
+                f"invalid barrier.min_range = {self.min_range!r}: "
+                "must be finite and >= 0 (None: the scenario's min_range)"
             )
 
     def resolve(self, camera: Camera | None, min_range: float) -> tuple[float | None, float]:
@@ -525,18 +529,18 @@ def build_realism(dt: float, parts: dict[str, _Part | None], law: str = "evs") -
 
 
 __all__ = [
-    "Camera",
-    "Sonar",
-    "Calibration",
-    "Timing",
-    "Actuator",
-    "TargetMotion",
-    "Baseline",
-    "Barrier",
-    "PARTS",
-    "LAWS",
     "INTERACTION_MODES",
+    "LAWS",
+    "PARTS",
     "SATURATION_MODES",
     "TARGET_MOTION_KINDS",
+    "Actuator",
+    "Barrier",
+    "Baseline",
+    "Calibration",
+    "Camera",
+    "Sonar",
+    "TargetMotion",
+    "Timing",
     "build_realism",
 ]

@@ -84,8 +84,8 @@ class Scenario:
     baseline: Baseline | None = None
     law: str = "evs"
     barrier: Barrier | None = None
-    _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
-    _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
+    _core_scenario: _core.Scenario = field(default=None, init=False, repr=False, compare=False)  # type: ignore[assignment]
+    _core_realism: _core.Realism | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -194,7 +194,7 @@ class Scenario:
         return self._core_realism is not None
 
     @classmethod
-    def paper(cls) -> "Scenario":
+    def paper(cls) -> Scenario:
         """The paper's Section 5 example: target (6, 3) m, robot at the origin facing +x,
         lambda = 1 m, s* = (0, 2 m).
 
@@ -213,7 +213,7 @@ class Scenario:
         """Number of RK4 steps, round(duration / dt)."""
         return int(self._core_scenario.steps)
 
-    def replace(self, **changes: Any) -> "Scenario":
+    def replace(self, **changes: Any) -> Scenario:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
@@ -238,7 +238,7 @@ class Scenario:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Scenario":
+    def from_dict(cls, d: dict[str, Any]) -> Scenario:
         """The inverse of `to_dict`: the real loop's parts may be nested dicts (or the objects)."""
         if not isinstance(d, dict):
             raise InvalidParameterError(

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, overload
 
 import numpy as np
 
@@ -57,7 +57,7 @@ class Trajectory:
     @property
     def error(self) -> np.ndarray:
         """s - s*, (n, 2)."""
-        return self.s - np.asarray(self.scenario.desired)
+        return np.asarray(self.s - np.asarray(self.scenario.desired))
 
     @property
     def converged(self) -> bool:
@@ -65,15 +65,15 @@ class Trajectory:
 
     @property
     def final_pose(self) -> np.ndarray:
-        return self.pose[-1]
+        return np.asarray(self.pose[-1])
 
     @property
     def final_s(self) -> np.ndarray:
-        return self.s[-1]
+        return np.asarray(self.s[-1])
 
     @property
     def final_error(self) -> np.ndarray:
-        return self.error[-1]
+        return np.asarray(self.error[-1])
 
     def __len__(self) -> int:
         return len(self.t)
@@ -109,7 +109,7 @@ class Trajectory:
 
     # -- plots (matplotlib is imported lazily so that simulation never needs a display) --
 
-    def plot_inputs(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_inputs(self, ax: Axes | None = None) -> Axes:
         """Control inputs u1 (m/s) and u2 (rad/s) against time (paper Fig. 5, top)."""
         ax = _axes(ax)
         ax.plot(self.t, self.u[:, 0], label="$u_1$ forward speed (m/s)")
@@ -121,10 +121,10 @@ class Trajectory:
 
     def plot_image_feature(
         self,
-        ax: "Axes | None" = None,
+        ax: Axes | None = None,
         focal_mm: float | None = None,
         pixels_per_mm: float | None = None,
-    ) -> "Axes":
+    ) -> Axes:
         """Bearing gamma in pixels against time, with its goal (paper Fig. 5, middle). For a
         realistic run, also the controller's measured bearing on the same scale (its noise,
         quantization and calibration error show against the truth)."""
@@ -146,7 +146,7 @@ class Trajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_distance(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_distance(self, ax: Axes | None = None) -> Axes:
         """Sonar range delta against time, with its goal (paper Fig. 5, bottom)."""
         ax = _axes(ax)
         ax.plot(self.t, self.s[:, 1], label=r"$\delta$")
@@ -165,7 +165,7 @@ class Trajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_body_path(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_body_path(self, ax: Axes | None = None) -> Axes:
         """The target's path in the robot body frame (paper Fig. 6, left)."""
         ax = _axes(ax)
         ax.plot(self.landmark[:, 0], self.landmark[:, 1])
@@ -178,7 +178,7 @@ class Trajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_world_path(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_world_path(self, ax: Axes | None = None) -> Axes:
         """The robot's path in the world with the target (its path, if it moves) and the goal
         circle around its final position (Fig. 6, right)."""
         import matplotlib.patches as mpatches
@@ -220,7 +220,7 @@ class Trajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_features(self) -> "Figure":
+    def plot_features(self) -> Figure:
         """The paper's Figure 5: control inputs, image feature (pixels), distance."""
         import matplotlib.pyplot as plt
 
@@ -230,7 +230,7 @@ class Trajectory:
         self.plot_distance(axes[2])
         return fig
 
-    def plot_paths(self) -> "Figure":
+    def plot_paths(self) -> Figure:
         """The paper's Figure 6: target path in the body frame, robot path in the world."""
         import matplotlib.pyplot as plt
 
@@ -239,12 +239,12 @@ class Trajectory:
         self.plot_world_path(axes[1])
         return fig
 
-    def plot(self) -> "tuple[Figure, Figure]":
+    def plot(self) -> tuple[Figure, Figure]:
         """Both of the paper's figures."""
         return self.plot_features(), self.plot_paths()
 
 
-def _axes(ax: "Axes | None") -> "Axes":
+def _axes(ax: Axes | None) -> Axes:
     if ax is not None:
         return ax
     import matplotlib.pyplot as plt
@@ -254,17 +254,25 @@ def _axes(ax: "Axes | None") -> "Axes":
 
 #: Why a realistic loop can have no sample at all, by status.
 _NO_SAMPLE_REASONS = {
-    "target_lost": "the camera does not see the target (behind it or outside its field of view) or the sonar has "
-    "no echo (outside every beam, beyond max_range, or closer than twice the ring radius), or, for the "
-    "vision-only baseline, the target's apparent width is not positive",
+    "target_lost": "the camera does not see the target (behind it or outside its field of view) "
+    "or the sonar has no echo (outside every beam, beyond max_range, or closer than twice the "
+    "ring radius), or, for the vision-only baseline, the target's apparent width is not positive",
     "collision": "the controller's first range estimate is not positive",
     "numerical_failure": "the control law overflows at the first reading",
 }
 
 
+@overload
 def simulate(
-    scenario: "Scenario | StackScenario", every: int = 1, seed: int = 0, *, index: int = 0
-) -> "Trajectory | StackTrajectory":
+    scenario: Scenario, every: int = 1, seed: int = 0, *, index: int = 0
+) -> Trajectory: ...
+@overload
+def simulate(
+    scenario: StackScenario, every: int = 1, seed: int = 0, *, index: int = 0
+) -> StackTrajectory: ...
+def simulate(
+    scenario: Scenario | StackScenario, every: int = 1, seed: int = 0, *, index: int = 0
+) -> Trajectory | StackTrajectory:
     """Simulate one closed loop with classic RK4 at ``scenario.dt``, recording every
     ``every``-th step (and the last). The GIL is released while the core runs.
 
@@ -280,10 +288,8 @@ def simulate(
     """
     from .stack import StackScenario, simulate_stack
 
-    if isinstance(
-        scenario, StackScenario
-    ):  # a general stack (docs/stacks.md): the ideal loop, no noise
-        return simulate_stack(scenario, every)  # type: ignore[return-value]
+    if isinstance(scenario, StackScenario):  # a general stack (docs/stacks.md): the ideal loop
+        return simulate_stack(scenario, every)
     if not isinstance(scenario, Scenario):
         raise InvalidParameterError(
             f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario"
