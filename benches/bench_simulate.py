@@ -205,7 +205,7 @@ def agreement(reference: History, other: History) -> tuple[float, float]:
         float(np.max(np.abs(reference[1][-1] - other[1][-1]))),
         float(np.max(np.abs(reference[2][-1] - other[2][-1]))),
     )
-    history = max(float(np.max(np.abs(a - b))) for a, b in zip(reference, other))
+    history = max(float(np.max(np.abs(a - b))) for a, b in zip(reference, other, strict=True))
     return final, history
 
 

@@ -42,9 +42,10 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -124,7 +125,7 @@ def evs_simulate_loop(sc, poses, gains):
     import evs
 
     out = rm._empty_outcome(len(poses))
-    for i, (p, g) in enumerate(zip(poses, gains)):
+    for i, (p, g) in enumerate(zip(poses, gains, strict=True)):
         tr = evs.simulate(sc.replace(initial_pose=tuple(p), gain=np.asarray(g).tolist()))
         out["final_pose"][i] = tr.final_pose
         out["final_s"][i] = tr.final_s
@@ -603,7 +604,7 @@ def markdown(res: dict[str, Any]) -> str:
         "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for r in res["rows"]:
-        util = statistics.median(c / t for c, t in zip(r["cpu"], r["times"]))
+        util = statistics.median(c / t for c, t in zip(r["cpu"], r["times"], strict=True))
         lines.append(
             f"| {r['name']} | {r['n']:,} | {r['cores']} | {r['median']:.3f} | {min(r['times']):.3f} | "
             f"{max(r['times']):.3f} | {util:.2f} | {fmt_rate(r['rate'])} | {fmt_rate(r['best_rate'])} | {r['note']} |"
@@ -616,7 +617,7 @@ def markdown(res: dict[str, Any]) -> str:
     starved = []
     for r in res["rows"]:
         want = int(r["cores"].split()[0])
-        got = [c / t for c, t in zip(r["cpu"], r["times"])]
+        got = [c / t for c, t in zip(r["cpu"], r["times"], strict=True)]
         short = sum(g < 0.9 * want for g in got)
         if short:
             starved.append(
@@ -652,14 +653,14 @@ def markdown(res: dict[str, Any]) -> str:
         [
             "## Agreement (checked before timing)",
             "",
-            f"Each implementation against `evs.simulate` (one call per trajectory) on the same trajectories; "
-            f"max absolute differences; the bench stops if a final pose differs by more than the row's "
-            f"tolerance (where it has one) or a status differs. The landmark-chart rows repeat evs.simulate's "
-            f"operations in order and match it to the bit. Rows integrating the world pose differ from it by "
-            f"RK4's truncation error (~1e-9 on the paper's workload) and are held to the final pose there, to "
-            f"the statuses elsewhere. "
-            f"Path lengths differ by design: evs integrates the arc length, the world-pose rows sum chords "
-            f"between samples (~1e-5 apart). Sets:",
+            "Each implementation against `evs.simulate` (one call per trajectory) on the same trajectories; "
+            "max absolute differences; the bench stops if a final pose differs by more than the row's "
+            "tolerance (where it has one) or a status differs. The landmark-chart rows repeat evs.simulate's "
+            "operations in order and match it to the bit. Rows integrating the world pose differ from it by "
+            "RK4's truncation error (~1e-9 on the paper's workload) and are held to the final pose there, to "
+            "the statuses elsewhere. "
+            "Path lengths differ by design: evs integrates the arc length, the world-pose rows sum chords "
+            "between samples (~1e-5 apart). Sets:",
             "",
         ]
         + [

@@ -328,11 +328,11 @@ def _numpy_block(
             if step == m.steps:
                 break
             # one RK4 step; stage 1 is the law at the sample just recorded
-            r2, _, _, _, _, e2 = f.rate(m, [a + b * h for a, b in zip(q, r1)], k)
-            r3, _, _, _, _, e3 = f.rate(m, [a + b * h for a, b in zip(q, r2)], k)
-            r4, _, _, _, _, e4 = f.rate(m, [a + b * dt for a, b in zip(q, r3)], k)
+            r2, _, _, _, _, e2 = f.rate(m, [a + b * h for a, b in zip(q, r1, strict=True)], k)
+            r3, _, _, _, _, e3 = f.rate(m, [a + b * h for a, b in zip(q, r2, strict=True)], k)
+            r4, _, _, _, _, e4 = f.rate(m, [a + b * dt for a, b in zip(q, r3, strict=True)], k)
             nq = [
-                a + (b1 + (b2 + b3) * 2.0 + b4) * w for a, b1, b2, b3, b4 in zip(q, r1, r2, r3, r4)
+                a + (b1 + (b2 + b3) * 2.0 + b4) * w for a, b1, b2, b3, b4 in zip(q, r1, r2, r3, r4, strict=True)
             ]
             code = _first_failure(_first_failure(e2, e3), e4)
             finite = np.logical_and.reduce([np.isfinite(c) for c in nq])
@@ -740,7 +740,7 @@ def scipy_sweep(
     for i in range(n):
         k0, k1, k2, k3 = (float(v) for v in kr[i])
 
-        def rhs(t, q):
+        def rhs(t, q, k0=k0, k1=k1, k2=k2, k3=k3):
             c, s = math.cos(q[2]), math.sin(q[2])
             dx, dy = tx - q[0], ty - q[1]
             px, py = c * dx + s * dy, -s * dx + c * dy

@@ -288,7 +288,7 @@ def test_config_round_trips() -> None:
     assert cfg.scenario.barrier_law.bearing_bound == pytest.approx(math.tan(0.5))
     assert cfg.scenario.barrier_law.min_range == 0.25
     assert cfg.scenario.is_realistic and not sc.is_realistic
-    with pytest.raises(evs.InvalidParameterError, match="barrier.fov"):
+    with pytest.raises(evs.InvalidParameterError, match=r"barrier\.fov"):
         sweep_config.parse({"scenario": {"law": "barrier"}, "barrier": {"fov": 4.0}})
     with pytest.raises(evs.InvalidParameterError, match=r"barrier\.margin"):
         sweep_config.parse({"scenario": {"law": "barrier"}, "barrier": {"margin": 0.1}})
@@ -313,7 +313,7 @@ def test_controller_step_under_the_barrier_law() -> None:
 
 
 def test_bad_input_names_the_value() -> None:
-    with pytest.raises(evs.OutOfDomainError, match="goal s\\* = \\[0.8, 2.0\\].*safe set"):
+    with pytest.raises(evs.OutOfDomainError, match=r"goal s\* = \[0\.8, 2\.0\].*safe set"):
         evs.Scenario(
             law="barrier",
             barrier=evs.Barrier(fov=1.2),
@@ -330,7 +330,7 @@ def test_bad_input_names_the_value() -> None:
         evs.Barrier(min_range=-0.1)
     with pytest.raises(evs.InvalidParameterError, match=r"barrier.fov = 'wide'"):
         evs.Barrier(fov="wide")
-    with pytest.raises(evs.InvalidParameterError, match="must be an evs.Barrier"):
+    with pytest.raises(evs.InvalidParameterError, match=r"must be an evs\.Barrier"):
         evs.Scenario(law="barrier", barrier={"fov": 1.0})
     with pytest.raises(evs.InvalidParameterError, match="'barier'"):
         evs.Scenario(law="barier")

@@ -61,7 +61,7 @@ def test_noiseless_baseline_converges_to_the_goal(interaction: str, desired: tup
     if interaction == "current":
         # L at the current features decouples the loop: ŝ_b − s_b* = exp(−K t) (ŝ_b(0) − s_b*) up to O(dt).
         e = tr.measured - (g, z_star)
-        k = int(round(1.0 / sc.dt))
+        k = round(1.0 / sc.dt)
         assert np.allclose(e[k], e[0] * math.exp(-1.0), atol=0.01 * np.abs(e[0]).max())
 
 

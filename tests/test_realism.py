@@ -10,6 +10,7 @@ the sonar beams and ranges against the geometry; bad input field by field.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import pickle
@@ -17,9 +18,9 @@ from collections import deque
 
 import numpy as np
 import pytest
+from reference_model import M, features, flow
 
 import evs
-from reference_model import M, features, flow
 
 SC = (
     evs.Scenario.paper()
@@ -121,7 +122,7 @@ def test_a_perfect_digital_loop_is_a_first_order_approximation_of_the_ideal_one(
             )
         )
     assert 0 < gaps[-1] < 0.01
-    for big, small in zip(gaps, gaps[1:]):
+    for big, small in itertools.pairwise(gaps):
         assert 1.8 < big / small < 2.2, gaps
 
 

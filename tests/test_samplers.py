@@ -3,6 +3,7 @@ depends only on (seed, i)), which is what makes a sweep reproducible whatever it
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -49,7 +50,7 @@ def test_chunks_are_slices_of_the_full_draw(sampler):
         assert np.array_equal(sampler.draw(11, a, b, SC), full[a:b]), (a, b)
     # any partition reassembles the same rows
     cuts = [0, 1, 999, B - 1, B + 2, 2 * B + 5, n]
-    parts = [sampler.draw(11, a, b, SC) for a, b in zip(cuts, cuts[1:])]
+    parts = [sampler.draw(11, a, b, SC) for a, b in itertools.pairwise(cuts)]
     assert np.array_equal(np.concatenate(parts), full)
 
 

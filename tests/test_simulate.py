@@ -5,6 +5,7 @@ recorded row is consistent with the forward model h(ℓ(g)) and with the control
 
 from __future__ import annotations
 
+import itertools
 import math
 import sys
 import threading
@@ -12,9 +13,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from reference_model import M, central_difference, ell, expm2, features, flow, h, unicycle_rate
 
 import evs
-from reference_model import M, central_difference, ell, expm2, features, flow, h, unicycle_rate
 
 EARLY_STOPS = ("target_lost", "collision", "numerical_failure")
 
@@ -83,7 +84,7 @@ def test_trajectory_fields_and_shapes(paper: evs.Trajectory) -> None:
 
 def test_rows_are_the_forward_model_of_the_pose(paper: evs.Trajectory) -> None:
     target = np.array(paper.scenario.target)
-    for pose, s, p in zip(paper.pose, paper.s, paper.landmark):
+    for pose, s, p in zip(paper.pose, paper.s, paper.landmark, strict=True):
         assert np.allclose(p, ell(pose, target), rtol=0, atol=1e-12)
         assert np.allclose(s, h(ell(pose, target), 1.0), rtol=0, atol=1e-12)
 
@@ -91,7 +92,7 @@ def test_rows_are_the_forward_model_of_the_pose(paper: evs.Trajectory) -> None:
 def test_inputs_are_the_control_law_of_the_features(paper: evs.Trajectory) -> None:
     sc = paper.scenario
     controller = evs.Controller(focal_length=sc.focal_length, gain=sc.gain, desired=sc.desired)
-    for s, u in zip(paper.s, paper.u):
+    for s, u in zip(paper.s, paper.u, strict=True):
         assert np.allclose(u, controller.step(s), rtol=1e-14, atol=1e-14)
 
 
@@ -175,7 +176,7 @@ def test_rk4_global_error_is_fourth_order(gain: str) -> None:
         return float(np.linalg.norm(tr.error[-1] - exact))
 
     errors = [error_at_end(dt) for dt in (0.1, 0.05, 0.025)]
-    orders = [math.log2(a / b) for a, b in zip(errors, errors[1:])]
+    orders = [math.log2(a / b) for a, b in itertools.pairwise(errors)]
     assert all(3.8 < p < 4.2 for p in orders), (errors, orders)
 
 
@@ -363,7 +364,7 @@ def test_concurrent_simulations_agree_with_sequential_ones() -> None:
     sequential = [evs.simulate(sc) for sc in scenarios]
     with ThreadPoolExecutor(max_workers=4) as pool:
         concurrent = list(pool.map(evs.simulate, scenarios))
-    for a, b in zip(sequential, concurrent):
+    for a, b in zip(sequential, concurrent, strict=True):
         assert a.status == b.status
         assert np.array_equal(a.pose, b.pose) and np.array_equal(a.u, b.u)
 
@@ -398,5 +399,5 @@ def test_recorded_inputs_move_the_features_at_minus_k_error() -> None:
     tr = evs.simulate(evs.Scenario(duration=1.0))
     target = np.array(tr.scenario.target)
     for i in (0, 50, 100):
-        rate = central_difference(lambda t: features(flow(tr.pose[i], M @ tr.u[i], t), target, 1.0))
+        rate = central_difference(lambda t, i=i: features(flow(tr.pose[i], M @ tr.u[i], t), target, 1.0))
         assert np.allclose(rate, -tr.error[i], atol=1e-8)

@@ -685,12 +685,12 @@ def test_unknown_keys_are_named_alike_everywhere():
 def test_both_batch_bindings_share_their_checks():
     # workers = 0, a misaligned buffer, and a cancelled token, alike for the 2×2 loop and a stack.
     sc2 = evs.Scenario(duration=0.05)
-    poses2, poses_s = np.zeros((2, 3)) + (0.0, 0.0, 0.0), np.array([PAPER.initial_pose] * 2)
+    poses2, poses_s = np.zeros((2, 3)), np.array([PAPER.initial_pose] * 2)
     calls = [
         lambda p, **kw: evs._core.batch_simulate(sc2._core_scenario, p, **kw),
         lambda p, **kw: evs._core.stack_batch_simulate(PAPER._core_scenario, p, **kw),
     ]
-    for call, poses in zip(calls, (poses2, poses_s)):
+    for call, poses in zip(calls, (poses2, poses_s), strict=True):
         with pytest.raises(
             InvalidParameterError, match=r"^invalid workers = 0: must be >= 1 or None$"
         ):

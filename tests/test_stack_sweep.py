@@ -162,7 +162,7 @@ def test_resume_after_an_interrupted_sweep(tmp_path, reference):
     moved = PLANAR.replace(
         stack=Stack(Robot.omnidirectional(), [(6.0, 3.1), (5.0, 0.0)], PLANAR.stack.sensors)
     )
-    with pytest.raises(evs.CheckpointError, match="another sweep.*scenario"):
+    with pytest.raises(evs.CheckpointError, match=r"another sweep.*scenario"):
         evs.sweep(moved, POSES, GAINS, n=N, seed=3, out=out, resume=True, progress=False)
 
 
@@ -459,7 +459,7 @@ def test_gain_row_check_is_the_cores(form):
                 rows.append(np.diag(d) + scale * 3.0 * (np.eye(4, k=1) - np.eye(4, k=-1)))
     verdicts = [(_python_accepts(g), _core_accepts(sc, g)) for g in rows]
     assert all(py == core for py, core in verdicts), [
-        (g.tolist(), v) for g, v in zip(rows, verdicts) if v[0] != v[1]
+        (g.tolist(), v) for g, v in zip(rows, verdicts, strict=True) if v[0] != v[1]
     ]
     assert any(py for py, _ in verdicts) and not all(py for py, _ in verdicts)
 

@@ -63,8 +63,8 @@ def test_body_frame_kinematics_against_finite_differences(motion: evs.TargetMoti
     dt, h = sc.dt, 1e-6
     inside = [k for k in range(1, len(tr) - 1) if k % 10 not in (0, 9)]
     fd = (tr.landmark[2:] - tr.landmark[:-2])[np.array(inside) - 1] / (2 * dt)
-    for row, k in zip(fd, inside):
-        x, y, th = tr.pose[k]
+    for row, k in zip(fd, inside, strict=True):
+        _x, _y, th = tr.pose[k]
         u1, u2 = tr.u[k]
         v_w = (sc.target_path(tr.t[k] + h) - sc.target_path(tr.t[k] - h))[0] / (2 * h)
         c, s = math.cos(th), math.sin(th)
@@ -152,7 +152,7 @@ def test_round_trips_and_toml() -> None:
         }
     )
     assert cfg.scenario.target_motion == linear(0.1, feedforward=True)
-    with pytest.raises(evs.InvalidParameterError, match="target_motion.speed"):
+    with pytest.raises(evs.InvalidParameterError, match=r"target_motion\.speed"):
         sweep_config.parse({"target_motion": {"kind": "linear", "speed": 1.0}})
     cfg = sweep_config.load("examples/moving_target.toml")
     assert cfg.scenario.target_motion is not None and cfg.scenario.target_motion.kind == "linear"

@@ -234,7 +234,7 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
             hatch="//",
             label=f"{LAW_LABELS[law]}: collision",
         )
-        for xi, v in zip(xs, lost + coll):
+        for xi, v in zip(xs, lost + coll, strict=True):
             ax.text(xi, v + 0.3, f"{v:.1f}", ha="center", va="bottom", fontsize=8)
     ax.set_xticks(x, names)
     ax.set_ylabel("% of runs: target lost + collision")
