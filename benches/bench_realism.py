@@ -15,8 +15,9 @@ Repeats are interleaved (round robin) and medians reported. Throughput is trajec
 second, N x 2000 / median wall time (the nominal steps); "simulated steps/s" counts the steps the
 runs really took (runs whose target is lost stop early).
 
-    python benches/bench_realism.py                 # N = 20 000, 3 repeats; writes benches/results/realism.md
-    python benches/bench_realism.py --quick         # smoke test, writes nothing
+    python benches/bench_realism.py          # N = 20 000, 3 repeats; writes
+                                             # benches/results/realism.md
+    python benches/bench_realism.py --quick  # smoke test, writes nothing
 """
 
 from __future__ import annotations
@@ -89,35 +90,40 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Batch throughput of the real loop (issue 4)",
         "",
-        f"`evs.sweep` of the paper's scenario ({steps} RK4 steps at dt = {ideal.dt} s), N = {n:,} trajectories "
-        "(starts uniform in the 3-8 m annulus, target within ±30° of the axis; gains uniform in [0.5, 2]; seed 0), "
-        f"all cores. Medians of {repeats} interleaved repeats. Trajectory-steps/s = N × {steps} / median time; "
-        "simulated steps/s counts the steps the runs took (lost targets stop early).",
+        f"`evs.sweep` of the paper's scenario ({steps} RK4 steps at dt = {ideal.dt} s), "
+        f"N = {n:,} trajectories (starts uniform in the 3-8 m annulus, target within ±30° of the "
+        f"axis; gains uniform in [0.5, 2]; seed 0), all cores. Medians of {repeats} interleaved "
+        f"repeats. Trajectory-steps/s = N × {steps} / median time; simulated steps/s counts the "
+        "steps the runs took (lost targets stop early).",
         "",
-        "| loop | median | min | trajectory-steps/s | simulated steps/s | × ideal time | converged |",
+        "| loop | median | min | trajectory-steps/s | simulated steps/s | × ideal time "
+        "| converged |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name in rows:
         med, res = statistics.median(times[name]), results[name]
         simulated = int(np.sum(res.samples))
         lines.append(
-            f"| {name} | {med:.3f} s | {min(times[name]):.3f} s | {n * steps / med:.3g} | {simulated / med:.3g} | "
-            f"{med / base:.2f} | {np.mean(res.converged):.3f} |"
+            f"| {name} | {med:.3f} s | {min(times[name]):.3f} s | {n * steps / med:.3g} "
+            f"| {simulated / med:.3g} | {med / base:.2f} | {np.mean(res.converged):.3f} |"
         )
     noisy = rows["real, noisy"]
     lines += [
         "",
         "- ideal: `evs.Scenario.paper()`, the continuous-time loop on the SIMD batch kernel "
         f"(`{evs._core.simd_target()}` here).",
-        "- real, perfect: `timing=evs.Timing()`: the real loop's scalar per-trajectory code (one rayon task per "
-        "trajectory) with perfect sensors sampled at every step.",
+        "- real, perfect: `timing=evs.Timing()`: the real loop's scalar per-trajectory code "
+        "(one rayon task per trajectory) with perfect sensors sampled at every step.",
         f"- real, noisy: camera {noisy.camera}, sonar range_noise = {noisy.sonar.range_noise} m, "
-        f"timing {noisy.timing}: the law runs at every 5th step; two normal draws per controller sample.",
-        "- Outcomes are judged on the true features with the paper's tolerance (1e-3), which the noisy "
-        "runs meet less often: the `converged` column checks the workload, it is not a quality measure.",
+        f"timing {noisy.timing}: the law runs at every 5th step; two normal draws per "
+        "controller sample.",
+        "- Outcomes are judged on the true features with the paper's tolerance (1e-3), which the "
+        "noisy runs meet less often: the `converged` column checks the workload, it is not a "
+        "quality measure.",
         f"- command: `python benches/bench_realism.py{'' if n == 20_000 else f' --n {n}'}"
         f"{'' if repeats == 3 else f' --repeats {repeats}'}`",
-        f"- machine: {machine()}; Python {platform.python_version()}, numpy {np.__version__}, evs {evs.__version__}; "
+        f"- machine: {machine()}; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"evs {evs.__version__}; "
         f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; load average "
         + ", ".join(f"{x:.2f}" for x in os.getloadavg()),
     ]

@@ -173,7 +173,7 @@ def numba_loop() -> tuple[Callable[[], History], float] | None:
     return run, time.perf_counter() - start
 
 
-# -- evs ---------------------------------------------------------------------------------------------
+# -- evs -------------------------------------------------------------------------------------------
 
 
 def evs_row() -> Callable[[], History]:
@@ -196,7 +196,7 @@ def core_row() -> Callable[[], History]:
     return run
 
 
-# -- measurement -------------------------------------------------------------------------------------
+# -- measurement -----------------------------------------------------------------------------------
 
 
 def agreement(reference: History, other: History) -> tuple[float, float]:
@@ -298,31 +298,35 @@ def main(argv: list[str] | None = None) -> int:
 
     median = {name: statistics.median(ts) for name, ts in samples.items()}
     base = median["evs.simulate"]
+    command = [os.path.relpath(__file__), *(argv if argv is not None else sys.argv[1:])]
     lines = [
         "# `evs.simulate` against a hand-written RK4 loop",
         "",
-        f"The paper's Section 5 run (`evs.Scenario.paper()`): {STEPS} RK4 steps at dt = {DT} s, full history "
-        "recorded. Every row agrees with `evs.simulate` before it is timed. Times are medians over all calls; "
-        "the rows are timed round robin. \"÷ evs.simulate\" is the row's median over evs.simulate's: above 1, evs is faster.",
+        f"The paper's Section 5 run (`evs.Scenario.paper()`): {STEPS} RK4 steps at dt = {DT} s, "
+        "full history recorded. Every row agrees with `evs.simulate` before it is timed. Times are "
+        'medians over all calls; the rows are timed round robin. "÷ evs.simulate" is the row\'s '
+        "median over evs.simulate's: above 1, evs is faster.",
         "",
-        "| row | median per run | min | calls | per step (median) | ÷ evs.simulate | max Δ final state | max Δ history |",
+        "| row | median per run | min | calls | per step (median) | ÷ evs.simulate "
+        "| max Δ final state | max Δ history |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for name, ts in samples.items():
         final, history = agree[name]
         lines.append(
-            f"| {name} | {fmt_time(median[name])} | {fmt_time(min(ts))} | {len(ts)} | {fmt_time(median[name] / STEPS)} "
-            f"| {median[name] / base:.1f} | {final:.1e} | {history:.1e} |"
+            f"| {name} | {fmt_time(median[name])} | {fmt_time(min(ts))} | {len(ts)} "
+            f"| {fmt_time(median[name] / STEPS)} | {median[name] / base:.1f} | {final:.1e} "
+            f"| {history:.1e} |"
         )
     lines += [
         "",
         *(f"- {n}" for n in notes),
-        "- The baselines solve J u = K (s* − s) with J of eq. 14 (the printed J⁻¹ is garbled) and skip the domain "
-        "checks and outcome metrics evs computes.",
-        "- The baselines integrate the unicycle in world coordinates; evs integrates the same closed loop in the "
-        "landmark chart (ṗ = J_ℓ M u). Both are RK4 of one ODE, so they differ by RK4's discretisation error "
-        "(~1e-10 here), not by round-off.",
-        f"- command: `python {' '.join(shlex.quote(a) for a in [os.path.relpath(__file__), *(argv if argv is not None else sys.argv[1:])])}`",
+        "- The baselines solve J u = K (s* − s) with J of eq. 14 (the printed J⁻¹ is garbled) and "
+        "skip the domain checks and outcome metrics evs computes.",
+        "- The baselines integrate the unicycle in world coordinates; evs integrates the same "
+        "closed loop in the landmark chart (ṗ = J_ℓ M u). Both are RK4 of one ODE, so they differ "
+        "by RK4's discretisation error (~1e-10 here), not by round-off.",
+        f"- command: `python {' '.join(shlex.quote(a) for a in command)}`",
         f"- machine: {machine()}; Python {platform.python_version()}, numpy {np.__version__}"
         + (f", numba {__import__('numba').__version__}" if compiled is not None else "")
         + f", evs {evs.__version__}; {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; load average "

@@ -301,12 +301,12 @@ class CheckSet:
 def check_sets(sc, poses, gains, k: int, seed: int) -> list[CheckSet]:
     """The paper's workload, and two sets where runs end early in every way the statuses name.
 
-    * rotating gains: the paper's loop with min_range 1.5 m, full gains K = [[a, b], [−b, c]] (a, c in
-      [0.02, 2], b in [−3, 3]; positive definite) from headings within ±60°. The feature error
+    * rotating gains: the paper's loop with min_range 1.5 m, full gains K = [[a, b], [−b, c]] (a, c
+      in [0.02, 2], b in [−3, 3]; positive definite) from headings within ±60°. The feature error
       oscillates, so the range dips below min_range (collisions) and slow gains do not converge:
       events of the continuous loop, which every integrator sees. Its sensitivity lets RK4's
-      truncation error in the world pose grow to ~1e-5, so world-pose rows are held to the
-      statuses here.
+      truncation error in the world pose grow to ~1e-5, so world-pose rows are held to the statuses
+      here.
     * large steps: dt = 0.9 s, min_range 1.5 m, diagonal gains in [0.3, 3.6], headings ±60°: RK4
       itself goes unstable and loses the target. Those events belong to the discretisation in
       evs's coordinates, so the world-pose rows sit it out; and the unstable runs amplify
@@ -336,8 +336,8 @@ def check_sets(sc, poses, gains, k: int, seed: int) -> list[CheckSet]:
             rp,
             rg,
             ("evs", "landmark"),
-            description="min_range 1.5 m, K = [[a, b], [−b, c]], a, c in [0.02, 2], b in [−3, 3], headings ±60°; "
-            "world-pose rows held to the statuses",
+            description="min_range 1.5 m, K = [[a, b], [−b, c]], a, c in [0.02, 2], b in [−3, 3], "
+            "headings ±60°; world-pose rows held to the statuses",
         ),
         CheckSet(
             f"large steps, {n}",
@@ -346,8 +346,9 @@ def check_sets(sc, poses, gains, k: int, seed: int) -> list[CheckSet]:
             lg,
             ("landmark",),
             charts=("evs", "landmark"),
-            description="dt 0.9 s (RK4 unstable), min_range 1.5 m, diagonal gains in [0.3, 3.6], headings ±60°; "
-            "no world-pose rows; evs's batch engine held to the statuses (round-off amplified ~1e13)",
+            description="dt 0.9 s (RK4 unstable), min_range 1.5 m, diagonal gains in [0.3, 3.6], "
+            "headings ±60°; no world-pose rows; evs's batch engine held to the statuses "
+            "(round-off amplified ~1e13)",
         ),
     ]
 
@@ -477,7 +478,8 @@ def memory_table(ns: list[int], impl: str, seed: int) -> list[dict]:
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         m = rows[-1]
         print(
-            f"  memory N={n:>9,}: peak RSS {m['peak_rss_mib']:.0f} MiB, RSS before the call {m['rss_before_mib']:.0f} MiB, "
+            f"  memory N={n:>9,}: peak RSS {m['peak_rss_mib']:.0f} MiB, "
+            f"RSS before the call {m['rss_before_mib']:.0f} MiB, "
             f"peak during the call {m['call_peak_mib']:.0f} MiB, {m['seconds']:.1f} s",
             flush=True,
         )
@@ -556,7 +558,8 @@ def environment() -> dict[str, Any]:
         from threadpoolctl import threadpool_info
 
         env["blas"] = [
-            f"{i.get('internal_api')} {i.get('version')} ({i.get('architecture')}), {i.get('num_threads')} threads"
+            f"{i.get('internal_api')} {i.get('version')} ({i.get('architecture')}), "
+            f"{i.get('num_threads')} threads"
             for i in threadpool_info()
         ]
     except ImportError:
@@ -594,25 +597,29 @@ def markdown(res: dict[str, Any]) -> str:
         res["command"],
         "```",
         "",
-        f"Workload: `evs.Scenario.paper()` (target (6, 3) m, s* = (0, 2 m), lambda = 1, dt = {res['dt']} s, "
-        f"{steps} RK4 steps), N = {n:,} trajectories, initial positions uniform in the annulus 3-8 m around "
-        f"the target, heading with the target within ±30° of the optical axis, diagonal gains uniform in "
-        f"[0.5, 2]², seed {res['seed']}; all outcome metrics. Throughput is trajectory-steps per second, "
+        f"Workload: `evs.Scenario.paper()` (target (6, 3) m, s* = (0, 2 m), lambda = 1, "
+        f"dt = {res['dt']} s, {steps} RK4 steps), N = {n:,} trajectories, initial positions "
+        "uniform in the annulus 3-8 m around the target, heading with the target within ±30° of "
+        f"the optical axis, diagonal gains uniform in [0.5, 2]², seed {res['seed']}; all outcome "
+        "metrics. Throughput is trajectory-steps per second, "
         f"trajectories × {steps} / median wall time of {res['repeats']} interleaved repeats.",
         "",
-        "| implementation | trajectories timed | cores | median s | min s | max s | CPU / wall | trajectory-steps/s (median) | best repeat | notes |",
+        "| implementation | trajectories timed | cores | median s | min s | max s | CPU / wall "
+        "| trajectory-steps/s (median) | best repeat | notes |",
         "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for r in res["rows"]:
         util = statistics.median(c / t for c, t in zip(r["cpu"], r["times"], strict=True))
         lines.append(
-            f"| {r['name']} | {r['n']:,} | {r['cores']} | {r['median']:.3f} | {min(r['times']):.3f} | "
-            f"{max(r['times']):.3f} | {util:.2f} | {fmt_rate(r['rate'])} | {fmt_rate(r['best_rate'])} | {r['note']} |"
+            f"| {r['name']} | {r['n']:,} | {r['cores']} | {r['median']:.3f} "
+            f"| {min(r['times']):.3f} | {max(r['times']):.3f} | {util:.2f} | {fmt_rate(r['rate'])} "
+            f"| {fmt_rate(r['best_rate'])} | {r['note']} |"
         )
     lines += [
         "",
-        "CPU / wall: the process's CPU seconds over wall seconds (median over repeats), i.e. the cores "
-        "a row actually got; below its core count, something else on the machine took the rest.",
+        "CPU / wall: the process's CPU seconds over wall seconds (median over repeats), i.e. the "
+        "cores a row actually got; below its core count, something else on the machine took the "
+        "rest.",
     ]
     starved = []
     for r in res["rows"]:
@@ -633,9 +640,9 @@ def markdown(res: dict[str, Any]) -> str:
         ]
     lines += [
         "",
-        f"Ratios of throughput, {res['evs_row']} over each: of the medians, and of the best repeats "
-        "(interference from elsewhere only ever slows a run down, so the best repeat is the least "
-        "disturbed one):",
+        f"Ratios of throughput, {res['evs_row']} over each: of the medians, and of the best "
+        "repeats (interference from elsewhere only ever slows a run down, so the best repeat is "
+        "the least disturbed one):",
         "",
         "| ratio | medians | best repeats |",
         "| --- | ---: | ---: |",
@@ -653,14 +660,14 @@ def markdown(res: dict[str, Any]) -> str:
         [
             "## Agreement (checked before timing)",
             "",
-            "Each implementation against `evs.simulate` (one call per trajectory) on the same trajectories; "
-            "max absolute differences; the bench stops if a final pose differs by more than the row's "
-            "tolerance (where it has one) or a status differs. The landmark-chart rows repeat evs.simulate's "
-            "operations in order and match it to the bit. Rows integrating the world pose differ from it by "
-            "RK4's truncation error (~1e-9 on the paper's workload) and are held to the final pose there, to "
-            "the statuses elsewhere. "
-            "Path lengths differ by design: evs integrates the arc length, the world-pose rows sum chords "
-            "between samples (~1e-5 apart). Sets:",
+            "Each implementation against `evs.simulate` (one call per trajectory) on the same "
+            "trajectories; max absolute differences; the bench stops if a final pose differs by "
+            "more than the row's tolerance (where it has one) or a status differs. The "
+            "landmark-chart rows repeat evs.simulate's operations in order and match it to the "
+            "bit. Rows integrating the world pose differ from it by RK4's truncation error (~1e-9 "
+            "on the paper's workload) and are held to the final pose there, to the statuses "
+            "elsewhere. Path lengths differ by design: evs integrates the arc length, the "
+            "world-pose rows sum chords between samples (~1e-5 apart). Sets:",
             "",
         ]
         + [
@@ -669,21 +676,25 @@ def markdown(res: dict[str, Any]) -> str:
         ]
         + [
             "",
-            "| set | implementation | final pose | ran to the end | tolerance | final s | convergence time | path length | min range | max abs bearing | peak abs u | status mismatches |",
+            "| set | implementation | final pose | ran to the end | tolerance | final s "
+            "| convergence time | path length | min range | max abs bearing | peak abs u "
+            "| status mismatches |",
             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
     )
     for d in res["agreement"]:
         gate = "statuses only" if d["tolerance"] is None else f"{d['tolerance']:.0e}"
         lines.append(
-            f"| {d['set']} | {d['row']} | {d['final_pose']:.1e} | {d['final_pose_ran_to_end']:.1e} | {gate} | {d['final_s']:.1e} | {d['convergence_time']:.1e} | "
-            f"{d['path_length']:.1e} | {d['min_range']:.1e} | {d['max_abs_bearing']:.1e} | {d['peak_abs_u']:.1e} | "
-            f"{d['status_mismatches']} |"
+            f"| {d['set']} | {d['row']} | {d['final_pose']:.1e} "
+            f"| {d['final_pose_ran_to_end']:.1e} | {gate} | {d['final_s']:.1e} "
+            f"| {d['convergence_time']:.1e} | {d['path_length']:.1e} | {d['min_range']:.1e} "
+            f"| {d['max_abs_bearing']:.1e} | {d['peak_abs_u']:.1e} | {d['status_mismatches']} |"
         )
     if res.get("full_agreement"):
         lines += [
             "",
-            f"On the timed N = {n:,} runs, max |final pose difference| against {res['full_agreement_base']}: "
+            f"On the timed N = {n:,} runs, max |final pose difference| against "
+            f"{res['full_agreement_base']}: "
             + ", ".join(f"{k} {v:.1e}" for k, v in res["full_agreement"].items())
             + ".",
         ]
@@ -693,34 +704,38 @@ def markdown(res: dict[str, Any]) -> str:
             "",
             "## The CLI",
             "",
-            f"`{c['command']}` (the same workload, drawn by evs's samplers from seed 0; a fresh process: "
-            f"startup, sampling, simulation, Parquet, summary, plots): **{c['seconds']:.1f} s** wall, "
-            f"{c['n'] * res['steps'] / c['seconds'] / 1e6:,.1f} M trajectory-steps/s end to end, peak RSS "
-            f"{c['peak_children_rss_mib']:.0f} MiB.",
+            f"`{c['command']}` (the same workload, drawn by evs's samplers from seed 0; a fresh "
+            "process: startup, sampling, simulation, Parquet, summary, plots): "
+            f"**{c['seconds']:.1f} s** wall, "
+            f"{c['n'] * res['steps'] / c['seconds'] / 1e6:,.1f} M trajectory-steps/s end to end, "
+            f"peak RSS {c['peak_children_rss_mib']:.0f} MiB.",
         ]
     if res.get("memory"):
         lines += [
             "",
             f"## Peak memory of {res['memory_impl']} against N",
             "",
-            "Each N in a fresh process (`bench_sweep.py --memory-child N`), after a warm-up call on 8 "
-            "trajectories. RSS before: `VmRSS` just before the call (interpreter, evs and its imports, numpy, "
-            "the inputs). Call peak: the kernel's high-water mark `VmHWM` after the call, reset just before it "
-            "(`/proc/self/clear_refs`); growth = call peak − RSS before, what the call added at its worst. "
-            "Process peak: the larger of the high-water marks before and during the call, the process's "
-            "peak RSS since it started. (`resource.getrusage(RUSAGE_SELF).ru_maxrss` gives the same when the "
-            "child is started from a shell, but on Linux it also counts the RSS of the parent at fork, here "
-            "the bench's own, so the bench reads `VmHWM`.)",
+            "Each N in a fresh process (`bench_sweep.py --memory-child N`), after a warm-up call "
+            "on 8 trajectories. RSS before: `VmRSS` just before the call (interpreter, evs and "
+            "its imports, numpy, the inputs). Call peak: the kernel's high-water mark `VmHWM` "
+            "after the call, reset just before it (`/proc/self/clear_refs`); growth = call peak "
+            "− RSS before, what the call added at its worst. Process peak: the larger of the "
+            "high-water marks "
+            "before and during the call, the process's peak RSS since it started. "
+            "(`resource.getrusage(RUSAGE_SELF).ru_maxrss` gives the same when the child is started "
+            "from a shell, but on Linux it also counts the RSS of the parent at fork, here the "
+            "bench's own, so the bench reads `VmHWM`.)",
             "",
-            "| N | inputs MiB | result columns MiB | RSS before MiB | call peak MiB | growth MiB | bytes / trajectory | process peak RSS MiB | seconds |",
+            "| N | inputs MiB | result columns MiB | RSS before MiB | call peak MiB | growth MiB "
+            "| bytes / trajectory | process peak RSS MiB | seconds |",
             "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         for m in res["memory"]:
             growth = m["call_peak_mib"] - m["rss_before_mib"]
             lines.append(
-                f"| {m['n']:,} | {m['inputs_mib']:.1f} | {m['result_mib']:.1f} | {m['rss_before_mib']:.0f} | "
-                f"{m['call_peak_mib']:.0f} | {growth:.1f} | {growth * 2**20 / m['n']:.0f} | {m['peak_rss_mib']:.0f} | "
-                f"{m['seconds']:.1f} |"
+                f"| {m['n']:,} | {m['inputs_mib']:.1f} | {m['result_mib']:.1f} "
+                f"| {m['rss_before_mib']:.0f} | {m['call_peak_mib']:.0f} | {growth:.1f} "
+                f"| {growth * 2**20 / m['n']:.0f} | {m['peak_rss_mib']:.0f} | {m['seconds']:.1f} |"
             )
     env = res["env"]
     lines += [
@@ -728,12 +743,16 @@ def markdown(res: dict[str, Any]) -> str:
         "## Machine",
         "",
         f"- {env['cpu']}, {env['cores']} cores ({env['machine']}); load average at start "
-        f"{', '.join(f'{x:.2f}' for x in env['loadavg_start'])}, at end {', '.join(f'{x:.2f}' for x in res['loadavg_end'])}",
+        f"{', '.join(f'{x:.2f}' for x in env['loadavg_start'])}, at end "
+        f"{', '.join(f'{x:.2f}' for x in res['loadavg_end'])}",
         f"- Python {env['python']}, evs {env['evs']}"
         + (f" (SIMD: {env['evs_simd_target']})" if "evs_simd_target" in env else "")
-        + f", numpy {env['numpy']}, numba {env['numba']} ({env['numba_threads']} threads), scipy {env['scipy']}",
-        f"- OpenBLAS overrides in this process: {env['openblas_env']}; BLAS: {'; '.join(env['blas'])}",
-        "- numpy and scipy run on one core (elementwise ufuncs, one solve_ivp at a time); numba and evs on all.",
+        + f", numpy {env['numpy']}, numba {env['numba']} ({env['numba_threads']} threads), "
+        f"scipy {env['scipy']}",
+        f"- OpenBLAS overrides in this process: {env['openblas_env']}; "
+        f"BLAS: {'; '.join(env['blas'])}",
+        "- numpy and scipy run on one core (elementwise ufuncs, one solve_ivp at a time); numba "
+        "and evs on all.",
         "",
     ]
     return "\n".join(lines)
@@ -835,7 +854,8 @@ def main(argv: list[str] | None = None) -> int:
     entry = evs_entry_points()
     print(
         f"evs {env['evs']}: sweep={entry['sweep']} batch_simulate={entry['batch_simulate']}; "
-        f"numpy {env['numpy']}, numba {env['numba']} ({env['numba_threads']} threads), scipy {env['scipy']}; "
+        f"numpy {env['numpy']}, numba {env['numba']} ({env['numba_threads']} threads), "
+        f"scipy {env['scipy']}; "
         f"BLAS {env['blas']}; OpenBLAS env {env['openblas_env']}",
         flush=True,
     )
@@ -870,7 +890,8 @@ def main(argv: list[str] | None = None) -> int:
     for d in report:
         print(
             f"  agree [{d['set']}] {d['row']:<26} final pose {d['final_pose']:.1e} (ran to the end "
-            f"{d['final_pose_ran_to_end']:.1e}, gate {d['tolerance']})  statuses differ {d['status_mismatches']}  "
+            f"{d['final_pose_ran_to_end']:.1e}, gate {d['tolerance']})  "
+            f"statuses differ {d['status_mismatches']}  "
             f"{'ok' if d['ok'] else 'FAIL'}",
             flush=True,
         )
@@ -892,7 +913,8 @@ def main(argv: list[str] | None = None) -> int:
                 outputs[r.name] = {"final_pose": o["final_pose"], "status": o["status"]}
             print(
                 f"  repeat {rep + 1}/{args.repeats} {r.name:<26} {r.times[-1]:8.3f} s  "
-                f"{fmt_rate(r.n * steps / r.times[-1])} trajectory-steps/s  (CPU {r.cpu[-1] / r.times[-1]:.2f} cores, "
+                f"{fmt_rate(r.n * steps / r.times[-1])} trajectory-steps/s  "
+                f"(CPU {r.cpu[-1] / r.times[-1]:.2f} cores, "
                 f"load {os.getloadavg()[0]:.2f})",
                 flush=True,
             )
@@ -934,7 +956,8 @@ def main(argv: list[str] | None = None) -> int:
     print()
     for r in rows:
         print(
-            f"{r.name:<26} N={r.n:>8,}  median {r.median():8.3f} s  {fmt_rate(r.rate(steps)):>10} trajectory-steps/s  {r.note}"
+            f"{r.name:<26} N={r.n:>8,}  median {r.median():8.3f} s  "
+            f"{fmt_rate(r.rate(steps)):>10} trajectory-steps/s  {r.note}"
         )
     for k_, v in ratios.items():
         print(f"{k_:<48} {v:8.1f}x   (best-of: {best_ratios[k_]:.1f}x)")
@@ -958,7 +981,8 @@ def main(argv: list[str] | None = None) -> int:
         memory = memory_table(ns, "sweep" if entry["sweep"] else "batch", args.seed)
     elif args.memory:
         print(
-            "memory table skipped: neither evs.sweep nor evs._core.batch_simulate exists in this build"
+            "memory table skipped: neither evs.sweep nor evs._core.batch_simulate exists "
+            "in this build"
         )
 
     res = {

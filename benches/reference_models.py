@@ -27,8 +27,8 @@ numerical failure (a non-finite body point, control or state).
 Gains are rows of K: (N, 2) for K = diag(k1, k2), or (N, 2, 2) full matrices.
 
 Outcome columns (dict of numpy arrays, one row per trajectory): ``final_pose`` (N,3), ``final_s``
-(N,2), ``final_error`` (N,2) = s − s*, ``converged``, ``convergence_time`` (start of the last stretch
-with ‖s − s*‖ < tolerance lasting to the end; NaN unless converged), ``path_length``,
+(N,2), ``final_error`` (N,2) = s − s*, ``converged``, ``convergence_time`` (start of the last
+stretch with ‖s − s*‖ < tolerance lasting to the end; NaN unless converged), ``path_length``,
 ``min_range``, ``max_abs_bearing``, ``peak_abs_u`` (N,2), ``status`` (int8 codes `STATUSES`),
 ``samples`` (samples simulated; 0 if the start itself is outside the domain, and then the
 feature metrics are NaN).
@@ -332,7 +332,8 @@ def _numpy_block(
             r3, _, _, _, _, e3 = f.rate(m, [a + b * h for a, b in zip(q, r2, strict=True)], k)
             r4, _, _, _, _, e4 = f.rate(m, [a + b * dt for a, b in zip(q, r3, strict=True)], k)
             nq = [
-                a + (b1 + (b2 + b3) * 2.0 + b4) * w for a, b1, b2, b3, b4 in zip(q, r1, r2, r3, r4, strict=True)
+                a + (b1 + (b2 + b3) * 2.0 + b4) * w
+                for a, b1, b2, b3, b4 in zip(q, r1, r2, r3, r4, strict=True)
             ]
             code = _first_failure(_first_failure(e2, e3), e4)
             finite = np.logical_and.reduce([np.isfinite(c) for c in nq])

@@ -1,7 +1,7 @@
 """Per-trajectory reference of ``_core.batch_simulate`` for the tests: loops over `evs.simulate`.
 
-Slow but independent of the batch engine: the oracle the sweep tests compare against. Same columns and
-conventions as the binding (a start outside the domain: status target_lost/collision,
+Slow but independent of the batch engine: the oracle the sweep tests compare against. Same columns
+and conventions as the binding (a start outside the domain: status target_lost/collision,
 samples 0, final pose = the start, final features NaN).
 """
 

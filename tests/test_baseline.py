@@ -59,7 +59,8 @@ def test_noiseless_baseline_converges_to_the_goal(interaction: str, desired: tup
     assert np.allclose(tr.measured[-1], (g, z_star), atol=1e-6)
     assert np.allclose(tr.final_s, desired, atol=1e-6)  # the same place as the EVS goal
     if interaction == "current":
-        # L at the current features decouples the loop: ŝ_b − s_b* = exp(−K t) (ŝ_b(0) − s_b*) up to O(dt).
+        # L at the current features decouples the loop:
+        # ŝ_b − s_b* = exp(−K t) (ŝ_b(0) − s_b*) up to O(dt).
         e = tr.measured - (g, z_star)
         k = round(1.0 / sc.dt)
         assert np.allclose(e[k], e[0] * math.exp(-1.0), atol=0.01 * np.abs(e[0]).max())

@@ -92,7 +92,8 @@ def test_the_ideal_loop_is_untouched() -> None:
     assert tr.measured is None
     again = evs.simulate(SC, seed=12345, index=7)  # the ideal loop has no noise: seeds are ignored
     assert all(np.array_equal(getattr(tr, k), getattr(again, k)) for k in ("t", "pose", "s", "u"))
-    # Its dict and repr are what they were before the real loop existed (checkpoint keys stay valid).
+    # Its dict and repr are what they were before the real loop existed (checkpoint keys stay
+    # valid).
     assert sorted(SC.to_dict()) == sorted(
         [
             "target",
@@ -431,7 +432,8 @@ def test_saturation_scale_keeps_the_direction() -> None:
     assert (over < 1).sum() > 50
     inside = over <= 1
     assert np.array_equal(tr.u[inside], raw[inside])  # within the limits: the law itself
-    # beyond them: the law scaled by one factor (its direction kept), so the tighter limit just binds
+    # beyond them: the law scaled by one factor (its direction kept), so the tighter limit just
+    # binds
     np.testing.assert_allclose(
         tr.u[~inside], raw[~inside] / over[~inside, None], rtol=1e-14, atol=0
     )
@@ -499,7 +501,7 @@ def test_a_camera_offset_known_to_the_controller_is_compensated() -> None:
     np.testing.assert_allclose(naive.measured[:, 1], naive.s[:, 1], rtol=1e-14)
 
 
-# -- noise ------------------------------------------------------------------------------------------
+# -- noise -----------------------------------------------------------------------------------------
 
 
 QUIET = SC.replace(
@@ -707,7 +709,7 @@ def test_a_lost_echo_holds_the_last_range() -> None:
     assert np.abs(tr.s[~echo, 1] - tr.measured[~echo, 1]).max() > 0.5
 
 
-# -- plots ------------------------------------------------------------------------------------------
+# -- plots -----------------------------------------------------------------------------------------
 
 
 def test_plots_show_the_measured_features() -> None:

@@ -17,8 +17,14 @@ SCRIPT = """
 import sys, numpy as np, evs
 from evs import _core, samplers
 sc = evs.Scenario.paper().replace(duration=3.0, min_range=0.3)
-res = evs.sweep(sc, samplers.Annulus(radius=(0.2, 8.0), heading_spread=1.5),
-                samplers.LogUniformGain(k1=(0.05, 20.0), k2=(0.05, 20.0)), n=3001, seed=11, progress=False)
+res = evs.sweep(
+    sc,
+    samplers.Annulus(radius=(0.2, 8.0), heading_spread=1.5),
+    samplers.LogUniformGain(k1=(0.05, 20.0), k2=(0.05, 20.0)),
+    n=3001,
+    seed=11,
+    progress=False,
+)
 np.savez(sys.argv[1], target=_core.simd_target(), **{k: v for k, v in res.columns.items()})
 """
 

@@ -268,7 +268,7 @@ def test_every_keeps_the_last_valid_sample_of_an_early_stop() -> None:
     )
 
 
-# -- early stops ------------------------------------------------------------------------------------
+# -- early stops -----------------------------------------------------------------------------------
 
 
 def assert_clean_history(tr: evs.Trajectory) -> None:
@@ -317,7 +317,7 @@ def test_range_collapsing_below_min_range_is_a_collision() -> None:
     assert tr.s[-1, 1] - 1.5 < np.abs(np.diff(tr.s[:, 1])).max() * 2
 
 
-# -- threads ------------------------------------------------------------------------------------------
+# -- threads ---------------------------------------------------------------------------------------
 
 
 def _main_thread_progress_during(call) -> int:
@@ -369,7 +369,7 @@ def test_concurrent_simulations_agree_with_sequential_ones() -> None:
         assert np.array_equal(a.pose, b.pose) and np.array_equal(a.u, b.u)
 
 
-# -- figures ------------------------------------------------------------------------------------------
+# -- figures ---------------------------------------------------------------------------------------
 
 
 def test_plots_show_the_history(paper: evs.Trajectory) -> None:
@@ -399,5 +399,7 @@ def test_recorded_inputs_move_the_features_at_minus_k_error() -> None:
     tr = evs.simulate(evs.Scenario(duration=1.0))
     target = np.array(tr.scenario.target)
     for i in (0, 50, 100):
-        rate = central_difference(lambda t, i=i: features(flow(tr.pose[i], M @ tr.u[i], t), target, 1.0))
+        rate = central_difference(
+            lambda t, i=i: features(flow(tr.pose[i], M @ tr.u[i], t), target, 1.0)
+        )
         assert np.allclose(rate, -tr.error[i], atol=1e-8)

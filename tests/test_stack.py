@@ -201,7 +201,8 @@ def test_square_planar_stack_decays_exponentially():
     tr = evs.simulate(sc)
     assert tr.status == "not_converged" and np.all(tr.condition < 10)
     _decay(sc, tr)
-    # the features fix the pose: the robot ends at desired_pose (error e^-10 of the start after 20 s)
+    # the features fix the pose: the robot ends at desired_pose (error e^-10 of the start after
+    # 20 s)
     np.testing.assert_allclose(
         evs.simulate(sc.replace(duration=20.0)).final_pose, sc.desired_pose, atol=1e-4
     )
@@ -252,7 +253,8 @@ def test_trajectory_and_plots():
 
 
 def test_inversion_policies():
-    # 4 features, 3 inputs: pinv; dls with a big damping slows the decay; exact refuses a non-square J.
+    # 4 features, 3 inputs: pinv; dls with a big damping slows the decay; exact refuses a
+    # non-square J.
     st = Stack(
         Robot.omnidirectional(), PLANAR_LANDMARKS, [Bearing(0), Range(0), Bearing(1), Range(1)]
     )
@@ -498,7 +500,8 @@ PLANAR = Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(0)])
         (
             lambda: PAPER.replace(initial_pose=(6.0, 3.0, 0.0)),
             OutOfDomainError,
-            r"^landmark 0 is behind sensor 0 \(bearing\): depth 0\.0 <= 0 at the start \(at pose = \[6\.0, 3\.0, 0\.0\]\)",
+            r"^landmark 0 is behind sensor 0 \(bearing\): depth 0\.0 <= 0 at the start "
+            r"\(at pose = \[6\.0, 3\.0, 0\.0\]\)",
         ),
         (lambda: PAPER.replace(inversion="lu"), InvalidParameterError, "inversion = 'lu'"),
         (lambda: PAPER.replace(dt=0.0), InvalidParameterError, "dt"),
@@ -559,7 +562,8 @@ PLANAR = Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(0)])
         (
             lambda: PLANAR.measure((0.0, 0.0, math.pi)),
             OutOfDomainError,
-            r"^landmark 0 is behind sensor 0 \(bearing\): depth -6\.0 <= 0 \(at pose = \[0\.0, 0\.0, 3\.14159",
+            r"^landmark 0 is behind sensor 0 \(bearing\): depth -6\.0 <= 0 "
+            r"\(at pose = \[0\.0, 0\.0, 3\.14159",
         ),
         (lambda: evs.simulate(PAPER, every=0), InvalidParameterError, "every"),
     ],
@@ -618,8 +622,10 @@ def test_recording_guard_is_a_byte_budget_scaled_by_the_row_width():
     with pytest.raises(
         InvalidParameterError,
         match=(
-            r"^invalid every = 1: duration / dt = 49000000 steps would record 49000002 samples of 368 bytes \(18\.0 GB, "
-            rf"over the 4\.4 GB budget: {limit} samples of this stack\); decimate with every >= 5 or shorten duration"
+            r"^invalid every = 1: duration / dt = 49000000 steps would record 49000002 samples "
+            r"of 368 bytes \(18\.0 GB, "
+            rf"over the 4\.4 GB budget: {limit} samples of this stack\); "
+            r"decimate with every >= 5 or shorten duration"
         ),
     ):
         evs.simulate(wide)
@@ -629,7 +635,10 @@ def test_recording_guard_is_a_byte_budget_scaled_by_the_row_width():
     assert budget // 72 == 61_111_111
     with pytest.raises(
         InvalidParameterError,
-        match=r"^invalid every = 1: .* samples of 72 bytes .*: 61111111 samples of this stack\); .*every >= 2 ",
+        match=(
+            r"^invalid every = 1: .* samples of 72 bytes .*: 61111111 samples of this stack\); "
+            r".*every >= 2 "
+        ),
     ):
         evs.simulate(PAPER.replace(dt=1e-3, duration=1e5))
 
@@ -659,7 +668,8 @@ def test_unknown_keys_are_named_alike_everywhere():
         ),
         (
             lambda: evs.stack.sensor_from_dict({"model": "range", "fov": 1.0}, "sensors[1]"),
-            r"^unknown key\(s\) sensors\[1\]\.fov for a range sensor; known: \['model', 'landmark', 'mount'\]$",
+            r"^unknown key\(s\) sensors\[1\]\.fov for a range sensor; "
+            r"known: \['model', 'landmark', 'mount'\]$",
         ),
         (
             lambda: evs.Scenario.from_dict({"gian": 1}),

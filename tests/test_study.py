@@ -80,7 +80,8 @@ def test_focal_error_biases_the_baseline_range_but_not_evs(
     quick: tuple[Path, list[dict[str, str]]], ratio: float
 ) -> None:
     # IBVS reads Z-hat = ratio * Z and stops where Z-hat = Z*, i.e. at Z = Z*/ratio: an error
-    # Z* |1/ratio - 1| (1 m for both ratios here). EVS ranges with the sonar, whatever the focal length.
+    # Z* |1/ratio - 1| (1 m for both ratios here). EVS ranges with the sonar, whatever the focal
+    # length.
     _, rows = quick
     z_star, tol = 2.0, 0.02
     ibvs, evs_ = row(rows, "focal_error", ratio, "ibvs"), row(rows, "focal_error", ratio, "evs")

@@ -57,7 +57,7 @@ def load_toml(path: Path) -> dict[str, Any]:
 
 
 def override(doc: dict[str, Any], law: str, set_: dict[str, Any], value: Any) -> dict[str, Any]:
-    """base.toml with ``scenario.law = law`` and each dotted key of ``set_`` = value * multiplier."""
+    """base.toml with ``scenario.law = law``, each dotted key of ``set_`` = value * multiplier."""
     out = copy.deepcopy(doc)
     out["scenario"]["law"] = law
     for dotted, mult in set_.items():
@@ -106,7 +106,8 @@ def run(out: Path, n: int | None, base: Path, factors: Path) -> list[dict[str, A
                 rows.append(row)
                 print(
                     f"{factor:12s} {value:>6g} {law:5s} rate {row['convergence_rate']:.3f}  "
-                    f"|d-d*| {row['median_abs_delta_error']:.4f} m  |g-g*| {row['median_abs_gamma_error']:.2e}",
+                    f"|d-d*| {row['median_abs_delta_error']:.4f} m  "
+                    f"|g-g*| {row['median_abs_gamma_error']:.2e}",
                     flush=True,
                 )
     out.mkdir(parents=True, exist_ok=True)
@@ -159,7 +160,8 @@ def plot(
         axes[1].legend(loc="best", fontsize=8)
         n = sel[0]["n"] if sel else 0
         fig.suptitle(
-            f"{factor.replace('_', ' ')}: EVS vs IBVS, n = {n} random starts per point (true features)"
+            f"{factor.replace('_', ' ')}: EVS vs IBVS, n = {n} random starts per point "
+            "(true features)"
         )
         fig.savefig(figdir / f"{factor}.png", dpi=110)
         plt.close(fig)
@@ -186,7 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     run(args.out, n, args.base, args.factors)
     print(
-        f"wrote {args.out / 'results.csv'} and {args.out / 'figures'}/*.png in {time.perf_counter() - t0:.1f} s"
+        f"wrote {args.out / 'results.csv'} and {args.out / 'figures'}/*.png "
+        f"in {time.perf_counter() - t0:.1f} s"
     )
     return 0
 

@@ -154,8 +154,9 @@ def run(
             }
             rows.append(row)
             print(
-                f"{name:8s} {LAW_LABELS[law]:12s} lost {row['target_lost']:6d}  collision {row['collision']:6d}  "
-                f"converged {row['converged']:6d}  left view {row['left_view']:6d}  ({time.perf_counter() - t0:.1f} s)",
+                f"{name:8s} {LAW_LABELS[law]:12s} lost {row['target_lost']:6d}  "
+                f"collision {row['collision']:6d}  converged {row['converged']:6d}  "
+                f"left view {row['left_view']:6d}  ({time.perf_counter() - t0:.1f} s)",
                 flush=True,
             )
     out.mkdir(parents=True, exist_ok=True)
@@ -176,15 +177,15 @@ def markdown(rows: list[dict[str, Any]], n: int) -> str:
         f"Outcomes of the same {n} starts and non-normal gains under each law "
         "(`python studies/safe_law/run.py`; docs/safe_law.md).",
         "",
-        "| setting | law | target lost | collision | lost + collision | converged | not converged | "
-        "beyond the bearing bound | median convergence time (s) |",
+        "| setting | law | target lost | collision | lost + collision | converged "
+        "| not converged | beyond the bearing bound | median convergence time (s) |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in rows:
         lines.append(
-            f"| {r['setting']}: {r['label']} | {LAW_LABELS[r['law']]} | {r['target_lost']} | {r['collision']} | "
-            f"{pct(r['failures'])} | {pct(r['converged'])} | {r['not_converged']} | {r['left_view']} | "
-            f"{r['median_convergence_time']:.2f} |"
+            f"| {r['setting']}: {r['label']} | {LAW_LABELS[r['law']]} | {r['target_lost']} "
+            f"| {r['collision']} | {pct(r['failures'])} | {pct(r['converged'])} "
+            f"| {r['not_converged']} | {r['left_view']} | {r['median_convergence_time']:.2f} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -263,7 +264,8 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     bx.set_ylabel("range δ (m)")
     k = np.round(np.asarray(sc.gain), 2).tolist()
     bx.set_title(
-        f"one start of '{rows[0]['setting']}': proportional {ex['evs'].status}, barrier {ex['barrier'].status}\n"
+        f"one start of '{rows[0]['setting']}': proportional {ex['evs'].status}, "
+        f"barrier {ex['barrier'].status}\n"
         f"K = {k}; Ω = {{|γ| < {g:.2f}, δ > {dmin:g}}}",
         fontsize=10,
     )
@@ -289,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     run(args.out, args.n, args.base)
     print(
-        f"wrote {args.out / 'results.md'} and {args.out / 'figures' / 'safe_law.png'} in {time.perf_counter() - t0:.1f} s"
+        f"wrote {args.out / 'results.md'} and {args.out / 'figures' / 'safe_law.png'} "
+        f"in {time.perf_counter() - t0:.1f} s"
     )
     return 0
 
