@@ -12,10 +12,9 @@ import sys
 import time
 from pathlib import Path
 
+import evs
 import numpy as np
 import pytest
-
-import evs
 from evs import samplers as S
 
 SC = evs.Scenario(duration=2.0)
@@ -188,17 +187,28 @@ def test_a_checkpoint_of_another_sweep_is_refused(tmp_path, change, field):
     assert snapshot(out) == snap
 
 
-def test_corrupt_files_are_refused_and_kept(tmp_path):
+def test_a_truncated_chunk_is_refused_on_load_and_set_aside_and_recomputed_on_resume(tmp_path):
     out = tmp_path / "ck"
-    evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, progress=False)
+    ref = evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, progress=False)
     c1 = out / "chunk-000001.parquet"
-    c1.write_bytes(c1.read_bytes()[:-100])  # truncated
+    damaged = c1.read_bytes()[:-100]
+    c1.write_bytes(damaged)  # truncated
     (out / "chunk-000002.parquet").unlink()
     snap = snapshot(out)
-    with pytest.raises(evs.CheckpointError, match="chunk-000001.parquet"):
-        evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, resume=True, progress=False)
+    with pytest.raises(evs.CheckpointError, match="cannot read .*chunk-000001.parquet"):
+        evs.SweepResult.load(out)
     assert snapshot(out) == snap
+    with pytest.warns(RuntimeWarning, match="kept as chunk-000001.parquet.corrupt"):
+        res = evs.sweep(
+            SC, POSES, GAINS, n=1500, chunk_size=500, out=out, resume=True, progress=False
+        )
+    assert same(res, ref) and same(evs.SweepResult.load(out), ref)
+    assert (out / "chunk-000001.parquet.corrupt").read_bytes() == damaged  # kept, not deleted
 
+
+def test_a_corrupt_manifest_is_refused_and_kept(tmp_path):
+    out = tmp_path / "ck"
+    evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, progress=False)
     manifest = out / "manifest.json"
     manifest.write_text("{ not json")
     with pytest.raises(evs.CheckpointError, match="corrupt checkpoint manifest"):

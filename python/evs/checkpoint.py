@@ -2,29 +2,40 @@
 
 Layout: ``DIR/manifest.json`` describes the sweep (scenario, input fingerprints, seed, n,
 chunk size) and carries the SHA-256 ``key`` of that description; ``DIR/chunk-NNNNNN.parquet``
-holds the finished rows ``[i * chunk_size, (i + 1) * chunk_size)``, stamped with the key. Every
+holds the finished rows ``[i * chunk_size, (i + 1) * chunk_size)``, stamped with the key and
+carrying the SHA-256 of its own bytes in its footer (`result.write_parquet_atomic`). Every
 file is written to a temporary name and renamed into place, so a sweep killed at any instant
-(kill -9 included) leaves only whole files. Nothing here ever deletes or overwrites a chunk or
-a manifest; only our own leftover temporary files are removed.
+(kill -9 included) leaves only whole files. ``DIR/.evs-lock`` exists while a sweep runs: it
+holds an exclusive lock (``flock``: the kernel drops it when the process dies, kill -9
+included) and the pid and host of that sweep. Nothing here ever deletes or overwrites a chunk
+or a manifest: a damaged chunk is renamed ``chunk-NNNNNN.parquet.corrupt`` before it is
+recomputed; only our own leftover temporary files are removed.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import re
+import socket
+import time
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
 from . import _core
 from .errors import CheckpointError, EvsError
 from .result import (
+    DamagedFileError,
     SweepResult,
     columns_from_arrow,
     from_json,
+    io_error,
     read_parquet,
     scenario_from_dict,
     table_metadata,
@@ -35,7 +46,11 @@ from .result import (
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "evs.sweep-checkpoint"
-MANIFEST_VERSION = 1
+#: Version 2: every chunk carries a whole-file checksum. Version 1 (no checksums) still loads
+#: and resumes, with a warning that its chunks cannot be verified.
+MANIFEST_VERSION = 2
+MANIFEST_VERSIONS = (1, 2)
+LOCK = ".evs-lock"
 CHUNK_RE = re.compile(r"^chunk-(\d{6,})\.parquet$")
 TMP_RE = re.compile(r"^\.(chunk-\d{6,}\.parquet|manifest\.json)\.tmp-\d+-[0-9a-f]{8}$")
 
@@ -67,10 +82,11 @@ def read_manifest(path: Path) -> dict[str, Any]:
     if (
         not isinstance(m, dict)
         or m.get("format") != MANIFEST_FORMAT
-        or m.get("version") != MANIFEST_VERSION
+        or m.get("version") not in MANIFEST_VERSIONS
     ):
         raise CheckpointError(
-            f"{f} is not an evs checkpoint manifest of version {MANIFEST_VERSION}"
+            f"{f} is not an evs checkpoint manifest of version {MANIFEST_VERSIONS[0]}"
+            f" to {MANIFEST_VERSIONS[-1]}"
         )
     try:
         desc = m["sweep"]
@@ -94,16 +110,134 @@ def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
 
 
-class Checkpoint:
-    """An open checkpoint directory for one sweep description."""
+def _holder(lock: Path) -> str:
+    """Who holds ``lock``, from what it wrote there."""
+    try:
+        info = json.loads(lock.read_text())
+        return f"process {int(info['pid'])} on host {info['host']} (since {info['since']})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "another process"  # it has locked the file but not written to it yet
 
-    def __init__(self, path: Path, manifest: dict[str, Any]) -> None:
+
+class DirectoryLock:
+    """An exclusive lock on a checkpoint directory, held from `acquire` to `release`.
+
+    POSIX: ``flock`` on ``DIR/.evs-lock`` through an open descriptor; the kernel releases it
+    when the process ends however it ends, so the file a killed sweep leaves behind is no
+    lock. Windows: ``msvcrt.locking`` of one byte of that file, released the same way. The
+    file holds the holder's pid, host and start time, for the message of a sweep refused."""
+
+    def __init__(self, directory: Path) -> None:
+        self.path = directory / LOCK
+        self.fd: int | None = None
+
+    def acquire(self) -> None:
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise io_error("create the lock file", self.path, exc) from exc
+            try:
+                locked = _try_lock(fd)
+            except OSError as exc:
+                os.close(fd)
+                if exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                    warnings.warn(
+                        f"cannot lock {self.path} ({exc.strerror}): a second sweep into this"
+                        " directory at the same time would not be detected",
+                        RuntimeWarning,
+                        stacklevel=4,
+                    )
+                    return
+                raise io_error("lock", self.path, exc) from exc
+            if not locked:
+                os.close(fd)
+                raise CheckpointError(
+                    f"out = {str(self.path.parent)!r} is in use by another sweep:"
+                    f" {_holder(self.path)}; wait for it to end or stop it, or choose another"
+                    " directory (nothing was touched)"
+                )
+            # The previous holder unlinks the file before it lets go: if we locked a file
+            # that is no longer the one at the path, try again with the current one.
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        self.fd = fd
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "since": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps(info).encode())
+        except OSError as exc:
+            self.release()
+            raise io_error("write", self.path, exc) from exc
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        if os.name != "nt":  # Windows cannot remove an open file; there it stays, unlocked
+            try:
+                self.path.unlink()  # while still locked: see acquire
+            except OSError:
+                pass
+        os.close(self.fd)
+        self.fd = None
+
+
+def _try_lock(fd: int) -> bool:
+    """True if the lock was taken, False if another process holds it."""
+    try:
+        import fcntl
+    except ImportError:  # Windows
+        import msvcrt
+
+        try:
+            os.lseek(
+                fd, 1 << 30, os.SEEK_SET
+            )  # a byte past the holder's info, so it stays readable
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)  # type: ignore[attr-defined,unused-ignore]
+        except PermissionError:
+            return False
+        except OSError as exc:
+            if exc.errno in (errno.EACCES, errno.EDEADLK):
+                return False
+            raise
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+class Checkpoint:
+    """An open checkpoint directory for one sweep description, locked until `close`."""
+
+    def __init__(
+        self, path: Path, manifest: dict[str, Any], lock: DirectoryLock | None = None
+    ) -> None:
         self.path = path
         self.manifest = manifest
         self.key: str = manifest["key"]
         desc = manifest["sweep"]
         self.ranges = chunk_ranges(int(desc["n"]), int(desc["chunk_size"]))
         self._scenario: Any = None
+        self.lock = lock
+        #: Chunks of a version-1 directory carry no checksum.
+        self.checksums = manifest.get("version") != 1
+
+    def close(self) -> None:
+        """Releases the directory's lock."""
+        if self.lock is not None:
+            self.lock.release()
+            self.lock = None
 
     @property
     def scenario(self) -> Any:
@@ -118,15 +252,35 @@ class Checkpoint:
     @classmethod
     def open(
         cls, path: str | os.PathLike[str], description: dict[str, Any], resume: bool
-    ) -> "Checkpoint":
+    ) -> Checkpoint:
         """Creates the directory for a new sweep, or reopens it to resume the same sweep.
 
-        Refuses (`CheckpointError`) a non-empty directory without ``resume``, and a directory
-        holding another sweep or corrupt files whatever ``resume`` says."""
+        Refuses (`CheckpointError`) a non-empty directory without ``resume``, a directory
+        another sweep is using (locked), and one holding another sweep or a corrupt manifest
+        whatever ``resume`` says. The directory stays locked until `close`."""
         path = Path(path)
         if path.exists() and not path.is_dir():
             raise CheckpointError(f"out = {str(path)!r} exists and is not a directory")
-        entries = [e for e in os.listdir(path) if not TMP_RE.match(e)] if path.is_dir() else []
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise io_error("create the checkpoint directory", path, exc) from exc
+        lock = DirectoryLock(path)
+        lock.acquire()
+        try:
+            return cls._open_locked(path, description, resume, lock)
+        except BaseException:
+            lock.release()
+            raise
+
+    @classmethod
+    def _open_locked(
+        cls, path: Path, description: dict[str, Any], resume: bool, lock: DirectoryLock
+    ) -> Checkpoint:
+        try:
+            entries = [e for e in os.listdir(path) if not TMP_RE.match(e) and e != LOCK]
+        except OSError as exc:
+            raise io_error("list", path, exc) from exc
         manifest = {
             "format": MANIFEST_FORMAT,
             "version": MANIFEST_VERSION,
@@ -135,44 +289,88 @@ class Checkpoint:
             "sweep": description,
         }
         if not entries:
-            path.mkdir(parents=True, exist_ok=True)
             cls._remove_temporaries(path)
             _write_json_atomic(manifest, path / MANIFEST)
-            return cls(path, manifest)
+            return cls(path, manifest, lock)
         if not resume:
             what = "a sweep checkpoint" if MANIFEST in entries else f"{len(entries)} file(s)"
             raise CheckpointError(
-                f"out = {str(path)!r} already holds {what}; pass resume=True (evs sweep --resume) to continue "
-                "that sweep, or choose an empty or new directory (nothing was overwritten)"
+                f"out = {str(path)!r} already holds {what}; pass resume=True (evs sweep --resume)"
+                " to continue that sweep, or choose an empty or new directory (nothing was"
+                " overwritten)"
             )
         old = read_manifest(path)
         if old["key"] != manifest["key"]:
             diff = _differences(old["sweep"], description)
             raise CheckpointError(
-                f"checkpoint {str(path)!r} belongs to another sweep (differs in: {', '.join(diff) or 'format'}); "
-                "resume with the same scenario, inputs, seed, n and chunk_size, or choose another directory"
+                f"checkpoint {str(path)!r} belongs to another sweep (differs in:"
+                f" {', '.join(diff) or 'format'}); resume with the same scenario, inputs, seed,"
+                " n and chunk_size, or choose another directory"
+            )
+        if old.get("version") == 1:
+            warnings.warn(
+                f"checkpoint {str(path)!r} was written by an earlier evs without checksums: its"
+                " chunks cannot be verified (the chunks written now carry one)",
+                RuntimeWarning,
+                stacklevel=4,
             )
         cls._remove_temporaries(path)
-        return cls(path, old)
+        return cls(path, old, lock)
 
     @staticmethod
     def _remove_temporaries(path: Path) -> None:
-        # Only files of our own temporary pattern: the remains of a write killed mid-way.
+        # Only files of our own temporary pattern: the remains of a write killed mid-way (the
+        # lock guarantees no live sweep is writing them).
         for e in os.listdir(path):
             if TMP_RE.match(e):
                 try:
                     (path / e).unlink()
                 except FileNotFoundError:
                     pass
+                except OSError as exc:
+                    raise io_error("remove", path / e, exc) from exc
 
-    def finished(self) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
-        """(chunk number, columns) of every chunk already on disk, validated against the
-        manifest, one at a time (a resumed sweep copies each into place as it is read)."""
+    def finished(self, repair: bool = False) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+        """(chunk number, columns) of every chunk already on disk, verified against its
+        checksum and validated against the manifest, one at a time (a resumed sweep copies
+        each into place as it is read). A damaged chunk is a `CheckpointError`; with
+        ``repair`` it is renamed ``*.corrupt`` instead, with a warning, and left out (to be
+        recomputed)."""
         for e in sorted(os.listdir(self.path)):
             m = CHUNK_RE.match(e)
             if m:
                 i = int(m.group(1))
-                yield i, self.read_chunk(i)
+                try:
+                    cols = self.read_chunk(i)
+                except DamagedFileError as exc:
+                    if not repair:
+                        raise CheckpointError(
+                            f"{exc}; resume the sweep (resume=True, evs sweep --resume) to"
+                            " recompute it"
+                        ) from exc
+                    moved = self._set_aside(self.path / e)
+                    warnings.warn(
+                        f"{exc}; kept as {moved.name}, recomputing its trajectories",
+                        RuntimeWarning,
+                        stacklevel=3,
+                    )
+                    continue
+                yield i, cols
+
+    @staticmethod
+    def _set_aside(f: Path) -> Path:
+        """Renames a damaged file to ``NAME.corrupt`` (``NAME.corrupt-2``, ... if taken)."""
+        k = 1
+        while True:
+            dest = f.with_name(f.name + (".corrupt" if k == 1 else f".corrupt-{k}"))
+            if not dest.exists():
+                break
+            k += 1
+        try:
+            os.replace(f, dest)
+        except OSError as exc:
+            raise io_error("rename the damaged chunk", f, exc) from exc
+        return dest
 
     def read_chunk(self, i: int) -> dict[str, np.ndarray]:
         f = self.path / chunk_name(i)
@@ -180,7 +378,7 @@ class Checkpoint:
             raise CheckpointError(
                 f"corrupt checkpoint: {f} is beyond the sweep's {len(self.ranges)} chunks"
             )
-        table = read_parquet(f)
+        table = read_parquet(f, checksum=self.checksums)
         table_metadata(table, f)
         try:
             info = json.loads((table.schema.metadata or {})[b"evs_chunk"])
@@ -220,6 +418,13 @@ def load_checkpoint_dir(path: Path) -> SweepResult:
     manifest = read_manifest(path)
     desc = manifest["sweep"]
     ck = Checkpoint(path, manifest)
+    if not ck.checksums:
+        warnings.warn(
+            f"checkpoint {str(path)!r} was written by an earlier evs without checksums: its"
+            " chunks cannot be verified",
+            RuntimeWarning,
+            stacklevel=3,
+        )
     scenario = ck.scenario
     chunks = dict(ck.finished())
     order = sorted(chunks)

@@ -1,11 +1,13 @@
-"""`SweepResult`: the per-trajectory outcome columns of a sweep, with tables, a summary and plots."""
+"""`SweepResult`: the per-trajectory outcome columns of a sweep, with tables, a summary, plots."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
 import uuid
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -89,7 +91,7 @@ def gain_names(scenario: Any, trail: tuple[int, ...]) -> list[str]:
     return [f"gain_{i}_{j}" for i in range(trail[0]) for j in range(trail[1])]
 
 
-def scenario_from_dict(d: Any) -> "Scenario | StackScenario":
+def scenario_from_dict(d: Any) -> Scenario | StackScenario:
     """A `Scenario` or, for a dict with a ``stack``, a `StackScenario` (sweep metadata)."""
     if isinstance(d, dict) and "stack" in d:
         return StackScenario.from_dict(d)
@@ -137,14 +139,14 @@ class SweepResult:
 
     def __init__(
         self,
-        scenario: "Scenario | StackScenario",
+        scenario: Scenario | StackScenario,
         columns: dict[str, np.ndarray],
         *,
         seed: int | None = None,
         complete: bool = True,
         n_total: int | None = None,
         inputs: dict[str, Any] | None = None,
-        records: "dict[int, Trajectory] | None" = None,
+        records: dict[int, Trajectory] | None = None,
     ) -> None:
         self.scenario = scenario
         self.columns = dict(columns)
@@ -215,9 +217,12 @@ class SweepResult:
             "complete": self.complete,
             "n_total": self.n_total,
             "inputs": self.inputs,
+            # The file carries a whole-file checksum (`write_parquet_atomic`): a reader that
+            # finds none knows the file is damaged, not old.
+            "checksum": "sha256",
         }
 
-    def to_arrow(self) -> "pyarrow.Table":
+    def to_arrow(self) -> pyarrow.Table:
         """A flat Arrow table (vector columns split, e.g. ``final_pose_x``; ``status`` a
         dictionary column), with the scenario, seed and inputs in the schema metadata."""
         import pyarrow as pa
@@ -236,7 +241,7 @@ class SweepResult:
             {"evs": to_json(self.metadata())}
         )
 
-    def to_pandas(self) -> "pandas.DataFrame":
+    def to_pandas(self) -> pandas.DataFrame:
         """A flat DataFrame (as `to_arrow`), ``status`` categorical; needs pandas."""
         try:
             import pandas as pd
@@ -251,20 +256,22 @@ class SweepResult:
         return df
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Writes a Parquet file atomically (a temporary file renamed into place)."""
+        """Writes a Parquet file atomically (a temporary file renamed into place), with a
+        whole-file checksum that `load` verifies."""
         path = Path(path)
         write_parquet_atomic(self.to_arrow(), path)
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "SweepResult":
-        """Reads a file written by `save`, or a sweep's checkpoint directory (``out=``)."""
+    def load(cls, path: str | os.PathLike[str]) -> SweepResult:
+        """Reads a file written by `save`, or a sweep's checkpoint directory (``out=``), after
+        verifying every file's checksum (`CheckpointError` naming a damaged file)."""
         path = Path(path)
         if path.is_dir():
             from .checkpoint import load_checkpoint_dir
 
             return load_checkpoint_dir(path)
-        return from_arrow(read_parquet(path))
+        return from_arrow(read_parquet(path), path)
 
     # -- summary --
 
@@ -295,7 +302,7 @@ class SweepResult:
             "seed": self.seed,
             "converged": int(counts[0]),
             "convergence_rate": float(counts[0] / n) if n else None,
-            "status_counts": {name: int(c) for name, c in zip(STATUSES, counts)},
+            "status_counts": {name: int(c) for name, c in zip(STATUSES, counts, strict=True)},
             "time_by_status": times,
         }
 
@@ -316,15 +323,18 @@ class SweepResult:
             q = s["time_by_status"].get(name)
             if q:
                 label = "convergence time" if name == "converged" else "end time"
-                line += f"   {label} median {q['median']:.3g} s [q05 {q['q05']:.3g}, q95 {q['q95']:.3g}]"
+                line += (
+                    f"   {label} median {q['median']:.3g} s"
+                    f" [q05 {q['q05']:.3g}, q95 {q['q95']:.3g}]"
+                )
             lines.append(line)
         return "\n".join(lines)
 
     # -- plots (matplotlib imported lazily) --
 
     def plot_basin(
-        self, ax: "Axes | None" = None, color: str = "status", max_points: int = 250_000
-    ) -> "Axes":
+        self, ax: Axes | None = None, color: str = "status", max_points: int = 250_000
+    ) -> Axes:
         """Basin of convergence: initial positions coloured by status or by convergence time
         (``color="convergence_time"``; runs that did not converge in grey), with the target
         and the goal circle. A `PoseGrid` sweep with one heading is drawn as an image; other
@@ -362,7 +372,7 @@ class SweepResult:
                 h.set_sizes([25.0])
         return ax
 
-    def _finish_stack_basin(self, ax: "Axes") -> "Axes":
+    def _finish_stack_basin(self, ax: Axes) -> Axes:
         """A stack's basin: its landmarks and the desired pose (if given); a spatial stack's
         starts are drawn projected on the x–y plane."""
         sc = self.scenario
@@ -384,7 +394,7 @@ class SweepResult:
                 h.set_sizes([25.0])
         return ax
 
-    def _plot_basin_grid(self, ax: "Axes", color: str) -> bool:
+    def _plot_basin_grid(self, ax: Axes, color: str) -> bool:
         """A complete `PoseGrid` sweep with one heading per position: draw it as an image."""
         import matplotlib.patches as mpatches
         from matplotlib.colors import BoundaryNorm, ListedColormap
@@ -435,7 +445,7 @@ class SweepResult:
             ax.figure.colorbar(mesh, ax=ax, label="convergence time (s) (grey: not converged)")
         return True
 
-    def _plot_basin_scatter(self, ax: "Axes", color: str, max_points: int) -> None:
+    def _plot_basin_scatter(self, ax: Axes, color: str, max_points: int) -> None:
         stride = max(1, -(-len(self) // max_points))
         p = self.columns["initial_pose"][::stride]
         codes = self.columns["status_code"][::stride]
@@ -479,7 +489,7 @@ class SweepResult:
             )
             ax.figure.colorbar(sc, ax=ax, label="convergence time (s)")
 
-    def plot_convergence_time_histogram(self, ax: "Axes | None" = None, bins: int = 50) -> "Axes":
+    def plot_convergence_time_histogram(self, ax: Axes | None = None, bins: int = 50) -> Axes:
         """Histogram of the convergence time of the converged runs."""
         ax = _axes(ax)
         t = self.columns["convergence_time"]
@@ -493,7 +503,7 @@ class SweepResult:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_success_vs_gain(self, ax: "Axes | None" = None, bins: int = 15) -> "Axes":
+    def plot_success_vs_gain(self, ax: Axes | None = None, bins: int = 15) -> Axes:
         """Convergence rate against the gain: one curve per diagonal entry of K (one curve if
         K is isotropic). Grids are grouped by value; random gains binned (log bins when they
         span more than a decade)."""
@@ -564,7 +574,7 @@ def _quantiles(t: np.ndarray) -> dict[str, float | None]:
     }
 
 
-def _axes(ax: "Axes | None") -> "Axes":
+def _axes(ax: Axes | None) -> Axes:
     if ax is not None:
         return ax
     import matplotlib.pyplot as plt
@@ -575,14 +585,134 @@ def _axes(ax: "Axes | None") -> "Axes":
 # -- Arrow / Parquet I/O, shared with the checkpoints --
 
 
-def write_parquet_atomic(table: "pyarrow.Table", path: Path) -> None:
-    """Writes to a temporary file beside ``path``, syncs it, renames it into place: a reader
-    (or a resumed sweep after kill -9) sees the old file, the new one, or none, never half."""
+#: The whole-file checksum of every Parquet file evs writes (checkpoint chunks, results): a
+#: key-value entry of the footer whose value is this marker and the SHA-256, in hex, of the file
+#: with those 64 hex digits read as ``0`` (docs/sweep.md, "Integrity").
+CHECKSUM_KEY = "evs_sha256"
+CHECKSUM_MARKER = b"evs-sha256:"
+_HEX = 64
+_ZEROS = b"0" * _HEX
+
+
+class CheckpointIOError(CheckpointError, OSError):
+    """A checkpoint or result file could not be written or read: the `CheckpointError` names
+    the path; ``errno``, ``strerror`` and ``filename`` are the operating system's."""
+
+    def __init__(self, message: str, errno: int | None, strerror: str | None, filename: Any):
+        OSError.__init__(self, errno, strerror, filename)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+    def __reduce__(self) -> Any:
+        return (type(self), (self.message, self.errno, self.strerror, self.filename))
+
+
+def io_error(what: str, path: Any, exc: OSError) -> CheckpointIOError:
+    """``cannot WHAT PATH: [Errno N] STRERROR``, keeping the errno."""
+    return CheckpointIOError(
+        f"cannot {what} {str(path)!r}: [Errno {exc.errno}] {exc.strerror or exc}",
+        exc.errno,
+        exc.strerror,
+        exc.filename if exc.filename is not None else str(path),
+    )
+
+
+class DamagedFileError(CheckpointError):
+    """A Parquet file's bytes are not the ones evs wrote (checksum mismatch, truncated, not
+    Parquet): a resumed sweep recomputes such a chunk."""
+
+
+def write_parquet_atomic(table: pyarrow.Table, path: Path) -> None:
+    """Writes to a temporary file beside ``path``, with the whole-file checksum in its footer,
+    syncs it, renames it into place: a reader (or a resumed sweep after kill -9) sees the old
+    file, the new one, or none, never half; any later change of a byte is detected on reading.
+    """
     import pyarrow.parquet as pq
 
     # Dictionary-encoding float columns costs time for nothing; the status column gains.
     dictionary = ["status"] if "status" in table.column_names else False
-    write_atomic(path, "wb", lambda f: pq.write_table(table, f, use_dictionary=dictionary))
+
+    def write(f: Any) -> None:
+        with pq.ParquetWriter(f, table.schema, use_dictionary=dictionary) as w:
+            w.write_table(table)
+            w.add_key_value_metadata({CHECKSUM_KEY: (CHECKSUM_MARKER + _ZEROS).decode()})
+        f.flush()
+        size = f.tell()
+        at = _checksum_offset(f, size, path)
+        if at is None:  # pragma: no cover - the writer dropped the entry
+            raise CheckpointError(f"cannot write the checksum of {path}")
+        digest = _sha256(f, size, at)
+        f.seek(at)
+        f.write(digest.encode())
+        f.seek(size)
+
+    write_atomic(path, "w+b", write)
+
+
+def _checksum_offset(f: Any, size: int, path: Any) -> int | None:
+    """Where the 64 hex digits of the checksum start (from the footer), None if the footer
+    has no checksum entry; `DamagedFileError` if the file does not end as Parquet does."""
+    if size < 12:
+        raise DamagedFileError(
+            f"cannot read {path}: {size} bytes is too short for a Parquet file (damaged?)"
+        )
+    f.seek(size - 8)
+    tail = f.read(8)
+    footer_len = int.from_bytes(tail[:4], "little")
+    if tail[4:] != b"PAR1" or footer_len > size - 12:
+        raise DamagedFileError(
+            f"cannot read {path}: it does not end as a Parquet file does (damaged, truncated?)"
+        )
+    f.seek(size - 8 - footer_len)
+    footer = f.read(footer_len)
+    k = footer.rfind(CHECKSUM_MARKER)
+    if k < 0 or k + len(CHECKSUM_MARKER) + _HEX > footer_len:
+        return None
+    return size - 8 - footer_len + k + len(CHECKSUM_MARKER)
+
+
+def _sha256(f: Any, size: int, at: int) -> str:
+    """SHA-256 of the file's bytes with ``[at, at + 64)`` read as ``0`` digits."""
+    h = hashlib.sha256()
+    f.seek(0)
+    pos = 0
+    block = 1 << 20
+    while pos < size:
+        buf = f.read(min(block, size - pos))
+        if not buf:
+            break
+        lo, hi = max(at - pos, 0), min(at + _HEX - pos, len(buf))
+        if lo < hi:
+            buf = buf[:lo] + _ZEROS[: hi - lo] + buf[hi:]
+        h.update(buf)
+        pos += len(buf)
+    return h.hexdigest()
+
+
+def verify_checksum(path: Path) -> bool:
+    """True if ``path`` carries a whole-file checksum and matches it, False if it has none
+    (a file of an earlier version); `DamagedFileError` if it does not match or is no Parquet."""
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            at = _checksum_offset(f, size, path)
+            if at is None:
+                return False
+            f.seek(at)
+            stored = f.read(_HEX)
+            actual = _sha256(f, size, at)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise io_error("read", path, exc) from exc
+    if stored != actual.encode():
+        raise DamagedFileError(
+            f"{path} is damaged: its SHA-256 is {actual}, not the {stored.decode(errors='replace')}"
+            " it was written with"
+        )
+    return True
 
 
 #: How `to_json` writes a non-finite float (standard JSON has no inf or NaN): ``{"$float": "inf"}``.
@@ -620,7 +750,9 @@ def from_json(text: str | bytes) -> Any:
 
 def write_atomic(path: Path, mode: str, write: Any) -> None:
     """Writes ``path`` all or nothing: ``write(file)`` into a temporary sibling, fsync, rename.
-    A crash (kill -9 included) leaves either the old file or the new one, never a torn one."""
+    A crash (kill -9 included) leaves either the old file or the new one, never a torn one.
+    An `OSError` (read-only or full file system, ...) is a `CheckpointIOError` naming ``path``.
+    """
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
         with open(tmp, mode) as f:
@@ -628,23 +760,53 @@ def write_atomic(path: Path, mode: str, write: Any) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except CheckpointError:
+        raise
+    except OSError as exc:
+        raise io_error("write", path, exc) from exc
     finally:
-        if tmp.exists():
+        try:
             tmp.unlink()
+        except OSError:
+            pass
 
 
-def read_parquet(path: Path) -> "pyarrow.Table":
+def read_parquet(path: Path, checksum: bool | None = None) -> pyarrow.Table:
+    """The table in ``path``, after its whole-file checksum is verified. ``checksum=True``: a
+    file without one is damaged; None: a table whose evs metadata does not promise one is
+    accepted with a warning (written by an earlier version); False: not required."""
     import pyarrow.parquet as pq
 
+    verified = verify_checksum(path)
+    if not verified and checksum:
+        raise DamagedFileError(f"{path} is damaged: its footer has no evs checksum")
     try:
-        return pq.read_table(path)
+        table = pq.read_table(path)
     except FileNotFoundError:
         raise
     except Exception as exc:
-        raise CheckpointError(f"cannot read {path}: {exc}") from exc
+        if isinstance(exc, OSError) and exc.errno is not None:  # the system's, not Arrow's
+            raise io_error("read", path, exc) from exc
+        cls = CheckpointError if verified else DamagedFileError
+        raise cls(f"cannot read {path}: {exc}") from exc
+    if not verified and checksum is None:
+        try:
+            meta = (table.schema.metadata or {}).get(b"evs")
+        except Exception as exc:  # a damaged metadata key
+            raise DamagedFileError(f"{path} is damaged: {exc}") from exc
+        if meta is not None and b'"checksum"' in meta:
+            raise DamagedFileError(f"{path} is damaged: its footer has no evs checksum")
+        if meta is not None:  # else not an evs file at all: the caller says so
+            warnings.warn(
+                f"{path} has no checksum (written by an earlier evs): it cannot be verified;"
+                " save it again to add one",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+    return table
 
 
-def table_metadata(table: "pyarrow.Table", path: Any = "table") -> dict[str, Any]:
+def table_metadata(table: pyarrow.Table, path: Any = "table") -> dict[str, Any]:
     meta = table.schema.metadata or {}
     try:
         d = from_json(meta[b"evs"])
@@ -652,13 +814,14 @@ def table_metadata(table: "pyarrow.Table", path: Any = "table") -> dict[str, Any
         raise CheckpointError(f"{path} is not an evs sweep result (no evs metadata)") from exc
     if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
         raise CheckpointError(
-            f"{path} has format {d.get('format')!r} version {d.get('version')!r}, expected {FORMAT!r} {FORMAT_VERSION}"
+            f"{path} has format {d.get('format')!r} version {d.get('version')!r},"
+            f" expected {FORMAT!r} {FORMAT_VERSION}"
         )
     return d
 
 
 def columns_from_arrow(
-    table: "pyarrow.Table", path: Any = "table", scenario: Any = None
+    table: pyarrow.Table, path: Any = "table", scenario: Any = None
 ) -> dict[str, np.ndarray]:
     """The numpy columns of a table written by `SweepResult.to_arrow` (of a sweep of
     ``scenario``: a `StackScenario` has its own columns; None: the 2×2 loop's)."""
@@ -710,7 +873,7 @@ def columns_from_arrow(
     return out
 
 
-def from_arrow(table: "pyarrow.Table", path: Any = "table") -> SweepResult:
+def from_arrow(table: pyarrow.Table, path: Any = "table") -> SweepResult:
     meta = table_metadata(table, path)
     try:
         scenario = scenario_from_dict(meta["scenario"])
@@ -726,4 +889,4 @@ def from_arrow(table: "pyarrow.Table", path: Any = "table") -> SweepResult:
     )
 
 
-__all__ = ["SweepResult", "STATUSES"]
+__all__ = ["STATUSES", "SweepResult"]
