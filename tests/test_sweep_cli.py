@@ -10,10 +10,9 @@ import sys
 import time
 from pathlib import Path
 
+import evs
 import numpy as np
 import pytest
-
-import evs
 from evs import sweep_config
 from evs.cli import main
 
@@ -190,6 +189,38 @@ def test_config_errors_name_the_key(tmp_path, capsys, text, match):
 
     assert re.search(match, err), err
     assert not (tmp_path / "o" / "results.parquet").exists()
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        "[scenario]\nduration = 1.0 # \u00e9t\u00e9\n".encode("latin-1"),  # Latin-1, not UTF-8
+        b"\xff\xfe[\x00s\x00w\x00e\x00e\x00p\x00]\x00",  # UTF-16
+    ],
+)
+def test_a_config_that_is_not_utf8_is_a_clear_error(tmp_path, capsys, data):
+    cfg = tmp_path / "latin.toml"
+    cfg.write_bytes(data)
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"evs: error: {cfg}: not valid TOML: not UTF-8 text (byte 0x"), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_config_that_is_a_directory_is_a_clear_error(tmp_path, capsys):
+    assert main(["sweep", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.startswith(f"evs: error: {tmp_path}: cannot read")
+
+
+@pytest.mark.parametrize("n", [2**63 - 1, 10**12])
+def test_a_sweep_too_large_for_memory_is_refused_up_front(tmp_path, capsys, n):
+    cfg = tmp_path / "big.toml"
+    cfg.write_text(f"[initial_poses]\nsampler = 'annulus'\n[sweep]\nn = {n}\n")
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"evs: error: invalid n = {n}: the result's columns would need"), err
+    assert "bytes per trajectory" in err and "of memory here" in err
+    assert not (tmp_path / "o").exists()
 
 
 def test_missing_config(tmp_path, capsys):

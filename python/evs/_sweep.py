@@ -16,9 +16,10 @@ import hashlib
 import math
 import os
 import warnings
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +44,71 @@ def default_chunk_size(n: int) -> int:
     """A function of ``n`` only (so a resumed sweep finds the same chunks): about 16 chunks,
     each between 1024 and 65536 trajectories."""
     return int(min(DEFAULT_MAX_CHUNK, max(1024, math.ceil(n / 16))))
+
+
+# -- sizes --
+
+#: The result's columns may take at most this fraction of the machine's memory (the rest:
+#: the interpreter, the chunks in flight, the copies a save makes, the system).
+MEMORY_FRACTION = 0.9
+#: Trajectory indices are int64.
+I64_MAX = 2**63 - 1
+
+
+def bytes_per_row(scenario: Scenario | StackScenario, gain_shape: Sequence[int]) -> int:
+    """Bytes one trajectory takes in the result's columns (`result.column_specs` + the gain)."""
+    inputs, outputs = column_specs(scenario)
+    total = 8 * math.prod(gain_shape)
+    for trail, dtype, _ in (*inputs.values(), *outputs.values()):
+        total += math.prod(trail) * np.dtype(dtype).itemsize
+    return total
+
+
+def memory_bytes() -> int | None:
+    """The memory this process can use: the physical memory, or the cgroup's limit if lower
+    (a container); None where neither is known."""
+    sizes = []
+    try:
+        sizes.append(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):  # not POSIX
+        pass
+    for f in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            sizes.append(int(Path(f).read_text().split()[0]))  # "max": no limit
+        except (OSError, ValueError, IndexError):
+            pass
+    sizes = [v for v in sizes if v > 0]
+    return min(sizes) if sizes else None
+
+
+def _bytes(b: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if b < 1024 or unit == "PiB":
+            return f"{b:.3g} {unit}"
+        b /= 1024
+    raise AssertionError  # pragma: no cover
+
+
+def check_fits(
+    n: int, scenario: Scenario | StackScenario, gain_shape: Sequence[int], source: str = "n"
+) -> None:
+    """Refuses (`InvalidParameterError`) before any work a sweep whose result cannot be held:
+    more rows than int64 indices, or columns larger than `MEMORY_FRACTION` of the memory."""
+    what = f"n = {n}" + ("" if source == "n" else f" (the rows of {source})")
+    if n > I64_MAX:
+        raise InvalidParameterError(
+            f"invalid {what}: more trajectories than the largest index, 2**63 - 1"
+        )
+    per = bytes_per_row(scenario, gain_shape)
+    need = n * per
+    mem = memory_bytes()
+    if mem is not None and need > MEMORY_FRACTION * mem:
+        fit = int(MEMORY_FRACTION * mem) // per
+        raise InvalidParameterError(
+            f"invalid {what}: the result's columns would need {_bytes(need)} ({per} bytes per"
+            f" trajectory), more than {MEMORY_FRACTION:.0%} of the {_bytes(mem)} of memory here;"
+            f" at most about {fit} trajectories fit: split the sweep (seeds, sub-grids)"
+        )
 
 
 # -- inputs --
@@ -217,7 +283,7 @@ class ChunkTask:
     """Rows [start, stop) of a sweep. ``poses``/``gains`` are the rows themselves (arrays) or
     a sampler that regenerates them from ``seed``; None means the scenario's own."""
 
-    scenario: "Scenario | StackScenario"
+    scenario: Scenario | StackScenario
     poses: Input
     gains: Input
     seed: int
@@ -243,7 +309,7 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
 
 
 def _batch(
-    sc: "Scenario | StackScenario",
+    sc: Scenario | StackScenario,
     poses: np.ndarray,
     gains: np.ndarray | None,
     workers: int | None,
@@ -386,7 +452,7 @@ def _int_or_none(name: str, v: Any, lo: int) -> int | None:
 
 
 def sweep(
-    scenario: "Scenario | StackScenario",
+    scenario: Scenario | StackScenario,
     initial_poses: Any = None,
     gains: Any = None,
     *,
@@ -463,16 +529,20 @@ def sweep(
     }
     if len(set(sizes.values())) > 1:
         raise ShapeError(
-            f"initial_poses has {sizes['initial_poses']} rows but gains has {sizes['gains']}: they must agree"
+            f"initial_poses has {sizes['initial_poses']} rows but gains has {sizes['gains']}:"
+            " they must agree"
         )
+    n_source = "n"
     if sizes:
         (fixed_name, fixed), *_ = sizes.items()
+        n_source = fixed_name
         if n is not None and n != fixed:
             raise ShapeError(f"n = {n} but {fixed_name} has {fixed} rows")
         n = fixed
     elif n is None:
         raise InvalidParameterError(
-            "n is required when neither initial_poses nor gains is an array or a grid (how many trajectories?)"
+            "n is required when neither initial_poses nor gains is an array or a grid"
+            " (how many trajectories?)"
         )
     assert n is not None
     try:
@@ -498,6 +568,7 @@ def sweep(
         gain_shape = gain_in.shape[1:] if isinstance(gain_in, np.ndarray) else sampled
         gain_default = np.zeros(gain_shape)
 
+    check_fits(n, scenario, gain_shape, n_source)
     ck: Checkpoint | None = None
     if (
         out is not None
@@ -520,108 +591,114 @@ def sweep(
         }
         ck = Checkpoint.open(out, description, resume)
 
-    ranges = chunk_ranges(n, chunk_size)
-    cols = empty_columns(n, gain_shape, scenario)
-    outputs = column_specs(scenario)[1]
-    done = np.zeros(len(ranges), bool)
-
-    def store(
-        i: int, engine: dict[str, np.ndarray] | None, piece: dict[str, np.ndarray] | None = None
-    ) -> None:
-        a, b = ranges[i]
-        if piece is None:
-            assert engine is not None
-            piece = {
-                "index": np.arange(a, b, dtype=np.int64),
-                "initial_pose": _rows(
-                    poses if not isinstance(poses, np.ndarray) else poses[a:b],
-                    a,
-                    b,
-                    seed,
-                    scenario,
-                    np.asarray(scenario.initial_pose),
-                ),
-                "gain": _rows(
-                    gain_in if not isinstance(gain_in, np.ndarray) else gain_in[a:b],
-                    a,
-                    b,
-                    seed,
-                    scenario,
-                    gain_default,
-                ),
-            }
-            for name, (trail, dtype, _) in outputs.items():
-                src = engine["status" if name == "status_code" else name]
-                piece[name] = np.asarray(src, dtype=dtype).reshape(b - a, *trail)
-            if ck is not None:
-                ck.write_chunk(
-                    i,
-                    SweepResult(
-                        scenario, piece, seed=seed, complete=False, n_total=n, inputs=inputs
-                    ),
-                )
-        for k, v in piece.items():
-            cols[k][a:b] = v
-        done[i] = True
-
-    if ck is not None:
-        for i, piece in ck.finished():
-            store(i, None, piece)
-
-    ex, owned = _coerce_executor(executor)
-    in_process = ex is None or isinstance(ex, cf.ThreadPoolExecutor)
-    local = ex is None
-    if local:
-        ex = cf.ThreadPoolExecutor(1, thread_name_prefix="evs-sweep")
-    per_task_workers = workers if workers is not None or local else 1
-    assert ex is not None
-    todo = [i for i in range(len(ranges)) if not done[i]]
-
-    def task(i: int) -> ChunkTask:
-        a, b = ranges[i]
-        return ChunkTask(
-            scenario,
-            poses[a:b] if isinstance(poses, np.ndarray) else poses,
-            gain_in[a:b] if isinstance(gain_in, np.ndarray) else gain_in,
-            seed,
-            a,
-            b,
-            per_task_workers,
-        )
-
-    bar = _progress_bar(progress, n, int(sum(b - a for (a, b), d in zip(ranges, done) if d)))
-    finished_rows = [bar.n if bar is not None else 0]
-
-    def on_done(i: int, _task: ChunkTask, engine: dict[str, np.ndarray]) -> None:
-        store(i, engine)
-        a, b = ranges[i]
-        finished_rows[0] += b - a
-
-    def on_poll(running: int) -> None:
-        if bar is not None:
-            bar.n = min(n, finished_rows[0] + running)
-            bar.refresh()
-
     try:
-        window = 2 if local else 2 * _parallelism(ex) + 1
-        _run_tasks(ex, ((i, task(i)) for i in todo), window, in_process, on_done, on_poll)
-    except _Interrupted:
-        pass
-    finally:
-        on_poll(0)
-        if bar is not None:
-            bar.close()
+        ranges = chunk_ranges(n, chunk_size)
+        cols = empty_columns(n, gain_shape, scenario)
+        outputs = column_specs(scenario)[1]
+        done = np.zeros(len(ranges), bool)
+
+        def store(
+            i: int, engine: dict[str, np.ndarray] | None, piece: dict[str, np.ndarray] | None = None
+        ) -> None:
+            a, b = ranges[i]
+            if piece is None:
+                assert engine is not None
+                piece = {
+                    "index": np.arange(a, b, dtype=np.int64),
+                    "initial_pose": _rows(
+                        poses if not isinstance(poses, np.ndarray) else poses[a:b],
+                        a,
+                        b,
+                        seed,
+                        scenario,
+                        np.asarray(scenario.initial_pose),
+                    ),
+                    "gain": _rows(
+                        gain_in if not isinstance(gain_in, np.ndarray) else gain_in[a:b],
+                        a,
+                        b,
+                        seed,
+                        scenario,
+                        gain_default,
+                    ),
+                }
+                for name, (trail, dtype, _) in outputs.items():
+                    src = engine["status" if name == "status_code" else name]
+                    piece[name] = np.asarray(src, dtype=dtype).reshape(b - a, *trail)
+                if ck is not None:
+                    ck.write_chunk(
+                        i,
+                        SweepResult(
+                            scenario, piece, seed=seed, complete=False, n_total=n, inputs=inputs
+                        ),
+                    )
+            for k, v in piece.items():
+                cols[k][a:b] = v
+            done[i] = True
+
+        if ck is not None:
+            for i, piece in ck.finished(repair=True):
+                store(i, None, piece)
+
+        ex, owned = _coerce_executor(executor)
+        in_process = ex is None or isinstance(ex, cf.ThreadPoolExecutor)
+        local = ex is None
         if local:
-            ex.shutdown(wait=True, cancel_futures=True)
-        elif owned:
-            ex.shutdown(
-                wait=False
-            )  # the Dask client's executor: cancels what is left; the client stays open
+            ex = cf.ThreadPoolExecutor(1, thread_name_prefix="evs-sweep")
+        per_task_workers = workers if workers is not None or local else 1
+        assert ex is not None
+        todo = [i for i in range(len(ranges)) if not done[i]]
+
+        def task(i: int) -> ChunkTask:
+            a, b = ranges[i]
+            return ChunkTask(
+                scenario,
+                poses[a:b] if isinstance(poses, np.ndarray) else poses,
+                gain_in[a:b] if isinstance(gain_in, np.ndarray) else gain_in,
+                seed,
+                a,
+                b,
+                per_task_workers,
+            )
+
+        bar = _progress_bar(
+            progress, n, int(sum(b - a for (a, b), d in zip(ranges, done, strict=True) if d))
+        )
+        finished_rows = [bar.n if bar is not None else 0]
+
+        def on_done(i: int, _task: ChunkTask, engine: dict[str, np.ndarray]) -> None:
+            store(i, engine)
+            a, b = ranges[i]
+            finished_rows[0] += b - a
+
+        def on_poll(running: int) -> None:
+            if bar is not None:
+                bar.n = min(n, finished_rows[0] + running)
+                bar.refresh()
+
+        try:
+            window = 2 if local else 2 * _parallelism(ex) + 1
+            _run_tasks(ex, ((i, task(i)) for i in todo), window, in_process, on_done, on_poll)
+        except _Interrupted:
+            pass
+        finally:
+            on_poll(0)
+            if bar is not None:
+                bar.close()
+            if local:
+                ex.shutdown(wait=True, cancel_futures=True)
+            elif owned:
+                ex.shutdown(
+                    wait=False
+                )  # the Dask client's executor: cancels what is left; the client stays open
+    finally:
+        if ck is not None:
+            ck.close()  # the directory's lock
 
     complete = bool(done.all())
     if not complete:
         rows = np.concatenate(
-            [np.arange(a, b) for (a, b), d in zip(ranges, done) if d] or [np.arange(0)]
+            [np.arange(a, b) for (a, b), d in zip(ranges, done, strict=True) if d] or [np.arange(0)]
         )
         cols = {k: v[rows] for k, v in cols.items()}
         where = (
@@ -641,7 +718,7 @@ def sweep(
 
 
 def _record(
-    scenario: "Scenario | StackScenario",
+    scenario: Scenario | StackScenario,
     cols: dict[str, np.ndarray],
     record: list[int],
     every: int,
@@ -681,4 +758,4 @@ def _progress_bar(progress: bool, total: int, initial: int) -> Any:
     )
 
 
-__all__ = ["sweep", "default_chunk_size", "ChunkTask", "run_chunk", "STATUSES"]
+__all__ = ["STATUSES", "ChunkTask", "default_chunk_size", "run_chunk", "sweep"]

@@ -100,7 +100,8 @@ def _axis(name: str, value: Any, *, positive: bool = False) -> tuple[float, floa
 def _heading(value: Any) -> str:
     if value not in ("world", "target"):
         raise InvalidParameterError(
-            f"invalid heading = {value!r}: must be 'world' (theta absolute) or 'target' (theta relative to the bearing to the target)"
+            f"invalid heading = {value!r}: must be 'world' (theta absolute) or 'target'"
+            " (theta relative to the bearing to the target)"
         )
     return str(value)
 
@@ -109,7 +110,7 @@ def _bearing_to(target: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.arctan2(target[1] - y, target[0] - x)
 
 
-def _target(scenario: "Scenario | None", center: Any, who: str) -> np.ndarray:
+def _target(scenario: Scenario | None, center: Any, who: str) -> np.ndarray:
     if center is not None:
         return np.asarray(center, dtype=np.float64)
     if scenario is None:
@@ -131,7 +132,7 @@ class Sampler:
         return None
 
     def draw(
-        self, seed: int, start: int, stop: int, scenario: "Scenario | None" = None
+        self, seed: int, start: int, stop: int, scenario: Scenario | None = None
     ) -> np.ndarray:
         """Rows ``[start, stop)`` of this sampler's sequence for ``seed``, float64, C-contiguous."""
         seed = check_seed(seed)
@@ -143,11 +144,11 @@ class Sampler:
             )
         return np.ascontiguousarray(self._draw(seed, start, stop, scenario), dtype=np.float64)
 
-    def sample(self, n: int, seed: int = 0, scenario: "Scenario | None" = None) -> np.ndarray:
+    def sample(self, n: int, seed: int = 0, scenario: Scenario | None = None) -> np.ndarray:
         """The first ``n`` rows (all rows of a grid if ``n`` is None)."""
         return self.draw(seed, 0, n if n is not None else (self.size or 0), scenario)
 
-    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+    def _draw(self, seed: int, start: int, stop: int, scenario: Scenario | None) -> np.ndarray:
         raise NotImplementedError
 
     def fingerprint(self) -> dict[str, Any]:
@@ -188,7 +189,7 @@ class UniformBox(PoseSampler):
             object.__setattr__(self, f, _range(f, getattr(self, f)))
         object.__setattr__(self, "heading", _heading(self.heading))
 
-    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+    def _draw(self, seed: int, start: int, stop: int, scenario: Scenario | None) -> np.ndarray:
         u = uniforms(seed, self.stream, start, stop, 3)
         out = np.empty_like(u)
         for j, (lo, hi) in enumerate((self.x, self.y, self.theta)):
@@ -235,7 +236,7 @@ class Annulus(PoseSampler):
         if self.center is not None:
             object.__setattr__(self, "center", _two("center", self.center))
 
-    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+    def _draw(self, seed: int, start: int, stop: int, scenario: Scenario | None) -> np.ndarray:
         u = uniforms(seed, self.stream, start, stop, 3)
         c = _target(scenario, self.center, "Annulus")
         r0, r1 = self.radius
@@ -262,6 +263,19 @@ def _two(name: str, value: Any) -> tuple[float, float]:
     return a, b
 
 
+#: Row indices are int64.
+_I64_MAX = 2**63 - 1
+
+
+def _check_grid_size(grid: PoseGrid | GainGrid) -> None:
+    if grid.size > _I64_MAX:
+        counts = " x ".join(str(c) for c in grid.shape)
+        raise InvalidParameterError(
+            f"invalid {type(grid).__name__}: {counts} = {grid.size} rows, more than the largest"
+            " row index, 2**63 - 1"
+        )
+
+
 @dataclass(frozen=True)
 class PoseGrid(PoseSampler):
     """A regular grid of poses, for basin-of-convergence maps. Each axis is a number or
@@ -279,6 +293,7 @@ class PoseGrid(PoseSampler):
         for f in ("x", "y", "theta"):
             object.__setattr__(self, f, _axis(f, getattr(self, f)))
         object.__setattr__(self, "heading", _heading(self.heading))
+        _check_grid_size(self)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -286,12 +301,12 @@ class PoseGrid(PoseSampler):
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape))
+        return math.prod(self.shape)  # Python ints: no int64 wrap-around
 
     def axes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return tuple(np.linspace(lo, hi, n) for lo, hi, n in (self.x, self.y, self.theta))  # type: ignore[return-value]
 
-    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+    def _draw(self, seed: int, start: int, stop: int, scenario: Scenario | None) -> np.ndarray:
         ix, iy, it = np.unravel_index(np.arange(start, stop), self.shape)
         ax, ay, at = self.axes()
         out = np.stack([ax[ix], ay[iy], at[it]], axis=1)
@@ -319,7 +334,7 @@ class UniformGain(GainSampler):
     def _map(self, u: np.ndarray, lo: float, hi: float) -> np.ndarray:
         return lo + (hi - lo) * u
 
-    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+    def _draw(self, seed: int, start: int, stop: int, scenario: Scenario | None) -> np.ndarray:
         u = uniforms(seed, self.stream, start, stop, 2)
         out = np.empty_like(u)
         out[:, 0] = self._map(u[:, 0], *self.k1)
@@ -354,6 +369,7 @@ class GainGrid(GainSampler):
             object.__setattr__(self, "k2", _axis("k2", self.k2, positive=True))
         if not isinstance(self.log, bool):
             raise InvalidParameterError(f"invalid log = {self.log!r}: must be true or false")
+        _check_grid_size(self)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -361,13 +377,13 @@ class GainGrid(GainSampler):
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape))
+        return math.prod(self.shape)  # Python ints: no int64 wrap-around
 
     def _values(self, axis: tuple[float, float, int]) -> np.ndarray:
         lo, hi, n = axis
         return np.geomspace(lo, hi, n) if self.log else np.linspace(lo, hi, n)
 
-    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+    def _draw(self, seed: int, start: int, stop: int, scenario: Scenario | None) -> np.ndarray:
         i1, i2 = np.unravel_index(np.arange(start, stop), self.shape)
         v1 = self._values(self.k1)
         k1 = v1[i1]
@@ -402,7 +418,7 @@ class SpatialBox(PoseSampler):
                     f"invalid {f} = {v!r}: must be three finite numbers (x, y, z)"
                 )
             object.__setattr__(self, f, t)
-        if any(lo > hi for lo, hi in zip(self.low, self.high)):
+        if any(lo > hi for lo, hi in zip(self.low, self.high, strict=True)):
             raise InvalidParameterError(
                 f"invalid low = {list(self.low)}, high = {list(self.high)}: must have low <= high"
             )
@@ -417,7 +433,7 @@ class SpatialBox(PoseSampler):
             )
         object.__setattr__(self, "rotation_spread", float(s))
 
-    def _draw(self, seed: int, start: int, stop: int, scenario: "Scenario | None") -> np.ndarray:
+    def _draw(self, seed: int, start: int, stop: int, scenario: Scenario | None) -> np.ndarray:
         u = uniforms(seed, self.stream, start, stop, 6)
         lo, hi = np.array(self.low), np.array(self.high)
         out = np.empty_like(u)

@@ -105,7 +105,8 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
             )
         parts["barrier"] = Barrier.from_dict(barrier)  # errors name the key (barrier.fov, ...)
     if parts:
-        # Apart from [scenario]: a control period that is no multiple of dt names timing.control_period.
+        # Apart from [scenario]: a control period that is no multiple of dt names
+        # timing.control_period.
         scenario = scenario.replace(**parts)
 
     if doc.get("stack") is not None:
@@ -123,7 +124,8 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
         and all(isinstance(r, int) and not isinstance(r, bool) and r >= 0 for r in record)
     ):
         raise InvalidParameterError(
-            f"invalid sweep.record = {record!r}: must be a list of trajectory indices (integers >= 0)"
+            f"invalid sweep.record = {record!r}: must be a list of trajectory indices"
+            " (integers >= 0)"
         )
 
     out = _table(doc, "output") or {}
@@ -156,7 +158,8 @@ def _stack_scenario(doc: dict[str, Any]) -> Any:
     clash = [t for t in ("scenario", *REALISM_TABLES, "barrier") if t in doc]
     if clash:
         raise InvalidParameterError(
-            f"[stack] replaces the camera + sonar scenario: remove [{'], ['.join(clash)}] (they do not apply to a stack)"
+            "[stack] replaces the camera + sonar scenario: remove"
+            f" [{'], ['.join(clash)}] (they do not apply to a stack)"
         )
     table = _table(doc, "stack")
     try:
@@ -169,19 +172,28 @@ def _stack_scenario(doc: dict[str, Any]) -> Any:
 
 
 def load(path: str | os.PathLike[str]) -> SweepConfig:
+    """Reads and validates a sweep's TOML file; every error names the file (and the key)."""
     if sys.version_info >= (3, 11):
         import tomllib
     else:  # pragma: no cover
-        import tomli as tomllib
+        import tomli as tomllib  # type: ignore[import-not-found,unused-ignore]
 
     path = Path(path)
     try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
+        text = path.read_bytes().decode("utf-8")
+        doc = tomllib.loads(text)
     except FileNotFoundError:
         raise InvalidParameterError(f"config file {str(path)!r} not found") from None
+    except UnicodeDecodeError as exc:
+        line = exc.object[: exc.start].count(b"\n") + 1
+        raise InvalidParameterError(
+            f"{path}: not valid TOML: not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at"
+            f" line {line}, offset {exc.start}); save the file as UTF-8"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise InvalidParameterError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise InvalidParameterError(f"{path}: cannot read: {exc.strerror or exc}") from None
     try:
         return parse(doc)
     except EvsError as exc:
