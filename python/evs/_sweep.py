@@ -19,7 +19,7 @@ import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -244,13 +244,18 @@ def _prepare(
 
 
 def _rows(
-    value: Input, start: int, stop: int, seed: int, scenario: Scenario, default: np.ndarray
+    value: Input,
+    start: int,
+    stop: int,
+    seed: int,
+    scenario: Scenario | StackScenario,
+    default: np.ndarray,
 ) -> np.ndarray:
     """Rows [start, stop) of an input (an array holding exactly those rows, a sampler, None)."""
     if value is None:
         return np.ascontiguousarray(np.broadcast_to(default, (stop - start, *default.shape)))
     if isinstance(value, Sampler):
-        rows = value.draw(seed, start, stop, scenario)
+        rows = value.draw(seed, start, stop, cast(Any, scenario))  # a stack's too
         if (
             isinstance(value, GainSampler)
             and isinstance(scenario, StackScenario)
@@ -318,23 +323,32 @@ def _batch(
     first_index: int = 0,
 ) -> dict[str, np.ndarray]:
     if isinstance(sc, StackScenario):
-        cols = _core.stack_batch_simulate(
-            sc._core_scenario, poses, gains, workers=workers, cancel=cancel
+        cols = cast(
+            dict[str, np.ndarray],
+            _core.stack_batch_simulate(
+                sc._core_scenario, poses, gains, workers=workers, cancel=cancel
+            ),
         )
         cols["end_time"] = _stack_end_time(cols["steps_run"], sc.dt)
         return cols
     if sc.realism is None:
-        return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
+        return cast(
+            dict[str, np.ndarray],
+            _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel),
+        )
     # Row j of the chunk is trajectory first_index + j: its noise stream is (seed, that index).
-    return _core.batch_simulate(
-        sc._core_scenario,
-        poses,
-        gains,
-        workers=workers,
-        cancel=cancel,
-        realism=sc.realism,
-        seed=seed,
-        first_index=first_index,
+    return cast(
+        dict[str, np.ndarray],
+        _core.batch_simulate(
+            sc._core_scenario,
+            poses,
+            gains,
+            workers=workers,
+            cancel=cancel,
+            realism=sc.realism,
+            seed=seed,
+            first_index=first_index,
+        ),
     )
 
 
@@ -372,7 +386,7 @@ def _parallelism(ex: cf.Executor) -> int:
     client = getattr(ex, "_client", None)
     if client is not None:
         try:
-            return max(1, sum(client.nthreads().values()))
+            return max(1, int(sum(client.nthreads().values())))
         except Exception:  # pragma: no cover - depends on the cluster
             pass
     return os.cpu_count() or 4

@@ -164,7 +164,8 @@ class SweepResult:
     def __getattr__(self, name: str) -> np.ndarray:
         cols = self.__dict__.get("columns")
         if cols is not None and name in cols:
-            return cols[name]
+            col: np.ndarray = cols[name]
+            return col
         raise AttributeError(f"SweepResult has no attribute or column {name!r}")
 
     def __dir__(self) -> list[str]:
@@ -173,7 +174,8 @@ class SweepResult:
     @property
     def status(self) -> np.ndarray:
         """Status names, (n,) array of str."""
-        return np.asarray(STATUSES)[self.columns["status_code"]]
+        names: np.ndarray = np.asarray(STATUSES)[self.columns["status_code"]]
+        return names
 
     @property
     def n(self) -> int:
@@ -440,8 +442,8 @@ class SweepResult:
             import matplotlib
 
             t = np.ma.masked_invalid(self.columns["convergence_time"].reshape(nx, ny).T)
-            cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
-            mesh = ax.pcolormesh(xs, ys, t, shading="nearest", cmap=cmap, rasterized=True)
+            grey_bad = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
+            mesh = ax.pcolormesh(xs, ys, t, shading="nearest", cmap=grey_bad, rasterized=True)
             ax.figure.colorbar(mesh, ax=ax, label="convergence time (s) (grey: not converged)")
         return True
 
@@ -659,14 +661,14 @@ def _checksum_offset(f: Any, size: int, path: Any) -> int | None:
             f"cannot read {path}: {size} bytes is too short for a Parquet file (damaged?)"
         )
     f.seek(size - 8)
-    tail = f.read(8)
+    tail: bytes = f.read(8)
     footer_len = int.from_bytes(tail[:4], "little")
     if tail[4:] != b"PAR1" or footer_len > size - 12:
         raise DamagedFileError(
             f"cannot read {path}: it does not end as a Parquet file does (damaged, truncated?)"
         )
     f.seek(size - 8 - footer_len)
-    footer = f.read(footer_len)
+    footer: bytes = f.read(footer_len)
     k = footer.rfind(CHECKSUM_MARKER)
     if k < 0 or k + len(CHECKSUM_MARKER) + _HEX > footer_len:
         return None
@@ -812,6 +814,8 @@ def table_metadata(table: pyarrow.Table, path: Any = "table") -> dict[str, Any]:
         d = from_json(meta[b"evs"])
     except (KeyError, ValueError) as exc:
         raise CheckpointError(f"{path} is not an evs sweep result (no evs metadata)") from exc
+    if not isinstance(d, dict):
+        raise CheckpointError(f"{path} is not an evs sweep result (bad evs metadata)")
     if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
         raise CheckpointError(
             f"{path} has format {d.get('format')!r} version {d.get('version')!r},"
@@ -832,7 +836,8 @@ def columns_from_arrow(
     def col(name: str) -> np.ndarray:
         if name not in names:
             raise CheckpointError(f"{path} lacks column {name!r}")
-        return table.column(name).to_numpy()
+        arr: np.ndarray = table.column(name).to_numpy()
+        return arr
 
     out: dict[str, np.ndarray] = {}
     inputs, outputs = column_specs(scenario)

@@ -107,7 +107,8 @@ def _heading(value: Any) -> str:
 
 
 def _bearing_to(target: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.arctan2(target[1] - y, target[0] - x)
+    out: np.ndarray = np.arctan2(target[1] - y, target[0] - x)
+    return out
 
 
 def _target(scenario: Scenario | None, center: Any, who: str) -> np.ndarray:
