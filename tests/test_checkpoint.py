@@ -25,11 +25,13 @@ GAINS = S.LogUniformGain(k1=(0.2, 5.0), k2=(0.2, 5.0))
 LONG = dict(duration=10.0, n=200_000, chunk_size=1000, seed=3)
 CHILD = """
 import signal, sys, evs
-signal.signal(signal.SIGINT, signal.default_int_handler)  # even if the test runner was started with SIGINT ignored
+# even if the test runner was started with SIGINT ignored
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from evs import samplers as S
 sc = evs.Scenario(duration={duration})
-res = evs.sweep(sc, S.Annulus(radius=(0.5, 6.0), heading_spread=1.3), S.LogUniformGain(k1=(0.2, 5.0), k2=(0.2, 5.0)),
-                n={n}, chunk_size={chunk_size}, seed={seed}, out=sys.argv[1], progress=False, workers=1)
+res = evs.sweep(sc, S.Annulus(radius=(0.5, 6.0), heading_spread=1.3),
+                S.LogUniformGain(k1=(0.2, 5.0), k2=(0.2, 5.0)), n={n}, chunk_size={chunk_size},
+                seed={seed}, out=sys.argv[1], progress=False, workers=1)
 print("RESULT", len(res), res.complete, flush=True)
 """
 
@@ -143,7 +145,7 @@ def test_existing_data_without_resume_is_refused(tmp_path):
     out = tmp_path / "ck"
     evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, progress=False)
     snap = snapshot(out)
-    with pytest.raises(evs.CheckpointError, match="already holds a sweep checkpoint.*resume=True"):
+    with pytest.raises(evs.CheckpointError, match=r"already holds a sweep checkpoint.*resume=True"):
         evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, progress=False)
     other = tmp_path / "other"
     other.mkdir()
@@ -195,7 +197,7 @@ def test_a_truncated_chunk_is_refused_on_load_and_set_aside_and_recomputed_on_re
     c1.write_bytes(damaged)  # truncated
     (out / "chunk-000002.parquet").unlink()
     snap = snapshot(out)
-    with pytest.raises(evs.CheckpointError, match="cannot read .*chunk-000001.parquet"):
+    with pytest.raises(evs.CheckpointError, match=r"cannot read .*chunk-000001\.parquet"):
         evs.SweepResult.load(out)
     assert snapshot(out) == snap
     with pytest.warns(RuntimeWarning, match="kept as chunk-000001.parquet.corrupt"):
@@ -222,7 +224,9 @@ def test_tampered_manifest_and_foreign_chunks_are_refused(tmp_path):
     evs.sweep(SC, POSES, GAINS, n=1000, chunk_size=500, seed=2, out=b, progress=False)
     (a / "chunk-000001.parquet").unlink()
     shutil.copy(b / "chunk-000001.parquet", a / "chunk-000001.parquet")
-    with pytest.raises(evs.CheckpointError, match="chunk-000001.parquet belongs to another sweep"):
+    with pytest.raises(
+        evs.CheckpointError, match=r"chunk-000001\.parquet belongs to another sweep"
+    ):
         evs.sweep(
             SC, POSES, GAINS, n=1000, chunk_size=500, seed=1, out=a, resume=True, progress=False
         )

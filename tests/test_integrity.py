@@ -89,7 +89,7 @@ def test_resume_sets_a_damaged_chunk_aside_and_recomputes_it(tmp_path, reference
     }[where]
     bad = flip(data, 8 * byte + 3)
     c.write_bytes(bad)
-    with pytest.raises(evs.CheckpointError, match="chunk-000000.parquet.*resume"):
+    with pytest.raises(evs.CheckpointError, match=r"chunk-000000\.parquet.*resume"):
         evs.SweepResult.load(out)
     with pytest.warns(RuntimeWarning, match="chunk-000000.parquet.corrupt"):
         res = evs.sweep(SC, POSES, GAINS, out=out, resume=True, **KW)
@@ -146,7 +146,7 @@ def test_files_of_an_earlier_version_load_with_a_warning(tmp_path, reference):
     # A file of this version that lost its checksum entry is damaged, not old.
     g = tmp_path / "stripped.parquet"
     pq.write_table(reference.to_arrow(), g)
-    with pytest.raises(evs.CheckpointError, match="stripped.parquet is damaged"):
+    with pytest.raises(evs.CheckpointError, match=r"stripped\.parquet is damaged"):
         evs.SweepResult.load(g)
 
 

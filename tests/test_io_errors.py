@@ -47,7 +47,8 @@ CHILD = textwrap.dedent(
     ro, full = os.path.join(root, "ro"), os.path.join(root, "full")
     attempt("sweep_ro", lambda: evs.sweep(sc, poses, n=1500, chunk_size=500,
             out=os.path.join(ro, "ck"), progress=False), os.path.join(ro, "ck"))
-    attempt("save_ro", lambda: res.save(os.path.join(ro, "r.parquet")), os.path.join(ro, "r.parquet"))
+    attempt("save_ro", lambda: res.save(os.path.join(ro, "r.parquet")),
+            os.path.join(ro, "r.parquet"))
     attempt("sweep_full", lambda: evs.sweep(sc, poses, n=1500, chunk_size=500,
             out=os.path.join(full, "ck"), progress=False), os.path.join(full, "ck"))
     report["full_ck_left"] = sorted(os.listdir(os.path.join(full, "ck")))

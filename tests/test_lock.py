@@ -101,7 +101,7 @@ def test_two_cli_sweeps_into_one_directory(tmp_path):
     # The killed sweep's lock is stale: a resume takes over (stopped by SIGTERM after a chunk).
     kept = len(list((out / "checkpoint").glob("chunk-*.parquet")))
     resumed = subprocess.Popen(
-        cmd + ["--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [*cmd, "--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     wait_for_chunks(resumed, out / "checkpoint", kept + 1)
     resumed.send_signal(signal.SIGTERM)  # the CLI stops on it as on Ctrl-C

@@ -208,7 +208,8 @@ def test_progress_bar_runs(capsys):
 
 @pytest.fixture
 def sigint_raises():
-    """`_thread.interrupt_main` needs Python's SIGINT handler (absent if the runner ignores SIGINT)."""
+    """`_thread.interrupt_main` needs Python's SIGINT handler (absent if the runner ignores
+    SIGINT)."""
     import signal
 
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -347,7 +348,7 @@ def test_errors_from_the_engine_name_the_trajectories(monkeypatch):
 
     monkeypatch.setattr(sweep_module, "_batch", failing)
     with pytest.raises(evs.InvalidParameterError, match=r"trajectories \[0, 4\): row 1 is bad"):
-        evs.sweep(SC, P3 + [[0, 0, 0]], G2, progress=False)
+        evs.sweep(SC, P3 + np.array([0.0, 0.0, 0.0]), G2, progress=False)
 
 
 # -- SweepResult --
@@ -380,7 +381,7 @@ def test_columns_and_status(reference):
     assert r.complete and r.n_total == n and r.seed == 4
     assert "SweepResult(n=3000" in repr(r)
     with pytest.raises(AttributeError):
-        r.no_such_column
+        _ = r.no_such_column
 
 
 def test_summary(reference):

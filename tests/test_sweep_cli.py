@@ -89,13 +89,13 @@ def test_rerun_needs_resume_and_resume_completes(tmp_path, capsys):
     # lose the results and a chunk: --resume recomputes only that chunk, to the same table
     (out / "results.parquet").unlink()
     (out / "checkpoint" / "chunk-000001.parquet").unlink()
-    assert main(args + ["--resume"]) == 0
+    assert main([*args, "--resume"]) == 0
     assert same(
         evs.SweepResult.load(out / "results.parquet"), evs.SweepResult.load(out / "checkpoint")
     )
     capsys.readouterr()
     assert (
-        main(args[:-3] + ["--seed", "9", "--resume", "--no-progress"]) == 2
+        main([*args[:-3], "--seed", "9", "--resume", "--no-progress"]) == 2
     )  # another sweep in that checkpoint
     assert "belongs to another sweep (differs in: seed" in capsys.readouterr().err
 
@@ -248,7 +248,8 @@ def test_interrupted_cli_keeps_the_finished_chunks(tmp_path, sig):
     cfg.write_text(LONG)
     out = tmp_path / "o"
     code = (
-        "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from evs.cli import main; "
+        "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "from evs.cli import main; "
         "raise SystemExit(main(sys.argv[1:]))"
     )
     p = subprocess.Popen(
