@@ -10,10 +10,9 @@ import sys
 import time
 from pathlib import Path
 
+import evs
 import numpy as np
 import pytest
-
-import evs
 from evs import sweep_config
 from evs.cli import main
 
@@ -90,13 +89,13 @@ def test_rerun_needs_resume_and_resume_completes(tmp_path, capsys):
     # lose the results and a chunk: --resume recomputes only that chunk, to the same table
     (out / "results.parquet").unlink()
     (out / "checkpoint" / "chunk-000001.parquet").unlink()
-    assert main(args + ["--resume"]) == 0
+    assert main([*args, "--resume"]) == 0
     assert same(
         evs.SweepResult.load(out / "results.parquet"), evs.SweepResult.load(out / "checkpoint")
     )
     capsys.readouterr()
     assert (
-        main(args[:-3] + ["--seed", "9", "--resume", "--no-progress"]) == 2
+        main([*args[:-3], "--seed", "9", "--resume", "--no-progress"]) == 2
     )  # another sweep in that checkpoint
     assert "belongs to another sweep (differs in: seed" in capsys.readouterr().err
 
@@ -192,6 +191,38 @@ def test_config_errors_name_the_key(tmp_path, capsys, text, match):
     assert not (tmp_path / "o" / "results.parquet").exists()
 
 
+@pytest.mark.parametrize(
+    "data",
+    [
+        "[scenario]\nduration = 1.0 # \u00e9t\u00e9\n".encode("latin-1"),  # Latin-1, not UTF-8
+        b"\xff\xfe[\x00s\x00w\x00e\x00e\x00p\x00]\x00",  # UTF-16
+    ],
+)
+def test_a_config_that_is_not_utf8_is_a_clear_error(tmp_path, capsys, data):
+    cfg = tmp_path / "latin.toml"
+    cfg.write_bytes(data)
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"evs: error: {cfg}: not valid TOML: not UTF-8 text (byte 0x"), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_config_that_is_a_directory_is_a_clear_error(tmp_path, capsys):
+    assert main(["sweep", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.startswith(f"evs: error: {tmp_path}: cannot read")
+
+
+@pytest.mark.parametrize("n", [2**63 - 1, 10**12])
+def test_a_sweep_too_large_for_memory_is_refused_up_front(tmp_path, capsys, n):
+    cfg = tmp_path / "big.toml"
+    cfg.write_text(f"[initial_poses]\nsampler = 'annulus'\n[sweep]\nn = {n}\n")
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"evs: error: invalid n = {n}: the result's columns would need"), err
+    assert "bytes per trajectory" in err and "of memory here" in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_missing_config(tmp_path, capsys):
     assert main(["sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "not found" in capsys.readouterr().err
@@ -217,7 +248,8 @@ def test_interrupted_cli_keeps_the_finished_chunks(tmp_path, sig):
     cfg.write_text(LONG)
     out = tmp_path / "o"
     code = (
-        "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from evs.cli import main; "
+        "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "from evs.cli import main; "
         "raise SystemExit(main(sys.argv[1:]))"
     )
     p = subprocess.Popen(
