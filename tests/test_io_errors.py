@@ -11,8 +11,9 @@ import subprocess
 import sys
 import textwrap
 
-import evs
 import pytest
+
+import evs
 from evs import samplers as S
 
 SC = evs.Scenario(duration=1.0)
@@ -124,7 +125,7 @@ def test_a_file_where_a_directory_should_be(tmp_path):
 def test_the_error_pickles_with_its_errno():
     import pickle
 
-    from evs.result import CheckpointIOError
+    from evs import CheckpointIOError
 
     e = CheckpointIOError("cannot write 'x': [Errno 28] No space left", 28, "No space left", "x")
     back = pickle.loads(pickle.dumps(e))

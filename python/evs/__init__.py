@@ -23,6 +23,7 @@ from .controller import (
 from .errors import (
     CancelledError,
     CheckpointError,
+    CheckpointIOError,
     EvsError,
     InvalidParameterError,
     OutOfDomainError,
@@ -49,6 +50,7 @@ __all__ = [
     "Camera",
     "CancelledError",
     "CheckpointError",
+    "CheckpointIOError",
     "Controller",
     "EvsError",
     "ImagePoint",

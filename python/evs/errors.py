@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class EvsError(Exception):
     """Base class of every error evs raises on purpose."""
@@ -25,12 +27,29 @@ class CancelledError(EvsError):
 
 
 class CheckpointError(EvsError):
-    """A checkpoint directory is corrupt or belongs to another sweep."""
+    """A checkpoint directory is corrupt, in use or belongs to another sweep, or a result file
+    is damaged."""
+
+
+class CheckpointIOError(CheckpointError, OSError):
+    """A checkpoint or result file could not be written or read: the `CheckpointError` names
+    the path; ``errno``, ``strerror`` and ``filename`` are the operating system's."""
+
+    def __init__(self, message: str, errno: int | None, strerror: str | None, filename: Any):
+        OSError.__init__(self, errno, strerror, filename)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+    def __reduce__(self) -> Any:
+        return (type(self), (self.message, self.errno, self.strerror, self.filename))
 
 
 __all__ = [
     "CancelledError",
     "CheckpointError",
+    "CheckpointIOError",
     "EvsError",
     "InvalidParameterError",
     "OutOfDomainError",

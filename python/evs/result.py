@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _core
-from .errors import CheckpointError, EvsError, InvalidParameterError
+from .errors import CheckpointError, CheckpointIOError, EvsError, InvalidParameterError
 from .scenario import Scenario
 from .stack import StackScenario
 
@@ -594,21 +594,6 @@ CHECKSUM_KEY = "evs_sha256"
 CHECKSUM_MARKER = b"evs-sha256:"
 _HEX = 64
 _ZEROS = b"0" * _HEX
-
-
-class CheckpointIOError(CheckpointError, OSError):
-    """A checkpoint or result file could not be written or read: the `CheckpointError` names
-    the path; ``errno``, ``strerror`` and ``filename`` are the operating system's."""
-
-    def __init__(self, message: str, errno: int | None, strerror: str | None, filename: Any):
-        OSError.__init__(self, errno, strerror, filename)
-        self.message = message
-
-    def __str__(self) -> str:
-        return self.message
-
-    def __reduce__(self) -> Any:
-        return (type(self), (self.message, self.errno, self.strerror, self.filename))
 
 
 def io_error(what: str, path: Any, exc: OSError) -> CheckpointIOError:
