@@ -31,7 +31,7 @@ use crate::error::{EvsError, Result};
 use crate::landmark::{landmark_map_xyt, pose_from_landmark};
 use crate::lanes::{Group, LANES, Lane, Num};
 use crate::safe::{BarrierLaw, ln_lane};
-use crate::simulation::{Outcome, RANGE_FLOOR, Scenario, Status};
+use crate::simulation::{MAX_CONTROL, Outcome, RANGE_FLOOR, Scenario, Status};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -104,6 +104,17 @@ pub fn simulate_batch(
     gains: BatchGains<'_>,
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<Outcome>> {
+    simulate_batch_on(kernels::select().0, sc, poses, gains, opts)
+}
+
+/// [`simulate_batch`] on the kernel of `isa`.
+fn simulate_batch_on(
+    isa: kernels::Isa,
+    sc: &Scenario,
+    poses: &[f64],
+    gains: BatchGains<'_>,
+    opts: &BatchOptions<'_>,
+) -> Result<Vec<Outcome>> {
     let n = validate_poses(poses)?;
     let k = gain_rows(sc, gains, n)?;
     let diagonal = match gains {
@@ -122,7 +133,7 @@ pub fn simulate_batch(
                     &poses[3 * first..3 * (first + chunk.len())],
                     &k[first..first + chunk.len()],
                 );
-                run_block(sc, block, diagonal, chunk, opts.cancel)?;
+                run_block_on(isa, sc, block, diagonal, chunk, opts.cancel)?;
                 for (o, pose) in chunk.iter_mut().zip(poses[3 * first..].chunks_exact(3)) {
                     let pose = Vector3::new(pose[0], pose[1], pose[2]);
                     let barrier = matches!(sc.controller.law(), Law::Barrier(_));
@@ -423,6 +434,14 @@ fn in_domain<V: Num>(p: &Params, x: V, e: &Eval<V>) -> V::Mask {
 #[inline(always)]
 fn finite_control<V: Num>(e: &Eval<V>) -> V::Mask {
     ((e.w1 - e.w1) + (e.w2 - e.w2)).eq(V::splat(0.0))
+}
+
+/// A control beyond [`MAX_CONTROL`] (`|u₁|` or `|u₂|`; false for NaN, which the status
+/// codes catch): a recorded sample with it ends the run as a numerical failure.
+#[inline(always)]
+fn out_of_range<V: Num>(e: &Eval<V>) -> V::Mask {
+    let (a, b) = (e.w1.abs(), e.w2.abs());
+    V::select(a.gt(b), a, b).gt(V::splat(MAX_CONTROL))
 }
 
 /// The status code of [`Scenario::closed_loop_rate`] at `(x, y)`: `RUNNING` where the law is
@@ -759,10 +778,12 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(
             i,
             min(V::<L>::select(ok, k1.delta, inf), get(&cur.min_range, i)),
         );
-        put(oks, i, V::<L>::select(ok, zero, nan));
+        // A recorded sample whose control is out of range ends the lane after it.
+        let bad = out_of_range(&k1);
+        put(oks, i, V::<L>::select(ok & !bad, zero, nan));
         if LAST {
-            // Nothing advances; a running lane whose sample is undefined stops.
-            let stops = run & !ok;
+            // Nothing advances; a running lane whose sample is undefined or out of range stops.
+            let stops = run & (!ok | bad);
             put(
                 &mut next.status,
                 i,
@@ -853,9 +874,12 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(
 /// Names the status of the lanes that `step_lanes` left `STOPPING` at step `step`, by redoing
 /// their step one lane at a time with the status codes (a lane stops once, so this runs at
 /// most once per lane), and records their last sample: the first stage's status if the
-/// sample is undefined (the last sample is then the step before's, `prev`), else (as
-/// `rk4_step`) the first failing later stage's, else a non-finite new state's.
+/// sample is undefined (the last sample is then the step before's, `prev`), else a
+/// numerical failure if its control is out of range ([`MAX_CONTROL`]; the sample is
+/// recorded), else (as `rk4_step`) the first failing later stage's, else a non-finite new
+/// state's. `last`: this is the last sample, which takes no step.
 #[cold]
+#[allow(clippy::too_many_arguments)]
 #[inline(never)]
 fn settle_stops<L: LaneLaw>(
     sp: &StepParams<L>,
@@ -865,6 +889,7 @@ fn settle_stops<L: LaneLaw>(
     next: &mut LaneState,
     stop: &mut [Lane; 5],
     step: usize,
+    last: bool,
 ) {
     let p = &sp.field;
     for i in 0..LANES {
@@ -887,6 +912,9 @@ fn settle_stops<L: LaneLaw>(
                 n[i] = c[i];
             }
             (c1, [prev.px[i], prev.py[i], prev.th[i], prev.arc[i]], step)
+        } else if out_of_range(&k1) || last {
+            // Recorded, its control out of range (at the last sample nothing else stops a lane).
+            (code(Status::NumericalFailure), q, step + 1)
         } else {
             let s = rk4_stages(sp, k, q, &k1);
             let c = if !finite_state(&s) {
@@ -944,7 +972,7 @@ fn run_lanes<L: LaneLaw>(
             step_lanes::<L, false>(sp, gains, cur, next, scratch, t)
         };
         if stopped {
-            settle_stops(sp, gains, prev, cur, next, stop, step);
+            settle_stops(sp, gains, prev, cur, next, stop, step, last);
         }
         if !alive || last {
             *end = (step + 1) % 3;
@@ -970,6 +998,51 @@ mod kernels {
         cancel: Option<&AtomicBool>,
     ) -> Result<()> {
         run_lanes(sp, gains, lanes, cancel)
+    }
+
+    pub fn portable_scalar<L: LaneLaw>(
+        sp: &StepParams<L>,
+        k: [f64; 4],
+        q: [f64; 4],
+        on_sample: &mut dyn FnMut(&Sample),
+    ) -> ScalarEnd {
+        scalar_loop(sp, k, q, on_sample)
+    }
+
+    macro_rules! featured_scalar {
+        ($unchecked:ident, $safe:ident, $features:literal) => {
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = $features)]
+            #[inline(never)]
+            unsafe fn $unchecked<L: LaneLaw>(
+                sp: &StepParams<L>,
+                k: [f64; 4],
+                q: [f64; 4],
+                on_sample: &mut dyn FnMut(&Sample),
+            ) -> ScalarEnd {
+                scalar_loop(sp, k, q, on_sample)
+            }
+            #[cfg(target_arch = "x86_64")]
+            pub fn $safe<L: LaneLaw>(
+                sp: &StepParams<L>,
+                k: [f64; 4],
+                q: [f64; 4],
+                on_sample: &mut dyn FnMut(&Sample),
+            ) -> ScalarEnd {
+                // SAFETY: `select` hands this function out only when the CPU has the features.
+                unsafe { $unchecked(sp, k, q, on_sample) }
+            }
+        };
+    }
+    featured_scalar!(avx2_scalar_unchecked, avx2_scalar, "avx2,fma");
+
+    /// The scalar loop of `isa` for the law `L` (AVX-512 brings a single lane nothing).
+    pub fn scalar_kernel<L: LaneLaw>(isa: Isa) -> ScalarFn<L> {
+        match isa {
+            Isa::Portable => portable_scalar::<L>,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 | Isa::Avx512 => avx2_scalar::<L>,
+        }
     }
 
     macro_rules! featured {
@@ -1059,18 +1132,9 @@ mod kernels {
     }
 }
 
-/// Runs one block to the end (or until every lane has stopped) and writes its outcomes,
-/// with the kernel of the scenario's law on the best instruction set.
-fn run_block(
-    sc: &Scenario,
-    b: Block,
-    diagonal: bool,
-    out: &mut [Outcome],
-    cancel: Option<&AtomicBool>,
-) -> Result<()> {
-    run_block_on(kernels::select().0, sc, b, diagonal, out, cancel)
-}
-
+/// Runs one block to the end (or until every lane has stopped) and writes its outcomes, with
+/// the kernel of the scenario's law on `isa`.
+///
 /// `diagonal`: every gain of the batch is diagonal, so the proportional law may skip the
 /// off-diagonal terms (a property of the batch, not of the block, so that the lanes a
 /// trajectory shares a block with never change its bits).
@@ -1118,16 +1182,10 @@ fn run_block_on(
     }
 }
 
-fn run_block_with<L: LaneLaw>(
-    kernel: KernelFn<L>,
-    law: L,
-    sc: &Scenario,
-    b: Block,
-    out: &mut [Outcome],
-    cancel: Option<&AtomicBool>,
-) -> Result<()> {
+/// The step constants of `sc` under the lane law `law`.
+fn step_params<L: LaneLaw>(law: L, sc: &Scenario) -> StepParams<L> {
     let desired = sc.controller.desired();
-    let sp = StepParams {
+    StepParams {
         law,
         field: Params {
             lambda: sc.controller.focal_length(),
@@ -1140,7 +1198,18 @@ fn run_block_with<L: LaneLaw>(
         dt: sc.dt,
         tolerance: sc.tolerance,
         steps: sc.steps,
-    };
+    }
+}
+
+fn run_block_with<L: LaneLaw>(
+    kernel: KernelFn<L>,
+    law: L,
+    sc: &Scenario,
+    b: Block,
+    out: &mut [Outcome],
+    cancel: Option<&AtomicBool>,
+) -> Result<()> {
+    let sp = step_params(law, sc);
     let mut gains: LaneGains = [[0.0; LANES]; 4];
     for i in 0..LANES {
         let k = sp.law.lane_gain(&sp.field, [0, 1, 2, 3].map(|c| b.k[c][i]));
@@ -1194,9 +1263,228 @@ fn run_block_with<L: LaneLaw>(
     Ok(())
 }
 
+/// Runs `$body` with `$law` bound to the lane law of `sc`'s controller: the proportional law
+/// with a diagonal gain (no off-diagonal terms) or any, the barrier law with or without a
+/// bearing bound. A batch of the scenario's gain picks the same (see `simulate_batch`).
+macro_rules! with_law {
+    ($sc:expr, |$law:ident| $body:expr) => {{
+        let m = $sc.controller.gain().matrix();
+        match *$sc.controller.law() {
+            Law::Proportional if m[(0, 1)] == 0.0 && m[(1, 0)] == 0.0 => {
+                let $law = Proportional::<false>;
+                $body
+            }
+            Law::Proportional => {
+                let $law = Proportional::<true>;
+                $body
+            }
+            Law::Barrier(b) if b.set().bounds_bearing() => {
+                let $law = Barrier::<true>(b);
+                $body
+            }
+            Law::Barrier(b) => {
+                let $law = Barrier::<false>(b);
+                $body
+            }
+        }
+    }};
+}
+
+/// What [`simulate_scalar`] hands its caller at each recorded sample: the step, the loop
+/// state `[px, py, θ, arc]`, the features `[γ, δ]` and the control `u`.
+pub(crate) struct Sample {
+    pub step: usize,
+    pub q: [f64; 4],
+    pub s: [f64; 2],
+    pub u: [f64; 2],
+}
+
+/// One closed loop of `sc` in the kernel's arithmetic, one trajectory at a time: the same
+/// [`field`], [`status_code`], [`rk4_stages`], stopping rules and metrics as a lane of the
+/// batch kernel, so that [`crate::simulate`], which runs this, and a batch row of the same
+/// start and gain agree to the bit (`tests::simulate_is_a_batch_row_to_the_bit`). Calls
+/// `on_sample` at every recorded sample. A gain with zero off-diagonal terms uses the
+/// diagonal kernel's arithmetic, as a batch given the scenario's gain does.
+///
+/// Compiled for AVX2 + FMA where the CPU has them (the fused multiply-adds are then single
+/// instructions rather than calls to the C library's `fma`): the same bits either way.
+pub(crate) fn simulate_scalar(sc: &Scenario, on_sample: &mut dyn FnMut(&Sample)) -> Outcome {
+    simulate_scalar_on(kernels::select().0, sc, on_sample)
+}
+
+/// [`simulate_scalar`] on the loop of `isa`.
+fn simulate_scalar_on(
+    isa: kernels::Isa,
+    sc: &Scenario,
+    on_sample: &mut dyn FnMut(&Sample),
+) -> Outcome {
+    with_law!(sc, |law| scalar_with(
+        isa,
+        law,
+        sc,
+        flat_gain(sc),
+        on_sample
+    ))
+}
+
+/// The status [`simulate_scalar`] stops with at the start `pose`, if it stops there
+/// (`None`: the first sample is recorded): what [`Scenario::check_start`] refuses.
+pub(crate) fn start_status(sc: &Scenario, pose: &Vector3<f64>) -> Option<Status> {
+    let p = landmark_map_xyt(pose, &sc.target);
+    let code = with_law!(sc, |law| {
+        let sp = step_params(law, sc);
+        let k1 = field(
+            &sp.field,
+            &sp.law,
+            sp.law.lane_gain(&sp.field, flat_gain(sc)),
+            p.x,
+            p.y,
+        );
+        status_code(&sp.field, p.x, p.y, &k1)
+    });
+    (code != RUNNING).then(|| Status::from_code(code as u8).unwrap_or(Status::NumericalFailure))
+}
+
+fn flat_gain(sc: &Scenario) -> [f64; 4] {
+    let m = sc.controller.gain().matrix();
+    [m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]]
+}
+
+fn scalar_with<L: LaneLaw>(
+    isa: kernels::Isa,
+    law: L,
+    sc: &Scenario,
+    k: [f64; 4],
+    on_sample: &mut dyn FnMut(&Sample),
+) -> Outcome {
+    let sp = step_params(law, sc);
+    let k = sp.law.lane_gain(&sp.field, k);
+    let q = sc.initial_state();
+    let (m, q, samples, stopped) =
+        kernels::scalar_kernel(isa)(&sp, k, [q[0], q[1], q[2], q[3]], on_sample);
+    let mut o = placeholder(sc);
+    o.samples = samples;
+    if samples == 0 {
+        o.status = stopped.unwrap_or(Status::NumericalFailure);
+        return o;
+    }
+    // As `run_block_with` assembles a lane's outcome.
+    o.final_pose = pose_from_landmark(&Point2::new(q[0], q[1]), q[2], &sc.target);
+    o.path_length = q[3];
+    let s = field(&sp.field, &sp.law, k, q[0], q[1]);
+    o.final_s = Vector2::new(s.gamma, s.delta);
+    o.final_error = Vector2::new(s.gamma - sp.field.gamma_star, s.delta - sp.field.delta_star);
+    o.peak_abs_u = Vector2::new(m.peak_u1, m.peak_u2);
+    o.min_range = m.min_range;
+    o.max_abs_bearing = m.max_abs_gamma;
+    (o.status, o.convergence_time) = match stopped {
+        Some(s) => (s, f64::NAN),
+        None if !m.inside_since.is_nan() => (Status::Converged, m.inside_since),
+        None => (Status::NotConverged, f64::NAN),
+    };
+    o
+}
+
+/// The running metrics of one trajectory, as a lane of [`LaneState`] carries them.
+#[derive(Clone, Copy)]
+struct Metrics {
+    peak_u1: f64,
+    peak_u2: f64,
+    min_range: f64,
+    max_abs_gamma: f64,
+    inside_since: f64,
+}
+
+/// The kernel of [`simulate_scalar`]: the metrics, the last recorded sample's state, the
+/// number of samples and the stop reason.
+type ScalarEnd = (Metrics, [f64; 4], usize, Option<Status>);
+
+type ScalarFn<L> = fn(&StepParams<L>, [f64; 4], [f64; 4], &mut dyn FnMut(&Sample)) -> ScalarEnd;
+
+/// One trajectory to the end or its first stop, with the expressions of `step_lanes`
+/// (metrics, stage 1) and `settle_stops` (the reason of a stop, its precedence).
+#[inline(always)]
+fn scalar_loop<L: LaneLaw>(
+    sp: &StepParams<L>,
+    k: [f64; 4],
+    mut q: [f64; 4],
+    on_sample: &mut dyn FnMut(&Sample),
+) -> ScalarEnd {
+    let p = &sp.field;
+    let tol2 = sp.tolerance * sp.tolerance;
+    let max = |a: f64, b: f64| if a > b { a } else { b };
+    let min = |a: f64, b: f64| if a < b { a } else { b };
+    let mut m = Metrics {
+        peak_u1: 0.0,
+        peak_u2: 0.0,
+        min_range: f64::INFINITY,
+        max_abs_gamma: 0.0,
+        inside_since: f64::NAN,
+    };
+    let mut last = q;
+    for step in 0..=sp.steps {
+        let k1 = field(p, &sp.law, k, q[0], q[1]);
+        let c1 = status_code(p, q[0], q[1], &k1);
+        if c1 != RUNNING {
+            return (m, last, step, Status::from_code(c1 as u8));
+        }
+        let t = step as f64 * sp.dt;
+        let (e0, e1) = (p.gamma_star - k1.gamma, p.delta_star - k1.delta);
+        let inside = e0.mul_add(e0, e1 * e1) < tol2;
+        m.inside_since = if inside {
+            min(m.inside_since, t)
+        } else {
+            f64::NAN
+        };
+        m.peak_u1 = max(k1.w1.abs(), m.peak_u1);
+        m.peak_u2 = max(k1.w2.abs(), m.peak_u2);
+        m.max_abs_gamma = max(k1.gamma.abs(), m.max_abs_gamma);
+        m.min_range = min(k1.delta, m.min_range);
+        last = q;
+        on_sample(&Sample {
+            step,
+            q,
+            s: [k1.gamma, k1.delta],
+            u: [-k1.w1, -k1.w2],
+        });
+        if out_of_range(&k1) {
+            return (m, q, step + 1, Some(Status::NumericalFailure));
+        }
+        if step == sp.steps {
+            break;
+        }
+        let s = rk4_stages(sp, k, q, &k1);
+        for j in 0..3 {
+            let c = status_code(p, s.at[j].0, s.at[j].1, &s.k[j]);
+            if c != RUNNING {
+                return (m, q, step + 1, Status::from_code(c as u8));
+            }
+        }
+        if !finite_state(&s) {
+            return (m, q, step + 1, Some(Status::NumericalFailure));
+        }
+        q = s.next;
+    }
+    (m, last, sp.steps + 1, None)
+}
+
 /// The instruction set the batch kernel dispatches to on this machine.
 pub fn simd_target() -> &'static str {
     kernels::select().1
+}
+
+/// Runs `f` with a cancel flag that another thread sets 50 ms later: the tests that a run of
+/// 10⁹ steps, which would take minutes, stops with [`EvsError::Cancelled`] once it is set.
+#[cfg(test)]
+pub(crate) fn cancel_mid_run<T>(f: impl FnOnce(&AtomicBool) -> T) -> T {
+    let flag = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            flag.store(true, Ordering::Relaxed);
+        });
+        f(&flag)
+    })
 }
 
 #[cfg(test)]
@@ -1597,10 +1885,11 @@ mod tests {
     #[test]
     fn a_stop_at_a_stage_point_on_the_domain_edge_is_named() {
         // Step 0's stage-4 range here is 1.5 m, the minimum, exactly by the kernel's fused
-        // arithmetic (a collision) and 1.5 m + 1 ulp by `simulate`'s (which converges).
+        // arithmetic (a collision) and 1.5 m + 1 ulp by unfused arithmetic (which converges).
         // `settle_stops` must redo the step with the kernel's arithmetic and name the
         // collision; before it shared the kernel's `stage_point` / `rk4_sum` it found no
-        // reason for the stop and the lane froze at its start (found in review).
+        // reason for the stop and the lane froze at its start (found in review). `simulate`
+        // runs the kernel's arithmetic and agrees.
         let c = Controller::new(
             1.0,
             Gain::diagonal(1.0, 17.1).unwrap(),
@@ -1618,13 +1907,282 @@ mod tests {
             1.5,
         )
         .unwrap();
-        assert_eq!(simulate(&sc).outcome.status, Status::Converged);
+        assert_eq!(simulate(&sc).outcome.status, Status::Collision);
         for gains in [
             BatchGains::Diagonal(&[1.0, 17.1]),
             BatchGains::Full(&[1.0, 0.0, 0.0, 17.1]),
         ] {
             let o = simulate_batch(&sc, &pose, gains, &BatchOptions::default()).unwrap()[0];
             assert_eq!((o.status, o.samples), (Status::Collision, 1), "{o:?}");
+        }
+    }
+
+    /// The instruction sets this CPU runs.
+    fn isas() -> Vec<kernels::Isa> {
+        #[allow(unused_mut)]
+        let mut v = vec![kernels::Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                v.push(kernels::Isa::Avx2);
+            }
+            if is_x86_feature_detected!("avx512f")
+                && is_x86_feature_detected!("avx512dq")
+                && is_x86_feature_detected!("avx512vl")
+            {
+                v.push(kernels::Isa::Avx512);
+            }
+        }
+        v
+    }
+
+    /// Runs rows `[x, y, θ]` with gains `[K₁₁, K₁₂, K₂₁, K₂₂]` of `sc` through the batch (the
+    /// diagonal rows as `BatchGains::Diagonal`, the others as `Full`) and through `simulate`
+    /// on every instruction set, and asserts that each row is `simulate` of its start to the
+    /// bit (`Debug` strings, NaN-safe), or, where `Scenario::new` refuses the start, a row
+    /// with no samples. Returns how often each status occurred.
+    fn assert_rows_are_simulate(
+        sc: &Scenario,
+        poses: &[f64],
+        gains: &[[f64; 4]],
+    ) -> std::collections::HashMap<Status, usize> {
+        let diag: Vec<usize> = (0..gains.len())
+            .filter(|&i| gains[i][1] == 0.0 && gains[i][2] == 0.0)
+            .collect();
+        let full: Vec<usize> = (0..gains.len()).filter(|i| !diag.contains(i)).collect();
+        let mut seen = std::collections::HashMap::new();
+        for isa in isas() {
+            let mut rows = vec![None; gains.len()];
+            for (idx, diagonal) in [(&diag, true), (&full, false)] {
+                if idx.is_empty() {
+                    continue;
+                }
+                let p: Vec<f64> = idx
+                    .iter()
+                    .flat_map(|&i| poses[3 * i..3 * i + 3].to_vec())
+                    .collect();
+                let g: Vec<f64> = idx
+                    .iter()
+                    .flat_map(|&i| {
+                        let k = gains[i];
+                        if diagonal {
+                            vec![k[0], k[3]]
+                        } else {
+                            k.to_vec()
+                        }
+                    })
+                    .collect();
+                let g = if diagonal {
+                    BatchGains::Diagonal(&g)
+                } else {
+                    BatchGains::Full(&g)
+                };
+                let out = simulate_batch_on(isa, sc, &p, g, &BatchOptions::default()).unwrap();
+                for (&i, o) in idx.iter().zip(out) {
+                    rows[i] = Some(o);
+                }
+            }
+            for (i, o) in rows.into_iter().map(Option::unwrap).enumerate() {
+                let k = gains[i];
+                let c = sc
+                    .controller
+                    .with_gain(Gain::new(Matrix2::new(k[0], k[1], k[2], k[3])).unwrap());
+                let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
+                let what = format!("{isa:?} row {i} pose {pose:?} k {k:?} dt {}", sc.dt);
+                match Scenario::new(
+                    sc.target,
+                    pose,
+                    c,
+                    sc.dt,
+                    sc.duration(),
+                    sc.tolerance,
+                    sc.min_range,
+                ) {
+                    Ok(row) => {
+                        let r = simulate_scalar_on(isa, &row, &mut |_| {});
+                        assert_eq!(format!("{o:?}"), format!("{r:?}"), "{what}");
+                        if isa == kernels::select().0 {
+                            let r = simulate(&row).outcome;
+                            assert_eq!(format!("{o:?}"), format!("{r:?}"), "{what}");
+                        }
+                    }
+                    Err(e) => {
+                        assert!(matches!(e, EvsError::OutOfDomain(_)), "{what}: {e}");
+                        assert_eq!(
+                            o.samples, 0,
+                            "{what}: a refused start must not be simulated"
+                        );
+                        assert_eq!(o.final_pose, pose, "{what}");
+                    }
+                }
+                *seen.entry(o.status).or_insert(0) += 1;
+            }
+        }
+        seen
+    }
+
+    #[test]
+    fn simulate_is_a_batch_row_to_the_bit() {
+        // `simulate` runs the kernel's arithmetic in one lane: every status and every number
+        // of a row equals it, under each law and on every instruction set.
+        let (poses, gains) = inputs(203);
+        let gains: Vec<[f64; 4]> = gains.chunks(4).map(|g| [g[0], g[1], g[2], g[3]]).collect();
+        for sc in [
+            scenario(8.0),
+            barrier_scenario(8.0, Some(1.6)),
+            barrier_scenario(8.0, None),
+        ] {
+            let seen = assert_rows_are_simulate(&sc, &poses, &gains);
+            assert!(seen.len() >= 3, "{seen:?}");
+        }
+    }
+
+    /// The example of a start with the target almost on the image plane (body x = 2⁻²³ m,
+    /// y = 9 m): a bearing γ = 7.5·10⁷ asks for |u₁| = 2.8·10¹⁵ m/s.
+    fn image_plane_scenario(pose_x: f64) -> Scenario {
+        let c = Controller::new(
+            1.0,
+            Gain::new(Matrix2::new(1.0, 0.5, 0.5, 1.0)).unwrap(),
+            Vector2::new(0.0, 1.0),
+        )
+        .unwrap();
+        Scenario::new(
+            Point2::new(0.0, 9.0),
+            Vector3::new(pose_x, 0.0, 0.0),
+            c,
+            0.125,
+            0.125,
+            1e-3,
+            0.0,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_target_on_the_image_plane_ends_as_simulate_says() {
+        // Its rates are round-off (`ṗ₁ = −u₁ + y u₂` cancels to x/δ · v₁ from 10¹⁵): the
+        // batch's fused arithmetic and `simulate`'s unfused one put the stage points on
+        // either side of x = 0 (not_converged at (−2e6, 2.6e6) against target_lost). Both
+        // now run the same arithmetic, and the first control, beyond `MAX_CONTROL`, ends
+        // the run after its first sample.
+        let sc = image_plane_scenario(-1.192092896e-07);
+        let r = simulate(&sc).outcome;
+        assert_eq!(
+            (r.status, r.samples),
+            (Status::NumericalFailure, 1),
+            "{r:?}"
+        );
+        assert!(r.peak_abs_u[0] > 1e15, "{r:?}");
+        assert_eq!(r.final_pose, sc.initial_pose);
+        let pose = [sc.initial_pose[0], 0.0, 0.0];
+        for isa in isas() {
+            let o = simulate_batch_on(
+                isa,
+                &sc,
+                &pose,
+                BatchGains::Scenario,
+                &BatchOptions::default(),
+            )
+            .unwrap()[0];
+            assert_eq!(format!("{o:?}"), format!("{r:?}"), "{isa:?}");
+        }
+    }
+
+    #[test]
+    fn a_control_beyond_the_bound_is_a_numerical_failure() {
+        // The paper's start under a gain of 10¹⁰: |u₁| ≈ 5·10¹⁰ at the first sample, recorded,
+        // then the run stops; 10⁸ (|u₁| ≈ 5·10⁸) stays below the bound and converges.
+        for (k, status, samples) in [
+            (1e10, Status::NumericalFailure, 1),
+            (1e8, Status::Converged, 101),
+        ] {
+            let c = Controller::new(1.0, Gain::diagonal(k, k).unwrap(), Vector2::new(0.0, 2.0))
+                .unwrap();
+            let sc = Scenario::new(
+                Point2::new(6.0, 3.0),
+                Vector3::zeros(),
+                c,
+                1e-8,
+                1e-6,
+                1e-3,
+                0.0,
+            )
+            .unwrap();
+            let r = simulate(&sc).outcome;
+            assert_eq!((r.status, r.samples), (status, samples), "{k:e}: {r:?}");
+            assert_eq!(
+                r.peak_abs_u[0] > MAX_CONTROL,
+                status == Status::NumericalFailure
+            );
+            let o = simulate_batch(
+                &sc,
+                &[0.0; 3],
+                BatchGains::Scenario,
+                &BatchOptions::default(),
+            )
+            .unwrap()[0];
+            assert_eq!(format!("{o:?}"), format!("{r:?}"), "{k:e}");
+        }
+    }
+
+    #[test]
+    fn starts_with_the_target_almost_on_the_image_plane_agree_with_simulate() {
+        // Seeded property: body x in [1e-9, 2e-8] (log-uniform), body y from 1e-10 to 20 m
+        // either side, any heading; full and diagonal gains, three steps dt, two minimum
+        // ranges, the proportional and the barrier law. Every row equals `simulate`.
+        let mut r = uniform(17);
+        let target = Point2::new(0.0, 9.0);
+        let n = 300;
+        let mut poses = Vec::new();
+        for _ in 0..n {
+            let x = 1e-9 * 20f64.powf(r());
+            let y = (if r() < 0.5 { -1.0 } else { 1.0 }) * 1e-10 * 2e11f64.powf(r());
+            let theta = std::f64::consts::TAU * (r() - 0.5);
+            let pose = crate::landmark::pose_from_landmark(&Point2::new(x, y), theta, &target);
+            poses.extend_from_slice(pose.as_slice());
+        }
+        let kinds: [[f64; 4]; 4] = [
+            [1.0, 0.5, 0.5, 1.0],
+            [1.0, 0.0, 0.0, 1.0],
+            [2.0, 0.0, 0.0, 0.3],
+            [0.5, 2.0, -2.0, 0.5],
+        ];
+        let gains: Vec<[f64; 4]> = (0..n).map(|i| kinds[i % kinds.len()]).collect();
+        let mut total = std::collections::HashMap::new();
+        for (dt, duration) in [(0.125, 0.125), (0.01, 0.3), (0.05, 2.0)] {
+            for min_range in [0.0, 0.1] {
+                let c = Controller::new(
+                    1.0,
+                    Gain::diagonal(1.0, 1.0).unwrap(),
+                    Vector2::new(0.0, 1.0),
+                )
+                .unwrap();
+                let c_barrier = c
+                    .with_barrier(crate::safe::SafeSet::from_fov(None, 1.0, min_range).unwrap())
+                    .unwrap();
+                for c in [c, c_barrier] {
+                    let sc = Scenario::new(
+                        target,
+                        Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2),
+                        c,
+                        dt,
+                        duration,
+                        1e-3,
+                        min_range,
+                    )
+                    .unwrap();
+                    for (s, k) in assert_rows_are_simulate(&sc, &poses, &gains) {
+                        *total.entry(s).or_insert(0) += k;
+                    }
+                }
+            }
+        }
+        for s in [
+            Status::NumericalFailure,
+            Status::TargetLost,
+            Status::NotConverged,
+        ] {
+            assert!(total.contains_key(&s), "no row ended {s:?}: {total:?}");
         }
     }
 
@@ -1683,6 +2241,27 @@ mod tests {
             simulate_batch(&sc, &[0.0; 6], BatchGains::Diagonal(&[1.0; 2]), &opts),
             Err(EvsError::Shape { .. })
         ));
+    }
+
+    #[test]
+    fn cancel_stops_a_trajectory_mid_run() {
+        // 10⁹ steps (the most a scenario takes), under each law's kernel.
+        for sc in [
+            scenario(1e7),
+            barrier_scenario(1e7, Some(1.6)),
+            barrier_scenario(1e7, None),
+        ] {
+            assert_eq!(sc.steps, 1_000_000_000);
+            let r = cancel_mid_run(|flag| {
+                let opts = BatchOptions {
+                    cancel: Some(flag),
+                    ..Default::default()
+                };
+                // The scenario's start converges, and its lanes run on.
+                simulate_batch(&sc, &[0.0; 6], BatchGains::Scenario, &opts)
+            });
+            assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
+        }
     }
 
     #[test]

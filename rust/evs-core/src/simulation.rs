@@ -13,7 +13,6 @@
 use crate::controller::{Controller, Law};
 use crate::error::{EvsError, Result, finite, nonnegative, positive};
 use crate::feature::{Features, feature_map};
-use crate::integrator::rk4_step_from;
 use crate::landmark::{landmark_map_xyt, pose_from_landmark};
 use nalgebra::{Point2, Vector2, Vector3, Vector4};
 
@@ -33,7 +32,7 @@ pub enum Status {
     TargetLost = 2,
     /// The range fell to `min_range` or below.
     Collision = 3,
-    /// The state or the control became non-finite.
+    /// The state or the control became non-finite, or the control exceeded [`MAX_CONTROL`].
     NumericalFailure = 4,
 }
 
@@ -179,56 +178,59 @@ impl Scenario {
                 at()
             )));
         }
-        let range = (p.x * p.x + p.y * p.y).sqrt();
-        if range <= self.min_range.max(RANGE_FLOOR) {
-            return Err(EvsError::OutOfDomain(format!(
-                "target is at the robot at the start: range = {range:?} <= min_range = {:?} ({})",
-                self.min_range,
-                at()
-            )));
-        }
-        if p.x <= 0.0 {
-            return Err(EvsError::OutOfDomain(format!(
-                "target is behind the camera at the start: body x = {:?} <= 0 ({})",
-                p.x,
-                at()
-            )));
-        }
-        let (_, s) = self
-            .observe(&Vector4::new(p.x, p.y, pose[2], 0.0))
-            .map_err(|_| {
-                EvsError::OutOfDomain(format!(
-                    "the features are not finite at the start ({})",
+        // The loop's own test of its first sample (`simulate` and the batch engine run the same
+        // arithmetic), so that a start is refused here exactly where a batch row stops there.
+        let range = p.x.mul_add(p.x, p.y * p.y).sqrt();
+        match crate::batch::start_status(self, pose) {
+            None => {}
+            Some(Status::Collision) => {
+                return Err(EvsError::OutOfDomain(format!(
+                    "target is at the robot at the start: range = {range:?} <= min_range = {:?} ({})",
+                    self.min_range,
                     at()
-                ))
-            })?;
-        if !(s[0].is_finite() && s[1].is_finite()) {
-            return Err(EvsError::OutOfDomain(format!(
-                "the features overflow at the start: s = [{:?}, {:?}] ({})",
-                s[0],
-                s[1],
-                at()
-            )));
+                )));
+            }
+            Some(Status::TargetLost) => {
+                return Err(EvsError::OutOfDomain(format!(
+                    "target is behind the camera at the start: body x = {:?} <= 0 ({})",
+                    p.x,
+                    at()
+                )));
+            }
+            Some(_) => {
+                let (s, u) = match self.observe(&Vector4::new(p.x, p.y, pose[2], 0.0)) {
+                    Ok((_, s)) => (s, self.controller.step_unchecked(&s)),
+                    Err(_) => (Vector2::repeat(f64::NAN), Vector2::repeat(f64::NAN)),
+                };
+                return Err(EvsError::OutOfDomain(format!(
+                    "the features or the control overflow at the start: s = [{:?}, {:?}], \
+                     u = [{:?}, {:?}] ({})",
+                    s[0],
+                    s[1],
+                    u[0],
+                    u[1],
+                    at()
+                )));
+            }
         }
-        if let Law::Barrier(b) = self.controller.law()
-            && !b.set().contains(&s)
-        {
+        if let Some(status) = self.outside_safe_set(&p) {
+            let Law::Barrier(b) = self.controller.law() else {
+                unreachable!("only the barrier law has a safe set")
+            };
             let set = b.set();
+            let s = feature_map(&p, self.controller.focal_length());
             return Err(EvsError::OutOfDomain(format!(
-                "the start is outside the barrier's safe set Ω = {{|γ| < {:?}, δ > {:?}}}: s = [{:?}, {:?}] ({})",
+                "the start is outside the barrier's safe set Ω = {{|γ| < {:?}, δ > {:?}}} \
+                 ({}): s = [{:?}, {:?}] ({})",
                 set.bearing_bound(),
                 set.min_range(),
+                if status == Status::TargetLost {
+                    "bearing"
+                } else {
+                    "range"
+                },
                 s[0],
                 s[1],
-                at()
-            )));
-        }
-        let u = self.controller.step_unchecked(&s);
-        if !(u[0].is_finite() && u[1].is_finite()) {
-            return Err(EvsError::OutOfDomain(format!(
-                "the control overflows at the start: u = [{:?}, {:?}] ({})",
-                u[0],
-                u[1],
                 at()
             )));
         }
@@ -320,6 +322,14 @@ impl Scenario {
 pub(crate) fn loop_rate(p: &Point2<f64>, u: &Vector2<f64>) -> LoopState {
     Vector4::new(-u[0] + p.y * u[1], -p.x * u[1], u[1], u[0].abs())
 }
+
+/// The largest control a run may record, in each input (`|u₁|` in m/s, `|u₂|` in rad/s): a
+/// sample whose control exceeds it is recorded and ends the run with
+/// [`Status::NumericalFailure`]. 10⁹ is three times the speed of light, and a thousand km/s
+/// in millimetres: no robot's command in any unit of length, only the mark of a loop that
+/// has left every physically meaningful range (a target almost on the image plane, `x → 0`,
+/// asks for `|u| ∝ (y/x)²`, and the rates that come from it are round-off).
+pub const MAX_CONTROL: f64 = 1e9;
 
 /// Ranges at or below this are a collision whatever `min_range` says: the bearing and the
 /// law are undefined at the target itself.
@@ -481,6 +491,10 @@ pub fn simulate(sc: &Scenario) -> Trajectory {
 }
 
 /// As [`simulate`], recording every `every`-th sample (and always the last one).
+///
+/// The loop is the batch engine's in one lane ([`crate::batch`]: the same field, stages,
+/// stopping rules and metrics, the same instruction-set independent arithmetic), so the
+/// outcome equals a batch row of the same start and gain to the bit.
 pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
     let every = every.max(1);
     let cap = sc.steps / every + 2;
@@ -492,55 +506,34 @@ pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
         landmark: Vec::with_capacity(2 * cap),
         outcome: OutcomeTracker::new(sc).out,
     };
-    let mut tracker = OutcomeTracker::new(sc);
-    let mut q = sc.initial_state();
-    let mut stopped = None;
-    let mut last_recorded = usize::MAX;
-    let mut pending: Option<(usize, Vector3<f64>, Point2<f64>, Features, Vector2<f64>)> = None;
-    for k in 0..=sc.steps {
-        let (p, s) = match sc.observe(&q) {
-            Ok(v) => v,
-            Err(status) => {
-                stopped = Some(status);
-                break;
-            }
-        };
-        let u = sc.controller.step_unchecked(&s);
-        if !(u[0].is_finite() && u[1].is_finite()) {
-            stopped = Some(Status::NumericalFailure);
-            break;
-        }
-        let t = k as f64 * sc.dt;
-        let pose = sc.world_pose(&q);
-        tracker.record(t, &pose, q[3], &s, &u);
-        if k % every == 0 {
-            push_row(&mut tr, t, &pose, &p, &s, &u);
-            last_recorded = k;
+    let mut pending = None;
+    let outcome = crate::batch::simulate_scalar(sc, &mut |x| {
+        if x.step % every == 0 {
+            push_sample(&mut tr, sc, x);
+            pending = None;
         } else {
-            pending = Some((k, pose, p, s, u));
+            pending = Some((x.step, x.q, x.s, x.u));
         }
-        if k == sc.steps {
-            break;
-        }
-        match rk4_step_from(|x| sc.closed_loop_rate(x), &q, loop_rate(&p, &u), sc.dt) {
-            Ok(next) if next.iter().all(|v| v.is_finite()) => q = next,
-            Ok(_) => {
-                stopped = Some(Status::NumericalFailure);
-                break;
-            }
-            Err(status) => {
-                stopped = Some(status);
-                break;
-            }
-        }
+    });
+    if let Some((step, q, s, u)) = pending {
+        let x = crate::batch::Sample { step, q, s, u };
+        push_sample(&mut tr, sc, &x);
     }
-    if let Some((k, q, p, s, u)) = pending {
-        if k != last_recorded && k + 1 == tracker.out.samples {
-            push_row(&mut tr, k as f64 * sc.dt, &q, &p, &s, &u);
-        }
-    }
-    tr.outcome = tracker.finish(stopped);
+    tr.outcome = outcome;
     tr
+}
+
+fn push_sample(tr: &mut Trajectory, sc: &Scenario, x: &crate::batch::Sample) {
+    let q = Vector4::from(x.q);
+    let p = Point2::new(x.q[0], x.q[1]);
+    push_row(
+        tr,
+        x.step as f64 * sc.dt,
+        &sc.world_pose(&q),
+        &p,
+        &Vector2::from(x.s),
+        &Vector2::from(x.u),
+    );
 }
 
 fn push_row(
