@@ -38,6 +38,7 @@ use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How an actuator limit is enforced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -299,6 +300,25 @@ pub fn simulate_real(
     index: u64,
     record_every: usize,
 ) -> RealRun {
+    run_real(sc, real, controller, seed, index, record_every, None)
+        .expect("no cancel flag, so the run cannot be cancelled")
+}
+
+/// How often (in steps) a running trajectory looks at the cancel flag: a relaxed load every
+/// 64 steps costs nothing measurable, and 64 steps of the real loop take microseconds.
+const CANCEL_POLL_STEPS: usize = 64;
+
+/// [`simulate_real`], stopping with [`EvsError::Cancelled`] within [`CANCEL_POLL_STEPS`]
+/// steps of `cancel` being set (a sweep's trajectories may be 10⁹ steps long).
+fn run_real(
+    sc: &Scenario,
+    real: &Realism,
+    controller: &Controller,
+    seed: u64,
+    index: u64,
+    record_every: usize,
+    cancel: Option<&AtomicBool>,
+) -> Result<RealRun> {
     let timing = real.timing();
     let mut rng = trajectory_rng(seed, index);
     let mut size_rng = real.baseline.map(|_| stream_rng(seed, index, 1));
@@ -340,6 +360,9 @@ pub fn simulate_real(
     let ibvs_goal = ibvs_desired(controller.desired(), lambda);
     let est_focal_px = real.calibration.focal_px(&real.camera);
     for k in 0..=sc.steps {
+        if k % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(EvsError::Cancelled);
+        }
         let t = k as f64 * sc.dt;
         // The truth at this sample.
         let p = Point2::new(q[0], q[1]);
@@ -502,12 +525,12 @@ pub fn simulate_real(
     if let Some(h) = history.as_mut() {
         h.outcome = outcome;
     }
-    RealRun {
+    Ok(RealRun {
         outcome,
         history,
         measured: measured_rows,
         target_path: target_rows,
-    }
+    })
 }
 
 /// The result of [`simulate_real`].
@@ -549,7 +572,6 @@ pub fn simulate_batch_real(
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<Outcome>> {
     use rayon::prelude::*;
-    use std::sync::atomic::Ordering;
     real.validate()?;
     let n = validate_poses(poses)?;
     let k = gain_rows(sc, gains, n)?;
@@ -574,8 +596,8 @@ pub fn simulate_batch_real(
                     // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
                     Some(status) => OutcomeTracker::new(&row).finish(Some(status)),
                     None => {
-                        simulate_real(&row, real, &controller, seed, first_index + i as u64, 0)
-                            .outcome
+                        let index = first_index + i as u64;
+                        run_real(&row, real, &controller, seed, index, 0, opts.cancel)?.outcome
                     }
                 };
                 if let Some(c) = opts.completed {
@@ -616,6 +638,36 @@ mod tests {
     fn run(real: &Realism, seed: u64) -> RealRun {
         let sc = paper();
         simulate_real(&sc, real, &sc.controller, seed, 0, 1)
+    }
+
+    #[test]
+    fn cancel_stops_a_realistic_trajectory_mid_run() {
+        // 10⁹ steps with a noisy camera, one row per thread: the flag is read inside the run.
+        let sc = Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            paper().controller,
+            0.01,
+            1e7,
+            1e-3,
+            0.0,
+        )
+        .unwrap();
+        let real = Realism {
+            camera: Camera {
+                pixel_noise: 1.0,
+                ..Camera::default()
+            },
+            ..Realism::default()
+        };
+        let r = crate::batch::cancel_mid_run(|flag| {
+            let opts = BatchOptions {
+                cancel: Some(flag),
+                ..Default::default()
+            };
+            simulate_batch_real(&sc, &real, &[0.0; 6], BatchGains::Scenario, 0, 0, &opts)
+        });
+        assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
     }
 
     #[test]

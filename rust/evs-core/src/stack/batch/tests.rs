@@ -307,6 +307,21 @@ fn bad_input_names_the_row() {
 }
 
 #[test]
+fn cancel_stops_a_trajectory_mid_run() {
+    // 10⁹ steps: the flag is read inside the run, not only between rows.
+    let sc = scenario(2e7);
+    let (poses, scalars) = inputs(2);
+    let r = crate::batch::cancel_mid_run(|flag| {
+        let opts = BatchOptions {
+            cancel: Some(flag),
+            ..Default::default()
+        };
+        simulate_stack_batch(&sc, &poses, StackGains::Scalar(&scalars), &opts)
+    });
+    assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
+}
+
+#[test]
 fn cancel_stops_and_progress_counts() {
     let sc = scenario(1.0);
     let (poses, scalars) = inputs(4);
