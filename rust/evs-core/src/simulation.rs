@@ -10,6 +10,9 @@
 //! as `d = p_w − R(θ) p`), and it needs no trigonometry inside the loop, which is what makes
 //! the batch engine fast.
 
+// `!(x < b)` is deliberate: it counts NaN as outside the bound.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::controller::{Controller, Law};
 use crate::error::{EvsError, Result, finite, nonnegative, positive};
 use crate::feature::{Features, feature_map};
@@ -183,7 +186,10 @@ impl Scenario {
         let range = p.x.mul_add(p.x, p.y * p.y).sqrt();
         match crate::batch::start_status(self, pose) {
             None => {}
-            Some(Status::Collision) => {
+            // At the robot is the clearer message for a start that is both.
+            Some(Status::Collision | Status::TargetLost)
+                if range <= self.min_range.max(RANGE_FLOOR) =>
+            {
                 return Err(EvsError::OutOfDomain(format!(
                     "target is at the robot at the start: range = {range:?} <= min_range = {:?} ({})",
                     self.min_range,
