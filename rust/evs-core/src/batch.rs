@@ -75,7 +75,7 @@ impl BatchOptions<'_> {
 /// The slices a stage's lane loop runs in (see `step_lanes`).
 const SLICES: usize = 8;
 const _: () = assert!(
-    LANES % (SLICES * crate::lanes::GROUP) == 0,
+    LANES.is_multiple_of(SLICES * crate::lanes::GROUP),
     "a slice is a whole number of passes"
 );
 
@@ -162,7 +162,7 @@ fn simulate_batch_on(
 }
 
 pub(crate) fn validate_poses(poses: &[f64]) -> Result<usize> {
-    if poses.is_empty() || poses.len() % 3 != 0 {
+    if poses.is_empty() || !poses.len().is_multiple_of(3) {
         return Err(EvsError::Shape {
             name: "initial_poses",
             got: format!("{} values", poses.len()),
@@ -257,8 +257,8 @@ impl Block {
             b.px[i] = p.x;
             b.py[i] = p.y;
             b.th[i] = pose[2];
-            for c in 0..4 {
-                b.k[c][i] = gains[j][c];
+            for (lane, g) in b.k.iter_mut().zip(gains[j]) {
+                lane[i] = g;
             }
         }
         b
@@ -1213,8 +1213,8 @@ fn run_block_with<L: LaneLaw>(
     let mut gains: LaneGains = [[0.0; LANES]; 4];
     for i in 0..LANES {
         let k = sp.law.lane_gain(&sp.field, [0, 1, 2, 3].map(|c| b.k[c][i]));
-        for c in 0..4 {
-            gains[c][i] = k[c];
+        for (lane, g) in gains.iter_mut().zip(k) {
+            lane[i] = g;
         }
     }
     let mut lanes = Box::new(Lanes::new(&b));

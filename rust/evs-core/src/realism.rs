@@ -19,6 +19,9 @@
 //! controller says; `Realism::baseline = Some(..)` runs the vision-only baseline of
 //! [`crate::baseline`] on the same sensors, noise and calibration instead.
 
+// `!(x > 0.0)` is deliberate: it refuses NaN along with the values it names.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::baseline::{
     Baseline, InteractionAt, ibvs_desired, ibvs_interaction_matrix,
     ibvs_interaction_matrix_inverse, ibvs_law,
@@ -338,7 +341,7 @@ fn run_real(
         s: Vec::new(),
         u: Vec::new(),
         landmark: Vec::new(),
-        outcome: tracker.clone().finish(None),
+        outcome: tracker.finish(None),
     });
     let mut measured_rows = Vec::new();
     let mut target_rows = Vec::new();
@@ -483,16 +486,16 @@ fn run_real(
         let p_w = motion.position(t, &p0);
         let pose = sc.world_pose_at(&q, &p_w);
         tracker.record(t, &pose, q[3], &s_true, &u);
-        if let Some(h) = history.as_mut() {
-            if k % record_every == 0 || k == sc.steps {
-                h.t.push(t);
-                h.pose.extend_from_slice(pose.as_slice());
-                h.s.extend_from_slice(s_true.as_slice());
-                h.u.extend_from_slice(u.as_slice());
-                h.landmark.extend_from_slice(&[p.x, p.y]);
-                measured_rows.extend_from_slice(measured.as_slice());
-                target_rows.extend_from_slice(&[p_w.x, p_w.y]);
-            }
+        if let Some(h) = history.as_mut()
+            && (k % record_every == 0 || k == sc.steps)
+        {
+            h.t.push(t);
+            h.pose.extend_from_slice(pose.as_slice());
+            h.s.extend_from_slice(s_true.as_slice());
+            h.u.extend_from_slice(u.as_slice());
+            h.landmark.extend_from_slice(&[p.x, p.y]);
+            measured_rows.extend_from_slice(measured.as_slice());
+            target_rows.extend_from_slice(&[p_w.x, p_w.y]);
         }
         if k == sc.steps {
             break;
