@@ -19,6 +19,9 @@
 //! controller says; `Realism::baseline = Some(..)` runs the vision-only baseline of
 //! [`crate::baseline`] on the same sensors, noise and calibration instead.
 
+// `!(x > 0.0)` is deliberate: it refuses NaN along with the values it names.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use crate::baseline::{
     Baseline, InteractionAt, ibvs_desired, ibvs_interaction_matrix,
     ibvs_interaction_matrix_inverse, ibvs_law,
@@ -38,6 +41,7 @@ use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How an actuator limit is enforced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -299,6 +303,25 @@ pub fn simulate_real(
     index: u64,
     record_every: usize,
 ) -> RealRun {
+    run_real(sc, real, controller, seed, index, record_every, None)
+        .expect("no cancel flag, so the run cannot be cancelled")
+}
+
+/// How often (in steps) a running trajectory looks at the cancel flag: a relaxed load every
+/// 64 steps costs nothing measurable, and 64 steps of the real loop take microseconds.
+const CANCEL_POLL_STEPS: usize = 64;
+
+/// [`simulate_real`], stopping with [`EvsError::Cancelled`] within [`CANCEL_POLL_STEPS`]
+/// steps of `cancel` being set (a sweep's trajectories may be 10⁹ steps long).
+fn run_real(
+    sc: &Scenario,
+    real: &Realism,
+    controller: &Controller,
+    seed: u64,
+    index: u64,
+    record_every: usize,
+    cancel: Option<&AtomicBool>,
+) -> Result<RealRun> {
     let timing = real.timing();
     let mut rng = trajectory_rng(seed, index);
     let mut size_rng = real.baseline.map(|_| stream_rng(seed, index, 1));
@@ -318,7 +341,7 @@ pub fn simulate_real(
         s: Vec::new(),
         u: Vec::new(),
         landmark: Vec::new(),
-        outcome: tracker.clone().finish(None),
+        outcome: tracker.finish(None),
     });
     let mut measured_rows = Vec::new();
     let mut target_rows = Vec::new();
@@ -340,6 +363,9 @@ pub fn simulate_real(
     let ibvs_goal = ibvs_desired(controller.desired(), lambda);
     let est_focal_px = real.calibration.focal_px(&real.camera);
     for k in 0..=sc.steps {
+        if k % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(EvsError::Cancelled);
+        }
         let t = k as f64 * sc.dt;
         // The truth at this sample.
         let p = Point2::new(q[0], q[1]);
@@ -460,16 +486,16 @@ pub fn simulate_real(
         let p_w = motion.position(t, &p0);
         let pose = sc.world_pose_at(&q, &p_w);
         tracker.record(t, &pose, q[3], &s_true, &u);
-        if let Some(h) = history.as_mut() {
-            if k % record_every == 0 || k == sc.steps {
-                h.t.push(t);
-                h.pose.extend_from_slice(pose.as_slice());
-                h.s.extend_from_slice(s_true.as_slice());
-                h.u.extend_from_slice(u.as_slice());
-                h.landmark.extend_from_slice(&[p.x, p.y]);
-                measured_rows.extend_from_slice(measured.as_slice());
-                target_rows.extend_from_slice(&[p_w.x, p_w.y]);
-            }
+        if let Some(h) = history.as_mut()
+            && (k % record_every == 0 || k == sc.steps)
+        {
+            h.t.push(t);
+            h.pose.extend_from_slice(pose.as_slice());
+            h.s.extend_from_slice(s_true.as_slice());
+            h.u.extend_from_slice(u.as_slice());
+            h.landmark.extend_from_slice(&[p.x, p.y]);
+            measured_rows.extend_from_slice(measured.as_slice());
+            target_rows.extend_from_slice(&[p_w.x, p_w.y]);
         }
         if k == sc.steps {
             break;
@@ -502,12 +528,12 @@ pub fn simulate_real(
     if let Some(h) = history.as_mut() {
         h.outcome = outcome;
     }
-    RealRun {
+    Ok(RealRun {
         outcome,
         history,
         measured: measured_rows,
         target_path: target_rows,
-    }
+    })
 }
 
 /// The result of [`simulate_real`].
@@ -549,7 +575,6 @@ pub fn simulate_batch_real(
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<Outcome>> {
     use rayon::prelude::*;
-    use std::sync::atomic::Ordering;
     real.validate()?;
     let n = validate_poses(poses)?;
     let k = gain_rows(sc, gains, n)?;
@@ -574,8 +599,8 @@ pub fn simulate_batch_real(
                     // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
                     Some(status) => OutcomeTracker::new(&row).finish(Some(status)),
                     None => {
-                        simulate_real(&row, real, &controller, seed, first_index + i as u64, 0)
-                            .outcome
+                        let index = first_index + i as u64;
+                        run_real(&row, real, &controller, seed, index, 0, opts.cancel)?.outcome
                     }
                 };
                 if let Some(c) = opts.completed {
@@ -616,6 +641,36 @@ mod tests {
     fn run(real: &Realism, seed: u64) -> RealRun {
         let sc = paper();
         simulate_real(&sc, real, &sc.controller, seed, 0, 1)
+    }
+
+    #[test]
+    fn cancel_stops_a_realistic_trajectory_mid_run() {
+        // 10⁹ steps with a noisy camera, one row per thread: the flag is read inside the run.
+        let sc = Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            paper().controller,
+            0.01,
+            1e7,
+            1e-3,
+            0.0,
+        )
+        .unwrap();
+        let real = Realism {
+            camera: Camera {
+                pixel_noise: 1.0,
+                ..Camera::default()
+            },
+            ..Realism::default()
+        };
+        let r = crate::batch::cancel_mid_run(|flag| {
+            let opts = BatchOptions {
+                cancel: Some(flag),
+                ..Default::default()
+            };
+            simulate_batch_real(&sc, &real, &[0.0; 6], BatchGains::Scenario, 0, 0, &opts)
+        });
+        assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
     }
 
     #[test]
