@@ -71,6 +71,8 @@
 //! no_std build, where they do.
 
 #![cfg_attr(not(feature = "std"), no_std)]
+// `!(x > 0.0)` is written on purpose throughout: unlike `x <= 0.0` it also refuses NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 // The error type carries `String` messages, so even the no_std build needs `alloc`.
 extern crate alloc;

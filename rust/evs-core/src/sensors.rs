@@ -44,14 +44,14 @@ impl Camera {
         positive("camera.focal_mm", self.focal_mm)?;
         positive("camera.pixels_per_mm", self.pixels_per_mm)?;
         nonnegative("camera.pixel_noise", self.pixel_noise)?;
-        if let Some(fov) = self.fov {
-            if !(fov > 0.0 && fov < std::f64::consts::PI) {
-                return Err(EvsError::invalid(
-                    "camera.fov",
-                    fov,
-                    "must lie in (0, π) rad",
-                ));
-            }
+        if let Some(fov) = self.fov
+            && !(fov > 0.0 && fov < std::f64::consts::PI)
+        {
+            return Err(EvsError::invalid(
+                "camera.fov",
+                fov,
+                "must lie in (0, π) rad",
+            ));
         }
         finite("camera.offset[0]", self.offset.x)?;
         finite("camera.offset[1]", self.offset.y)?;
