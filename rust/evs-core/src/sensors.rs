@@ -5,7 +5,40 @@
 //! Frames: the body frame of `crate::landmark` (`x` forward, `y` left). The sonar ring is
 //! centred on the body origin; the camera may sit at `offset` from it, looking along `+x`.
 
-use crate::error::{EvsError, Result, finite, nonnegative, positive};
+use crate::error::{EvsError, Result, finite, nonnegative};
+
+/// The largest noise standard deviation a sensor takes: `σ z` stays finite for every draw
+/// `|z| < 64` of the standard normal (whose draws never come near that).
+pub const MAX_NOISE: f64 = f64::MAX / 64.0;
+
+/// `Ok(x)` if `x` is finite and a normal float `>= f64::MIN_POSITIVE` (≈ 2.2e-308): a scale
+/// the sensor model divides by or multiplies with, where a subnormal value overflows the
+/// reading or loses its digits.
+fn normal(name: &'static str, x: f64) -> Result<f64> {
+    if x.is_finite() && x >= f64::MIN_POSITIVE {
+        Ok(x)
+    } else {
+        Err(EvsError::invalid(
+            name,
+            x,
+            "must be finite and >= 2.2250738585072014e-308 (a normal float: the model divides \
+             by it, and a subnormal or zero value overflows the reading)",
+        ))
+    }
+}
+
+/// `Ok(σ)` for a noise standard deviation in `[0, MAX_NOISE]`.
+fn noise(name: &'static str, sigma: f64) -> Result<f64> {
+    nonnegative(name, sigma)?;
+    if sigma > MAX_NOISE {
+        return Err(EvsError::invalid(
+            name,
+            sigma,
+            "must be <= f64::MAX / 64 (≈ 2.8e306): the noise σ z would overflow the reading",
+        ));
+    }
+    Ok(sigma)
+}
 use nalgebra::{Point2, Vector2};
 
 /// A pinhole camera: focal length `f` in mm, `pixels_per_mm` on the sensor, additive Gaussian
@@ -41,9 +74,11 @@ impl Default for Camera {
 
 impl Camera {
     pub fn validate(&self) -> Result<()> {
-        positive("camera.focal_mm", self.focal_mm)?;
-        positive("camera.pixels_per_mm", self.pixels_per_mm)?;
-        nonnegative("camera.pixel_noise", self.pixel_noise)?;
+        normal("camera.focal_mm", self.focal_mm)?;
+        normal("camera.pixels_per_mm", self.pixels_per_mm)?;
+        // The reading is f_px · y / x: the product must be a normal float as well.
+        normal("camera.focal_mm * camera.pixels_per_mm", self.focal_px())?;
+        noise("camera.pixel_noise", self.pixel_noise)?;
         if let Some(fov) = self.fov
             && !(fov > 0.0 && fov < std::f64::consts::PI)
         {
@@ -117,7 +152,7 @@ impl Default for Sonar {
 
 impl Sonar {
     pub fn validate(&self) -> Result<()> {
-        positive("sonar.speed_of_sound", self.speed_of_sound)?;
+        normal("sonar.speed_of_sound", self.speed_of_sound)?;
         nonnegative("sonar.ring_radius", self.ring_radius)?;
         if !(self.beam_width > 0.0 && self.beam_width <= std::f64::consts::TAU) {
             return Err(EvsError::invalid(
@@ -126,8 +161,17 @@ impl Sonar {
                 "must lie in (0, 2π] rad",
             ));
         }
-        nonnegative("sonar.range_noise", self.range_noise)?;
-        nonnegative("sonar.range_resolution", self.range_resolution)?;
+        noise("sonar.range_noise", self.range_noise)?;
+        if self.range_resolution != 0.0 {
+            normal("sonar.range_resolution", self.range_resolution).map_err(|_| {
+                EvsError::invalid(
+                    "sonar.range_resolution",
+                    self.range_resolution,
+                    "must be 0 (no quantization) or finite and >= 2.2250738585072014e-308 (a \
+                     normal float: l / range_resolution overflows for a subnormal step)",
+                )
+            })?;
+        }
         if !(self.max_range > 0.0) {
             return Err(EvsError::invalid(
                 "sonar.max_range",
@@ -151,7 +195,9 @@ impl Sonar {
 
     /// A time of flight `t = 2 l / c` (eq. 2) for the body-frame target `p`, with
     /// `l = δ − r + range_noise · z` quantized to `range_resolution`; `None` when there is no
-    /// valid echo (outside every beam, beyond `max_range`, or `l < r`).
+    /// valid echo (outside every beam, beyond `max_range`, or `l < r`). A step finer than
+    /// `l`'s own resolution (`|l| / step ≥ 2⁵²`, where every float is already a whole number
+    /// of steps) leaves `l` as it is.
     pub fn read(&self, p: &Point2<f64>, z: f64) -> Option<f64> {
         let delta = (p.x * p.x + p.y * p.y).sqrt();
         let l_true = delta - self.ring_radius;
@@ -161,7 +207,10 @@ impl Sonar {
         }
         let mut l = l_true + self.range_noise * z;
         if self.range_resolution > 0.0 {
-            l = (l / self.range_resolution).round() * self.range_resolution;
+            let steps = l / self.range_resolution;
+            if steps.abs() < 4503599627370496.0 {
+                l = steps.round() * self.range_resolution;
+            }
         }
         Some(2.0 * l / self.speed_of_sound)
     }
@@ -185,10 +234,10 @@ impl Calibration {
 
     pub fn validate(&self) -> Result<()> {
         if let Some(f) = self.focal_mm {
-            positive("calibration.focal_mm", f)?;
+            normal("calibration.focal_mm", f)?;
         }
         if let Some(c) = self.speed_of_sound {
-            positive("calibration.speed_of_sound", c)?;
+            normal("calibration.speed_of_sound", c)?;
         }
         if let Some(r) = self.ring_radius {
             nonnegative("calibration.ring_radius", r)?;
@@ -299,6 +348,95 @@ mod tests {
         assert_eq!(t * sonar.speed_of_sound / 2.0, 2.0);
         let t = sonar.read(&Point2::new(2.0, 0.0), 0.7).unwrap(); // noise 0.7 σ = 0: exact
         assert_eq!(t, 4.0 / 343.0);
+    }
+
+    #[test]
+    fn scales_that_overflow_the_model_are_refused() {
+        // A subnormal step: l / step overflowed, and the run measured an infinite range.
+        let sonar = |f: fn(&mut Sonar)| {
+            let mut s = Sonar::default();
+            f(&mut s);
+            s.validate()
+        };
+        let named = |r: Result<()>, name: &str, value: &str| {
+            let e = r.unwrap_err().to_string();
+            assert!(e.starts_with(&format!("invalid {name} = {value}:")), "{e}");
+        };
+        named(
+            sonar(|s| s.range_resolution = 2.2e-311),
+            "sonar.range_resolution",
+            "2.2e-311",
+        );
+        named(
+            sonar(|s| s.range_resolution = -0.01),
+            "sonar.range_resolution",
+            "-0.01",
+        );
+        named(
+            sonar(|s| s.speed_of_sound = 5e-324),
+            "sonar.speed_of_sound",
+            "5e-324",
+        );
+        named(
+            sonar(|s| s.range_noise = 1e308),
+            "sonar.range_noise",
+            "1e308",
+        );
+        assert!(sonar(|s| s.range_resolution = 0.0).is_ok());
+        assert!(sonar(|s| s.range_resolution = f64::MIN_POSITIVE).is_ok());
+        assert!(sonar(|s| s.range_noise = MAX_NOISE).is_ok());
+        let camera = |f: fn(&mut Camera)| {
+            let mut c = Camera::default();
+            f(&mut c);
+            c.validate()
+        };
+        named(camera(|c| c.focal_mm = 5e-324), "camera.focal_mm", "5e-324");
+        named(
+            camera(|c| c.pixels_per_mm = 1e-310),
+            "camera.pixels_per_mm",
+            "1e-310",
+        );
+        named(
+            camera(|c| (c.focal_mm, c.pixels_per_mm) = (1e200, 1e200)),
+            "camera.focal_mm * camera.pixels_per_mm",
+            "inf",
+        );
+        named(
+            camera(|c| (c.focal_mm, c.pixels_per_mm) = (1e-200, 1e-200)),
+            "camera.focal_mm * camera.pixels_per_mm",
+            "0.0",
+        );
+        named(
+            camera(|c| c.pixel_noise = 1e308),
+            "camera.pixel_noise",
+            "1e308",
+        );
+        let cal = Calibration {
+            speed_of_sound: Some(1e-320),
+            ..Default::default()
+        };
+        named(cal.validate(), "calibration.speed_of_sound", "1e-320");
+    }
+
+    #[test]
+    fn the_finest_steps_read_finite_ranges() {
+        // The smallest normal step, at ranges up to 1e150 m: l / step overflows from l ≈ 4 m
+        // on; the reading is then l itself (already a whole number of steps).
+        let sonar = Sonar {
+            range_resolution: f64::MIN_POSITIVE,
+            ..Sonar::default()
+        };
+        for x in [1e-100, 1e-3, 1.0, 5.0, 1e150] {
+            let t = sonar.read(&Point2::new(x, 0.0), 0.0).unwrap();
+            assert_eq!(t, 2.0 * x / 343.0, "{x}");
+        }
+        // A coarse step still quantizes: 2.0000048 m on a 1 cm grid reads 2 m.
+        let coarse = Sonar {
+            range_resolution: 0.01,
+            ..Sonar::default()
+        };
+        let t = coarse.read(&Point2::new(2.0, 0.0044), 0.0).unwrap();
+        assert_eq!(t * 343.0 / 2.0, 2.0);
     }
 
     #[test]
