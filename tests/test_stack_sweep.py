@@ -405,15 +405,14 @@ def test_bad_input(poses, gains, sc, exc, match):
 
 
 def test_a_gain_row_the_core_refuses_is_named_up_front():
-    # The core refuses (1, 1e-20) (its smallest eigenvalue is below 1e-14 of the largest
-    # entry) only when that row's chunk runs, naming the row within the chunk; the sweep
-    # names it by its index in gains before any chunk runs.
+    # The core refuses diag(1, -1e-20, 1, 1) when that row's chunk runs; the sweep names it by
+    # its index in gains before any chunk runs.
     poses = np.tile(PLANAR.initial_pose, (12, 1))
     gains = np.ones((12, 4))
-    gains[9] = (1.0, 1e-20, 1.0, 1.0)
+    gains[9] = (1.0, -1e-20, 1.0, 1.0)
     with pytest.raises(
         evs.InvalidParameterError,
-        match=r"^invalid gains\[9\] = \[1\.0, 1e-20, 1\.0, 1\.0\]: must be positive definite",
+        match=r"^invalid gains\[9\] = \[1\.0, -1e-20, 1\.0, 1\.0\]: must be positive definite",
     ) as info:
         evs.sweep(PLANAR, poses, gains, chunk_size=4, progress=False)
     assert "trajectories" not in str(info.value) and "row 1" not in str(info.value)
@@ -432,11 +431,9 @@ def _core_accepts(sc: StackScenario, gain: np.ndarray) -> bool:
     return True
 
 
-def _python_accepts(gain: np.ndarray) -> bool:
-    from evs._sweep import _check_stack_gain_rows
-
+def _sweep_accepts(sc: StackScenario, gain: np.ndarray) -> bool:
     try:
-        _check_stack_gain_rows(gain[None])
+        evs.sweep(sc, np.array([sc.initial_pose]), gain[None], progress=False)
     except evs.InvalidParameterError:
         return False
     return True
@@ -444,10 +441,11 @@ def _python_accepts(gain: np.ndarray) -> bool:
 
 @pytest.mark.parametrize("form", ["scalar", "diagonal", "full"])
 def test_gain_row_check_is_the_cores(form):
-    # Rows on both sides of the core's relative 1e-14 floor, scaled up and down, with
-    # antisymmetric parts (which do not count): Python and the core agree on every one.
+    # Rows positive definite exactly when low > 0 (the symmetric part is diag(1, low, 0.5, 1)
+    # times the scale), scaled down and up, with antisymmetric parts (which do not count):
+    # the sweep's up-front check, the batch engine and that verdict agree on every one.
     sc = PLANAR.replace(duration=0.02)
-    rows = []
+    rows, expected = [], []
     for low in (-1.0, 0.0, 1e-20, 5e-15, 9e-15, 1.2e-14, 2e-14, 1e-13, 1e-3, 1.0):
         for scale in (1e-200, 1.0, 1e150):
             d = scale * np.array([1.0, low, 0.5, 1.0])
@@ -457,11 +455,11 @@ def test_gain_row_check_is_the_cores(form):
                 rows.append(d)
             else:
                 rows.append(np.diag(d) + scale * 3.0 * (np.eye(4, k=1) - np.eye(4, k=-1)))
-    verdicts = [(_python_accepts(g), _core_accepts(sc, g)) for g in rows]
-    assert all(py == core for py, core in verdicts), [
-        (g.tolist(), v) for g, v in zip(rows, verdicts) if v[0] != v[1]
+            expected.append(low > 0)
+    verdicts = [(_sweep_accepts(sc, g), _core_accepts(sc, g)) for g in rows]
+    assert verdicts == [(e, e) for e in expected], [
+        (g.tolist(), v) for g, v, e in zip(rows, verdicts, expected) if v != (e, e)
     ]
-    assert any(py for py, _ in verdicts) and not all(py for py, _ in verdicts)
 
 
 def test_checkpoint_manifest_is_standard_json_with_an_infinite_max_condition(tmp_path):

@@ -27,6 +27,9 @@ __all__ = [
     "CancelToken",
     "Realism",
     "batch_simulate",
+    "check_pose_rows",
+    "check_gain_rows",
+    "check_actuation",
     "simd_target",
     "Stack",
     "StackScenario",
@@ -200,6 +203,20 @@ def batch_simulate(
     """N closed loops from `poses` (N, 3) with gains (N, 2) diagonal or (N, 2, 2), or the
     scenario's; one row of outcome metrics each. GIL released, rayon over `workers` threads."""
 
+def check_pose_rows(
+    scenario: Scenario | StackScenario, poses: _Array, first_index: int = 0
+) -> None:
+    """Raises InvalidParameterError naming the first row of `poses` that the scenario's batch
+    engine refuses, as `initial_poses[first_index + i]`, and how many are refused: non-finite
+    entries, a spatial rotation vector whose norm overflows. Starts outside the domain pass."""
+
+def check_gain_rows(
+    scenario: Scenario | StackScenario, gains: _Array, first_index: int = 0
+) -> None:
+    """Raises InvalidParameterError naming the first gain row that is not finite or not
+    positive definite (the core's one criterion), as `gains[first_index + i]`, and how many
+    are. `gains` as the scenario's batch function takes them."""
+
 def simd_target() -> str:
     """The vector instruction set the batch kernel dispatches to on this machine."""
 
@@ -344,6 +361,12 @@ def stack_batch_simulate(
     *,
     workers: int | None = None,
     cancel: CancelToken | None = None,
+    first_index: int = 0,
 ) -> _StackBatch:
     """N closed loops of a stack from `poses` (N, d) with gains (N,), (N, k), (N, k, k) or the
-    scenario's; one row of outcome metrics each. GIL released, rayon over `workers` threads."""
+    scenario's; one row of outcome metrics each. GIL released, rayon over `workers` threads.
+    A bad row is named by its index in the sweep, `first_index` + its index here."""
+
+def check_actuation(space: str, actuation: _Array) -> None:
+    """Refuses a custom robot's M (twist_dim, m) that is malformed, not finite or not of full
+    column rank (judged with each column scaled to unit size: any units, any magnitude)."""

@@ -49,7 +49,7 @@ def default_chunk_size(n: int) -> int:
 
 
 def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.ndarray:
-    """An input array of shape (N, *trail) for one of ``shapes``: float64, C-contiguous, finite."""
+    """An input array of shape (N, *trail) for one of ``shapes``: float64, C-contiguous."""
     expected = " or ".join(str(("N", *t)).replace("'", "") for t in shapes)
     if isinstance(value, np.ndarray):
         if value.dtype != np.float64:
@@ -70,61 +70,7 @@ def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.nda
         raise ShapeError(f"{name} has shape {arr.shape}, expected {expected}")
     if len(arr) == 0:
         raise InvalidParameterError(f"{name} has no rows (N = 0): nothing to simulate")
-    bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
-    if bad.any():
-        i = int(np.argmax(bad))
-        raise InvalidParameterError(
-            f"invalid {name}[{i}] = {arr[i].tolist()}: must be finite ({int(bad.sum())} row(s) are not)"
-        )
-    return arr
-
-
-def _check_gain_rows(gains: np.ndarray) -> None:
-    """Positive definiteness, vectorized, with the core's criterion (`Gain::new`: Sylvester on
-    the symmetric part, with a relative floor), so bad rows are named before any work starts."""
-    if gains.ndim == 2:
-        a, b, d = gains[:, 0], np.zeros(len(gains)), gains[:, 1]
-        scale = np.maximum(np.abs(a), np.abs(d))
-    else:
-        a, b, d = gains[:, 0, 0], 0.5 * (gains[:, 0, 1] + gains[:, 1, 0]), gains[:, 1, 1]
-        scale = np.abs(gains).reshape(len(gains), -1).max(axis=1)
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        # Scaled first, so that huge but positive-definite gains do not overflow to inf - inf.
-        an, bn, dn = a / scale, b / scale, d / scale
-        ok = (a > 0) & (an * dn - bn * bn > 1e-14)
-    if not ok.all():
-        i = int(np.argmin(ok))
-        raise InvalidParameterError(
-            f"invalid gains[{i}] = {gains[i].tolist()}: must be positive definite (x^T K x > 0 for all x != 0)"
-            f" ({int((~ok).sum())} row(s) are not)"
-        )
-
-
-def _check_stack_gain_rows(gains: np.ndarray) -> None:
-    """A stack's gain rows (scalars K = k I, diagonals or matrices), positive definite with
-    the core's criterion (`check_gain` of ``evs_core::stack``: K scaled by its largest
-    |entry|, the smallest eigenvalue of the symmetric part above 1e-14), so that a bad row is
-    named by its index in ``gains`` before any chunk runs."""
-    flat = gains.reshape(len(gains), -1)
-    scale = np.abs(flat).max(axis=1)
-    unit = np.where(scale > 0, scale, 1.0)
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        if gains.ndim <= 2:
-            # Diagonal: the eigenvalues of K / scale are its entries divided by the scale.
-            low = (flat / unit[:, None]).min(axis=1)
-        else:
-            sym = 0.5 * (
-                gains / unit[:, None, None] + np.swapaxes(gains / unit[:, None, None], 1, 2)
-            )
-            low = np.linalg.eigvalsh(sym)[:, 0]
-    ok = (scale > 0) & (low > 1e-14)
-    if not ok.all():
-        i = int(np.argmin(ok))
-        raise InvalidParameterError(
-            f"invalid gains[{i}] = {gains[i].tolist()}: must be positive definite (x^T K x > 0 for all x != 0;"
-            f" the smallest eigenvalue of its symmetric part above 1e-14 times its largest |entry|)"
-            f" ({int((~ok).sum())} row(s) are not)"
-        )
+    return arr  # finiteness and each row's domain: the core's, in _prepare
 
 
 def _fingerprint(value: Input) -> dict[str, Any]:
@@ -172,8 +118,10 @@ def _prepare(
             f"{name} got a {other} sampler ({type(value).__name__}); use evs.samplers' {'pose' if kind is PoseSampler else 'gain'} samplers"
         )
     arr = _as_rows(name, value, shapes)
-    if kind is GainSampler:
-        (_check_stack_gain_rows if stack else _check_gain_rows)(arr)
+    # Every row the engine would refuse, named by its index before any chunk runs (the core's
+    # criteria: finite poses, rotations that do not overflow, positive-definite gains).
+    check = _core.check_gain_rows if kind is GainSampler else _core.check_pose_rows
+    check(scenario._core_scenario, np.require(arr, np.float64, ["C", "A"]))
     return arr
 
 
@@ -253,12 +201,14 @@ def _batch(
 ) -> dict[str, np.ndarray]:
     if isinstance(sc, StackScenario):
         cols = _core.stack_batch_simulate(
-            sc._core_scenario, poses, gains, workers=workers, cancel=cancel
+            sc._core_scenario, poses, gains, workers=workers, cancel=cancel, first_index=first_index
         )
         cols["end_time"] = _stack_end_time(cols["steps_run"], sc.dt)
         return cols
-    if sc.realism is None:
-        return _core.batch_simulate(sc._core_scenario, poses, gains, workers=workers, cancel=cancel)
+    if sc.realism is None:  # first_index: rows are named by their index in the sweep
+        return _core.batch_simulate(
+            sc._core_scenario, poses, gains, workers=workers, cancel=cancel, first_index=first_index
+        )
     # Row j of the chunk is trajectory first_index + j: its noise stream is (seed, that index).
     return _core.batch_simulate(
         sc._core_scenario,

@@ -65,6 +65,8 @@ def _range(
         ) from None
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
         raise InvalidParameterError(f"invalid {name} = {value!r}: must be finite with low <= high")
+    if not math.isfinite(hi - lo):  # low + (high - low) u would draw inf and nan
+        raise InvalidParameterError(f"invalid {name} = {value!r}: high - low overflows")
     if positive and lo <= 0:
         raise InvalidParameterError(f"invalid {name} = {value!r}: must be > 0")
     if nonneg and lo < 0:

@@ -122,16 +122,13 @@ class Robot:
         if m.ndim == 1:
             m = m.reshape(-1, 1)  # a single input: one column
         n = _TWIST_DIM[space]
-        if m.ndim != 2 or m.shape[0] != n or not 1 <= m.shape[1] <= n:
+        if m.ndim != 2:
             raise ShapeError(
-                f"actuation has shape {m.shape}, expected ({n}, m) with 1 <= m <= {n} for a {space} robot"
+                f"actuation has shape {m.shape}, expected ({n}, m) with 1 <= m <= {n} "
+                f"for a {space} robot"
             )
-        if not np.all(np.isfinite(m)):
-            raise InvalidParameterError(f"invalid actuation = {m.tolist()}: must be finite")
-        if np.linalg.matrix_rank(m) < m.shape[1]:
-            raise InvalidParameterError(
-                f"invalid actuation = {m.tolist()}: singular (its columns are not independent; M must have full column rank)"
-            )
+        # Shape, finiteness and full column rank (scale-invariant): the core's checks.
+        _core.check_actuation(space, np.ascontiguousarray(m))
         set_(self, "actuation", _nested(m))
 
     @classmethod

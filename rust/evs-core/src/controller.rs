@@ -16,24 +16,12 @@ use nalgebra::{Matrix2, Vector2};
 pub struct Gain(Matrix2<f64>);
 
 impl Gain {
+    /// `K` if its entries are finite and it is positive definite by [`is_positive_definite`].
     pub fn new(k: Matrix2<f64>) -> Result<Self> {
-        if !k.iter().all(|v| v.is_finite()) {
-            return Err(EvsError::invalid("gain", fmt_matrix(&k), "must be finite"));
+        match gain_fault(&k) {
+            Some(why) => Err(EvsError::invalid("gain", fmt_matrix(&k), why)),
+            None => Ok(Gain(k)),
         }
-        // Sylvester's criterion on the symmetric part, scaled to unit size first so that gains
-        // of any magnitude are judged alike; the tiny floor keeps gains whose two decay rates
-        // differ by more than round-off can resolve out of the "positive definite" class.
-        let scale = k.abs().max();
-        let unit = k / scale;
-        let sym = (unit + unit.transpose()) * 0.5;
-        if !(scale > 0.0 && sym[(0, 0)] > 0.0 && sym.determinant() > 1e-14) {
-            return Err(EvsError::invalid(
-                "gain",
-                fmt_matrix(&k),
-                "must be positive definite (xᵀKx > 0 for all x ≠ 0)",
-            ));
-        }
-        Ok(Gain(k))
     }
 
     /// `K = diag(k₁, k₂)` with both entries > 0.
@@ -47,6 +35,129 @@ impl Gain {
     pub fn matrix(&self) -> &Matrix2<f64> {
         &self.0
     }
+}
+
+/// The reason a finite-or-not 2×2 gain is refused, by [`Gain::new`]'s criterion.
+fn gain_fault(k: &Matrix2<f64>) -> Option<&'static str> {
+    if !k.iter().all(|v| v.is_finite()) {
+        Some("must be finite")
+    } else if !is_positive_definite_2(k) {
+        Some("must be positive definite (xᵀKx > 0 for all x ≠ 0)")
+    } else {
+        None
+    }
+}
+
+/// Checks rows of 2×2 gains by [`Gain::new`]'s criterion: `width` 2 (diagonals `[k₁, k₂]`)
+/// or 4 (matrices, row-major). Errors naming the first bad row as `gains[first_index + i]`
+/// and how many are bad ([`EvsError::InvalidRows`]).
+pub fn check_gain_rows(gains: &[f64], width: usize, first_index: usize) -> Result<()> {
+    crate::error::check_rows("gains", gains, width, first_index, |r| {
+        let k = if width == 2 {
+            Matrix2::new(r[0], 0.0, 0.0, r[1])
+        } else {
+            Matrix2::new(r[0], r[1], r[2], r[3])
+        };
+        gain_fault(&k).map_or(Ok(()), |why| Err(why.into()))
+    })
+}
+
+/// Whether a finite 2×2 `K` is positive definite: [`is_positive_definite`] with `k = 2`.
+fn is_positive_definite_2(k: &Matrix2<f64>) -> bool {
+    is_positive_definite(2, |i, j| k[(i, j)], &mut [0.0; 4])
+}
+
+/// Whether the finite `n × n` matrix `K` (`entry(i, j)`) is positive definite, `xᵀ K x > 0` for
+/// all `x ≠ 0`: the criterion of every gain of the crate ([`Gain`], the stacks' k × k gains).
+///
+/// It is judged on the symmetric part `S = (K + Kᵀ)/2`: every diagonal entry must be > 0, and
+/// `C = P⁻¹ S P⁻¹`, with `P = diag(2^pᵢ)` the powers of two that bring `C`'s diagonal into
+/// `[1, 4)`, must have a square-root-free Cholesky factorization `C = L D Lᵀ` with every pivot
+/// of `D` > 0. The congruence keeps definiteness and is exact (powers of two), so the test is
+/// exact up to the rounding of the factorization of `C`, whose entries are below 4 in size: a
+/// matrix within a few ulps of singular (relative to its own scale) may go either way, none
+/// other, whatever the magnitude of its entries (`diag(1e300, 1e-300)` is positive definite,
+/// `[[1, 1], [1, 1]]` is not). `scratch` holds `n²` values.
+pub fn is_positive_definite(
+    n: usize,
+    entry: impl Fn(usize, usize) -> f64,
+    scratch: &mut [f64],
+) -> bool {
+    let c = &mut scratch[..n * n];
+    for i in 0..n {
+        let a = entry(i, i);
+        if !(a > 0.0 && a.is_finite()) {
+            return false;
+        }
+        c[i * n + i] = a; // scaled once the off-diagonal entries are, which need its exponent
+    }
+    let half_exponent = |a: f64| binary_exponent(a).div_euclid(2);
+    for i in 0..n {
+        let pi = half_exponent(c[i * n + i]);
+        for j in 0..i {
+            let pj = half_exponent(c[j * n + j]);
+            // sᵢⱼ = (kᵢⱼ + kⱼᵢ)/2, halved by the exact scaling (halving first would flush
+            // subnormal entries to 0); halved first only where the sum overflows.
+            let (x, y) = (entry(i, j), entry(j, i));
+            let v = match x + y {
+                sum if sum.is_finite() => times_pow2(sum, -(pi + pj) - 1),
+                _ => times_pow2(0.5 * x + 0.5 * y, -(pi + pj)),
+            };
+            // |cᵢⱼ|² < cᵢᵢ cⱼⱼ < 16 in a positive-definite C (this also refuses NaN).
+            if !(v.abs() < 4.0) {
+                return false;
+            }
+            c[i * n + j] = v;
+        }
+    }
+    for i in 0..n {
+        c[i * n + i] = times_pow2(c[i * n + i], -2 * half_exponent(c[i * n + i]));
+    }
+    // L D Lᵀ in place, row by row: the strict lower triangle holds L, the diagonal D.
+    for i in 0..n {
+        for j in 0..=i {
+            let mut v = c[i * n + j];
+            for m in 0..j {
+                v -= c[i * n + m] * c[j * n + m] * c[m * n + m];
+            }
+            if i == j {
+                if !(v > 0.0) {
+                    return false;
+                }
+                c[i * n + i] = v;
+            } else {
+                c[i * n + j] = v / c[j * n + j];
+            }
+        }
+    }
+    true
+}
+
+/// The binary exponent `e` of a finite `x > 0`: `2^e ≤ x < 2^(e+1)`, subnormals included.
+pub(crate) fn binary_exponent(x: f64) -> i32 {
+    if x < f64::MIN_POSITIVE {
+        binary_exponent(x * pow2(54)) - 54
+    } else {
+        ((x.to_bits() >> 52) & 0x7ff) as i32 - 1023
+    }
+}
+
+/// `2^e` for `−1022 ≤ e ≤ 1023`.
+fn pow2(e: i32) -> f64 {
+    f64::from_bits(((e + 1023) as u64) << 52)
+}
+
+/// `x · 2^e`, exact unless the result overflows or is subnormal, in steps of normal powers.
+pub(crate) fn times_pow2(mut x: f64, mut e: i32) -> f64 {
+    while e > 1000 {
+        x *= pow2(1000);
+        e -= 1000;
+    }
+    while e < -1000 {
+        x *= pow2(-1000);
+        e += 1000;
+    }
+    x * pow2(e)
 }
 
 fn fmt_matrix(k: &Matrix2<f64>) -> String {
@@ -194,6 +305,35 @@ mod tests {
         assert!(Gain::diagonal(f64::MAX, f64::MAX).is_ok());
         assert!(Gain::diagonal(1e-300, 1e-300).is_ok());
         assert!(Gain::new(Matrix2::zeros()).is_err());
+    }
+
+    #[test]
+    fn gain_definiteness_is_scale_invariant() {
+        // Positive definite whatever the spread of the scales: the diagonal decides alone.
+        assert!(Gain::diagonal(1e300, 1e-300).is_ok());
+        assert!(Gain::diagonal(f64::MAX, f64::MIN_POSITIVE * f64::EPSILON).is_ok());
+        // Congruent to [[1, ρ], [ρ, 1]] under D = diag(1e300, 1e-300): accepted iff |ρ| < 1.
+        let congruent = |rho: f64| Gain::new(Matrix2::new(1e300, rho, rho, 1e-300));
+        assert!(congruent(0.999).is_ok());
+        assert!(congruent(-0.999).is_ok());
+        assert!(congruent(1.0).is_err());
+        assert!(congruent(1.001).is_err());
+        // A skew part of any size does not matter, even next to f64::MAX.
+        let m = f64::MAX;
+        assert!(Gain::new(Matrix2::new(1e-300, m, -m, 1e-300)).is_ok());
+        assert!(Gain::new(Matrix2::new(m, m, m, m)).is_err()); // rank 1: xᵀKx = 0 at (1, −1)
+        assert!(Gain::new(Matrix2::new(m, 0.9 * m, 0.9 * m, m)).is_ok());
+        assert!(Gain::new(Matrix2::new(1e-300, 0.0, 0.0, -1e-300)).is_err());
+        // Subnormal entries: singular at the smallest scale too.
+        let t = 5e-324;
+        assert!(Gain::new(Matrix2::new(t, t, t, t)).is_err());
+        assert!(Gain::new(Matrix2::new(4.0 * t, t, 0.0, t)).is_ok());
+        assert!(Gain::new(Matrix2::new(4.0 * t, 3.0 * t, t, t)).is_err()); // 4ad = (b + c)²
+        // Independent: xᵀKx at x = (√d, −sign(b)√a) is 2√(ad)(√(ad) − |b|), negative iff |ρ| > 1.
+        let k = Matrix2::new(4.0, 2.0 + 1e-12, 2.0 + 1e-12, 1.0);
+        assert!(Gain::new(k).is_err());
+        let x = Vector2::new(1.0, -2.0);
+        assert!(x.dot(&(k * x)) < 0.0);
     }
 
     #[test]

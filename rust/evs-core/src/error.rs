@@ -19,6 +19,17 @@ pub enum EvsError {
         value: String,
         reason: String,
     },
+    /// Rows of a batch input are outside their domain: the first, `name[row]` (its index in
+    /// the whole input), and how many of the `rows` are.
+    #[error("invalid {name}[{row}] = {value}: {reason} ({bad} of {rows} rows are refused)")]
+    InvalidRows {
+        name: &'static str,
+        row: usize,
+        value: String,
+        reason: String,
+        bad: usize,
+        rows: usize,
+    },
     /// An input array has the wrong shape or length.
     #[error("{name}: got {got}, expected {expected}")]
     Shape {
@@ -44,6 +55,55 @@ impl EvsError {
             reason: reason.into(),
         }
     }
+}
+
+/// Checks every row of `values` (rows of `width`, `first_index` the index of the first in the
+/// whole input) with `check`, which gives the reason a row is refused; errors with
+/// [`EvsError::InvalidRows`] naming the first bad row and counting them all.
+pub fn check_rows(
+    name: &'static str,
+    values: &[f64],
+    width: usize,
+    first_index: usize,
+    mut check: impl FnMut(&[f64]) -> core::result::Result<(), String>,
+) -> Result<()> {
+    let mut first = None;
+    let mut bad = 0;
+    let rows = values.chunks_exact(width.max(1));
+    let n = rows.len();
+    for (i, row) in rows.enumerate() {
+        if let Err(reason) = check(row) {
+            bad += 1;
+            first.get_or_insert((i, row, reason));
+        }
+    }
+    match first {
+        None => Ok(()),
+        Some((i, row, reason)) => Err(EvsError::InvalidRows {
+            name,
+            row: first_index + i,
+            value: format!("{row:?}"),
+            reason,
+            bad,
+            rows: n,
+        }),
+    }
+}
+
+/// [`check_rows`] for finiteness alone: every entry of every row finite.
+pub fn check_finite_rows(
+    name: &'static str,
+    values: &[f64],
+    width: usize,
+    first_index: usize,
+) -> Result<()> {
+    check_rows(name, values, width, first_index, |row| {
+        if row.iter().all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err("must be finite".into())
+        }
+    })
 }
 
 /// How a bad value is written in an error message: floats in their shortest round-trip form

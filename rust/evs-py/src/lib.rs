@@ -28,7 +28,9 @@ impl From<EvsError> for PyEvsErr {
 impl From<PyEvsErr> for PyErr {
     fn from(PyEvsErr(e): PyEvsErr) -> PyErr {
         let class = match &e {
-            EvsError::InvalidParameter { .. } => "InvalidParameterError",
+            EvsError::InvalidParameter { .. } | EvsError::InvalidRows { .. } => {
+                "InvalidParameterError"
+            }
             EvsError::Shape { .. } => "ShapeError",
             EvsError::OutOfDomain(_) => "OutOfDomainError",
             EvsError::Cancelled => "CancelledError",
@@ -839,6 +841,12 @@ fn batch_simulate<'py>(
         .transpose()?;
     let opts = batch_options(workers, cancel)?;
     let pose_slice = aligned_slice("initial_poses", &poses)?;
+    // Row faults named by their index in the whole sweep (the chunk starts at first_index).
+    check_pose_slice(pose_slice, first_index as usize)?;
+    if let Some((g, form)) = &gains {
+        let width = if *form == 1 { 4 } else { 2 };
+        check_gain_rows_2(aligned_slice("gains", g)?, width, first_index as usize)?;
+    }
     let gain_sel = match &gains {
         None => BatchGains::Scenario,
         Some((g, form)) => {
@@ -866,6 +874,67 @@ fn batch_simulate<'py>(
         })
         .map_err(PyEvsErr)?;
     outcome_columns(py, &outcomes, sc.dt)
+}
+
+fn check_pose_slice(poses: &[f64], first_index: usize) -> EvsResult<()> {
+    Ok(evs_core::error::check_finite_rows(
+        "initial_poses",
+        poses,
+        3,
+        first_index,
+    )?)
+}
+
+fn check_gain_rows_2(gains: &[f64], width: usize, first_index: usize) -> EvsResult<()> {
+    Ok(evs_core::controller::check_gain_rows(
+        gains,
+        width,
+        first_index,
+    )?)
+}
+
+/// Refuses the rows of `poses` that the batch engine of `scenario` (a `Scenario` or a
+/// `StackScenario`) would refuse, naming the first as `initial_poses[first_index + i]` and
+/// counting them: non-finite entries, and a stack's spatial rotation vectors that overflow.
+/// A start outside the domain is not refused (the batch gives it a status).
+#[pyfunction]
+#[pyo3(signature = (scenario, poses, first_index = 0))]
+fn check_pose_rows(
+    scenario: &Bound<'_, PyAny>,
+    poses: &Bound<'_, PyAny>,
+    first_index: usize,
+) -> PyResult<()> {
+    if scenario.cast::<PyScenario>().is_ok() {
+        let poses = rows("initial_poses", poses, &[3], "of shape (N, 3)")?;
+        return Ok(check_pose_slice(
+            aligned_slice("initial_poses", &poses)?,
+            first_index,
+        )?);
+    }
+    stack::check_pose_rows(scenario, poses, first_index)
+}
+
+/// Refuses the gain rows the batch engine of `scenario` would refuse (not finite, not
+/// positive definite by the core's one criterion), naming the first as
+/// `gains[first_index + i]` and counting them. `gains` as `batch_simulate` or
+/// `stack_batch_simulate` take them.
+#[pyfunction]
+#[pyo3(signature = (scenario, gains, first_index = 0))]
+fn check_gain_rows(
+    scenario: &Bound<'_, PyAny>,
+    gains: &Bound<'_, PyAny>,
+    first_index: usize,
+) -> PyResult<()> {
+    if scenario.cast::<PyScenario>().is_ok() {
+        let (g, form) = gain_rows(gains, &[&[2], &[2, 2]], "of shape (N, 2) or (N, 2, 2)")?;
+        let width = if form == 1 { 4 } else { 2 };
+        return Ok(check_gain_rows_2(
+            aligned_slice("gains", &g)?,
+            width,
+            first_index,
+        )?);
+    }
+    stack::check_gain_rows(scenario, gains, first_index)
 }
 
 fn outcome_columns<'py>(
@@ -965,6 +1034,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_class::<CancelToken>()?;
     m.add_function(wrap_pyfunction!(batch_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(check_pose_rows, m)?)?;
+    m.add_function(wrap_pyfunction!(check_gain_rows, m)?)?;
     m.add_function(wrap_pyfunction!(simd_target, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map_inverse, m)?)?;

@@ -475,7 +475,8 @@ fn stack_simulate<'py>(
 /// Simulates N closed loops of a stack from `poses` (N, d) with per-row gains ((N,) scalar,
 /// (N, k) diagonal, (N, k, k) full, or None for the scenario's). GIL released.
 #[pyfunction]
-#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None))]
+/// `first_index`: the index of the first row in the whole sweep, by which a bad row is named.
+#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None, first_index = 0))]
 fn stack_batch_simulate<'py>(
     py: Python<'py>,
     scenario: &Bound<'py, PyStackScenario>,
@@ -483,6 +484,7 @@ fn stack_batch_simulate<'py>(
     gains: Option<&Bound<'py, PyAny>>,
     workers: Option<usize>,
     cancel: Option<&Bound<'py, CancelToken>>,
+    first_index: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sc = &scenario.get().0;
     let (d, k, m) = (
@@ -497,10 +499,14 @@ fn stack_batch_simulate<'py>(
         .transpose()?;
     let opts = batch_options(workers, cancel)?;
     let pose_slice = aligned_slice("initial_poses", &poses)?;
+    evs_core::stack::check_pose_rows(sc.stack.space(), pose_slice, first_index)
+        .map_err(PyEvsErr)?;
     let gain_sel = match &gains {
         None => StackGains::Scenario,
         Some((g, form)) => {
             let sl = aligned_slice("gains", g)?;
+            let width = [1, k, k * k][*form];
+            evs_core::stack::check_gain_rows(k, sl, width, first_index).map_err(PyEvsErr)?;
             match form {
                 0 => StackGains::Scalar(sl),
                 1 => StackGains::Diagonal(sl),
@@ -512,6 +518,58 @@ fn stack_batch_simulate<'py>(
         .detach(|| simulate_stack_batch(sc, pose_slice, gain_sel, &opts))
         .map_err(PyEvsErr)?;
     stack_columns(py, &outcomes, d, k, m)
+}
+
+/// [`super::check_pose_rows`] for a `StackScenario`.
+pub(crate) fn check_pose_rows(
+    scenario: &Bound<'_, PyAny>,
+    poses: &Bound<'_, PyAny>,
+    first_index: usize,
+) -> PyResult<()> {
+    let sc = &stack_scenario(scenario)?.get().0;
+    let d = sc.stack.space().pose_dim();
+    let poses = rows("initial_poses", poses, &[d], &format!("of shape (N, {d})"))?;
+    let slice = aligned_slice("initial_poses", &poses)?;
+    evs_core::stack::check_pose_rows(sc.stack.space(), slice, first_index).map_err(PyEvsErr)?;
+    Ok(())
+}
+
+/// [`super::check_gain_rows`] for a `StackScenario`.
+pub(crate) fn check_gain_rows(
+    scenario: &Bound<'_, PyAny>,
+    gains: &Bound<'_, PyAny>,
+    first_index: usize,
+) -> PyResult<()> {
+    let sc = &stack_scenario(scenario)?.get().0;
+    let k = sc.stack.features();
+    let expected = format!("of shape (N,), (N, {k}) or (N, {k}, {k})");
+    let (g, form) = gain_rows(gains, &[&[], &[k], &[k, k]], &expected)?;
+    let slice = aligned_slice("gains", &g)?;
+    evs_core::stack::check_gain_rows(k, slice, [1, k, k * k][form], first_index)
+        .map_err(PyEvsErr)?;
+    Ok(())
+}
+
+fn stack_scenario<'a, 'py>(
+    scenario: &'a Bound<'py, PyAny>,
+) -> PyResult<&'a Bound<'py, PyStackScenario>> {
+    scenario.cast::<PyStackScenario>().map_err(|_| {
+        PyEvsErr(EvsError::invalid(
+            "scenario",
+            scenario.to_string(),
+            "must be an evs._core.Scenario or an evs._core.StackScenario",
+        ))
+        .into()
+    })
+}
+
+/// Validates a custom robot's actuation matrix `M` in `space` as `Robot.custom` of the core
+/// does (shape, finite, full column rank).
+#[pyfunction]
+fn check_actuation(space: &str, actuation: PyReadonlyArray2<'_, f64>) -> PyResult<()> {
+    let space = space_from(space)?;
+    Robot::custom(space, matrix_in(&actuation)).map_err(PyEvsErr)?;
+    Ok(())
 }
 
 fn stack_columns<'py>(
@@ -570,5 +628,6 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyStackScenario>()?;
     m.add_function(wrap_pyfunction!(stack_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(stack_batch_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(check_actuation, m)?)?;
     Ok(())
 }

@@ -24,6 +24,7 @@ use super::composition::Stack;
 use super::small::{
     MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve,
 };
+use crate::controller::is_positive_definite;
 use crate::error::{EvsError, Result, nonnegative};
 use nalgebra::{DMatrix, DVector, SVD};
 
@@ -582,10 +583,37 @@ pub fn condition_number(j: &DMatrix<f64>) -> f64 {
     }
 }
 
-/// A positive-definite `k × k` gain: finite, `xᵀ K x > 0` for all `x ≠ 0`, i.e. the
-/// symmetric part of `K/max|K|` has its least eigenvalue above `1e-14` (scaled first, so that
-/// gains of any magnitude are judged alike, as [`crate::controller::Gain`]). `row` names a
-/// batch row in errors.
+/// A positive-definite `k × k` gain: finite, `xᵀ K x > 0` for all `x ≠ 0`, by
+/// [`crate::controller::is_positive_definite`] (the criterion of the 2×2 [`crate::Gain`] too:
+/// scale-invariant, exact up to rounding). `row` names a batch row in errors.
+/// Checks rows of `k × k` stack gains by [`check_gain`]'s criterion: `width` 1 (scalars,
+/// `K = g I`), `k` (diagonals) or `k²` (matrices, row-major). Errors naming the first bad
+/// row as `gains[first_index + i]` and how many are bad ([`EvsError::InvalidRows`]).
+pub fn check_gain_rows(k: usize, gains: &[f64], width: usize, first_index: usize) -> Result<()> {
+    let mut scratch = vec![0.0; k * k];
+    crate::error::check_rows("gains", gains, width, first_index, |r| {
+        if !r.iter().all(|x| x.is_finite()) {
+            return Err("must be finite".into());
+        }
+        let entry = |i: usize, j: usize| {
+            if width == k * k {
+                r[i * k + j]
+            } else if i != j {
+                0.0
+            } else if width == 1 {
+                r[0]
+            } else {
+                r[i]
+            }
+        };
+        if is_positive_definite(k, entry, &mut scratch) {
+            Ok(())
+        } else {
+            Err("must be positive definite (xᵀKx > 0 for all x ≠ 0)".into())
+        }
+    })
+}
+
 pub(crate) fn check_gain(k: &DMatrix<f64>, n: usize, row: Option<usize>) -> Result<()> {
     let at = || row.map(|r| format!("row {r} ")).unwrap_or_default();
     if k.shape() != (n, n) {
@@ -599,10 +627,8 @@ pub(crate) fn check_gain(k: &DMatrix<f64>, n: usize, row: Option<usize>) -> Resu
     if !k.iter().all(|x| x.is_finite()) {
         return Err(EvsError::invalid("gain", show(), "must be finite"));
     }
-    let scale = k.amax();
-    let unit = k / scale;
-    let sym = (&unit + unit.transpose()) * 0.5;
-    if !(scale > 0.0 && sym.symmetric_eigenvalues().min() > 1e-14) {
+    let mut scratch = vec![0.0; n * n];
+    if !is_positive_definite(n, |i, j| k[(i, j)], &mut scratch) {
         return Err(EvsError::invalid(
             "gain",
             show(),

@@ -30,7 +30,7 @@ mod small;
 
 pub use batch::{StackGains, simulate_stack_batch};
 pub use composition::Stack;
-pub use inversion::{Inversion, StackController, condition_number};
+pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};
 pub use robot::Robot;
 pub use sensor::{Mount, Sensor, SensorModel};
 pub use simulate::{
@@ -183,5 +183,82 @@ pub(crate) fn checked_frame(name: &'static str, space: Space, v: &[f64]) -> Resu
     }
 }
 
+/// Checks rows of pose vectors of `space` (`poses.len()` a multiple of the pose length, the
+/// caller's to ensure): every entry finite and, for a spatial pose, a rotation vector whose
+/// norm does not overflow (the rotation is undefined there) — what a stack batch refuses.
+/// Errors naming the first bad row as `initial_poses[first_index + i]` and how many are bad
+/// ([`EvsError::InvalidRows`]). A start outside the sensors' domain is not refused: the batch
+/// gives it a status.
+pub fn check_pose_rows(space: Space, poses: &[f64], first_index: usize) -> Result<()> {
+    crate::error::check_rows(
+        "initial_poses",
+        poses,
+        space.pose_dim(),
+        first_index,
+        |row| {
+            if !row.iter().all(|x| x.is_finite()) {
+                Err("must be finite".into())
+            } else if !Frame::from_vector(space, row).is_finite() {
+                Err(
+                    "its rotation vector overflows (the norm is not finite): the rotation is \
+                     undefined"
+                        .into(),
+                )
+            } else {
+                Ok(())
+            }
+        },
+    )
+}
+
 #[cfg(test)]
 mod fixtures;
+
+#[cfg(test)]
+mod row_tests {
+    use super::*;
+
+    #[test]
+    fn pose_rows_are_named_by_their_global_index() {
+        let mut poses = vec![0.0; 6 * 3000];
+        poses[6 * 2500 + 3] = 1e155; // |r|² overflows
+        poses[6 * 2700 + 1] = f64::NAN;
+        let e = check_pose_rows(Space::Spatial, &poses, 0).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "invalid initial_poses[2500] = [0.0, 0.0, 0.0, 1e155, 0.0, 0.0]: its rotation vector \
+             overflows (the norm is not finite): the rotation is undefined (2 of 3000 rows are \
+             refused)"
+        );
+        // The rows of a chunk are named by their index in the whole input.
+        let e = check_pose_rows(Space::Spatial, &poses[6 * 2048..], 2048).unwrap_err();
+        assert!(
+            e.to_string().starts_with("invalid initial_poses[2500] = "),
+            "{e}"
+        );
+        assert!(check_pose_rows(Space::Spatial, &poses[..6 * 2500], 0).is_ok());
+        // Planar rows: only finiteness.
+        assert!(check_pose_rows(Space::Planar, &[1e300, -1e300, 1e300], 0).is_ok());
+    }
+
+    #[test]
+    fn gain_rows_follow_the_gain_criterion() {
+        // k = 2: scalars, diagonals, matrices; diag(1e300, 1e-300) is positive definite.
+        assert!(check_gain_rows(2, &[1e300, 1e-300, 1.0, 2.0], 2, 0).is_ok());
+        let e = check_gain_rows(2, &[1.0, 1.0, 1.0, -1.0, 0.0, 1.0], 2, 7).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "invalid gains[8] = [1.0, -1.0]: must be positive definite (xᵀKx > 0 for all \
+             x ≠ 0) (2 of 3 rows are refused)"
+        );
+        assert!(check_gain_rows(2, &[0.5, -0.0], 1, 0).is_err());
+        let full = [1e300, 1.0, -1.0, 1e-300, 1.0, 1.0, 1.0, 1.0];
+        let e = check_gain_rows(2, &full, 4, 0).unwrap_err().to_string();
+        assert!(
+            e.starts_with("invalid gains[1] = [1.0, 1.0, 1.0, 1.0]"),
+            "{e}"
+        );
+        let e = check_gain_rows(3, &[1.0, f64::INFINITY, 1.0], 3, 0).unwrap_err();
+        assert!(e.to_string().contains("must be finite"), "{e}");
+    }
+}

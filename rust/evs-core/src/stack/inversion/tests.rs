@@ -501,3 +501,46 @@ fn wide_pseudo_inverse_is_least_norm() {
         }
     }
 }
+
+#[test]
+fn gain_definiteness_is_scale_invariant() {
+    // P S P with S positive definite (or indefinite) and P = diag(pᵢ) of wildly different
+    // scales has the definiteness of S (a congruence), whatever the scales do to the entries.
+    let scales = [1e150, 1e-150, 1.0, 3e-100, 7e120];
+    let mut r = uniform(11);
+    let mut verdicts = [0, 0];
+    for trial in 0..200 {
+        let k = 2 + trial % 4;
+        let a = DMatrix::from_fn(k, k, |_, _| 2.0 * r() - 1.0);
+        // Eigenvalues of S kept away from 0 (|λ| ≥ 0.05), of either sign in half the trials.
+        let shift = if trial % 2 == 0 { 0.05 } else { -0.5 };
+        let mut s = &a * a.transpose() + DMatrix::identity(k, k) * shift;
+        let ev = s.clone().symmetric_eigenvalues();
+        if ev.iter().any(|l| l.abs() < 0.05) {
+            continue;
+        }
+        let definite = ev.min() > 0.0;
+        // A skew part changes nothing.
+        s += DMatrix::from_fn(k, k, |i, j| (i as f64 - j as f64) * 0.3);
+        let p = DMatrix::from_fn(
+            k,
+            k,
+            |i, j| if i == j { scales[(i + trial) % 5] } else { 0.0 },
+        );
+        let g = &p * &s * &p;
+        assert!(g.iter().all(|x| x.is_finite()), "{g}");
+        assert_eq!(
+            check_gain(&g, k, None).is_ok(),
+            definite,
+            "{s} scaled by {p}"
+        );
+        verdicts[usize::from(definite)] += 1;
+    }
+    assert!(verdicts[0] > 20 && verdicts[1] > 20, "{verdicts:?}");
+    let diag = |d: &[f64]| DMatrix::from_diagonal(&DVector::from_column_slice(d));
+    assert!(check_gain(&diag(&[1e300, 1e-300, 1.0, 5e-324]), 4, None).is_ok());
+    assert!(check_gain(&diag(&[1e300, 1e-300, 0.0, 1.0]), 4, None).is_err());
+    // Rank one at any scale: xᵀKx = 0 for x ⟂ v.
+    let v = DVector::from_column_slice(&[1e150, 2e-150, 3.0]);
+    assert!(check_gain(&(&v * v.transpose()), 3, None).is_err());
+}
