@@ -6,6 +6,7 @@
 
 use super::Space;
 use crate::actuation::unicycle_actuation;
+use crate::controller::{binary_exponent, times_pow2};
 use crate::error::{EvsError, Result};
 use nalgebra::DMatrix;
 
@@ -57,8 +58,11 @@ impl Robot {
     }
 
     /// Any constant `M` of `twist_dim × m` with `1 ≤ m ≤ twist_dim`, finite, of full column
-    /// rank (numerical rank by SVD with numpy's `matrix_rank` tolerance
-    /// `σ_max · max(rows, cols) · ε`).
+    /// rank: the numerical rank, by SVD with numpy's `matrix_rank` tolerance
+    /// `σ_max · max(rows, cols) · ε`, of `M` with each column scaled by a power of two to a
+    /// largest |entry| in `[1, 2)`. Scaling a column changes neither the rank nor (being a
+    /// power of two) any digit, so the verdict is the same for `M` in any units, and no
+    /// entry's size (up to `f64::MAX`) overflows the SVD; a zero column is rank-deficient.
     pub fn custom(space: Space, actuation: DMatrix<f64>) -> Result<Robot> {
         let (rows, m) = actuation.shape();
         if rows != space.twist_dim() || m == 0 || m > rows {
@@ -80,7 +84,15 @@ impl Robot {
                 "must be finite",
             ));
         }
-        let sv = actuation.singular_values();
+        let mut unit = actuation.clone();
+        for mut column in unit.column_iter_mut() {
+            let top = column.amax();
+            if top > 0.0 {
+                let e = binary_exponent(top);
+                column.apply(|x| *x = times_pow2(*x, -e));
+            }
+        }
+        let sv = unit.singular_values();
         let tol = sv.max() * rows as f64 * f64::EPSILON;
         let rank = sv.iter().filter(|&&s| s > tol).count();
         if rank < m {
@@ -171,6 +183,23 @@ mod tests {
                 .to_string()
                 .contains("singular")
         );
+        // Full column rank at any scale, in any units: entries up to f64::MAX and columns
+        // 1e600 apart in size.
+        let big = DMatrix::from_row_slice(3, 2, &[1e308, 0.0, 0.0, 1e308, 1e308, -1e308]);
+        assert_eq!(Robot::custom(Space::Planar, big).unwrap().inputs(), 2);
+        let m = f64::MAX;
+        let spread = DMatrix::from_row_slice(3, 2, &[m, 3e-300, 0.0, 1e-300, m, 0.0]);
+        assert!(Robot::custom(Space::Planar, spread).is_ok());
+        assert!(Robot::custom(Space::Planar, DMatrix::from_element(3, 1, 5e-324)).is_ok());
+        // Rank-deficient at any scale: the second column is twice the first.
+        for scale in [1e-300, 1.0, 1e300] {
+            let two = DMatrix::from_row_slice(3, 2, &[1.0, 2.0, 0.0, 0.0, 1.5, 3.0]) * scale;
+            let e = Robot::custom(Space::Planar, two).unwrap_err().to_string();
+            assert!(e.contains("singular: rank 1 < 2"), "{e}");
+        }
+        let mut zero_column = DMatrix::identity(6, 6);
+        zero_column[(4, 4)] = 0.0;
+        assert!(Robot::custom(Space::Spatial, zero_column).is_err());
         let mut nan = DMatrix::identity(6, 6);
         nan[(2, 3)] = f64::NAN;
         assert!(
