@@ -55,7 +55,8 @@ fn main() {
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
     println!(
-        "{} trajectories × {} steps on {:?} threads ({}): median {:.3} s, {:.1} M trajectory-steps/s",
+        "{} trajectories × {} steps on {:?} threads ({}): median {:.3} s, \
+         {:.1} M trajectory-steps/s",
         n,
         sc.steps,
         threads,

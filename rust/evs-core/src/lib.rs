@@ -24,7 +24,10 @@
 )]
 #![cfg_attr(
     feature = "std",
-    doc = "| [`realism`], [`sensors`] | the real loop: sensors, calibration, timing, limits, moving targets | §2, issue 4 |"
+    doc = concat!(
+        "| [`realism`], [`sensors`] | the real loop: sensors, calibration, timing, limits, ",
+        "moving targets | §2, issue 4 |"
+    )
 )]
 #![cfg_attr(
     feature = "std",
@@ -32,7 +35,10 @@
 )]
 #![cfg_attr(
     feature = "std",
-    doc = "| [`stack`] | general stacks: SE(2)/SE(3) robots, many landmarks and sensors, `J = J_h J_ℓ M`, exact / pinv / DLS law, RK4 loop, batch | §3, eqs. 7–13, issue 5 |"
+    doc = concat!(
+        "| [`stack`] | general stacks: SE(2)/SE(3) robots, many landmarks and sensors, ",
+        "`J = J_h J_ℓ M`, exact / pinv / DLS law, RK4 loop, batch | §3, eqs. 7–13, issue 5 |"
+    )
 )]
 //!
 //! Pure Rust: no Python anywhere in the dependency tree.
@@ -44,17 +50,21 @@
 //!
 //! | feature | default | enables |
 //! |---|---|---|
-//! | `std` | yes | the whole crate: the simulation, the batch engine (rayon), the realistic loop and its sensors (rand), the IBVS baseline, the general stacks; implies `alloc` |
-//! | `libm` | no | float math (`sqrt`, `sin_cos`, …) from the pure-Rust `libm` through nalgebra's `ComplexField`, for builds without `std` |
+//! | `std` | yes | the whole crate (below); implies `alloc` |
+//! | `libm` | no | float math from the pure-Rust `libm`, for builds without `std` |
 //! | `alloc` | no | the `DMatrix` pseudo-inverse `J⁺` (eq. 13) without `std` |
+//!
+//! `std` adds the simulation, the batch engine (rayon), the realistic loop and its sensors
+//! (rand), the IBVS baseline and the general stacks. `libm` brings `sqrt`, `sin_cos`, … through
+//! nalgebra's `ComplexField`.
 //!
 //! ```toml
 //! evs-core = { path = "rust/evs-core", default-features = false, features = ["libm"] }
 //! ```
 //!
 //! builds [`feature`], [`landmark`], [`actuation`], [`jacobian`] (the closed forms),
-//! [`controller`], [`safe`], [`integrator`] and [`error`]. The crate is then `no_std + alloc`, the usual
-//! setting for embedded Rust: an [`EvsError`] carries its message as a `String`, so the
+//! [`controller`], [`safe`], [`integrator`] and [`error`]. The crate is then
+//! `no_std + alloc`, the usual setting for embedded Rust: an [`EvsError`] carries its message as a `String`, so the
 //! target needs a global allocator, but only to report an error.
 //!
 //! **The control step never allocates.** [`Controller::step`] (on success),
@@ -79,7 +89,8 @@ extern crate alloc;
 
 #[cfg(not(any(feature = "std", feature = "libm")))]
 compile_error!(
-    "evs-core needs its `std` feature (the default) or, without std, its `libm` feature for float math"
+    "evs-core needs its `std` feature (the default) or, without std, its `libm` feature \
+     for float math"
 );
 
 pub mod actuation;

@@ -168,8 +168,8 @@ struct PyScenario(Scenario);
 #[pymethods]
 impl PyScenario {
     #[new]
-    #[pyo3(signature = (target, initial_pose, focal_length, desired, gain, dt, duration, tolerance, min_range, *,
-        law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
+    #[pyo3(signature = (target, initial_pose, focal_length, desired, gain, dt, duration, tolerance,
+        min_range, *, law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         target: PyReadonlyArray1<'_, f64>,
@@ -268,7 +268,8 @@ impl PyBarrierLaw {
         let set = self.0.set();
         if !set.contains(&s) {
             return Err(EvsError::OutOfDomain(format!(
-                "Dψ is defined inside the safe set Ω = {{|γ| < {:?}, δ > {:?}}} only, got s = [{:?}, {:?}]",
+                "Dψ is defined inside the safe set Ω = {{|γ| < {:?}, δ > {:?}}} only, \
+                 got s = [{:?}, {:?}]",
                 set.bearing_bound(),
                 set.min_range(),
                 s[0],
@@ -317,15 +318,17 @@ impl PyRealism {
 #[pymethods]
 impl PyRealism {
     #[new]
-    #[pyo3(signature = (*, dt, focal_mm = 5.0, pixels_per_mm = 120.0, pixel_noise = 0.0, quantize = false,
-        fov = None, camera_offset = (0.0, 0.0), speed_of_sound = 343.0, ring_radius = 0.0,
-        transducers = 0, beam_width = 25f64.to_radians(), range_noise = 0.0, range_resolution = 0.0,
-        max_range = f64::INFINITY, est_focal_mm = None, est_speed_of_sound = None, est_ring_radius = None,
-        est_camera_offset = None, control_period = None, latency = 0, v_max = f64::INFINITY,
-        w_max = f64::INFINITY, saturation = "clamp", target_motion = "static", target_velocity = (0.0, 0.0),
-        target_center = None, target_radius = 1.0, target_rate = 0.0, target_phase = 0.0, feedforward = false,
-        law = "evs", baseline_depth_from = "size", baseline_target_size = 0.5, baseline_assumed_size = None,
-        baseline_size_noise = 0.0, baseline_interaction = "current"))]
+    #[pyo3(signature = (*, dt, focal_mm = 5.0, pixels_per_mm = 120.0, pixel_noise = 0.0,
+        quantize = false, fov = None, camera_offset = (0.0, 0.0), speed_of_sound = 343.0,
+        ring_radius = 0.0, transducers = 0, beam_width = 25f64.to_radians(), range_noise = 0.0,
+        range_resolution = 0.0, max_range = f64::INFINITY, est_focal_mm = None,
+        est_speed_of_sound = None, est_ring_radius = None, est_camera_offset = None,
+        control_period = None, latency = 0, v_max = f64::INFINITY, w_max = f64::INFINITY,
+        saturation = "clamp", target_motion = "static", target_velocity = (0.0, 0.0),
+        target_center = None, target_radius = 1.0, target_rate = 0.0, target_phase = 0.0,
+        feedforward = false, law = "evs", baseline_depth_from = "size",
+        baseline_target_size = 0.5, baseline_assumed_size = None, baseline_size_noise = 0.0,
+        baseline_interaction = "current"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         dt: f64,
@@ -675,7 +678,8 @@ struct PyController(Controller);
 #[pymethods]
 impl PyController {
     #[new]
-    #[pyo3(signature = (focal_length, gain, desired, *, law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
+    #[pyo3(signature = (focal_length, gain, desired, *, law = "evs", barrier_fov = None,
+        barrier_min_range = 0.0))]
     fn new(
         focal_length: f64,
         gain: PyReadonlyArray2<'_, f64>,

@@ -347,7 +347,8 @@ struct PyStackScenario(StackScenario);
 #[pymethods]
 impl PyStackScenario {
     #[new]
-    #[pyo3(signature = (stack, initial_pose, gain, desired, dt, duration, tolerance, min_range, inversion, max_condition, damping))]
+    #[pyo3(signature = (stack, initial_pose, gain, desired, dt, duration, tolerance, min_range,
+        inversion, max_condition, damping))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         stack: &Bound<'_, PyStack>,
@@ -438,8 +439,8 @@ fn stack_simulate<'py>(
             "every",
             every,
             format!(
-                "duration / dt = {} steps would record {samples} samples of {} bytes ({:.1} GB, over the {:.1} GB budget: \
-                 {limit} samples of this stack); decimate with every >= {} or shorten duration \
+                "duration / dt = {} steps would record {samples} samples of {} bytes ({:.1} GB, \
+                 over the {:.1} GB budget: {limit} samples of this stack); decimate with every >= {} or shorten duration \
                  (or use evs.sweep, which keeps no history)",
                 sc.steps,
                 sample_bytes(d, k, m),
@@ -474,9 +475,10 @@ fn stack_simulate<'py>(
 
 /// Simulates N closed loops of a stack from `poses` (N, d) with per-row gains ((N,) scalar,
 /// (N, k) diagonal, (N, k, k) full, or None for the scenario's). GIL released.
-#[pyfunction]
 /// `first_index`: the index of the first row in the whole sweep, by which a bad row is named.
-#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None, first_index = 0))]
+#[pyfunction]
+#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None,
+    first_index = 0))]
 fn stack_batch_simulate<'py>(
     py: Python<'py>,
     scenario: &Bound<'py, PyStackScenario>,

@@ -88,18 +88,22 @@ impl Violation {
                 match why {
                     Blind::Behind(depth) => {
                         format!(
-                            "landmark {landmark} is behind sensor {sensor} ({name}): depth {depth:?} <= 0"
+                            "landmark {landmark} is behind sensor {sensor} ({name}): \
+                             depth {depth:?} <= 0"
                         )
                     }
                     Blind::OutsideFov(angle) => format!(
-                        "landmark {landmark} is outside sensor {sensor}'s ({name}) field of view: {angle:?} rad off axis > fov/2 = {:?}",
+                        "landmark {landmark} is outside sensor {sensor}'s ({name}) field of \
+                         view: {angle:?} rad off axis > fov/2 = {:?}",
                         0.5 * stack.sensors[sensor].fov.unwrap_or(f64::NAN)
                     ),
                     Blind::AtSensor => format!(
-                        "landmark {landmark} is at sensor {sensor} ({name}): the range Jacobian is undefined"
+                        "landmark {landmark} is at sensor {sensor} ({name}): the range \
+                         Jacobian is undefined"
                     ),
                     Blind::NotFinite => format!(
-                        "landmark {landmark}'s position in sensor {sensor}'s ({name}) frame is not finite"
+                        "landmark {landmark}'s position in sensor {sensor}'s ({name}) frame \
+                         is not finite"
                     ),
                 }
             }

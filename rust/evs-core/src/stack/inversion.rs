@@ -212,7 +212,8 @@ impl StackController {
         thread_local! {
             // The last call's buffers on this thread (`fit` resizes them for another shape),
             // so that a user's loop over `step` allocates only `u`.
-            static SPARE: std::cell::RefCell<Option<LawScratch>> = const { std::cell::RefCell::new(None) };
+            static SPARE: std::cell::RefCell<Option<LawScratch>> =
+                const { std::cell::RefCell::new(None) };
         }
         let mut scratch = SPARE
             .with(|c| c.borrow_mut().take())

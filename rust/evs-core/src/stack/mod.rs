@@ -7,9 +7,9 @@
 //! | file | map | paper |
 //! |---|---|---|
 //! | [`robot`] | the actuation map `M` (unicycle, omnidirectional, free flyer, custom) | §3.4, §4 |
-//! | [`sensor`] | one sensor's feature map `h` and its Jacobian, through its mount | eqs. 1, 3, 10 |
+//! | [`sensor`] | one sensor's feature map `h`, its Jacobian, through its mount | eqs. 1, 3, 10 |
 //! | [`composition`] | the [`Stack`]: `s = h(ℓ(g))` and `J = J_h J_ℓ M` | eqs. 7–11 |
-//! | [`inversion`] | the law `u = J⁽⁻¹⁾ ṡ*`: exact, pseudo-inverse, damped least squares | eqs. 13, 15 |
+//! | [`inversion`] | the law `u = J⁽⁻¹⁾ ṡ*`: exact, pseudo-inverse, DLS | eqs. 13, 15 |
 //! | [`simulate`] | the closed loop integrated by RK4 in the first landmark's chart | §5 |
 //! | [`batch`] | many closed loops of one scenario in parallel | |
 //! | `small` | allocation-free LU, QR and SVD at the law's sizes (`m ≤ 6`) | |

@@ -39,7 +39,10 @@ proptest! {
     /// mounts and custom `M`: the central difference of the forward model `s = h(ℓ(g))` along
     /// the flow `g · exp(t M u)` equals `J u`; and `J = J_h J_ℓ M` as a product.
     #[test]
-    fn j_matches_finite_differences_along_the_flow(a in prop::array::uniform6(-1.0f64..1.0), us in prop::array::uniform6(-2.0f64..2.0)) {
+    fn j_matches_finite_differences_along_the_flow(
+        a in prop::array::uniform6(-1.0f64..1.0),
+        us in prop::array::uniform6(-2.0f64..2.0),
+    ) {
         for (name, stack) in all_pairs() {
             let space = stack.space();
             let pose = pose_for(space, &a);
@@ -50,15 +53,20 @@ proptest! {
             let ju = &j * &u;
             prop_assert!(vrel(&fd, &ju) < 1e-6, "{name}: fd {fd} vs J u {ju}");
             let (jh, jl, m) = stack.jacobians(&pose).unwrap();
-            prop_assert_eq!(jh.shape(), (stack.features(), space.point_dim() * stack.landmarks().len()));
-            prop_assert_eq!(jl.shape(), (space.point_dim() * stack.landmarks().len(), space.twist_dim()));
+            let points = space.point_dim() * stack.landmarks().len();
+            prop_assert_eq!(jh.shape(), (stack.features(), points));
+            prop_assert_eq!(jl.shape(), (points, space.twist_dim()));
             prop_assert!(rel(&(jh * jl * m), &j) < 1e-13, "{name}: product of maps");
         }
     }
 
     /// The general path on the paper's stack is the paper's closed-form `J` (eq. 14).
     #[test]
-    fn paper_stack_reproduces_the_closed_form(x in -3.0f64..3.0, y in -3.0f64..3.0, th in -0.4f64..0.4) {
+    fn paper_stack_reproduces_the_closed_form(
+        x in -3.0f64..3.0,
+        y in -3.0f64..3.0,
+        th in -0.4f64..0.4,
+    ) {
         let stack = paper_stack();
         let pose = [x, y, th];
         let s = stack.measure(&pose).unwrap();
@@ -66,9 +74,15 @@ proptest! {
         let general = stack.interaction_matrix(&pose).unwrap();
         let closed = DMatrix::from_column_slice(2, 2, closed.as_slice());
         prop_assert!((&general - &closed).amax() <= 1e-12 * closed.amax(), "{general} vs {closed}");
-        let p = crate::landmark::landmark_map_xyt(&nalgebra::Vector3::new(x, y, th), &nalgebra::Point2::new(6.0, 3.0));
+        let p = crate::landmark::landmark_map_xyt(
+            &nalgebra::Vector3::new(x, y, th),
+            &nalgebra::Point2::new(6.0, 3.0),
+        );
         let s2 = crate::feature::feature_map(&p, 1.0);
-        prop_assert!((s[0] - s2[0]).abs() <= 1e-14 * (1.0 + s2[0].abs()) && (s[1] - s2[1]).abs() <= 1e-14 * s2[1]);
+        prop_assert!(
+            (s[0] - s2[0]).abs() <= 1e-14 * (1.0 + s2[0].abs())
+                && (s[1] - s2[1]).abs() <= 1e-14 * s2[1]
+        );
     }
 
     /// `J_ℓ` on SE(3) composed with the image point is Chaumette's interaction matrix of a
@@ -80,8 +94,10 @@ proptest! {
         r in prop::array::uniform3(-0.3f64..0.3), lambda in 0.2f64..3.0,
     ) {
         for mount in [Mount::optical(), tilted_optical(t, r)] {
-            let sensor = Sensor::new(SensorModel::ImagePoint { focal_length: lambda }, 0).with_mount(mount);
-            let stack = Stack::new(Robot::free_flyer(), vec![[5.0, 1.0, -0.5]], vec![sensor]).unwrap();
+            let sensor =
+                Sensor::new(SensorModel::ImagePoint { focal_length: lambda }, 0).with_mount(mount);
+            let stack =
+                Stack::new(Robot::free_flyer(), vec![[5.0, 1.0, -0.5]], vec![sensor]).unwrap();
             let pose = pose_for(Space::Spatial, &a);
             let j = stack.interaction_matrix(&pose).unwrap();
             // The point in the camera frame, independently.
