@@ -584,12 +584,10 @@ pub fn condition_number(j: &DMatrix<f64>) -> f64 {
     }
 }
 
-/// A positive-definite `k × k` gain: finite, `xᵀ K x > 0` for all `x ≠ 0`, by
-/// [`crate::controller::is_positive_definite`] (the criterion of the 2×2 [`crate::Gain`] too:
-/// scale-invariant, exact up to rounding). `row` names a batch row in errors.
-/// Checks rows of `k × k` stack gains by [`check_gain`]'s criterion: `width` 1 (scalars,
-/// `K = g I`), `k` (diagonals) or `k²` (matrices, row-major). Errors naming the first bad
-/// row as `gains[first_index + i]` and how many are bad ([`EvsError::InvalidRows`]).
+/// Checks rows of `k × k` stack gains by [`crate::controller::is_positive_definite`]:
+/// `width` 1 (scalars, `K = g I`), `k` (diagonals) or `k²` (matrices, row-major). Errors
+/// naming the first bad row as `gains[first_index + i]` and how many are bad
+/// ([`EvsError::InvalidRows`]).
 pub fn check_gain_rows(k: usize, gains: &[f64], width: usize, first_index: usize) -> Result<()> {
     let mut scratch = vec![0.0; k * k];
     crate::error::check_rows("gains", gains, width, first_index, |r| {
@@ -615,6 +613,9 @@ pub fn check_gain_rows(k: usize, gains: &[f64], width: usize, first_index: usize
     })
 }
 
+/// A positive-definite `k × k` gain: finite, `xᵀ K x > 0` for all `x ≠ 0`, by
+/// [`crate::controller::is_positive_definite`] (the criterion of the 2×2 [`crate::Gain`] too:
+/// scale-invariant, exact up to rounding). `row` names a batch row in errors.
 pub(crate) fn check_gain(k: &DMatrix<f64>, n: usize, row: Option<usize>) -> Result<()> {
     let at = || row.map(|r| format!("row {r} ")).unwrap_or_default();
     if k.shape() != (n, n) {
