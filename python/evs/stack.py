@@ -104,7 +104,8 @@ class Robot:
             own = _NAMED_ROBOTS[self.name][0]
             if self.actuation is not None:
                 raise InvalidParameterError(
-                    f"invalid actuation for the {self.name} robot: only a 'custom' robot takes an actuation matrix"
+                    f"invalid actuation for the {self.name} robot: only a 'custom' robot takes "
+                    "an actuation matrix"
                 )
             if self.space is not None and _space(self.space) != own:
                 raise InvalidParameterError(
@@ -132,22 +133,22 @@ class Robot:
         set_(self, "actuation", _nested(m))
 
     @classmethod
-    def unicycle(cls) -> "Robot":
+    def unicycle(cls) -> Robot:
         """The paper's robot: u = (forward speed v, turn rate ω)."""
         return cls("unicycle")
 
     @classmethod
-    def omnidirectional(cls) -> "Robot":
+    def omnidirectional(cls) -> Robot:
         """A planar robot commanded by its body twist u = (ω, v_x, v_y)."""
         return cls("omnidirectional")
 
     @classmethod
-    def free_flyer(cls) -> "Robot":
+    def free_flyer(cls) -> Robot:
         """A rigid body in SE(3) commanded by its body twist u = (ω, v)."""
         return cls("free_flyer")
 
     @classmethod
-    def custom(cls, actuation: Any, space: str = "planar") -> "Robot":
+    def custom(cls, actuation: Any, space: str = "planar") -> Robot:
         """Any constant M (twist_dim × m, full column rank) in ``space``."""
         return cls("custom", actuation, space)
 
@@ -159,7 +160,7 @@ class Robot:
 
     @property
     def inputs(self) -> int:
-        return self.matrix.shape[1]
+        return int(self.matrix.shape[1])
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -179,6 +180,10 @@ class Robot:
 class _Sensor:
     """What the sensors share: the landmark they look at, a mount, dict conversion."""
 
+    # Declared by the sensors that have them (`hasattr` decides).
+    focal_length: float
+    fov: float | None
+
     model: ClassVar[str]
     n_features: ClassVar[int]
     spaces: ClassVar[tuple[str, ...]]
@@ -190,7 +195,8 @@ class _Sensor:
         lm = self.landmark
         if isinstance(lm, (bool, np.bool_)) or not isinstance(lm, (int, np.integer)) or lm < 0:
             raise InvalidParameterError(
-                f"invalid {self.model}.landmark = {lm!r}: must be an integer >= 0 (an index into the landmarks)"
+                f"invalid {self.model}.landmark = {lm!r}: must be an integer >= 0 (an index "
+                "into the landmarks)"
             )
         set_(self, "landmark", int(lm))
         if self.mount is not None:
@@ -202,7 +208,8 @@ class _Sensor:
                 ) from exc
             if m.shape not in ((3,), (6,)):
                 raise ShapeError(
-                    f"{self.model}.mount has shape {m.shape}, expected (3,) [x, y, θ] or (6,) [x, y, z, rx, ry, rz]"
+                    f"{self.model}.mount has shape {m.shape}, expected (3,) [x, y, θ] or (6,) "
+                    "[x, y, z, rx, ry, rz]"
                 )
             if not np.all(np.isfinite(m)):
                 raise InvalidParameterError(
@@ -210,14 +217,14 @@ class _Sensor:
                 )
             set_(self, "mount", tuple(float(v) for v in m))
         if hasattr(self, "focal_length"):
-            f = as_float(f"{self.model}.focal_length", getattr(self, "focal_length"))
+            f = as_float(f"{self.model}.focal_length", self.focal_length)
             if not (math.isfinite(f) and f > 0):
                 raise InvalidParameterError(
                     f"invalid {self.model}.focal_length = {f!r}: must be finite and > 0"
                 )
             set_(self, "focal_length", f)
         if getattr(self, "fov", None) is not None:
-            fov = as_float(f"{self.model}.fov", getattr(self, "fov"))
+            fov = as_float(f"{self.model}.fov", self.fov)
             if not 0 < fov < math.pi:
                 raise InvalidParameterError(
                     f"invalid {self.model}.fov = {fov!r}: must be a full angle in (0, π) rad"
@@ -303,7 +310,8 @@ Sensor = Bearing | Range | ImagePoint
 
 
 def sensor_from_dict(d: Any, where: str = "sensor") -> _Sensor:
-    """A sensor from ``{"model": "bearing" | "range" | "image_point", **fields}``; errors name the key."""
+    """A sensor from ``{"model": "bearing" | "range" | "image_point", **fields}``; errors name
+    the key."""
     if isinstance(d, _Sensor):
         return d
     if not isinstance(d, dict):
@@ -317,9 +325,8 @@ def sensor_from_dict(d: Any, where: str = "sensor") -> _Sensor:
             f"invalid {where}.model = {model!r}: must be one of {list(SENSORS)}"
         )
     cls = SENSORS[model]
-    check_keys(
-        where, d, ["model", *(f.name for f in dataclasses.fields(cls))], f" for a {model} sensor"
-    )  # type: ignore[arg-type]
+    names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+    check_keys(where, d, ["model", *names], f" for a {model} sensor")
     try:
         return cls(**d)
     except InvalidParameterError as exc:
@@ -358,7 +365,8 @@ class Stack:
             lm = lm.reshape(1, pd)  # one landmark
         if lm.ndim != 2 or lm.shape[1] != pd or lm.shape[0] == 0:
             raise ShapeError(
-                f"landmarks has shape {lm.shape}, expected (L, {pd}) with L >= 1 for a {space} robot"
+                f"landmarks has shape {lm.shape}, expected (L, {pd}) with L >= 1 for a {space} "
+                "robot"
             )
         bad = ~np.isfinite(lm).all(axis=1)
         if bad.any():
@@ -372,22 +380,26 @@ class Stack:
             sensors = [sensors]
         if not isinstance(sensors, (list, tuple)) or not sensors:
             raise InvalidParameterError(
-                f"invalid sensors = {sensors!r}: must be a non-empty list of evs.Bearing, evs.Range, evs.ImagePoint"
+                f"invalid sensors = {sensors!r}: must be a non-empty list of evs.Bearing, "
+                "evs.Range, evs.ImagePoint"
             )
         sensors = tuple(sensor_from_dict(s, f"sensors[{i}]") for i, s in enumerate(sensors))
         for i, s in enumerate(sensors):
             if s.landmark >= len(lm):
                 raise InvalidParameterError(
-                    f"invalid sensors[{i}].landmark = {s.landmark}: the stack has {len(lm)} landmark(s) (indices 0..{len(lm) - 1})"
+                    f"invalid sensors[{i}].landmark = {s.landmark}: the stack has {len(lm)} "
+                    f"landmark(s) (indices 0..{len(lm) - 1})"
                 )
             if space not in s.spaces:
                 raise InvalidParameterError(
-                    f"invalid sensors[{i}] = {type(s).__name__}: a {s.model} sensor works on a {' or '.join(s.spaces)} robot, "
+                    f"invalid sensors[{i}] = {type(s).__name__}: a {s.model} sensor works on a "
+                    f"{' or '.join(s.spaces)} robot, "
                     f"not on the {space} {robot.name} robot"
                 )
             if s.mount is not None and len(s.mount) != _TWIST_DIM[space]:
                 raise ShapeError(
-                    f"sensors[{i}].mount has {len(s.mount)} values, expected {_TWIST_DIM[space]} (a {space} pose vector)"
+                    f"sensors[{i}].mount has {len(s.mount)} values, expected "
+                    f"{_TWIST_DIM[space]} (a {space} pose vector)"
                 )
         set_(self, "sensors", sensors)
         set_(self, "_core_stack", self._build_core())
@@ -395,6 +407,7 @@ class Stack:
     def _build_core(self) -> Any:
         r = self.robot
         m = None if r.name != "custom" else np.ascontiguousarray(r.matrix)
+        assert r.space is not None  # set by Robot.__post_init__
         return _core.Stack(
             r.name,
             m,
@@ -443,15 +456,17 @@ class Stack:
         return np.array(as_vector(name, pose, self.pose_dim))
 
     def measure(self, pose: Any) -> np.ndarray:
-        """s = h(ℓ(g)), (k,), at the world pose g; `OutOfDomainError` if a camera does not see its landmark."""
-        return self._core_stack.measure(self._pose(pose))
+        """s = h(ℓ(g)), (k,), at the world pose g; `OutOfDomainError` if a camera does not see
+        its landmark."""
+        return np.asarray(self._core_stack.measure(self._pose(pose)))
 
     def interaction_matrix(self, pose: Any) -> np.ndarray:
         """J = J_h J_ℓ M, (k, m), at the world pose g."""
-        return self._core_stack.interaction_matrix(self._pose(pose))
+        return np.asarray(self._core_stack.interaction_matrix(self._pose(pose)))
 
     def jacobians(self, pose: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(J_h (k, point_dim·L), J_ℓ (point_dim·L, twist_dim), M (twist_dim, m)) at the world pose g."""
+        """(J_h (k, point_dim·L), J_ℓ (point_dim·L, twist_dim), M (twist_dim, m)) at the world
+        pose g."""
         jh, jl, m = self._core_stack.jacobians(self._pose(pose))
         return jh, jl, m
 
@@ -463,9 +478,9 @@ class Stack:
         }
 
     @classmethod
-    def from_dict(cls, d: Any, where: str = "stack") -> "Stack":
-        """From ``{"robot": name, ["actuation": M, "space": ...], "landmarks": [...], "sensors": [{...}]}``
-        (an ``actuation`` without ``robot`` is a custom robot)."""
+    def from_dict(cls, d: Any, where: str = "stack") -> Stack:
+        """From ``{"robot": name, ["actuation": M, "space": ...], "landmarks": [...],
+        "sensors": [{...}]}`` (an ``actuation`` without ``robot`` is a custom robot)."""
         if isinstance(d, Stack):
             return d
         if not isinstance(d, dict):
@@ -530,11 +545,13 @@ class StackScenario:
         set_(self, "initial_pose", as_vector("initial_pose", self.initial_pose, st.pose_dim))
         if (self.desired is None) == (self.desired_pose is None):
             raise InvalidParameterError(
-                "give exactly one of desired (s*, the features to servo to) and desired_pose (a pose whose features are s*)"
+                "give exactly one of desired (s*, the features to servo to) and desired_pose (a "
+                "pose whose features are s*)"
                 + (
                     ""
                     if self.desired is None
-                    else f"; got desired = {self.desired!r} and desired_pose = {self.desired_pose!r}"
+                    else f"; got desired = {self.desired!r} and desired_pose = "
+                    f"{self.desired_pose!r}"
                 )
             )
         if self.desired is not None:
@@ -581,7 +598,7 @@ class StackScenario:
         self.__post_init__()
 
     @classmethod
-    def paper(cls) -> "StackScenario":
+    def paper(cls) -> StackScenario:
         """The paper's Section 5 example as a stack: a unicycle, one landmark at (6, 3), a
         bearing (λ = 1) and a range on it, s* = (0, 2), K = I, 20 s (as `Scenario.paper`)."""
         return cls(
@@ -630,14 +647,15 @@ class StackScenario:
         `samplers.Annulus`)."""
         if self.stack.space != "planar":
             raise InvalidParameterError(
-                "the planar pose samplers need a planar stack; use samplers.SpatialBox for a spatial one"
+                "the planar pose samplers need a planar stack; use samplers.SpatialBox for a "
+                "spatial one"
             )
         x, y = self.stack.landmarks[0]
         return (x, y)
 
     is_realistic: ClassVar[bool] = False
 
-    def replace(self, **changes: Any) -> "StackScenario":
+    def replace(self, **changes: Any) -> StackScenario:
         """A copy with some fields changed (validated again). Setting ``desired`` drops
         ``desired_pose`` and vice versa; with neither, a ``desired_pose`` is measured again
         (on the new stack, if it changes)."""
@@ -662,7 +680,7 @@ class StackScenario:
         return d
 
     @classmethod
-    def from_dict(cls, d: Any) -> "StackScenario":
+    def from_dict(cls, d: Any) -> StackScenario:
         """The inverse of `to_dict`."""
         if not isinstance(d, dict):
             raise InvalidParameterError(
@@ -688,7 +706,7 @@ class StackScenario:
         return {**d.pop("stack"), **d}
 
     @classmethod
-    def from_config(cls, table: Any, where: str = "stack") -> "StackScenario":
+    def from_config(cls, table: Any, where: str = "stack") -> StackScenario:
         """From the flat ``[stack]`` table: the `Stack` keys (robot, actuation, space,
         landmarks, sensors) and the `StackScenario` fields side by side."""
         if not isinstance(table, dict):
@@ -737,11 +755,13 @@ def _toml(v: Any) -> str:
 
 
 def _gain(value: Any, k: int) -> Any:
-    """A scalar, k diagonal entries or a k × k matrix, finite; definiteness is checked by the core."""
+    """A scalar, k diagonal entries or a k × k matrix, finite; definiteness is checked by the
+    core."""
     g = _matrix("gain", value)
     if g.shape not in ((), (k,), (k, k)):
         raise ShapeError(
-            f"gain has shape {g.shape}, expected () (K = k I), ({k},) (a diagonal) or ({k}, {k}) for {k} features"
+            f"gain has shape {g.shape}, expected () (K = k I), ({k},) (a diagonal) or ({k}, "
+            f"{k}) for {k} features"
         )
     if not np.all(np.isfinite(g)):
         raise InvalidParameterError(f"invalid gain = {g.tolist()}: must be finite")
@@ -785,12 +805,12 @@ class StackTrajectory:
     @property
     def error(self) -> np.ndarray:
         """s − s*, (n, k)."""
-        return self.s - self.scenario.desired_features
+        return np.asarray(self.s - self.scenario.desired_features)
 
     @property
     def error_norm(self) -> np.ndarray:
         """‖s − s*‖₂, (n,)."""
-        return np.linalg.norm(self.error, axis=1)
+        return np.asarray(np.linalg.norm(self.error, axis=1))
 
     def __len__(self) -> int:
         return len(self.t)
@@ -803,7 +823,7 @@ class StackTrajectory:
 
     # -- plots (matplotlib imported lazily) --
 
-    def plot_features(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_features(self, ax: Axes | None = None) -> Axes:
         """Every feature against time, with its goal (dashed)."""
         ax = _axes(ax)
         names = self.scenario.stack.feature_names
@@ -815,7 +835,7 @@ class StackTrajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_controls(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_controls(self, ax: Axes | None = None) -> Axes:
         """The inputs u against time."""
         ax = _axes(ax)
         for j, name in enumerate(self.scenario.stack.robot.input_names):
@@ -825,7 +845,7 @@ class StackTrajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_condition(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_condition(self, ax: Axes | None = None) -> Axes:
         """cond(J) against time (log scale), with the scenario's ``max_condition``."""
         ax = _axes(ax)
         ax.semilogy(self.t, self.condition, label="cond(J)")
@@ -835,7 +855,7 @@ class StackTrajectory:
         ax.grid(True, alpha=0.3, which="both")
         return ax
 
-    def plot_path(self, ax: "Axes | None" = None) -> "Axes":
+    def plot_path(self, ax: Axes | None = None) -> Axes:
         """The body origin's world path with the landmarks: x–y for a planar stack (with
         headings), 3-D axes for a spatial one."""
         lm = np.array(self.scenario.stack.landmarks)
@@ -863,18 +883,19 @@ class StackTrajectory:
                 import matplotlib.pyplot as plt
 
                 ax = plt.figure().add_subplot(projection="3d")
-            ax.plot(p[:, 0], p[:, 1], p[:, 2], label="robot")
-            ax.scatter(*p[0, :3], marker="o", label="start")
-            ax.scatter(*p[-1, :3], marker="s", label="end")
-            ax.scatter(lm[:, 0], lm[:, 1], lm[:, 2], c="r", marker="*", s=80, label="landmarks")
-            ax.set(title="Path", xlabel="x (m)", ylabel="y (m)")
-            ax.set_zlabel("z (m)")  # type: ignore[attr-defined]
+            ax3: Any = ax  # 3-D axes (mpl_toolkits' Axes3D), which matplotlib's stubs type as Axes
+            ax3.plot(p[:, 0], p[:, 1], p[:, 2], label="robot")
+            ax3.scatter(*p[0, :3], marker="o", label="start")
+            ax3.scatter(*p[-1, :3], marker="s", label="end")
+            ax3.scatter(lm[:, 0], lm[:, 1], lm[:, 2], c="r", marker="*", s=80, label="landmarks")
+            ax3.set(title="Path", xlabel="x (m)", ylabel="y (m)")
+            ax3.set_zlabel("z (m)")
         ax.legend(fontsize="small")
         ax.grid(True, alpha=0.3)
         return ax
 
 
-def _axes(ax: "Axes | None") -> "Axes":
+def _axes(ax: Axes | None) -> Axes:
     if ax is not None:
         return ax
     import matplotlib.pyplot as plt
@@ -888,7 +909,7 @@ def simulate_stack(scenario: StackScenario, every: int = 1) -> StackTrajectory:
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
     every = min(int(every), scenario.steps + 1)
-    d = _core.stack_simulate(scenario._core_scenario, every)
+    d: dict[str, Any] = dict(_core.stack_simulate(scenario._core_scenario, every))
     d["status"] = STATUSES[d["status"]]
     d["converged"] = bool(d["converged"])
     d["steps_run"] = int(d["steps_run"])
@@ -896,6 +917,8 @@ def simulate_stack(scenario: StackScenario, every: int = 1) -> StackTrajectory:
 
 
 __all__ = [
+    "INVERSIONS",
+    "SENSORS",
     "Bearing",
     "ImagePoint",
     "Range",
@@ -903,8 +926,6 @@ __all__ = [
     "Stack",
     "StackScenario",
     "StackTrajectory",
-    "simulate_stack",
-    "INVERSIONS",
-    "SENSORS",
     "sensor_from_dict",
+    "simulate_stack",
 ]
