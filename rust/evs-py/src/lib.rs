@@ -28,7 +28,9 @@ impl From<EvsError> for PyEvsErr {
 impl From<PyEvsErr> for PyErr {
     fn from(PyEvsErr(e): PyEvsErr) -> PyErr {
         let class = match &e {
-            EvsError::InvalidParameter { .. } => "InvalidParameterError",
+            EvsError::InvalidParameter { .. } | EvsError::InvalidRows { .. } => {
+                "InvalidParameterError"
+            }
             EvsError::Shape { .. } => "ShapeError",
             EvsError::OutOfDomain(_) => "OutOfDomainError",
             EvsError::Cancelled => "CancelledError",
@@ -166,8 +168,8 @@ struct PyScenario(Scenario);
 #[pymethods]
 impl PyScenario {
     #[new]
-    #[pyo3(signature = (target, initial_pose, focal_length, desired, gain, dt, duration, tolerance, min_range, *,
-        law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
+    #[pyo3(signature = (target, initial_pose, focal_length, desired, gain, dt, duration, tolerance,
+        min_range, *, law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         target: PyReadonlyArray1<'_, f64>,
@@ -266,7 +268,8 @@ impl PyBarrierLaw {
         let set = self.0.set();
         if !set.contains(&s) {
             return Err(EvsError::OutOfDomain(format!(
-                "Dψ is defined inside the safe set Ω = {{|γ| < {:?}, δ > {:?}}} only, got s = [{:?}, {:?}]",
+                "Dψ is defined inside the safe set Ω = {{|γ| < {:?}, δ > {:?}}} only, \
+                 got s = [{:?}, {:?}]",
                 set.bearing_bound(),
                 set.min_range(),
                 s[0],
@@ -315,15 +318,17 @@ impl PyRealism {
 #[pymethods]
 impl PyRealism {
     #[new]
-    #[pyo3(signature = (*, dt, focal_mm = 5.0, pixels_per_mm = 120.0, pixel_noise = 0.0, quantize = false,
-        fov = None, camera_offset = (0.0, 0.0), speed_of_sound = 343.0, ring_radius = 0.0,
-        transducers = 0, beam_width = 25f64.to_radians(), range_noise = 0.0, range_resolution = 0.0,
-        max_range = f64::INFINITY, est_focal_mm = None, est_speed_of_sound = None, est_ring_radius = None,
-        est_camera_offset = None, control_period = None, latency = 0, v_max = f64::INFINITY,
-        w_max = f64::INFINITY, saturation = "clamp", target_motion = "static", target_velocity = (0.0, 0.0),
-        target_center = None, target_radius = 1.0, target_rate = 0.0, target_phase = 0.0, feedforward = false,
-        law = "evs", baseline_depth_from = "size", baseline_target_size = 0.5, baseline_assumed_size = None,
-        baseline_size_noise = 0.0, baseline_interaction = "current"))]
+    #[pyo3(signature = (*, dt, focal_mm = 5.0, pixels_per_mm = 120.0, pixel_noise = 0.0,
+        quantize = false, fov = None, camera_offset = (0.0, 0.0), speed_of_sound = 343.0,
+        ring_radius = 0.0, transducers = 0, beam_width = 25f64.to_radians(), range_noise = 0.0,
+        range_resolution = 0.0, max_range = f64::INFINITY, est_focal_mm = None,
+        est_speed_of_sound = None, est_ring_radius = None, est_camera_offset = None,
+        control_period = None, latency = 0, v_max = f64::INFINITY, w_max = f64::INFINITY,
+        saturation = "clamp", target_motion = "static", target_velocity = (0.0, 0.0),
+        target_center = None, target_radius = 1.0, target_rate = 0.0, target_phase = 0.0,
+        feedforward = false, law = "evs", baseline_depth_from = "size",
+        baseline_target_size = 0.5, baseline_assumed_size = None, baseline_size_noise = 0.0,
+        baseline_interaction = "current"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         dt: f64,
@@ -673,7 +678,8 @@ struct PyController(Controller);
 #[pymethods]
 impl PyController {
     #[new]
-    #[pyo3(signature = (focal_length, gain, desired, *, law = "evs", barrier_fov = None, barrier_min_range = 0.0))]
+    #[pyo3(signature = (focal_length, gain, desired, *, law = "evs", barrier_fov = None,
+        barrier_min_range = 0.0))]
     fn new(
         focal_length: f64,
         gain: PyReadonlyArray2<'_, f64>,
@@ -839,6 +845,12 @@ fn batch_simulate<'py>(
         .transpose()?;
     let opts = batch_options(workers, cancel)?;
     let pose_slice = aligned_slice("initial_poses", &poses)?;
+    // Row faults named by their index in the whole sweep (the chunk starts at first_index).
+    check_pose_slice(pose_slice, first_index as usize)?;
+    if let Some((g, form)) = &gains {
+        let width = if *form == 1 { 4 } else { 2 };
+        check_gain_rows_2(aligned_slice("gains", g)?, width, first_index as usize)?;
+    }
     let gain_sel = match &gains {
         None => BatchGains::Scenario,
         Some((g, form)) => {
@@ -866,6 +878,67 @@ fn batch_simulate<'py>(
         })
         .map_err(PyEvsErr)?;
     outcome_columns(py, &outcomes, sc.dt)
+}
+
+fn check_pose_slice(poses: &[f64], first_index: usize) -> EvsResult<()> {
+    Ok(evs_core::error::check_finite_rows(
+        "initial_poses",
+        poses,
+        3,
+        first_index,
+    )?)
+}
+
+fn check_gain_rows_2(gains: &[f64], width: usize, first_index: usize) -> EvsResult<()> {
+    Ok(evs_core::controller::check_gain_rows(
+        gains,
+        width,
+        first_index,
+    )?)
+}
+
+/// Refuses the rows of `poses` that the batch engine of `scenario` (a `Scenario` or a
+/// `StackScenario`) would refuse, naming the first as `initial_poses[first_index + i]` and
+/// counting them: non-finite entries, and a stack's spatial rotation vectors that overflow.
+/// A start outside the domain is not refused (the batch gives it a status).
+#[pyfunction]
+#[pyo3(signature = (scenario, poses, first_index = 0))]
+fn check_pose_rows(
+    scenario: &Bound<'_, PyAny>,
+    poses: &Bound<'_, PyAny>,
+    first_index: usize,
+) -> PyResult<()> {
+    if scenario.cast::<PyScenario>().is_ok() {
+        let poses = rows("initial_poses", poses, &[3], "of shape (N, 3)")?;
+        return Ok(check_pose_slice(
+            aligned_slice("initial_poses", &poses)?,
+            first_index,
+        )?);
+    }
+    stack::check_pose_rows(scenario, poses, first_index)
+}
+
+/// Refuses the gain rows the batch engine of `scenario` would refuse (not finite, not
+/// positive definite by the core's one criterion), naming the first as
+/// `gains[first_index + i]` and counting them. `gains` as `batch_simulate` or
+/// `stack_batch_simulate` take them.
+#[pyfunction]
+#[pyo3(signature = (scenario, gains, first_index = 0))]
+fn check_gain_rows(
+    scenario: &Bound<'_, PyAny>,
+    gains: &Bound<'_, PyAny>,
+    first_index: usize,
+) -> PyResult<()> {
+    if scenario.cast::<PyScenario>().is_ok() {
+        let (g, form) = gain_rows(gains, &[&[2], &[2, 2]], "of shape (N, 2) or (N, 2, 2)")?;
+        let width = if form == 1 { 4 } else { 2 };
+        return Ok(check_gain_rows_2(
+            aligned_slice("gains", &g)?,
+            width,
+            first_index,
+        )?);
+    }
+    stack::check_gain_rows(scenario, gains, first_index)
 }
 
 fn outcome_columns<'py>(
@@ -965,6 +1038,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add_class::<CancelToken>()?;
     m.add_function(wrap_pyfunction!(batch_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(check_pose_rows, m)?)?;
+    m.add_function(wrap_pyfunction!(check_gain_rows, m)?)?;
     m.add_function(wrap_pyfunction!(simd_target, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map_inverse, m)?)?;
