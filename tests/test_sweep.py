@@ -510,3 +510,21 @@ def test_scenario_pickles_for_the_workers():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert same(evs.sweep(sc, P3, G2, progress=False), evs.sweep(SC, P3, G2, progress=False))
+
+
+def test_a_signal_while_a_chunk_is_stored_is_delivered_after_it():
+    # A Ctrl-C between writing a chunk's file and recording it would leave a checkpoint holding
+    # more than the returned result: storing is never interrupted, the signal lands after.
+    import os
+    import signal
+
+    from evs._sweep import _signals_deferred
+
+    stored = []
+    with pytest.raises(KeyboardInterrupt):
+        with _signals_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            stored.append("chunk")
+    assert stored == ["chunk"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

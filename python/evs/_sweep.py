@@ -15,8 +15,11 @@ import concurrent.futures as cf
 import hashlib
 import math
 import os
+import signal
+import threading
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -356,6 +359,31 @@ class _Interrupted(Exception):
     pass
 
 
+@contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """Holds back SIGINT and SIGTERM (where a Python handler is installed) while a finished
+    chunk is stored, then delivers them to their own handlers: a Ctrl-C between writing a
+    chunk's file and recording it would otherwise leave a checkpoint that holds more than the
+    returned result."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals are delivered to the main thread only
+        return
+    caught: list[tuple[int, Any]] = []
+    previous: dict[int, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            previous[sig] = handler
+            signal.signal(sig, lambda signum, frame: caught.append((signum, frame)))
+    try:
+        yield
+    finally:
+        for restored, handler in previous.items():
+            signal.signal(restored, handler)
+        for signum, frame in caught[:1]:
+            previous[signum](signum, frame)
+
+
 def _run_tasks(
     ex: cf.Executor,
     tasks: Iterable[tuple[int, ChunkTask]],
@@ -391,7 +419,8 @@ def _run_tasks(
                     cols = fut.result()
                 except EvsError as exc:
                     raise type(exc)(f"trajectories [{task.start}, {task.stop}): {exc}") from exc
-                on_done(i, task, cols)
+                with _signals_deferred():
+                    on_done(i, task, cols)
             on_poll(sum(tok.completed for _, _, tok in pending.values() if tok is not None))
     except KeyboardInterrupt:
         _cancel(pending)
