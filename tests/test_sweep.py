@@ -517,6 +517,7 @@ def test_a_signal_while_a_chunk_is_stored_is_delivered_after_it():
     # more than the returned result: storing is never interrupted, the signal lands after.
     import os
     import signal
+    import time
 
     from evs._sweep import _signals_deferred
 
