@@ -818,7 +818,7 @@ mod tests {
         let dec = simulate_decimated(&sc, 30);
         assert_eq!(
             dec.t,
-            vec![0.0, 0.3, 0.6, 0.9, 1.0]
+            [0.0, 0.3, 0.6, 0.9, 1.0]
                 .iter()
                 .map(|t| (t / 0.01f64).round() * 0.01)
                 .collect::<Vec<_>>()
