@@ -33,10 +33,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
-from bench_simulate import machine  # benches/ is on sys.path when a bench script runs
 
 import evs
 from evs import samplers
+
+from bench_simulate import machine  # benches/ is on sys.path when a bench script runs
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "realism.md"

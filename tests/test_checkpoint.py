@@ -12,9 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-import evs
 import numpy as np
 import pytest
+
+import evs
 from evs import samplers as S
 
 SC = evs.Scenario(duration=2.0)

@@ -11,9 +11,10 @@ import platform
 import subprocess
 import sys
 
-import evs
 import numpy as np
 import pytest
+
+import evs
 
 MAX_CONTROL = 1e9  # the core's bound on each input (evs_core::simulation::MAX_CONTROL)
 

@@ -595,7 +595,7 @@ def test_junk_map_inputs_raise_evs_errors_or_return_finite_arrays(
 def test_starts_where_the_law_overflows_are_refused(fields: dict[str, Any]) -> None:
     # A start whose features or control are not finite would simulate zero samples; the
     # scenario refuses it instead, naming the start.
-    with pytest.raises(OutOfDomainError, match="overflow.*initial_pose"):
+    with pytest.raises(OutOfDomainError, match=r"overflow.*initial_pose"):
         evs.Scenario(**fields)
 
 

@@ -10,11 +10,12 @@ import random
 import warnings
 from pathlib import Path
 
-import evs
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+
+import evs
 from evs import samplers as S
 
 SC = evs.Scenario(duration=2.0)

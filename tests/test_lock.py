@@ -13,9 +13,10 @@ import sys
 import textwrap
 from pathlib import Path
 
-import evs
 import pytest
 from test_checkpoint import long_sweep, same, start_child, wait_for_chunks
+
+import evs
 
 SECOND = textwrap.dedent(
     """

@@ -13,6 +13,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+import evs
+
 from reference_model import (
     M,
     central_difference,
@@ -29,8 +32,6 @@ from reference_model import (
     place_target,
     rotation,
 )
-
-import evs
 
 #: Every property runs 100 examples; no deadline (the first call pays for imports).
 property_test = settings(deadline=None, max_examples=100)

@@ -18,9 +18,10 @@ from collections import deque
 
 import numpy as np
 import pytest
-from reference_model import M, features, flow
 
 import evs
+
+from reference_model import M, features, flow
 
 SC = (
     evs.Scenario.paper()

@@ -4,9 +4,10 @@ chunk is named by its global index too."""
 
 from __future__ import annotations
 
-import evs
 import numpy as np
 import pytest
+
+import evs
 from evs import ImagePoint, Robot, Stack, StackScenario
 from evs import samplers as S
 from evs._sweep import ChunkTask, run_chunk

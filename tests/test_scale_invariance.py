@@ -7,9 +7,10 @@ from __future__ import annotations
 import math
 from fractions import Fraction
 
-import evs
 import numpy as np
 import pytest
+
+import evs
 from evs import Robot, Stack, StackScenario
 
 TINY = 5e-324  # the smallest subnormal

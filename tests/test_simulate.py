@@ -13,9 +13,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
-from reference_model import M, central_difference, ell, expm2, features, flow, h, unicycle_rate
 
 import evs
+
+from reference_model import M, central_difference, ell, expm2, features, flow, h, unicycle_rate
 
 EARLY_STOPS = ("target_lost", "collision", "numerical_failure")
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import math
 
-import evs
 import numpy as np
 import pytest
+
+import evs
 from evs import _sweep
 from evs import samplers as S
 from evs.result import column_specs

@@ -10,10 +10,12 @@ import threading
 import warnings
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
-import evs
 import numpy as np
 import pytest
+
+import evs
 from evs import samplers as S
+
 from oracle import reference_batch
 
 SC = evs.Scenario(duration=2.0)

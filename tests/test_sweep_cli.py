@@ -10,9 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-import evs
 import numpy as np
 import pytest
+
+import evs
 from evs import sweep_config
 from evs.cli import main
 

@@ -123,7 +123,8 @@ def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.nda
     if isinstance(value, np.ndarray):
         if value.dtype != np.float64:
             raise ShapeError(
-                f"{name} has dtype {value.dtype}, expected float64 (use np.asarray({name}, dtype=np.float64))"
+                f"{name} has dtype {value.dtype}, expected float64 "
+                f"(use np.asarray({name}, dtype=np.float64))"
             )
         if not value.flags.c_contiguous:
             raise ShapeError(f"{name} is not C-contiguous (use np.ascontiguousarray({name}))")
@@ -133,7 +134,8 @@ def _as_rows(name: str, value: Any, shapes: Sequence[tuple[int, ...]]) -> np.nda
             arr = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise InvalidParameterError(
-                f"invalid {name}: must be an array of real numbers of shape {expected}, or a sampler"
+                f"invalid {name}: must be an array of real numbers of shape {expected}, "
+                "or a sampler"
             ) from exc
     if arr.ndim == 0 or arr.shape[1:] not in shapes:
         raise ShapeError(f"{name} has shape {arr.shape}, expected {expected}")
@@ -165,7 +167,8 @@ def _prepare(
         width = scenario.pose_dim if stack else 3
         if value.width != width:
             raise InvalidParameterError(
-                f"{name}: {type(value).__name__} draws {value.width}-value poses, but the scenario's poses have {width} values"
+                f"{name}: {type(value).__name__} draws {value.width}-value poses, "
+                f"but the scenario's poses have {width} values"
                 + (" (use samplers.SpatialBox for a spatial stack)" if width == 6 else "")
             )
     if (
@@ -176,15 +179,16 @@ def _prepare(
         and scenario.features != 2
     ):
         raise InvalidParameterError(
-            f"{name}: {type(value).__name__} with k2 draws 2 diagonal entries, but the stack has {scenario.features} "
-            "features; leave k2 out (K = k1 I) or pass an (N, k) array"
+            f"{name}: {type(value).__name__} with k2 draws 2 diagonal entries, but the stack "
+            f"has {scenario.features} features; leave k2 out (K = k1 I) or pass an (N, k) array"
         )
     if value is None or isinstance(value, kind):
         return value
     if isinstance(value, Sampler):
-        other = "gain" if kind is PoseSampler else "pose"
+        own, other = ("pose", "gain") if kind is PoseSampler else ("gain", "pose")
         raise InvalidParameterError(
-            f"{name} got a {other} sampler ({type(value).__name__}); use evs.samplers' {'pose' if kind is PoseSampler else 'gain'} samplers"
+            f"{name} got a {other} sampler ({type(value).__name__}); "
+            f"use evs.samplers' {own} samplers"
         )
     arr = _as_rows(name, value, shapes)
     # Every row the engine would refuse, named by its index before any chunk runs (the core's

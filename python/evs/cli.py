@@ -70,8 +70,8 @@ def _sweep(args: argparse.Namespace) -> int:
     import warnings
 
     from . import sweep_config
-    from .errors import EvsError, InvalidParameterError
     from ._sweep import sweep
+    from .errors import EvsError, InvalidParameterError
     from .result import to_json
 
     cfg = sweep_config.load(args.config)
