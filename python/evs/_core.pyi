@@ -6,10 +6,11 @@ domain) by the core, which raises the `evs.errors` classes. The public API in `e
 these functions; use that.
 """
 
-from typing import Any, Final, NotRequired, TypedDict, final
+from typing import Any, Final, TypedDict, final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from typing_extensions import NotRequired
 
 __all__ = [
     "STATUS_NAMES",
