@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -123,7 +124,7 @@ def test_one_sweep_config_for_both_laws(tmp_path) -> None:
     i = int(np.flatnonzero(ok)[3])
     tr = evs.simulate(ibvs_cfg.scenario.replace(initial_pose=b.initial_pose[i]), seed=2, index=i)
     assert np.array_equal(tr.final_pose, b.final_pose[i])
-    cfg = sweep_config.load("examples/baseline.toml")
+    cfg = sweep_config.load(Path(evs.__file__).parent / "examples" / "baseline.toml")
     assert cfg.scenario.law == "ibvs" and cfg.scenario.baseline is not None
 
 

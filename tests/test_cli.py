@@ -104,3 +104,55 @@ def test_unknown_command_is_a_usage_error(tmp_path: Path) -> None:
     proc = run([sys.executable, "-m", "evs", "no-such-command"], cwd=tmp_path)
     assert proc.returncode == 2
     assert "usage" in proc.stderr.lower()
+
+
+def test_version_is_the_installed_distributions() -> None:
+    from importlib.metadata import version
+
+    proc = subprocess.run([evs_script(), "--version"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"evs {version('evs')}"
+    assert re.fullmatch(r"evs \d+\.\d+\.\d+\S*", proc.stdout.strip())
+
+
+def test_example_list_names_every_shipped_config(tmp_path: Path) -> None:
+    shipped = sorted(p.stem for p in (Path(evs.__file__).parent / "examples").glob("*.toml"))
+    assert {"sweep", "realism", "stack_sweep", "baseline", "moving_target"} <= set(shipped)
+    proc = run([evs_script(), "example", "--list"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    listed = [line.split()[0] for line in proc.stdout.splitlines()]
+    assert listed == shipped
+    assert all(len(line.split(None, 1)) == 2 for line in proc.stdout.splitlines())  # a title each
+
+
+def test_example_writes_the_shipped_file_and_it_sweeps(tmp_path: Path) -> None:
+    from evs import sweep_config
+
+    proc = run([evs_script(), "example", "sweep", "--out", str(tmp_path / "cfg")], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    written = tmp_path / "cfg" / "sweep.toml"
+    shipped = Path(evs.__file__).parent / "examples" / "sweep.toml"
+    assert written.read_bytes() == shipped.read_bytes()
+    assert sweep_config.load(written).n == 20000
+    # A second write refuses to overwrite, --force does.
+    again = run([evs_script(), "example", "sweep", "--out", str(tmp_path / "cfg")], cwd=tmp_path)
+    assert again.returncode == 2 and "--force" in again.stderr
+    written.write_text("changed")
+    forced = [evs_script(), "example", "sweep.toml", "--out", str(tmp_path / "cfg"), "--force"]
+    assert run(forced, cwd=tmp_path).returncode == 0
+    assert written.read_bytes() == shipped.read_bytes()
+    out = tmp_path / "out"
+    sweep = run([evs_script(), "sweep", str(written), "--out", str(out), "--n", "200",
+                 "--no-progress"], cwd=tmp_path)  # fmt: skip
+    assert sweep.returncode == 0, sweep.stderr
+    first = sweep.stdout.splitlines()[0]
+    assert first.startswith(f"evs sweep {written}: ") and "converges" in first  # the title
+    assert re.search(r"final error \|s - s\*\|, median over the runs: gamma \S+, delta \S+",
+                     sweep.stdout)  # fmt: skip
+
+
+def test_unknown_example_names_the_known_ones(tmp_path: Path) -> None:
+    proc = run([evs_script(), "example", "nope", "--out", str(tmp_path)], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "no example named 'nope'" in proc.stderr and "stack_sweep" in proc.stderr
+    assert list(tmp_path.iterdir()) == []

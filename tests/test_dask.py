@@ -96,7 +96,7 @@ def test_cli_with_scheduler(client, tmp_path, capsys):
     from evs import sweep_config
     from evs.cli import main
 
-    example = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
+    example = Path(evs.__file__).parent / "examples" / "sweep.toml"
     address = client.scheduler_info()["address"]
     rc = main(
         [
@@ -121,7 +121,7 @@ def test_cli_with_scheduler(client, tmp_path, capsys):
 def test_cli_with_an_unreachable_scheduler(tmp_path, capsys):
     from evs.cli import main
 
-    example = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
+    example = Path(evs.__file__).parent / "examples" / "sweep.toml"
     rc = main(
         [
             "sweep",

@@ -34,7 +34,7 @@ QUIET = NOISY.replace(
 POSES = S.Annulus(radius=(0.5, 6.0), heading_spread=1.0)
 GAINS = S.LogUniformGain(k1=(0.2, 5.0), k2=(0.2, 5.0))
 N = 1200
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "realism.toml"
+EXAMPLE = Path(evs.__file__).parent / "examples" / "realism.toml"
 OUTCOMES = (
     "status_code",
     "samples",

@@ -517,7 +517,7 @@ def test_a_checkpoint_written_with_infinity_literals_is_still_read_and_resumed(t
 
 # -- the TOML example and the CLI --
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "stack_sweep.toml"
+EXAMPLE = Path(evs.__file__).parent / "examples" / "stack_sweep.toml"
 
 
 def test_example_config_end_to_end(tmp_path, capsys):

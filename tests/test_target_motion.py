@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -154,7 +155,7 @@ def test_round_trips_and_toml() -> None:
     assert cfg.scenario.target_motion == linear(0.1, feedforward=True)
     with pytest.raises(evs.InvalidParameterError, match="target_motion.speed"):
         sweep_config.parse({"target_motion": {"kind": "linear", "speed": 1.0}})
-    cfg = sweep_config.load("examples/moving_target.toml")
+    cfg = sweep_config.load(Path(evs.__file__).parent / "examples" / "moving_target.toml")
     assert cfg.scenario.target_motion is not None and cfg.scenario.target_motion.kind == "linear"
 
 

@@ -1,5 +1,5 @@
-"""The ``evs`` command line: ``evs paper --out DIR`` and ``evs sweep CONFIG.toml --out DIR``
-(also as ``python -m evs ...``)."""
+"""The ``evs`` command line: ``evs paper --out DIR``, ``evs sweep CONFIG.toml --out DIR`` and
+``evs example NAME --out DIR`` (also as ``python -m evs ...``)."""
 
 from __future__ import annotations
 
@@ -152,16 +152,79 @@ def _sweep(args: argparse.Namespace) -> int:
         fig.savefig(out / name, dpi=cfg.dpi)
         plt.close(fig)
         written.append(out / name)
+    title = config_title(Path(args.config).read_text(encoding="utf-8", errors="replace"))
+    print(f"evs sweep {args.config}" + (f": {title}" if title else ""))
     print(res.summary_text())
+    err = np.abs(np.asarray(res.final_error, dtype=float))
+    if len(err) and err.ndim == 2 and not np.isnan(err).all():
+        names = ("gamma", "delta") if err.shape[1] == 2 and res.final_pose.shape[1] == 3 else None
+        med = np.nanmedian(err, axis=0) if names else [np.nanmedian(np.linalg.norm(err, axis=1))]
+        parts = [f"{a} {m:.3g}" for a, m in zip(names or ("||s - s*||",), med, strict=True)]
+        print(f"final error |s - s*|, median over the runs: {', '.join(parts)}")
     for p in written:
         print(f"wrote {p}")
     return 0
+
+
+def example_names() -> list[str]:
+    """The example sweep configs shipped in the package (``evs/examples/NAME.toml``)."""
+    from importlib.resources import files
+
+    return sorted(
+        f.name.removesuffix(".toml")
+        for f in (files("evs") / "examples").iterdir()
+        if f.name.endswith(".toml")
+    )
+
+
+def config_title(text: str) -> str:
+    """A sweep config's title: its first line, when that is a comment (as in every example)."""
+    first = text.split("\n", 1)[0]
+    return first.lstrip("#").strip() if first.startswith("#") else ""
+
+
+def _example(args: argparse.Namespace) -> int:
+    from importlib.resources import files
+
+    from .errors import InvalidParameterError
+
+    names = example_names()
+    if args.list or args.name is None:
+        for name in names:
+            text = (files("evs") / "examples" / f"{name}.toml").read_text(encoding="utf-8")
+            print(f"{name:15} {config_title(text)}")
+        if not args.list:
+            print("write one with: evs example NAME --out DIR", file=sys.stderr)
+        return 0
+    name = args.name.removesuffix(".toml")
+    if name not in names:
+        raise InvalidParameterError(
+            f"no example named {args.name!r}; the examples are: {', '.join(names)}"
+        )
+    out = Path(args.out)
+    target = out / f"{name}.toml"
+    if target.exists() and not args.force:
+        raise InvalidParameterError(f"{target} exists; pass --force to overwrite it")
+    out.mkdir(parents=True, exist_ok=True)
+    target.write_bytes((files("evs") / "examples" / f"{name}.toml").read_bytes())
+    print(f"wrote {target}; run it with: evs sweep {target} --out {out / (name + '-out')}")
+    return 0
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("evs")
+    except PackageNotFoundError:  # imported from a source tree that was never installed
+        return "unknown"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="evs", description="Extended visual servoing (camera + sonar)."
     )
+    parser.add_argument("--version", action="version", version=f"evs {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("paper", help="reproduce the paper's Section 5 example (Figures 5 and 6)")
     p.add_argument(
@@ -176,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep",
         help="Monte-Carlo sweep over initial poses and gains from a TOML config (docs/sweep.md)",
     )
-    q.add_argument("config", help="the sweep's TOML file (see examples/sweep.toml)")
+    q.add_argument("config", help="the sweep's TOML file (evs example --list shows examples)")
     q.add_argument(
         "--out",
         required=True,
@@ -201,6 +264,16 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--scheduler-timeout", type=float, default=30.0, help=argparse.SUPPRESS)
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.set_defaults(func=_sweep)
+
+    e = sub.add_parser(
+        "example",
+        help="write one of the example sweep configs shipped with evs (evs example --list)",
+    )
+    e.add_argument("name", nargs="?", help="the example's name (e.g. sweep)")
+    e.add_argument("--out", default=".", help="directory to write NAME.toml into (default: .)")
+    e.add_argument("--list", action="store_true", help="list the examples and what they show")
+    e.add_argument("--force", action="store_true", help="overwrite an existing NAME.toml")
+    e.set_defaults(func=_example)
     return parser
 
 
