@@ -1,10 +1,18 @@
 #!/usr/bin/env bash
 # Installs evs with its test extras (builds the Rust extension) and runs every test:
-# the Rust core's tests (cargo, with and without std) and the Python suite (pytest). Fails on
-# the first error.
+# the Rust core's tests (cargo, with and without std) and the Python suite (pytest), then the
+# style gates (rustfmt, clippy, ruff, mypy). Fails on the first error.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+gate() {
+    echo "== style gate: $*"
+    "$@" || { echo "!! style gate failed: $*" >&2; exit 1; }
+}
 python3 -m pip install --upgrade --quiet pip
+# An extension module left in the source tree by an earlier editable install or build, such as
+# _core.cpython-311-x86_64-linux-gnu.so, would shadow the fresh _core.abi3.so (the import system
+# prefers the version-specific suffix): remove every one before installing.
+find python/evs -maxdepth 1 \( -name '_core.*.so' -o -name '_core.*.pyd' \) -print -delete
 python3 -m pip install --quiet -e '.[test]'
 cargo test --locked --workspace --exclude evs-py --exclude evs-libm-check
 # The embeddable core (README, "Embedding the core"); about 55 s on a cold target dir, 3 s
@@ -24,3 +32,11 @@ cargo test --locked -p evs-libm-check
 RUSTDOCFLAGS='-D warnings' cargo doc --locked -p evs-core --no-deps --no-default-features --features libm
 RUSTDOCFLAGS='-D warnings' cargo doc --locked -p evs-core --no-deps
 python3 -m pytest -q
+
+# Style gates, after the tests.
+gate cargo fmt --all --check
+gate cargo clippy --workspace --all-targets --locked -- -D warnings
+gate ruff check .
+gate ruff format --check .
+gate mypy
+echo "== all tests and style gates passed"
