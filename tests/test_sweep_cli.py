@@ -17,7 +17,7 @@ import evs
 from evs import sweep_config
 from evs.cli import main
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sweep.toml"
+EXAMPLE = Path(evs.__file__).parent / "examples" / "sweep.toml"
 OUTPUTS = [
     "basin.png",
     "checkpoint",
