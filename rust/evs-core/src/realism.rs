@@ -35,7 +35,7 @@ use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
 use crate::landmark::landmark_map_xyt;
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
 use crate::simulation::{
-    LoopState, Outcome, OutcomeTracker, Scenario, Status, Trajectory, loop_rate,
+    LoopState, MAX_CONTROL, Outcome, OutcomeTracker, Scenario, Status, Trajectory, loop_rate,
 };
 use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
@@ -287,7 +287,9 @@ pub fn stream_rng(seed: u64, index: u64, stream: u64) -> Pcg64Mcg {
 
 /// One realistic closed loop. `record_every = 0` keeps no history (sweeps); otherwise every
 /// `record_every`-th sample and the last are recorded in the returned trajectory, whose
-/// `s` rows are the true features (the controller's readings are in `measured`).
+/// `s` rows are the true features (the controller's readings are in `measured`). A sample
+/// whose applied control exceeds [`MAX_CONTROL`] is recorded and ends the run as
+/// [`Status::NumericalFailure`], as in [`crate::simulate`].
 ///
 /// With `real.feedforward` the law subtracts an estimate of the feature rate the moving
 /// target causes: `u_k = J(ŝ_k)⁻¹ (K (s* − ŝ_k) − ŝ̇_target)` with
@@ -496,6 +498,12 @@ fn run_real(
             h.landmark.extend_from_slice(&[p.x, p.y]);
             measured_rows.extend_from_slice(measured.as_slice());
             target_rows.extend_from_slice(&[p_w.x, p_w.y]);
+        }
+        // On the applied control, after the limits: only it drives the plant, and a law's
+        // demand beyond a finite limit is what saturation is for, not a numerical failure.
+        if u[0].abs() > MAX_CONTROL || u[1].abs() > MAX_CONTROL {
+            stopped = Some(Status::NumericalFailure);
+            break;
         }
         if k == sc.steps {
             break;
@@ -924,6 +932,99 @@ mod tests {
         };
         let single = simulate_real(&row, &real, &c, 3, 107, 0).outcome;
         assert_eq!(format!("{:?}", a[7]), format!("{single:?}"));
+    }
+
+    #[test]
+    fn a_control_beyond_the_bound_is_a_numerical_failure() {
+        // The paper's start with K = 1e10 I at dt = 1e-12 (k dt = 0.01, RK4 stable): |u₁| is
+        // ~5e10 at the first sample, which is recorded, and the run stops there, in a batch
+        // row as in `simulate_real`. Within limits of 1 the same law is only saturated; limits
+        // of 1e12 let the excess through. K = 1e8 I stays below the bound.
+        let limits = |v: f64| Realism {
+            actuator: Actuator {
+                v_max: v,
+                w_max: v,
+                mode: Saturation::Clamp,
+            },
+            ..Realism::default()
+        };
+        let cases = [
+            (1e10, Realism::default(), Status::NumericalFailure, 1),
+            (1e10, limits(1e12), Status::NumericalFailure, 1),
+            (1e10, limits(1.0), Status::NotConverged, 101),
+            (1e8, Realism::default(), Status::NotConverged, 101),
+        ];
+        for (k, real, status, samples) in cases {
+            let c = Controller::new(1.0, Gain::diagonal(k, k).unwrap(), Vector2::new(0.0, 2.0))
+                .unwrap();
+            let sc = Scenario {
+                controller: c,
+                ..Scenario::new(
+                    Point2::new(6.0, 3.0),
+                    Vector3::zeros(),
+                    c,
+                    1e-12,
+                    1e-10,
+                    1e-3,
+                    0.0,
+                )
+                .unwrap()
+            };
+            let r = simulate_real(&sc, &real, &c, 0, 0, 1);
+            let o = r.outcome;
+            assert_eq!((o.status, o.samples), (status, samples), "{k} {real:?}");
+            let h = r.history.unwrap();
+            assert_eq!(h.t.len(), samples);
+            let peak = o.peak_abs_u.max();
+            assert_eq!(
+                peak > MAX_CONTROL,
+                status == Status::NumericalFailure,
+                "{peak}"
+            );
+            // The history records the control that ended the run.
+            assert_eq!(h.u.iter().map(|u| u.abs()).fold(0.0, f64::max), peak);
+            let row = simulate_batch_real(
+                &sc,
+                &real,
+                &[0.0; 3],
+                BatchGains::Diagonal(&[k, k]),
+                0,
+                0,
+                &BatchOptions::default(),
+            )
+            .unwrap();
+            assert_eq!(format!("{:?}", row[0]), format!("{o:?}"));
+        }
+    }
+
+    #[test]
+    fn a_target_almost_on_the_image_plane_is_a_numerical_failure() {
+        // The target 1.2e-7 m off the image plane and 9 m to the side: |u₁| ≈ 2.8e15 m/s at the
+        // first sample. The loop used to run on to a pose of ~1e12 m and end not converged.
+        let c = Controller::new(
+            1.0,
+            Gain::new(Matrix2::new(1.0, 0.5, 0.5, 1.0)).unwrap(),
+            Vector2::new(0.0, 1.0),
+        )
+        .unwrap();
+        let pose = Vector3::new(-1.192092896e-07, 0.0, 0.0);
+        let sc = Scenario::new(Point2::new(0.0, 9.0), pose, c, 0.125, 0.125, 1e-3, 0.0).unwrap();
+        let o = simulate_real(&sc, &Realism::default(), &c, 0, 0, 0).outcome;
+        assert_eq!((o.status, o.samples), (Status::NumericalFailure, 1));
+        assert!(o.peak_abs_u[0] > 1e15, "{}", o.peak_abs_u);
+        assert_eq!(o.final_pose, pose);
+        let opts = BatchOptions::default();
+        let rows = simulate_batch_real(
+            &sc,
+            &Realism::default(),
+            pose.as_slice(),
+            BatchGains::Scenario,
+            0,
+            0,
+            &opts,
+        )
+        .unwrap();
+        assert_eq!(format!("{:?}", rows[0]), format!("{o:?}"));
     }
 
     #[test]

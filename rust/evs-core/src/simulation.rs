@@ -329,12 +329,16 @@ pub(crate) fn loop_rate(p: &Point2<f64>, u: &Vector2<f64>) -> LoopState {
     Vector4::new(-u[0] + p.y * u[1], -p.x * u[1], u[1], u[0].abs())
 }
 
-/// The largest control a run may record, in each input (`|u₁|` in m/s, `|u₂|` in rad/s): a
-/// sample whose control exceeds it is recorded and ends the run with
-/// [`Status::NumericalFailure`]. 10⁹ is three times the speed of light, and a thousand km/s
-/// in millimetres: no robot's command in any unit of length, only the mark of a loop that
-/// has left every physically meaningful range (a target almost on the image plane, `x → 0`,
-/// asks for `|u| ∝ (y/x)²`, and the rates that come from it are round-off).
+/// The largest control a run may record, in each input (`|u₁|` in m/s, `|u₂|` in rad/s; in a
+/// stack, every `|u_i|` in the units of that robot's input): a sample whose control exceeds
+/// it is recorded and ends the run with [`Status::NumericalFailure`]. Every loop applies it,
+/// in `simulate` and in the batch paths alike: the ideal 2×2 loop ([`simulate`],
+/// [`crate::batch`]), the realistic one ([`crate::realism`], on the control the actuator
+/// applies) and the stack loop ([`crate::stack`]). 10⁹ is three times the speed of light,
+/// and a thousand km/s in millimetres: no robot's command in any unit of length, only the
+/// mark of a loop that has left every physically meaningful range (a target almost on the
+/// image plane, `x → 0`, asks for `|u| ∝ (y/x)²`, and the rates that come from it are
+/// round-off).
 pub const MAX_CONTROL: f64 = 1e9;
 
 /// Ranges at or below this are a collision whatever `min_range` says: the bearing and the

@@ -23,13 +23,17 @@
 //!
 //! Outcomes follow the 2×2 path's rules ([`crate::simulation::OutcomeTracker`]): a run stops
 //! at the first sample or RK4 stage outside the law's domain, with the reason as its status;
-//! it converged if `‖s − s*‖₂ < tolerance` held from `convergence_time` to the end.
+//! it converged if `‖s − s*‖₂ < tolerance` held from `convergence_time` to the end. A sample
+//! with an input beyond [`MAX_CONTROL`] (`|u_i|`, in that input's units) is recorded and ends
+//! the run as [`Status::NumericalFailure`].
 
 use super::composition::{JacobianScratch, Stack, pose_at};
 use super::inversion::{LawScratch, StackController};
 use super::{Frame, Space, check_pose, checked_frame, planar_rotation, write_spatial_pose};
 use crate::error::{EvsError, Result};
-use crate::simulation::{RANGE_FLOOR, Status, check_loop_parameters, resolve_status, step_count};
+use crate::simulation::{
+    MAX_CONTROL, RANGE_FLOOR, Status, check_loop_parameters, resolve_status, step_count,
+};
 use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, UnitQuaternion, Vector3, Vector4};
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -573,8 +577,9 @@ impl ClosedLoop<'_> {
         }
     }
 
-    /// Runs the loop from `pose` (validated by the caller) to the end or the first failure.
-    /// `Err` only if `cancel` was set.
+    /// Runs the loop from `pose` (validated by the caller) to the end or the first failure
+    /// (a recorded sample with an input beyond [`MAX_CONTROL`] is one). `Err` only if
+    /// `cancel` was set.
     pub(crate) fn run(
         &self,
         pose: &[f64],
@@ -598,6 +603,10 @@ impl ClosedLoop<'_> {
             tracker.record(t, &ws.pose, Chart::arc(&q), &ws.eval);
             if let Some(r) = rec.as_deref_mut() {
                 r.sample(k, t, &ws.pose, &ws.eval);
+            }
+            if ws.eval.u.iter().any(|x| x.abs() > MAX_CONTROL) {
+                stopped = Some(Status::NumericalFailure);
+                break;
             }
             if k == self.steps {
                 break;

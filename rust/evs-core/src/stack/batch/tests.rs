@@ -1,5 +1,5 @@
 use super::*;
-use crate::simulation::Status;
+use crate::simulation::{MAX_CONTROL, Status};
 use crate::stack::fixtures::*;
 use crate::stack::{Inversion, Robot, Sensor, SensorModel, Stack, simulate_stack};
 use nalgebra::DVector;
@@ -386,4 +386,57 @@ fn overflowing_rotation_rows_are_refused() {
             && e.to_string().contains("overflows"),
         "{e}"
     );
+}
+
+#[test]
+fn a_control_beyond_the_bound_is_a_numerical_failure_in_rows_and_simulate() {
+    // The paper's stack with K = 1e10 I at dt = 1e-12 (k dt = 0.01, RK4 stable): |u₁| is ~5e10
+    // at the first sample, which is recorded, and the run stops there. K = 1e8 I stays below
+    // the bound and runs to the end. A row of each gain equals `simulate_stack` of it.
+    let stack = paper_stack();
+    let desired = DVector::from_vec(vec![0.0, 2.0]);
+    let c = StackController::new(
+        &stack,
+        DMatrix::identity(2, 2),
+        desired,
+        Inversion::Auto,
+        1e8,
+        1e-3,
+    )
+    .unwrap();
+    let base = StackScenario::new(stack, c, &[0.0; 3], 1e-12, 1e-10, 1e-3, 0.0).unwrap();
+    let rows = simulate_stack_batch(
+        &base,
+        &[0.0; 6],
+        StackGains::Scalar(&[1e10, 1e8]),
+        &BatchOptions::default(),
+    )
+    .unwrap();
+    for (row, (k, status, steps_run)) in rows.iter().zip([
+        (1e10, Status::NumericalFailure, 0),
+        (1e8, Status::NotConverged, 100),
+    ]) {
+        let sc = StackScenario {
+            controller: base
+                .controller
+                .with_gain_unchecked(DMatrix::from_diagonal_element(2, 2, k)),
+            ..base.clone()
+        };
+        let tr = simulate_stack(&sc, 1);
+        let o = &tr.outcome;
+        assert_eq!((o.status, o.steps_run), (status, steps_run), "{k}");
+        assert_eq!(tr.samples(), steps_run + 1);
+        let peak = o.peak_input.iter().copied().fold(0.0, f64::max);
+        assert_eq!(
+            peak > MAX_CONTROL,
+            status == Status::NumericalFailure,
+            "{peak}"
+        );
+        // The history records the control that ended the run.
+        assert_eq!(
+            tr.controls.iter().map(|u| u.abs()).fold(0.0, f64::max),
+            peak
+        );
+        assert_eq!(format!("{row:?}"), format!("{o:?}"));
+    }
 }
