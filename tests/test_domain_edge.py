@@ -2,7 +2,8 @@
 on the image plane (body x in [1e-9, 2e-8] m), whose bearing asks for controls ~ (y/x)^2 and
 whose rates are round-off. `simulate` runs the batch kernel's arithmetic, so every row equals
 it (status exactly, numbers to the bit) on every instruction set; a control beyond
-`MAX_CONTROL` = 1e9 ends a run as numerical_failure in both."""
+`evs.MAX_CONTROL` ends a run as numerical_failure in both, in the realistic and the stack loops
+too."""
 
 from __future__ import annotations
 
@@ -11,11 +12,12 @@ import platform
 import subprocess
 import sys
 
-import evs
 import numpy as np
 import pytest
 
-MAX_CONTROL = 1e9  # the core's bound on each input (evs_core::simulation::MAX_CONTROL)
+import evs
+
+MAX_CONTROL = evs.MAX_CONTROL  # the core's bound on each input
 
 # Seeded starts: body x log-uniform in [1e-9, 2e-8], body y log-uniform in magnitude from 1e-10
 # to 20 m either side, any heading; four gains (full and diagonal) in turn; three steps dt.
@@ -124,3 +126,115 @@ def test_a_control_beyond_the_bound_is_a_numerical_failure():
         assert (o.status, o.t.size) == (status, samples)
         assert res.status[0] == status and res.columns["samples"][0] == samples
         assert (max(o.peak_abs_u) > MAX_CONTROL) == (status == "numerical_failure")
+
+
+# The report's example: the target 1.2e-7 m off the image plane, 9 m to the side.
+EDGE = evs.Scenario(
+    target=(0, 9),
+    initial_pose=(-1.192092896e-07, 0, 0),
+    gain=[[1, 0.5], [0.5, 1]],
+    dt=0.125,
+    duration=0.125,
+    desired=(0, 1),
+)
+
+
+def test_the_bound_is_exported():
+    assert evs.MAX_CONTROL == 1e9 and isinstance(evs.MAX_CONTROL, float)
+
+
+def sweep_one(sc: evs.Scenario | evs.StackScenario) -> evs.SweepResult:
+    return evs.sweep(sc, np.array([sc.initial_pose], dtype=float), progress=False)
+
+
+@pytest.mark.parametrize(
+    "real",
+    [
+        {"timing": evs.Timing()},
+        {"timing": evs.Timing(), "camera": evs.Camera(pixel_noise=0.5)},
+        {"actuator": evs.Actuator(v_max=1e12, w_max=1e12)},
+    ],
+    ids=["perfect", "noisy", "limits beyond the bound"],
+)
+def test_the_realistic_loop_fails_beyond_the_bound(real):
+    # |u1| ~ 2.8e15 m/s at the first sample: recorded, then the run stops. The realistic loop
+    # ran on to a pose of ~1e12 m and ended not_converged.
+    sc = EDGE.replace(**real)
+    o = evs.simulate(sc, seed=4, index=0)
+    res = evs.sweep(sc, np.array([sc.initial_pose]), seed=4, progress=False)
+    assert res.status[0] == o.status == "numerical_failure"
+    assert res.columns["samples"][0] == o.t.size == 1
+    assert res.columns["peak_abs_u"][0][0] == o.peak_abs_u[0] == abs(o.u[0, 0]) > MAX_CONTROL
+    np.testing.assert_array_equal(res.columns["final_pose"][0], o.final_pose)
+    np.testing.assert_array_equal(o.final_pose, sc.initial_pose)
+
+
+def test_a_saturated_actuator_is_not_a_numerical_failure():
+    # The same demand within limits of 1 m/s and 1 rad/s: the actuator applies at most its
+    # limits, the plant stays physical, and the run goes on (the bound is on the applied
+    # control, which is what the history records).
+    sc = EDGE.replace(actuator=evs.Actuator(v_max=1.0, w_max=1.0), duration=1.0)
+    o = evs.simulate(sc)
+    res = sweep_one(sc)
+    assert res.status[0] == o.status != "numerical_failure"
+    assert res.columns["samples"][0] == o.t.size > 1
+    assert np.abs(o.u).max() <= 1.0
+
+
+def test_the_realistic_loop_fails_beyond_the_bound_at_a_huge_gain():
+    # The paper's start with K = 1e10 I at dt = 1e-12 (k dt = 0.01): |u1| ~ 5e10; 1e8 I stays
+    # below the bound and runs to the end.
+    base = evs.Scenario.paper().replace(dt=1e-12, duration=1e-10, timing=evs.Timing())
+    for k, status, samples in [(1e10, "numerical_failure", 1), (1e8, "not_converged", 101)]:
+        sc = base.replace(gain=[[k, 0], [0, k]])
+        o = evs.simulate(sc)
+        res = sweep_one(sc)
+        assert (o.status, o.t.size) == (status, samples)
+        assert res.status[0] == status and res.columns["samples"][0] == samples
+        assert (max(o.peak_abs_u) > MAX_CONTROL) == (status == "numerical_failure")
+        np.testing.assert_array_equal(res.columns["peak_abs_u"][0], o.peak_abs_u)
+
+
+PAPER_STACK = evs.Stack(evs.Robot.unicycle(), [(6.0, 3.0)], [evs.Bearing(0), evs.Range(0)])
+
+
+def paper_stack(gain: float) -> evs.StackScenario:
+    # The paper's start through the stack at dt = 1e-12 (k dt <= 0.01 for k <= 1e10).
+    return evs.StackScenario(
+        PAPER_STACK, (0.0, 0.0, 0.0), desired=(0, 2), gain=gain, dt=1e-12, duration=1e-10
+    )
+
+
+@pytest.mark.parametrize(
+    "sc",
+    [
+        evs.StackScenario(
+            evs.Stack(evs.Robot.unicycle(), [(0.0, 9.0)], [evs.Bearing(0), evs.Range(0)]),
+            EDGE.initial_pose,
+            desired=(0, 1),
+            gain=[[1, 0.5], [0.5, 1]],
+            dt=0.125,
+            duration=0.125,
+            inversion="exact",  # "auto" damps this J (cond ~ 1e16) to a tiny u
+        ),
+        paper_stack(1e10),
+    ],
+    ids=["near the image plane", "huge gain"],
+)
+def test_the_stack_loop_fails_beyond_the_bound(sc):
+    tr = evs.simulate(sc)
+    res = sweep_one(sc)
+    assert res.status[0] == tr.status == "numerical_failure"
+    assert res.columns["steps_run"][0] == tr.steps_run == 0 and len(tr) == 1
+    assert np.abs(tr.u).max() == tr.peak_u.max() > MAX_CONTROL
+    np.testing.assert_array_equal(res.columns["peak_u"][0], tr.peak_u)
+    np.testing.assert_array_equal(res.columns["final_pose"][0], tr.final_pose)
+
+
+def test_the_stack_loop_below_the_bound_runs_to_the_end():
+    sc = paper_stack(1e8)
+    tr = evs.simulate(sc)
+    assert (tr.status, tr.steps_run) == ("not_converged", 100)
+    assert tr.peak_u.max() <= MAX_CONTROL
+    res = sweep_one(sc)
+    assert (res.status[0], res.columns["steps_run"][0]) == ("not_converged", 100)

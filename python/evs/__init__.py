@@ -40,7 +40,12 @@ __version__: str = _core.__version__
 #: Every value ``Trajectory.status`` (and a sweep's ``status`` column) can take.
 STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 
+#: The largest control a run may record, in each input (m/s, rad/s, or the units of a stack
+#: robot's inputs): a sample beyond it is recorded and ends the run as ``numerical_failure``.
+MAX_CONTROL: float = _core.MAX_CONTROL
+
 __all__ = [
+    "MAX_CONTROL",
     "STATUSES",
     "Actuator",
     "Barrier",

@@ -33,6 +33,7 @@ __all__ = [
     "stack_simulate",
     "stack_batch_simulate",
     "STATUS_NAMES",
+    "MAX_CONTROL",
     "__version__",
 ]
 
@@ -41,6 +42,8 @@ _Array = NDArray[np.float64]
 __version__: Final[str]
 #: The names of the core's `Status` variants, in code order (converged = 0, ...).
 STATUS_NAMES: Final[list[str]]
+#: The largest control a run may record, per input; beyond it the run is a numerical failure.
+MAX_CONTROL: Final[float]
 
 @final
 class Scenario:

@@ -979,6 +979,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         "STATUS_NAMES",
         simulation::Status::ALL.map(|s| s.name()).to_vec(),
     )?;
+    m.add("MAX_CONTROL", simulation::MAX_CONTROL)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }
