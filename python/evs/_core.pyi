@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from typing_extensions import NotRequired
 
 __all__ = [
+    "MAX_CONTROL",
     "STATUS_NAMES",
     "BarrierLaw",
     "CancelToken",
@@ -45,6 +46,8 @@ _Array = NDArray[np.float64]
 __version__: Final[str]
 #: The names of the core's `Status` variants, in code order (converged = 0, ...).
 STATUS_NAMES: Final[list[str]]
+#: The largest control a run may record, per input; beyond it the run is a numerical failure.
+MAX_CONTROL: Final[float]
 
 @final
 class Scenario:
