@@ -14,9 +14,9 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from test_checkpoint import long_sweep, same, start_child, wait_for_chunks
 
 import evs
+from test_checkpoint import long_sweep, same, start_child, wait_for_chunks
 
 SECOND = textwrap.dedent(
     """

@@ -7,9 +7,14 @@ import argparse
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 
 def _paper(args: argparse.Namespace) -> int:
@@ -38,10 +43,12 @@ def _paper(args: argparse.Namespace) -> int:
     eg, ed = tr.final_error
     print(f"evs paper: {sc}")
     print(
-        f"status: {tr.status} after {tr.t[-1]:g} s ({len(tr)} samples), convergence time {tr.convergence_time:.3f} s"
+        f"status: {tr.status} after {tr.t[-1]:g} s ({len(tr)} samples), "
+        f"convergence time {tr.convergence_time:.3f} s"
     )
     print(
-        f"final pose:     x = {x:.6f} m, y = {y:.6f} m, theta = {th:.6f} rad ({np.degrees(th):.3f} deg)"
+        f"final pose:     x = {x:.6f} m, y = {y:.6f} m, "
+        f"theta = {th:.6f} rad ({np.degrees(th):.3f} deg)"
     )
     print(
         f"final features: gamma = {g:.3e} (= {tr.bearing_pixels()[-1]:.3e} px), delta = {d:.9f} m"
@@ -87,8 +94,8 @@ def _sweep(args: argparse.Namespace) -> int:
     existing = [f for f in SWEEP_OUTPUTS if (out / f).exists()]
     if existing and not args.resume:
         raise InvalidParameterError(
-            f"--out {out} already holds sweep outputs ({', '.join(existing)}); pass --resume to continue or redo "
-            "that sweep, or choose another directory (nothing was overwritten)"
+            f"--out {out} already holds sweep outputs ({', '.join(existing)}); pass --resume to "
+            "continue or redo that sweep, or choose another directory (nothing was overwritten)"
         )
 
     client = None
@@ -98,7 +105,8 @@ def _sweep(args: argparse.Namespace) -> int:
         except ImportError as exc:
             raise EvsError("--scheduler needs Dask: pip install 'evs[dask]'") from exc
         try:
-            client = Client(args.scheduler, timeout=args.scheduler_timeout)
+            # distributed's Client is not annotated.
+            client = Client(args.scheduler, timeout=args.scheduler_timeout)  # type: ignore[no-untyped-call]
         except (OSError, TimeoutError) as exc:
             raise EvsError(f"cannot reach the Dask scheduler at {args.scheduler}: {exc}") from exc
     # SIGTERM (a batch scheduler's "time is up") stops like Ctrl-C: finished chunks are kept.
@@ -119,11 +127,12 @@ def _sweep(args: argparse.Namespace) -> int:
         if on_main_thread:
             signal.signal(signal.SIGTERM, previous)
         if client is not None:
-            client.close()
+            client.close()  # type: ignore[no-untyped-call]
     if not res.complete:
         print(
-            f"evs sweep: interrupted after {len(res)} of {res.n_total} trajectories; the finished chunks are kept in "
-            f"{out / 'checkpoint'}; continue with: evs sweep {args.config} --out {out} --resume",
+            f"evs sweep: interrupted after {len(res)} of {res.n_total} trajectories; the finished "
+            f"chunks are kept in {out / 'checkpoint'}; "
+            f"continue with: evs sweep {args.config} --out {out} --resume",
             file=sys.stderr,
         )
         return 130
@@ -140,7 +149,7 @@ def _sweep(args: argparse.Namespace) -> int:
     # Standard JSON, as the checkpoint manifest: max_condition = inf is written {"$float": "inf"}.
     (out / "summary.json").write_text(to_json(summary, indent=2) + "\n")
     written.append(out / "summary.json")
-    plots = [
+    plots: list[tuple[str, Callable[[Axes], object]]] = [
         ("basin.png", lambda ax: res.plot_basin(ax, color=cfg.basin_color)),
         ("convergence_time.png", res.plot_convergence_time_histogram),
     ]
