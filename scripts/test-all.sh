@@ -35,6 +35,8 @@ python3 -m pytest -q
 
 # Style gates, after the tests.
 gate cargo fmt --all --check
+# rustfmt leaves macro bodies, comments and string literals as written: no line over 100.
+gate python3 scripts/check_line_length.py
 gate cargo clippy --workspace --all-targets --locked -- -D warnings
 gate ruff check .
 gate ruff format --check .

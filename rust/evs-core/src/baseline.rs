@@ -118,8 +118,10 @@ mod tests {
 
     proptest! {
         #[test]
-        fn interaction_matrix_matches_finite_differences(x in -3.0f64..3.0, y in -3.0f64..3.0, th in -0.3f64..0.3,
-                                                         u1 in -2.0f64..2.0, u2 in -2.0f64..2.0, l in 0.2f64..3.0) {
+        fn interaction_matrix_matches_finite_differences(
+            x in -3.0f64..3.0, y in -3.0f64..3.0, th in -0.3f64..0.3,
+            u1 in -2.0f64..2.0, u2 in -2.0f64..2.0, l in 0.2f64..3.0,
+        ) {
             let target = Point2::new(6.0, 3.0);
             let u = Vector2::new(u1, u2);
             let s_of = |q: Vector3<f64>| {
@@ -131,15 +133,23 @@ mod tests {
             let rate = unicycle_pose_rate(th, &u);
             let fd = (s_of(q + rate * h) - s_of(q - rate * h)) / (2.0 * h);
             let analytic = ibvs_interaction_matrix(&s_of(q), l) * u;
-            prop_assert!((fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()), "{fd} vs {analytic}");
+            prop_assert!(
+                (fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()),
+                "{fd} vs {analytic}"
+            );
         }
 
         #[test]
         fn inverse_is_inverse(g in -5.0f64..5.0, z in 0.05f64..20.0, l in 0.2f64..3.0) {
             let s = Vector2::new(g, z);
             let m = ibvs_interaction_matrix(&s, l) * ibvs_interaction_matrix_inverse(&s, l);
-            prop_assert!((m - Matrix2::identity()).abs().max() < 1e-10 * (1.0 + g * g) * (z + 1.0 / z));
-            prop_assert!((ibvs_interaction_matrix(&s, l).determinant() + l).abs() < 1e-9 * (1.0 + g * g) * (z + 1.0 / z));
+            prop_assert!(
+                (m - Matrix2::identity()).abs().max() < 1e-10 * (1.0 + g * g) * (z + 1.0 / z)
+            );
+            prop_assert!(
+                (ibvs_interaction_matrix(&s, l).determinant() + l).abs()
+                    < 1e-9 * (1.0 + g * g) * (z + 1.0 / z)
+            );
         }
     }
 

@@ -141,7 +141,8 @@ fn simulate_batch_on(
                         .then(|| sc.outside_safe_set(&landmark_map_xyt(&pose, &sc.target)))
                         .flatten()
                     {
-                        // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
+                        // A barrier law's start outside its safe set: refused, as
+                        // `Scenario::new` does.
                         *o = Outcome {
                             status,
                             ..placeholder(sc)
@@ -739,7 +740,8 @@ fn step_lanes<L: LaneLaw, const LAST: bool>(
         let run = get(&cur.status, i).eq(V::<L>::splat(RUNNING));
         let ok = run & in_domain(p, px, &k1);
         let ok = if LAST { ok & finite_control(&k1) } else { ok };
-        // `s* − s` is the proportional law's own error (LLVM shares it); its square is that of `s − s*`.
+        // `s* − s` is the proportional law's own error (LLVM shares it); its square is that
+        // of `s − s*`.
         let (e0, e1) = (
             V::<L>::splat(p.gamma_star) - k1.gamma,
             V::<L>::splat(p.delta_star) - k1.delta,

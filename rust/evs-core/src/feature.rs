@@ -85,12 +85,17 @@ mod tests {
         }
 
         #[test]
-        fn jacobian_matches_finite_differences(x in 0.2f64..20.0, y in -20.0f64..20.0, lambda in 0.1f64..5.0) {
+        fn jacobian_matches_finite_differences(
+            x in 0.2f64..20.0, y in -20.0f64..20.0, lambda in 0.1f64..5.0,
+        ) {
             let p = Vector2::new(x, y);
             let analytic = feature_jacobian(&feature_map(&Point2::from(p), lambda), lambda);
             let numeric = fd_jacobian2(|q| feature_map(&Point2::from(q), lambda), p);
             let scale = 1.0 + analytic.abs().max();
-            prop_assert!((analytic - numeric).abs().max() <= 1e-6 * scale, "{analytic} vs {numeric}");
+            prop_assert!(
+                (analytic - numeric).abs().max() <= 1e-6 * scale,
+                "{analytic} vs {numeric}"
+            );
         }
     }
 }

@@ -81,7 +81,9 @@ mod tests {
 
     proptest! {
         #[test]
-        fn closed_form_equals_product_of_maps(g in -20.0f64..20.0, d in 0.01f64..50.0, l in 0.05f64..10.0) {
+        fn closed_form_equals_product_of_maps(
+            g in -20.0f64..20.0, d in 0.01f64..50.0, l in 0.05f64..10.0,
+        ) {
             let s = features(g, d);
             let a = interaction_matrix(&s, l);
             let b = composed_interaction_matrix(&s, l);
@@ -101,12 +103,18 @@ mod tests {
 
         #[cfg(feature = "alloc")]
         #[test]
-        fn pseudo_inverse_of_square_is_inverse(g in -5.0f64..5.0, d in 0.1f64..20.0, l in 0.2f64..5.0) {
+        fn pseudo_inverse_of_square_is_inverse(
+            g in -5.0f64..5.0, d in 0.1f64..20.0, l in 0.2f64..5.0,
+        ) {
             let s = features(g, d);
             let j = interaction_matrix(&s, l);
-            let jp = pseudo_inverse(&DMatrix::from_column_slice(2, 2, j.as_slice()), 1e-12).unwrap();
+            let jp =
+                pseudo_inverse(&DMatrix::from_column_slice(2, 2, j.as_slice()), 1e-12).unwrap();
             let ji = interaction_matrix_inverse(&s, l);
-            prop_assert!((DMatrix::from_column_slice(2, 2, ji.as_slice()) - jp).abs().max() <= 1e-9 * (1.0 + ji.abs().max()));
+            prop_assert!(
+                (DMatrix::from_column_slice(2, 2, ji.as_slice()) - jp).abs().max()
+                    <= 1e-9 * (1.0 + ji.abs().max())
+            );
         }
 
         /// `ṡ = J u` for the full chain: differentiate `s(t) = h(ℓ(g(t)))` along the unicycle
@@ -124,7 +132,10 @@ mod tests {
             let fd = (s_of(q + rate * h) - s_of(q - rate * h)) / (2.0 * h);
             let s = s_of(q);
             let analytic = interaction_matrix(&s, lambda) * u;
-            prop_assert!((fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()), "{fd} vs {analytic}");
+            prop_assert!(
+                (fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()),
+                "{fd} vs {analytic}"
+            );
         }
     }
 

@@ -106,14 +106,21 @@ mod tests {
             let pw = Point2::new(px, py);
             let xi = Vector3::new(w, vx, vy);
             let h = 1e-6;
-            let fd = (landmark_map(&flow_se2(&g, &xi, h), &pw) - landmark_map(&flow_se2(&g, &xi, -h), &pw)) / (2.0 * h);
+            let fd = (landmark_map(&flow_se2(&g, &xi, h), &pw)
+                - landmark_map(&flow_se2(&g, &xi, -h), &pw))
+                / (2.0 * h);
             let analytic = landmark_jacobian(&landmark_map(&g, &pw)) * xi;
-            prop_assert!((fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()), "{fd} vs {analytic}");
+            prop_assert!(
+                (fd - analytic).norm() <= 1e-6 * (1.0 + analytic.norm()),
+                "{fd} vs {analytic}"
+            );
         }
 
         #[test]
-        fn pose_from_landmark_inverts_the_map(x in -5.0f64..5.0, y in -5.0f64..5.0, th in -7.0f64..7.0,
-                                              px in -10.0f64..10.0, py in -10.0f64..10.0) {
+        fn pose_from_landmark_inverts_the_map(
+            x in -5.0f64..5.0, y in -5.0f64..5.0, th in -7.0f64..7.0,
+            px in -10.0f64..10.0, py in -10.0f64..10.0,
+        ) {
             let pw = Point2::new(px, py);
             let q = Vector3::new(x, y, th);
             let back = pose_from_landmark(&landmark_map_xyt(&q, &pw), th, &pw);
@@ -141,10 +148,15 @@ mod tests {
             let h = 1e-6;
             // For small h, g · exp(hξ) ≈ g · (rotation hω, translation hv) to O(h²), which the
             // central difference cancels.
-            let step = |s: f64| g * Isometry3::new(xi.fixed_rows::<3>(3) * s, xi.fixed_rows::<3>(0) * s);
-            let fd = (landmark_map_se3(&step(h), &pw) - landmark_map_se3(&step(-h), &pw)) / (2.0 * h);
+            let step =
+                |s: f64| g * Isometry3::new(xi.fixed_rows::<3>(3) * s, xi.fixed_rows::<3>(0) * s);
+            let fd =
+                (landmark_map_se3(&step(h), &pw) - landmark_map_se3(&step(-h), &pw)) / (2.0 * h);
             let analytic = landmark_jacobian_se3(&landmark_map_se3(&g, &pw)) * xi;
-            prop_assert!((fd - analytic).norm() <= 1e-5 * (1.0 + analytic.norm()), "{fd} vs {analytic}");
+            prop_assert!(
+                (fd - analytic).norm() <= 1e-5 * (1.0 + analytic.norm()),
+                "{fd} vs {analytic}"
+            );
         }
     }
 }

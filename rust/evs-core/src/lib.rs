@@ -64,8 +64,8 @@
 //!
 //! builds [`feature`], [`landmark`], [`actuation`], [`jacobian`] (the closed forms),
 //! [`controller`], [`safe`], [`integrator`] and [`error`]. The crate is then
-//! `no_std + alloc`, the usual setting for embedded Rust: an [`EvsError`] carries its message as a `String`, so the
-//! target needs a global allocator, but only to report an error.
+//! `no_std + alloc`, the usual setting for embedded Rust: an [`EvsError`] carries its message
+//! as a `String`, so the target needs a global allocator, but only to report an error.
 //!
 //! **The control step never allocates.** [`Controller::step`] (on success),
 //! [`Controller::step_unchecked`], the closed forms of `J` and `J⁻¹` and one

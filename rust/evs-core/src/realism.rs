@@ -1161,7 +1161,8 @@ mod tests {
                 "{k2}: {} vs {lag}",
                 plain.final_error
             );
-            // With it the error decays to the O(T) error of the estimator (here ~1e-6, 4 orders below the lag).
+            // With it the error decays to the O(T) error of the estimator (here ~1e-6, 4 orders
+            // below the lag).
             let ff = chase(true, k2).outcome;
             assert!(
                 ff.final_error.norm() < 1e-4 * lag,

@@ -145,7 +145,8 @@ pub struct BarrierLaw {
     c1: f64,
     /// `1 / γ_b`.
     inv_bound: f64,
-    /// `2 / (γ_b (1 + b))`: `atanh(a) − atanh(b) = ½ log1p(z)` with `z = 2 (γ − γ*) / (γ_b (1 + b) (1 − a))`.
+    /// `2 / (γ_b (1 + b))`: `atanh(a) − atanh(b) = ½ log1p(z)` with
+    /// `z = 2 (γ − γ*) / (γ_b (1 + b) (1 − a))`.
     z_scale: f64,
     /// `1 / (1 − b²)`.
     inv_edge_star: f64,
@@ -162,7 +163,8 @@ impl BarrierLaw {
     pub fn new(set: SafeSet, desired: Features) -> Result<Self> {
         if !set.contains(&desired) {
             return Err(EvsError::OutOfDomain(format!(
-                "the goal s* = [{:?}, {:?}] is outside the barrier's safe set Ω = {{|γ| < {:?}, δ > {:?}}}",
+                "the goal s* = [{:?}, {:?}] is outside the barrier's safe set \
+                 Ω = {{|γ| < {:?}, δ > {:?}}}",
                 desired[0], desired[1], set.bearing_bound, set.min_range
             )));
         }
@@ -214,8 +216,9 @@ impl BarrierLaw {
         )
     }
 
-    /// `Dψ(s) = diag(c₁ γ_b / (γ_b² − γ²), c₂ / (δ − δ_min)) = diag((1 − b²)/(1 − a²), c₂ / (δ − δ_min))`
-    /// with `a = γ/γ_b`, `b = γ*/γ_b`; `Dψ(s*) = I`.
+    /// `Dψ(s) = diag(c₁ γ_b / (γ_b² − γ²), c₂ / (δ − δ_min))`
+    /// `= diag((1 − b²)/(1 − a²), c₂ / (δ − δ_min))` with `a = γ/γ_b`, `b = γ*/γ_b`;
+    /// `Dψ(s*) = I`.
     pub fn psi_jacobian(&self, s: &Features) -> Matrix2<f64> {
         let d11 = if self.set.bounds_bearing() {
             let a = s[0] * self.inv_bound;

@@ -191,7 +191,8 @@ impl Scenario {
                 if range <= self.min_range.max(RANGE_FLOOR) =>
             {
                 return Err(EvsError::OutOfDomain(format!(
-                    "target is at the robot at the start: range = {range:?} <= min_range = {:?} ({})",
+                    "target is at the robot at the start: range = {range:?} \
+                     <= min_range = {:?} ({})",
                     self.min_range,
                     at()
                 )));
@@ -737,7 +738,8 @@ mod tests {
                 let c = c
                     .with_barrier(SafeSet::from_fov(fov, 1.0, 0.5).unwrap())
                     .unwrap();
-                // dt = 5 ms: the non-normal gain runs close to the bearing bound, where ψ bends most.
+                // dt = 5 ms: the non-normal gain runs close to the bearing bound, where ψ bends
+                // most.
                 let sc = Scenario::new(
                     Point2::new(6.0, 3.0),
                     Vector3::zeros(),
@@ -803,7 +805,8 @@ mod tests {
             )
             .unwrap()
         };
-        assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 3.0)), None); // the proportional law has no safe set
+        // The proportional law has no safe set.
+        assert_eq!(sc.outside_safe_set(&Point2::new(6.0, 3.0)), None);
         let sc = Scenario {
             controller: narrow,
             ..sc
@@ -827,7 +830,8 @@ mod tests {
                 .map(|t| (t / 0.01f64).round() * 0.01)
                 .collect::<Vec<_>>()
         );
-        assert_eq!(format!("{:?}", dec.outcome), format!("{:?}", full.outcome)); // NaN-safe equality
+        // NaN-safe equality.
+        assert_eq!(format!("{:?}", dec.outcome), format!("{:?}", full.outcome));
         assert_eq!(row::<3>(&dec.pose, 4), row::<3>(&full.pose, 100));
     }
 }

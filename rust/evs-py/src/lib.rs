@@ -824,7 +824,8 @@ fn aligned_slice<'a>(
 /// Simulates N closed loops of `scenario` from `poses` (N, 3) with per-row `gains`
 /// ((N, 2) diagonal, (N, 2, 2) full, or None for the scenario's gain). GIL released.
 #[pyfunction]
-#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None, realism = None, seed = 0, first_index = 0))]
+#[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None,
+    realism = None, seed = 0, first_index = 0))]
 #[allow(clippy::too_many_arguments)]
 fn batch_simulate<'py>(
     py: Python<'py>,

@@ -440,7 +440,8 @@ fn stack_simulate<'py>(
             every,
             format!(
                 "duration / dt = {} steps would record {samples} samples of {} bytes ({:.1} GB, \
-                 over the {:.1} GB budget: {limit} samples of this stack); decimate with every >= {} or shorten duration \
+                 over the {:.1} GB budget: {limit} samples of this stack); \
+                 decimate with every >= {} or shorten duration \
                  (or use evs.sweep, which keeps no history)",
                 sc.steps,
                 sample_bytes(d, k, m),

@@ -9,7 +9,7 @@
 //! |---|---|---|---|
 //! | `Bearing` (SE(2)) | `γ = λ y/x` (eq. 1) | `[−λy/x², λ/x]` | `x > 0`, within the fov |
 //! | `Range` | `δ = ‖p‖` (eq. 3) | `pᵀ/δ` | `p ≠ 0` |
-//! | `ImagePoint` (SE(3)) | `(λX/Z, λY/Z)` | `[[λ/Z, 0, −λX/Z²], [0, λ/Z, −λY/Z²]]` | `Z > 0`, fov |
+//! | `ImagePoint` (SE(3)) | `(λX, λY)/Z` | `[[λ/Z, 0, −λX/Z²], [0, λ/Z, −λY/Z²]]` | `Z > 0`, fov |
 //!
 //! The paper's print differs for eq. 4 (`λx/y`); the body text's `λy/x` (eq. 1) is the one
 //! used, as in [`crate::feature`]. Proven against finite differences in

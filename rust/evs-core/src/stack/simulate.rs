@@ -140,7 +140,8 @@ impl StackScenario {
                     format!("must exceed min_range = {min_range:?}")
                 } else {
                     format!(
-                        "plus the mount offset ‖t_m‖ = {offset:?} must exceed min_range = {min_range:?} (else the goal is a collision)"
+                        "plus the mount offset ‖t_m‖ = {offset:?} must exceed \
+                         min_range = {min_range:?} (else the goal is a collision)"
                     )
                 };
                 return Err(EvsError::invalid(
@@ -187,7 +188,8 @@ impl StackScenario {
                 .any(|r| !s[r].is_finite() || j.row(r).iter().any(|x| !x.is_finite()));
             if bad {
                 return Err(EvsError::OutOfDomain(format!(
-                    "sensor {i} ({}) on landmark {}: features or Jacobian overflow (not finite) {at}",
+                    "sensor {i} ({}) on landmark {}: features or Jacobian overflow \
+                     (not finite) {at}",
                     sensor.model.name(),
                     sensor.landmark
                 )));
@@ -489,7 +491,8 @@ impl Workspace {
     /// [`StackScenario::closed_loop_rate`]) called in a user's loop allocate only their result.
     fn with_spare<R>(stack: &Stack, state_dim: usize, f: impl FnOnce(&mut Workspace) -> R) -> R {
         thread_local! {
-            static SPARE: std::cell::RefCell<Option<Workspace>> = const { std::cell::RefCell::new(None) };
+            static SPARE: std::cell::RefCell<Option<Workspace>> =
+                const { std::cell::RefCell::new(None) };
         }
         let spare = SPARE
             .with(|s| s.borrow_mut().take())

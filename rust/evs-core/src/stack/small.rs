@@ -24,9 +24,9 @@ pub(crate) fn condition_from(sv: &[f64]) -> f64 {
 /// `cond(A)` of the `n × n` matrix `a` (`1 ≤ n ≤ 6`), by nalgebra's SVD of a statically sized
 /// copy, padded with one zero row for `n = 2, 3`. The padding keeps nalgebra off its
 /// closed-form `Matrix2` / `Matrix3` special cases (the 3 × 3 one goes through `AᵀA` and
-/// loses half the digits), so this runs the general bidiagonal SVD a `DMatrix` runs: the same singular values, bit for
-/// bit (`tests::square_condition_is_the_dynamic_svds`). `None` if `n` is out of range or the
-/// SVD does not converge.
+/// loses half the digits), so this runs the general bidiagonal SVD a `DMatrix` runs: the
+/// same singular values, bit for bit (`tests::square_condition_is_the_dynamic_svds`). `None`
+/// if `n` is out of range or the SVD does not converge.
 pub(crate) fn condition_square(a: &[f64], n: usize) -> Option<f64> {
     macro_rules! padded {
         ($n:literal, $rows:literal) => {{
