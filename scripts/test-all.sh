@@ -11,7 +11,8 @@ gate() {
 python3 -m pip install --upgrade --quiet pip
 # An extension module left in the source tree by an earlier editable install or build, such as
 # _core.cpython-311-x86_64-linux-gnu.so, would shadow the fresh _core.abi3.so (the import system
-# prefers the version-specific suffix): remove every one before installing.
+# prefers the version-specific suffix): remove every built extension, _core.abi3.so included,
+# before installing; the install builds the current one.
 find python/evs -maxdepth 1 \( -name '_core.*.so' -o -name '_core.*.pyd' \) -print -delete
 python3 -m pip install --quiet -e '.[test]'
 cargo test --locked --workspace --exclude evs-py --exclude evs-libm-check

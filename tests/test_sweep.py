@@ -531,3 +531,21 @@ def test_a_signal_while_a_chunk_is_stored_is_delivered_after_it():
             stored.append("chunk")
     assert stored == ["chunk"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+@pytest.mark.parametrize("kind", ["ideal", "stack"])
+def test_a_record_too_long_to_hold_is_refused_before_any_chunk(tmp_path, kind):
+    # record= replays rows with evs.simulate once the chunks are done: a history it would
+    # refuse must be refused up front, before hours of chunks are computed and lost.
+    sc = (
+        evs.Scenario(duration=1e7, dt=0.01)
+        if kind == "ideal"
+        else evs.StackScenario.paper().replace(duration=1e7, dt=0.01)
+    )
+    out = tmp_path / "ck"
+    with pytest.raises(evs.InvalidParameterError, match="every = 10") as info:
+        evs.sweep(sc, n=2, record=[0], progress=False, out=out)
+    with pytest.raises(evs.InvalidParameterError) as direct:
+        evs.simulate(sc.replace(duration=1e7), every=10)
+    assert str(info.value) == str(direct.value)  # the same check, the same words
+    assert not list(out.glob("chunk-*"))

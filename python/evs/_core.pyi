@@ -27,6 +27,7 @@ __all__ = [
     "check_actuation",
     "check_gain_rows",
     "check_pose_rows",
+    "check_recording",
     "feature_jacobian",
     "feature_map",
     "feature_map_inverse",
@@ -38,6 +39,7 @@ __all__ = [
     "simd_target",
     "simulate",
     "stack_batch_simulate",
+    "stack_check_recording",
     "stack_simulate",
 ]
 
@@ -129,6 +131,9 @@ class _Simulation(TypedDict):
     peak_abs_u: _Array
     measured: NotRequired[_Array]
     target_path: NotRequired[_Array]
+
+def check_recording(scenario: Scenario, every: int) -> None:
+    """Raises what `simulate(scenario, every)` would raise for the size of its history."""
 
 def simulate(
     scenario: Scenario,
@@ -339,6 +344,9 @@ class _StackSimulation(TypedDict):
     final_pose: _Array
     final_s: _Array
     peak_u: _Array
+
+def stack_check_recording(scenario: StackScenario, every: int) -> None:
+    """Raises what `stack_simulate(scenario, every)` would raise for the size of its history."""
 
 def stack_simulate(scenario: StackScenario, every: int = 1) -> _StackSimulation:
     """RK4 closed loop of a stack recording every `every`-th step and the last; releases the GIL.

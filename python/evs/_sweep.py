@@ -560,6 +560,14 @@ def sweep(
         ) from None
     if record and not (0 <= record[0] and record[-1] < n):
         raise InvalidParameterError(f"invalid record = {record!r}: indices must lie in [0, {n})")
+    if record:
+        # The recorded histories are `evs.simulate(..., every=record_every)` once the chunks are
+        # done: what it would refuse for their size is refused before the first chunk runs.
+        every = min(record_every, scenario.steps + 1)
+        if isinstance(scenario, StackScenario):
+            _core.stack_check_recording(scenario._core_scenario, every)
+        else:
+            _core.check_recording(scenario._core_scenario, every)
 
     if gain_in is None and isinstance(scenario, StackScenario):
         gain_default = np.asarray(

@@ -480,6 +480,35 @@ impl PyRealism {
     }
 }
 
+/// `Ok` when [`simulate`] can record every `every`-th step of `sc`: at most
+/// [`simulation::MAX_RECORDED_SAMPLES`] samples.
+fn recording_fits(sc: &Scenario, every: usize) -> Result<(), EvsError> {
+    if every == 0 {
+        return Err(EvsError::invalid("every", 0, "must be >= 1"));
+    }
+    let samples = simulation::recorded_samples(sc, every);
+    if samples > simulation::MAX_RECORDED_SAMPLES {
+        return Err(EvsError::invalid(
+            "every",
+            every,
+            format!(
+                "{} steps would record {samples} samples (over {}); decimate with a larger every= \
+                 (or use evs.sweep, which keeps no history)",
+                sc.steps,
+                simulation::MAX_RECORDED_SAMPLES
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Raises what `simulate(scenario, every)` would raise for the size of its recording, without
+/// running it: `evs.sweep` checks its `record=` before the first chunk.
+#[pyfunction]
+fn check_recording(scenario: &Bound<'_, PyScenario>, every: usize) -> PyResult<()> {
+    Ok(recording_fits(&scenario.get().0, every).map_err(PyEvsErr)?)
+}
+
 /// Simulates one closed loop; returns a dict of arrays and the outcome.
 #[pyfunction]
 #[pyo3(signature = (scenario, every = 1, *, realism = None, seed = 0, index = 0))]
@@ -492,23 +521,7 @@ fn simulate<'py>(
     index: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sc = scenario.get().0;
-    if every == 0 {
-        return Err(PyEvsErr(EvsError::invalid("every", 0, "must be >= 1")).into());
-    }
-    let samples = simulation::recorded_samples(&sc, every);
-    if samples > simulation::MAX_RECORDED_SAMPLES {
-        return Err(PyEvsErr(EvsError::invalid(
-            "every",
-            every,
-            format!(
-                "{} steps would record {samples} samples (over {}); decimate with a larger every= \
-                 (or use evs.sweep, which keeps no history)",
-                sc.steps,
-                simulation::MAX_RECORDED_SAMPLES
-            ),
-        ))
-        .into());
-    }
+    recording_fits(&sc, every).map_err(PyEvsErr)?;
     let real = realism.map(|r| r.get().for_scenario(&sc)).transpose()?;
     let (tr, measured) = py.detach(|| match real {
         None => (simulation::simulate_decimated(&sc, every), None),
@@ -1037,6 +1050,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyBarrierLaw>()?;
     m.add_class::<PyRealism>()?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(check_recording, m)?)?;
     m.add_class::<CancelToken>()?;
     m.add_function(wrap_pyfunction!(batch_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(check_pose_rows, m)?)?;

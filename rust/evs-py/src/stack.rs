@@ -414,17 +414,11 @@ fn max_recorded_samples(d: usize, k: usize, m: usize) -> usize {
     RECORD_BUDGET_BYTES / sample_bytes(d, k, m)
 }
 
-/// Simulates one closed loop of a stack, recording every `every`-th step and the last.
-#[pyfunction]
-#[pyo3(signature = (scenario, every = 1))]
-fn stack_simulate<'py>(
-    py: Python<'py>,
-    scenario: &Bound<'py, PyStackScenario>,
-    every: usize,
-) -> PyResult<Bound<'py, PyDict>> {
-    let sc = &scenario.get().0;
+/// `Ok` when [`stack_simulate`] can record every `every`-th step of `sc` within the byte
+/// budget.
+fn stack_recording_fits(sc: &StackScenario, every: usize) -> Result<(), EvsError> {
     if every == 0 {
-        return Err(PyEvsErr(EvsError::invalid("every", 0, "must be >= 1")).into());
+        return Err(EvsError::invalid("every", 0, "must be >= 1"));
     }
     let (d, k, m) = (
         sc.stack.space().pose_dim(),
@@ -435,7 +429,7 @@ fn stack_simulate<'py>(
     let limit = max_recorded_samples(d, k, m);
     if samples > limit {
         let bytes = samples.saturating_mul(sample_bytes(d, k, m));
-        return Err(PyEvsErr(EvsError::invalid(
+        return Err(EvsError::invalid(
             "every",
             every,
             format!(
@@ -449,9 +443,33 @@ fn stack_simulate<'py>(
                 RECORD_BUDGET_BYTES as f64 / 1e9,
                 sc.steps.div_ceil(limit.saturating_sub(2).max(1)),
             ),
-        ))
-        .into());
+        ));
     }
+    Ok(())
+}
+
+/// Raises what `stack_simulate(scenario, every)` would raise for the size of its recording,
+/// without running it: `evs.sweep` checks its `record=` before the first chunk.
+#[pyfunction]
+fn stack_check_recording(scenario: &Bound<'_, PyStackScenario>, every: usize) -> PyResult<()> {
+    Ok(stack_recording_fits(&scenario.get().0, every).map_err(PyEvsErr)?)
+}
+
+/// Simulates one closed loop of a stack, recording every `every`-th step and the last.
+#[pyfunction]
+#[pyo3(signature = (scenario, every = 1))]
+fn stack_simulate<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyStackScenario>,
+    every: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let sc = &scenario.get().0;
+    stack_recording_fits(sc, every).map_err(PyEvsErr)?;
+    let (d, k, m) = (
+        sc.stack.space().pose_dim(),
+        sc.stack.features(),
+        sc.stack.inputs(),
+    );
     let tr = py.detach(|| simulate_stack(sc, every));
     let out = PyDict::new(py);
     out.set_item("t", tr.time.into_pyarray(py))?;
@@ -630,6 +648,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyStack>()?;
     m.add_class::<PyStackScenario>()?;
     m.add_function(wrap_pyfunction!(stack_simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(stack_check_recording, m)?)?;
     m.add_function(wrap_pyfunction!(stack_batch_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(check_actuation, m)?)?;
     Ok(())
