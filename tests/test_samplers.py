@@ -199,3 +199,11 @@ def test_samplers_pickle():
 
     for s in ALL:
         assert pickle.loads(pickle.dumps(s)) == s
+
+
+def test_an_annulus_whose_area_overflows_is_refused_when_built():
+    # r is drawn uniform by area, sqrt(r0² + (r1² - r0²) u): r1² = inf would draw inf starts,
+    # refused chunk by chunk and named by a drawn row instead of the sampler's parameter.
+    with pytest.raises(evs.InvalidParameterError, match=r"radius.*overflows"):
+        S.Annulus(radius=(0.5, 1e308))
+    S.Annulus(radius=(0.5, 1e150))  # r1² = 1e300 is finite

@@ -14,6 +14,7 @@ rows ``(k1, k2)``, the diagonal of ``K`` (a stack's sweep takes k1 alone from an
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -224,6 +225,11 @@ class Annulus(PoseSampler):
         r = _range("radius", self.radius, nonneg=True)
         if r[1] <= 0:
             raise InvalidParameterError(f"invalid radius = {self.radius!r}: r_max must be > 0")
+        if not math.isfinite(r[1] * r[1]):  # draws are uniform by area: r = sqrt(r0² + ... r1²)
+            raise InvalidParameterError(
+                f"invalid radius = {self.radius!r}: r_max² overflows (r_max must be below "
+                f"{math.sqrt(sys.float_info.max):.4g})"
+            )
         object.__setattr__(self, "radius", r)
         object.__setattr__(self, "angle", _range("angle", self.angle))
         s = self.heading_spread
