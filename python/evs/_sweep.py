@@ -291,19 +291,8 @@ def _batch(
         )
         cols["end_time"] = _stack_end_time(cols["steps_run"], sc.dt)
         return cols
-    if sc.realism is None:  # first_index: rows are named by their index in the sweep
-        return cast(
-            dict[str, np.ndarray],
-            _core.batch_simulate(
-                sc._core_scenario,
-                poses,
-                gains,
-                workers=workers,
-                cancel=cancel,
-                first_index=first_index,
-            ),
-        )
-    # Row j of the chunk is trajectory first_index + j: its noise stream is (seed, that index).
+    # Row j of the chunk is trajectory first_index + j: errors name it by that index, and a
+    # realistic loop draws its noise from the stream (seed, that index); the ideal loop has none.
     return cast(
         dict[str, np.ndarray],
         _core.batch_simulate(
@@ -313,7 +302,7 @@ def _batch(
             workers=workers,
             cancel=cancel,
             realism=sc.realism,
-            seed=seed,
+            seed=seed if sc.realism is not None else 0,  # the ideal loop takes any seed
             first_index=first_index,
         ),
     )
