@@ -1007,8 +1007,9 @@ mod kernels {
         k: [f64; 4],
         q: [f64; 4],
         on_sample: &mut dyn FnMut(&Sample),
-    ) -> ScalarEnd {
-        scalar_loop(sp, k, q, on_sample)
+        cancel: Option<&AtomicBool>,
+    ) -> Result<ScalarEnd> {
+        scalar_loop(sp, k, q, on_sample, cancel)
     }
 
     macro_rules! featured_scalar {
@@ -1021,8 +1022,9 @@ mod kernels {
                 k: [f64; 4],
                 q: [f64; 4],
                 on_sample: &mut dyn FnMut(&Sample),
-            ) -> ScalarEnd {
-                scalar_loop(sp, k, q, on_sample)
+                cancel: Option<&AtomicBool>,
+            ) -> Result<ScalarEnd> {
+                scalar_loop(sp, k, q, on_sample, cancel)
             }
             #[cfg(target_arch = "x86_64")]
             pub fn $safe<L: LaneLaw>(
@@ -1030,9 +1032,10 @@ mod kernels {
                 k: [f64; 4],
                 q: [f64; 4],
                 on_sample: &mut dyn FnMut(&Sample),
-            ) -> ScalarEnd {
+                cancel: Option<&AtomicBool>,
+            ) -> Result<ScalarEnd> {
                 // SAFETY: `select` hands this function out only when the CPU has the features.
-                unsafe { $unchecked(sp, k, q, on_sample) }
+                unsafe { $unchecked(sp, k, q, on_sample, cancel) }
             }
         };
     }
@@ -1310,8 +1313,15 @@ pub(crate) struct Sample {
 ///
 /// Compiled for AVX2 + FMA where the CPU has them (the fused multiply-adds are then single
 /// instructions rather than calls to the C library's `fma`): the same bits either way.
-pub(crate) fn simulate_scalar(sc: &Scenario, on_sample: &mut dyn FnMut(&Sample)) -> Outcome {
-    simulate_scalar_on(kernels::select().0, sc, on_sample)
+///
+/// `Err(Cancelled)` within [`CANCEL_POLL_STEPS`] steps of `cancel` being set; the flag is
+/// only read, so the arithmetic (and the outcome) is the same with or without one.
+pub(crate) fn simulate_scalar(
+    sc: &Scenario,
+    on_sample: &mut dyn FnMut(&Sample),
+    cancel: Option<&AtomicBool>,
+) -> Result<Outcome> {
+    simulate_scalar_on(kernels::select().0, sc, on_sample, cancel)
 }
 
 /// [`simulate_scalar`] on the loop of `isa`.
@@ -1319,13 +1329,15 @@ fn simulate_scalar_on(
     isa: kernels::Isa,
     sc: &Scenario,
     on_sample: &mut dyn FnMut(&Sample),
-) -> Outcome {
+    cancel: Option<&AtomicBool>,
+) -> Result<Outcome> {
     with_law!(sc, |law| scalar_with(
         isa,
         law,
         sc,
         flat_gain(sc),
-        on_sample
+        on_sample,
+        cancel
     ))
 }
 
@@ -1358,17 +1370,18 @@ fn scalar_with<L: LaneLaw>(
     sc: &Scenario,
     k: [f64; 4],
     on_sample: &mut dyn FnMut(&Sample),
-) -> Outcome {
+    cancel: Option<&AtomicBool>,
+) -> Result<Outcome> {
     let sp = step_params(law, sc);
     let k = sp.law.lane_gain(&sp.field, k);
     let q = sc.initial_state();
     let (m, q, samples, stopped) =
-        kernels::scalar_kernel(isa)(&sp, k, [q[0], q[1], q[2], q[3]], on_sample);
+        kernels::scalar_kernel(isa)(&sp, k, [q[0], q[1], q[2], q[3]], on_sample, cancel)?;
     let mut o = placeholder(sc);
     o.samples = samples;
     if samples == 0 {
         o.status = stopped.unwrap_or(Status::NumericalFailure);
-        return o;
+        return Ok(o);
     }
     // As `run_block_with` assembles a lane's outcome.
     o.final_pose = pose_from_landmark(&Point2::new(q[0], q[1]), q[2], &sc.target);
@@ -1384,7 +1397,7 @@ fn scalar_with<L: LaneLaw>(
         None if !m.inside_since.is_nan() => (Status::Converged, m.inside_since),
         None => (Status::NotConverged, f64::NAN),
     };
-    o
+    Ok(o)
 }
 
 /// The running metrics of one trajectory, as a lane of [`LaneState`] carries them.
@@ -1401,7 +1414,13 @@ struct Metrics {
 /// number of samples and the stop reason.
 type ScalarEnd = (Metrics, [f64; 4], usize, Option<Status>);
 
-type ScalarFn<L> = fn(&StepParams<L>, [f64; 4], [f64; 4], &mut dyn FnMut(&Sample)) -> ScalarEnd;
+type ScalarFn<L> = fn(
+    &StepParams<L>,
+    [f64; 4],
+    [f64; 4],
+    &mut dyn FnMut(&Sample),
+    Option<&AtomicBool>,
+) -> Result<ScalarEnd>;
 
 /// One trajectory to the end or its first stop, with the expressions of `step_lanes`
 /// (metrics, stage 1) and `settle_stops` (the reason of a stop, its precedence).
@@ -1411,7 +1430,8 @@ fn scalar_loop<L: LaneLaw>(
     k: [f64; 4],
     mut q: [f64; 4],
     on_sample: &mut dyn FnMut(&Sample),
-) -> ScalarEnd {
+    cancel: Option<&AtomicBool>,
+) -> Result<ScalarEnd> {
     let p = &sp.field;
     let tol2 = sp.tolerance * sp.tolerance;
     let max = |a: f64, b: f64| if a > b { a } else { b };
@@ -1425,10 +1445,13 @@ fn scalar_loop<L: LaneLaw>(
     };
     let mut last = q;
     for step in 0..=sp.steps {
+        if step % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(EvsError::Cancelled);
+        }
         let k1 = field(p, &sp.law, k, q[0], q[1]);
         let c1 = status_code(p, q[0], q[1], &k1);
         if c1 != RUNNING {
-            return (m, last, step, Status::from_code(c1 as u8));
+            return Ok((m, last, step, Status::from_code(c1 as u8)));
         }
         let t = step as f64 * sp.dt;
         let (e0, e1) = (p.gamma_star - k1.gamma, p.delta_star - k1.delta);
@@ -1450,7 +1473,7 @@ fn scalar_loop<L: LaneLaw>(
             u: [-k1.w1, -k1.w2],
         });
         if out_of_range(&k1) {
-            return (m, q, step + 1, Some(Status::NumericalFailure));
+            return Ok((m, q, step + 1, Some(Status::NumericalFailure)));
         }
         if step == sp.steps {
             break;
@@ -1459,15 +1482,15 @@ fn scalar_loop<L: LaneLaw>(
         for j in 0..3 {
             let c = status_code(p, s.at[j].0, s.at[j].1, &s.k[j]);
             if c != RUNNING {
-                return (m, q, step + 1, Status::from_code(c as u8));
+                return Ok((m, q, step + 1, Status::from_code(c as u8)));
             }
         }
         if !finite_state(&s) {
-            return (m, q, step + 1, Some(Status::NumericalFailure));
+            return Ok((m, q, step + 1, Some(Status::NumericalFailure)));
         }
         q = s.next;
     }
-    (m, last, sp.steps + 1, None)
+    Ok((m, last, sp.steps + 1, None))
 }
 
 /// The instruction set the batch kernel dispatches to on this machine.
@@ -2001,7 +2024,7 @@ mod tests {
                     sc.min_range,
                 ) {
                     Ok(row) => {
-                        let r = simulate_scalar_on(isa, &row, &mut |_| {});
+                        let r = simulate_scalar_on(isa, &row, &mut |_| {}, None).unwrap();
                         assert_eq!(format!("{o:?}"), format!("{r:?}"), "{what}");
                         if isa == kernels::select().0 {
                             let r = simulate(&row).outcome;

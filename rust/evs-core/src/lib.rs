@@ -122,4 +122,7 @@ mod testing;
 pub use controller::{Controller, Gain, Law};
 pub use error::{EvsError, Result};
 #[cfg(feature = "std")]
-pub use simulation::{Outcome, Scenario, Status, Trajectory, simulate, simulate_decimated};
+pub use simulation::{
+    Outcome, Scenario, Status, Trajectory, simulate, simulate_decimated,
+    simulate_decimated_cancellable,
+};

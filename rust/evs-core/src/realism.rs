@@ -309,6 +309,29 @@ pub fn simulate_real(
         .expect("no cancel flag, so the run cannot be cancelled")
 }
 
+/// [`simulate_real`], stopping with [`EvsError::Cancelled`] within [`CANCEL_POLL_STEPS`]
+/// steps of `cancel` being set (from another thread: Ctrl-C in Python). Otherwise the same
+/// run to the bit (the flag is only read; the noise streams do not depend on it).
+pub fn simulate_real_cancellable(
+    sc: &Scenario,
+    real: &Realism,
+    controller: &Controller,
+    seed: u64,
+    index: u64,
+    record_every: usize,
+    cancel: &AtomicBool,
+) -> Result<RealRun> {
+    run_real(
+        sc,
+        real,
+        controller,
+        seed,
+        index,
+        record_every,
+        Some(cancel),
+    )
+}
+
 /// How often (in steps) a running trajectory looks at the cancel flag: a relaxed load every
 /// 64 steps costs nothing measurable, and 64 steps of the real loop take microseconds.
 const CANCEL_POLL_STEPS: usize = 64;
@@ -1360,5 +1383,39 @@ mod tests {
         let gammas = |m: &[f64]| m.chunks(2).map(|r| r[0]).collect::<Vec<_>>();
         assert_eq!(gammas(&a.measured), gammas(&b.measured));
         assert!(a.measured[0] != 0.5);
+    }
+
+    #[test]
+    fn cancellable_realistic_run_stops_on_the_flag_and_otherwise_matches() {
+        let real = Realism {
+            camera: Camera {
+                pixel_noise: 1.0,
+                ..Camera::default()
+            },
+            ..Realism::default()
+        };
+        let sc = paper();
+        let flag = AtomicBool::new(false);
+        let r = simulate_real_cancellable(&sc, &real, &sc.controller, 3, 1, 5, &flag).unwrap();
+        let plain = simulate_real(&sc, &real, &sc.controller, 3, 1, 5);
+        assert_eq!(format!("{r:?}"), format!("{plain:?}"));
+        flag.store(true, Ordering::Relaxed);
+        let r = simulate_real_cancellable(&sc, &real, &sc.controller, 3, 1, 5, &flag);
+        assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
+        // 10⁹ steps: the flag is read inside the run.
+        let long = Scenario::new(
+            Point2::new(6.0, 3.0),
+            Vector3::zeros(),
+            sc.controller,
+            0.01,
+            1e7,
+            1e-3,
+            0.0,
+        )
+        .unwrap();
+        let r = crate::batch::cancel_mid_run(|f| {
+            simulate_real_cancellable(&long, &real, &long.controller, 0, 0, 1_000_000, f)
+        });
+        assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
     }
 }

@@ -18,6 +18,7 @@ use crate::error::{EvsError, Result, finite, nonnegative, positive};
 use crate::feature::{Features, feature_map};
 use crate::landmark::{landmark_map_xyt, pose_from_landmark};
 use nalgebra::{Point2, Vector2, Vector3, Vector4};
+use std::sync::atomic::AtomicBool;
 
 /// The integrated state `[p_x, p_y, θ, arc length]`: the target in the body frame (m), the
 /// heading (rad), the distance travelled (m).
@@ -507,6 +508,21 @@ pub fn simulate(sc: &Scenario) -> Trajectory {
 /// stopping rules and metrics, the same instruction-set independent arithmetic), so the
 /// outcome equals a batch row of the same start and gain to the bit.
 pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
+    decimated(sc, every, None).expect("no cancel flag, so the run cannot be cancelled")
+}
+
+/// [`simulate_decimated`], stopping with [`EvsError::Cancelled`] within a few dozen steps of
+/// `cancel` being set (from another thread: Ctrl-C in Python). Otherwise the same trajectory
+/// to the bit (the flag is only read).
+pub fn simulate_decimated_cancellable(
+    sc: &Scenario,
+    every: usize,
+    cancel: &AtomicBool,
+) -> Result<Trajectory> {
+    decimated(sc, every, Some(cancel))
+}
+
+fn decimated(sc: &Scenario, every: usize, cancel: Option<&AtomicBool>) -> Result<Trajectory> {
     let every = every.max(1);
     let cap = sc.steps / every + 2;
     let mut tr = Trajectory {
@@ -518,20 +534,24 @@ pub fn simulate_decimated(sc: &Scenario, every: usize) -> Trajectory {
         outcome: OutcomeTracker::new(sc).out,
     };
     let mut pending = None;
-    let outcome = crate::batch::simulate_scalar(sc, &mut |x| {
-        if x.step % every == 0 {
-            push_sample(&mut tr, sc, x);
-            pending = None;
-        } else {
-            pending = Some((x.step, x.q, x.s, x.u));
-        }
-    });
+    let outcome = crate::batch::simulate_scalar(
+        sc,
+        &mut |x| {
+            if x.step % every == 0 {
+                push_sample(&mut tr, sc, x);
+                pending = None;
+            } else {
+                pending = Some((x.step, x.q, x.s, x.u));
+            }
+        },
+        cancel,
+    )?;
     if let Some((step, q, s, u)) = pending {
         let x = crate::batch::Sample { step, q, s, u };
         push_sample(&mut tr, sc, &x);
     }
     tr.outcome = outcome;
-    tr
+    Ok(tr)
 }
 
 fn push_sample(tr: &mut Trajectory, sc: &Scenario, x: &crate::batch::Sample) {
@@ -833,5 +853,25 @@ mod tests {
         // NaN-safe equality.
         assert_eq!(format!("{:?}", dec.outcome), format!("{:?}", full.outcome));
         assert_eq!(row::<3>(&dec.pose, 4), row::<3>(&full.pose, 100));
+    }
+
+    #[test]
+    fn cancellable_run_stops_on_the_flag_and_otherwise_matches() {
+        let sc = paper(Gain::diagonal(1.0, 1.0).unwrap(), 0.01, 20.0);
+        let flag = AtomicBool::new(false);
+        let r = simulate_decimated_cancellable(&sc, 7, &flag).unwrap();
+        // NaN-safe equality of every recorded number and the outcome.
+        assert_eq!(
+            format!("{r:?}"),
+            format!("{:?}", simulate_decimated(&sc, 7))
+        );
+        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+        let r = simulate_decimated_cancellable(&sc, 7, &flag);
+        assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
+        // 10⁹ steps, which would take minutes: the flag is read inside the run.
+        let long = paper(Gain::diagonal(1.0, 1.0).unwrap(), 0.01, 1e7);
+        let r =
+            crate::batch::cancel_mid_run(|f| simulate_decimated_cancellable(&long, 1_000_000, f));
+        assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
     }
 }

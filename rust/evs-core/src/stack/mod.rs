@@ -35,6 +35,7 @@ pub use robot::Robot;
 pub use sensor::{Mount, Sensor, SensorModel};
 pub use simulate::{
     StackOutcome, StackScenario, StackTrajectory, recorded_samples, simulate_stack,
+    simulate_stack_cancellable,
 };
 
 use crate::error::{EvsError, Result};

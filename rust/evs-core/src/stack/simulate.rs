@@ -286,26 +286,44 @@ pub fn recorded_samples(sc: &StackScenario, every: usize) -> usize {
 /// `initial_pose` of the wrong length, a controller of another shape), nothing is simulated
 /// and the outcome is `NumericalFailure` with `steps_run = 0`.
 pub fn simulate_stack(sc: &StackScenario, every: usize) -> StackTrajectory {
+    stack_run(sc, every, None).expect("no cancel flag, so the run cannot be cancelled")
+}
+
+/// [`simulate_stack`], stopping with [`EvsError::Cancelled`] within [`CANCEL_POLL_STEPS`]
+/// steps of `cancel` being set (from another thread: Ctrl-C in Python). Otherwise the same
+/// trajectory to the bit (the flag is only read).
+pub fn simulate_stack_cancellable(
+    sc: &StackScenario,
+    every: usize,
+    cancel: &AtomicBool,
+) -> Result<StackTrajectory> {
+    stack_run(sc, every, Some(cancel))
+}
+
+fn stack_run(
+    sc: &StackScenario,
+    every: usize,
+    cancel: Option<&AtomicBool>,
+) -> Result<StackTrajectory> {
     let mut rec = Recorder::new(sc, every.max(1));
     let consistent = check_pose("initial_pose", sc.stack.space(), &sc.initial_pose).is_ok()
         && (sc.controller.features(), sc.controller.inputs())
             == (sc.stack.features(), sc.stack.inputs());
     let outcome = if consistent {
         sc.closed_loop(&sc.controller)
-            .run(&sc.initial_pose, Some(&mut rec), None)
-            .expect("no cancel flag, so the run cannot be cancelled")
+            .run(&sc.initial_pose, Some(&mut rec), cancel)?
     } else {
         Tracker::new(&sc.controller, sc.tolerance, &sc.initial_pose)
             .finish(Some(Status::NumericalFailure))
     };
-    StackTrajectory {
+    Ok(StackTrajectory {
         time: rec.time,
         poses: rec.poses,
         features: rec.features,
         controls: rec.controls,
         condition: rec.condition,
         outcome,
-    }
+    })
 }
 
 /// The landmark chart of the loop state (module docs).

@@ -668,3 +668,19 @@ fn status_resolution_is_shared() {
     let o = simulate_stack(&paper_scenario(DMatrix::identity(2, 2), 0.5), 1).outcome;
     assert!(!o.converged && o.status == Status::NotConverged && o.convergence_time.is_nan());
 }
+
+#[test]
+fn cancellable_run_stops_on_the_flag_and_otherwise_matches() {
+    let sc = paper_scenario(DMatrix::identity(2, 2), 20.0);
+    let flag = AtomicBool::new(false);
+    let r = simulate_stack_cancellable(&sc, 7, &flag).unwrap();
+    // NaN-safe equality of every recorded number and the outcome.
+    assert_eq!(format!("{r:?}"), format!("{:?}", simulate_stack(&sc, 7)));
+    flag.store(true, Ordering::Relaxed);
+    let r = simulate_stack_cancellable(&sc, 7, &flag);
+    assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
+    // 10⁹ steps, which would take minutes: the flag is read inside the run.
+    let long = paper_scenario(DMatrix::identity(2, 2), 1e7);
+    let r = crate::batch::cancel_mid_run(|f| simulate_stack_cancellable(&long, 1_000_000, f));
+    assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
+}
