@@ -56,3 +56,46 @@ def test_sigint_stops_long_trajectories_and_keeps_finished_chunks(kind):
         p.wait()
     assert p.returncode == 0, err
     assert out.split() == ["8", "False"], (out, err)
+
+
+SIMULATE = """
+import sys, evs
+kind = sys.argv[1]
+if kind == "stack":
+    sc = evs.StackScenario.paper().replace(duration=1e7)
+else:
+    sc = evs.Scenario.paper().replace(duration=1e7)
+    if kind == "real":
+        sc = sc.replace(camera=evs.Camera(pixel_noise=1.0))
+print("started", flush=True)
+try:
+    evs.simulate(sc, every=1_000_000)  # 10^9 steps: minutes
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+    raise
+print("finished", flush=True)
+"""
+
+
+@pytest.mark.parametrize("kind", ["ideal", "real", "stack"])
+def test_sigint_interrupts_a_long_simulate(kind):
+    # The single-trajectory call waits for its run in slices and runs the signal handlers
+    # between them: Ctrl-C raises KeyboardInterrupt instead of waiting minutes for the run.
+    p = subprocess.Popen(
+        [sys.executable, "-c", SIMULATE, kind],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert p.stdout is not None
+        assert p.stdout.readline().strip() == "started"
+        time.sleep(0.5)  # inside the run
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    finally:
+        p.kill()
+        p.wait()
+    assert out.split() == ["interrupted"], (out, err)
+    assert "KeyboardInterrupt" in err, err
+    assert p.returncode != 0

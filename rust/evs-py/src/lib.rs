@@ -51,6 +51,66 @@ impl From<PyEvsErr> for PyErr {
 
 type EvsResult<T> = Result<T, PyEvsErr>;
 
+/// Runs above this many steps take the interruptible path of [`run_interruptible`]; shorter
+/// ones (the paper's run is 2000 steps, 0.3 ms) run on the calling thread, sparing the
+/// thread spawn, and finish well within a Ctrl-C's patience.
+const INTERRUPTIBLE_STEPS: usize = 100_000;
+
+/// How long the calling thread waits, with the GIL released, between signal checks.
+const SIGNAL_SLICE: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// Runs the core call `f` on a scoped thread while the calling thread waits with the GIL
+/// released and runs Python's signal handlers (`py.check_signals()`) every [`SIGNAL_SLICE`].
+/// If a handler raises (Ctrl-C: `KeyboardInterrupt`), the flag `f` polls is set, `f` is
+/// joined (its early `Cancelled` result dropped) and the handler's exception is returned.
+fn run_interruptible<T, F>(py: Python<'_>, f: F) -> PyResult<T>
+where
+    T: Send,
+    F: FnOnce(&AtomicBool) -> T + Send,
+{
+    let cancel = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        let (tx, mut rx) = std::sync::mpsc::sync_channel(1);
+        let flag = &cancel;
+        let worker = s.spawn(move || {
+            // A closed receiver (the caller gave up) is no error here.
+            let _ = tx.send(f(flag));
+        });
+        loop {
+            // The receiver is `Send` but not `Sync`: it goes into the detached wait and back.
+            let got;
+            (rx, got) = py.detach(move || {
+                let got = rx.recv_timeout(SIGNAL_SLICE);
+                (rx, got)
+            });
+            match got {
+                Ok(v) => {
+                    // The worker has sent its result: it is returning, not panicking.
+                    let _ = py.detach(|| worker.join());
+                    return Ok(v);
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                    if let Err(e) = py.check_signals() {
+                        cancel.store(true, Ordering::Relaxed);
+                        // Unwinds a panic of `f`, as the scope would.
+                        if let Err(p) = py.detach(|| worker.join()) {
+                            std::panic::resume_unwind(p);
+                        }
+                        return Err(e);
+                    }
+                }
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                    // `f` panicked before sending: carry its panic to this thread.
+                    match py.detach(|| worker.join()) {
+                        Err(p) => std::panic::resume_unwind(p),
+                        Ok(()) => unreachable!("the worker sends before it returns"),
+                    }
+                }
+            }
+        }
+    })
+}
+
 fn shape_err(name: &'static str, got: &[usize], expected: &str) -> PyEvsErr {
     PyEvsErr(EvsError::Shape {
         name,
@@ -510,17 +570,30 @@ fn simulate<'py>(
         .into());
     }
     let real = realism.map(|r| r.get().for_scenario(&sc)).transpose()?;
-    let (tr, measured) = py.detach(|| match real {
-        None => (simulation::simulate_decimated(&sc, every), None),
-        Some(real) => {
-            let run =
-                evs_core::realism::simulate_real(&sc, &real, &sc.controller, seed, index, every);
+    let run = |cancel: &AtomicBool| match &real {
+        None => simulation::simulate_decimated_cancellable(&sc, every, cancel).map(|tr| (tr, None)),
+        Some(real) => evs_core::realism::simulate_real_cancellable(
+            &sc,
+            real,
+            &sc.controller,
+            seed,
+            index,
+            every,
+            cancel,
+        )
+        .map(|run| {
             (
                 run.history.expect("recorded"),
                 Some((run.measured, run.target_path)),
             )
-        }
-    });
+        }),
+    };
+    let (tr, measured) = if sc.steps > INTERRUPTIBLE_STEPS {
+        run_interruptible(py, run)?
+    } else {
+        py.detach(|| run(&AtomicBool::new(false)))
+    }
+    .map_err(PyEvsErr)?;
     let o = tr.outcome;
     let d = PyDict::new(py);
     if let Some((m, target_path)) = measured {

@@ -3,14 +3,15 @@
 //! only (docs/dev/stack-api.md, "Python bindings").
 
 use super::{
-    CancelToken, EvsResult, PyEvsErr, aligned_slice, batch_options, gain_rows, rows, rows_out,
-    shape_err,
+    CancelToken, EvsResult, INTERRUPTIBLE_STEPS, PyEvsErr, aligned_slice, batch_options, gain_rows,
+    rows, rows_out, run_interruptible, shape_err,
 };
 use evs_core::EvsError;
 use evs_core::simulation::MAX_RECORDED_SAMPLES;
 use evs_core::stack::{
     Inversion, Mount, Robot, Sensor, SensorModel, Space, Stack, StackController, StackGains,
-    StackOutcome, StackScenario, recorded_samples, simulate_stack, simulate_stack_batch,
+    StackOutcome, StackScenario, recorded_samples, simulate_stack_batch,
+    simulate_stack_cancellable,
 };
 use nalgebra::{DMatrix, DVector};
 use numpy::{
@@ -19,6 +20,7 @@ use numpy::{
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
+use std::sync::atomic::AtomicBool;
 
 fn space_from(name: &str) -> EvsResult<Space> {
     match name {
@@ -452,7 +454,13 @@ fn stack_simulate<'py>(
         ))
         .into());
     }
-    let tr = py.detach(|| simulate_stack(sc, every));
+    let run = |cancel: &AtomicBool| simulate_stack_cancellable(sc, every, cancel);
+    let tr = if sc.steps > INTERRUPTIBLE_STEPS {
+        run_interruptible(py, run)?
+    } else {
+        py.detach(|| run(&AtomicBool::new(false)))
+    }
+    .map_err(PyEvsErr)?;
     let out = PyDict::new(py);
     out.set_item("t", tr.time.into_pyarray(py))?;
     out.set_item("pose", rows_out(py, tr.poses, d)?)?;
