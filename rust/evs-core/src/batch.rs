@@ -31,7 +31,7 @@ use crate::error::{EvsError, Result};
 use crate::landmark::{landmark_map_xyt, pose_from_landmark};
 use crate::lanes::{Group, LANES, Lane, Num};
 use crate::safe::{BarrierLaw, ln_lane};
-use crate::simulation::{MAX_CONTROL, Outcome, RANGE_FLOOR, Scenario, Status};
+use crate::simulation::{CANCEL_POLL_STEPS, MAX_CONTROL, Outcome, RANGE_FLOOR, Scenario, Status};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -78,9 +78,6 @@ const _: () = assert!(
     LANES.is_multiple_of(SLICES * crate::lanes::GROUP),
     "a slice is a whole number of passes"
 );
-
-/// How often (in steps) a running block looks at the cancel flag.
-const CANCEL_POLL_STEPS: usize = 64;
 
 /// Status codes travel as `f64` lanes so that the selects stay in vector registers.
 const RUNNING: f64 = -1.0;

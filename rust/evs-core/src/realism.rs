@@ -35,7 +35,8 @@ use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
 use crate::landmark::landmark_map_xyt;
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
 use crate::simulation::{
-    LoopState, MAX_CONTROL, Outcome, OutcomeTracker, Scenario, Status, Trajectory, loop_rate,
+    CANCEL_POLL_STEPS, LoopState, MAX_CONTROL, Outcome, OutcomeTracker, Scenario, Status,
+    Trajectory, loop_rate,
 };
 use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
@@ -331,10 +332,6 @@ pub fn simulate_real_cancellable(
         Some(cancel),
     )
 }
-
-/// How often (in steps) a running trajectory looks at the cancel flag: a relaxed load every
-/// 64 steps costs nothing measurable, and 64 steps of the real loop take microseconds.
-const CANCEL_POLL_STEPS: usize = 64;
 
 /// [`simulate_real`], stopping with [`EvsError::Cancelled`] within [`CANCEL_POLL_STEPS`]
 /// steps of `cancel` being set (a sweep's trajectories may be 10⁹ steps long).

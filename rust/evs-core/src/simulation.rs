@@ -343,6 +343,11 @@ pub(crate) fn loop_rate(p: &Point2<f64>, u: &Vector2<f64>) -> LoopState {
 /// round-off).
 pub const MAX_CONTROL: f64 = 1e9;
 
+/// How often (in steps) every running loop (a trajectory, or a block of the batch kernel)
+/// looks at its cancel flag: a relaxed load every 64 steps costs nothing measurable, and 64
+/// steps of the slowest loop take well under a millisecond.
+pub const CANCEL_POLL_STEPS: usize = 64;
+
 /// Ranges at or below this are a collision whatever `min_range` says: the bearing and the
 /// law are undefined at the target itself.
 pub const RANGE_FLOOR: f64 = 1e-9;

@@ -32,7 +32,8 @@ use super::inversion::{LawScratch, StackController};
 use super::{Frame, Space, check_pose, checked_frame, planar_rotation, write_spatial_pose};
 use crate::error::{EvsError, Result};
 use crate::simulation::{
-    MAX_CONTROL, RANGE_FLOOR, Status, check_loop_parameters, resolve_status, step_count,
+    CANCEL_POLL_STEPS, MAX_CONTROL, RANGE_FLOOR, Status, check_loop_parameters, resolve_status,
+    step_count,
 };
 use nalgebra::{DMatrix, DVector, Matrix3, Quaternion, UnitQuaternion, Vector3, Vector4};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -531,9 +532,6 @@ pub(crate) struct ClosedLoop<'a> {
     pub tolerance: f64,
     pub floor: f64,
 }
-
-/// How often (in steps) a running trajectory looks at the cancel flag.
-const CANCEL_POLL_STEPS: usize = 64;
 
 impl ClosedLoop<'_> {
     /// The field at `q` into `e` and its rate into `rate`; `want_condition` asks for `cond J`
