@@ -274,7 +274,8 @@ def simulate(
     scenario: Scenario | StackScenario, every: int = 1, seed: int = 0, *, index: int = 0
 ) -> Trajectory | StackTrajectory:
     """Simulate one closed loop with classic RK4 at ``scenario.dt``, recording every
-    ``every``-th step (and the last). The GIL is released while the core runs.
+    ``every``-th step (and the last). The GIL is released while the core runs, and Ctrl-C
+    stops a long run with `KeyboardInterrupt`.
 
     For a realistic scenario (`Scenario.is_realistic`) the noise is drawn from the stream
     ``(seed, index)``: ``index`` is the trajectory's number in a sweep of the same seed, so
