@@ -109,6 +109,14 @@ fn row_controllers(
         StackGains::Diagonal(g) => (g, k, format!("N × {k}")),
         StackGains::Full(g) => (g, k * k, format!("N × {k} × {k}")),
     };
+    if base.adaptive_gain().is_some() {
+        return Err(EvsError::invalid(
+            "gains",
+            what.clone() + " rows",
+            "the scenario's gain is adaptive, and an adaptive gain is fixed per sweep: give no \
+             gain rows (gains=None), or a constant scenario gain to sweep constant gains",
+        ));
+    }
     if values.len() != width * n {
         return Err(EvsError::Shape {
             name: "gains",

@@ -20,13 +20,15 @@
 //! leaves what the bound cannot decide to the SVD. DLS and ill-conditioned or rank-deficient
 //! `J` take the SVD path (`control_svd`), as before.
 
+use super::barrier::{BarrierScratch, StackBarrier};
 use super::composition::Stack;
+use super::law::{AdaptiveGain, Interaction};
 use super::small::{
     MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve,
 };
 use crate::controller::is_positive_definite;
 use crate::error::{EvsError, Result, nonnegative};
-use nalgebra::{DMatrix, DVector, SVD};
+use nalgebra::{DMatrix, DVector, SVD, Vector3};
 
 /// How `u` is obtained from `J` and `ṡ*`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -58,8 +60,10 @@ impl Inversion {
 /// Singular values below this fraction of `σ_max` count as zero in the pseudo-inverse.
 pub const PINV_RCOND: f64 = 1e-12;
 
-/// The proportional law on a stack: gain `K` (`k × k`, positive definite: `xᵀKx > 0`),
-/// desired features `s*`, and the inversion policy.
+/// The law on a stack: gain `K` (`k × k`, positive definite: `xᵀKx > 0`, or adaptive),
+/// desired features `s*`, the inversion policy, where `J` is evaluated
+/// ([`super::law`]) and, optionally, the barrier that keeps the stack safe
+/// ([`super::barrier`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct StackController {
     gain: DMatrix<f64>,
@@ -70,6 +74,12 @@ pub struct StackController {
     inputs: usize,
     /// Whether `K` is diagonal, so that `ṡ*` needs only its diagonal.
     diagonal_gain: bool,
+    interaction: Interaction,
+    /// `J* = J(g*)`, for `Desired` and `Mean`.
+    desired_j: Option<DMatrix<f64>>,
+    /// `K = λ(‖s − s*‖) I` instead of `gain`.
+    adaptive: Option<AdaptiveGain>,
+    barrier: Option<StackBarrier>,
 }
 
 impl StackController {
@@ -146,7 +156,128 @@ impl StackController {
             damping,
             inputs: m,
             diagonal_gain,
+            interaction: Interaction::Current,
+            desired_j: None,
+            adaptive: None,
+            barrier: None,
         })
+    }
+
+    /// The same law with `J` evaluated as `interaction` says. `Desired` and `Mean` need the
+    /// goal pose `desired_pose`, where `J* = J(g*)` is evaluated once; its features must be
+    /// `s*` (to `1e-9` relative), and the goal must be in the sensors' domain. `Current`
+    /// ignores the pose.
+    pub fn with_interaction(
+        self,
+        stack: &Stack,
+        interaction: Interaction,
+        desired_pose: Option<&[f64]>,
+    ) -> Result<StackController> {
+        if interaction == Interaction::Current {
+            return Ok(StackController {
+                interaction,
+                desired_j: None,
+                ..self
+            });
+        }
+        let Some(pose) = desired_pose else {
+            return Err(EvsError::invalid(
+                "desired_pose",
+                "None",
+                format!(
+                    "interaction = {:?} evaluates J at the goal pose: give desired_pose (the \
+                     pose whose features are s*) instead of desired features alone",
+                    interaction.name()
+                ),
+            ));
+        };
+        let s = stack.measure(pose)?;
+        let j = stack.interaction_matrix(pose)?;
+        if (stack.features(), stack.inputs()) != (self.features(), self.inputs) {
+            return Err(EvsError::Shape {
+                name: "controller",
+                got: format!("{} features × {} inputs", self.features(), self.inputs),
+                expected: format!("{} × {} (the stack's)", stack.features(), stack.inputs()),
+            });
+        }
+        let off = (&s - &self.desired).amax();
+        if !(off <= 1e-9 * (1.0 + self.desired.amax())) {
+            return Err(EvsError::invalid(
+                "desired_pose",
+                format!("{pose:?}"),
+                format!(
+                    "its features {:?} are not the desired features {:?}",
+                    s.as_slice(),
+                    self.desired.as_slice()
+                ),
+            ));
+        }
+        Ok(StackController {
+            interaction,
+            desired_j: Some(j),
+            ..self
+        })
+    }
+
+    /// The same law with the adaptive gain `K = λ(‖s − s*‖₂) I` ([`AdaptiveGain`]);
+    /// [`StackController::gain`] is then `λ₀ I`, its value at the goal.
+    pub fn with_adaptive_gain(self, gain: AdaptiveGain) -> StackController {
+        let k = self.features();
+        StackController {
+            gain: DMatrix::from_diagonal_element(k, k, gain.lambda_0()),
+            diagonal_gain: true,
+            adaptive: Some(gain),
+            ..self
+        }
+    }
+
+    /// The same law filtered by `barrier` (built for `stack`). Errors (`OutOfDomain`) if a
+    /// camera feature of `s*` is outside its bound.
+    pub fn with_barrier(self, stack: &Stack, barrier: StackBarrier) -> Result<StackController> {
+        barrier.check_goal(stack, &self.desired)?;
+        Ok(StackController {
+            barrier: Some(barrier),
+            ..self
+        })
+    }
+
+    pub fn interaction(&self) -> Interaction {
+        self.interaction
+    }
+
+    /// `J*`, where the law evaluates `J` at the goal (`Desired`, `Mean`).
+    pub fn desired_interaction_matrix(&self) -> Option<&DMatrix<f64>> {
+        self.desired_j.as_ref()
+    }
+
+    pub fn adaptive_gain(&self) -> Option<&AdaptiveGain> {
+        self.adaptive.as_ref()
+    }
+
+    pub fn barrier(&self) -> Option<&StackBarrier> {
+        self.barrier.as_ref()
+    }
+
+    /// [`StackController::step`], then the barrier's correction (if any) at the landmarks
+    /// `points` (body frame, one per landmark of the stack the barrier was built for); `j` is
+    /// the current interaction matrix. Without a barrier, `step` itself.
+    pub fn step_safe(
+        &self,
+        points: &[Vector3<f64>],
+        j: &DMatrix<f64>,
+        s: &DVector<f64>,
+    ) -> (DVector<f64>, f64) {
+        let (mut u, cond) = self.step(j, s);
+        if let Some(b) = &self.barrier {
+            let ok = points.len() == b.landmark_count()
+                && s.len() == self.features()
+                && j.shape() == (self.features(), self.inputs)
+                && b.filter(points, s, j, &mut u, &mut BarrierScratch::default());
+            if !ok {
+                u.fill(f64::NAN);
+            }
+        }
+        (u, cond)
     }
 
     /// The same law with another gain (validated): one row of a batch.
@@ -159,8 +290,8 @@ impl StackController {
         StackController {
             diagonal_gain: is_diagonal(&gain),
             gain,
-            desired: self.desired.clone(),
-            ..*self
+            adaptive: None,
+            ..self.clone()
         }
     }
 
@@ -257,7 +388,12 @@ impl StackController {
             ws.diff.as_slice(),
             ws.rate.as_mut_slice(),
         );
-        if self.diagonal_gain {
+        if let Some(a) = &self.adaptive {
+            let lambda = a.value(ws.diff.norm());
+            rate.iter_mut()
+                .zip(diff)
+                .for_each(|(out, d)| *out = lambda * d);
+        } else if self.diagonal_gain {
             // The off-diagonal terms are exact zeros (finite `s* − s`): the same sums.
             let k = rate.len();
             rate.iter_mut()
@@ -267,6 +403,34 @@ impl StackController {
         } else {
             gemv_columns(gain, diff, rate);
         }
+        let Some(star) = &self.desired_j else {
+            return self.solve(j, want_condition, ws, u);
+        };
+        // Ĵ = J* or ½ (J + J*), in a buffer taken out of `ws` for the solve.
+        let mut law_j = std::mem::replace(&mut ws.law_j, DMatrix::zeros(0, 0));
+        if law_j.shape() != j.shape() {
+            law_j = DMatrix::zeros(j.nrows(), j.ncols());
+        }
+        match self.interaction {
+            Interaction::Mean => law_j
+                .iter_mut()
+                .zip(j.iter().zip(star.iter()))
+                .for_each(|(out, (a, b))| *out = 0.5 * (a + b)),
+            _ => law_j.copy_from(star),
+        }
+        let cond = self.solve(&law_j, want_condition, ws, u);
+        ws.law_j = law_j;
+        cond
+    }
+
+    /// `u = Ĵ⁽⁻¹⁾ ṡ*` for `ṡ*` in `ws.rate` (module docs); returns `cond Ĵ`.
+    fn solve(
+        &self,
+        j: &DMatrix<f64>,
+        want_condition: bool,
+        ws: &mut LawScratch,
+        u: &mut DVector<f64>,
+    ) -> f64 {
         if let Some(cond) = self.control_fast(j, want_condition, ws, u.as_mut_slice()) {
             return cond;
         }
@@ -481,6 +645,10 @@ pub(crate) struct LawScratch {
     work: Vec<f64>,
     /// The square factor `R`.
     square: [f64; MAX_INPUTS * MAX_INPUTS],
+    /// `Ĵ` of the `Mean` (and `Desired`) interaction.
+    law_j: DMatrix<f64>,
+    /// The barrier's constraints and active set.
+    pub(crate) barrier: BarrierScratch,
 }
 
 impl LawScratch {
@@ -491,6 +659,8 @@ impl LawScratch {
             qr: vec![0.0; k * m],
             work: vec![0.0; k.max(m)],
             square: [0.0; MAX_INPUTS * MAX_INPUTS],
+            law_j: DMatrix::zeros(k, m),
+            barrier: BarrierScratch::default(),
         }
     }
 

@@ -10,6 +10,8 @@
 //! | [`sensor`] | one sensor's feature map `h`, its Jacobian, through its mount | eqs. 1, 3, 10 |
 //! | [`composition`] | the [`Stack`]: `s = h(ℓ(g))` and `J = J_h J_ℓ M` | eqs. 7–11 |
 //! | [`inversion`] | the law `u = J⁽⁻¹⁾ ṡ*`: exact, pseudo-inverse, DLS | eqs. 13, 15 |
+//! | [`law`] | where `J` is evaluated (current, desired, mean); the adaptive gain | eq. 15 |
+//! | [`barrier`] | the barrier law: every camera's view, every landmark's range kept | |
 //! | [`simulate`] | the closed loop integrated by RK4 in the first landmark's chart | §5 |
 //! | [`batch`] | many closed loops of one scenario in parallel | |
 //! | `small` | allocation-free LU, QR and SVD at the law's sizes (`m ≤ 6`) | |
@@ -20,17 +22,21 @@
 //! `[Bearing, Range]`, every map here reduces to the paper's §4 closed form: proven against
 //! [`crate::jacobian::interaction_matrix`] and [`crate::simulation::simulate`] in the tests.
 
+pub mod barrier;
 pub mod batch;
 pub mod composition;
 pub mod inversion;
+pub mod law;
 pub mod robot;
 pub mod sensor;
 pub mod simulate;
 mod small;
 
+pub use barrier::StackBarrier;
 pub use batch::{StackGains, simulate_stack_batch};
 pub use composition::Stack;
 pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};
+pub use law::{AdaptiveGain, Interaction};
 pub use robot::Robot;
 pub use sensor::{Mount, Sensor, SensorModel};
 pub use simulate::{

@@ -196,7 +196,16 @@ impl StackScenario {
                 )));
             }
         }
-        let (u, cond) = self.controller.control(&j, &s, true);
+        if let Some(b) = self.controller.barrier() {
+            let h = b.values(&points, &s);
+            if let Some(i) = h.iter().position(|h| !(*h > 0.0)) {
+                return Err(EvsError::OutOfDomain(format!(
+                    "the start is outside the barrier's safe set: {} {at}",
+                    describe_constraint(&self.stack, b, i, h[i])
+                )));
+            }
+        }
+        let (u, cond) = self.controller.step_safe(&points, &j, &s);
         if !u.iter().all(|x| x.is_finite()) {
             return Err(EvsError::OutOfDomain(format!(
                 "the control is not finite: u = {:?}, cond(J) = {cond:?} {at}",
@@ -553,11 +562,33 @@ impl ClosedLoop<'_> {
         e.condition =
             self.controller
                 .control_into(&e.j, &e.s, want_condition, &mut e.law, &mut e.u);
+        if let Some(b) = self.controller.barrier()
+            && !b.filter(&e.points, &e.s, &e.j, &mut e.u, &mut e.law.barrier)
+        {
+            return Err(Status::NumericalFailure);
+        }
         if !e.u.as_slice().iter().all(|x| x.is_finite()) {
             return Err(Status::NumericalFailure);
         }
         self.chart.rate_into(q, &e.points[0], &e.u, rate);
         Ok(())
+    }
+
+    /// Why the state `q` is outside the barrier's safe set (`hᵢ ≤ 0`), if it is; `None`
+    /// without a barrier or where the law's domain is left anyway (the loop reports that).
+    fn outside_barrier(&self, q: &DVector<f64>, e: &mut Eval) -> Option<Status> {
+        let b = self.controller.barrier()?;
+        let stack = self.chart.stack;
+        self.chart.body_points_into(q, &mut e.points);
+        stack.check(&e.points, Some(self.floor)).ok()?;
+        stack.evaluate_into(&e.points, &mut e.s, None);
+        let h = b.values(&e.points, &e.s);
+        let i = h.iter().position(|h| !(*h > 0.0))?;
+        Some(if i < b.bounds().len() {
+            Status::TargetLost
+        } else {
+            Status::Collision
+        })
     }
 
     /// One RK4 step from `q` whose first stage `ws.k[0]` is known (as
@@ -598,7 +629,8 @@ impl ClosedLoop<'_> {
 
     /// Runs the loop from `pose` (validated by the caller) to the end or the first failure
     /// (a recorded sample with an input beyond [`MAX_CONTROL`] is one). `Err` only if
-    /// `cancel` was set.
+    /// `cancel` was set. A start outside the barrier's safe set stops before the first sample,
+    /// as `TargetLost` (a camera feature beyond its bound) or `Collision` (a range).
     pub(crate) fn run(
         &self,
         pose: &[f64],
@@ -608,8 +640,11 @@ impl ClosedLoop<'_> {
         let mut tracker = Tracker::new(self.controller, self.tolerance, pose);
         let mut q = self.chart.initial_state(pose);
         let mut ws = Workspace::new(self.chart.stack, q.len());
-        let mut stopped = None;
+        let mut stopped = self.outside_barrier(&q, &mut ws.eval);
         for k in 0..=self.steps {
+            if stopped.is_some() {
+                break;
+            }
             if k % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
                 return Err(EvsError::Cancelled);
             }
@@ -642,6 +677,23 @@ impl ClosedLoop<'_> {
             r.flush();
         }
         Ok(tracker.finish(stopped))
+    }
+}
+
+/// Constraint `i` of barrier `b` with its value `h`, for messages.
+fn describe_constraint(stack: &Stack, b: &super::StackBarrier, i: usize, h: f64) -> String {
+    match b.bounds().get(i) {
+        Some(&(r, bound)) => {
+            format!("feature {r} is beyond the view bound ±{bound:?} (h = 1 − (s/b)² = {h:?})")
+        }
+        None => {
+            let l = i - b.bounds().len();
+            format!(
+                "landmark {l} of {} is within barrier.min_range = {:?} (h = ρ − δ_min = {h:?})",
+                stack.landmarks().len(),
+                b.min_range()
+            )
+        }
     }
 }
 
