@@ -29,6 +29,7 @@ from .errors import (
     OutOfDomainError,
     ShapeError,
 )
+from .laws import INTERACTIONS, AdaptiveGain
 from .realism import Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
 from .result import SweepResult
 from .scenario import Scenario
@@ -45,9 +46,11 @@ STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 MAX_CONTROL: float = _core.MAX_CONTROL
 
 __all__ = [
+    "INTERACTIONS",
     "MAX_CONTROL",
     "STATUSES",
     "Actuator",
+    "AdaptiveGain",
     "Barrier",
     "Baseline",
     "Bearing",

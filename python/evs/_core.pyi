@@ -15,6 +15,7 @@ from typing_extensions import NotRequired
 __all__ = [
     "MAX_CONTROL",
     "STATUS_NAMES",
+    "AdaptiveGain",
     "BarrierLaw",
     "CancelToken",
     "Controller",
@@ -322,10 +323,28 @@ class StackScenario:
         inversion: str,
         max_condition: float,
         damping: float,
+        *,
+        interaction: str = "current",
+        desired_pose: _Array | None = None,
+        adaptive_gain: AdaptiveGain | None = None,
+        law: str = "evs",
+        barrier_fov: float | None = None,
+        barrier_min_range: float | None = None,
+        barrier_rate: float = 1.0,
     ) -> StackScenario: ...
     @property
     def steps(self) -> int:
         """Number of RK4 steps, round(duration / dt)."""
+    def barrier_values(self, pose: _Array) -> _Array | None:
+        """The barrier's constraint values hᵢ at a world pose, or None without a barrier."""
+
+@final
+class AdaptiveGain:
+    """λ(x) = (λ₀ − λ∞) exp(−λ̇₀ x / (λ₀ − λ∞)) + λ∞, validated (built by `evs.AdaptiveGain`)."""
+
+    def __new__(cls, lambda_0: float, lambda_inf: float, slope_0: float) -> AdaptiveGain: ...
+    def value(self, x: float) -> float:
+        """λ(x) for x = ‖e‖ ≥ 0."""
 
 class _StackSimulation(TypedDict):
     t: _Array

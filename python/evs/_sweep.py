@@ -29,6 +29,7 @@ import numpy as np
 from . import _core
 from .checkpoint import Checkpoint, chunk_ranges, read_manifest
 from .errors import EvsError, InvalidParameterError, ShapeError
+from .laws import AdaptiveGain
 from .realism import U64_MAX
 from .result import STATUSES, SweepResult, column_specs
 from .samplers import BLOCK, GainSampler, PoseSampler, Sampler, check_seed
@@ -559,9 +560,10 @@ def sweep(
             _core.check_recording(scenario._core_scenario, every)
 
     if gain_in is None and isinstance(scenario, StackScenario):
-        gain_default = np.asarray(
-            scenario.gain, dtype=np.float64
-        )  # as given: scalar, diagonal or matrix
+        gain = scenario.gain
+        gain_default = np.asarray(  # as given: scalar, diagonal or matrix; adaptive: NaN
+            math.nan if isinstance(gain, AdaptiveGain) else gain, dtype=np.float64
+        )
         gain_shape: tuple[int, ...] = gain_default.shape
     elif gain_in is None:
         g = scenario.gain_matrix

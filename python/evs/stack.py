@@ -19,6 +19,8 @@ import numpy as np
 from . import _core
 from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError, OutOfDomainError, ShapeError
+from .laws import AdaptiveGain
+from .realism import Barrier
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -502,6 +504,13 @@ class Stack:
 # -- the closed loop --
 
 _SCALARS = ("dt", "duration", "tolerance", "min_range", "max_condition", "damping")
+#: The law's options and their defaults, left out of `StackScenario.to_dict` when unchanged.
+_LAW_DEFAULTS: dict[str, Any] = {
+    "interaction": "current",
+    "law": "evs",
+    "barrier": None,
+    "barrier_rate": 1.0,
+}
 
 
 @dataclass(frozen=True)
@@ -519,6 +528,18 @@ class StackScenario:
     inversion : how u = J⁽⁻¹⁾ ṡ* is solved: "auto" (exact or pseudo-inverse while
         cond(J) ≤ max_condition, damped least squares beyond), "exact" (J square, LU),
         "pinv" (Moore–Penrose), "dls" (damped least squares with μ = damping).
+    interaction : where the law evaluates J: "current" (the paper's eq. 15), "desired"
+        (J* at ``desired_pose``, which it then needs) or "mean" (½ (J + J*)), as ViSP's
+        vpServo CURRENT / DESIRED / MEAN. ``condition`` is then cond of that matrix.
+    law : "evs" (the proportional law) or "barrier": the proportional law corrected as
+        little as possible so that every camera's features stay within ``barrier.fov`` (None:
+        each camera's own ``fov``) and every landmark farther than ``barrier.min_range``
+        (None: ``min_range``) from the body origin, with ḣ ≥ −``barrier_rate`` h for each such
+        constraint h ≥ 0 (docs/safe_law.md, "Any stack").
+    barrier, barrier_rate : the barrier's safe set (an `evs.Barrier`, None: its defaults) and
+        its rate α (1/s, > 0), used when ``law == "barrier"``.
+
+    ``gain`` may also be an `evs.AdaptiveGain`: K = λ(‖s − s*‖₂) I.
     """
 
     stack: Stack
@@ -533,6 +554,10 @@ class StackScenario:
     inversion: str = "auto"
     max_condition: float = 1e6
     damping: float = 1e-2
+    interaction: str = "current"
+    law: str = "evs"
+    barrier: Barrier | None = None
+    barrier_rate: float = 1.0
     _desired: Any = field(default=None, init=False, repr=False, compare=False)
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
 
@@ -571,9 +596,23 @@ class StackScenario:
             raise InvalidParameterError(
                 f"invalid inversion = {self.inversion!r}: must be one of {list(INVERSIONS)}"
             )
+        for name in ("interaction", "law"):
+            if not isinstance(getattr(self, name), str):
+                raise InvalidParameterError(
+                    f"invalid {name} = {getattr(self, name)!r}: must be a string"
+                )
+        barrier: Any = self.barrier
+        if isinstance(barrier, dict):
+            set_(self, "barrier", Barrier.from_dict(barrier))
+        elif barrier is not None and not isinstance(barrier, Barrier):
+            raise InvalidParameterError(
+                f"invalid barrier = {self.barrier!r}: must be an evs.Barrier or None"
+            )
         set_(self, "_core_scenario", self._build_core())
 
     def _build_core(self) -> Any:
+        barrier = self.barrier or Barrier()
+        adaptive = self.gain if isinstance(self.gain, AdaptiveGain) else None
         return _core.StackScenario(
             self.stack._core_stack,
             np.array(self.initial_pose),
@@ -586,7 +625,21 @@ class StackScenario:
             self.inversion,
             self.max_condition,
             self.damping,
+            interaction=self.interaction,
+            desired_pose=None if self.desired_pose is None else np.array(self.desired_pose),
+            adaptive_gain=None if adaptive is None else adaptive._core_gain,
+            law=self.law,
+            barrier_fov=barrier.fov,
+            barrier_min_range=barrier.min_range,
+            barrier_rate=as_float("barrier_rate", self.barrier_rate),
         )
+
+    def barrier_values(self, pose: Any) -> np.ndarray | None:
+        """The barrier's constraint values hᵢ at a world pose: one per bounded camera
+        feature (``1 − (c/b)²``), then one per landmark (``ρ − δ_min``); all > 0 inside the
+        safe set. None unless ``law == "barrier"``."""
+        h = self._core_scenario.barrier_values(self.stack._pose(pose))
+        return None if h is None else np.asarray(h)
 
     def __getstate__(self) -> dict[str, Any]:
         # The core objects are rebuilt on unpickling (Dask ships scenarios to workers).
@@ -617,8 +670,10 @@ class StackScenario:
 
     @property
     def gain_matrix(self) -> np.ndarray:
-        """K as a (k, k) array."""
+        """K as a (k, k) array (an adaptive gain's at the goal: λ₀ I)."""
         k = self.stack.features
+        if isinstance(self.gain, AdaptiveGain):
+            return np.diag(np.full(k, self.gain.lambda_0))
         g = np.asarray(self.gain, dtype=np.float64)
         if g.ndim == 0:
             return np.diag(np.full(k, float(g)))
@@ -672,11 +727,17 @@ class StackScenario:
         d = self.__getstate__()
         d["stack"] = self.stack.to_dict()
         for k in ("initial_pose", "desired", "desired_pose", "gain"):
-            d[k] = _lists(d[k])
+            d[k] = d[k].to_dict() if isinstance(d[k], AdaptiveGain) else _lists(d[k])
         if d["desired"] is None:
             del d["desired"]
         if d["desired_pose"] is None:
             del d["desired_pose"]
+        # The law's options only when set (dicts, hence checkpoint keys, stay as they were).
+        for name, default in _LAW_DEFAULTS.items():
+            if d[name] == default:
+                del d[name]
+        if d.get("barrier") is not None:
+            d["barrier"] = {k: v for k, v in d["barrier"].to_dict().items() if v is not None}
         return d
 
     @classmethod
@@ -751,12 +812,16 @@ def _toml(v: Any) -> str:
         )
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
     raise InvalidParameterError(f"cannot write {v!r} as TOML")
 
 
 def _gain(value: Any, k: int) -> Any:
-    """A scalar, k diagonal entries or a k × k matrix, finite; definiteness is checked by the
-    core."""
+    """A scalar, k diagonal entries or a k × k matrix, finite, or an `AdaptiveGain` (a
+    table of its fields, as in TOML); definiteness is checked by the core."""
+    if isinstance(value, (AdaptiveGain, dict)):
+        return AdaptiveGain.from_dict(value)
     g = _matrix("gain", value)
     if g.shape not in ((), (k,), (k, k)):
         raise ShapeError(

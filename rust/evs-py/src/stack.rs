@@ -9,9 +9,9 @@ use super::{
 use evs_core::EvsError;
 use evs_core::simulation::MAX_RECORDED_SAMPLES;
 use evs_core::stack::{
-    Inversion, Mount, Robot, Sensor, SensorModel, Space, Stack, StackController, StackGains,
-    StackOutcome, StackScenario, recorded_samples, simulate_stack_batch,
-    simulate_stack_cancellable,
+    AdaptiveGain, Interaction, Inversion, Mount, Robot, Sensor, SensorModel, Space, Stack,
+    StackBarrier, StackController, StackGains, StackOutcome, StackScenario, recorded_samples,
+    simulate_stack_batch, simulate_stack_cancellable,
 };
 use nalgebra::{DMatrix, DVector};
 use numpy::{
@@ -342,6 +342,26 @@ impl PyStack {
     }
 }
 
+/// The adaptive gain `λ(x) = (λ₀ − λ∞) exp(−λ̇₀ x / (λ₀ − λ∞)) + λ∞` of the core,
+/// validated on construction (built by `evs.AdaptiveGain`).
+#[pyclass(name = "AdaptiveGain", module = "evs._core", frozen)]
+struct PyAdaptiveGain(AdaptiveGain);
+
+#[pymethods]
+impl PyAdaptiveGain {
+    #[new]
+    fn new(lambda_0: f64, lambda_inf: f64, slope_0: f64) -> EvsResult<Self> {
+        Ok(PyAdaptiveGain(AdaptiveGain::new(
+            lambda_0, lambda_inf, slope_0,
+        )?))
+    }
+
+    /// λ(x) for x = ‖e‖ ≥ 0.
+    fn value(&self, x: f64) -> f64 {
+        self.0.value(x)
+    }
+}
+
 /// A validated closed loop of a stack (built by `evs.StackScenario`).
 #[pyclass(name = "StackScenario", module = "evs._core", frozen)]
 struct PyStackScenario(StackScenario);
@@ -350,7 +370,9 @@ struct PyStackScenario(StackScenario);
 impl PyStackScenario {
     #[new]
     #[pyo3(signature = (stack, initial_pose, gain, desired, dt, duration, tolerance, min_range,
-        inversion, max_condition, damping))]
+        inversion, max_condition, damping, *, interaction = "current", desired_pose = None,
+        adaptive_gain = None, law = "evs", barrier_fov = None, barrier_min_range = None,
+        barrier_rate = 1.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         stack: &Bound<'_, PyStack>,
@@ -364,6 +386,13 @@ impl PyStackScenario {
         inversion: &str,
         max_condition: f64,
         damping: f64,
+        interaction: &str,
+        desired_pose: Option<PyReadonlyArray1<'_, f64>>,
+        adaptive_gain: Option<&Bound<'_, PyAdaptiveGain>>,
+        law: &str,
+        barrier_fov: Option<f64>,
+        barrier_min_range: Option<f64>,
+        barrier_rate: f64,
     ) -> EvsResult<Self> {
         let stack = stack.get().0.clone();
         let k = stack.features();
@@ -380,17 +409,62 @@ impl PyStackScenario {
             &initial_pose,
             Some(stack.space().pose_dim()),
         )?;
-        let controller = StackController::new(
+        let goal = desired_pose
+            .as_ref()
+            .map(|p| slice("desired_pose", p, Some(stack.space().pose_dim())))
+            .transpose()?;
+        let mut controller = StackController::new(
             &stack,
             matrix_in(&gain),
             desired,
             inversion_from(inversion)?,
             max_condition,
             damping,
-        )?;
+        )?
+        .with_interaction(&stack, Interaction::from_name(interaction)?, goal)?;
+        if let Some(g) = adaptive_gain {
+            controller = controller.with_adaptive_gain(g.get().0);
+        }
+        match law {
+            "evs" => {}
+            "barrier" => {
+                let b = StackBarrier::new(
+                    &stack,
+                    barrier_fov,
+                    barrier_min_range.unwrap_or(min_range),
+                    barrier_rate,
+                )?;
+                controller = controller.with_barrier(&stack, b)?;
+            }
+            other => {
+                return Err(EvsError::invalid(
+                    "law",
+                    other,
+                    "must be \"evs\" (the proportional law) or \"barrier\" for a stack",
+                )
+                .into());
+            }
+        }
         Ok(PyStackScenario(StackScenario::new(
             stack, controller, pose, dt, duration, tolerance, min_range,
         )?))
+    }
+
+    /// The barrier's constraint values hᵢ at a world pose (bounded camera features, then one
+    /// range per landmark; all > 0 inside the safe set), or None without a barrier.
+    fn barrier_values<'py>(
+        &self,
+        py: Python<'py>,
+        pose: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let sc = &self.0;
+        let Some(b) = sc.controller.barrier() else {
+            return Ok(None);
+        };
+        let pose = slice("pose", &pose, Some(sc.stack.space().pose_dim()))?;
+        let s = sc.stack.measure(pose).map_err(PyEvsErr)?;
+        let points = sc.stack.body_points_at(pose).map_err(PyEvsErr)?;
+        Ok(Some(b.values(&points, &s).into_pyarray(py).into_any()))
     }
 
     /// Number of RK4 steps, round(duration / dt).
@@ -655,6 +729,7 @@ fn stack_columns<'py>(
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyStack>()?;
     m.add_class::<PyStackScenario>()?;
+    m.add_class::<PyAdaptiveGain>()?;
     m.add_function(wrap_pyfunction!(stack_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(stack_check_recording, m)?)?;
     m.add_function(wrap_pyfunction!(stack_batch_simulate, m)?)?;

@@ -8,8 +8,10 @@
 //!
 //! | what | `hᵢ` | `aᵢᵀ` |
 //! |---|---|---|
-//! | a camera's feature `c` (bearing `γ`, image `x` or `y`) within `b = λ tan(fov/2)` | `1 − (c/b)²` | `−2c/b² · J_c` (`J_c` its row of `J`) |
-//! | landmark `l`'s range `ρ = ‖p_l‖` from the body origin above `δ_min` | `ρ − δ_min` | `−p_lᵀ M_v / ρ` |
+//! | camera feature `c` (`γ`, image `x`, `y`) within `b` | `1 − (c/b)²` | `−2c/b² J_c` |
+//! | landmark `l`'s range `ρ = ‖p_l‖` above `δ_min` | `ρ − δ_min` | `−p_lᵀ M_v / ρ` |
+//!
+//! (`b = λ tan(fov/2)`; `J_c` is the feature's row of `J`; `ρ` is measured from the body origin.)
 //!
 //! `|c| < b` is exactly `|atan(c/λ)| < fov/2`, the view of [`super::sensor`] (per image axis
 //! for an image point). In the range row `M_v` is the translational rows of `M`: the rotation
@@ -149,9 +151,24 @@ impl StackBarrier {
         &self.bounds
     }
 
-    /// Errors (`OutOfDomain`) unless every camera feature of `s*` lies within its bound: the
-    /// goal must be inside the safe set (`desired` range features are checked elsewhere).
+    /// Errors (`OutOfDomain`) unless every camera feature of `s*` lies within its bound and
+    /// every range of a sensor at the body origin (whose range is its landmark's `ρ`) exceeds
+    /// `δ_min`: the goal must be inside the safe set, as far as `s*` tells.
     pub(crate) fn check_goal(&self, stack: &Stack, desired: &DVector<f64>) -> Result<()> {
+        for (i, sensor) in stack.sensors().iter().enumerate() {
+            let r = stack.feature_offset(i);
+            let at_origin = *sensor.mount.translation() == Vector3::zeros();
+            if matches!(sensor.model, SensorModel::Range)
+                && at_origin
+                && !(desired[r] > self.min_range)
+            {
+                return Err(EvsError::OutOfDomain(format!(
+                    "the goal's range {r} (sensor {i}) = {:?} is not beyond the barrier's \
+                     min_range = {:?}",
+                    desired[r], self.min_range
+                )));
+            }
+        }
         for &(r, b) in &self.bounds {
             if !(desired[r].abs() < b) {
                 return Err(EvsError::OutOfDomain(format!(
@@ -298,9 +315,7 @@ pub(crate) fn project(a: &[f64], b: &[f64], u0: &[f64], u: &mut [f64], active: &
                 return; // a numerically dependent W: keep the feasible u
             }
             for (w, &i) in active.iter().enumerate() {
-                p.iter_mut()
-                    .zip(row(i))
-                    .for_each(|(p, a)| *p -= mu[w] * a);
+                p.iter_mut().zip(row(i)).for_each(|(p, a)| *p -= mu[w] * a);
             }
         }
         let p_norm = p[..m].iter().fold(0.0f64, |acc, x| acc.max(x.abs()));

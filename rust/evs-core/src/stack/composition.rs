@@ -244,6 +244,12 @@ impl Stack {
         }
     }
 
+    /// `ℓ(g)`: every landmark in the body frame at the pose vector `pose`, `[x, y, 0]` planar.
+    /// Errors if the pose is malformed or some sensor cannot see its landmark there.
+    pub fn body_points_at(&self, pose: &[f64]) -> Result<Vec<Vector3<f64>>> {
+        self.points_at(pose)
+    }
+
     /// `(J_h, J_ℓ, M)` at `pose`: `k × (point_dim·L)`, `(point_dim·L) × twist_dim`,
     /// `twist_dim × m`. Their product is [`Stack::interaction_matrix`].
     pub fn jacobians(&self, pose: &[f64]) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)> {

@@ -404,6 +404,15 @@ fn starts_outside_the_barrier_are_refused_or_get_their_status() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("outside the barrier's bound"), "{e}");
+    // So is a goal range (of a sonar at the body origin) within barrier.min_range.
+    let e = c
+        .with_barrier(&stack, StackBarrier::new(&stack, None, 2.5, 1.0).unwrap())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("not beyond the barrier's min_range = 2.5"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -1,0 +1,197 @@
+"""The law as one choice on a stack (docs/stacks.md, "Laws"): where J is evaluated, the
+adaptive gain and the barrier, at the Python boundary. The derivations are tested in the core
+(rust/evs-core/src/stack/law/tests.rs, barrier/tests.rs); here: the same behaviour through
+evs.simulate, evs.sweep, TOML and pickling, and the errors."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import evs
+from evs import AdaptiveGain, Bearing, ImagePoint, Range, Robot, Stack, StackScenario
+
+GOAL = (0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
+START = (-0.5, 0.4, 0.3, 0.1, -0.2, 0.3)
+GOAL3 = (1.0, 0.2, -0.1, 0.05, -0.1, 0.1)
+START3 = (0.7, 0.4, 0.1, -0.1, 0.05, 0.2)
+
+
+def four_points(fov: float | None = None) -> Stack:
+    return Stack(
+        Robot.free_flyer(),
+        landmarks=[(2.0, 0.5, 0.3), (3.0, -0.5, 0.3), (2.5, 0.0, -0.4), (2.2, -0.3, 0.5)],
+        sensors=[ImagePoint(i, fov=fov) for i in range(4)],
+    )
+
+
+def three_points() -> Stack:
+    """Three image points: J is 6 × 6."""
+    return Stack(
+        Robot.free_flyer(),
+        landmarks=[(5.0, 0.5, 0.3), (5.5, -0.6, 0.2), (4.8, 0.1, -0.7)],
+        sensors=[ImagePoint(i) for i in range(3)],
+    )
+
+
+def test_three_interactions_take_three_paths_to_the_goal() -> None:
+    base = StackScenario(four_points(), START, desired_pose=GOAL, duration=12.0, tolerance=1e-4)
+    trs = {at: evs.simulate(base.replace(interaction=at)) for at in evs.INTERACTIONS}
+    for at, tr in trs.items():
+        assert tr.status == "converged", at
+        np.testing.assert_allclose(tr.final_pose, GOAL, atol=1e-3)
+    assert np.abs(trs["current"].pose[100] - trs["desired"].pose[100]).max() > 1e-2
+    assert np.abs(trs["mean"].pose[100] - trs["desired"].pose[100]).max() > 1e-2
+    # The default is the paper's law, bit for bit.
+    np.testing.assert_array_equal(evs.simulate(base).s, trs["current"].s)
+
+
+def test_only_current_decays_exactly_exponentially_on_a_square_j() -> None:
+    sc = StackScenario(three_points(), START3, desired_pose=GOAL3, gain=1.5, duration=6.0)
+    for at, exact in (("current", True), ("desired", False), ("mean", False)):
+        tr = evs.simulate(sc.replace(interaction=at))
+        dev = np.abs(tr.error - np.exp(-1.5 * tr.t)[:, None] * tr.error[0]).max()
+        assert (dev < 1e-8 * np.abs(tr.error[0]).max()) == exact, (at, dev)
+
+
+def test_goal_interactions_need_the_goal_pose() -> None:
+    st = four_points()
+    s_star = st.measure(GOAL)
+    with pytest.raises(evs.InvalidParameterError, match=r'desired_pose.*interaction = "desired"'):
+        StackScenario(st, START, desired=s_star, interaction="desired")
+    with pytest.raises(evs.InvalidParameterError, match="invalid interaction = goal"):
+        StackScenario(st, START, desired_pose=GOAL, interaction="goal")
+    with pytest.raises(evs.InvalidParameterError, match="invalid interaction = 3"):
+        StackScenario(st, START, desired_pose=GOAL, interaction=3)  # type: ignore[arg-type]
+
+
+def test_adaptive_gain_is_validated_by_the_core() -> None:
+    g = AdaptiveGain(lambda_0=4, lambda_inf=0.4, slope_0=30)
+    assert g(0.0) == 4.0 and g(1e3) == pytest.approx(0.4, abs=1e-15)
+    h = 1e-7
+    assert (g(h) - g(0.0)) / h == pytest.approx(-30.0, abs=1e-4)
+    for args, name in (
+        ((0.3, 0.4, 1.0), "gain.lambda_0 = 0.3"),
+        ((1.0, 0.0, 1.0), "gain.lambda_inf = 0.0"),
+        ((1.0, 0.5, -2.0), "gain.slope_0 = -2.0"),
+    ):
+        with pytest.raises(evs.InvalidParameterError, match=name):
+            AdaptiveGain(*args)
+    with pytest.raises(evs.InvalidParameterError, match=r"gain.slope_0"):
+        AdaptiveGain(1.0, 0.5, "fast")  # type: ignore[arg-type]
+    assert pickle.loads(pickle.dumps(g)) == g
+
+
+def test_adaptive_gain_error_norm_follows_its_scalar_ode() -> None:
+    g = AdaptiveGain(4.0, 0.4, 30.0)
+    sc = StackScenario(three_points(), START3, desired_pose=GOAL3, gain=g, duration=6.0)
+    tr = evs.simulate(sc)
+    e = tr.error_norm
+    ode = solve_ivp(
+        lambda t, x: -g(x[0]) * x, (0.0, tr.t[-1]), [e[0]], t_eval=tr.t, rtol=1e-12, atol=1e-14
+    )
+    np.testing.assert_allclose(e, ode.y[0], atol=1e-8 * e[0])
+    np.testing.assert_array_equal(sc.gain_matrix, 4.0 * np.eye(6))
+
+
+def test_adaptive_gain_sweeps_with_the_scenario_gain_only() -> None:
+    sc = StackScenario(
+        three_points(), START3, desired_pose=GOAL3, gain=AdaptiveGain(2.0, 0.5, 4.0), duration=4.0
+    )
+    poses = np.array([START3, (0.9, 0.1, 0.0, 0.0, 0.0, 0.1)])
+    res = evs.sweep(sc, initial_poses=poses, progress=False)
+    assert np.isnan(res.columns["gain"]).all()
+    for i in range(2):
+        tr = evs.simulate(sc.replace(initial_pose=poses[i]))
+        np.testing.assert_array_equal(res.columns["final_s"][i], tr.final_s)
+    with pytest.raises(evs.InvalidParameterError, match=r"adaptive.*fixed per sweep"):
+        evs.sweep(sc, initial_poses=poses, gains=np.array([1.0, 2.0]), progress=False)
+
+
+def test_laws_round_trip_through_dicts_toml_and_pickles() -> None:
+    sc = StackScenario(
+        four_points(fov=1.2),
+        START,
+        desired_pose=GOAL,
+        gain=AdaptiveGain(3.0, 0.5, 10.0),
+        interaction="mean",
+        law="barrier",
+        barrier=evs.Barrier(min_range=0.3),
+        barrier_rate=2.0,
+    )
+    assert StackScenario.from_dict(sc.to_dict()) == sc
+    assert pickle.loads(pickle.dumps(sc)) == sc
+    text = sc.to_toml()
+    assert "gain = { lambda_0 = 3.0, lambda_inf = 0.5, slope_0 = 10.0 }" in text
+    import tomllib
+
+    assert StackScenario.from_config(tomllib.loads(text)["stack"]) == sc
+    # Unchanged options stay out of the dict (and of checkpoint keys).
+    plain = StackScenario(four_points(), START, desired_pose=GOAL)
+    assert not {"interaction", "law", "barrier", "barrier_rate"} & set(plain.to_dict())
+    with pytest.raises(evs.InvalidParameterError, match=r"gain.lambda_inf"):
+        StackScenario.from_config({**plain.to_config(), "gain": {"lambda_0": 1.0, "slope_0": 1.0}})
+
+
+def paper_stack(fov: float | None) -> Stack:
+    return Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0, fov=fov), Range(0)])
+
+
+def test_barrier_keeps_the_view_where_the_proportional_law_loses_it() -> None:
+    sc = StackScenario(
+        paper_stack(1.2), (0.0, 0.0, 0.0), desired=(0.0, 2.0), gain=((2.0, 2.5), (0.0, 1.0)),
+        min_range=0.5, tolerance=0.02,
+    )  # fmt: skip
+    assert evs.simulate(sc).status == "target_lost"
+    safe = sc.replace(law="barrier")
+    tr = evs.simulate(safe)
+    assert tr.status == "converged"
+    h = np.array([safe.barrier_values(p) for p in tr.pose])
+    assert h.shape == (len(tr.t), 2) and h.min() > 0.0
+    assert np.abs(tr.s[:, 0]).max() < math.tan(0.6)
+    assert sc.barrier_values(sc.initial_pose) is None
+    # A sweep runs the same law, row for row.
+    poses = np.array([(0.0, 0.0, 0.0), (0.5, -0.5, 0.3), (1.0, 0.5, 0.6)])
+    res = evs.sweep(safe, initial_poses=poses, progress=False)
+    for i in range(3):
+        one = evs.simulate(safe.replace(initial_pose=poses[i]))
+        assert res.status[i] == one.status
+        np.testing.assert_array_equal(res.columns["final_pose"][i], one.final_pose)
+
+
+def test_barrier_keeps_the_four_point_flyer_in_view() -> None:
+    st = Stack(
+        Robot.free_flyer(),
+        landmarks=[(2.0, 0.3, 0.3), (2.0, -0.3, 0.3), (2.0, -0.3, -0.3), (2.0, 0.3, -0.3)],
+        sensors=[ImagePoint(i, fov=0.85) for i in range(4)],
+    )
+    sc = StackScenario(
+        st, (0.5, 0, 0, 2.0, 0, 0), desired_pose=GOAL, interaction="desired", duration=15.0,
+        tolerance=0.02, min_range=0.3,
+    )  # fmt: skip
+    assert evs.simulate(sc).status == "target_lost"
+    safe = sc.replace(law="barrier", barrier_rate=2.0)
+    tr = evs.simulate(safe)
+    assert tr.status == "converged"
+    h = np.array([safe.barrier_values(p) for p in tr.pose])
+    assert h.shape[1] == 12 and h.min() > 0.0
+
+
+def test_bad_barriers_are_refused_naming_the_value() -> None:
+    sc = StackScenario(paper_stack(1.2), (0.0, 0.0, 0.0), desired=(0.0, 2.0))
+    with pytest.raises(evs.InvalidParameterError, match=r"barrier.rate = 0.0"):
+        sc.replace(law="barrier", barrier_rate=0.0)
+    with pytest.raises(evs.InvalidParameterError, match="invalid law = ibvs"):
+        sc.replace(law="ibvs")
+    with pytest.raises(evs.OutOfDomainError, match="outside the barrier's bound"):
+        sc.replace(law="barrier", barrier=evs.Barrier(fov=0.5), desired=(0.3, 2.0))
+    with pytest.raises(evs.OutOfDomainError, match="not beyond the barrier's min_range"):
+        sc.replace(law="barrier", barrier=evs.Barrier(min_range=2.5))
+    with pytest.raises(evs.OutOfDomainError, match="outside the barrier's safe set"):
+        sc.replace(law="barrier", barrier=evs.Barrier(min_range=1.5), initial_pose=(5, 2.5, 0.46))
+    with pytest.raises(evs.InvalidParameterError, match=r"must be an evs.Barrier"):
+        sc.replace(law="barrier", barrier=1.0)
