@@ -14,6 +14,7 @@ from scipy.integrate import solve_ivp
 
 import evs
 from evs import AdaptiveGain, Bearing, ImagePoint, Range, Robot, Stack, StackScenario
+from evs.trajectory import _from_stack
 
 GOAL = (0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
 START = (-0.5, 0.4, 0.3, 0.1, -0.2, 0.3)
@@ -195,3 +196,76 @@ def test_bad_barriers_are_refused_naming_the_value() -> None:
         sc.replace(law="barrier", barrier=evs.Barrier(min_range=1.5), initial_pose=(5, 2.5, 0.46))
     with pytest.raises(evs.InvalidParameterError, match=r"must be an evs.Barrier"):
         sc.replace(law="barrier", barrier=1.0)
+
+
+# -- the 2×2 Scenario runs the new options as its stack --
+
+TWO = evs.Scenario(
+    target=(5.0, -2.0),
+    initial_pose=(0.0, 1.0, 0.3),
+    focal_length=1.3,
+    desired=(0.2, 1.5),
+    gain=((1.2, 0.4), (-0.3, 0.8)),
+    duration=12.0,
+)
+
+
+def test_the_2x2_scenario_is_its_stack_to_round_off() -> None:
+    a, b = evs.simulate(TWO), evs.simulate(TWO.as_stack())
+    assert not TWO.runs_as_stack and a.status == b.status == "converged"
+    for x, y in ((a.t, b.t), (a.pose, b.pose), (a.s, b.s), (a.u, b.u)):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+    assert abs(a.convergence_time - b.convergence_time) < 1e-9
+    # The 2×2 Trajectory a stack run is turned into (what a scenario that runs as its stack
+    # returns) has the 2×2 engine's outcome fields.
+    c = _from_stack(TWO, b)
+    for name in ("landmark", "peak_abs_u", "target_path"):
+        np.testing.assert_allclose(getattr(c, name), getattr(a, name), rtol=0, atol=1e-9)
+    for name in ("path_length", "min_range", "max_abs_bearing", "convergence_time"):
+        assert getattr(c, name) == pytest.approx(getattr(a, name), abs=1e-9), name
+
+
+def j2(s: np.ndarray) -> np.ndarray:
+    return evs.interaction_matrix(s, TWO.focal_length)
+
+
+@pytest.mark.parametrize("at", ["desired", "mean"])
+def test_goal_interactions_on_the_2x2_scenario_follow_the_closed_form_j(at: str) -> None:
+    sc = TWO.replace(interaction=at)
+    assert sc.runs_as_stack
+    tr = evs.simulate(sc)
+    assert isinstance(tr, evs.Trajectory) and tr.status == "converged"
+    # u = Ĵ⁻¹ K (s* − s) with the closed-form J of eq. 14 at s* (and s): the stack's J* from
+    # its goal pose is the same matrix.
+    s_star = np.asarray(TWO.desired)
+    for s, u in zip(tr.s[::50], tr.u[::50], strict=True):
+        jhat = j2(s_star) if at == "desired" else 0.5 * (j2(s) + j2(s_star))
+        expected = np.linalg.solve(jhat, TWO.gain_matrix @ (s_star - s))
+        np.testing.assert_allclose(u, expected, rtol=1e-10, atol=1e-12)
+    # The landmark history is the target in the body frame.
+    np.testing.assert_allclose(np.hypot(*tr.landmark.T), tr.s[:, 1], rtol=1e-12)
+    res = evs.sweep(sc, initial_poses=np.array([TWO.initial_pose]), progress=False)
+    np.testing.assert_array_equal(res.columns["final_s"][0], tr.final_s)
+
+
+def test_adaptive_gain_on_the_2x2_scenario() -> None:
+    g = AdaptiveGain(3.0, 0.5, 6.0)
+    sc = TWO.replace(gain=g)
+    tr = evs.simulate(sc)
+    e = np.linalg.norm(tr.error, axis=1)
+    ode = solve_ivp(
+        lambda t, x: -g(x[0]) * x, (0.0, tr.t[-1]), [e[0]], t_eval=tr.t, rtol=1e-12, atol=1e-14
+    )
+    np.testing.assert_allclose(e, ode.y[0], atol=1e-8 * e[0])
+    assert evs.Scenario.from_dict(sc.to_dict()) == sc
+    assert sc.to_dict()["gain"] == {"lambda_0": 3.0, "lambda_inf": 0.5, "slope_0": 6.0}
+    assert "interaction" not in TWO.to_dict() and pickle.loads(pickle.dumps(sc)) == sc
+
+
+def test_the_2x2_options_refuse_what_their_stack_cannot_run() -> None:
+    with pytest.raises(evs.InvalidParameterError, match="ideal one"):
+        TWO.replace(interaction="desired", camera=evs.Camera())
+    with pytest.raises(evs.InvalidParameterError, match="law = 'barrier'"):
+        TWO.replace(gain=AdaptiveGain(2.0, 1.0, 1.0), law="barrier")
+    with pytest.raises(evs.InvalidParameterError, match="invalid interaction = goal"):
+        TWO.replace(interaction="goal")

@@ -498,6 +498,8 @@ def sweep(
         raise InvalidParameterError(
             f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario"
         )
+    if isinstance(scenario, Scenario) and scenario.runs_as_stack:
+        scenario = scenario.as_stack()  # interaction, adaptive gain: the stack's loop runs them
     stack = isinstance(scenario, StackScenario)
     seed = check_seed(seed)
     if scenario.is_realistic and seed > U64_MAX:

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _core
 from ._validate import as_float, as_gain, as_vector, check_keys
 from .errors import InvalidParameterError
+from .laws import AdaptiveGain
 from .realism import (
     LAWS,
     PARTS,
@@ -25,6 +26,9 @@ from .realism import (
     _Part,
     build_realism,
 )
+
+if TYPE_CHECKING:
+    from .stack import StackScenario
 
 Gain = tuple[tuple[float, float], tuple[float, float]]
 
@@ -62,6 +66,14 @@ class Scenario:
     barrier : an `evs.Barrier` (the field of view and minimum range to respect), used when
         ``law == "barrier"``; None: its defaults (``camera.fov``, ``min_range``). The goal
         and the start must lie inside its safe set (else `OutOfDomainError`).
+    interaction : where the law evaluates J: "current" (the paper's eq. 15), "desired"
+        (J(s*), constant) or "mean" (½ (J(s) + J(s*))), as ViSP's vpServo offers them.
+
+    ``gain`` may also be an `evs.AdaptiveGain` (K = λ(‖s − s*‖₂) I). A scenario with a
+    non-current interaction or an adaptive gain (`runs_as_stack`) is run by `evs.simulate` and
+    `evs.sweep` as its equivalent stack, `as_stack()` (``[Bearing, Range]`` on a unicycle),
+    by the stack's reference loop: the 2×2 engine has only the paper's law. It must then be
+    ideal (no part of the real loop) under ``law="evs"``.
 
     Defaults are the paper's Section 5 example (see `Scenario.paper`).
     """
@@ -84,6 +96,7 @@ class Scenario:
     baseline: Baseline | None = None
     law: str = "evs"
     barrier: Barrier | None = None
+    interaction: str = "current"
     _core_scenario: _core.Scenario = field(default=None, init=False, repr=False, compare=False)  # type: ignore[assignment]
     _core_realism: _core.Realism | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -92,7 +105,10 @@ class Scenario:
         set_(self, "target", as_vector("target", self.target, 2))
         set_(self, "initial_pose", as_vector("initial_pose", self.initial_pose, 3))
         set_(self, "desired", as_vector("desired", self.desired, 2))
-        set_(self, "gain", as_gain(self.gain))
+        if isinstance(self.gain, dict):
+            set_(self, "gain", AdaptiveGain.from_dict(self.gain))
+        if not isinstance(self.gain, AdaptiveGain):
+            set_(self, "gain", as_gain(self.gain))
         for name in ("focal_length", "dt", "duration", "tolerance", "min_range"):
             set_(self, name, as_float(name, getattr(self, name)))
         for cls in PARTS:
@@ -110,6 +126,17 @@ class Scenario:
         set_(self, "_core_scenario", self._build_core())
         # After the scenario: dt is valid here, and the control period is checked against it.
         set_(self, "_core_realism", build_realism(self.dt, self._parts(), self.law))
+        if self.runs_as_stack:
+            if self.law != "evs" or self._core_realism is not None:
+                raise InvalidParameterError(
+                    f"invalid interaction = {self.interaction!r} / gain = {self.gain!r} with "
+                    f"law = {self.law!r}"
+                    + (" and a real loop" if self._core_realism is not None else "")
+                    + ": these run on the scenario's stack (as_stack()), whose loop is the "
+                    "ideal one under the proportional law here; use law='evs' without "
+                    "camera, sonar, calibration, timing, actuator, target_motion"
+                )
+            self.as_stack()  # the core's checks of the interaction and the goal
 
     def _parts(self) -> dict[str, Any]:
         return {cls.key: getattr(self, cls.key) for cls in PARTS}
@@ -144,6 +171,7 @@ class Scenario:
             state.setdefault(cls.key, None)
         state.setdefault("law", "evs")
         state.setdefault("barrier", None)
+        state.setdefault("interaction", "current")
         for k, v in state.items():
             object.__setattr__(self, k, v)
         object.__setattr__(self, "_core_scenario", self._build_core())
@@ -158,6 +186,7 @@ class Scenario:
             and (f.name not in self._parts() or getattr(self, f.name) is not None)
             and not (f.name == "law" and self.law == "evs")
             and not (f.name == "barrier" and self.barrier is None)
+            and not (f.name == "interaction" and self.interaction == "current")
         ]
         return f"Scenario({', '.join(f'{f.name}={getattr(self, f.name)!r}' for f in shown)})"
 
@@ -205,8 +234,52 @@ class Scenario:
 
     @property
     def gain_matrix(self) -> np.ndarray:
-        """K as a (2, 2) array."""
+        """K as a (2, 2) array (an adaptive gain's at the goal: λ₀ I)."""
+        if isinstance(self.gain, AdaptiveGain):
+            return np.diag([self.gain.lambda_0] * 2)
         return np.array(self.gain, dtype=np.float64)
+
+    @property
+    def runs_as_stack(self) -> bool:
+        """Whether `evs.simulate` and `evs.sweep` run this scenario as `as_stack()`: its
+        interaction is not "current" or its gain is adaptive (the 2×2 engine has neither)."""
+        return self.interaction != "current" or isinstance(self.gain, AdaptiveGain)
+
+    def as_stack(self) -> StackScenario:
+        """The same closed loop as a `StackScenario`: a unicycle, the target as its landmark,
+        ``[Bearing(0, focal_length), Range(0)]``, the same start, s*, K, interaction, dt,
+        duration, tolerance and min_range. With a goal interaction its ``desired_pose`` is the
+        pose at heading 0 whose features are s* (the target at ``(δ* λ, γ* δ*) / √(λ² + γ*²)``
+        in the body frame), where J(s*) is evaluated. Ideal, proportional scenarios only:
+        `evs.simulate` of it equals `evs.simulate(self)` to round-off."""
+        from .stack import Bearing, Range, Robot, Stack, StackScenario
+
+        if self._core_realism is not None or self.law != "evs" or self.target_motion is not None:
+            raise InvalidParameterError(
+                "as_stack: only an ideal scenario under law='evs' has a stack equivalent here "
+                f"(law = {self.law!r}, realistic = {self.is_realistic})"
+            )
+        stack = Stack(
+            Robot.unicycle(),
+            [self.target],
+            [Bearing(0, focal_length=self.focal_length), Range(0)],
+        )
+        gain = self.gain if isinstance(self.gain, AdaptiveGain) else self.gain_matrix
+        common: dict[str, Any] = dict(
+            gain=gain,
+            dt=self.dt,
+            duration=self.duration,
+            tolerance=self.tolerance,
+            min_range=self.min_range,
+            interaction=self.interaction,
+        )
+        if self.interaction == "current":
+            return StackScenario(stack, self.initial_pose, desired=self.desired, **common)
+        (g, d), lam = self.desired, self.focal_length
+        eta = float(np.hypot(lam, g))
+        x, y = d * lam / eta, g * d / eta
+        goal = (self.target[0] - x, self.target[1] - y, 0.0)
+        return StackScenario(stack, self.initial_pose, desired_pose=goal, **common)
 
     @property
     def steps(self) -> int:
@@ -222,7 +295,13 @@ class Scenario:
         of the real loop appear only when given, so an ideal scenario's dict (and the
         checkpoint key made from it) is what it was before they existed."""
         d = self.__getstate__()
-        d["gain"] = [list(r) for r in self.gain]
+        d["gain"] = (
+            self.gain.to_dict()
+            if isinstance(self.gain, AdaptiveGain)
+            else [list(r) for r in self.gain]
+        )
+        if d["interaction"] == "current":
+            del d["interaction"]  # as law: the dicts (and checkpoint keys) of before stay
         for k in ("target", "initial_pose", "desired"):
             d[k] = list(d[k])
         for cls in PARTS:

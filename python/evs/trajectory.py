@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, overload
 
@@ -298,6 +299,8 @@ def simulate(
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
     seed, index = as_int("seed", seed, 0, U64_MAX), as_int("index", index, 0, U64_MAX)
+    if scenario.runs_as_stack:
+        return _from_stack(scenario, simulate_stack(scenario.as_stack(), every))
     # Decimating by more than the number of steps keeps the first and the last sample, as
     # every = steps + 1 does; clamping keeps huge values from overflowing the core's usize.
     every = min(int(every), scenario.steps + 1)
@@ -320,6 +323,32 @@ def simulate(
     if "target_path" not in d:
         d["target_path"] = scenario.target_path(d["t"])
     return Trajectory(scenario=scenario, **d)
+
+
+def _from_stack(scenario: Scenario, tr: StackTrajectory) -> Trajectory:
+    """The `Trajectory` of a scenario run as its stack (`Scenario.as_stack`): the same
+    history (u = (v, ω) in both) and the 2×2 outcome fields."""
+    tx, ty = scenario.target
+    th = tr.pose[:, 2]
+    dx, dy = tx - tr.pose[:, 0], ty - tr.pose[:, 1]
+    landmark = np.column_stack(
+        [np.cos(th) * dx + np.sin(th) * dy, -np.sin(th) * dx + np.cos(th) * dy]
+    )
+    return Trajectory(
+        scenario=scenario,
+        t=tr.t,
+        pose=tr.pose,
+        s=tr.s,
+        u=tr.u,
+        landmark=landmark,
+        status=tr.status,
+        convergence_time=tr.convergence_time,
+        path_length=tr.path_length,
+        min_range=tr.min_range,
+        max_abs_bearing=float(np.abs(tr.s[:, 0]).max()) if len(tr.t) else math.nan,
+        peak_abs_u=tr.peak_u,
+        target_path=scenario.target_path(tr.t),
+    )
 
 
 def _bearing(scenario: Scenario) -> float:
