@@ -269,3 +269,47 @@ def test_the_2x2_options_refuse_what_their_stack_cannot_run() -> None:
         TWO.replace(gain=AdaptiveGain(2.0, 1.0, 1.0), law="barrier")
     with pytest.raises(evs.InvalidParameterError, match="invalid interaction = goal"):
         TWO.replace(interaction="goal")
+
+
+def test_laws_in_sweep_configs() -> None:
+    import tomllib
+
+    from evs import sweep_config
+
+    doc = tomllib.loads(
+        """
+[stack]
+robot = "unicycle"
+landmarks = [[6.0, 3.0]]
+initial_pose = [0.0, 0.0, 0.0]
+desired = [0.0, 2.0]
+gain = [[2.0, 2.5], [0.0, 1.0]]
+law = "barrier"
+barrier = { min_range = 0.5 }
+barrier_rate = 2.0
+[[stack.sensors]]
+model = "bearing"
+fov = 1.2
+[[stack.sensors]]
+model = "range"
+
+[sweep]
+n = 3
+"""
+    )
+    sc = sweep_config.parse(doc).scenario
+    assert isinstance(sc, StackScenario) and sc.law == "barrier" and sc.barrier_rate == 2.0
+    assert sc.barrier == evs.Barrier(min_range=0.5)
+    assert evs.simulate(sc).status == "converged"
+    two = tomllib.loads(
+        """
+[scenario]
+interaction = "mean"
+gain = { lambda_0 = 2.0, lambda_inf = 0.5, slope_0 = 3.0 }
+"""
+    )
+    sc2 = sweep_config.parse(two).scenario
+    assert sc2 == evs.Scenario(interaction="mean", gain=AdaptiveGain(2.0, 0.5, 3.0))
+    bad = {"scenario": {"gain": {"lambda_0": 2.0, "lambda_inf": 0.5, "slope": 3.0}}}
+    with pytest.raises(evs.InvalidParameterError, match=r"gain\.slope"):
+        sweep_config.parse(bad)
