@@ -324,8 +324,9 @@ impl StackController {
         &self.gain * (&self.desired - s)
     }
 
-    /// `(u, cond J)` for the interaction matrix `j` (`k × m`) and the measured `s` (`k`).
-    /// Never panics: a `j` or `s` of the wrong shape or not finite, or a singular `J` under
+    /// `(u, cond J)` for the interaction matrix `j` (`k × m`) and the measured `s` (`k`):
+    /// the nominal law, with the controller's interaction and gain but without a barrier's
+    /// correction, which needs the landmarks ([`StackController::step_safe`]). Never panics: a `j` or `s` of the wrong shape or not finite, or a singular `J` under
     /// `Exact`, gives NaN inputs (and NaN condition for bad shapes or values), which the
     /// closed loop reports as `NumericalFailure`.
     pub fn step(&self, j: &DMatrix<f64>, s: &DVector<f64>) -> (DVector<f64>, f64) {
