@@ -319,15 +319,24 @@ impl StackController {
         self.inputs
     }
 
-    /// `ṡ* = K (s* − s)`: the feature velocity under which `s̃ = s − s*` obeys `ṡ̃ = −K s̃`.
+    /// `ṡ* = K (s* − s)`: the feature velocity under which `s̃ = s − s*` obeys `ṡ̃ = −K s̃`
+    /// (with an adaptive gain `K = λ(‖s − s*‖₂) I`).
     pub fn desired_rate(&self, s: &DVector<f64>) -> DVector<f64> {
-        &self.gain * (&self.desired - s)
+        let e = &self.desired - s;
+        match &self.adaptive {
+            Some(a) => {
+                let lambda = a.value(e.norm());
+                e * lambda
+            }
+            None => &self.gain * e,
+        }
     }
 
     /// `(u, cond J)` for the interaction matrix `j` (`k × m`) and the measured `s` (`k`):
     /// the nominal law, with the controller's interaction and gain but without a barrier's
-    /// correction, which needs the landmarks ([`StackController::step_safe`]). Never panics: a `j` or `s` of the wrong shape or not finite, or a singular `J` under
-    /// `Exact`, gives NaN inputs (and NaN condition for bad shapes or values), which the
+    /// correction, which needs the landmarks ([`StackController::step_safe`]). Never panics:
+    /// a `j` or `s` of the wrong shape or not finite, or a singular `J` under `Exact`, gives
+    /// NaN inputs (and NaN condition for bad shapes or values), which the
     /// closed loop reports as `NumericalFailure`.
     pub fn step(&self, j: &DMatrix<f64>, s: &DVector<f64>) -> (DVector<f64>, f64) {
         self.control(j, s, true)

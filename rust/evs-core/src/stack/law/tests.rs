@@ -423,3 +423,27 @@ fn adaptive_gains_are_fixed_per_sweep() {
         .to_string();
     assert!(e.contains("invalid gains") && e.contains("adaptive"), "{e}");
 }
+
+#[test]
+fn the_adaptive_law_asks_for_lambda_of_the_error_norm() {
+    // ṡ* = λ(‖s* − s‖) (s* − s), and a square J achieves it: J u = ṡ*.
+    let stack = three_points();
+    let g = AdaptiveGain::new(3.0, 0.5, 6.0).unwrap();
+    let c = controller(
+        &stack,
+        DMatrix::identity(6, 6),
+        &GOAL3,
+        Interaction::Current,
+    )
+    .with_adaptive_gain(g);
+    let pose = [0.7, 0.4, 0.1, -0.1, 0.05, 0.2];
+    let (j, s) = (
+        stack.interaction_matrix(&pose).unwrap(),
+        stack.measure(&pose).unwrap(),
+    );
+    let e = c.desired() - &s;
+    let expected = &e * g.value(e.norm());
+    assert_eq!(c.desired_rate(&s), expected);
+    let achieved = &j * c.step(&j, &s).0;
+    assert!((achieved - &expected).amax() < 1e-12 * (1.0 + expected.amax()));
+}
