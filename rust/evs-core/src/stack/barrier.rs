@@ -4,7 +4,7 @@
 //! theory and applications", 2019).
 //!
 //! **The constraints.** Each is a function `hᵢ ≥ 0` of the state whose rate is linear in the
-//! inputs, `ḣᵢ = aᵢᵀ u` (in the order of [`StackBarrier::constraints`]):
+//! inputs, `ḣᵢ = aᵢᵀ u` (in the order of [`StackBarrier::values`]):
 //!
 //! | what | `hᵢ` | `aᵢᵀ` |
 //! |---|---|---|
