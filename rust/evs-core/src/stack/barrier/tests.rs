@@ -429,3 +429,40 @@ fn bad_barriers_name_the_value() {
     assert!(e(None, 0.0, 0.0).contains("barrier.rate = 0.0"));
     assert!(e(None, 0.0, f64::INFINITY).contains("barrier.rate = inf"));
 }
+
+#[test]
+fn the_guarantee_holds_for_a_wide_j_and_every_inversion() {
+    // [Bearing, Range] on an omnidirectional robot: J is 2 × 3 (least-norm u), and the
+    // features follow the 2×2 loop's ṡ = ṡ*, so the non-normal K loses the view again.
+    let mut bearing = Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0);
+    bearing.fov = Some(1.2);
+    let stack = Stack::new(
+        Robot::omnidirectional(),
+        vec![[6.0, 3.0, 0.0]],
+        vec![bearing, Sensor::new(SensorModel::Range, 0)],
+    )
+    .unwrap();
+    let k = DMatrix::from_row_slice(2, 2, &[2.0, 2.5, 0.0, 1.0]);
+    let desired = DVector::from_vec(vec![0.0, 2.0]);
+    let b = StackBarrier::new(&stack, None, 0.5, 1.0).unwrap();
+    for inversion in [
+        Inversion::Auto,
+        Inversion::PseudoInverse,
+        Inversion::DampedLeastSquares,
+    ] {
+        let scenario = |barrier: bool| {
+            let mut c =
+                StackController::new(&stack, k.clone(), desired.clone(), inversion, 1e8, 1e-3)
+                    .unwrap();
+            if barrier {
+                c = c.with_barrier(&stack, b.clone()).unwrap();
+            }
+            StackScenario::new(stack.clone(), c, &[0.0; 3], 0.01, 20.0, 0.02, 0.5).unwrap()
+        };
+        let prop = simulate_stack(&scenario(false), 1);
+        assert_eq!(prop.outcome.status, Status::TargetLost, "{inversion:?}");
+        let safe = simulate_stack(&scenario(true), 1);
+        assert_eq!(safe.outcome.status, Status::Converged, "{inversion:?}");
+        assert!(min_h(&stack, &b, &safe) > 0.0, "{inversion:?}");
+    }
+}
