@@ -217,13 +217,13 @@ fn placeholder(sc: &Scenario) -> Outcome {
     Outcome {
         status: Status::NotConverged,
         final_pose: sc.initial_pose,
-        final_s: Vector2::repeat(f64::NAN),
+        final_features: Vector2::repeat(f64::NAN),
         final_error: Vector2::repeat(f64::NAN),
         convergence_time: f64::NAN,
         path_length: 0.0,
         min_range: f64::NAN,
         max_abs_bearing: f64::NAN,
-        peak_abs_u: Vector2::repeat(f64::NAN),
+        peak_input: Vector2::repeat(f64::NAN),
         samples: 0,
     }
 }
@@ -1251,9 +1251,9 @@ fn run_block_with<L: LaneLaw>(
             q[0],
             q[1],
         );
-        o.final_s = Vector2::new(s.gamma, s.delta);
+        o.final_features = Vector2::new(s.gamma, s.delta);
         o.final_error = Vector2::new(s.gamma - sp.field.gamma_star, s.delta - sp.field.delta_star);
-        o.peak_abs_u = Vector2::new(st.peak_u1[i], st.peak_u2[i]);
+        o.peak_input = Vector2::new(st.peak_u1[i], st.peak_u2[i]);
         o.min_range = st.min_range[i];
         o.max_abs_bearing = st.max_abs_gamma[i];
         (o.status, o.convergence_time) = match stopped {
@@ -1384,9 +1384,9 @@ fn scalar_with<L: LaneLaw>(
     o.final_pose = pose_from_landmark(&Point2::new(q[0], q[1]), q[2], &sc.target);
     o.path_length = q[3];
     let s = field(&sp.field, &sp.law, k, q[0], q[1]);
-    o.final_s = Vector2::new(s.gamma, s.delta);
+    o.final_features = Vector2::new(s.gamma, s.delta);
     o.final_error = Vector2::new(s.gamma - sp.field.gamma_star, s.delta - sp.field.delta_star);
-    o.peak_abs_u = Vector2::new(m.peak_u1, m.peak_u2);
+    o.peak_input = Vector2::new(m.peak_u1, m.peak_u2);
     o.min_range = m.min_range;
     o.max_abs_bearing = m.max_abs_gamma;
     (o.status, o.convergence_time) = match stopped {
@@ -1592,13 +1592,13 @@ mod tests {
             );
         }
         for (a, b) in [
-            (o.final_s[0], r.final_s[0]),
-            (o.final_s[1], r.final_s[1]),
+            (o.final_features[0], r.final_features[0]),
+            (o.final_features[1], r.final_features[1]),
             (o.path_length, r.path_length),
             (o.min_range, r.min_range),
             (o.max_abs_bearing, r.max_abs_bearing),
-            (o.peak_abs_u[0], r.peak_abs_u[0]),
-            (o.peak_abs_u[1], r.peak_abs_u[1]),
+            (o.peak_input[0], r.peak_input[0]),
+            (o.peak_input[1], r.peak_input[1]),
             (o.convergence_time, r.convergence_time),
         ] {
             assert!(close(a, b), "{what}: {a} vs {b}\n{o:?}\n{r:?}");
@@ -2094,7 +2094,7 @@ mod tests {
             (Status::NumericalFailure, 1),
             "{r:?}"
         );
-        assert!(r.peak_abs_u[0] > 1e15, "{r:?}");
+        assert!(r.peak_input[0] > 1e15, "{r:?}");
         assert_eq!(r.final_pose, sc.initial_pose);
         let pose = [sc.initial_pose[0], 0.0, 0.0];
         for isa in isas() {
@@ -2133,7 +2133,7 @@ mod tests {
             let r = simulate(&sc).outcome;
             assert_eq!((r.status, r.samples), (status, samples), "{k:e}: {r:?}");
             assert_eq!(
-                r.peak_abs_u[0] > MAX_CONTROL,
+                r.peak_input[0] > MAX_CONTROL,
                 status == Status::NumericalFailure
             );
             let o = simulate_batch(

@@ -995,7 +995,7 @@ mod tests {
             assert_eq!((o.status, o.samples), (status, samples), "{k} {real:?}");
             let h = r.history.unwrap();
             assert_eq!(h.t.len(), samples);
-            let peak = o.peak_abs_u.max();
+            let peak = o.peak_input.max();
             assert_eq!(
                 peak > MAX_CONTROL,
                 status == Status::NumericalFailure,
@@ -1031,7 +1031,7 @@ mod tests {
         let sc = Scenario::new(Point2::new(0.0, 9.0), pose, c, 0.125, 0.125, 1e-3, 0.0).unwrap();
         let o = simulate_real(&sc, &Realism::default(), &c, 0, 0, 0).outcome;
         assert_eq!((o.status, o.samples), (Status::NumericalFailure, 1));
-        assert!(o.peak_abs_u[0] > 1e15, "{}", o.peak_abs_u);
+        assert!(o.peak_input[0] > 1e15, "{}", o.peak_input);
         assert_eq!(o.final_pose, pose);
         let opts = BatchOptions::default();
         let rows = simulate_batch_real(
@@ -1329,13 +1329,13 @@ mod tests {
         .outcome;
         assert_eq!(b.status, Status::NotConverged);
         assert!(
-            (b.final_s[1] - 2.0 / 1.2).abs() < 1e-4 && b.final_s[0].abs() < 1e-4,
+            (b.final_features[1] - 2.0 / 1.2).abs() < 1e-4 && b.final_features[0].abs() < 1e-4,
             "{}",
-            b.final_s
+            b.final_features
         );
         let evs = simulate_real(&sc, &Realism::default(), &sc.controller, 0, 0, 1).outcome;
         assert_eq!(evs.status, Status::Converged);
-        assert!((evs.final_s[1] - 2.0).abs() < 1e-3);
+        assert!((evs.final_features[1] - 2.0).abs() < 1e-3);
     }
 
     #[test]

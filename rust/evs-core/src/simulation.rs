@@ -358,7 +358,7 @@ pub const RANGE_FLOOR: f64 = 1e-9;
 pub struct Outcome {
     pub status: Status,
     pub final_pose: Vector3<f64>,
-    pub final_s: Features,
+    pub final_features: Features,
     /// `s − s*` at the end.
     pub final_error: Features,
     /// Start of the last stretch during which `‖s̃‖ < tolerance` held up to the end; NaN if none.
@@ -367,7 +367,7 @@ pub struct Outcome {
     pub path_length: f64,
     pub min_range: f64,
     pub max_abs_bearing: f64,
-    pub peak_abs_u: Vector2<f64>,
+    pub peak_input: Vector2<f64>,
     /// Samples simulated (steps taken + 1).
     pub samples: usize,
 }
@@ -396,13 +396,13 @@ impl OutcomeTracker {
             out: Outcome {
                 status: Status::NotConverged,
                 final_pose: sc.initial_pose,
-                final_s: Features::zeros(),
+                final_features: Features::zeros(),
                 final_error: Features::zeros(),
                 convergence_time: f64::NAN,
                 path_length: 0.0,
                 min_range: f64::INFINITY,
                 max_abs_bearing: 0.0,
-                peak_abs_u: Vector2::zeros(),
+                peak_input: Vector2::zeros(),
                 samples: 0,
             },
         }
@@ -420,11 +420,11 @@ impl OutcomeTracker {
         let o = &mut self.out;
         o.path_length = arc;
         o.final_pose = *pose;
-        o.final_s = *s;
+        o.final_features = *s;
         o.final_error = s - self.desired;
         o.min_range = o.min_range.min(s[1]);
         o.max_abs_bearing = o.max_abs_bearing.max(s[0].abs());
-        o.peak_abs_u = o.peak_abs_u.sup(&u.abs());
+        o.peak_input = o.peak_input.sup(&u.abs());
         o.samples += 1;
         if o.final_error.norm_squared() < self.tolerance * self.tolerance {
             self.inside_since.get_or_insert(t);
@@ -438,11 +438,11 @@ impl OutcomeTracker {
         if self.out.samples == 0 {
             // Nothing was observed: no features, no metrics (as the batch engine reports).
             let o = &mut self.out;
-            o.final_s = Vector2::repeat(f64::NAN);
+            o.final_features = Vector2::repeat(f64::NAN);
             o.final_error = Vector2::repeat(f64::NAN);
             o.min_range = f64::NAN;
             o.max_abs_bearing = f64::NAN;
-            o.peak_abs_u = Vector2::repeat(f64::NAN);
+            o.peak_input = Vector2::repeat(f64::NAN);
         }
         let (status, since) = resolve_status(stopped, self.inside_since);
         self.out.status = status;

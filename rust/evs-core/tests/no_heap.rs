@@ -211,7 +211,8 @@ fn stack_simulation_allocates_per_trajectory_not_per_step() {
         let sc = StackScenario::new(stack, c, pose, 0.01, duration, 1e-3, 0.0).unwrap();
         let (tr, n) = allocations_in(|| simulate_stack(&sc, sc.steps + 1));
         assert_eq!(
-            tr.outcome.steps_run, sc.steps,
+            tr.outcome.samples,
+            sc.steps + 1,
             "the run must not stop early"
         );
         n

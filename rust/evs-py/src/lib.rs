@@ -625,7 +625,7 @@ fn simulate<'py>(
     d.set_item("max_abs_bearing", o.max_abs_bearing)?;
     d.set_item(
         "peak_abs_u",
-        PyArray1::from_slice(py, o.peak_abs_u.as_slice()),
+        PyArray1::from_slice(py, o.peak_input.as_slice()),
     )?;
     Ok(d)
 }
@@ -1052,7 +1052,7 @@ fn outcome_columns<'py>(
     )?;
     d.set_item(
         "final_s",
-        rows_out(py, col2(&|o| [o.final_s[0], o.final_s[1]]), 2)?,
+        rows_out(py, col2(&|o| [o.final_features[0], o.final_features[1]]), 2)?,
     )?;
     d.set_item(
         "final_error",
@@ -1090,7 +1090,7 @@ fn outcome_columns<'py>(
     )?;
     d.set_item(
         "peak_abs_u",
-        rows_out(py, col2(&|o| [o.peak_abs_u[0], o.peak_abs_u[1]]), 2)?,
+        rows_out(py, col2(&|o| [o.peak_input[0], o.peak_input[1]]), 2)?,
     )?;
     d.set_item(
         "samples",

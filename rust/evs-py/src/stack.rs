@@ -489,11 +489,11 @@ fn stack_simulate<'py>(
     out.set_item("status", o.status as u8)?;
     out.set_item("converged", o.converged)?;
     out.set_item("convergence_time", o.convergence_time)?;
-    out.set_item("final_error", o.final_error)?;
+    out.set_item("final_error", norm(&o.final_error))?;
     out.set_item("path_length", o.path_length)?;
     out.set_item("min_range", o.min_range)?;
     out.set_item("max_condition", o.max_condition)?;
-    out.set_item("steps_run", o.steps_run)?;
+    out.set_item("steps_run", o.samples.saturating_sub(1))?;
     out.set_item("final_pose", o.final_pose.into_pyarray(py))?;
     out.set_item("final_s", o.final_features.into_pyarray(py))?;
     out.set_item("peak_u", o.peak_input.into_pyarray(py))?;
@@ -615,7 +615,10 @@ fn stack_columns<'py>(
     let out = PyDict::new(py);
     out.set_item("final_pose", rows_out(py, flat(&|o| &o.final_pose), d)?)?;
     out.set_item("final_s", rows_out(py, flat(&|o| &o.final_features), k)?)?;
-    out.set_item("final_error", col(&|o| o.final_error).into_pyarray(py))?;
+    out.set_item(
+        "final_error",
+        col(&|o| norm(&o.final_error)).into_pyarray(py),
+    )?;
     out.set_item(
         "status",
         outcomes
@@ -644,7 +647,7 @@ fn stack_columns<'py>(
         "steps_run",
         outcomes
             .iter()
-            .map(|o| o.steps_run as i64)
+            .map(|o| o.samples.saturating_sub(1) as i64)
             .collect::<Vec<i64>>()
             .into_pyarray(py),
     )?;
@@ -660,4 +663,8 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(stack_batch_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(check_actuation, m)?)?;
     Ok(())
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }

@@ -5,7 +5,7 @@
 //!
 //! Malformed input is refused up front, naming the row; a start outside the sensors' domain
 //! is not an error (as [`crate::batch::simulate_batch`]): that row gets its status with
-//! `steps_run = 0` and NaN features. A row that fails mid-run just gets its status.
+//! `samples = 0` and NaN features. A row that fails mid-run just gets its status.
 
 use super::inversion::{StackController, check_gain};
 use super::simulate::{StackOutcome, StackScenario};

@@ -66,8 +66,8 @@ pub struct StackOutcome {
     pub final_pose: Vec<f64>,
     /// `s` at the last valid sample (NaN if none).
     pub final_features: Vec<f64>,
-    /// `‖s − s*‖₂` at the last valid sample.
-    pub final_error: f64,
+    /// `s − s*` at the last valid sample (NaN if none).
+    pub final_error: Vec<f64>,
     /// Length of the world path of the body origin, `∫ ‖v‖ dt` (m).
     pub path_length: f64,
     /// Least distance `‖p_b‖` from the body origin to any landmark over the samples (m).
@@ -76,9 +76,9 @@ pub struct StackOutcome {
     pub max_condition: f64,
     /// `max |u_i|` over the samples, per input.
     pub peak_input: Vec<f64>,
-    /// Index of the last valid sample: the run ended at `t = steps_run · dt`. A full run has
-    /// `steps_run = steps`; 0 also when not even the start was valid.
-    pub steps_run: usize,
+    /// Valid samples simulated (steps taken + 1): the run ended at `t = (samples − 1) · dt`.
+    /// A full run has `samples = steps + 1`; 0 when not even the start was valid.
+    pub samples: usize,
 }
 
 /// The recorded history of one closed loop, row-major flat arrays of `samples()` rows.
@@ -285,7 +285,7 @@ pub fn recorded_samples(sc: &StackScenario, every: usize) -> usize {
 ///
 /// The scenario's fields are public; if they were edited into an inconsistent state (an
 /// `initial_pose` of the wrong length, a controller of another shape), nothing is simulated
-/// and the outcome is `NumericalFailure` with `steps_run = 0`.
+/// and the outcome is `NumericalFailure` with `samples = 0`.
 pub fn simulate_stack(sc: &StackScenario, every: usize) -> StackTrajectory {
     stack_run(sc, every, None).expect("no cancel flag, so the run cannot be cancelled")
 }
@@ -732,12 +732,12 @@ impl Tracker {
                 convergence_time: f64::NAN,
                 final_pose: pose.to_vec(),
                 final_features: vec![f64::NAN; controller.features()],
-                final_error: f64::NAN,
+                final_error: vec![f64::NAN; controller.features()],
                 path_length: 0.0,
                 min_range: f64::INFINITY,
                 max_condition: f64::NEG_INFINITY,
                 peak_input: vec![0.0; controller.inputs()],
-                steps_run: 0,
+                samples: 0,
             },
         }
     }
@@ -750,7 +750,7 @@ impl Tracker {
         self.diff.copy_from(&e.s);
         self.diff -= &self.desired;
         let err2 = self.diff.norm_squared();
-        o.final_error = err2.sqrt();
+        o.final_error.copy_from_slice(self.diff.as_slice());
         o.min_range = o.min_range.min(e.nearest);
         o.max_condition = o.max_condition.max(e.condition);
         for (p, u) in o.peak_input.iter_mut().zip(e.u.iter()) {
@@ -772,7 +772,7 @@ impl Tracker {
             o.max_condition = f64::NAN;
             o.peak_input.fill(f64::NAN);
         }
-        o.steps_run = self.samples.saturating_sub(1);
+        o.samples = self.samples;
         let (status, since) = resolve_status(stopped, self.inside_since);
         o.status = status;
         if let Some(t) = since {

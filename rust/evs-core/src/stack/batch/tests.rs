@@ -113,7 +113,7 @@ fn check_rows(sc: &StackScenario, n: usize) {
         match reference(sc, pose, DMatrix::identity(k, k) * scalars[i]) {
             Some(r) => assert_eq!(format!("{o:?}"), format!("{r:?}"), "row {i}"),
             None => {
-                assert_eq!(o.steps_run, 0, "row {i}");
+                assert_eq!(o.samples, 0, "row {i}");
                 assert!(o.final_features.iter().all(|x| x.is_nan()) && o.final_pose == pose);
                 assert!(
                     matches!(
@@ -259,7 +259,7 @@ fn spatial_batch_rows_match() {
             format!("{:?}", reference(&sc, &poses[6 * i..6 * i + 6], k).unwrap())
         );
     }
-    assert_eq!((out[2].status, out[2].steps_run), (Status::TargetLost, 0)); // facing away
+    assert_eq!((out[2].status, out[2].samples), (Status::TargetLost, 0)); // facing away
 }
 
 #[test]
@@ -412,9 +412,9 @@ fn a_control_beyond_the_bound_is_a_numerical_failure_in_rows_and_simulate() {
         &BatchOptions::default(),
     )
     .unwrap();
-    for (row, (k, status, steps_run)) in rows.iter().zip([
-        (1e10, Status::NumericalFailure, 0),
-        (1e8, Status::NotConverged, 100),
+    for (row, (k, status, samples)) in rows.iter().zip([
+        (1e10, Status::NumericalFailure, 1),
+        (1e8, Status::NotConverged, 101),
     ]) {
         let sc = StackScenario {
             controller: base
@@ -424,8 +424,8 @@ fn a_control_beyond_the_bound_is_a_numerical_failure_in_rows_and_simulate() {
         };
         let tr = simulate_stack(&sc, 1);
         let o = &tr.outcome;
-        assert_eq!((o.status, o.steps_run), (status, steps_run), "{k}");
-        assert_eq!(tr.samples(), steps_run + 1);
+        assert_eq!((o.status, o.samples), (status, samples), "{k}");
+        assert_eq!(tr.samples(), samples);
         let peak = o.peak_input.iter().copied().fold(0.0, f64::max);
         assert_eq!(
             peak > MAX_CONTROL,

@@ -73,17 +73,22 @@ fn paper_trajectory_matches_the_2x2_path() {
         assert!(worst < 1e-9, "worst relative deviation {worst:e}");
         let (o, r) = (&tr.outcome, &reference.outcome);
         assert_eq!(
-            (o.status, o.converged, o.steps_run),
-            (r.status, r.converged(), r.samples - 1)
+            (o.status, o.converged, o.samples),
+            (r.status, r.converged(), r.samples)
         );
         assert_eq!(o.convergence_time, r.convergence_time);
         assert!((o.path_length - r.path_length).abs() < 1e-9 * r.path_length);
         assert!((o.min_range - r.min_range).abs() < 1e-9 * r.min_range);
-        assert!((o.final_error - r.final_error.norm()).abs() < 1e-9);
+        assert!(
+            vrel(
+                &DVector::from_vec(o.final_error.clone()),
+                &DVector::from_column_slice(r.final_error.as_slice())
+            ) < 1e-9
+        );
         assert!(
             vrel(
                 &DVector::from_vec(o.peak_input.clone()),
-                &DVector::from_column_slice(r.peak_abs_u.as_slice())
+                &DVector::from_column_slice(r.peak_input.as_slice())
             ) < 1e-9
         );
         // cond(J) of the paper's J is finite everywhere (det J = −η ≠ 0).
@@ -164,7 +169,7 @@ fn square_spatial_stack_decays_exponentially() {
         ),
         1,
     );
-    assert!(tr.outcome.steps_run == 600, "{:?}", tr.outcome);
+    assert!(tr.outcome.samples == 601, "{:?}", tr.outcome);
     let dev = deviation_from_exponential(&tr, &k, &desired);
     assert!(dev < 1e-8, "{dev:e}");
 }
@@ -200,7 +205,7 @@ fn wide_stacks_decay_exponentially() {
             &scenario(stack, k.clone(), desired.clone(), inv, &pose, 0.01, 6.0),
             1,
         );
-        assert_eq!(tr.outcome.steps_run, 600);
+        assert_eq!(tr.outcome.samples, 601);
         let dev = deviation_from_exponential(&tr, &k, &desired);
         assert!(dev < 1e-8, "{dev:e}");
     }
@@ -348,7 +353,7 @@ fn target_lost_stops_without_nan_rows() {
     let tr = simulate_stack(&sc, 1);
     assert_eq!(tr.outcome.status, Status::TargetLost);
     assert!(!tr.outcome.converged && tr.outcome.convergence_time.is_nan());
-    assert_eq!(tr.samples(), tr.outcome.steps_run + 1);
+    assert_eq!(tr.samples(), tr.outcome.samples);
     assert!(
         tr.poses
             .iter()
@@ -512,7 +517,7 @@ fn inconsistent_edits_do_not_panic() {
     sc.initial_pose = vec![0.0; 6];
     let tr = simulate_stack(&sc, 1);
     assert_eq!(
-        (tr.outcome.status, tr.outcome.steps_run, tr.samples()),
+        (tr.outcome.status, tr.outcome.samples, tr.samples()),
         (Status::NumericalFailure, 0, 0)
     );
     let sc = paper_scenario(DMatrix::identity(2, 2), 1.0);
