@@ -57,12 +57,12 @@ import reference_models as rm  # noqa: E402
 OPENBLAS_VARS = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
 COMPARED = (
     "final_pose",
-    "final_s",
+    "final_features",
     "convergence_time",
     "path_length",
     "min_range",
     "max_abs_bearing",
-    "peak_abs_u",
+    "peak_input",
 )
 
 
@@ -128,12 +128,12 @@ def evs_simulate_loop(sc, poses, gains):
     for i, (p, g) in enumerate(zip(poses, gains, strict=True)):
         tr = evs.simulate(sc.replace(initial_pose=tuple(p), gain=np.asarray(g).tolist()))
         out["final_pose"][i] = tr.final_pose
-        out["final_s"][i] = tr.final_s
+        out["final_features"][i] = tr.final_features
         out["convergence_time"][i] = tr.convergence_time
         out["path_length"][i] = tr.path_length
         out["min_range"][i] = tr.min_range
         out["max_abs_bearing"][i] = tr.max_abs_bearing
-        out["peak_abs_u"][i] = tr.peak_abs_u
+        out["peak_input"][i] = tr.peak_input
         out["status"][i] = evs.STATUSES.index(tr.status)
         out["samples"][i] = len(tr)
     return out
@@ -686,9 +686,9 @@ def markdown(res: dict[str, Any]) -> str:
         gate = "statuses only" if d["tolerance"] is None else f"{d['tolerance']:.0e}"
         lines.append(
             f"| {d['set']} | {d['row']} | {d['final_pose']:.1e} "
-            f"| {d['final_pose_ran_to_end']:.1e} | {gate} | {d['final_s']:.1e} "
+            f"| {d['final_pose_ran_to_end']:.1e} | {gate} | {d['final_features']:.1e} "
             f"| {d['convergence_time']:.1e} | {d['path_length']:.1e} | {d['min_range']:.1e} "
-            f"| {d['max_abs_bearing']:.1e} | {d['peak_abs_u']:.1e} | {d['status_mismatches']} |"
+            f"| {d['max_abs_bearing']:.1e} | {d['peak_input']:.1e} | {d['status_mismatches']} |"
         )
     if res.get("full_agreement"):
         lines += [

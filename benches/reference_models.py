@@ -26,10 +26,10 @@ numerical failure (a non-finite body point, control or state).
 
 Gains are rows of K: (N, 2) for K = diag(k1, k2), or (N, 2, 2) full matrices.
 
-Outcome columns (dict of numpy arrays, one row per trajectory): ``final_pose`` (N,3), ``final_s``
+Outcome columns (dict of numpy arrays, one row per trajectory): ``final_pose`` (N,3), ``final_features``
 (N,2), ``final_error`` (N,2) = s − s*, ``converged``, ``convergence_time`` (start of the last
 stretch with ‖s − s*‖ < tolerance lasting to the end; NaN unless converged), ``path_length``,
-``min_range``, ``max_abs_bearing``, ``peak_abs_u`` (N,2), ``status`` (int8 codes `STATUSES`),
+``min_range``, ``max_abs_bearing``, ``peak_input`` (N,2), ``status`` (int8 codes `STATUSES`),
 ``samples`` (samples simulated; 0 if the start itself is outside the domain, and then the
 feature metrics are NaN).
 """
@@ -108,14 +108,14 @@ def _empty_outcome(n: int) -> dict[str, np.ndarray]:
     nan = np.nan
     return {
         "final_pose": np.full((n, 3), nan),
-        "final_s": np.full((n, 2), nan),
+        "final_features": np.full((n, 2), nan),
         "final_error": np.full((n, 2), nan),
         "converged": np.zeros(n, bool),
         "convergence_time": np.full(n, nan),
         "path_length": np.zeros(n),
         "min_range": np.full(n, np.inf),
         "max_abs_bearing": np.zeros(n),
-        "peak_abs_u": np.zeros((n, 2)),
+        "peak_input": np.zeros((n, 2)),
         "status": np.full(n, NOT_CONVERGED, np.int8),
         "samples": np.zeros(n, np.int64),
     }
@@ -123,9 +123,9 @@ def _empty_outcome(n: int) -> dict[str, np.ndarray]:
 
 def _finish(m: Model, out: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     none = out["samples"] == 0  # nothing observed: no feature metrics
-    for k in ("final_s", "min_range", "max_abs_bearing", "peak_abs_u"):
+    for k in ("final_features", "min_range", "max_abs_bearing", "peak_input"):
         out[k][none] = np.nan
-    out["final_error"] = out["final_s"] - np.asarray(m.desired)
+    out["final_error"] = out["final_features"] - np.asarray(m.desired)
     out["converged"] = out["status"] == CONVERGED
     return out
 
@@ -282,11 +282,11 @@ def _numpy_block(
         out["final_pose"][i] = np.column_stack(
             f.pose(m, [st["r0"][gone], st["r1"][gone], st["r2"][gone]])
         )
-        out["final_s"][i] = np.column_stack([st["gamma"][gone], st["delta"][gone]])
+        out["final_features"][i] = np.column_stack([st["gamma"][gone], st["delta"][gone]])
         out["path_length"][i] = st["path"][gone]
         out["min_range"][i] = st["rmin"][gone]
         out["max_abs_bearing"][i] = st["gmax"][gone]
-        out["peak_abs_u"][i] = np.column_stack([st["u1max"][gone], st["u2max"][gone]])
+        out["peak_input"][i] = np.column_stack([st["u1max"][gone], st["u2max"][gone]])
         out["status"][i] = status[gone]
         out["convergence_time"][i] = np.where(status[gone] == CONVERGED, st["since"][gone], np.nan)
         out["samples"][i] = st["samples"][gone]
@@ -411,12 +411,12 @@ def _build_numba():
         tol,
         floor,
         final_pose,
-        final_s,
+        final_features,
         convergence_time,
         path_length,
         min_range,
         max_abs_bearing,
-        peak_abs_u,
+        peak_input,
         status,
         samples,
     ):
@@ -522,10 +522,10 @@ def _build_numba():
                     break
                 x, y, th = nx, ny, nt
             final_pose[i, 0], final_pose[i, 1], final_pose[i, 2] = rx, ry, rt
-            final_s[i, 0], final_s[i, 1] = gamma_r, delta_r
+            final_features[i, 0], final_features[i, 1] = gamma_r, delta_r
             path_length[i] = path
             min_range[i], max_abs_bearing[i] = rmin, gmax
-            peak_abs_u[i, 0], peak_abs_u[i, 1] = u1max, u2max
+            peak_input[i, 0], peak_input[i, 1] = u1max, u2max
             samples[i] = count
             status[i] = (
                 stopped if stopped != 0 else (NOT_CONVERGED if math.isnan(since) else CONVERGED)
@@ -547,12 +547,12 @@ def _build_numba():
         tol,
         floor,
         final_pose,
-        final_s,
+        final_features,
         convergence_time,
         path_length,
         min_range,
         max_abs_bearing,
-        peak_abs_u,
+        peak_input,
         status,
         samples,
     ):
@@ -641,10 +641,10 @@ def _build_numba():
                     poses[i, 1],
                     poses[i, 2],
                 )
-            final_s[i, 0], final_s[i, 1] = gamma_r, delta_r
+            final_features[i, 0], final_features[i, 1] = gamma_r, delta_r
             path_length[i] = rarc
             min_range[i], max_abs_bearing[i] = rmin, gmax
-            peak_abs_u[i, 0], peak_abs_u[i, 1] = u1max, u2max
+            peak_input[i, 0], peak_input[i, 1] = u1max, u2max
             samples[i] = count
             status[i] = (
                 stopped if stopped != 0 else (NOT_CONVERGED if math.isnan(since) else CONVERGED)
@@ -683,12 +683,12 @@ def numba_sweep(
         float(m.tolerance),
         float(m.range_floor),
         out["final_pose"],
-        out["final_s"],
+        out["final_features"],
         out["convergence_time"],
         out["path_length"],
         out["min_range"],
         out["max_abs_bearing"],
-        out["peak_abs_u"],
+        out["peak_input"],
         out["status"],
         out["samples"],
     )
@@ -796,12 +796,12 @@ def _scipy_outcome(m: Model, out, i, q, k, stopped) -> None:
     u1 = (-eta / lam) * v1
     u2 = (-lam / (eta * eta)) * v0 + (-gamma / (delta * lam)) * v1
     out["final_pose"][i] = q[-1]
-    out["final_s"][i] = gamma[-1], delta[-1]
+    out["final_features"][i] = gamma[-1], delta[-1]
     cx, cy = np.diff(q[:, 0]), np.diff(q[:, 1])
     out["path_length"][i] = np.sqrt(cx * cx + cy * cy).sum()
     out["min_range"][i] = delta.min()
     out["max_abs_bearing"][i] = np.abs(gamma).max()
-    out["peak_abs_u"][i] = np.abs(u1).max(), np.abs(u2).max()
+    out["peak_input"][i] = np.abs(u1).max(), np.abs(u2).max()
     out["samples"][i] = len(q)
     inside = e0 * e0 + e1 * e1 < m.tolerance * m.tolerance
     if stopped:

@@ -39,7 +39,7 @@ def reference_batch(
     n = len(poses)
     out = {
         "final_pose": np.empty((n, 3)),
-        "final_s": np.empty((n, 2)),
+        "final_features": np.empty((n, 2)),
         "final_error": np.empty((n, 2)),
         "status": np.empty(n, np.uint8),
         "converged": np.empty(n, bool),
@@ -47,7 +47,7 @@ def reference_batch(
         "path_length": np.empty(n),
         "min_range": np.empty(n),
         "max_abs_bearing": np.empty(n),
-        "peak_abs_u": np.empty((n, 2)),
+        "peak_input": np.empty((n, 2)),
         "samples": np.empty(n, np.int64),
         "end_time": np.empty(n),
     }
@@ -64,7 +64,7 @@ def reference_batch(
             status = "target_lost" if "behind" in str(exc) else "collision"
             row = dict(
                 final_pose=poses[i],
-                final_s=np.nan,
+                final_features=np.nan,
                 final_error=np.nan,
                 status=STATUSES.index(status),
                 converged=False,
@@ -72,22 +72,22 @@ def reference_batch(
                 path_length=0.0,
                 min_range=np.nan,
                 max_abs_bearing=np.nan,
-                peak_abs_u=np.nan,
+                peak_input=np.nan,
                 samples=0,
                 end_time=0.0,
             )
         else:
             row = dict(
                 final_pose=tr.final_pose,
-                final_s=tr.final_s,
-                final_error=tr.final_s - desired,
+                final_features=tr.final_features,
+                final_error=tr.final_features - desired,
                 status=STATUSES.index(tr.status),
                 converged=tr.converged,
                 convergence_time=tr.convergence_time,
                 path_length=tr.path_length,
                 min_range=tr.min_range,
                 max_abs_bearing=tr.max_abs_bearing,
-                peak_abs_u=tr.peak_abs_u,
+                peak_input=tr.peak_input,
                 samples=len(tr),
                 end_time=tr.t[-1],
             )

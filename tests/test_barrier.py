@@ -160,7 +160,9 @@ def test_batch_equals_simulate_to_round_off() -> None:
     for i in range(0, 96, 3):
         tr = evs.simulate(sc.replace(initial_pose=poses[i], gain=gains[i]))
         assert evs.STATUSES[cols["status_code"][i]] == tr.status
-        np.testing.assert_allclose(cols["final_s"][i], tr.final_s, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            cols["final_features"][i], tr.final_features, rtol=1e-9, atol=1e-12
+        )
         np.testing.assert_allclose(cols["final_pose"][i], tr.final_pose, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(cols["max_abs_bearing"][i], tr.max_abs_bearing, rtol=1e-9)
         np.testing.assert_allclose(cols["min_range"][i], tr.min_range, rtol=1e-9)
@@ -212,12 +214,12 @@ def test_real_loop_sweep_rows_are_simulate_bit_for_bit_on_every_executor(tmp_pat
             sc, initial_poses=poses, gains=gains, seed=7, progress=False, executor=ex, chunk_size=20
         )
     for other in (b, c, d):
-        for k in ("final_pose", "final_s", "status_code", "path_length", "convergence_time"):
+        for k in ("final_pose", "final_features", "status_code", "path_length", "convergence_time"):
             np.testing.assert_array_equal(a.columns[k], other.columns[k])
     for i in (0, 5, 17, 39):
         tr = evs.simulate(sc.replace(initial_pose=poses[i], gain=gains[i]), seed=7, index=i)
         np.testing.assert_array_equal(a.columns["final_pose"][i], tr.final_pose)
-        np.testing.assert_array_equal(a.columns["final_s"][i], tr.final_s)
+        np.testing.assert_array_equal(a.columns["final_features"][i], tr.final_features)
         assert evs.STATUSES[a.columns["status_code"][i]] == tr.status
 
 

@@ -58,7 +58,7 @@ def test_noiseless_baseline_converges_to_the_goal(interaction: str, desired: tup
     assert tr.status == "converged"
     assert tr.measured is not None
     assert np.allclose(tr.measured[-1], (g, z_star), atol=1e-6)
-    assert np.allclose(tr.final_s, desired, atol=1e-6)  # the same place as the EVS goal
+    assert np.allclose(tr.final_features, desired, atol=1e-6)  # the same place as the EVS goal
     if interaction == "current":
         # L at the current features decouples the loop:
         # ŝ_b − s_b* = exp(−K t) (ŝ_b(0) − s_b*) up to O(dt).
@@ -72,11 +72,11 @@ def test_a_size_error_biases_the_baseline_and_not_evs() -> None:
     sc = SC.replace(tolerance=0.01, baseline=evs.Baseline(target_size=0.5, assumed_size=0.6))
     ibvs = evs.simulate(sc.replace(law="ibvs"))
     assert ibvs.status == "not_converged"
-    assert ibvs.final_s[1] == pytest.approx(2.0 / 1.2, abs=1e-6)
-    assert abs(ibvs.final_s[0]) < 1e-6
+    assert ibvs.final_features[1] == pytest.approx(2.0 / 1.2, abs=1e-6)
+    assert abs(ibvs.final_features[0]) < 1e-6
     evs_run = evs.simulate(sc)  # the same scenario under the EVS law: the sonar is not fooled
     assert evs_run.status == "converged"
-    assert evs_run.final_s[1] == pytest.approx(2.0, abs=1e-3)
+    assert evs_run.final_features[1] == pytest.approx(2.0, abs=1e-3)
 
 
 def test_size_noise_and_quantization() -> None:
@@ -119,8 +119,8 @@ def test_one_sweep_config_for_both_laws(tmp_path) -> None:
     ok = (a.samples > 0) & (b.samples > 0)
     assert ok.sum() > 20
     # EVS reaches the range; the baseline stops 1/1.2 of the way.
-    assert np.allclose(a.final_s[ok, 1], 2.0, atol=0.02)
-    assert np.allclose(b.final_s[ok, 1], 2.0 / 1.2, atol=0.02)
+    assert np.allclose(a.final_features[ok, 1], 2.0, atol=0.02)
+    assert np.allclose(b.final_features[ok, 1], 2.0 / 1.2, atol=0.02)
     # A sweep row is simulate at (seed, index).
     i = int(np.flatnonzero(ok)[3])
     tr = evs.simulate(ibvs_cfg.scenario.replace(initial_pose=b.initial_pose[i]), seed=2, index=i)

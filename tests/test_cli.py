@@ -96,7 +96,7 @@ def test_prints_the_final_state_of_the_paper_run(paper_run: tuple[Path, str]) ->
     # And it is the same run as the library's.
     tr = evs.simulate(evs.Scenario.paper())
     assert np.allclose([pose["x"], pose["y"], pose["theta"]], tr.final_pose, atol=1e-6)
-    assert feats["delta"] == pytest.approx(tr.final_s[1], abs=1e-9)
+    assert feats["delta"] == pytest.approx(tr.final_features[1], abs=1e-9)
     assert f"status: {tr.status}" in stdout
 
 

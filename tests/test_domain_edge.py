@@ -35,8 +35,8 @@ c, s = np.cos(theta), np.sin(theta)
 poses = np.stack([target[0] - (c * x - s * y), target[1] - (s * x + c * y), theta], axis=1)
 kinds = np.array([[[1, .5], [.5, 1]], [[1, 0], [0, 1]], [[2, 0], [0, .3]], [[.5, 2], [-2, .5]]])
 gains = kinds[np.arange(n) % 4].astype(float)
-fields = ["final_pose", "final_s", "final_error", "path_length", "min_range",
-          "max_abs_bearing", "peak_abs_u", "samples", "convergence_time"]
+fields = ["final_pose", "final_features", "final_error", "path_length", "min_range",
+          "max_abs_bearing", "peak_input", "samples", "convergence_time"]
 bad, statuses = [], set()
 for dt, duration in [(0.125, 0.125), (0.01, 0.3), (0.05, 2.0)]:
     sc = evs.Scenario(target=(0, 9), initial_pose=(0, 0, np.pi / 2), gain=[[1, 0], [0, 1]],
@@ -110,7 +110,7 @@ def test_the_example_of_the_report():
         o = evs.simulate(sc)
         assert res.status[0] == o.status == "numerical_failure"
         assert res.columns["samples"][0] == o.t.size == 1
-        assert res.columns["peak_abs_u"][0][0] == o.peak_abs_u[0] > MAX_CONTROL
+        assert res.columns["peak_input"][0][0] == o.peak_input[0] > MAX_CONTROL
         assert np.array_equal(res.columns["final_pose"][0], o.final_pose)
         np.testing.assert_array_equal(o.final_pose, sc.initial_pose)
 
@@ -125,7 +125,7 @@ def test_a_control_beyond_the_bound_is_a_numerical_failure():
         res = evs.sweep(sc, n=1, progress=False)
         assert (o.status, o.t.size) == (status, samples)
         assert res.status[0] == status and res.columns["samples"][0] == samples
-        assert (max(o.peak_abs_u) > MAX_CONTROL) == (status == "numerical_failure")
+        assert (max(o.peak_input) > MAX_CONTROL) == (status == "numerical_failure")
 
 
 # The report's example: the target 1.2e-7 m off the image plane, 9 m to the side.
@@ -164,7 +164,7 @@ def test_the_realistic_loop_fails_beyond_the_bound(real):
     res = evs.sweep(sc, np.array([sc.initial_pose]), seed=4, progress=False)
     assert res.status[0] == o.status == "numerical_failure"
     assert res.columns["samples"][0] == o.t.size == 1
-    assert res.columns["peak_abs_u"][0][0] == o.peak_abs_u[0] == abs(o.u[0, 0]) > MAX_CONTROL
+    assert res.columns["peak_input"][0][0] == o.peak_input[0] == abs(o.u[0, 0]) > MAX_CONTROL
     np.testing.assert_array_equal(res.columns["final_pose"][0], o.final_pose)
     np.testing.assert_array_equal(o.final_pose, sc.initial_pose)
 
@@ -191,8 +191,8 @@ def test_the_realistic_loop_fails_beyond_the_bound_at_a_huge_gain():
         res = sweep_one(sc)
         assert (o.status, o.t.size) == (status, samples)
         assert res.status[0] == status and res.columns["samples"][0] == samples
-        assert (max(o.peak_abs_u) > MAX_CONTROL) == (status == "numerical_failure")
-        np.testing.assert_array_equal(res.columns["peak_abs_u"][0], o.peak_abs_u)
+        assert (max(o.peak_input) > MAX_CONTROL) == (status == "numerical_failure")
+        np.testing.assert_array_equal(res.columns["peak_input"][0], o.peak_input)
 
 
 PAPER_STACK = evs.Stack(evs.Robot.unicycle(), [(6.0, 3.0)], [evs.Bearing(0), evs.Range(0)])
@@ -225,16 +225,16 @@ def test_the_stack_loop_fails_beyond_the_bound(sc):
     tr = evs.simulate(sc)
     res = sweep_one(sc)
     assert res.status[0] == tr.status == "numerical_failure"
-    assert res.columns["steps_run"][0] == tr.steps_run == 0 and len(tr) == 1
-    assert np.abs(tr.u).max() == tr.peak_u.max() > MAX_CONTROL
-    np.testing.assert_array_equal(res.columns["peak_u"][0], tr.peak_u)
+    assert res.columns["samples"][0] == tr.samples == len(tr) == 1
+    assert np.abs(tr.u).max() == tr.peak_input.max() > MAX_CONTROL
+    np.testing.assert_array_equal(res.columns["peak_input"][0], tr.peak_input)
     np.testing.assert_array_equal(res.columns["final_pose"][0], tr.final_pose)
 
 
 def test_the_stack_loop_below_the_bound_runs_to_the_end():
     sc = paper_stack(1e8)
     tr = evs.simulate(sc)
-    assert (tr.status, tr.steps_run) == ("not_converged", 100)
-    assert tr.peak_u.max() <= MAX_CONTROL
+    assert (tr.status, tr.samples) == ("not_converged", 101)
+    assert tr.peak_input.max() <= MAX_CONTROL
     res = sweep_one(sc)
-    assert (res.status[0], res.columns["steps_run"][0]) == ("not_converged", 100)
+    assert (res.status[0], res.columns["samples"][0]) == ("not_converged", 101)

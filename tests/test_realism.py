@@ -470,7 +470,7 @@ def test_time_of_flight_through_the_calibration() -> None:
         tr.measured[:, 0], tr.s[:, 0], rtol=1e-14
     )  # the true focal length: γ̂ = γ
     # The controller servos δ̂ to δ* = 2: the robot stops where 1.1 (δ − r) + r̂ = 2.
-    assert tr.final_s[1] == pytest.approx((2.0 - r_hat) / 1.1 + r, abs=1e-6)
+    assert tr.final_features[1] == pytest.approx((2.0 - r_hat) / 1.1 + r, abs=1e-6)
     assert tr.status == "not_converged"  # judged on the truth, which misses δ* by the bias
 
 
@@ -484,7 +484,9 @@ def test_a_focal_length_error_scales_the_bearing() -> None:
     tr = evs.simulate(sc)
     np.testing.assert_allclose(tr.measured[:, 0], tr.s[:, 0] * 5.0 / 4.0, rtol=1e-13)
     np.testing.assert_allclose(tr.measured[:, 1], tr.s[:, 1], rtol=1e-14)
-    assert tr.final_s[0] == pytest.approx(0.1 * 4.0 / 5.0, abs=1e-6)  # γ̂ → γ* means γ → γ* f̂ / f
+    assert tr.final_features[0] == pytest.approx(
+        0.1 * 4.0 / 5.0, abs=1e-6
+    )  # γ̂ → γ* means γ → γ* f̂ / f
 
 
 def test_a_camera_offset_known_to_the_controller_is_compensated() -> None:
@@ -731,7 +733,7 @@ def test_plots_show_the_measured_features() -> None:
     assert np.array_equal(ax.lines[1].get_ydata(), tr.measured[:, 0] * scale)
     ax = tr.plot_distance()
     assert np.array_equal(ax.lines[1].get_ydata(), tr.measured[:, 1])
-    fig = tr.plot_features()
+    fig = tr.plot_figure5()
     fig.canvas.draw()
     ideal = evs.simulate(SC.replace(duration=2.0)).plot_image_feature()
     assert len(ideal.lines) == 2 and np.array_equal(

@@ -39,12 +39,12 @@ OUTCOMES = (
     "status_code",
     "samples",
     "final_pose",
-    "final_s",
+    "final_features",
     "convergence_time",
     "path_length",
     "min_range",
     "max_abs_bearing",
-    "peak_abs_u",
+    "peak_input",
     "end_time",
 )
 
@@ -81,7 +81,7 @@ def test_rows_are_simulate_with_the_same_seed_and_index(reference):
         assert np.array_equal(tr.final_pose, reference.final_pose[i]), (
             i
         )  # the same code, the same bits
-        assert np.array_equal(tr.peak_abs_u, reference.peak_abs_u[i])
+        assert np.array_equal(tr.peak_input, reference.peak_input[i])
         assert tr.path_length == reference.path_length[i]
         assert np.array_equal(tr.convergence_time, reference.convergence_time[i], equal_nan=True)
         other = evs.simulate(sc, seed=3, index=i + 1)  # another trajectory's noise: another run
@@ -156,7 +156,7 @@ def test_the_noise_spreads_identical_starts():
     P = np.zeros((400, 3))
     res = evs.sweep(NOISY.replace(duration=10.0, tolerance=0.05), P, progress=False, seed=9)
     assert len(np.unique(res.final_pose[:, 0])) == 400
-    spread = res.final_s[:, 1].std()
+    spread = res.final_features[:, 1].std()
     assert 0 < spread < 0.1  # the quantized, noisy readings spread the runs a little, not a lot
     still = evs.sweep(NOISY.replace(timing=evs.Timing(latency=10**4)), P, progress=False, seed=9)
     assert np.all(still.final_pose == 0.0)

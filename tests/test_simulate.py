@@ -78,7 +78,7 @@ def test_trajectory_fields_and_shapes(paper: evs.Trajectory) -> None:
     assert paper.status in evs.STATUSES
     assert np.array_equal(paper.pose[0], [0.0, 0.0, 0.0])
     assert np.array_equal(paper.final_pose, paper.pose[-1]) and np.array_equal(
-        paper.final_s, paper.s[-1]
+        paper.final_features, paper.s[-1]
     )
     assert np.array_equal(paper.error, paper.s - np.array([0.0, 2.0]))
 
@@ -231,7 +231,7 @@ def test_outcome_metrics_match_the_history(paper: evs.Trajectory) -> None:
     assert paper.path_length == pytest.approx(arc, rel=2e-6)
     assert paper.min_range == pytest.approx(paper.s[:, 1].min(), rel=1e-15)
     assert paper.max_abs_bearing == pytest.approx(np.abs(paper.s[:, 0]).max(), rel=1e-15)
-    assert np.allclose(paper.peak_abs_u, np.abs(paper.u).max(axis=0), rtol=1e-15, atol=0)
+    assert np.allclose(paper.peak_input, np.abs(paper.u).max(axis=0), rtol=1e-15, atol=0)
 
 
 def test_not_converged_when_too_short() -> None:

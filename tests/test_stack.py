@@ -167,8 +167,9 @@ def test_the_paper_as_a_stack_is_the_paper():
         (tr.min_range, ref.min_range),
     ):
         assert abs(a - b) <= 1e-9
-    np.testing.assert_allclose(tr.peak_u, ref.peak_abs_u, atol=1e-9)
-    assert abs(tr.final_error - np.linalg.norm(ref.final_error)) <= 1e-9
+    np.testing.assert_allclose(tr.peak_input, ref.peak_input, atol=1e-9)
+    np.testing.assert_allclose(tr.final_error, ref.final_error, rtol=0, atol=1e-9)
+    assert tr.samples == ref.samples == len(ref)
     # J of the stack is the paper's closed-form J at the same features
     np.testing.assert_allclose(
         StackScenario.paper().stack.interaction_matrix((0.5, -1.0, 0.3)),
@@ -242,8 +243,8 @@ def test_trajectory_and_plots():
         len(tr) == 21 and tr.t[-1] == 2.0 and tr.s.shape == (21, 6) and tr.condition.shape == (21,)
     )
     assert tr.error.shape == (21, 6) and tr.error_norm[-1] < tr.error_norm[0]
-    assert tr.steps_run == sc.steps and tr.max_condition >= tr.condition.max()
-    for plot in (tr.plot_features, tr.plot_controls, tr.plot_condition, tr.plot_path):
+    assert tr.samples == sc.steps + 1 and tr.max_condition >= tr.condition.max()
+    for plot in (tr.plot_features, tr.plot_inputs, tr.plot_condition, tr.plot_path):
         assert plot() is not None
     assert (
         evs.simulate(StackScenario.paper().replace(duration=1.0)).plot_path().get_xlabel()
@@ -263,7 +264,7 @@ def test_inversion_policies():
     np.testing.assert_array_equal(auto.s, pinv.s)
     assert auto.converged
     dls = evs.simulate(sc.replace(inversion="dls", damping=1.0))
-    assert dls.final_error > auto.final_error
+    assert np.linalg.norm(dls.final_error) > np.linalg.norm(auto.final_error)
     with pytest.raises(ShapeError, match="exact"):
         sc.replace(inversion="exact")
     # auto damps once cond(J) exceeds max_condition
@@ -717,4 +718,6 @@ def test_both_batch_bindings_share_their_checks():
         with pytest.raises(evs.errors.CancelledError):
             call(poses, cancel=token)
         token = evs._core.CancelToken()
-        assert len(call(poses, workers=1, cancel=token)["status"]) == 2 and token.completed == 2
+        assert (
+            len(call(poses, workers=1, cancel=token)["status_code"]) == 2 and token.completed == 2
+        )

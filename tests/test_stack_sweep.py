@@ -66,33 +66,33 @@ def test_columns_and_agreement_with_simulate(reference):
         "initial_pose": (N, d),
         "gain": (N,),
         "final_pose": (N, d),
-        "final_s": (N, k),
-        "final_error": (N,),
+        "final_features": (N, k),
+        "final_error": (N, k),
         "status_code": (N,),
         "converged": (N,),
         "convergence_time": (N,),
         "path_length": (N,),
         "min_range": (N,),
         "max_condition": (N,),
-        "peak_u": (N, m),
-        "steps_run": (N,),
+        "peak_input": (N, m),
+        "samples": (N,),
         "end_time": (N,),
     }
     assert {name: res.columns[name].shape for name in shapes} == shapes
     assert set(res.status) <= set(evs.STATUSES) and res.converged.any()
     valid = np.flatnonzero(
-        res.steps_run > 0
+        res.samples > 1
     )  # a start outside the domain has no trajectory to compare
     assert len(valid) > N // 2
     for i in valid[[0, 1, 7, 123, -1]]:
         tr = evs.simulate(PLANAR.replace(initial_pose=res.initial_pose[i], gain=float(res.gain[i])))
         assert tr.status == res.status[i]
         np.testing.assert_allclose(res.final_pose[i], tr.final_pose, atol=1e-12)
-        np.testing.assert_allclose(res.final_s[i], tr.final_s, atol=1e-12)
-        np.testing.assert_allclose(res.peak_u[i], tr.peak_u, atol=1e-12)
+        np.testing.assert_allclose(res.final_features[i], tr.final_features, atol=1e-12)
+        np.testing.assert_allclose(res.peak_input[i], tr.peak_input, atol=1e-12)
         for col in ("final_error", "path_length", "min_range", "max_condition", "convergence_time"):
             np.testing.assert_allclose(res.columns[col][i], getattr(tr, col), atol=1e-12)
-        assert res.steps_run[i] == tr.steps_run and res.end_time[i] == tr.t[-1]
+        assert res.samples[i] == tr.samples == len(tr) and res.end_time[i] == tr.t[-1]
 
 
 def test_bit_identical_whatever_workers_chunks_and_executor(reference):
@@ -137,7 +137,7 @@ def test_gain_forms():
         scalar.gain.shape == (60,) and diag.gain.shape == (60, 4) and full.gain.shape == (60, 4, 4)
     )
     for other in (diag, full):
-        np.testing.assert_allclose(other.final_s, scalar.final_s, atol=1e-12)
+        np.testing.assert_allclose(other.final_features, scalar.final_features, atol=1e-12)
         np.testing.assert_array_equal(other.status_code, scalar.status_code)
     # None: the scenario's own gain, as given (a full matrix here)
     K = np.diag([1.0, 2.0, 1.0, 2.0]) + 0.1 * (np.eye(4, k=1) - np.eye(4, k=-1))
@@ -270,9 +270,9 @@ def test_tables_summary_and_plots(tmp_path, reference):
     back = evs.SweepResult.load(tmp_path / "r.parquet")
     assert same(back, res) and back.scenario == PLANAR
     df = res.to_pandas()
-    assert {"final_s_3", "peak_u_2", "gain", "max_condition", "status"} <= set(df.columns) and len(
-        df
-    ) == N
+    assert {"final_features_3", "peak_input_2", "gain", "max_condition", "status"} <= set(
+        df.columns
+    ) and len(df) == N
     s = res.summary()
     assert s["n"] == N and sum(s["status_counts"].values()) == N
     json.dumps(s)
@@ -313,8 +313,8 @@ def test_spatial_stack_sweep(tmp_path):
     )
     assert (
         res.initial_pose.shape == (40, 6)
-        and res.final_s.shape == (40, 8)
-        and res.peak_u.shape == (40, 6)
+        and res.final_features.shape == (40, 8)
+        and res.peak_input.shape == (40, 6)
     )
     assert np.all(np.linalg.norm(res.initial_pose[:, 3:], axis=1) <= 0.2 + 1e-12)
     start_error = np.array(
@@ -324,11 +324,11 @@ def test_spatial_stack_sweep(tmp_path):
         ]
     )
     assert np.all(
-        res.final_error < 0.6 * start_error
+        np.linalg.norm(res.final_error, axis=1) < 0.6 * start_error
     )  # K ≥ 0.5 I for 2 s: e^-1 of the start, about
     assert same(evs.SweepResult.load(tmp_path / "ck"), res)
     assert set(res.records) == {0, 5} and isinstance(res.records[5], evs.StackTrajectory)
-    np.testing.assert_array_equal(res.records[5].final_s, res.final_s[5])
+    np.testing.assert_array_equal(res.records[5].final_features, res.final_features[5])
     import matplotlib
 
     matplotlib.use("Agg")
@@ -341,11 +341,11 @@ def test_start_outside_the_domain_is_a_row_not_an_error():
     poses = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, np.pi], [6.0, 3.0, 0.0]])
     res = evs.sweep(PLANAR, poses, progress=False)
     assert res.status[0] not in ("target_lost", "collision") and res.status[1] == "target_lost"
-    assert res.status[2] in ("target_lost", "collision") and res.steps_run[2] == 0
+    assert res.status[2] in ("target_lost", "collision") and res.samples[2] == 0
     assert (
-        np.isnan(res.final_s[1]).all()
+        np.isnan(res.final_features[1]).all()
         and np.array_equal(res.final_pose[1], poses[1])
-        and res.steps_run[1] == 0
+        and res.samples[1] == 0
     )
 
 

@@ -71,7 +71,7 @@ def test_each_status(case):
         assert (
             res.samples[0] == 0
             and np.array_equal(res.final_pose[0], pose)
-            and np.isnan(res.final_s[0]).all()
+            and np.isnan(res.final_features[0]).all()
         )
     else:
         assert res.samples[0] >= 1
@@ -131,12 +131,12 @@ def test_agrees_with_per_trajectory_simulate():
     assert np.array_equal(np.isnan(res.convergence_time), np.isnan(ref["convergence_time"]))
     for k in (
         "final_pose",
-        "final_s",
+        "final_features",
         "final_error",
         "path_length",
         "min_range",
         "max_abs_bearing",
-        "peak_abs_u",
+        "peak_input",
         "convergence_time",
     ):
         np.testing.assert_allclose(res.columns[k], ref[k], rtol=1e-9, atol=1e-9, err_msg=k)
@@ -364,7 +364,7 @@ def test_columns_and_status(reference):
         initial_pose=(n, 3),
         gain=(n, 2),
         final_pose=(n, 3),
-        final_s=(n, 2),
+        final_features=(n, 2),
         final_error=(n, 2),
         status_code=(n,),
         converged=(n,),
@@ -372,14 +372,14 @@ def test_columns_and_status(reference):
         path_length=(n,),
         min_range=(n,),
         max_abs_bearing=(n,),
-        peak_abs_u=(n, 2),
+        peak_input=(n, 2),
         samples=(n,),
         end_time=(n,),
     )
     assert {k: v.shape for k, v in r.columns.items()} == shapes
     assert r.status.dtype.kind == "U" and set(r.status) <= set(evs.STATUSES)
     assert np.array_equal(r.converged, r.status == "converged")
-    np.testing.assert_allclose(r.final_error, r.final_s - np.asarray(SC.desired))
+    np.testing.assert_allclose(r.final_error, r.final_features - np.asarray(SC.desired))
     assert r.complete and r.n_total == n and r.seed == 4
     assert "SweepResult(n=3000" in repr(r)
     with pytest.raises(AttributeError):
@@ -455,7 +455,9 @@ def test_to_pandas(reference):
         evs.STATUSES
     )
     assert np.array_equal(df["status"].astype(str).to_numpy(), reference.status)
-    assert np.array_equal(df["final_s_delta"].to_numpy(), reference.final_s[:, 1], equal_nan=True)
+    assert np.array_equal(
+        df["final_features_delta"].to_numpy(), reference.final_features[:, 1], equal_nan=True
+    )
 
 
 def test_plots(reference):

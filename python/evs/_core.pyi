@@ -36,6 +36,7 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_jacobian",
     "landmark_map",
+    "outcome_schema",
     "simd_target",
     "simulate",
     "stack_batch_simulate",
@@ -128,7 +129,8 @@ class _Simulation(TypedDict):
     path_length: float
     min_range: float
     max_abs_bearing: float
-    peak_abs_u: _Array
+    peak_input: _Array
+    samples: int
     measured: NotRequired[_Array]
     target_path: NotRequired[_Array]
 
@@ -186,15 +188,15 @@ class CancelToken:
 
 class _Batch(TypedDict):
     final_pose: _Array
-    final_s: _Array
+    final_features: _Array
     final_error: _Array
-    status: NDArray[np.uint8]
+    status_code: NDArray[np.uint8]
     converged: NDArray[np.bool_]
     convergence_time: _Array
     path_length: _Array
     min_range: _Array
     max_abs_bearing: _Array
-    peak_abs_u: _Array
+    peak_input: _Array
     samples: NDArray[np.int64]
     end_time: _Array
 
@@ -225,6 +227,10 @@ def check_gain_rows(
     """Raises InvalidParameterError naming the first gain row that is not finite or not
     positive definite (the core's one criterion), as `gains[first_index + i]`, and how many
     are. `gains` as the scenario's batch function takes them."""
+
+def outcome_schema() -> list[dict[str, Any]]:
+    """The columns of a sweep (the core's outcome schema), in table order: dicts with name,
+    role, shape, dtype, unit, loops and description."""
 
 def simd_target() -> str:
     """The vector instruction set the batch kernel dispatches to on this machine."""
@@ -336,14 +342,14 @@ class _StackSimulation(TypedDict):
     status: int
     converged: bool
     convergence_time: float
-    final_error: float
+    final_error: _Array
     path_length: float
     min_range: float
     max_condition: float
-    steps_run: int
+    samples: int
     final_pose: _Array
-    final_s: _Array
-    peak_u: _Array
+    final_features: _Array
+    peak_input: _Array
 
 def stack_check_recording(scenario: StackScenario, every: int) -> None:
     """Raises what `stack_simulate(scenario, every)` would raise for the size of its history."""
@@ -355,16 +361,17 @@ def stack_simulate(scenario: StackScenario, every: int = 1) -> _StackSimulation:
 
 class _StackBatch(TypedDict):
     final_pose: _Array
-    final_s: _Array
+    final_features: _Array
     final_error: _Array
-    status: NDArray[np.uint8]
+    status_code: NDArray[np.uint8]
     converged: NDArray[np.bool_]
     convergence_time: _Array
     path_length: _Array
     min_range: _Array
     max_condition: _Array
-    peak_u: _Array
-    steps_run: NDArray[np.int64]
+    peak_input: _Array
+    samples: NDArray[np.int64]
+    end_time: _Array
 
 def stack_batch_simulate(
     scenario: StackScenario,

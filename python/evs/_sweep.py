@@ -27,13 +27,15 @@ from typing import Any, cast
 import numpy as np
 
 from . import _core
+from ._table import column_specs, empty_columns
 from .checkpoint import Checkpoint, chunk_ranges, read_manifest
 from .errors import EvsError, InvalidParameterError, ShapeError
 from .realism import U64_MAX
-from .result import STATUSES, SweepResult, column_specs
+from .result import STATUSES, SweepResult
 from .samplers import BLOCK, GainSampler, PoseSampler, Sampler, check_seed
 from .scenario import Scenario
 from .stack import StackScenario
+from .trajectory import simulate
 
 #: Upper bound of the default chunk size (one sampler block).
 DEFAULT_MAX_CHUNK = BLOCK
@@ -162,9 +164,8 @@ def _prepare(
     shapes: Sequence[tuple[int, ...]],
     scenario: Any = None,
 ) -> Input:
-    stack = isinstance(scenario, StackScenario)
     if isinstance(value, PoseSampler) and kind is PoseSampler:
-        width = scenario.pose_dim if stack else 3
+        width = len(scenario._layout.pose)
         if value.width != width:
             raise InvalidParameterError(
                 f"{name}: {type(value).__name__} draws {value.width}-value poses, "
@@ -174,9 +175,8 @@ def _prepare(
     if (
         isinstance(value, GainSampler)
         and kind is GainSampler
-        and stack
         and getattr(value, "k2", None) is not None
-        and scenario.features != 2
+        and len(scenario._layout.features) != 2
     ):
         raise InvalidParameterError(
             f"{name}: {type(value).__name__} with k2 draws 2 diagonal entries, but the stack "
@@ -211,28 +211,10 @@ def _rows(
         return np.ascontiguousarray(np.broadcast_to(default, (stop - start, *default.shape)))
     if isinstance(value, Sampler):
         rows = value.draw(seed, start, stop, cast(Any, scenario))  # a stack's too
-        if (
-            isinstance(value, GainSampler)
-            and isinstance(scenario, StackScenario)
-            and getattr(value, "k2", None) is None
-        ):
-            rows = np.ascontiguousarray(
-                rows[:, 0]
-            )  # an isotropic sampler gives a stack scalar gains: K = k I
+        if isinstance(value, GainSampler):
+            rows = scenario._sampled_gains(rows, value)
         return rows
     return value
-
-
-def empty_columns(n: int, gain_shape: Sequence[int], scenario: Any = None) -> dict[str, np.ndarray]:
-    inputs, outputs = column_specs(scenario)
-    cols = {
-        "index": np.empty(n, np.int64),
-        "initial_pose": np.empty((n, *inputs["initial_pose"][0])),
-        "gain": np.empty((n, *gain_shape)),
-    }
-    for name, (trail, dtype, _) in outputs.items():
-        cols[name] = np.empty((n, *trail), dtype)
-    return cols
 
 
 # -- one chunk (runs on the worker: module-level, picklable) --
@@ -277,40 +259,7 @@ def _batch(
     seed: int = 0,
     first_index: int = 0,
 ) -> dict[str, np.ndarray]:
-    if isinstance(sc, StackScenario):
-        cols = cast(
-            dict[str, np.ndarray],
-            _core.stack_batch_simulate(
-                sc._core_scenario,
-                poses,
-                gains,
-                workers=workers,
-                cancel=cancel,
-                first_index=first_index,
-            ),
-        )
-        cols["end_time"] = _stack_end_time(cols["steps_run"], sc.dt)
-        return cols
-    # Row j of the chunk is trajectory first_index + j: errors name it by that index, and a
-    # realistic loop draws its noise from the stream (seed, that index); the ideal loop has none.
-    return cast(
-        dict[str, np.ndarray],
-        _core.batch_simulate(
-            sc._core_scenario,
-            poses,
-            gains,
-            workers=workers,
-            cancel=cancel,
-            realism=sc.realism,
-            seed=seed if sc.realism is not None else 0,  # the ideal loop takes any seed
-            first_index=first_index,
-        ),
-    )
-
-
-def _stack_end_time(steps_run: np.ndarray, dt: float) -> np.ndarray:
-    """The time a stack run ended: after ``steps_run`` RK4 steps."""
-    return np.asarray(steps_run, dtype=np.float64) * dt
+    return sc._run_batch(poses, gains, workers, cancel, seed, first_index)
 
 
 def _new_token() -> Any:
@@ -497,7 +446,6 @@ def sweep(
         raise InvalidParameterError(
             f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario"
         )
-    stack = isinstance(scenario, StackScenario)
     seed = check_seed(seed)
     if scenario.is_realistic and seed > U64_MAX:
         raise InvalidParameterError(
@@ -509,12 +457,9 @@ def sweep(
     record_every = _int_or_none("record_every", record_every, 1) or 10
     if not isinstance(resume, bool):
         raise InvalidParameterError(f"invalid resume = {resume!r}: must be True or False")
-    if isinstance(scenario, StackScenario):
-        k = scenario.features
-        pose_shapes: list[tuple[int, ...]] = [(scenario.pose_dim,)]
-        gain_shapes: list[tuple[int, ...]] = [(), (k,), (k, k)]
-    else:
-        pose_shapes, gain_shapes = [(3,)], [(2,), (2, 2)]
+    layout = scenario._layout
+    pose_shapes: list[tuple[int, ...]] = [(len(layout.pose),)]
+    gain_shapes = layout.gain_shapes
     poses = _prepare("initial_poses", initial_poses, PoseSampler, pose_shapes, scenario)
     gain_in = _prepare("gains", gains, GainSampler, gain_shapes, scenario)
 
@@ -553,23 +498,17 @@ def sweep(
         # The recorded histories are `evs.simulate(..., every=record_every)` once the chunks are
         # done: what it would refuse for their size is refused before the first chunk runs.
         every = min(record_every, scenario.steps + 1)
-        if isinstance(scenario, StackScenario):
-            _core.stack_check_recording(scenario._core_scenario, every)
-        else:
-            _core.check_recording(scenario._core_scenario, every)
+        scenario._check_recording(every)
 
-    if gain_in is None and isinstance(scenario, StackScenario):
-        gain_default = np.asarray(
-            scenario.gain, dtype=np.float64
-        )  # as given: scalar, diagonal or matrix
+    if gain_in is None:
+        gain_default = scenario._default_gain()
         gain_shape: tuple[int, ...] = gain_default.shape
-    elif gain_in is None:
-        g = scenario.gain_matrix
-        gain_shape = (2,) if g[0, 1] == 0 and g[1, 0] == 0 else (2, 2)
-        gain_default = np.diag(g).copy() if gain_shape == (2,) else g
     else:
-        sampled = () if stack and getattr(gain_in, "k2", None) is None else (2,)  # see _rows
-        gain_shape = gain_in.shape[1:] if isinstance(gain_in, np.ndarray) else sampled
+        gain_shape = (
+            gain_in.shape[1:]
+            if isinstance(gain_in, np.ndarray)
+            else scenario._sampled_gain_shape(gain_in)
+        )
         gain_default = np.zeros(gain_shape)
 
     check_fits(n, scenario, gain_shape, n_source)
@@ -627,7 +566,7 @@ def sweep(
                     ),
                 }
                 for name, (trail, dtype, _) in outputs.items():
-                    src = engine["status" if name == "status_code" else name]
+                    src = engine[name]
                     piece[name] = np.asarray(src, dtype=dtype).reshape(b - a, *trail)
                 if ck is not None:
                     ck.write_chunk(
@@ -730,14 +669,12 @@ def _record(
     seed: int,
 ) -> dict[int, Any]:
     """Decimated histories of a few chosen trajectories, by `evs.simulate` (a handful of calls)."""
-    from .trajectory import simulate
-
     if not record:
         return {}
     index = cols["index"]  # increasing
     out = {}
     # A start outside the domain has no sample (a stack's row then has NaN features).
-    ran = cols["samples"] > 0 if "samples" in cols else ~np.isnan(cols["final_s"]).any(axis=1)
+    ran = cols["samples"] > 0
     for r in record:
         j = int(np.searchsorted(index, r))
         if j == len(index) or index[j] != r or not ran[j]:

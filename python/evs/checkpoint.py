@@ -24,25 +24,25 @@ import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _core
-from .errors import CheckpointError, EvsError
-from .result import (
+from ._files import (
     DamagedFileError,
-    SweepResult,
-    columns_from_arrow,
     from_json,
     io_error,
     read_parquet,
-    scenario_from_dict,
-    table_metadata,
     to_json,
     write_atomic,
     write_parquet_atomic,
 )
+from ._table import columns_from_arrow, scenario_from_dict, table_metadata
+from .errors import CheckpointError, EvsError
+
+if TYPE_CHECKING:
+    from .result import SweepResult
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "evs.sweep-checkpoint"
@@ -411,34 +411,3 @@ class Checkpoint:
         if f.exists():  # never overwrite data; a resumed sweep only writes missing chunks
             raise CheckpointError(f"refusing to overwrite existing checkpoint chunk {f}")
         write_parquet_atomic(table.replace_schema_metadata(meta), f)
-
-
-def load_checkpoint_dir(path: Path) -> SweepResult:
-    """A `SweepResult` of the chunks in a checkpoint directory (``complete`` if all are there)."""
-    manifest = read_manifest(path)
-    desc = manifest["sweep"]
-    ck = Checkpoint(path, manifest)
-    if not ck.checksums:
-        warnings.warn(
-            f"checkpoint {str(path)!r} was written by an earlier evs without checksums: its"
-            " chunks cannot be verified",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-    scenario = ck.scenario
-    chunks = dict(ck.finished())
-    order = sorted(chunks)
-    if order:
-        cols = {k: np.concatenate([chunks[i][k] for i in order]) for k in chunks[order[0]]}
-    else:
-        from ._sweep import empty_columns
-
-        cols = empty_columns(0, desc["gain_shape"], scenario)
-    return SweepResult(
-        scenario,
-        cols,
-        seed=desc.get("seed"),
-        complete=len(order) == len(ck.ranges),
-        n_total=int(desc["n"]),
-        inputs={"initial_poses": desc.get("initial_poses"), "gains": desc.get("gains")},
-    )

@@ -39,7 +39,7 @@ def _paper(args: argparse.Namespace) -> int:
     plt.close("all")
 
     x, y, th = tr.final_pose
-    g, d = tr.final_s
+    g, d = tr.final_features
     eg, ed = tr.final_error
     print(f"evs paper: {sc}")
     print(
@@ -79,7 +79,7 @@ def _sweep(args: argparse.Namespace) -> int:
     from . import sweep_config
     from ._sweep import sweep
     from .errors import EvsError, InvalidParameterError
-    from .result import to_json
+    from ._files import to_json
 
     cfg = sweep_config.load(args.config)
     if args.n is not None:

@@ -9,6 +9,7 @@ import numpy as np
 from . import _core
 from ._validate import as_float, as_gain, as_vector
 from .errors import InvalidParameterError
+from .realism import Barrier
 
 
 def _vec(name: str, v: Any, n: int) -> np.ndarray:
@@ -77,8 +78,6 @@ class Controller:
         law: str = "evs",
         barrier: Any = None,
     ) -> None:
-        from .realism import Barrier
-
         self.focal_length = as_float("focal_length", focal_length)
         self.gain = np.array(as_gain(gain))
         self.desired = _vec("desired", desired, 2)

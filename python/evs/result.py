@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
-import math
 import os
-import uuid
 import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -14,7 +10,20 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import _core
-from .errors import CheckpointError, CheckpointIOError, EvsError, InvalidParameterError
+from ._files import read_parquet, to_json, verify_checksum, write_parquet_atomic
+from ._schema import STATUSES, Columns
+from ._table import (
+    FORMAT,
+    FORMAT_VERSION,
+    column_specs,
+    columns_from_arrow,
+    empty_columns,
+    gain_names,
+    scenario_from_dict,
+    table_metadata,
+)
+from .checkpoint import Checkpoint, read_manifest
+from .errors import CheckpointError, EvsError, InvalidParameterError
 from .scenario import Scenario
 from .stack import StackScenario
 
@@ -25,83 +34,7 @@ if TYPE_CHECKING:
 
     from .trajectory import Trajectory
 
-STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 
-#: Output columns of the batch engine: trailing shape, dtype, names of the flat table columns.
-OUTPUT_COLUMNS: dict[str, tuple[tuple[int, ...], Any, tuple[str, ...]]] = {
-    "final_pose": ((3,), np.float64, ("x", "y", "theta")),
-    "final_s": ((2,), np.float64, ("gamma", "delta")),
-    "final_error": ((2,), np.float64, ("gamma", "delta")),
-    "status_code": ((), np.uint8, ()),
-    "converged": ((), np.bool_, ()),
-    "convergence_time": ((), np.float64, ()),
-    "path_length": ((), np.float64, ()),
-    "min_range": ((), np.float64, ()),
-    "max_abs_bearing": ((), np.float64, ()),
-    "peak_abs_u": ((2,), np.float64, ("u1", "u2")),
-    "samples": ((), np.int64, ()),
-    "end_time": ((), np.float64, ()),
-}
-INPUT_COLUMNS: dict[str, tuple[tuple[int, ...], Any, tuple[str, ...]]] = {
-    "index": ((), np.int64, ()),
-    "initial_pose": ((3,), np.float64, ("x", "y", "theta")),
-}
-GAIN_FLAT = {(2,): ("k1", "k2"), (2, 2): ("00", "01", "10", "11")}
-
-
-#: A flat-table column spec: name -> (trailing shape, dtype, names of the flat parts).
-Spec = dict[str, tuple[tuple[int, ...], Any, tuple[str, ...]]]
-
-
-def column_specs(scenario: Any) -> tuple[Spec, Spec]:
-    """(input columns, output columns) of a sweep of ``scenario``: the 2×2 loop's fixed ones,
-    or a stack's, sized by its pose dimension d, features k and inputs m."""
-    if not isinstance(scenario, StackScenario):
-        return INPUT_COLUMNS, OUTPUT_COLUMNS
-    d, k, m = scenario.pose_dim, scenario.features, scenario.inputs
-    pose = ("x", "y", "theta") if d == 3 else ("x", "y", "z", "rx", "ry", "rz")
-    f64 = np.float64
-    inputs: Spec = {"index": ((), np.int64, ()), "initial_pose": ((d,), f64, pose)}
-    outputs: Spec = {
-        "final_pose": ((d,), f64, pose),
-        "final_s": ((k,), f64, tuple(str(i) for i in range(k))),
-        "final_error": ((), f64, ()),
-        "status_code": ((), np.uint8, ()),
-        "converged": ((), np.bool_, ()),
-        "convergence_time": ((), f64, ()),
-        "path_length": ((), f64, ()),
-        "min_range": ((), f64, ()),
-        "max_condition": ((), f64, ()),
-        "peak_u": ((m,), f64, tuple(str(i) for i in range(m))),
-        "steps_run": ((), np.int64, ()),
-        "end_time": ((), f64, ()),
-    }
-    return inputs, outputs
-
-
-def gain_names(scenario: Any, trail: tuple[int, ...]) -> list[str]:
-    """Flat column names of a gain of shape ``trail``: a stack's ``gain`` (scalar), ``gain_i``
-    (diagonal) or ``gain_i_j`` (matrix); the 2×2 loop's ``gain_k1``, ... (`GAIN_FLAT`)."""
-    if not isinstance(scenario, StackScenario):
-        return [f"gain_{p}" for p in GAIN_FLAT[trail]]
-    if trail == ():
-        return ["gain"]
-    if len(trail) == 1:
-        return [f"gain_{i}" for i in range(trail[0])]
-    return [f"gain_{i}_{j}" for i in range(trail[0]) for j in range(trail[1])]
-
-
-def scenario_from_dict(d: Any) -> Scenario | StackScenario:
-    """A `Scenario` or, for a dict with a ``stack``, a `StackScenario` (sweep metadata)."""
-    if isinstance(d, dict) and "stack" in d:
-        return StackScenario.from_dict(d)
-    return Scenario.from_dict(d)
-
-
-FORMAT = "evs.SweepResult"
-FORMAT_VERSION = 1
-
-#: Colours of the statuses in plots.
 STATUS_COLORS = {
     "converged": "tab:green",
     "not_converged": "tab:orange",
@@ -111,30 +44,27 @@ STATUS_COLORS = {
 }
 
 
-def _flat_names(name: str, trail: tuple[int, ...], parts: tuple[str, ...]) -> list[str]:
-    return [name] if not trail else [f"{name}_{p}" for p in parts]
-
-
 class SweepResult:
     """The outcome of `evs.sweep`: one row per trajectory, numpy columns.
 
+    The columns are the core's outcome schema (docs/outcomes.md, `evs._core.outcome_schema`).
     Inputs: ``index`` (trajectory number), ``initial_pose`` (n, 3), ``gain`` (n, 2) diagonal
-    or (n, 2, 2). Outputs: ``final_pose`` (n, 3), ``final_s`` (n, 2), ``final_error`` (n, 2)
-    (s − s*), ``status`` (n,) names from `evs.STATUSES` and ``status_code`` (n,) uint8 indexing
-    them, ``converged`` (n,) bool, ``convergence_time`` (n,) (NaN unless converged),
-    ``path_length``, ``min_range``, ``max_abs_bearing`` (n,), ``peak_abs_u`` (n, 2) (|u1|, |u2|),
-    ``samples`` (n,) samples simulated (0: the start itself was outside the domain),
-    ``end_time`` (n,).
+    or (n, 2, 2). Outputs: ``final_pose`` (n, 3), ``final_features`` (n, 2), ``final_error``
+    (n, 2) (s − s*), ``status`` (n,) names from `evs.STATUSES` and ``status_code`` (n,) uint8
+    indexing them, ``converged`` (n,) bool, ``convergence_time`` (n,) (NaN unless converged),
+    ``path_length``, ``min_range``, ``max_abs_bearing`` (n,), ``peak_input`` (n, 2)
+    (|u1|, |u2|), ``samples`` (n,) samples simulated (0: the start itself was outside the
+    domain), ``end_time`` (n,). The names of earlier versions (``final_s``, ``peak_abs_u``,
+    ``peak_u``, ``steps_run``) still read, with a DeprecationWarning.
 
     ``complete`` is False for an interrupted sweep: then the rows are the finished chunks,
     ``n_total`` the planned number. ``records`` maps a trajectory index to its decimated
     `Trajectory` for the indices passed as ``record=`` (kept in memory only, not saved).
 
-    A sweep of an `evs.StackScenario` has the stack's columns (`column_specs`): ``initial_pose``
-    and ``final_pose`` (n, d), ``gain`` (n,), (n, k) or (n, k, k), ``final_s`` (n, k),
-    ``final_error`` (n,) ‖s − s*‖₂, ``max_condition`` (n,) instead of ``max_abs_bearing``,
-    ``peak_u`` (n, m) instead of ``peak_abs_u``, ``steps_run`` instead of ``samples``
-    (docs/stacks.md).
+    A sweep of an `evs.StackScenario` has the same columns sized by the stack
+    (`column_specs`): ``initial_pose`` and ``final_pose`` (n, d), ``gain`` (n,), (n, k) or
+    (n, k, k), ``final_features`` and ``final_error`` (n, k), ``peak_input`` (n, m), and
+    ``max_condition`` (n,) instead of ``max_abs_bearing`` (docs/stacks.md).
     """
 
     def __init__(
@@ -149,7 +79,7 @@ class SweepResult:
         records: dict[int, Trajectory] | None = None,
     ) -> None:
         self.scenario = scenario
-        self.columns = dict(columns)
+        self.columns = Columns(columns)
         self.seed = seed
         self.complete = bool(complete)
         self.n_total = len(self) if n_total is None else int(n_total)
@@ -164,7 +94,7 @@ class SweepResult:
     def __getattr__(self, name: str) -> np.ndarray:
         cols = self.__dict__.get("columns")
         if cols is not None and name in cols:
-            col: np.ndarray = cols[name]
+            col: np.ndarray = cols[name]  # an old name warns
             return col
         raise AttributeError(f"SweepResult has no attribute or column {name!r}")
 
@@ -270,8 +200,6 @@ class SweepResult:
         verifying every file's checksum (`CheckpointError` naming a damaged file)."""
         path = Path(path)
         if path.is_dir():
-            from .checkpoint import load_checkpoint_dir
-
             return load_checkpoint_dir(path)
         return from_arrow(read_parquet(path), path)
 
@@ -584,285 +512,6 @@ def _axes(ax: Axes | None) -> Axes:
     return plt.figure().add_subplot()
 
 
-# -- Arrow / Parquet I/O, shared with the checkpoints --
-
-
-#: The whole-file checksum of every Parquet file evs writes (checkpoint chunks, results): a
-#: key-value entry of the footer whose value is this marker and the SHA-256, in hex, of the file
-#: with those 64 hex digits read as ``0`` (docs/sweep.md, "Integrity").
-CHECKSUM_KEY = "evs_sha256"
-CHECKSUM_MARKER = b"evs-sha256:"
-_HEX = 64
-_ZEROS = b"0" * _HEX
-
-
-def io_error(what: str, path: Any, exc: OSError) -> CheckpointIOError:
-    """``cannot WHAT PATH: [Errno N] STRERROR``, keeping the errno."""
-    return CheckpointIOError(
-        f"cannot {what} {str(path)!r}: [Errno {exc.errno}] {exc.strerror or exc}",
-        exc.errno,
-        exc.strerror,
-        exc.filename if exc.filename is not None else str(path),
-    )
-
-
-class DamagedFileError(CheckpointError):
-    """A Parquet file's bytes are not the ones evs wrote (checksum mismatch, truncated, not
-    Parquet): a resumed sweep recomputes such a chunk."""
-
-
-def write_parquet_atomic(table: pyarrow.Table, path: Path) -> None:
-    """Writes to a temporary file beside ``path``, with the whole-file checksum in its footer,
-    syncs it, renames it into place: a reader (or a resumed sweep after kill -9) sees the old
-    file, the new one, or none, never half; any later change of a byte is detected on reading.
-    """
-    import pyarrow.parquet as pq
-
-    # Dictionary-encoding float columns costs time for nothing; the status column gains.
-    dictionary = ["status"] if "status" in table.column_names else False
-
-    def write(f: Any) -> None:
-        with pq.ParquetWriter(f, table.schema, use_dictionary=dictionary) as w:
-            w.write_table(table)
-            w.add_key_value_metadata({CHECKSUM_KEY: (CHECKSUM_MARKER + _ZEROS).decode()})
-        f.flush()
-        size = f.tell()
-        at = _checksum_offset(f, size, path)
-        if at is None:  # pragma: no cover - the writer dropped the entry
-            raise CheckpointError(f"cannot write the checksum of {path}")
-        digest = _sha256(f, size, at)
-        f.seek(at)
-        f.write(digest.encode())
-        f.seek(size)
-
-    write_atomic(path, "w+b", write)
-
-
-def _checksum_offset(f: Any, size: int, path: Any) -> int | None:
-    """Where the 64 hex digits of the checksum start (from the footer), None if the footer
-    has no checksum entry; `DamagedFileError` if the file does not end as Parquet does."""
-    if size < 12:
-        raise DamagedFileError(
-            f"cannot read {path}: {size} bytes is too short for a Parquet file (damaged?)"
-        )
-    f.seek(size - 8)
-    tail: bytes = f.read(8)
-    footer_len = int.from_bytes(tail[:4], "little")
-    if tail[4:] != b"PAR1" or footer_len > size - 12:
-        raise DamagedFileError(
-            f"cannot read {path}: it does not end as a Parquet file does (damaged, truncated?)"
-        )
-    f.seek(size - 8 - footer_len)
-    footer: bytes = f.read(footer_len)
-    k = footer.rfind(CHECKSUM_MARKER)
-    if k < 0 or k + len(CHECKSUM_MARKER) + _HEX > footer_len:
-        return None
-    return size - 8 - footer_len + k + len(CHECKSUM_MARKER)
-
-
-def _sha256(f: Any, size: int, at: int) -> str:
-    """SHA-256 of the file's bytes with ``[at, at + 64)`` read as ``0`` digits."""
-    h = hashlib.sha256()
-    f.seek(0)
-    pos = 0
-    block = 1 << 20
-    while pos < size:
-        buf = f.read(min(block, size - pos))
-        if not buf:
-            break
-        lo, hi = max(at - pos, 0), min(at + _HEX - pos, len(buf))
-        if lo < hi:
-            buf = buf[:lo] + _ZEROS[: hi - lo] + buf[hi:]
-        h.update(buf)
-        pos += len(buf)
-    return h.hexdigest()
-
-
-def verify_checksum(path: Path) -> bool:
-    """True if ``path`` carries a whole-file checksum and matches it, False if it has none
-    (a file of an earlier version); `DamagedFileError` if it does not match or is no Parquet."""
-    try:
-        with open(path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            at = _checksum_offset(f, size, path)
-            if at is None:
-                return False
-            f.seek(at)
-            stored = f.read(_HEX)
-            actual = _sha256(f, size, at)
-    except FileNotFoundError:
-        raise
-    except OSError as exc:
-        raise io_error("read", path, exc) from exc
-    if stored != actual.encode():
-        raise DamagedFileError(
-            f"{path} is damaged: its SHA-256 is {actual}, not the {stored.decode(errors='replace')}"
-            " it was written with"
-        )
-    return True
-
-
-#: How `to_json` writes a non-finite float (standard JSON has no inf or NaN): ``{"$float": "inf"}``.
-_FLOAT_TAG = "$float"
-_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
-
-
-def _tag_non_finite(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return {_FLOAT_TAG: "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")}
-    if isinstance(obj, dict):
-        return {k: _tag_non_finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_tag_non_finite(v) for v in obj]
-    return obj
-
-
-def _untag_non_finite(d: dict[str, Any]) -> Any:
-    if len(d) == 1 and d.get(_FLOAT_TAG) in _NON_FINITE:
-        return _NON_FINITE[d[_FLOAT_TAG]]
-    return d
-
-
-def to_json(obj: Any, **kwargs: Any) -> str:
-    """Standard JSON (no ``Infinity``/``NaN`` literals): a non-finite float is written as
-    ``{"$float": "inf" | "-inf" | "nan"}``, which `from_json` reads back as the float."""
-    return json.dumps(_tag_non_finite(obj), allow_nan=False, **kwargs)
-
-
-def from_json(text: str | bytes) -> Any:
-    """The inverse of `to_json`; also reads the ``Infinity``/``NaN`` literals that earlier
-    versions wrote (``json.dumps``' default)."""
-    return json.loads(text, object_hook=_untag_non_finite)
-
-
-def write_atomic(path: Path, mode: str, write: Any) -> None:
-    """Writes ``path`` all or nothing: ``write(file)`` into a temporary sibling, fsync, rename.
-    A crash (kill -9 included) leaves either the old file or the new one, never a torn one.
-    An `OSError` (read-only or full file system, ...) is a `CheckpointIOError` naming ``path``.
-    """
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(tmp, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except CheckpointError:
-        raise
-    except OSError as exc:
-        raise io_error("write", path, exc) from exc
-    finally:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-
-
-def read_parquet(path: Path, checksum: bool | None = None) -> pyarrow.Table:
-    """The table in ``path``, after its whole-file checksum is verified. ``checksum=True``: a
-    file without one is damaged; None: a table whose evs metadata does not promise one is
-    accepted with a warning (written by an earlier version); False: not required."""
-    import pyarrow.parquet as pq
-
-    verified = verify_checksum(path)
-    if not verified and checksum:
-        raise DamagedFileError(f"{path} is damaged: its footer has no evs checksum")
-    try:
-        table = pq.read_table(path)
-    except FileNotFoundError:
-        raise
-    except Exception as exc:
-        if isinstance(exc, OSError) and exc.errno is not None:  # the system's, not Arrow's
-            raise io_error("read", path, exc) from exc
-        cls = CheckpointError if verified else DamagedFileError
-        raise cls(f"cannot read {path}: {exc}") from exc
-    if not verified and checksum is None:
-        try:
-            meta = (table.schema.metadata or {}).get(b"evs")
-        except Exception as exc:  # a damaged metadata key
-            raise DamagedFileError(f"{path} is damaged: {exc}") from exc
-        if meta is not None and b'"checksum"' in meta:
-            raise DamagedFileError(f"{path} is damaged: its footer has no evs checksum")
-        if meta is not None:  # else not an evs file at all: the caller says so
-            warnings.warn(
-                f"{path} has no checksum (written by an earlier evs): it cannot be verified;"
-                " save it again to add one",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-    return table
-
-
-def table_metadata(table: pyarrow.Table, path: Any = "table") -> dict[str, Any]:
-    meta = table.schema.metadata or {}
-    try:
-        d = from_json(meta[b"evs"])
-    except (KeyError, ValueError) as exc:
-        raise CheckpointError(f"{path} is not an evs sweep result (no evs metadata)") from exc
-    if not isinstance(d, dict):
-        raise CheckpointError(f"{path} is not an evs sweep result (bad evs metadata)")
-    if d.get("format") != FORMAT or d.get("version") != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{path} has format {d.get('format')!r} version {d.get('version')!r},"
-            f" expected {FORMAT!r} {FORMAT_VERSION}"
-        )
-    return d
-
-
-def columns_from_arrow(
-    table: pyarrow.Table, path: Any = "table", scenario: Any = None
-) -> dict[str, np.ndarray]:
-    """The numpy columns of a table written by `SweepResult.to_arrow` (of a sweep of
-    ``scenario``: a `StackScenario` has its own columns; None: the 2×2 loop's)."""
-    import pyarrow as pa
-
-    names = set(table.column_names)
-
-    def col(name: str) -> np.ndarray:
-        if name not in names:
-            raise CheckpointError(f"{path} lacks column {name!r}")
-        arr: np.ndarray = table.column(name).to_numpy()
-        return arr
-
-    out: dict[str, np.ndarray] = {}
-    inputs, outputs = column_specs(scenario)
-    for name, (trail, dtype, parts) in {**inputs, **outputs}.items():
-        if name == "status_code":
-            status = table.column("status") if "status" in names else None
-            if status is None:
-                raise CheckpointError(f"{path} lacks column 'status'")
-            import pyarrow.compute as pc
-
-            # By name, not by dictionary order: a table rewritten by another tool still loads.
-            status = status.combine_chunks()
-            if pa.types.is_dictionary(status.type):
-                status = status.cast(pa.string())
-            codes = pc.index_in(status, value_set=pa.array(list(STATUSES)))
-            if codes.null_count:
-                raise CheckpointError(f"{path} has a status that is not one of {list(STATUSES)}")
-            out[name] = codes.to_numpy(zero_copy_only=False).astype(np.uint8)
-            continue
-        flat = [col(f) for f in _flat_names(name, trail, parts)]
-        arr = np.stack(flat, axis=1) if trail else flat[0]
-        out[name] = np.ascontiguousarray(arr, dtype=dtype)
-    if isinstance(scenario, StackScenario):
-        k = scenario.features
-        trails: list[tuple[int, ...]] = [(), (k,), (k, k)]
-    else:
-        trails = list(GAIN_FLAT)
-    for trail in trails:
-        flat_names = gain_names(scenario, trail)
-        if flat_names[0] in names:
-            out["gain"] = np.ascontiguousarray(
-                np.stack([col(p) for p in flat_names], axis=1).reshape((-1, *trail)),
-                dtype=np.float64,
-            )
-            break
-    else:
-        raise CheckpointError(f"{path} lacks the gain columns")
-    return out
-
-
 def from_arrow(table: pyarrow.Table, path: Any = "table") -> SweepResult:
     meta = table_metadata(table, path)
     try:
@@ -879,4 +528,33 @@ def from_arrow(table: pyarrow.Table, path: Any = "table") -> SweepResult:
     )
 
 
-__all__ = ["STATUSES", "SweepResult"]
+def load_checkpoint_dir(path: Path) -> SweepResult:
+    """A `SweepResult` of the chunks in a checkpoint directory (``complete`` if all are there)."""
+    manifest = read_manifest(path)
+    desc = manifest["sweep"]
+    ck = Checkpoint(path, manifest)
+    if not ck.checksums:
+        warnings.warn(
+            f"checkpoint {str(path)!r} was written by an earlier evs without checksums: its"
+            " chunks cannot be verified",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    scenario = ck.scenario
+    chunks = dict(ck.finished())
+    order = sorted(chunks)
+    if order:
+        cols = {k: np.concatenate([chunks[i][k] for i in order]) for k in chunks[order[0]]}
+    else:
+        cols = empty_columns(0, desc["gain_shape"], scenario)
+    return SweepResult(
+        scenario,
+        cols,
+        seed=desc.get("seed"),
+        complete=len(order) == len(ck.ranges),
+        n_total=int(desc["n"]),
+        inputs={"initial_poses": desc.get("initial_poses"), "gains": desc.get("gains")},
+    )
+
+
+__all__ = ["STATUSES", "SweepResult", "column_specs", "gain_names", "verify_checksum"]

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from . import _core
+from ._schema import Layout
 from ._validate import as_float, as_gain, as_vector, check_keys
 from .errors import InvalidParameterError
 from .realism import (
@@ -213,6 +214,52 @@ class Scenario:
         """Number of RK4 steps, round(duration / dt)."""
         return int(self._core_scenario.steps)
 
+    # -- what a sweep needs of its scenario (the stack's `StackScenario` has the same) --
+
+    @property
+    def _layout(self) -> Layout:
+        """The labels of this loop's columns (evs._schema)."""
+        return BEARING_RANGE_LAYOUT
+
+    def _default_gain(self) -> np.ndarray:
+        """The scenario's gain as a sweep row: its diagonal (2,) if K is diagonal, else K."""
+        g = self.gain_matrix
+        return np.diag(g).copy() if g[0, 1] == 0 and g[1, 0] == 0 else g
+
+    def _sampled_gains(self, rows: np.ndarray, sampler: Any) -> np.ndarray:
+        """A gain sampler's (N, 2) rows as this loop takes them: as drawn."""
+        return rows
+
+    def _sampled_gain_shape(self, sampler: Any) -> tuple[int, ...]:
+        return (2,)
+
+    def _check_recording(self, every: int) -> None:
+        _core.check_recording(self._core_scenario, every)
+
+    def _run_batch(
+        self,
+        poses: np.ndarray,
+        gains: np.ndarray | None,
+        workers: int | None,
+        cancel: Any,
+        seed: int,
+        first_index: int,
+    ) -> dict[str, np.ndarray]:
+        """The batch engine's columns for these rows (the schema's outcome columns). Row j is
+        trajectory first_index + j: errors name it by that index, and a realistic loop draws
+        its noise from the stream (seed, that index); the ideal loop has none."""
+        cols = _core.batch_simulate(
+            self._core_scenario,
+            poses,
+            gains,
+            workers=workers,
+            cancel=cancel,
+            realism=self.realism,
+            seed=seed if self.realism is not None else 0,  # the ideal loop takes any seed
+            first_index=first_index,
+        )
+        return cast(dict[str, np.ndarray], cols)
+
     def replace(self, **changes: Any) -> Scenario:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -251,3 +298,12 @@ class Scenario:
             if d.get(part.key) is not None:
                 d[part.key] = part.from_dict(d[part.key])
         return cls(**d)
+
+
+BEARING_RANGE_LAYOUT = Layout(
+    loop="bearing_range",
+    pose=("x", "y", "theta"),
+    features=("gamma", "delta"),
+    inputs=("u1", "u2"),
+    gains=(((2,), ("k1", "k2")), ((2, 2), ("00", "01", "10", "11"))),
+)

@@ -12,11 +12,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
 
 from . import _core
+from ._schema import Layout, renamed
 from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError, OutOfDomainError, ShapeError
 
@@ -636,6 +637,60 @@ class StackScenario:
     def pose_dim(self) -> int:
         return self.stack.pose_dim
 
+    # -- what a sweep needs of its scenario (the 2×2 `Scenario` has the same) --
+
+    @property
+    def _layout(self) -> Layout:
+        """The labels of this stack's columns (evs._schema): pose coordinates by name, features
+        and inputs by index."""
+        k, m = self.features, self.inputs
+        pose = ("x", "y", "theta") if self.pose_dim == 3 else ("x", "y", "z", "rx", "ry", "rz")
+        idx = tuple(str(i) for i in range(k))
+        return Layout(
+            loop="stack",
+            pose=pose,
+            features=idx,
+            inputs=tuple(str(i) for i in range(m)),
+            gains=(((), ()), ((k,), idx), ((k, k), tuple(f"{i}_{j}" for i in idx for j in idx))),
+        )
+
+    def _default_gain(self) -> np.ndarray:
+        """The scenario's gain as a sweep row, as given: scalar, diagonal or matrix."""
+        return np.asarray(self.gain, dtype=np.float64)
+
+    def _sampled_gains(self, rows: np.ndarray, sampler: Any) -> np.ndarray:
+        """A gain sampler's (N, 2) rows as a stack takes them: an isotropic sampler (no k2)
+        gives scalar gains, K = k I."""
+        if getattr(sampler, "k2", None) is None:
+            return np.ascontiguousarray(rows[:, 0])
+        return rows
+
+    def _sampled_gain_shape(self, sampler: Any) -> tuple[int, ...]:
+        return () if getattr(sampler, "k2", None) is None else (2,)
+
+    def _check_recording(self, every: int) -> None:
+        _core.stack_check_recording(self._core_scenario, every)
+
+    def _run_batch(
+        self,
+        poses: np.ndarray,
+        gains: np.ndarray | None,
+        workers: int | None,
+        cancel: Any,
+        seed: int,
+        first_index: int,
+    ) -> dict[str, np.ndarray]:
+        """The batch engine's columns for these rows (the schema's outcome columns)."""
+        cols = _core.stack_batch_simulate(
+            self._core_scenario,
+            poses,
+            gains,
+            workers=workers,
+            cancel=cancel,
+            first_index=first_index,
+        )
+        return cast(dict[str, np.ndarray], cols)
+
     @property
     def steps(self) -> int:
         """Number of RK4 steps, round(duration / dt)."""
@@ -778,10 +833,13 @@ class StackTrajectory:
     One row per recorded sample: ``t`` (n,), ``pose`` (n, d) world pose vectors, ``s`` (n, k)
     features, ``u`` (n, m) inputs applied at that sample, ``condition`` (n,) cond(J). Outcome:
     ``status`` (one of `evs.STATUSES`), ``converged``, ``convergence_time`` (NaN unless
-    converged), ``final_error`` (‖s − s*‖₂ at the end), ``path_length`` (world path of the
-    body origin), ``min_range`` (smallest landmark distance), ``max_condition``, ``peak_u`` (m,)
-    (max |u_i|), ``steps_run``. If a camera lost its landmark, the history ends at the last
-    valid sample (no NaN rows).
+    converged), ``final_pose``, ``final_features`` and ``final_error`` (s − s*, (k,)) at the
+    end, ``path_length`` (world path of the body origin), ``min_range`` (smallest landmark
+    distance), ``max_condition``, ``peak_input`` (m,) (max |u_i|), ``samples`` (valid samples
+    simulated): the outcome schema's names (docs/outcomes.md). If a camera lost its landmark,
+    the history ends at the last valid sample (no NaN rows). The plot methods are those of
+    `evs.Trajectory`: ``plot_inputs``, ``plot_features``, ``plot_path``, each drawing on
+    ``ax`` (a new figure's if None) and returning it.
     """
 
     scenario: StackScenario
@@ -793,14 +851,32 @@ class StackTrajectory:
     status: str
     converged: bool
     convergence_time: float
-    final_error: float
+    final_error: np.ndarray
     path_length: float
     min_range: float
     max_condition: float
-    steps_run: int
+    samples: int
     final_pose: np.ndarray
-    final_s: np.ndarray
-    peak_u: np.ndarray
+    final_features: np.ndarray
+    peak_input: np.ndarray
+
+    @property
+    def final_s(self) -> np.ndarray:
+        """Deprecated: `final_features`."""
+        renamed("final_s", "final_features")
+        return self.final_features
+
+    @property
+    def peak_u(self) -> np.ndarray:
+        """Deprecated: `peak_input`."""
+        renamed("peak_u", "peak_input")
+        return self.peak_input
+
+    @property
+    def steps_run(self) -> int:
+        """Deprecated: ``samples − 1``, the index of the last valid sample."""
+        renamed("steps_run", "samples")
+        return max(self.samples - 1, 0)
 
     @property
     def error(self) -> np.ndarray:
@@ -818,7 +894,7 @@ class StackTrajectory:
     def __repr__(self) -> str:
         return (
             f"StackTrajectory(samples={len(self)}, t_end={self.t[-1]:g}, status={self.status!r}, "
-            f"final_error={self.final_error:.3g})"
+            f"final_error={np.linalg.norm(self.final_error):.3g})"
         )
 
     # -- plots (matplotlib imported lazily) --
@@ -836,6 +912,11 @@ class StackTrajectory:
         return ax
 
     def plot_controls(self, ax: Axes | None = None) -> Axes:
+        """Deprecated: `plot_inputs`."""
+        renamed("plot_controls", "plot_inputs")
+        return self.plot_inputs(ax)
+
+    def plot_inputs(self, ax: Axes | None = None) -> Axes:
         """The inputs u against time."""
         ax = _axes(ax)
         for j, name in enumerate(self.scenario.stack.robot.input_names):
@@ -912,7 +993,7 @@ def simulate_stack(scenario: StackScenario, every: int = 1) -> StackTrajectory:
     d: dict[str, Any] = dict(_core.stack_simulate(scenario._core_scenario, every))
     d["status"] = STATUSES[d["status"]]
     d["converged"] = bool(d["converged"])
-    d["steps_run"] = int(d["steps_run"])
+    d["samples"] = int(d["samples"])
     return StackTrajectory(scenario=scenario, **d)
 
 

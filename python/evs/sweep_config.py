@@ -13,6 +13,7 @@ from ._validate import check_keys
 from .errors import EvsError, InvalidParameterError
 from .realism import PARTS, Barrier
 from .scenario import Scenario
+from .stack import StackScenario
 
 #: The tables of the real loop (docs/realism.md), one per part of `Scenario`.
 REALISM_TABLES = tuple(cls.key for cls in PARTS)
@@ -153,8 +154,6 @@ def parse(doc: dict[str, Any]) -> SweepConfig:
 def _stack_scenario(doc: dict[str, Any]) -> Any:
     """The `StackScenario` of a ``[stack]`` table (with its ``[[stack.sensors]]``); the 2×2
     loop's tables do not apply to it."""
-    from .stack import StackScenario
-
     clash = [t for t in ("scenario", *REALISM_TABLES, "barrier") if t in doc]
     if clash:
         raise InvalidParameterError(

@@ -8,15 +8,15 @@ from typing import TYPE_CHECKING, overload
 import numpy as np
 
 from . import _core
+from ._schema import renamed
 from .errors import InvalidParameterError, OutOfDomainError
 from .realism import U64_MAX, as_int
 from .scenario import Scenario
+from .stack import StackScenario, StackTrajectory, simulate_stack
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
-
-    from .stack import StackScenario, StackTrajectory
 
 #: The paper's Figure 5 scales the bearing to pixels with a 5 mm lens and 120 px/mm.
 PAPER_FOCAL_MM = 5.0
@@ -50,9 +50,16 @@ class Trajectory:
     path_length: float
     min_range: float
     max_abs_bearing: float
-    peak_abs_u: np.ndarray
+    peak_input: np.ndarray
+    samples: int
     measured: np.ndarray | None = None
     target_path: np.ndarray | None = None
+
+    @property
+    def peak_abs_u(self) -> np.ndarray:
+        """Deprecated: `peak_input`."""
+        renamed("peak_abs_u", "peak_input")
+        return self.peak_input
 
     @property
     def error(self) -> np.ndarray:
@@ -68,8 +75,14 @@ class Trajectory:
         return np.asarray(self.pose[-1])
 
     @property
-    def final_s(self) -> np.ndarray:
+    def final_features(self) -> np.ndarray:
         return np.asarray(self.s[-1])
+
+    @property
+    def final_s(self) -> np.ndarray:
+        """Deprecated: `final_features`."""
+        renamed("final_s", "final_features")
+        return self.final_features
 
     @property
     def final_error(self) -> np.ndarray:
@@ -81,7 +94,7 @@ class Trajectory:
     def __repr__(self) -> str:
         return (
             f"Trajectory(samples={len(self)}, t_end={self.t[-1]:g}, status={self.status!r}, "
-            f"final_s={np.array2string(self.final_s, precision=6)})"
+            f"final_features={np.array2string(self.final_features, precision=6)})"
         )
 
     def _pixel_scale(self, focal_mm: float | None, pixels_per_mm: float | None) -> float:
@@ -220,7 +233,23 @@ class Trajectory:
         ax.grid(True, alpha=0.3)
         return ax
 
-    def plot_features(self) -> Figure:
+    def plot_features(self, ax: Axes | None = None) -> Axes:
+        """The features γ and δ against time, with their goals (dashed), as on every
+        trajectory; `plot_image_feature` shows γ in pixels, `plot_distance` δ alone."""
+        ax = _axes(ax)
+        for j, name in enumerate((r"$\gamma$", r"$\delta$ (m)")):
+            (line,) = ax.plot(self.t, self.s[:, j], label=name)
+            ax.axhline(self.scenario.desired[j], ls="--", lw=0.8, c=line.get_color())
+        ax.set(title="Features (dashed: s*)", xlabel="t (s)")
+        ax.legend(fontsize="small")
+        ax.grid(True, alpha=0.3)
+        return ax
+
+    def plot_path(self, ax: Axes | None = None) -> Axes:
+        """The robot's path in the world, as on every trajectory (`plot_world_path`)."""
+        return self.plot_world_path(ax)
+
+    def plot_figure5(self) -> Figure:
         """The paper's Figure 5: control inputs, image feature (pixels), distance."""
         import matplotlib.pyplot as plt
 
@@ -241,7 +270,7 @@ class Trajectory:
 
     def plot(self) -> tuple[Figure, Figure]:
         """Both of the paper's figures."""
-        return self.plot_features(), self.plot_paths()
+        return self.plot_figure5(), self.plot_paths()
 
 
 def _axes(ax: Axes | None) -> Axes:
@@ -287,8 +316,6 @@ def simulate(
     For an `evs.StackScenario` (a general stack, docs/stacks.md) it returns an
     `evs.StackTrajectory`; ``seed`` and ``index`` are ignored (the stack loop is ideal).
     """
-    from .stack import StackScenario, simulate_stack
-
     if isinstance(scenario, StackScenario):  # a general stack (docs/stacks.md): the ideal loop
         return simulate_stack(scenario, every)
     if not isinstance(scenario, Scenario):

@@ -20,6 +20,10 @@
 )]
 #![cfg_attr(
     feature = "std",
+    doc = "| [`outcome`] | the outcome schema: every loop's fields, shapes, units | issue 11 |"
+)]
+#![cfg_attr(
+    feature = "std",
     doc = "| [`batch`] | the vectorized, parallel batch engine | |"
 )]
 #![cfg_attr(
@@ -106,6 +110,8 @@ pub mod jacobian;
 pub mod landmark;
 #[cfg(feature = "std")]
 pub mod lanes;
+#[cfg(feature = "std")]
+pub mod outcome;
 #[cfg(feature = "std")]
 pub mod realism;
 pub mod safe;

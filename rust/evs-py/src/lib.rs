@@ -623,8 +623,9 @@ fn simulate<'py>(
     d.set_item("path_length", o.path_length)?;
     d.set_item("min_range", o.min_range)?;
     d.set_item("max_abs_bearing", o.max_abs_bearing)?;
+    d.set_item("samples", o.samples)?;
     d.set_item(
-        "peak_abs_u",
+        "peak_input",
         PyArray1::from_slice(py, o.peak_input.as_slice()),
     )?;
     Ok(d)
@@ -1051,7 +1052,7 @@ fn outcome_columns<'py>(
         )?,
     )?;
     d.set_item(
-        "final_s",
+        "final_features",
         rows_out(py, col2(&|o| [o.final_features[0], o.final_features[1]]), 2)?,
     )?;
     d.set_item(
@@ -1059,7 +1060,7 @@ fn outcome_columns<'py>(
         rows_out(py, col2(&|o| [o.final_error[0], o.final_error[1]]), 2)?,
     )?;
     d.set_item(
-        "status",
+        "status_code",
         PyArray1::from_vec(
             py,
             outcomes.iter().map(|o| o.status as u8).collect::<Vec<u8>>(),
@@ -1089,7 +1090,7 @@ fn outcome_columns<'py>(
         PyArray1::from_vec(py, col(&|o| o.max_abs_bearing)),
     )?;
     d.set_item(
-        "peak_abs_u",
+        "peak_input",
         rows_out(py, col2(&|o| [o.peak_input[0], o.peak_input[1]]), 2)?,
     )?;
     d.set_item(
@@ -1102,12 +1103,32 @@ fn outcome_columns<'py>(
                 .collect::<Vec<i64>>(),
         ),
     )?;
-    // Time of the last simulated sample (0 for a start outside the domain).
     d.set_item(
         "end_time",
-        PyArray1::from_vec(py, col(&|o| o.samples.saturating_sub(1) as f64 * dt)),
+        PyArray1::from_vec(py, col(&|o| evs_core::outcome::end_time(o.samples, dt))),
     )?;
     Ok(d)
+}
+
+/// The outcome schema (`evs_core::outcome::OUTCOME_FIELDS`): one dict per column of a sweep,
+/// in table order, with its `name`, `role` (input / outcome), `shape` (scalar, pose, feature,
+/// input, gain), numpy `dtype`, `unit`, the `loops` that report it and a `description`.
+#[pyfunction]
+fn outcome_schema(py: Python<'_>) -> PyResult<Vec<Bound<'_, PyDict>>> {
+    evs_core::outcome::OUTCOME_FIELDS
+        .iter()
+        .map(|f| {
+            let d = PyDict::new(py);
+            d.set_item("name", f.name)?;
+            d.set_item("role", f.role.name())?;
+            d.set_item("shape", f.shape.name())?;
+            d.set_item("dtype", f.dtype.name())?;
+            d.set_item("unit", f.unit)?;
+            d.set_item("loops", f.loops.names().to_vec())?;
+            d.set_item("description", f.description)?;
+            Ok(d)
+        })
+        .collect()
 }
 
 /// The vector instruction set the batch kernel uses on this machine.
@@ -1129,6 +1150,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(check_pose_rows, m)?)?;
     m.add_function(wrap_pyfunction!(check_gain_rows, m)?)?;
     m.add_function(wrap_pyfunction!(simd_target, m)?)?;
+    m.add_function(wrap_pyfunction!(outcome_schema, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map_inverse, m)?)?;
     m.add_function(wrap_pyfunction!(feature_jacobian, m)?)?;

@@ -489,14 +489,14 @@ fn stack_simulate<'py>(
     out.set_item("status", o.status as u8)?;
     out.set_item("converged", o.converged)?;
     out.set_item("convergence_time", o.convergence_time)?;
-    out.set_item("final_error", norm(&o.final_error))?;
+    out.set_item("samples", o.samples)?;
     out.set_item("path_length", o.path_length)?;
     out.set_item("min_range", o.min_range)?;
     out.set_item("max_condition", o.max_condition)?;
-    out.set_item("steps_run", o.samples.saturating_sub(1))?;
     out.set_item("final_pose", o.final_pose.into_pyarray(py))?;
-    out.set_item("final_s", o.final_features.into_pyarray(py))?;
-    out.set_item("peak_u", o.peak_input.into_pyarray(py))?;
+    out.set_item("final_features", o.final_features.into_pyarray(py))?;
+    out.set_item("final_error", o.final_error.into_pyarray(py))?;
+    out.set_item("peak_input", o.peak_input.into_pyarray(py))?;
     Ok(out)
 }
 
@@ -546,7 +546,7 @@ fn stack_batch_simulate<'py>(
     let outcomes = py
         .detach(|| simulate_stack_batch(sc, pose_slice, gain_sel, &opts))
         .map_err(PyEvsErr)?;
-    stack_columns(py, &outcomes, d, k, m)
+    stack_columns(py, &outcomes, sc.dt, d, k, m)
 }
 
 /// [`super::check_pose_rows`] for a `StackScenario`.
@@ -604,6 +604,7 @@ fn check_actuation(space: &str, actuation: PyReadonlyArray2<'_, f64>) -> PyResul
 fn stack_columns<'py>(
     py: Python<'py>,
     outcomes: &[StackOutcome],
+    dt: f64,
     d: usize,
     k: usize,
     m: usize,
@@ -614,13 +615,13 @@ fn stack_columns<'py>(
     };
     let out = PyDict::new(py);
     out.set_item("final_pose", rows_out(py, flat(&|o| &o.final_pose), d)?)?;
-    out.set_item("final_s", rows_out(py, flat(&|o| &o.final_features), k)?)?;
     out.set_item(
-        "final_error",
-        col(&|o| norm(&o.final_error)).into_pyarray(py),
+        "final_features",
+        rows_out(py, flat(&|o| &o.final_features), k)?,
     )?;
+    out.set_item("final_error", rows_out(py, flat(&|o| &o.final_error), k)?)?;
     out.set_item(
-        "status",
+        "status_code",
         outcomes
             .iter()
             .map(|o| o.status as u8)
@@ -642,14 +643,18 @@ fn stack_columns<'py>(
     out.set_item("path_length", col(&|o| o.path_length).into_pyarray(py))?;
     out.set_item("min_range", col(&|o| o.min_range).into_pyarray(py))?;
     out.set_item("max_condition", col(&|o| o.max_condition).into_pyarray(py))?;
-    out.set_item("peak_u", rows_out(py, flat(&|o| &o.peak_input), m)?)?;
+    out.set_item("peak_input", rows_out(py, flat(&|o| &o.peak_input), m)?)?;
     out.set_item(
-        "steps_run",
+        "samples",
         outcomes
             .iter()
-            .map(|o| o.samples.saturating_sub(1) as i64)
+            .map(|o| o.samples as i64)
             .collect::<Vec<i64>>()
             .into_pyarray(py),
+    )?;
+    out.set_item(
+        "end_time",
+        col(&|o| evs_core::outcome::end_time(o.samples, dt)).into_pyarray(py),
     )?;
     Ok(out)
 }
@@ -663,8 +668,4 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(stack_batch_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(check_actuation, m)?)?;
     Ok(())
-}
-
-fn norm(v: &[f64]) -> f64 {
-    v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
