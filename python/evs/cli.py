@@ -77,9 +77,9 @@ def _sweep(args: argparse.Namespace) -> int:
     import warnings
 
     from . import sweep_config
+    from ._files import to_json
     from ._sweep import sweep
     from .errors import EvsError, InvalidParameterError
-    from ._files import to_json
 
     cfg = sweep_config.load(args.config)
     if args.n is not None:

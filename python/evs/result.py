@@ -269,8 +269,6 @@ class SweepResult:
         (``color="convergence_time"``; runs that did not converge in grey), with the target
         and the goal circle. A `PoseGrid` sweep with one heading is drawn as an image; other
         sweeps as points, an evenly strided subset above ``max_points`` rows."""
-        import matplotlib.patches as mpatches
-
         if color not in ("status", "convergence_time"):
             raise InvalidParameterError(
                 f"invalid color = {color!r}: must be 'status' or 'convergence_time'"
@@ -278,49 +276,14 @@ class SweepResult:
         ax = _axes(ax)
         if not self._plot_basin_grid(ax, color):
             self._plot_basin_scatter(ax, color, max_points)
-        if isinstance(self.scenario, StackScenario):
-            return self._finish_stack_basin(ax)
-        tx, ty = self.scenario.target
-        ax.plot(tx, ty, "r*", ms=12, label="target")
-        ax.add_patch(
-            mpatches.Circle(
-                (tx, ty),
-                self.scenario.desired[1],
-                fill=False,
-                ls="--",
-                ec="k",
-                label=r"$\delta = \delta^*$",
-            )
-        )
-        ax.set(title="Basin of convergence (initial positions)", xlabel="x (m)", ylabel="y (m)")
+        title = self.scenario._draw_goal(ax)
+        ax.set(title=f"Basin of convergence ({title})", xlabel="x (m)", ylabel="y (m)")
         ax.set_aspect("equal", adjustable="datalim")
         legend = ax.legend(loc="upper right", fontsize="small")
         for h in legend.legend_handles:
             if h is not None and hasattr(
                 h, "set_sizes"
             ):  # scatter handles: legible whatever the marker size
-                h.set_sizes([25.0])
-        return ax
-
-    def _finish_stack_basin(self, ax: Axes) -> Axes:
-        """A stack's basin: its landmarks and the desired pose (if given); a spatial stack's
-        starts are drawn projected on the x–y plane."""
-        sc = self.scenario
-        assert isinstance(sc, StackScenario)
-        lm = np.array(sc.stack.landmarks)
-        ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
-        if sc.desired_pose is not None:
-            ax.plot(
-                sc.desired_pose[0], sc.desired_pose[1], "kx", ms=10, mew=2, label="desired pose"
-            )
-        title = "Basin of convergence (initial positions" + (
-            ")" if sc.stack.space == "planar" else ", x–y projection)"
-        )
-        ax.set(title=title, xlabel="x (m)", ylabel="y (m)")
-        ax.set_aspect("equal", adjustable="datalim")
-        legend = ax.legend(loc="upper right", fontsize="small")
-        for h in legend.legend_handles:
-            if h is not None and hasattr(h, "set_sizes"):
                 h.set_sizes([25.0])
         return ax
 

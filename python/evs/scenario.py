@@ -233,6 +233,24 @@ class Scenario:
     def _sampled_gain_shape(self, sampler: Any) -> tuple[int, ...]:
         return (2,)
 
+    def _draw_goal(self, ax: Any) -> str:
+        """Draws the target and the goal circle on a basin plot; returns what its starts are."""
+        import matplotlib.patches as mpatches
+
+        tx, ty = self.target
+        ax.plot(tx, ty, "r*", ms=12, label="target")
+        ax.add_patch(
+            mpatches.Circle(
+                (tx, ty),
+                self.desired[1],
+                fill=False,
+                ls="--",
+                ec="k",
+                label=r"$\delta = \delta^*$",
+            )
+        )
+        return "initial positions"
+
     def _check_recording(self, every: int) -> None:
         _core.check_recording(self._core_scenario, every)
 

@@ -668,6 +668,17 @@ class StackScenario:
     def _sampled_gain_shape(self, sampler: Any) -> tuple[int, ...]:
         return () if getattr(sampler, "k2", None) is None else (2,)
 
+    def _draw_goal(self, ax: Any) -> str:
+        """Draws the landmarks and the desired pose (if given) on a basin plot; returns what its
+        starts are (a spatial stack's are projected on the x–y plane)."""
+        lm = np.array(self.stack.landmarks)
+        ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
+        if self.desired_pose is not None:
+            ax.plot(
+                self.desired_pose[0], self.desired_pose[1], "kx", ms=10, mew=2, label="desired pose"
+            )
+        return "initial positions" + ("" if self.stack.space == "planar" else ", x–y projection")
+
     def _check_recording(self, every: int) -> None:
         _core.stack_check_recording(self._core_scenario, every)
 
