@@ -347,11 +347,11 @@ def test_bad_input_names_the_value() -> None:
     [
         (dict(min_range=-1), r"^invalid barrier\.min_range = -1\.0: must be finite and >= 0"),
         (dict(min_range=math.inf), r"^invalid barrier\.min_range = inf"),
-        (dict(min_range=math.nan), r"^invalid barrier\.min_range = nan"),
+        (dict(min_range=math.nan), r"^invalid barrier\.min_range = NaN"),
         (dict(fov=0.0), r"^invalid barrier\.fov = 0\.0: must lie in \(0, π\)"),
         (dict(fov=math.pi), r"^invalid barrier\.fov = 3\.14159"),
         (dict(fov=-1), r"^invalid barrier\.fov = -1\.0"),
-        (dict(fov=math.nan), r"^invalid barrier\.fov = nan"),
+        (dict(fov=math.nan), r"^invalid barrier\.fov = NaN"),
         (dict(fov=1.0, min_range=-1e-300), r"^invalid barrier\.min_range = -1e-300"),
     ],
 )

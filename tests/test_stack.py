@@ -516,7 +516,7 @@ PLANAR = Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(0)])
         (
             lambda: Stack(Robot.free_flyer(), [(6.0, 3.0, 0.0)], [Bearing(0)]),
             InvalidParameterError,
-            r"sensors\[0\].*bearing.*free_flyer",
+            r"^invalid sensors\[0\] = sensor 0 \(bearing\): not defined on a spatial robot",
         ),
         (
             lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [ImagePoint(0)]),
@@ -556,9 +556,17 @@ PLANAR = Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(0)])
             InvalidParameterError,
             "free_flyer robot is spatial",
         ),
-        (lambda: Bearing(0, focal_length=0.0), InvalidParameterError, "focal_length"),
+        (
+            lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0, focal_length=0.0)]),
+            InvalidParameterError,
+            r"^invalid sensors\[0\]\.focal_length = 0\.0: must be finite and > 0",
+        ),
         (lambda: Bearing(-1), InvalidParameterError, "landmark = -1"),
-        (lambda: ImagePoint(0, fov=4.0), InvalidParameterError, "fov"),
+        (
+            lambda: Stack(Robot.free_flyer(), [(0.0, 0.0, 3.0)], [ImagePoint(0, fov=4.0)]),
+            InvalidParameterError,
+            r"^invalid sensors\[0\]\.fov = 4\.0: must be a full angle in \(0, π\)",
+        ),
         (lambda: PLANAR.measure((0.0, 0.0)), ShapeError, r"pose has shape \(2,\), expected \(3,\)"),
         (
             lambda: PLANAR.measure((0.0, 0.0, math.pi)),

@@ -25,6 +25,7 @@ __all__ = [
     "__version__",
     "batch_simulate",
     "check_actuation",
+    "check_barrier",
     "check_gain_rows",
     "check_pose_rows",
     "check_recording",
@@ -37,6 +38,7 @@ __all__ = [
     "landmark_jacobian",
     "landmark_map",
     "outcome_schema",
+    "robot_actuation",
     "simd_target",
     "simulate",
     "stack_batch_simulate",
@@ -228,6 +230,13 @@ def check_gain_rows(
     positive definite (the core's one criterion), as `gains[first_index + i]`, and how many
     are. `gains` as the scenario's batch function takes them."""
 
+def check_barrier(fov: float | None = None, min_range: float | None = None) -> None:
+    """Raises what the core's `SafeSet::from_fov` raises for this field of view and minimum
+    range (None: the defaults)."""
+
+def robot_actuation(name: str) -> tuple[str, _Array]:
+    """A named robot's space ("planar" / "spatial") and actuation matrix M (twist_dim × m)."""
+
 def outcome_schema() -> list[dict[str, Any]]:
     """The columns of a sweep (the core's outcome schema), in table order: dicts with name,
     role, shape, dtype, unit, loops and description."""
@@ -237,12 +246,13 @@ def simd_target() -> str:
 
 @final
 class Realism:
-    """Real sensors, calibration, digital timing, actuator limits and target motion of a loop."""
+    """Real sensors, calibration, digital timing, actuator limits and target motion of a loop.
+    ``dt`` None: the parts alone, validated but bound to no plant step (no scenario takes it)."""
 
     def __new__(
         cls,
         *,
-        dt: float,
+        dt: float | None = None,
         focal_mm: float = 5.0,
         pixels_per_mm: float = 120.0,
         pixel_noise: float = 0.0,
@@ -279,6 +289,8 @@ class Realism:
         baseline_size_noise: float = 0.0,
         baseline_interaction: str = "current",
     ) -> Realism: ...
+    def target_positions(self, t: _Array, target: tuple[float, float]) -> _Array:
+        """p_w(t), (n, 2), of a target whose position at t = 0 is ``target``."""
 
 # -- general stacks (issue 5, docs/stacks.md; the public API is evs.Stack, evs.StackScenario) --
 

@@ -25,10 +25,6 @@ from .errors import InvalidParameterError
 U64_MAX = 2**64 - 1
 U32_MAX = 2**32 - 1
 
-#: Where validating a part alone needs a plant step, any valid one does: only
-#: `Timing.control_period` depends on dt, and that is checked against the scenario's.
-_ANY_DT = 1.0
-
 
 def _bool(name: str, value: Any) -> bool:
     if not isinstance(value, (bool, np.bool_)):
@@ -52,9 +48,10 @@ def as_int(name: str, value: Any, lo: int, hi: int) -> int:
     return int(value)
 
 
-def _check_in_core(**kwargs: Any) -> None:
-    """Let the core validate these `_core.Realism` arguments (it raises the evs errors)."""
-    _core.Realism(**{"dt": _ANY_DT, **kwargs})
+def _check_in_core(**kwargs: Any) -> _core.Realism:
+    """The core's realism of these parts alone, bound to no plant step: the core validates them
+    (it raises the evs errors, naming the field)."""
+    return _core.Realism(**kwargs)
 
 
 class _Part:
@@ -263,11 +260,7 @@ class Timing(_Part):
         set_ = object.__setattr__
         set_(self, "control_period", _optional_float("timing.control_period", self.control_period))
         set_(self, "latency", as_int("timing.latency", self.latency, 0, U64_MAX))
-        if self.control_period is not None:
-            # A period is its own whole multiple: this checks only that it is finite and > 0.
-            _core.Realism(
-                dt=self.control_period, control_period=self.control_period, latency=self.latency
-            )
+        _check_in_core(**self.core_kwargs())
 
     def core_kwargs(self) -> dict[str, Any]:
         return dict(control_period=self.control_period, latency=self.latency)
@@ -359,23 +352,13 @@ class TargetMotion(_Part):
         set_(self, "feedforward", _bool("target_motion.feedforward", self.feedforward))
         _check_in_core(**self.core_kwargs())
 
-    def _center(self, target: Any) -> np.ndarray:
-        if self.center is not None:
-            return np.asarray(self.center, dtype=np.float64)
-        return np.asarray(target, dtype=np.float64) - self.radius * np.array(
-            [math.cos(self.phase), math.sin(self.phase)]
-        )
-
     def position(self, t: Any, target: Any) -> np.ndarray:
-        """p_w(t), (n, 2) for times t (n,), given the scenario's target (the start)."""
-        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-        p0 = np.asarray(target, dtype=np.float64)
-        if self.kind == "linear":
-            return p0 + np.outer(t, self.velocity)
-        if self.kind == "circular":
-            a = self.rate * t + self.phase
-            return self._center(target) + self.radius * np.column_stack([np.cos(a), np.sin(a)])
-        return np.tile(p0, (len(t), 1))
+        """p_w(t), (n, 2) for times t (n,), given the scenario's target (the start), by the
+        core's `TargetMotion::position`."""
+        t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=np.float64)))
+        x, y = as_vector("target", target, 2)
+        positions: np.ndarray = _check_in_core(**self.core_kwargs()).target_positions(t, (x, y))
+        return positions
 
     def initial_position(self, target: Any) -> tuple[float, float]:
         """p_w(0): the scenario's target, except for a circle with an explicit centre."""
@@ -489,20 +472,9 @@ class Barrier(_Part):
         set_ = object.__setattr__
         set_(self, "fov", _optional_float("barrier.fov", self.fov))
         set_(self, "min_range", _optional_float("barrier.min_range", self.min_range))
-        # The core's criteria (`SafeSet::from_fov`), checked here so the message names the
-        # field as given; the goal s* is checked against Ω by the Scenario that uses it.
-        if self.fov is not None and not 0.0 < self.fov < math.pi:
-            raise InvalidParameterError(
-                f"invalid barrier.fov = {self.fov!r}: "
-                "must lie in (0, π) rad (None: no bearing bound)"
-            )
-        if self.min_range is not None and not (
-            math.isfinite(self.min_range) and self.min_range >= 0.0
-        ):
-            raise InvalidParameterError(
-                f"invalid barrier.min_range = {self.min_range!r}: "
-                "must be finite and >= 0 (None: the scenario's min_range)"
-            )
+        # The core's safe set (`SafeSet::from_fov`); the goal s* is checked against Ω by the
+        # Scenario that uses it.
+        _core.check_barrier(self.fov, self.min_range)
 
     def resolve(self, camera: Camera | None, min_range: float) -> tuple[float | None, float]:
         """(fov, min_range) with the defaults filled in from the scenario."""

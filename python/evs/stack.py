@@ -32,21 +32,14 @@ STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 _POINT_DIM = {"planar": 2, "spatial": 3}
 _TWIST_DIM = {"planar": 3, "spatial": 6}
 
-#: The named robots: their space, their actuation matrix M (twist (ω, v) ← u) and input names.
-_NAMED_ROBOTS: dict[str, tuple[str, tuple[tuple[float, ...], ...], tuple[str, ...]]] = {
-    "unicycle": ("planar", ((0.0, 1.0), (1.0, 0.0), (0.0, 0.0)), ("v", "ω")),
-    "omnidirectional": (
-        "planar",
-        tuple(tuple(float(i == j) for j in range(3)) for i in range(3)),
-        ("ω", "v_x", "v_y"),
-    ),
-    "free_flyer": (
-        "spatial",
-        tuple(tuple(float(i == j) for j in range(6)) for i in range(6)),
-        ("ω_x", "ω_y", "ω_z", "v_x", "v_y", "v_z"),
-    ),
+#: The named robots' input names; their space and actuation matrix M (twist (ω, v) ← u) are
+#: the core's (`_core.robot_actuation`).
+_INPUT_NAMES: dict[str, tuple[str, ...]] = {
+    "unicycle": ("v", "ω"),
+    "omnidirectional": ("ω", "v_x", "v_y"),
+    "free_flyer": ("ω_x", "ω_y", "ω_z", "v_x", "v_y", "v_z"),
 }
-ROBOTS = (*_NAMED_ROBOTS, "custom")
+ROBOTS = (*_INPUT_NAMES, "custom")
 
 
 def _space(value: Any, name: str = "space") -> str:
@@ -102,7 +95,7 @@ class Robot:
                 f"invalid robot = {self.name!r}: must be one of {list(ROBOTS)}"
             )
         if self.name != "custom":
-            own = _NAMED_ROBOTS[self.name][0]
+            own = _core.robot_actuation(self.name)[0]
             if self.actuation is not None:
                 raise InvalidParameterError(
                     f"invalid actuation for the {self.name} robot: only a 'custom' robot takes "
@@ -156,8 +149,9 @@ class Robot:
     @property
     def matrix(self) -> np.ndarray:
         """M, (twist_dim, m)."""
-        src = self.actuation if self.name == "custom" else _NAMED_ROBOTS[self.name][1]
-        return np.array(src, dtype=np.float64)
+        if self.name != "custom":
+            return np.array(_core.robot_actuation(self.name)[1])
+        return np.array(self.actuation, dtype=np.float64)
 
     @property
     def inputs(self) -> int:
@@ -167,7 +161,7 @@ class Robot:
     def input_names(self) -> tuple[str, ...]:
         if self.name == "custom":
             return tuple(f"u_{i + 1}" for i in range(self.inputs))
-        return _NAMED_ROBOTS[self.name][2]
+        return _INPUT_NAMES[self.name]
 
     def to_dict(self) -> dict[str, Any]:
         if self.name != "custom":
@@ -217,20 +211,13 @@ class _Sensor:
                     f"invalid {self.model}.mount = {self.mount!r}: must be finite"
                 )
             set_(self, "mount", tuple(float(v) for v in m))
+        # Conversions only: the domains (focal length > 0, a field of view in (0, π), the
+        # landmark index, the robot's space) are the core's, checked when the `Stack` is built,
+        # whose message names the sensor (``sensors[2].focal_length``).
         if hasattr(self, "focal_length"):
-            f = as_float(f"{self.model}.focal_length", self.focal_length)
-            if not (math.isfinite(f) and f > 0):
-                raise InvalidParameterError(
-                    f"invalid {self.model}.focal_length = {f!r}: must be finite and > 0"
-                )
-            set_(self, "focal_length", f)
+            set_(self, "focal_length", as_float(f"{self.model}.focal_length", self.focal_length))
         if getattr(self, "fov", None) is not None:
-            fov = as_float(f"{self.model}.fov", self.fov)
-            if not 0 < fov < math.pi:
-                raise InvalidParameterError(
-                    f"invalid {self.model}.fov = {fov!r}: must be a full angle in (0, π) rad"
-                )
-            set_(self, "fov", fov)
+            set_(self, "fov", as_float(f"{self.model}.fov", self.fov))
 
     def to_dict(self) -> dict[str, Any]:
         """``{"model": ..., "landmark": ..., ...}``; None fields left out (TOML has no null)."""
@@ -386,17 +373,6 @@ class Stack:
             )
         sensors = tuple(sensor_from_dict(s, f"sensors[{i}]") for i, s in enumerate(sensors))
         for i, s in enumerate(sensors):
-            if s.landmark >= len(lm):
-                raise InvalidParameterError(
-                    f"invalid sensors[{i}].landmark = {s.landmark}: the stack has {len(lm)} "
-                    f"landmark(s) (indices 0..{len(lm) - 1})"
-                )
-            if space not in s.spaces:
-                raise InvalidParameterError(
-                    f"invalid sensors[{i}] = {type(s).__name__}: a {s.model} sensor works on a "
-                    f"{' or '.join(s.spaces)} robot, "
-                    f"not on the {space} {robot.name} robot"
-                )
             if s.mount is not None and len(s.mount) != _TWIST_DIM[space]:
                 raise ShapeError(
                     f"sensors[{i}].mount has {len(s.mount)} values, expected "

@@ -19,6 +19,14 @@ pub enum EvsError {
         value: String,
         reason: String,
     },
+    /// A field of one entry of a list is outside its domain: `name` is its path, such as
+    /// `sensors[2].focal_length`.
+    #[error("invalid {name} = {value}: {reason}")]
+    InvalidField {
+        name: String,
+        value: String,
+        reason: String,
+    },
     /// Rows of a batch input are outside their domain: the first, `name[row]` (its index in
     /// the whole input), and how many of the `rows` are.
     #[error("invalid {name}[{row}] = {value}: {reason} ({bad} of {rows} rows are refused)")]
@@ -51,6 +59,19 @@ impl EvsError {
     pub fn invalid(name: &'static str, value: impl ShowValue, reason: impl Into<String>) -> Self {
         EvsError::InvalidParameter {
             name,
+            value: value.show(),
+            reason: reason.into(),
+        }
+    }
+
+    /// [`EvsError::InvalidField`]: `name` is the field's path (`sensors[2].fov`).
+    pub fn invalid_field(
+        name: impl Into<String>,
+        value: impl ShowValue,
+        reason: impl Into<String>,
+    ) -> Self {
+        EvsError::InvalidField {
+            name: name.into(),
             value: value.show(),
             reason: reason.into(),
         }

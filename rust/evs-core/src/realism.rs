@@ -118,13 +118,7 @@ pub struct Timing {
 impl Timing {
     /// From a controller period (s): a whole number of plant steps `dt`, at least one.
     pub fn from_period(period: f64, dt: f64, latency: usize) -> Result<Timing> {
-        if !(period.is_finite() && period > 0.0) {
-            return Err(EvsError::invalid(
-                "timing.control_period",
-                period,
-                "must be finite and > 0",
-            ));
-        }
+        Timing::check_period(period)?;
         positive("dt", dt)?;
         let m = (period / dt).round();
         if m < 1.0 || (m * dt - period).abs() > 1e-9 * period.max(dt) {
@@ -138,6 +132,20 @@ impl Timing {
             steps_per_sample: m as usize,
             latency,
         })
+    }
+}
+
+impl Timing {
+    /// The checks of a controller period that need no plant step: finite and `> 0`.
+    pub fn check_period(period: f64) -> Result<()> {
+        if !(period.is_finite() && period > 0.0) {
+            return Err(EvsError::invalid(
+                "timing.control_period",
+                period,
+                "must be finite and > 0",
+            ));
+        }
+        Ok(())
     }
 }
 

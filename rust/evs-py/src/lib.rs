@@ -28,9 +28,9 @@ impl From<EvsError> for PyEvsErr {
 impl From<PyEvsErr> for PyErr {
     fn from(PyEvsErr(e): PyEvsErr) -> PyErr {
         let class = match &e {
-            EvsError::InvalidParameter { .. } | EvsError::InvalidRows { .. } => {
-                "InvalidParameterError"
-            }
+            EvsError::InvalidParameter { .. }
+            | EvsError::InvalidField { .. }
+            | EvsError::InvalidRows { .. } => "InvalidParameterError",
             EvsError::Shape { .. } => "ShapeError",
             EvsError::OutOfDomain(_) => "OutOfDomainError",
             EvsError::Cancelled => "CancelledError",
@@ -357,16 +357,18 @@ impl PyBarrierLaw {
 #[pyclass(name = "Realism", module = "evs._core", frozen)]
 struct PyRealism {
     real: evs_core::realism::Realism,
-    /// The plant step the timing was built for; it must be the scenario's.
-    dt: f64,
+    /// The plant step the timing was built for; it must be the scenario's. None: the parts
+    /// alone, validated but bound to no plant step (the Python realism classes check
+    /// themselves so), which no scenario accepts.
+    dt: Option<f64>,
 }
 
 impl PyRealism {
     fn for_scenario(&self, sc: &Scenario) -> EvsResult<evs_core::realism::Realism> {
-        if self.dt != sc.dt {
+        if self.dt != Some(sc.dt) {
             return Err(EvsError::invalid(
                 "realism.dt",
-                self.dt,
+                self.dt.unwrap_or(f64::NAN),
                 format!("must equal the scenario's dt = {:?}", sc.dt),
             )
             .into());
@@ -378,7 +380,7 @@ impl PyRealism {
 #[pymethods]
 impl PyRealism {
     #[new]
-    #[pyo3(signature = (*, dt, focal_mm = 5.0, pixels_per_mm = 120.0, pixel_noise = 0.0,
+    #[pyo3(signature = (*, dt = None, focal_mm = 5.0, pixels_per_mm = 120.0, pixel_noise = 0.0,
         quantize = false, fov = None, camera_offset = (0.0, 0.0), speed_of_sound = 343.0,
         ring_radius = 0.0, transducers = 0, beam_width = 25f64.to_radians(), range_noise = 0.0,
         range_resolution = 0.0, max_range = f64::INFINITY, est_focal_mm = None,
@@ -391,7 +393,7 @@ impl PyRealism {
         baseline_interaction = "current"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        dt: f64,
+        dt: Option<f64>,
         focal_mm: f64,
         pixels_per_mm: f64,
         pixel_noise: f64,
@@ -497,14 +499,21 @@ impl PyRealism {
                 .into());
             }
         };
-        let timing = match control_period {
-            Some(period) => Some(Timing::from_period(period, dt, latency)?),
-            None => Some(Timing {
-                steps_per_sample: 1,
-                latency,
-            }),
+        if let Some(dt) = dt {
+            evs_core::error::positive("dt", dt)?;
+        }
+        let timing = match (control_period, dt) {
+            (Some(period), Some(dt)) => Some(Timing::from_period(period, dt, latency)?),
+            (period, _) => {
+                if let Some(period) = period {
+                    Timing::check_period(period)?;
+                }
+                Some(Timing {
+                    steps_per_sample: 1,
+                    latency,
+                })
+            }
         };
-        evs_core::error::positive("dt", dt)?;
         let real = Realism {
             camera: Camera {
                 focal_mm,
@@ -538,6 +547,36 @@ impl PyRealism {
         real.validate()?;
         Ok(PyRealism { real, dt })
     }
+
+    /// The target's world positions `p_w(t)` (n, 2) at times `t` (n,) by the core's
+    /// `TargetMotion::position`, for a scenario whose target (its position at `t = 0`, or the
+    /// point a circle with an explicit centre starts from) is `target`.
+    fn target_positions<'py>(
+        &self,
+        py: Python<'py>,
+        t: PyReadonlyArray1<'py, f64>,
+        target: (f64, f64),
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let p0 = Point2::new(target.0, target.1);
+        let t = t.as_slice()?;
+        let flat: Vec<f64> = t
+            .iter()
+            .flat_map(|&t| {
+                let p = self.real.target.position(t, &p0);
+                [p.x, p.y]
+            })
+            .collect();
+        rows_out(py, flat, 2)
+    }
+}
+
+/// Refuses a barrier's safe set as the core builds it (`SafeSet::from_fov`): a field of view
+/// outside `(0, π)`, a minimum range below 0 or not finite; `None` fields are the defaults.
+#[pyfunction]
+#[pyo3(signature = (fov = None, min_range = None))]
+fn check_barrier(fov: Option<f64>, min_range: Option<f64>) -> PyResult<()> {
+    SafeSet::from_fov(fov, 1.0, min_range.unwrap_or(0.0)).map_err(PyEvsErr)?;
+    Ok(())
 }
 
 /// `Ok` when [`simulate`] can record every `every`-th step of `sc`: at most
@@ -1151,6 +1190,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(check_gain_rows, m)?)?;
     m.add_function(wrap_pyfunction!(simd_target, m)?)?;
     m.add_function(wrap_pyfunction!(outcome_schema, m)?)?;
+    m.add_function(wrap_pyfunction!(check_barrier, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map, m)?)?;
     m.add_function(wrap_pyfunction!(feature_map_inverse, m)?)?;
     m.add_function(wrap_pyfunction!(feature_jacobian, m)?)?;

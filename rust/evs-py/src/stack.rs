@@ -82,9 +82,9 @@ fn matrix_out<'py>(py: Python<'py>, m: &DMatrix<f64>) -> PyResult<Bound<'py, PyA
 }
 
 fn bad_sensor(i: usize, key: &str, value: impl std::fmt::Debug, reason: &str) -> PyEvsErr {
-    PyEvsErr(EvsError::invalid(
-        "sensor",
-        format!("sensors[{i}].{key} = {value:?}"),
+    PyEvsErr(EvsError::invalid_field(
+        format!("sensors[{i}].{key}"),
+        format!("{value:?}"),
         reason.to_string(),
     ))
 }
@@ -592,6 +592,29 @@ fn stack_scenario<'a, 'py>(
     })
 }
 
+/// A named robot of the core: its space (`"planar"` / `"spatial"`) and its actuation matrix
+/// `M` (twist_dim × m), the one `Stack` uses.
+#[pyfunction]
+fn robot_actuation<'py>(
+    py: Python<'py>,
+    name: &str,
+) -> PyResult<(&'static str, Bound<'py, PyArray2<f64>>)> {
+    let robot = match name {
+        "unicycle" => Robot::unicycle(),
+        "omnidirectional" => Robot::omnidirectional(),
+        "free_flyer" => Robot::free_flyer(),
+        other => {
+            return Err(PyEvsErr(EvsError::invalid(
+                "robot",
+                other,
+                "must be \"unicycle\", \"omnidirectional\" or \"free_flyer\"",
+            ))
+            .into());
+        }
+    };
+    Ok((robot.space().name(), matrix_out(py, robot.actuation())?))
+}
+
 /// Validates a custom robot's actuation matrix `M` in `space` as `Robot.custom` of the core
 /// does (shape, finite, full column rank).
 #[pyfunction]
@@ -667,5 +690,6 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(stack_check_recording, m)?)?;
     m.add_function(wrap_pyfunction!(stack_batch_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(check_actuation, m)?)?;
+    m.add_function(wrap_pyfunction!(robot_actuation, m)?)?;
     Ok(())
 }

@@ -193,13 +193,16 @@ impl Sensor {
     /// Checks the sensor as entry `index` of a stack on `space` with `landmarks` landmarks.
     pub(crate) fn validate(&self, index: usize, space: Space, landmarks: usize) -> Result<()> {
         let name = self.model.name();
+        let field = |key: &str| format!("sensors[{index}].{key}");
         if self.landmark >= landmarks {
-            return Err(EvsError::invalid(
-                "sensors",
-                format!("sensor {index} ({name}) on landmark {}", self.landmark),
+            return Err(EvsError::invalid_field(
+                field("landmark"),
+                self.landmark,
                 format!(
-                    "the stack has {landmarks} landmark(s) (indices 0..{})",
-                    landmarks.saturating_sub(1)
+                    "the stack has {landmarks} landmark(s) (indices 0..{}) (sensor {index}, \
+                     {name}, on landmark {})",
+                    landmarks.saturating_sub(1),
+                    self.landmark
                 ),
             ));
         }
@@ -209,8 +212,8 @@ impl Sensor {
             } else {
                 "bearing is SE(2)-only; use image_point"
             };
-            return Err(EvsError::invalid(
-                "sensors",
+            return Err(EvsError::invalid_field(
+                format!("sensors[{index}]"),
                 format!("sensor {index} ({name})"),
                 format!("not defined on a {} robot: {hint}", space.name()),
             ));
@@ -218,31 +221,31 @@ impl Sensor {
         if let Some(f) = self.model.focal_length()
             && !(f.is_finite() && f > 0.0)
         {
-            return Err(EvsError::invalid(
-                "sensors",
-                format!("sensor {index} ({name}) focal_length = {f:?}"),
-                "must be finite and > 0",
+            return Err(EvsError::invalid_field(
+                field("focal_length"),
+                f,
+                format!("must be finite and > 0 (sensor {index}, {name})"),
             ));
         }
         if let Some(fov) = self.fov {
             if !self.model.is_camera() {
-                return Err(EvsError::invalid(
-                    "sensors",
-                    format!("sensor {index} (range) fov = {fov:?}"),
-                    "a range sensor has no field of view",
+                return Err(EvsError::invalid_field(
+                    field("fov"),
+                    fov,
+                    format!("a range sensor has no field of view (sensor {index}, range)"),
                 ));
             }
             if !(fov > 0.0 && fov < std::f64::consts::PI) {
-                return Err(EvsError::invalid(
-                    "sensors",
-                    format!("sensor {index} ({name}) fov = {fov:?}"),
-                    "must be a full angle in (0, π) rad",
+                return Err(EvsError::invalid_field(
+                    field("fov"),
+                    fov,
+                    format!("must be a full angle in (0, π) rad (sensor {index}, {name})"),
                 ));
             }
         }
         if !self.mount.frame.is_finite() {
-            return Err(EvsError::invalid(
-                "sensors",
+            return Err(EvsError::invalid_field(
+                field("mount"),
                 format!("sensor {index} ({name}) mount"),
                 "is not finite (its rotation vector overflows)",
             ));
@@ -250,8 +253,8 @@ impl Sensor {
         if let Some(s) = self.mount.space
             && s != space
         {
-            return Err(EvsError::invalid(
-                "sensors",
+            return Err(EvsError::invalid_field(
+                field("mount"),
                 format!("sensor {index} ({name}) mount"),
                 format!("is a {} mount on a {} robot", s.name(), space.name()),
             ));
@@ -449,17 +452,18 @@ mod tests {
         assert!(
             matches!(
                 e,
-                EvsError::InvalidParameter {
-                    name: "sensors",
-                    ..
-                }
+                EvsError::InvalidField { ref name, .. } if name == "sensors[0].landmark"
             ) && e.to_string().contains("indices 0..1"),
             "{e}"
         );
         let e = Sensor::new(SensorModel::Bearing { focal_length: -1.0 }, 0)
             .validate(0, Space::Planar, 1)
             .unwrap_err();
-        assert!(e.to_string().contains("focal_length = -1.0"), "{e}");
+        assert!(
+            e.to_string()
+                .starts_with("invalid sensors[0].focal_length = -1.0: must be finite and > 0"),
+            "{e}"
+        );
         assert!(
             Sensor::new(
                 SensorModel::Bearing {
@@ -535,10 +539,7 @@ mod tests {
         assert!(
             matches!(
                 &e,
-                EvsError::InvalidParameter {
-                    name: "sensors",
-                    ..
-                }
+                EvsError::InvalidField { name, .. } if name == "sensors[2].mount"
             ) && e.to_string().contains("sensor 2 (range) mount"),
             "{e}"
         );

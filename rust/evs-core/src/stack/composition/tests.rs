@@ -239,11 +239,10 @@ fn bad_stacks_are_refused() {
     assert!(
         matches!(
             &e,
-            EvsError::InvalidParameter {
-                name: "sensors",
-                ..
-            }
-        ) && e.to_string().contains("sensor 1 (range) on landmark 1"),
+            EvsError::InvalidField { name, .. } if name == "sensors[1].landmark"
+        ) && e
+            .to_string()
+            .starts_with("invalid sensors[1].landmark = 1: the stack has 1"),
         "{e}"
     );
     assert!(
