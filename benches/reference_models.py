@@ -26,9 +26,10 @@ numerical failure (a non-finite body point, control or state).
 
 Gains are rows of K: (N, 2) for K = diag(k1, k2), or (N, 2, 2) full matrices.
 
-Outcome columns (dict of numpy arrays, one row per trajectory): ``final_pose`` (N,3), ``final_features``
-(N,2), ``final_error`` (N,2) = s − s*, ``converged``, ``convergence_time`` (start of the last
-stretch with ‖s − s*‖ < tolerance lasting to the end; NaN unless converged), ``path_length``,
+Outcome columns (dict of numpy arrays, one row per trajectory): ``final_pose`` (N,3),
+``final_features`` (N,2), ``final_error`` (N,2) = s − s*, ``converged``, ``convergence_time``
+(start of the last stretch with ‖s − s*‖ < tolerance lasting to the end; NaN unless converged),
+``path_length``,
 ``min_range``, ``max_abs_bearing``, ``peak_input`` (N,2), ``status`` (int8 codes `STATUSES`),
 ``samples`` (samples simulated; 0 if the start itself is outside the domain, and then the
 feature metrics are NaN).
