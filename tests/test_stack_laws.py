@@ -108,7 +108,7 @@ def test_adaptive_gain_sweeps_with_the_scenario_gain_only() -> None:
     assert np.isnan(res.columns["gain"]).all()
     for i in range(2):
         tr = evs.simulate(sc.replace(initial_pose=poses[i]))
-        np.testing.assert_array_equal(res.columns["final_s"][i], tr.final_s)
+        np.testing.assert_array_equal(res.columns["final_features"][i], tr.final_features)
     with pytest.raises(evs.InvalidParameterError, match=r"adaptive.*fixed per sweep"):
         evs.sweep(sc, initial_poses=poses, gains=np.array([1.0, 2.0]), progress=False)
 
@@ -219,9 +219,9 @@ def test_the_2x2_scenario_is_its_stack_to_round_off() -> None:
     # The 2×2 Trajectory a stack run is turned into (what a scenario that runs as its stack
     # returns) has the 2×2 engine's outcome fields.
     c = _from_stack(TWO, b)
-    for name in ("landmark", "peak_abs_u", "target_path"):
+    for name in ("landmark", "peak_input", "target_path"):
         np.testing.assert_allclose(getattr(c, name), getattr(a, name), rtol=0, atol=1e-9)
-    for name in ("path_length", "min_range", "max_abs_bearing", "convergence_time"):
+    for name in ("path_length", "min_range", "max_abs_bearing", "convergence_time", "samples"):
         assert getattr(c, name) == pytest.approx(getattr(a, name), abs=1e-9), name
 
 
@@ -245,7 +245,7 @@ def test_goal_interactions_on_the_2x2_scenario_follow_the_closed_form_j(at: str)
     # The landmark history is the target in the body frame.
     np.testing.assert_allclose(np.hypot(*tr.landmark.T), tr.s[:, 1], rtol=1e-12)
     res = evs.sweep(sc, initial_poses=np.array([TWO.initial_pose]), progress=False)
-    np.testing.assert_array_equal(res.columns["final_s"][0], tr.final_s)
+    np.testing.assert_array_equal(res.columns["final_features"][0], tr.final_features)
 
 
 def test_adaptive_gain_on_the_2x2_scenario() -> None:

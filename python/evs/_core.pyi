@@ -26,6 +26,7 @@ __all__ = [
     "__version__",
     "batch_simulate",
     "check_actuation",
+    "check_barrier",
     "check_gain_rows",
     "check_pose_rows",
     "check_recording",
@@ -37,6 +38,8 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_jacobian",
     "landmark_map",
+    "outcome_schema",
+    "robot_actuation",
     "simd_target",
     "simulate",
     "stack_batch_simulate",
@@ -129,7 +132,8 @@ class _Simulation(TypedDict):
     path_length: float
     min_range: float
     max_abs_bearing: float
-    peak_abs_u: _Array
+    peak_input: _Array
+    samples: int
     measured: NotRequired[_Array]
     target_path: NotRequired[_Array]
 
@@ -187,15 +191,15 @@ class CancelToken:
 
 class _Batch(TypedDict):
     final_pose: _Array
-    final_s: _Array
+    final_features: _Array
     final_error: _Array
-    status: NDArray[np.uint8]
+    status_code: NDArray[np.uint8]
     converged: NDArray[np.bool_]
     convergence_time: _Array
     path_length: _Array
     min_range: _Array
     max_abs_bearing: _Array
-    peak_abs_u: _Array
+    peak_input: _Array
     samples: NDArray[np.int64]
     end_time: _Array
 
@@ -227,17 +231,29 @@ def check_gain_rows(
     positive definite (the core's one criterion), as `gains[first_index + i]`, and how many
     are. `gains` as the scenario's batch function takes them."""
 
+def check_barrier(fov: float | None = None, min_range: float | None = None) -> None:
+    """Raises what the core's `SafeSet::from_fov` raises for this field of view and minimum
+    range (None: the defaults)."""
+
+def robot_actuation(name: str) -> tuple[str, _Array]:
+    """A named robot's space ("planar" / "spatial") and actuation matrix M (twist_dim × m)."""
+
+def outcome_schema() -> list[dict[str, Any]]:
+    """The columns of a sweep (the core's outcome schema), in table order: dicts with name,
+    role, shape, dtype, unit, loops and description."""
+
 def simd_target() -> str:
     """The vector instruction set the batch kernel dispatches to on this machine."""
 
 @final
 class Realism:
-    """Real sensors, calibration, digital timing, actuator limits and target motion of a loop."""
+    """Real sensors, calibration, digital timing, actuator limits and target motion of a loop.
+    ``dt`` None: the parts alone, validated but bound to no plant step (no scenario takes it)."""
 
     def __new__(
         cls,
         *,
-        dt: float,
+        dt: float | None = None,
         focal_mm: float = 5.0,
         pixels_per_mm: float = 120.0,
         pixel_noise: float = 0.0,
@@ -274,6 +290,8 @@ class Realism:
         baseline_size_noise: float = 0.0,
         baseline_interaction: str = "current",
     ) -> Realism: ...
+    def target_positions(self, t: _Array, target: tuple[float, float]) -> _Array:
+        """p_w(t), (n, 2), of a target whose position at t = 0 is ``target``."""
 
 # -- general stacks (issue 5, docs/stacks.md; the public API is evs.Stack, evs.StackScenario) --
 
@@ -355,14 +373,14 @@ class _StackSimulation(TypedDict):
     status: int
     converged: bool
     convergence_time: float
-    final_error: float
+    final_error: _Array
     path_length: float
     min_range: float
     max_condition: float
-    steps_run: int
+    samples: int
     final_pose: _Array
-    final_s: _Array
-    peak_u: _Array
+    final_features: _Array
+    peak_input: _Array
 
 def stack_check_recording(scenario: StackScenario, every: int) -> None:
     """Raises what `stack_simulate(scenario, every)` would raise for the size of its history."""
@@ -374,16 +392,17 @@ def stack_simulate(scenario: StackScenario, every: int = 1) -> _StackSimulation:
 
 class _StackBatch(TypedDict):
     final_pose: _Array
-    final_s: _Array
+    final_features: _Array
     final_error: _Array
-    status: NDArray[np.uint8]
+    status_code: NDArray[np.uint8]
     converged: NDArray[np.bool_]
     convergence_time: _Array
     path_length: _Array
     min_range: _Array
     max_condition: _Array
-    peak_u: _Array
-    steps_run: NDArray[np.int64]
+    peak_input: _Array
+    samples: NDArray[np.int64]
+    end_time: _Array
 
 def stack_batch_simulate(
     scenario: StackScenario,

@@ -12,11 +12,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
 
 from . import _core
+from ._schema import Layout, renamed
 from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError, OutOfDomainError, ShapeError
 from .laws import AdaptiveGain
@@ -33,21 +34,14 @@ STATUSES: tuple[str, ...] = tuple(_core.STATUS_NAMES)
 _POINT_DIM = {"planar": 2, "spatial": 3}
 _TWIST_DIM = {"planar": 3, "spatial": 6}
 
-#: The named robots: their space, their actuation matrix M (twist (ω, v) ← u) and input names.
-_NAMED_ROBOTS: dict[str, tuple[str, tuple[tuple[float, ...], ...], tuple[str, ...]]] = {
-    "unicycle": ("planar", ((0.0, 1.0), (1.0, 0.0), (0.0, 0.0)), ("v", "ω")),
-    "omnidirectional": (
-        "planar",
-        tuple(tuple(float(i == j) for j in range(3)) for i in range(3)),
-        ("ω", "v_x", "v_y"),
-    ),
-    "free_flyer": (
-        "spatial",
-        tuple(tuple(float(i == j) for j in range(6)) for i in range(6)),
-        ("ω_x", "ω_y", "ω_z", "v_x", "v_y", "v_z"),
-    ),
+#: The named robots' input names; their space and actuation matrix M (twist (ω, v) ← u) are
+#: the core's (`_core.robot_actuation`).
+_INPUT_NAMES: dict[str, tuple[str, ...]] = {
+    "unicycle": ("v", "ω"),
+    "omnidirectional": ("ω", "v_x", "v_y"),
+    "free_flyer": ("ω_x", "ω_y", "ω_z", "v_x", "v_y", "v_z"),
 }
-ROBOTS = (*_NAMED_ROBOTS, "custom")
+ROBOTS = (*_INPUT_NAMES, "custom")
 
 
 def _space(value: Any, name: str = "space") -> str:
@@ -103,7 +97,7 @@ class Robot:
                 f"invalid robot = {self.name!r}: must be one of {list(ROBOTS)}"
             )
         if self.name != "custom":
-            own = _NAMED_ROBOTS[self.name][0]
+            own = _core.robot_actuation(self.name)[0]
             if self.actuation is not None:
                 raise InvalidParameterError(
                     f"invalid actuation for the {self.name} robot: only a 'custom' robot takes "
@@ -157,8 +151,9 @@ class Robot:
     @property
     def matrix(self) -> np.ndarray:
         """M, (twist_dim, m)."""
-        src = self.actuation if self.name == "custom" else _NAMED_ROBOTS[self.name][1]
-        return np.array(src, dtype=np.float64)
+        if self.name != "custom":
+            return np.array(_core.robot_actuation(self.name)[1])
+        return np.array(self.actuation, dtype=np.float64)
 
     @property
     def inputs(self) -> int:
@@ -168,7 +163,7 @@ class Robot:
     def input_names(self) -> tuple[str, ...]:
         if self.name == "custom":
             return tuple(f"u_{i + 1}" for i in range(self.inputs))
-        return _NAMED_ROBOTS[self.name][2]
+        return _INPUT_NAMES[self.name]
 
     def to_dict(self) -> dict[str, Any]:
         if self.name != "custom":
@@ -218,20 +213,13 @@ class _Sensor:
                     f"invalid {self.model}.mount = {self.mount!r}: must be finite"
                 )
             set_(self, "mount", tuple(float(v) for v in m))
+        # Conversions only: the domains (focal length > 0, a field of view in (0, π), the
+        # landmark index, the robot's space) are the core's, checked when the `Stack` is built,
+        # whose message names the sensor (``sensors[2].focal_length``).
         if hasattr(self, "focal_length"):
-            f = as_float(f"{self.model}.focal_length", self.focal_length)
-            if not (math.isfinite(f) and f > 0):
-                raise InvalidParameterError(
-                    f"invalid {self.model}.focal_length = {f!r}: must be finite and > 0"
-                )
-            set_(self, "focal_length", f)
+            set_(self, "focal_length", as_float(f"{self.model}.focal_length", self.focal_length))
         if getattr(self, "fov", None) is not None:
-            fov = as_float(f"{self.model}.fov", self.fov)
-            if not 0 < fov < math.pi:
-                raise InvalidParameterError(
-                    f"invalid {self.model}.fov = {fov!r}: must be a full angle in (0, π) rad"
-                )
-            set_(self, "fov", fov)
+            set_(self, "fov", as_float(f"{self.model}.fov", self.fov))
 
     def to_dict(self) -> dict[str, Any]:
         """``{"model": ..., "landmark": ..., ...}``; None fields left out (TOML has no null)."""
@@ -387,17 +375,6 @@ class Stack:
             )
         sensors = tuple(sensor_from_dict(s, f"sensors[{i}]") for i, s in enumerate(sensors))
         for i, s in enumerate(sensors):
-            if s.landmark >= len(lm):
-                raise InvalidParameterError(
-                    f"invalid sensors[{i}].landmark = {s.landmark}: the stack has {len(lm)} "
-                    f"landmark(s) (indices 0..{len(lm) - 1})"
-                )
-            if space not in s.spaces:
-                raise InvalidParameterError(
-                    f"invalid sensors[{i}] = {type(s).__name__}: a {s.model} sensor works on a "
-                    f"{' or '.join(s.spaces)} robot, "
-                    f"not on the {space} {robot.name} robot"
-                )
             if s.mount is not None and len(s.mount) != _TWIST_DIM[space]:
                 raise ShapeError(
                     f"sensors[{i}].mount has {len(s.mount)} values, expected "
@@ -691,6 +668,74 @@ class StackScenario:
     def pose_dim(self) -> int:
         return self.stack.pose_dim
 
+    # -- what a sweep needs of its scenario (the 2×2 `Scenario` has the same) --
+
+    @property
+    def _layout(self) -> Layout:
+        """The labels of this stack's columns (evs._schema): pose coordinates by name, features
+        and inputs by index."""
+        k, m = self.features, self.inputs
+        pose = ("x", "y", "theta") if self.pose_dim == 3 else ("x", "y", "z", "rx", "ry", "rz")
+        idx = tuple(str(i) for i in range(k))
+        return Layout(
+            loop="stack",
+            pose=pose,
+            features=idx,
+            inputs=tuple(str(i) for i in range(m)),
+            gains=(((), ()), ((k,), idx), ((k, k), tuple(f"{i}_{j}" for i in idx for j in idx))),
+        )
+
+    def _default_gain(self) -> np.ndarray:
+        """The scenario's gain as a sweep row, as given: scalar, diagonal or matrix; NaN for
+        an adaptive gain (fixed per sweep: it has no single value)."""
+        if isinstance(self.gain, AdaptiveGain):
+            return np.asarray(math.nan)
+        return np.asarray(self.gain, dtype=np.float64)
+
+    def _sampled_gains(self, rows: np.ndarray, sampler: Any) -> np.ndarray:
+        """A gain sampler's (N, 2) rows as a stack takes them: an isotropic sampler (no k2)
+        gives scalar gains, K = k I."""
+        if getattr(sampler, "k2", None) is None:
+            return np.ascontiguousarray(rows[:, 0])
+        return rows
+
+    def _sampled_gain_shape(self, sampler: Any) -> tuple[int, ...]:
+        return () if getattr(sampler, "k2", None) is None else (2,)
+
+    def _draw_goal(self, ax: Any) -> str:
+        """Draws the landmarks and the desired pose (if given) on a basin plot; returns what its
+        starts are (a spatial stack's are projected on the x–y plane)."""
+        lm = np.array(self.stack.landmarks)
+        ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
+        if self.desired_pose is not None:
+            ax.plot(
+                self.desired_pose[0], self.desired_pose[1], "kx", ms=10, mew=2, label="desired pose"
+            )
+        return "initial positions" + ("" if self.stack.space == "planar" else ", x–y projection")
+
+    def _check_recording(self, every: int) -> None:
+        _core.stack_check_recording(self._core_scenario, every)
+
+    def _run_batch(
+        self,
+        poses: np.ndarray,
+        gains: np.ndarray | None,
+        workers: int | None,
+        cancel: Any,
+        seed: int,
+        first_index: int,
+    ) -> dict[str, np.ndarray]:
+        """The batch engine's columns for these rows (the schema's outcome columns)."""
+        cols = _core.stack_batch_simulate(
+            self._core_scenario,
+            poses,
+            gains,
+            workers=workers,
+            cancel=cancel,
+            first_index=first_index,
+        )
+        return cast(dict[str, np.ndarray], cols)
+
     @property
     def steps(self) -> int:
         """Number of RK4 steps, round(duration / dt)."""
@@ -843,10 +888,13 @@ class StackTrajectory:
     One row per recorded sample: ``t`` (n,), ``pose`` (n, d) world pose vectors, ``s`` (n, k)
     features, ``u`` (n, m) inputs applied at that sample, ``condition`` (n,) cond(J). Outcome:
     ``status`` (one of `evs.STATUSES`), ``converged``, ``convergence_time`` (NaN unless
-    converged), ``final_error`` (‖s − s*‖₂ at the end), ``path_length`` (world path of the
-    body origin), ``min_range`` (smallest landmark distance), ``max_condition``, ``peak_u`` (m,)
-    (max |u_i|), ``steps_run``. If a camera lost its landmark, the history ends at the last
-    valid sample (no NaN rows).
+    converged), ``final_pose``, ``final_features`` and ``final_error`` (s − s*, (k,)) at the
+    end, ``path_length`` (world path of the body origin), ``min_range`` (smallest landmark
+    distance), ``max_condition``, ``peak_input`` (m,) (max |u_i|), ``samples`` (valid samples
+    simulated): the outcome schema's names (docs/outcomes.md). If a camera lost its landmark,
+    the history ends at the last valid sample (no NaN rows). The plot methods are those of
+    `evs.Trajectory`: ``plot_inputs``, ``plot_features``, ``plot_path``, each drawing on
+    ``ax`` (a new figure's if None) and returning it.
     """
 
     scenario: StackScenario
@@ -858,14 +906,32 @@ class StackTrajectory:
     status: str
     converged: bool
     convergence_time: float
-    final_error: float
+    final_error: np.ndarray
     path_length: float
     min_range: float
     max_condition: float
-    steps_run: int
+    samples: int
     final_pose: np.ndarray
-    final_s: np.ndarray
-    peak_u: np.ndarray
+    final_features: np.ndarray
+    peak_input: np.ndarray
+
+    @property
+    def final_s(self) -> np.ndarray:
+        """Deprecated: `final_features`."""
+        renamed("final_s", "final_features")
+        return self.final_features
+
+    @property
+    def peak_u(self) -> np.ndarray:
+        """Deprecated: `peak_input`."""
+        renamed("peak_u", "peak_input")
+        return self.peak_input
+
+    @property
+    def steps_run(self) -> int:
+        """Deprecated: ``samples − 1``, the index of the last valid sample."""
+        renamed("steps_run", "samples")
+        return max(self.samples - 1, 0)
 
     @property
     def error(self) -> np.ndarray:
@@ -883,7 +949,7 @@ class StackTrajectory:
     def __repr__(self) -> str:
         return (
             f"StackTrajectory(samples={len(self)}, t_end={self.t[-1]:g}, status={self.status!r}, "
-            f"final_error={self.final_error:.3g})"
+            f"final_error={np.linalg.norm(self.final_error):.3g})"
         )
 
     # -- plots (matplotlib imported lazily) --
@@ -901,6 +967,11 @@ class StackTrajectory:
         return ax
 
     def plot_controls(self, ax: Axes | None = None) -> Axes:
+        """Deprecated: `plot_inputs`."""
+        renamed("plot_controls", "plot_inputs")
+        return self.plot_inputs(ax)
+
+    def plot_inputs(self, ax: Axes | None = None) -> Axes:
         """The inputs u against time."""
         ax = _axes(ax)
         for j, name in enumerate(self.scenario.stack.robot.input_names):
@@ -977,7 +1048,7 @@ def simulate_stack(scenario: StackScenario, every: int = 1) -> StackTrajectory:
     d: dict[str, Any] = dict(_core.stack_simulate(scenario._core_scenario, every))
     d["status"] = STATUSES[d["status"]]
     d["converged"] = bool(d["converged"])
-    d["steps_run"] = int(d["steps_run"])
+    d["samples"] = int(d["samples"])
     return StackTrajectory(scenario=scenario, **d)
 
 

@@ -118,13 +118,7 @@ pub struct Timing {
 impl Timing {
     /// From a controller period (s): a whole number of plant steps `dt`, at least one.
     pub fn from_period(period: f64, dt: f64, latency: usize) -> Result<Timing> {
-        if !(period.is_finite() && period > 0.0) {
-            return Err(EvsError::invalid(
-                "timing.control_period",
-                period,
-                "must be finite and > 0",
-            ));
-        }
+        Timing::check_period(period)?;
         positive("dt", dt)?;
         let m = (period / dt).round();
         if m < 1.0 || (m * dt - period).abs() > 1e-9 * period.max(dt) {
@@ -138,6 +132,20 @@ impl Timing {
             steps_per_sample: m as usize,
             latency,
         })
+    }
+}
+
+impl Timing {
+    /// The checks of a controller period that need no plant step: finite and `> 0`.
+    pub fn check_period(period: f64) -> Result<()> {
+        if !(period.is_finite() && period > 0.0) {
+            return Err(EvsError::invalid(
+                "timing.control_period",
+                period,
+                "must be finite and > 0",
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -995,7 +1003,7 @@ mod tests {
             assert_eq!((o.status, o.samples), (status, samples), "{k} {real:?}");
             let h = r.history.unwrap();
             assert_eq!(h.t.len(), samples);
-            let peak = o.peak_abs_u.max();
+            let peak = o.peak_input.max();
             assert_eq!(
                 peak > MAX_CONTROL,
                 status == Status::NumericalFailure,
@@ -1031,7 +1039,7 @@ mod tests {
         let sc = Scenario::new(Point2::new(0.0, 9.0), pose, c, 0.125, 0.125, 1e-3, 0.0).unwrap();
         let o = simulate_real(&sc, &Realism::default(), &c, 0, 0, 0).outcome;
         assert_eq!((o.status, o.samples), (Status::NumericalFailure, 1));
-        assert!(o.peak_abs_u[0] > 1e15, "{}", o.peak_abs_u);
+        assert!(o.peak_input[0] > 1e15, "{}", o.peak_input);
         assert_eq!(o.final_pose, pose);
         let opts = BatchOptions::default();
         let rows = simulate_batch_real(
@@ -1329,13 +1337,13 @@ mod tests {
         .outcome;
         assert_eq!(b.status, Status::NotConverged);
         assert!(
-            (b.final_s[1] - 2.0 / 1.2).abs() < 1e-4 && b.final_s[0].abs() < 1e-4,
+            (b.final_features[1] - 2.0 / 1.2).abs() < 1e-4 && b.final_features[0].abs() < 1e-4,
             "{}",
-            b.final_s
+            b.final_features
         );
         let evs = simulate_real(&sc, &Realism::default(), &sc.controller, 0, 0, 1).outcome;
         assert_eq!(evs.status, Status::Converged);
-        assert!((evs.final_s[1] - 2.0).abs() < 1e-3);
+        assert!((evs.final_features[1] - 2.0).abs() < 1e-3);
     }
 
     #[test]

@@ -206,7 +206,7 @@ fn the_barrier_keeps_the_view_where_the_proportional_law_loses_it() {
         1,
     );
     assert_eq!(prop.outcome.status, Status::TargetLost);
-    assert!(min_h(&stack, &b, &prop) < 0.0 || prop.outcome.steps_run < 2000);
+    assert!(min_h(&stack, &b, &prop) < 0.0 || prop.outcome.samples < 2001);
     let safe = simulate_stack(
         &loop_of(&stack, &k, &desired, Some(&b), &[0.0; 3], 0.5, 20.0),
         1,
@@ -348,7 +348,7 @@ fn the_four_point_flyer_keeps_every_point_in_view() {
             "{:?}",
             prop.outcome
         );
-        assert!(prop.outcome.steps_run > 0); // it started in view
+        assert!(prop.outcome.samples > 1); // it started in view
         let safe = simulate_stack(&scenario(&start, true), 1);
         assert_eq!(safe.outcome.status, Status::Converged, "{:?}", safe.outcome);
         let h = min_h(&stack, &b, &safe);
@@ -380,12 +380,12 @@ fn starts_outside_the_barrier_are_refused_or_get_their_status() {
     let opts = crate::batch::BatchOptions::default();
     let out = simulate_stack_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap();
     assert_eq!(out[0].status, Status::Converged);
-    assert_eq!((out[1].status, out[1].steps_run), (Status::TargetLost, 0));
+    assert_eq!((out[1].status, out[1].samples), (Status::TargetLost, 0));
     let b2 = StackBarrier::new(&stack, None, 0.6, 1.0).unwrap();
     let c2 = c.clone().with_barrier(&stack, b2).unwrap();
     let sc2 = StackScenario::new(stack.clone(), c2, &inside, 0.01, 10.0, 0.02, 0.5).unwrap();
     let out = simulate_stack_batch(&sc2, &poses, StackGains::Scenario, &opts).unwrap();
-    assert_eq!((out[2].status, out[2].steps_run), (Status::Collision, 0));
+    assert_eq!((out[2].status, out[2].samples), (Status::Collision, 0));
     assert!(out[2].final_features[0].is_nan());
     // A goal outside the view bound is refused.
     let e = StackController::new(
