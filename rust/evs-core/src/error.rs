@@ -19,6 +19,15 @@ pub enum EvsError {
         value: String,
         reason: String,
     },
+    /// A field of one entry of a list is outside its domain, named with its path
+    /// (`sensors[1].measurement.pixel_noise`): the [`EvsError::InvalidParameter`] of parts
+    /// that come in lists.
+    #[error("invalid {name} = {value}: {reason}")]
+    InvalidField {
+        name: String,
+        value: String,
+        reason: String,
+    },
     /// Rows of a batch input are outside their domain: the first, `name[row]` (its index in
     /// the whole input), and how many of the `rows` are.
     #[error("invalid {name}[{row}] = {value}: {reason} ({bad} of {rows} rows are refused)")]
@@ -51,6 +60,21 @@ impl EvsError {
     pub fn invalid(name: &'static str, value: impl ShowValue, reason: impl Into<String>) -> Self {
         EvsError::InvalidParameter {
             name,
+            value: value.show(),
+            reason: reason.into(),
+        }
+    }
+}
+
+impl EvsError {
+    /// [`EvsError::InvalidField`] for the field named `name` (a path built at run time).
+    pub fn invalid_field(
+        name: impl Into<String>,
+        value: impl ShowValue,
+        reason: impl Into<String>,
+    ) -> Self {
+        EvsError::InvalidField {
+            name: name.into(),
             value: value.show(),
             reason: reason.into(),
         }

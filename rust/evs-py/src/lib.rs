@@ -28,9 +28,9 @@ impl From<EvsError> for PyEvsErr {
 impl From<PyEvsErr> for PyErr {
     fn from(PyEvsErr(e): PyEvsErr) -> PyErr {
         let class = match &e {
-            EvsError::InvalidParameter { .. } | EvsError::InvalidRows { .. } => {
-                "InvalidParameterError"
-            }
+            EvsError::InvalidParameter { .. }
+            | EvsError::InvalidField { .. }
+            | EvsError::InvalidRows { .. } => "InvalidParameterError",
             EvsError::Shape { .. } => "ShapeError",
             EvsError::OutOfDomain(_) => "OutOfDomainError",
             EvsError::Cancelled => "CancelledError",

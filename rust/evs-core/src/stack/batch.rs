@@ -65,7 +65,7 @@ pub fn simulate_stack_batch(
     opts.run(work)
 }
 
-fn validate_rows(poses: &[f64], space: Space) -> Result<usize> {
+pub(super) fn validate_rows(poses: &[f64], space: Space) -> Result<usize> {
     let d = space.pose_dim();
     if poses.is_empty() || !poses.len().is_multiple_of(d) {
         return Err(EvsError::Shape {
@@ -97,7 +97,7 @@ fn validate_rows(poses: &[f64], space: Space) -> Result<usize> {
 }
 
 /// One validated controller per row, or `None` for the scenario's.
-fn row_controllers(
+pub(super) fn row_controllers(
     base: &StackController,
     gains: StackGains<'_>,
     n: usize,

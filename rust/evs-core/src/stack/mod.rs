@@ -11,6 +11,8 @@
 //! | [`composition`] | the [`Stack`]: `s = h(ℓ(g))` and `J = J_h J_ℓ M` | eqs. 7–11 |
 //! | [`inversion`] | the law `u = J⁽⁻¹⁾ ṡ*`: exact, pseudo-inverse, DLS | eqs. 13, 15 |
 //! | [`simulate`] | the closed loop integrated by RK4 in the first landmark's chart | §5 |
+//! | [`measure`] | real sensors per stack sensor: pixels, noise, fov, sonar; calibration | §2 |
+//! | [`real`] | the digital closed loop under real sensors, latency and limits | §2, §5 |
 //! | [`batch`] | many closed loops of one scenario in parallel | |
 //! | `small` | allocation-free LU, QR and SVD at the law's sizes (`m ≤ 6`) | |
 //!
@@ -23,6 +25,8 @@
 pub mod batch;
 pub mod composition;
 pub mod inversion;
+pub mod measure;
+pub mod real;
 pub mod robot;
 pub mod sensor;
 pub mod simulate;
@@ -31,6 +35,11 @@ mod small;
 pub use batch::{StackGains, simulate_stack_batch};
 pub use composition::Stack;
 pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};
+pub use measure::{CameraModel, Measurement, RangeSensor, SensorCalibration, SensorRealism};
+pub use real::{
+    StackActuator, StackRealRun, StackRealism, simulate_stack_real, simulate_stack_real_batch,
+    simulate_stack_real_cancellable,
+};
 pub use robot::Robot;
 pub use sensor::{Mount, Sensor, SensorModel};
 pub use simulate::{

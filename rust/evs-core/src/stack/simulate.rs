@@ -338,7 +338,7 @@ impl Chart<'_> {
         self.stack.space()
     }
 
-    fn initial_state(&self, pose: &[f64]) -> DVector<f64> {
+    pub(super) fn initial_state(&self, pose: &[f64]) -> DVector<f64> {
         let g = Frame::from_vector(self.space(), pose);
         let p0 = g.inverse_transform(&self.stack.landmarks()[0]);
         match self.space() {
@@ -351,7 +351,7 @@ impl Chart<'_> {
         }
     }
 
-    fn p0(&self, q: &DVector<f64>) -> Vector3<f64> {
+    pub(super) fn p0(&self, q: &DVector<f64>) -> Vector3<f64> {
         match self.space() {
             Space::Planar => Vector3::new(q[0], q[1], 0.0),
             Space::Spatial => Vector3::new(q[0], q[1], q[2]),
@@ -363,7 +363,7 @@ impl Chart<'_> {
     }
 
     /// `R`, the body orientation in the world.
-    fn rotation(&self, q: &DVector<f64>) -> Matrix3<f64> {
+    pub(super) fn rotation(&self, q: &DVector<f64>) -> Matrix3<f64> {
         match self.space() {
             Space::Planar => planar_rotation(q[2]),
             Space::Spatial => *Self::quaternion(q).to_rotation_matrix().matrix(),
@@ -371,7 +371,7 @@ impl Chart<'_> {
     }
 
     /// `p_i = p₀ + Rᵀ (w_i − w₀)`, into `out`.
-    fn body_points_into(&self, q: &DVector<f64>, out: &mut Vec<Vector3<f64>>) {
+    pub(super) fn body_points_into(&self, q: &DVector<f64>, out: &mut Vec<Vector3<f64>>) {
         let (r, p0) = (self.rotation(q), self.p0(q));
         out.clear();
         out.extend(self.stack.offsets().iter().map(|o| p0 + r.tr_mul(o)));
@@ -385,7 +385,7 @@ impl Chart<'_> {
     }
 
     /// [`Chart::world_pose`] into `out` (`pose_dim` entries).
-    fn world_pose_into(&self, q: &DVector<f64>, out: &mut [f64]) {
+    pub(super) fn world_pose_into(&self, q: &DVector<f64>, out: &mut [f64]) {
         let d = self.stack.landmarks()[0] - self.rotation(q) * self.p0(q);
         match self.space() {
             Space::Planar => out.copy_from_slice(&[d.x, d.y, q[2]]),
@@ -393,12 +393,12 @@ impl Chart<'_> {
         }
     }
 
-    fn arc(q: &DVector<f64>) -> f64 {
+    pub(super) fn arc(q: &DVector<f64>) -> f64 {
         q[q.len() - 1]
     }
 
     /// `q̇` for the body twist `ξ = M u` (module docs), into `out` (state length).
-    fn rate_into(
+    pub(super) fn rate_into(
         &self,
         q: &DVector<f64>,
         p0: &Vector3<f64>,
@@ -436,7 +436,7 @@ impl Chart<'_> {
     }
 
     /// Back onto the unit sphere after a step (spatial).
-    fn renormalise(&self, q: &mut DVector<f64>) {
+    pub(super) fn renormalise(&self, q: &mut DVector<f64>) {
         if self.space() == Space::Spatial {
             let n = q.rows(3, 4).norm();
             q.rows_mut(3, 4).unscale_mut(n);
@@ -453,14 +453,14 @@ pub(crate) struct Eval {
     pub u: DVector<f64>,
     pub condition: f64,
     pub nearest: f64,
-    points: Vec<Vector3<f64>>,
+    pub(super) points: Vec<Vector3<f64>>,
     j: DMatrix<f64>,
     jacobian: JacobianScratch,
     law: LawScratch,
 }
 
 impl Eval {
-    fn new(stack: &Stack) -> Eval {
+    pub(super) fn new(stack: &Stack) -> Eval {
         let (k, m) = (stack.features(), stack.inputs());
         Eval {
             s: DVector::zeros(k),
@@ -708,7 +708,7 @@ impl Recorder {
 
 /// Outcome metrics sample by sample, by the rules of [`crate::simulation::OutcomeTracker`]
 /// (which is specific to the 2×2 features, hence this twin).
-struct Tracker {
+pub(super) struct Tracker {
     tolerance: f64,
     desired: DVector<f64>,
     /// `s − s*`.
@@ -719,7 +719,7 @@ struct Tracker {
 }
 
 impl Tracker {
-    fn new(controller: &StackController, tolerance: f64, pose: &[f64]) -> Tracker {
+    pub(super) fn new(controller: &StackController, tolerance: f64, pose: &[f64]) -> Tracker {
         Tracker {
             tolerance,
             desired: controller.desired().clone(),
@@ -742,7 +742,7 @@ impl Tracker {
         }
     }
 
-    fn record(&mut self, t: f64, pose: &[f64], arc: f64, e: &Eval) {
+    pub(super) fn record(&mut self, t: f64, pose: &[f64], arc: f64, e: &Eval) {
         let o = &mut self.out;
         o.path_length = arc;
         o.final_pose.copy_from_slice(pose);
@@ -764,7 +764,7 @@ impl Tracker {
         }
     }
 
-    fn finish(mut self, stopped: Option<Status>) -> StackOutcome {
+    pub(super) fn finish(mut self, stopped: Option<Status>) -> StackOutcome {
         let o = &mut self.out;
         if self.samples == 0 {
             // Nothing was observed: no features, no metrics (as the 2×2 path reports).

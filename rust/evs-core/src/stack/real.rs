@@ -1,0 +1,565 @@
+//! The closed loop of any stack under real conditions, as [`crate::realism`] is for the
+//! paper's 2×2 loop: real sensors ([`super::measure`]), a controller with its own calibration
+//! (focal length, principal point, sonar, the mount), a digital controller ([`Timing`]:
+//! period, zero-order hold, latency in samples) and actuator limits per input
+//! ([`StackActuator`]).
+//!
+//! The plant is the stack's landmark chart of [`super::simulate`], integrated by RK4 at `dt`
+//! with the control held between controller samples. At each sample the controller reads
+//! every sensor, turns the readings into its feature estimate `ŝ` and, `latency` samples
+//! later, places the landmarks from `ŝ` through its believed mounts and evaluates the law
+//! `u = Ĵ⁽⁻¹⁾ K (s* − ŝ)` with `Ĵ = J(p̂)` (eqs. 11, 13, 15): it never sees the truth. The
+//! outcome is judged on the TRUE features by the ideal stack loop's rules (statuses, the
+//! convergence test, [`MAX_CONTROL`] on the applied control, a cancel poll every
+//! [`CANCEL_POLL_STEPS`] steps).
+//!
+//! Noise: trajectory `index` of a sweep seeded `seed` draws from
+//! [`trajectory_rng`]`(seed, index)`, at every controller sample, one standard normal per
+//! feature per sensor in sensor order, whether the sensor uses it or not; so results do not
+//! depend on threads or chunking, zero noise adds exactly nothing, and the stack
+//! `[Bearing, Range]` on a unicycle draws what the 2×2 loop draws (its camera, then its
+//! sonar): the same run to round-off, proven in `tests::paper_stack_equals_the_2x2_real_loop`.
+//!
+//! A camera that cannot see its landmark ends the run (`TargetLost`); a range with no reading
+//! (out of reach, between beams) holds its last one, and `TargetLost` if it never had one.
+//! A range estimate `≤ 0` reaching the law is a `Collision` (as the 2×2 loop).
+
+use super::batch::{StackGains, row_controllers, validate_rows};
+use super::check_pose;
+use super::composition::{JacobianScratch, Stack};
+use super::inversion::{LawScratch, StackController};
+use super::measure::{Placement, SensorRealism, placements, reconstruct};
+use super::sensor::Mount;
+use super::simulate::{Chart, Eval, StackOutcome, StackScenario, StackTrajectory, Tracker};
+use crate::batch::BatchOptions;
+use crate::error::{EvsError, Result};
+use crate::realism::{Actuator, Saturation, Timing, trajectory_rng};
+use crate::simulation::{CANCEL_POLL_STEPS, MAX_CONTROL, Status};
+use nalgebra::{DMatrix, DVector, Vector3};
+use rand::RngExt;
+use rand_distr::StandardNormal;
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Actuator limits `|u_i| ≤ limits[i]` (in each input's units; `∞`: none).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StackActuator {
+    /// One limit per input, or empty for no limits.
+    pub limits: Vec<f64>,
+    pub mode: Saturation,
+}
+
+impl StackActuator {
+    /// The 2×2 loop's limits `(v_max, ω_max)` for a two-input robot.
+    pub fn from_actuator(a: &Actuator) -> StackActuator {
+        StackActuator {
+            limits: vec![a.v_max, a.w_max],
+            mode: a.mode,
+        }
+    }
+
+    pub fn validate(&self, inputs: usize) -> Result<()> {
+        if !self.limits.is_empty() && self.limits.len() != inputs {
+            return Err(EvsError::Shape {
+                name: "actuator.limits",
+                got: format!("{} values", self.limits.len()),
+                expected: format!("{inputs} (one per input of the robot)"),
+            });
+        }
+        for (i, l) in self.limits.iter().enumerate() {
+            if !(*l > 0.0) {
+                return Err(EvsError::invalid_field(
+                    format!("actuator.limits[{i}]"),
+                    *l,
+                    "must be > 0 (inf for no limit)",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// `u` within the limits: each input clipped (`Clamp`), or all scaled by the one factor
+    /// that brings the worst within its limit (`Scale`, keeping the direction), as
+    /// [`Actuator::apply`] for two inputs, to the bit.
+    pub fn apply(&self, u: &mut [f64]) {
+        if self.limits.is_empty() {
+            return;
+        }
+        if self.mode == Saturation::Scale {
+            let f = u
+                .iter()
+                .zip(&self.limits)
+                .map(|(u, l)| l / u.abs())
+                .reduce(f64::min)
+                .unwrap_or(1.0)
+                .min(1.0);
+            u.iter_mut().for_each(|x| *x *= f);
+        }
+        // After a scale, the product can round one ulp past the limit; the clamp removes that.
+        for (x, l) in u.iter_mut().zip(&self.limits) {
+            *x = x.clamp(-l, *l);
+        }
+    }
+}
+
+/// Everything that makes a stack's loop real. The default (exact sensors, a sample every
+/// step, no limits) is the ideal digital loop.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StackRealism {
+    /// One per sensor of the stack, in its order; empty: every sensor exact.
+    pub sensors: Vec<SensorRealism>,
+    /// `None`: a sample every plant step, no latency.
+    pub timing: Option<Timing>,
+    pub actuator: StackActuator,
+    /// The pose whose landmark depths (directions) the controller assumes where its readings
+    /// do not fix them ([`super::measure`]).
+    pub desired_pose: Option<Vec<f64>>,
+}
+
+/// A realism checked against its stack, with what the controller derives from it once.
+struct Prepared {
+    sensors: Vec<SensorRealism>,
+    /// The stack with the believed mounts: the controller's model, where it evaluates `Ĵ`.
+    believed: Stack,
+    mounts: Vec<Mount>,
+    plan: Vec<Placement>,
+    timing: Timing,
+    actuator: StackActuator,
+}
+
+impl StackRealism {
+    /// Checks the realism against `stack`, naming the sensor and the field.
+    pub fn validate(&self, stack: &Stack) -> Result<()> {
+        self.prepare(stack).map(|_| ())
+    }
+
+    fn prepare(&self, stack: &Stack) -> Result<Prepared> {
+        let n = stack.sensors().len();
+        let sensors = if self.sensors.is_empty() {
+            vec![SensorRealism::default(); n]
+        } else if self.sensors.len() == n {
+            self.sensors.clone()
+        } else {
+            return Err(EvsError::Shape {
+                name: "realism.sensors",
+                got: format!("{} sensor realisms", self.sensors.len()),
+                expected: format!("{n} (one per sensor of the stack) or none"),
+            });
+        };
+        for (i, (r, s)) in sensors.iter().zip(stack.sensors()).enumerate() {
+            r.validate(i, s, stack.space())?;
+        }
+        self.actuator.validate(stack.inputs())?;
+        let timing = self.timing.unwrap_or(Timing {
+            steps_per_sample: 1,
+            latency: 0,
+        });
+        if timing.steps_per_sample == 0 {
+            return Err(EvsError::invalid(
+                "timing.steps_per_sample",
+                0usize,
+                "must be >= 1",
+            ));
+        }
+        if let Some(p) = &self.desired_pose {
+            check_pose("realism.desired_pose", stack.space(), p)?;
+        }
+        let mounts: Vec<Mount> = sensors
+            .iter()
+            .zip(stack.sensors())
+            .map(|(r, s)| r.believed_mount(s))
+            .collect();
+        let believed_sensors = stack
+            .sensors()
+            .iter()
+            .zip(&mounts)
+            .map(|(s, m)| s.with_mount(*m))
+            .collect();
+        let landmarks = stack.landmarks().iter().map(|w| [w.x, w.y, w.z]).collect();
+        let believed = Stack::new(stack.robot().clone(), landmarks, believed_sensors)?;
+        let calibrations: Vec<_> = sensors.iter().map(|r| r.calibration).collect();
+        let plan = placements(stack, &mounts, &calibrations, self.desired_pose.as_deref())?;
+        Ok(Prepared {
+            sensors,
+            believed,
+            mounts,
+            plan,
+            timing,
+            actuator: self.actuator.clone(),
+        })
+    }
+}
+
+/// The result of [`simulate_stack_real`]: the recorded history of the TRUE loop (its
+/// `features` are the true `s`, its `condition` `cond Ĵ` of the law's latest evaluation) and
+/// the controller's latest estimate `ŝ` at each recorded sample (`k` per row, NaN before the
+/// first reading).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StackRealRun {
+    pub trajectory: StackTrajectory,
+    pub measured: Vec<f64>,
+}
+
+/// One realistic closed loop of `sc` (its controller), trajectory `index` of a sweep seeded
+/// `seed`, recording every `every`-th sample and the last (`every = 0`: only the outcome).
+/// Errors if `real` does not fit the stack (naming the sensor and the field).
+pub fn simulate_stack_real(
+    sc: &StackScenario,
+    real: &StackRealism,
+    seed: u64,
+    index: u64,
+    every: usize,
+) -> Result<StackRealRun> {
+    let prep = real.prepare(&sc.stack)?;
+    run(
+        sc,
+        &sc.controller,
+        &prep,
+        &sc.initial_pose,
+        seed,
+        index,
+        every,
+        None,
+    )
+}
+
+/// [`simulate_stack_real`], stopping with [`EvsError::Cancelled`] within
+/// [`CANCEL_POLL_STEPS`] steps of `cancel` being set; otherwise the same run to the bit.
+pub fn simulate_stack_real_cancellable(
+    sc: &StackScenario,
+    real: &StackRealism,
+    seed: u64,
+    index: u64,
+    every: usize,
+    cancel: &AtomicBool,
+) -> Result<StackRealRun> {
+    let prep = real.prepare(&sc.stack)?;
+    run(
+        sc,
+        &sc.controller,
+        &prep,
+        &sc.initial_pose,
+        seed,
+        index,
+        every,
+        Some(cancel),
+    )
+}
+
+/// Realistic loops of `sc` from many starts (rows of pose vectors) with per-row gains, as
+/// [`super::simulate_stack_batch`], one trajectory per rayon task. Row `i` draws its noise
+/// from `trajectory_rng(seed, first_index + i)`, so chunks of a sweep reproduce the whole,
+/// whatever the threads.
+pub fn simulate_stack_real_batch(
+    sc: &StackScenario,
+    real: &StackRealism,
+    poses: &[f64],
+    gains: StackGains<'_>,
+    seed: u64,
+    first_index: u64,
+    opts: &BatchOptions<'_>,
+) -> Result<Vec<StackOutcome>> {
+    use rayon::prelude::*;
+    let prep = real.prepare(&sc.stack)?;
+    let d = sc.stack.pose_dim();
+    let n = validate_rows(poses, sc.stack.space())?;
+    let controllers = row_controllers(&sc.controller, gains, n)?;
+    let controller = |i: usize| controllers.as_ref().map_or(&sc.controller, |c| &c[i]);
+    let work = || {
+        (0..n)
+            .into_par_iter()
+            .with_max_len(1)
+            .map(|i| {
+                if opts.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+                    return Err(EvsError::Cancelled);
+                }
+                let index = first_index + i as u64;
+                let pose = &poses[d * i..d * (i + 1)];
+                let out = run(sc, controller(i), &prep, pose, seed, index, 0, opts.cancel)?;
+                if let Some(c) = opts.completed {
+                    c.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(out.trajectory.outcome)
+            })
+            .collect::<Result<Vec<_>>>()
+    };
+    opts.run(work)
+}
+
+/// The loop (module docs). `Err` only if cancelled.
+#[allow(clippy::too_many_arguments)]
+fn run(
+    sc: &StackScenario,
+    controller: &StackController,
+    prep: &Prepared,
+    pose: &[f64],
+    seed: u64,
+    index: u64,
+    every: usize,
+    cancel: Option<&AtomicBool>,
+) -> Result<StackRealRun> {
+    let stack = &sc.stack;
+    let (k, m) = (stack.features(), stack.inputs());
+    let mut rec = (every > 0).then(|| Recorder::new(sc, every));
+    let mut tracker = Tracker::new(controller, sc.tolerance, pose);
+    let consistent = check_pose("initial_pose", stack.space(), pose).is_ok()
+        && (controller.features(), controller.inputs()) == (k, m);
+    if !consistent {
+        let outcome = tracker.finish(Some(Status::NumericalFailure));
+        return Ok(Recorder::finish(rec, outcome));
+    }
+    let chart = Chart { stack };
+    let timing = prep.timing;
+    let mut rng = trajectory_rng(seed, index);
+    let mut q = chart.initial_state(pose);
+    let mut e = Eval::new(stack);
+    let floor = sc.range_floor();
+    let mut world = vec![0.0; stack.pose_dim()];
+    // Readings waiting out the latency, oldest first, and spent buffers to reuse. A latency
+    // longer than the run never delivers a reading: no need to hold more than that.
+    let samples = sc.steps / timing.steps_per_sample + 1;
+    let mut pipeline: VecDeque<DVector<f64>> = VecDeque::new();
+    let mut spare: Vec<DVector<f64>> = Vec::new();
+    let mut s_hat = DVector::zeros(k);
+    let mut seen = vec![false; stack.sensors().len()];
+    let mut measured = DVector::from_element(k, f64::NAN);
+    // The controller's model: its landmarks, `Ĵ` and the law's buffers.
+    let mut points_hat = Vec::with_capacity(stack.landmarks().len());
+    let mut j_hat = DMatrix::zeros(k, m);
+    let mut s_model = DVector::zeros(k);
+    let mut jacobian = JacobianScratch::new(&prep.believed);
+    let mut law = LawScratch::new(k, m);
+    let mut condition = f64::NAN;
+    let ranges: Vec<usize> = (0..stack.sensors().len())
+        .filter(|&i| !stack.sensors()[i].model.is_camera())
+        .map(|i| stack.feature_offset(i))
+        .collect();
+    let n = q.len();
+    let mut ks = vec![DVector::zeros(n); 4];
+    let mut stage = DVector::zeros(n);
+    let mut next = DVector::zeros(n);
+    e.u.fill(0.0);
+    let mut stopped = None;
+    for step in 0..=sc.steps {
+        if step % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(EvsError::Cancelled);
+        }
+        let t = step as f64 * sc.dt;
+        // The truth at this sample.
+        chart.body_points_into(&q, &mut e.points);
+        match stack.check(&e.points, Some(floor)) {
+            Ok(nearest) => e.nearest = nearest,
+            Err(v) => {
+                stopped = Some(v.status());
+                break;
+            }
+        }
+        stack.evaluate_into(&e.points, &mut e.s, None);
+        if !e.s.iter().all(|x| x.is_finite()) {
+            stopped = Some(Status::NumericalFailure);
+            break;
+        }
+        if step % timing.steps_per_sample == 0 {
+            if let Err(status) =
+                read_sensors(stack, prep, &e.points, &mut rng, &mut s_hat, &mut seen)
+            {
+                stopped = Some(status);
+                break;
+            }
+            measured.copy_from(&s_hat);
+            if timing.latency < samples {
+                let mut v = spare.pop().unwrap_or_else(|| DVector::zeros(k));
+                v.copy_from(&s_hat);
+                pipeline.push_back(v);
+            }
+            if pipeline.len() > timing.latency {
+                let s_used = pipeline.pop_front().expect("non-empty");
+                if ranges.iter().any(|&r| !(s_used[r] > 0.0)) {
+                    stopped = Some(Status::Collision);
+                    break;
+                }
+                if !reconstruct(
+                    stack,
+                    &prep.mounts,
+                    &prep.plan,
+                    s_used.as_slice(),
+                    &mut points_hat,
+                ) {
+                    stopped = Some(Status::TargetLost);
+                    break;
+                }
+                prep.believed.evaluate_into(
+                    &points_hat,
+                    &mut s_model,
+                    Some((&mut j_hat, &mut jacobian)),
+                );
+                condition = controller.control_into(&j_hat, &s_used, true, &mut law, &mut e.u);
+                prep.actuator.apply(e.u.as_mut_slice());
+                spare.push(s_used);
+            } else {
+                e.u.fill(0.0); // nothing to act on yet: stand still
+            }
+            if !e.u.iter().all(|x| x.is_finite()) {
+                stopped = Some(Status::NumericalFailure);
+                break;
+            }
+        }
+        e.condition = condition;
+        chart.world_pose_into(&q, &mut world);
+        tracker.record(t, &world, Chart::arc(&q), &e);
+        if let Some(r) = rec.as_mut() {
+            r.sample(step, t, &world, &e, measured.as_slice());
+        }
+        // On the applied control, after the limits (as the 2×2 real loop).
+        if e.u.iter().any(|x| x.abs() > MAX_CONTROL) {
+            stopped = Some(Status::NumericalFailure);
+            break;
+        }
+        if step == sc.steps {
+            break;
+        }
+        // The plant under the held control.
+        let (k1, rest) = ks.split_at_mut(1);
+        chart.rate_into(&q, &chart.p0(&q), &e.u, &mut k1[0]);
+        for (i, h) in [(1, 0.5 * sc.dt), (2, 0.5 * sc.dt), (3, sc.dt)] {
+            let prev = if i == 1 { &k1[0] } else { &rest[i - 2] };
+            stage
+                .iter_mut()
+                .zip(q.iter().zip(prev.iter()))
+                .for_each(|(x, (q, r))| *x = q + r * h);
+            chart.rate_into(&stage, &chart.p0(&stage), &e.u, &mut rest[i - 1]);
+        }
+        let (k1, k2, k3, k4) = (&ks[0], &ks[1], &ks[2], &ks[3]);
+        for i in 0..n {
+            next[i] = q[i] + (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * (sc.dt / 6.0);
+        }
+        chart.renormalise(&mut next);
+        if !next.iter().all(|x| x.is_finite()) {
+            stopped = Some(Status::NumericalFailure);
+            break;
+        }
+        std::mem::swap(&mut q, &mut next);
+    }
+    let outcome = tracker.finish(stopped);
+    Ok(Recorder::finish(rec, outcome))
+}
+
+/// Every sensor's reading at a controller sample into `s_hat` (a range without a reading
+/// keeps its last), drawing one normal per feature per sensor in sensor order.
+fn read_sensors(
+    stack: &Stack,
+    prep: &Prepared,
+    points: &[Vector3<f64>],
+    rng: &mut rand_pcg::Pcg64Mcg,
+    s_hat: &mut DVector<f64>,
+    seen: &mut [bool],
+) -> std::result::Result<(), Status> {
+    for (i, (sensor, real)) in stack.sensors().iter().zip(&prep.sensors).enumerate() {
+        let n = sensor.features();
+        let mut z = [0.0; 2];
+        for z in z.iter_mut().take(n) {
+            *z = rng.sample(StandardNormal);
+        }
+        let p = sensor.in_sensor_frame(&points[sensor.landmark]);
+        let row = stack.feature_offset(i);
+        match real.estimate(sensor, &p, z, &mut s_hat.as_mut_slice()[row..row + n]) {
+            Err(()) => return Err(Status::TargetLost),
+            Ok(true) => seen[i] = true,
+            Ok(false) if !seen[i] => return Err(Status::TargetLost),
+            Ok(false) => {} // hold the last reading
+        }
+    }
+    Ok(())
+}
+
+/// A sample kept aside: `(time, pose, s, u, cond, ŝ)`.
+type Row = (f64, Vec<f64>, Vec<f64>, Vec<f64>, f64, Vec<f64>);
+
+/// Records every `every`-th sample and the last, with the controller's estimate.
+struct Recorder {
+    every: usize,
+    traj: StackTrajectory,
+    measured: Vec<f64>,
+    /// The latest sample if it was not recorded.
+    pending: Option<Row>,
+}
+
+impl Recorder {
+    fn new(sc: &StackScenario, every: usize) -> Recorder {
+        Recorder {
+            every,
+            traj: StackTrajectory {
+                time: Vec::new(),
+                poses: Vec::new(),
+                features: Vec::new(),
+                controls: Vec::new(),
+                condition: Vec::new(),
+                outcome: Tracker::new(&sc.controller, sc.tolerance, &sc.initial_pose).finish(None),
+            },
+            measured: Vec::new(),
+            pending: None,
+        }
+    }
+
+    fn sample(&mut self, step: usize, t: f64, pose: &[f64], e: &Eval, measured: &[f64]) {
+        if step.is_multiple_of(self.every) {
+            self.pending = None;
+            self.push(
+                t,
+                pose,
+                e.s.as_slice(),
+                e.u.as_slice(),
+                e.condition,
+                measured,
+            );
+        } else {
+            let row = (
+                t,
+                pose.to_vec(),
+                e.s.as_slice().to_vec(),
+                e.u.as_slice().to_vec(),
+                e.condition,
+                measured.to_vec(),
+            );
+            self.pending = Some(row);
+        }
+    }
+
+    fn push(&mut self, t: f64, pose: &[f64], s: &[f64], u: &[f64], c: f64, measured: &[f64]) {
+        let h = &mut self.traj;
+        h.time.push(t);
+        h.poses.extend_from_slice(pose);
+        h.features.extend_from_slice(s);
+        h.controls.extend_from_slice(u);
+        h.condition.push(c);
+        self.measured.extend_from_slice(measured);
+    }
+
+    /// The run's result: the history (if recorded) with the outcome.
+    fn finish(rec: Option<Recorder>, outcome: StackOutcome) -> StackRealRun {
+        let Some(mut r) = rec else {
+            return StackRealRun {
+                trajectory: StackTrajectory {
+                    time: Vec::new(),
+                    poses: Vec::new(),
+                    features: Vec::new(),
+                    controls: Vec::new(),
+                    condition: Vec::new(),
+                    outcome,
+                },
+                measured: Vec::new(),
+            };
+        };
+        if let Some((t, pose, s, u, c, m)) = r.pending.take() {
+            r.push(t, &pose, &s, &u, c, &m);
+        }
+        r.traj.outcome = outcome;
+        StackRealRun {
+            trajectory: r.traj,
+            measured: r.measured,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
