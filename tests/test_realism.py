@@ -69,7 +69,7 @@ def test_defaults_are_the_papers_sensors_and_a_perfect_loop() -> None:
         0.0,
     )
     assert sonar.beam_width == pytest.approx(math.radians(25)) and sonar.max_range == math.inf
-    assert dataclasses.astuple(cal) == (None, None, None, None)
+    assert dataclasses.astuple(cal) == (None,) * 7  # focal, sound, ring, offset, pp, mount, depth
     assert (timing.control_period, timing.latency) == (None, 0)
     assert (act.v_max, act.w_max, act.mode) == (math.inf, math.inf, "clamp")
     # Any one part makes the loop realistic, and the missing parts take the same defaults:

@@ -669,7 +669,7 @@ def test_unknown_keys_are_named_alike_everywhere():
         (
             lambda: evs.stack.sensor_from_dict({"model": "range", "fov": 1.0}, "sensors[1]"),
             r"^unknown key\(s\) sensors\[1\]\.fov for a range sensor; "
-            r"known: \['model', 'landmark', 'mount'\]$",
+            r"known: \['model', 'landmark', 'mount', 'measurement', 'calibration'\]$",
         ),
         (
             lambda: evs.Scenario.from_dict({"gian": 1}),

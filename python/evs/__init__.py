@@ -29,7 +29,17 @@ from .errors import (
     OutOfDomainError,
     ShapeError,
 )
-from .realism import Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
+from .realism import (
+    Actuator,
+    Barrier,
+    Baseline,
+    Calibration,
+    Camera,
+    RangeSensor,
+    Sonar,
+    TargetMotion,
+    Timing,
+)
 from .result import SweepResult
 from .scenario import Scenario
 from .stack import Bearing, ImagePoint, Range, Robot, Stack, StackScenario, StackTrajectory
@@ -62,6 +72,7 @@ __all__ = [
     "InvalidParameterError",
     "OutOfDomainError",
     "Range",
+    "RangeSensor",
     "Robot",
     "Scenario",
     "ShapeError",

@@ -21,6 +21,7 @@ __all__ = [
     "Realism",
     "Scenario",
     "Stack",
+    "StackRealism",
     "StackScenario",
     "__version__",
     "batch_simulate",
@@ -327,6 +328,25 @@ class StackScenario:
     def steps(self) -> int:
         """Number of RK4 steps, round(duration / dt)."""
 
+@final
+class StackRealism:
+    """The real loop of a stack (built by `evs.StackScenario`): one dict per sensor (None: an
+    exact sensor) with its ``measurement`` (``{"kind": "camera" | "sonar" | "range_sensor",
+    ...}``) and ``calibration``; timing, per-input limits and the desired pose."""
+
+    def __new__(
+        cls,
+        stack: Stack,
+        *,
+        dt: float,
+        sensors: list[dict[str, Any] | None],
+        control_period: float | None = None,
+        latency: int = 0,
+        limits: list[float] | None = None,
+        saturation: str = "clamp",
+        desired_pose: list[float] | None = None,
+    ) -> StackRealism: ...
+
 class _StackSimulation(TypedDict):
     t: _Array
     pose: _Array
@@ -344,12 +364,22 @@ class _StackSimulation(TypedDict):
     final_pose: _Array
     final_s: _Array
     peak_u: _Array
+    measured: NotRequired[_Array]
 
 def stack_check_recording(scenario: StackScenario, every: int) -> None:
     """Raises what `stack_simulate(scenario, every)` would raise for the size of its history."""
 
-def stack_simulate(scenario: StackScenario, every: int = 1) -> _StackSimulation:
+def stack_simulate(
+    scenario: StackScenario,
+    every: int = 1,
+    *,
+    realism: StackRealism | None = None,
+    seed: int = 0,
+    index: int = 0,
+) -> _StackSimulation:
     """RK4 closed loop of a stack recording every `every`-th step and the last; releases the GIL.
+    With `realism`, the real loop of trajectory `index` of a sweep seeded `seed` (and
+    `measured`, the controller's estimates).
     `InvalidParameterError` if the history would exceed the 2×2 loop's byte budget (50 M samples
     of 88 bytes) at this stack's row width (t, pose, s, u, cond J)."""
 
@@ -374,6 +404,8 @@ def stack_batch_simulate(
     workers: int | None = None,
     cancel: CancelToken | None = None,
     first_index: int = 0,
+    realism: StackRealism | None = None,
+    seed: int = 0,
 ) -> _StackBatch:
     """N closed loops of a stack from `poses` (N, d) with gains (N,), (N, k), (N, k, k) or the
     scenario's; one row of outcome metrics each. GIL released, rayon over `workers` threads.

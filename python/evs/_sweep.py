@@ -287,6 +287,8 @@ def _batch(
                 workers=workers,
                 cancel=cancel,
                 first_index=first_index,
+                realism=sc._core_realism,
+                seed=seed if sc.is_realistic else 0,  # the ideal loop takes any seed
             ),
         )
         cols["end_time"] = _stack_end_time(cols["steps_run"], sc.dt)

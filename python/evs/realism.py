@@ -19,7 +19,7 @@ import numpy as np
 
 from . import _core
 from ._validate import as_float, as_vector, check_keys
-from .errors import InvalidParameterError
+from .errors import InvalidParameterError, ShapeError
 
 #: The binding stores counts and latencies as unsigned 64-bit integers.
 U64_MAX = 2**64 - 1
@@ -66,11 +66,17 @@ class _Part:
     def core_kwargs(self) -> dict[str, Any]:
         raise NotImplementedError
 
+    #: Fields left out of `to_dict` at their default (the stack's additions: the dicts, TOML
+    #: and checkpoint keys of an `evs.Scenario` stay as they were).
+    omit_default: ClassVar[tuple[str, ...]] = ()
+
     def to_dict(self) -> dict[str, Any]:
         """Every field, tuples as lists (JSON and TOML friendly)."""
         out = {}
         for f in fields(self):  # type: ignore[arg-type]
             v = getattr(self, f.name)
+            if f.name in self.omit_default and v == f.default:
+                continue
             out[f.name] = list(v) if isinstance(v, tuple) else v
         return out
 
@@ -101,34 +107,47 @@ class Camera(_Part):
     pixel_noise : standard deviation of the additive Gaussian noise on u, px (>= 0).
     quantize : round each reading to a whole pixel.
     fov : full horizontal field of view, rad, in (0, π); None: everything in front (x_c > 0).
+        On a stack's `evs.ImagePoint`, a pair (fov_u, fov_v) bounds each image axis.
     offset : the optical centre in the body frame (x forward, y left), m; the sonar ring is at
         the body origin. The controller assumes `Calibration.camera_offset` (default 0).
+        (`evs.Scenario` only: a stack sensor's camera sits at the sensor's mount.)
+    principal_point : (c_u, c_v), px: the pixel of the optical axis (stack sensors only; the
+        2×2 loop's camera has it at 0). The controller subtracts `Calibration.principal_point`
+        (default: this one).
     """
 
     key: ClassVar[str] = "camera"
+    omit_default: ClassVar[tuple[str, ...]] = ("principal_point",)
 
     focal_mm: float = 5.0
     pixels_per_mm: float = 120.0
     pixel_noise: float = 0.0
     quantize: bool = False
-    fov: float | None = None
+    fov: float | tuple[float, float] | None = None
     offset: tuple[float, float] = (0.0, 0.0)
+    principal_point: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         for name in ("focal_mm", "pixels_per_mm", "pixel_noise"):
             set_(self, name, as_float(f"camera.{name}", getattr(self, name)))
         set_(self, "quantize", _bool("camera.quantize", self.quantize))
-        set_(self, "fov", _optional_float("camera.fov", self.fov))
+        if isinstance(self.fov, (tuple, list, np.ndarray)):
+            set_(self, "fov", as_vector("camera.fov", self.fov, 2))
+        else:
+            set_(self, "fov", _optional_float("camera.fov", self.fov))
         set_(self, "offset", as_vector("camera.offset", self.offset, 2))
-        _check_in_core(**self.core_kwargs())
+        set_(self, "principal_point", as_vector("camera.principal_point", self.principal_point, 2))
+        # The horizontal axis as the 2×2 loop's camera; the rest when a stack is built.
+        first = self.fov[0] if isinstance(self.fov, tuple) else self.fov
+        _check_in_core(**{**self._kwargs(), "fov": first})
 
     @property
     def focal_px(self) -> float:
         """Focal length in pixels, focal_mm · pixels_per_mm."""
         return self.focal_mm * self.pixels_per_mm
 
-    def core_kwargs(self) -> dict[str, Any]:
+    def _kwargs(self) -> dict[str, Any]:
         return dict(
             focal_mm=self.focal_mm,
             pixels_per_mm=self.pixels_per_mm,
@@ -137,6 +156,24 @@ class Camera(_Part):
             fov=self.fov,
             camera_offset=self.offset,
         )
+
+    def core_kwargs(self) -> dict[str, Any]:
+        if isinstance(self.fov, tuple) or self.principal_point != (0.0, 0.0):
+            raise InvalidParameterError(
+                f"invalid camera = {self!r}: a per-axis fov and a principal point are for a "
+                "stack sensor's camera (evs.ImagePoint(measurement=...)); evs.Scenario's "
+                "camera has one image axis through its principal point"
+            )
+        return self._kwargs()
+
+    def stack_dict(self) -> dict[str, Any]:
+        """The measurement of a stack sensor (``_core.StackRealism``)."""
+        return {
+            "kind": "camera",
+            **self._kwargs(),
+            "offset": self.offset,
+            "principal_point": self.principal_point,
+        }
 
 
 @dataclass(frozen=True)
@@ -183,6 +220,10 @@ class Sonar(_Part):
         set_(self, "transducers", as_int("sonar.transducers", self.transducers, 0, U32_MAX))
         _check_in_core(**self.core_kwargs())
 
+    def stack_dict(self) -> dict[str, Any]:
+        """The measurement of a stack sensor (``_core.StackRealism``)."""
+        return {"kind": "sonar", **self.core_kwargs()}
+
     def core_kwargs(self) -> dict[str, Any]:
         return dict(
             speed_of_sound=self.speed_of_sound,
@@ -193,6 +234,42 @@ class Sonar(_Part):
             range_resolution=self.range_resolution,
             max_range=self.max_range,
         )
+
+
+@dataclass(frozen=True)
+class RangeSensor(_Part):
+    """A plain range sensor on a stack's `evs.Range` (docs/realism.md): it reports the range
+    ``δ + noise · z``, rounded to a multiple of ``resolution``, and nothing beyond
+    ``max_range`` (the controller then keeps its last range). Validated by the core when the
+    `StackScenario` is built (names ``sensors[i].measurement.*``).
+
+    Parameters
+    ----------
+    noise : standard deviation of the Gaussian noise, m (>= 0).
+    resolution : quantization step, m; 0 = none.
+    max_range : no reading beyond this range, m (> 0; inf: no limit).
+    """
+
+    key: ClassVar[str] = "range_sensor"
+
+    noise: float = 0.0
+    resolution: float = 0.0
+    max_range: float = math.inf
+
+    def __post_init__(self) -> None:
+        for name in ("noise", "resolution", "max_range"):
+            object.__setattr__(self, name, as_float(f"range_sensor.{name}", getattr(self, name)))
+
+    def stack_dict(self) -> dict[str, Any]:
+        """The measurement of a stack sensor (``_core.StackRealism``)."""
+        return {"kind": "range_sensor", **self.to_dict()}
+
+    def core_kwargs(self) -> dict[str, Any]:  # pragma: no cover - not a part of evs.Scenario
+        raise NotImplementedError("a RangeSensor measures a stack's evs.Range")
+
+
+#: The measurement models of a stack sensor, by their ``kind`` in a dict or TOML table.
+MEASUREMENTS: dict[str, type[_Part]] = {}
 
 
 @dataclass(frozen=True)
@@ -211,27 +288,56 @@ class Calibration(_Part):
     focal_mm : the assumed focal length f̂, mm (> 0).
     speed_of_sound : the assumed ĉ, m/s (> 0).
     ring_radius : the assumed r̂, m (>= 0).
-    camera_offset : the assumed camera position in the body frame, m.
+    camera_offset : the assumed camera position in the body frame, m (`evs.Scenario` only).
+    principal_point : the assumed principal point, px (a stack sensor's camera).
+    mount : the mount the controller believes a stack sensor has (extrinsic calibration), a
+        pose vector of the robot's space; None: the true mount.
+    depth : the depth Ẑ the controller assumes for a stack camera's landmark where no range
+        sensor sees it, m; None: its depth at the scenario's ``desired_pose``.
     """
 
     key: ClassVar[str] = "calibration"
+    omit_default: ClassVar[tuple[str, ...]] = ("principal_point", "mount", "depth")
 
     focal_mm: float | None = None
     speed_of_sound: float | None = None
     ring_radius: float | None = None
     camera_offset: tuple[float, float] | None = None
+    principal_point: tuple[float, float] | None = None
+    mount: tuple[float, ...] | None = None
+    depth: float | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        for name in ("focal_mm", "speed_of_sound", "ring_radius"):
+        for name in ("focal_mm", "speed_of_sound", "ring_radius", "depth"):
             set_(self, name, _optional_float(f"calibration.{name}", getattr(self, name)))
-        if self.camera_offset is not None:
-            set_(
-                self, "camera_offset", as_vector("calibration.camera_offset", self.camera_offset, 2)
-            )
-        _check_in_core(**self.core_kwargs())
+        for name in ("camera_offset", "principal_point"):
+            if getattr(self, name) is not None:
+                set_(self, name, as_vector(f"calibration.{name}", getattr(self, name), 2))
+        if self.mount is not None:
+            m = np.asarray(self.mount, dtype=np.float64)
+            if m.shape not in ((3,), (6,)):
+                raise ShapeError(
+                    f"calibration.mount has shape {m.shape}, expected (3,) [x, y, θ] or (6,) "
+                    "[x, y, z, rx, ry, rz]"
+                )
+            set_(self, "mount", tuple(float(v) for v in m))
+        _check_in_core(**self._kwargs())
 
     def core_kwargs(self) -> dict[str, Any]:
+        if (self.principal_point, self.mount, self.depth) != (None, None, None):
+            raise InvalidParameterError(
+                f"invalid calibration = {self!r}: principal_point, mount and depth calibrate a "
+                "stack sensor (evs.Bearing(calibration=...)); evs.Scenario's calibration has "
+                "focal_mm, speed_of_sound, ring_radius and camera_offset"
+            )
+        return self._kwargs()
+
+    def stack_dict(self) -> dict[str, Any]:
+        """The calibration of a stack sensor (``_core.StackRealism``); None fields left out."""
+        return {k: v for k, v in self.to_dict().items() if v is not None}
+
+    def _kwargs(self) -> dict[str, Any]:
         return dict(
             est_focal_mm=self.focal_mm,
             est_speed_of_sound=self.speed_of_sound,
@@ -283,13 +389,19 @@ class Actuator(_Part):
 
     ``mode="clamp"`` clips each input to its limit (which turns the direction of u);
     ``mode="scale"`` scales both by one factor so both fit (keeps the direction, as ViSP does).
+
+    ``limits``: one limit per input of a stack's robot (|u_i| <= limits[i], in that input's
+    units; inf: none), for any robot; without it a 2-input robot takes (v_max, w_max). On
+    `evs.Scenario` two limits are (v_max, w_max).
     """
 
     key: ClassVar[str] = "actuator"
+    omit_default: ClassVar[tuple[str, ...]] = ("limits",)
 
     v_max: float = math.inf
     w_max: float = math.inf
     mode: str = "clamp"
+    limits: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("v_max", "w_max"):
@@ -298,10 +410,63 @@ class Actuator(_Part):
             raise InvalidParameterError(
                 f"invalid actuator.mode = {self.mode!r}: must be one of {list(SATURATION_MODES)}"
             )
-        _check_in_core(**self.core_kwargs())
+        if self.limits is not None:
+            lim = np.atleast_1d(np.asarray(self.limits, dtype=np.float64))
+            if lim.ndim != 1 or len(lim) == 0:
+                raise ShapeError(f"actuator.limits has shape {lim.shape}, expected (m,)")
+            object.__setattr__(self, "limits", tuple(float(v) for v in lim))
+            if (self.v_max, self.w_max) != (math.inf, math.inf):
+                raise InvalidParameterError(
+                    f"invalid actuator = {self!r}: give limits or (v_max, w_max), not both"
+                )
+        # The limits are checked by the core when the scenario is built (actuator.limits[i]).
+        _check_in_core(v_max=self.v_max, w_max=self.w_max, saturation=self.mode)
+
+    def stack_limits(self, inputs: int) -> list[float] | None:
+        """The per-input limits of a stack of ``inputs`` inputs (checked by the core)."""
+        if self.limits is not None:
+            return list(self.limits)
+        if (self.v_max, self.w_max) == (math.inf, math.inf):
+            return None
+        if inputs != 2:
+            raise InvalidParameterError(
+                f"invalid actuator = {self!r}: v_max and w_max limit a 2-input robot; give "
+                f"limits, one per input of this {inputs}-input robot"
+            )
+        return [self.v_max, self.w_max]
+
+    def _kwargs(self) -> dict[str, Any]:
+        v, w = (self.v_max, self.w_max)
+        if self.limits is not None and len(self.limits) == 2:
+            v, w = self.limits
+        return dict(v_max=v, w_max=w, saturation=self.mode)
 
     def core_kwargs(self) -> dict[str, Any]:
-        return dict(v_max=self.v_max, w_max=self.w_max, saturation=self.mode)
+        if self.limits is not None and len(self.limits) != 2:
+            raise ShapeError(
+                f"actuator.limits has {len(self.limits)} values, expected 2 (v_max, w_max) for "
+                "evs.Scenario's unicycle"
+            )
+        return self._kwargs()
+
+
+MEASUREMENTS.update(camera=Camera, sonar=Sonar, range_sensor=RangeSensor)
+
+
+def measurement_from_dict(d: Any, where: str) -> Any:
+    """A stack sensor's measurement from ``{"kind": "camera" | "sonar" | "range_sensor", ...}``
+    (or the part itself)."""
+    if d is None or isinstance(d, (Camera, Sonar, RangeSensor)):
+        return d
+    if not isinstance(d, dict) or d.get("kind") not in MEASUREMENTS:
+        raise InvalidParameterError(
+            f"invalid {where} = {d!r}: must be an evs.Camera, evs.Sonar or evs.RangeSensor, or "
+            f"a table with kind = one of {list(MEASUREMENTS)}"
+        )
+    d = dict(d)
+    cls = MEASUREMENTS[d.pop("kind")]
+    check_keys(where, d, [f.name for f in fields(cls)])  # type: ignore[arg-type]
+    return cls(**d)
 
 
 #: The kinds of `TargetMotion`.
@@ -506,7 +671,10 @@ class Barrier(_Part):
 
     def resolve(self, camera: Camera | None, min_range: float) -> tuple[float | None, float]:
         """(fov, min_range) with the defaults filled in from the scenario."""
-        fov = self.fov if self.fov is not None else (camera.fov if camera is not None else None)
+        cam_fov = None if camera is None else camera.fov
+        if isinstance(cam_fov, tuple):
+            cam_fov = cam_fov[0]  # a Scenario refuses a per-axis fov; the horizontal one
+        fov = self.fov if self.fov is not None else cam_fov
         return fov, (self.min_range if self.min_range is not None else min_range)
 
     def core_kwargs(self) -> dict[str, Any]:  # pragma: no cover - resolved by the Scenario instead
@@ -531,6 +699,7 @@ def build_realism(dt: float, parts: dict[str, _Part | None], law: str = "evs") -
 __all__ = [
     "INTERACTION_MODES",
     "LAWS",
+    "MEASUREMENTS",
     "PARTS",
     "SATURATION_MODES",
     "TARGET_MOTION_KINDS",
@@ -539,8 +708,10 @@ __all__ = [
     "Baseline",
     "Calibration",
     "Camera",
+    "RangeSensor",
     "Sonar",
     "TargetMotion",
     "Timing",
     "build_realism",
+    "measurement_from_dict",
 ]

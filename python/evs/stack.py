@@ -19,6 +19,7 @@ import numpy as np
 from . import _core
 from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError, OutOfDomainError, ShapeError
+from .realism import Actuator, Calibration, Timing, measurement_from_dict
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -190,8 +191,18 @@ class _Sensor:
     landmark: int
     mount: Any
 
+    measurement: Any
+    calibration: Any
+
     def _validate(self) -> None:
         set_ = object.__setattr__
+        set_(
+            self,
+            "measurement",
+            measurement_from_dict(self.measurement, f"{self.model}.measurement"),
+        )
+        if self.calibration is not None and not isinstance(self.calibration, Calibration):
+            set_(self, "calibration", Calibration.from_dict(self.calibration))
         lm = self.landmark
         if isinstance(lm, (bool, np.bool_)) or not isinstance(lm, (int, np.integer)) or lm < 0:
             raise InvalidParameterError(
@@ -232,13 +243,35 @@ class _Sensor:
             set_(self, "fov", fov)
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"model": ..., "landmark": ..., ...}``; None fields left out (TOML has no null)."""
+        """``{"model": ..., "landmark": ..., ...}``; None fields left out (TOML has no null);
+        a measurement as ``{"kind": ..., **fields}``, a calibration as its set fields."""
         d: dict[str, Any] = {"model": self.model}
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
             v = getattr(self, f.name)
-            if v is not None:
-                d[f.name] = list(v) if isinstance(v, tuple) else v
+            if v is None:
+                continue
+            if f.name == "measurement":
+                v = {"kind": v.key, **_no_none(v.to_dict())}
+            elif f.name == "calibration":
+                v = _no_none(v.to_dict())
+            d[f.name] = list(v) if isinstance(v, tuple) else v
         return d
+
+    def geometry_dict(self) -> dict[str, Any]:
+        """`to_dict` without the realism (what ``_core.Stack`` takes)."""
+        d = self.to_dict()
+        d.pop("measurement", None)
+        d.pop("calibration", None)
+        return d
+
+    def realism_dict(self) -> dict[str, Any] | None:
+        """The measurement and calibration for ``_core.StackRealism``; None if neither."""
+        if self.measurement is None and self.calibration is None:
+            return None
+        return {
+            "measurement": None if self.measurement is None else self.measurement.stack_dict(),
+            "calibration": None if self.calibration is None else self.calibration.stack_dict(),
+        }
 
     def feature_names(self) -> list[str]:
         raise NotImplementedError
@@ -248,12 +281,16 @@ class _Sensor:
 class Bearing(_Sensor):
     """A planar camera's bearing γ = λ y_s / x_s (paper eq. 1) to one landmark; 1 feature.
     In view iff x_s > 0 and, with ``fov`` (full angle, rad), |atan2(y_s, x_s)| ≤ fov/2.
-    ``mount``: the sensor's pose [x, y, θ] in the body frame (None: the body frame)."""
+    ``mount``: the sensor's pose [x, y, θ] in the body frame (None: the body frame).
+    ``measurement``: an `evs.Camera` (pixels, noise, fov) for the real loop; ``calibration``:
+    an `evs.Calibration` (focal_mm, principal_point, mount, depth) the controller believes."""
 
     landmark: int = 0
     focal_length: float = 1.0
     mount: Any = None
     fov: float | None = None
+    measurement: Any = None
+    calibration: Any = None
     model: ClassVar[str] = "bearing"
     n_features: ClassVar[int] = 1
     spaces: ClassVar[tuple[str, ...]] = ("planar",)
@@ -268,10 +305,14 @@ class Bearing(_Sensor):
 @dataclass(frozen=True)
 class Range(_Sensor):
     """The range δ = ‖p_s‖ (paper eq. 3) to one landmark, planar or spatial; 1 feature.
-    ``mount``: the sensor's pose in the body frame (None: the body frame)."""
+    ``mount``: the sensor's pose in the body frame (None: the body frame). ``measurement``: an
+    `evs.Sonar` or an `evs.RangeSensor` for the real loop; ``calibration``: an
+    `evs.Calibration` (speed_of_sound, ring_radius, mount)."""
 
     landmark: int = 0
     mount: Any = None
+    measurement: Any = None
+    calibration: Any = None
     model: ClassVar[str] = "range"
     n_features: ClassVar[int] = 1
     spaces: ClassVar[tuple[str, ...]] = ("planar", "spatial")
@@ -288,12 +329,15 @@ class ImagePoint(_Sensor):
     """A spatial pinhole camera's image point (λ X/Z, λ Y/Z) of one landmark; 2 features.
     In view iff Z > 0 and, with ``fov``, |atan(X/Z)| and |atan(Y/Z)| ≤ fov/2. ``mount``: the
     camera's pose [x, y, z, rx, ry, rz] in the body frame; None: the optical mount (camera z =
-    body x, camera x = −body y, camera y = −body z: REP-103)."""
+    body x, camera x = −body y, camera y = −body z: REP-103). ``measurement``: an `evs.Camera`
+    (its ``fov`` may be a pair, one per image axis); ``calibration``: an `evs.Calibration`."""
 
     landmark: int = 0
     focal_length: float = 1.0
     mount: Any = None
     fov: float | None = None
+    measurement: Any = None
+    calibration: Any = None
     model: ClassVar[str] = "image_point"
     n_features: ClassVar[int] = 2
     spaces: ClassVar[tuple[str, ...]] = ("spatial",)
@@ -413,7 +457,7 @@ class Stack:
             m,
             r.space,
             np.array(self.landmarks, dtype=np.float64),
-            [s.to_dict() for s in self.sensors],
+            [s.geometry_dict() for s in self.sensors],
         )
 
     def __getstate__(self) -> dict[str, Any]:
@@ -519,6 +563,11 @@ class StackScenario:
     inversion : how u = J⁽⁻¹⁾ ṡ* is solved: "auto" (exact or pseudo-inverse while
         cond(J) ≤ max_condition, damped least squares beyond), "exact" (J square, LU),
         "pinv" (Moore–Penrose), "dls" (damped least squares with μ = damping).
+    timing, actuator : the digital controller (`evs.Timing`) and actuator limits
+        (`evs.Actuator`, ``limits=`` one per input) of the real loop (docs/realism.md). With
+        these or any sensor's ``measurement`` / ``calibration`` the scenario is realistic
+        (`is_realistic`) and `evs.simulate` / `evs.sweep` run the real loop, seeded per
+        trajectory.
     """
 
     stack: Stack
@@ -533,8 +582,11 @@ class StackScenario:
     inversion: str = "auto"
     max_condition: float = 1e6
     damping: float = 1e-2
+    timing: Any = None
+    actuator: Any = None
     _desired: Any = field(default=None, init=False, repr=False, compare=False)
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
+    _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -571,7 +623,35 @@ class StackScenario:
             raise InvalidParameterError(
                 f"invalid inversion = {self.inversion!r}: must be one of {list(INVERSIONS)}"
             )
+        if self.timing is not None and not isinstance(self.timing, Timing):
+            set_(self, "timing", Timing.from_dict(self.timing))
+        if self.actuator is not None and not isinstance(self.actuator, Actuator):
+            set_(self, "actuator", Actuator.from_dict(self.actuator))
         set_(self, "_core_scenario", self._build_core())
+        set_(self, "_core_realism", self._build_realism())
+
+    def _build_realism(self) -> Any:
+        """The core's real loop (None: the ideal loop), validated against the stack."""
+        sensors = [s.realism_dict() for s in self.stack.sensors]
+        if self.timing is None and self.actuator is None and all(s is None for s in sensors):
+            return None
+        timing = self.timing or Timing()
+        actuator = self.actuator or Actuator()
+        return _core.StackRealism(
+            self.stack._core_stack,
+            dt=self.dt,
+            sensors=sensors,
+            control_period=timing.control_period,
+            latency=timing.latency,
+            limits=actuator.stack_limits(self.stack.inputs),
+            saturation=actuator.mode,
+            desired_pose=None if self.desired_pose is None else list(self.desired_pose),
+        )
+
+    @property
+    def is_realistic(self) -> bool:
+        """Whether the loop is the real one (sensors, calibration, timing or limits given)."""
+        return self._core_realism is not None
 
     def _build_core(self) -> Any:
         return _core.StackScenario(
@@ -653,8 +733,6 @@ class StackScenario:
         x, y = self.stack.landmarks[0]
         return (x, y)
 
-    is_realistic: ClassVar[bool] = False
-
     def replace(self, **changes: Any) -> StackScenario:
         """A copy with some fields changed (validated again). Setting ``desired`` drops
         ``desired_pose`` and vice versa; with neither, a ``desired_pose`` is measured again
@@ -673,6 +751,11 @@ class StackScenario:
         d["stack"] = self.stack.to_dict()
         for k in ("initial_pose", "desired", "desired_pose", "gain"):
             d[k] = _lists(d[k])
+        for k in ("timing", "actuator"):
+            if d[k] is None:
+                del d[k]
+            else:
+                d[k] = _no_none(d[k].to_dict())
         if d["desired"] is None:
             del d["desired"]
         if d["desired_pose"] is None:
@@ -736,7 +819,14 @@ class StackScenario:
         return "\n".join(lines) + "\n"
 
 
+def _no_none(d: dict[str, Any]) -> dict[str, Any]:
+    """``d`` without its None values (TOML has no null), tuples as lists."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items() if v is not None}
+
+
 def _toml(v: Any) -> str:
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + "}"
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
@@ -801,6 +891,8 @@ class StackTrajectory:
     final_pose: np.ndarray
     final_s: np.ndarray
     peak_u: np.ndarray
+    #: The controller's estimates ŝ at each sample, (n, k), in the real loop (None: ideal).
+    measured: np.ndarray | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -903,13 +995,22 @@ def _axes(ax: Axes | None) -> Axes:
     return plt.figure().add_subplot()
 
 
-def simulate_stack(scenario: StackScenario, every: int = 1) -> StackTrajectory:
+def simulate_stack(
+    scenario: StackScenario, every: int = 1, seed: int = 0, index: int = 0
+) -> StackTrajectory:
     """One closed loop of a stack by RK4 at ``scenario.dt``, recording every ``every``-th
-    step and the last (GIL released). `evs.simulate` calls this for a `StackScenario`."""
+    step and the last (GIL released). `evs.simulate` calls this for a `StackScenario`. A
+    realistic scenario runs the real loop of trajectory ``index`` of a sweep seeded ``seed``
+    (integers in [0, 2**64)); the ideal loop ignores them."""
+    from .realism import U64_MAX, as_int
+
     if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
+    seed, index = as_int("seed", seed, 0, U64_MAX), as_int("index", index, 0, U64_MAX)
     every = min(int(every), scenario.steps + 1)
-    d: dict[str, Any] = dict(_core.stack_simulate(scenario._core_scenario, every))
+    real = scenario._core_realism
+    noise = {} if real is None else dict(realism=real, seed=seed, index=index)
+    d: dict[str, Any] = dict(_core.stack_simulate(scenario._core_scenario, every, **noise))
     d["status"] = STATUSES[d["status"]]
     d["converged"] = bool(d["converged"])
     d["steps_run"] = int(d["steps_run"])

@@ -285,12 +285,13 @@ def simulate(
     field of view, no sonar echo) raises `OutOfDomainError` naming the status.
 
     For an `evs.StackScenario` (a general stack, docs/stacks.md) it returns an
-    `evs.StackTrajectory`; ``seed`` and ``index`` are ignored (the stack loop is ideal).
+    `evs.StackTrajectory`; a realistic one (`StackScenario.is_realistic`) draws its noise from
+    the same ``(seed, index)`` streams.
     """
     from .stack import StackScenario, simulate_stack
 
-    if isinstance(scenario, StackScenario):  # a general stack (docs/stacks.md): the ideal loop
-        return simulate_stack(scenario, every)
+    if isinstance(scenario, StackScenario):  # a general stack (docs/stacks.md)
+        return simulate_stack(scenario, every, seed, index)
     if not isinstance(scenario, Scenario):
         raise InvalidParameterError(
             f"invalid scenario = {scenario!r}: must be an evs.Scenario or an evs.StackScenario"

@@ -11,7 +11,7 @@ use evs_core::simulation::MAX_RECORDED_SAMPLES;
 use evs_core::stack::{
     Inversion, Mount, Robot, Sensor, SensorModel, Space, Stack, StackController, StackGains,
     StackOutcome, StackScenario, recorded_samples, simulate_stack_batch,
-    simulate_stack_cancellable,
+    simulate_stack_cancellable, simulate_stack_real_batch, simulate_stack_real_cancellable,
 };
 use nalgebra::{DMatrix, DVector};
 use numpy::{
@@ -21,6 +21,9 @@ use numpy::{
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 use std::sync::atomic::AtomicBool;
+
+mod real;
+use real::PyStackRealism;
 
 fn space_from(name: &str) -> EvsResult<Space> {
     match name {
@@ -457,13 +460,18 @@ fn stack_check_recording(scenario: &Bound<'_, PyStackScenario>, every: usize) ->
     Ok(stack_recording_fits(&scenario.get().0, every).map_err(PyEvsErr)?)
 }
 
-/// Simulates one closed loop of a stack, recording every `every`-th step and the last.
+/// Simulates one closed loop of a stack, recording every `every`-th step and the last; with
+/// `realism`, the real loop of trajectory `index` of a sweep seeded `seed` (its dict has the
+/// controller's estimates `measured` too).
 #[pyfunction]
-#[pyo3(signature = (scenario, every = 1))]
+#[pyo3(signature = (scenario, every = 1, *, realism = None, seed = 0, index = 0))]
 fn stack_simulate<'py>(
     py: Python<'py>,
     scenario: &Bound<'py, PyStackScenario>,
     every: usize,
+    realism: Option<&Bound<'py, PyStackRealism>>,
+    seed: u64,
+    index: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sc = &scenario.get().0;
     stack_recording_fits(sc, every).map_err(PyEvsErr)?;
@@ -472,14 +480,22 @@ fn stack_simulate<'py>(
         sc.stack.features(),
         sc.stack.inputs(),
     );
-    let run = |cancel: &AtomicBool| simulate_stack_cancellable(sc, every, cancel);
-    let tr = if sc.steps > INTERRUPTIBLE_STEPS {
+    let real = realism.map(|r| r.get().for_dt(sc.dt)).transpose()?;
+    let run = |cancel: &AtomicBool| match real {
+        None => simulate_stack_cancellable(sc, every, cancel).map(|tr| (tr, None)),
+        Some(real) => simulate_stack_real_cancellable(sc, real, seed, index, every, cancel)
+            .map(|run| (run.trajectory, Some(run.measured))),
+    };
+    let (tr, measured) = if sc.steps > INTERRUPTIBLE_STEPS {
         run_interruptible(py, run)?
     } else {
         py.detach(|| run(&AtomicBool::new(false)))
     }
     .map_err(PyEvsErr)?;
     let out = PyDict::new(py);
+    if let Some(m) = measured {
+        out.set_item("measured", rows_out(py, m, k)?)?;
+    }
     out.set_item("t", tr.time.into_pyarray(py))?;
     out.set_item("pose", rows_out(py, tr.poses, d)?)?;
     out.set_item("s", rows_out(py, tr.features, k)?)?;
@@ -503,9 +519,11 @@ fn stack_simulate<'py>(
 /// Simulates N closed loops of a stack from `poses` (N, d) with per-row gains ((N,) scalar,
 /// (N, k) diagonal, (N, k, k) full, or None for the scenario's). GIL released.
 /// `first_index`: the index of the first row in the whole sweep, by which a bad row is named.
+/// With `realism`, the real loop: row `i` draws its noise from `(seed, first_index + i)`.
 #[pyfunction]
 #[pyo3(signature = (scenario, poses, gains = None, *, workers = None, cancel = None,
-    first_index = 0))]
+    first_index = 0, realism = None, seed = 0))]
+#[allow(clippy::too_many_arguments)]
 fn stack_batch_simulate<'py>(
     py: Python<'py>,
     scenario: &Bound<'py, PyStackScenario>,
@@ -514,6 +532,8 @@ fn stack_batch_simulate<'py>(
     workers: Option<usize>,
     cancel: Option<&Bound<'py, CancelToken>>,
     first_index: usize,
+    realism: Option<&Bound<'py, PyStackRealism>>,
+    seed: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sc = &scenario.get().0;
     let (d, k, m) = (
@@ -543,8 +563,20 @@ fn stack_batch_simulate<'py>(
             }
         }
     };
+    let real = realism.map(|r| r.get().for_dt(sc.dt)).transpose()?;
     let outcomes = py
-        .detach(|| simulate_stack_batch(sc, pose_slice, gain_sel, &opts))
+        .detach(|| match real {
+            None => simulate_stack_batch(sc, pose_slice, gain_sel, &opts),
+            Some(real) => simulate_stack_real_batch(
+                sc,
+                real,
+                pose_slice,
+                gain_sel,
+                seed,
+                first_index as u64,
+                &opts,
+            ),
+        })
         .map_err(PyEvsErr)?;
     stack_columns(py, &outcomes, d, k, m)
 }
@@ -655,6 +687,7 @@ fn stack_columns<'py>(
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyStack>()?;
     m.add_class::<PyStackScenario>()?;
+    m.add_class::<PyStackRealism>()?;
     m.add_function(wrap_pyfunction!(stack_simulate, m)?)?;
     m.add_function(wrap_pyfunction!(stack_check_recording, m)?)?;
     m.add_function(wrap_pyfunction!(stack_batch_simulate, m)?)?;

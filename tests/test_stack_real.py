@@ -1,0 +1,292 @@
+"""The real loop of a general stack from Python (issue 11, §2): `evs.simulate` and `evs.sweep`
+of a `StackScenario` with per-sensor measurements and calibrations, timing and limits; the
+paper's stack equals the 2×2 real loop; seeded per trajectory, bit-identical whatever the
+chunks and executor; TOML round trip; bad input named by sensor and field."""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+import evs
+from evs import samplers as S
+
+CAMERA = evs.Camera(pixel_noise=1.5, quantize=True)
+SONAR = evs.Sonar(
+    speed_of_sound=340.0,
+    ring_radius=0.1,
+    transducers=12,
+    range_noise=0.01,
+    range_resolution=0.005,
+)
+CAL = dict(focal_mm=5.3, speed_of_sound=346.0, ring_radius=0.12)
+TIMING = evs.Timing(control_period=0.03, latency=2)
+ACTUATOR = evs.Actuator(v_max=0.6, w_max=0.4, mode="scale")
+
+
+def paper_pair(desired=(0.0, 2.0)):
+    """The 2×2 real scenario and the same loop as the stack [Bearing, Range] on a unicycle."""
+    two = evs.Scenario(
+        desired=desired,
+        duration=8.0,
+        camera=CAMERA,
+        sonar=SONAR,
+        calibration=evs.Calibration(**CAL),
+        timing=TIMING,
+        actuator=ACTUATOR,
+    )
+    stack = evs.Stack(
+        evs.Robot.unicycle(),
+        [(6.0, 3.0)],
+        [
+            evs.Bearing(0, 1.0, measurement=CAMERA, calibration=evs.Calibration(focal_mm=5.3)),
+            evs.Range(
+                0,
+                measurement=SONAR,
+                calibration=evs.Calibration(speed_of_sound=346.0, ring_radius=0.12),
+            ),
+        ],
+    )
+    st = evs.StackScenario(
+        stack,
+        (0.0, 0.0, 0.0),
+        desired=desired,
+        gain=1.0,
+        duration=8.0,
+        inversion="exact",
+        timing=TIMING,
+        actuator=ACTUATOR,
+    )
+    return two, st
+
+
+@pytest.mark.parametrize("desired", [(0.0, 2.0), (0.3, 1.5)])
+def test_paper_stack_is_the_2x2_real_loop(desired):
+    two, st = paper_pair(desired)
+    assert st.is_realistic
+    a = evs.simulate(two, seed=5, index=9)
+    b = evs.simulate(st, seed=5, index=9)
+    assert a.status == b.status
+    assert a.measured is not None and b.measured is not None
+    np.testing.assert_allclose(b.t, a.t, rtol=0, atol=0)
+    for x, y in ((b.s, a.s), (b.u, a.u), (b.measured, a.measured), (b.pose, a.pose)):
+        np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-10)
+    # Another trajectory index draws other noise.
+    c = evs.simulate(st, seed=5, index=10)
+    assert not np.array_equal(c.measured, b.measured)
+
+
+def four_points(**realism):
+    """The classic free flyer on four image points of a square, noisy pixels, a digital
+    controller with latency."""
+    cam = evs.Camera(pixel_noise=0.5, principal_point=(320.0, 240.0), fov=(1.2, 1.0))
+    stack = evs.Stack(
+        evs.Robot.free_flyer(),
+        [(3.0, 0.5, 0.5), (3.0, -0.5, 0.5), (3.0, -0.5, -0.5), (3.0, 0.5, -0.5)],
+        [evs.ImagePoint(i, measurement=cam) for i in range(4)],
+    )
+    return evs.StackScenario(
+        stack,
+        (0.0,) * 6,
+        desired_pose=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        duration=6.0,
+        tolerance=0.01,
+        timing=evs.Timing(control_period=0.02, latency=1),
+        **realism,
+    )
+
+
+def test_four_point_free_flyer_real_loop_converges_with_depth_at_the_goal():
+    sc = four_points()
+    tr = evs.simulate(sc, seed=1)
+    assert tr.status == "converged", tr
+    assert tr.measured.shape == tr.s.shape == (len(tr.t), 8)
+    # The estimates carry the pixel noise (0.5 px / 600 px in units of λ = 1); the truth none.
+    resid = tr.measured[-100:] - tr.s[-100:]
+    assert 0.3 * 0.5 / 600 < resid.std() < 3 * 0.5 / 600
+
+
+def test_sweep_rows_are_simulate_and_bit_identical_whatever_chunks_and_executor():
+    sc = four_points(actuator=evs.Actuator(limits=(0.5, 0.5, 0.5, 0.3, 0.3, 0.3)))
+    poses = S.SpatialBox(low=(-0.2,) * 3, high=(0.2,) * 3, rotation_spread=0.1)
+    n = 12
+    ref = evs.sweep(sc, poses, n=n, seed=4, chunk_size=12, progress=False)
+
+    def same(r):
+        return all(
+            np.array_equal(r.columns[k], ref.columns[k], equal_nan=True) for k in ref.columns
+        )
+
+    assert same(evs.sweep(sc, poses, n=n, seed=4, chunk_size=5, workers=1, progress=False))
+    with ThreadPoolExecutor(2) as ex:
+        assert same(evs.sweep(sc, poses, n=n, seed=4, chunk_size=4, executor=ex, progress=False))
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
+        assert same(evs.sweep(sc, poses, n=n, seed=4, chunk_size=7, executor=ex, progress=False))
+    # Row i is evs.simulate(..., seed=seed, index=i), and another seed is other noise.
+    for i in (0, 5, 11):
+        tr = evs.simulate(sc.replace(initial_pose=ref.initial_pose[i]), seed=4, index=i)
+        assert tr.status == ref.status[i]
+        np.testing.assert_array_equal(tr.final_pose, ref.final_pose[i])
+    other = evs.sweep(sc, ref.initial_pose.copy(), seed=5, progress=False)
+    assert not np.array_equal(other.final_pose, ref.final_pose)
+
+
+def test_zero_noise_does_not_depend_on_the_seed():
+    cam = evs.Camera(principal_point=(320.0, 240.0))
+    sc = four_points().replace(
+        stack=evs.Stack(
+            evs.Robot.free_flyer(),
+            [(3.0, 0.5, 0.5), (3.0, -0.5, 0.5), (3.0, -0.5, -0.5), (3.0, 0.5, -0.5)],
+            [evs.ImagePoint(i, measurement=cam) for i in range(4)],
+        )
+    )
+    a, b = evs.simulate(sc, seed=0, index=0), evs.simulate(sc, seed=99, index=7)
+    for x, y in ((a.pose, b.pose), (a.measured, b.measured), (a.u, b.u)):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_toml_and_dict_round_trips_keep_the_realism():
+    _, st = paper_pair()
+    sc = four_points(actuator=evs.Actuator(limits=(1.0,) * 6))
+    sc = sc.replace(
+        stack=evs.Stack(
+            sc.stack.robot,
+            sc.stack.landmarks,
+            [
+                evs.ImagePoint(
+                    i,
+                    measurement=sc.stack.sensors[i].measurement,
+                    calibration=evs.Calibration(focal_mm=5.5, mount=(0, 0, 0, -1.2, 1.2, -1.2)),
+                )
+                for i in range(4)
+            ],
+        )
+    )
+    import tomllib
+
+    for s in (st, sc):
+        back = evs.StackScenario.from_config(tomllib.loads(s.to_toml())["stack"])
+        assert back == s and back.is_realistic
+        assert evs.StackScenario.from_dict(s.to_dict()) == s
+        a, b = evs.simulate(s, seed=2), evs.simulate(back, seed=2)
+        np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def test_evs_sweep_config_runs_the_real_stack_loop(tmp_path):
+    from evs import sweep_config
+
+    _, st = paper_pair()
+    text = (
+        "[sweep]\nn = 6\nseed = 3\n\n"
+        + st.to_toml()
+        + '\n[initial_poses]\nsampler = "annulus"\nradius = [3.0, 5.0]\nheading_spread = 0.3\n'
+    )
+    path = tmp_path / "real.toml"
+    path.write_text(text)
+    cfg = sweep_config.load(path)
+    assert cfg.scenario.is_realistic
+    res = evs.sweep(cfg.scenario, progress=False, **cfg.sweep_kwargs())
+    tr = evs.simulate(cfg.scenario.replace(initial_pose=res.initial_pose[4]), seed=3, index=4)
+    np.testing.assert_array_equal(tr.final_pose, res.final_pose[4])
+
+
+def bearing_stack(**sensor):
+    return evs.Stack(
+        evs.Robot.unicycle(), [(6.0, 3.0)], [evs.Bearing(0, 1.0, **sensor), evs.Range(0)]
+    )
+
+
+@pytest.mark.parametrize(
+    "sensor, match",
+    [
+        (
+            lambda: dict(measurement=evs.Camera(pixel_noise=-1.0)),
+            r"camera.pixel_noise = -1.0",
+        ),
+        (
+            lambda: dict(measurement=evs.Camera(fov=(1.0, 0.5))),
+            r"sensors\[0\]\.measurement\.fov\[1\] = 0.5: a bearing camera has one image axis",
+        ),
+        (
+            lambda: dict(measurement=evs.Camera(fov=(4.0, 0.5))),
+            r"camera.fov = 4.0",
+        ),
+        (
+            lambda: dict(measurement=evs.Sonar()),
+            r"sensors\[0\]\.measurement = sonar: sensor 0 is a bearing",
+        ),
+        (
+            lambda: dict(measurement=evs.RangeSensor()),
+            r"sensors\[0\]\.measurement = range sensor",
+        ),
+        (
+            lambda: dict(
+                measurement=evs.Camera(), calibration=evs.Calibration(speed_of_sound=340.0)
+            ),
+            r"sensors\[0\]\.calibration\.speed_of_sound = 340.0: .*no such property",
+        ),
+        (
+            lambda: dict(calibration=evs.Calibration(focal_mm=5.0)),
+            r"sensors\[0\]\.calibration\.focal_mm = 5.0: .*needs a camera measurement",
+        ),
+        (
+            lambda: dict(calibration=evs.Calibration(mount=(0.0,) * 6)),
+            r"sensors\[0\]\.calibration\.mount = .*spatial pose vector; the robot is planar",
+        ),
+        (
+            lambda: dict(measurement=evs.Camera(offset=(0.1, 0.0))),
+            r"sensors\[0\]\.measurement\.offset = .*mount",
+        ),
+        (
+            lambda: dict(measurement=evs.Camera(principal_point=(float("nan"), 0.0))),
+            r"camera.principal_point",
+        ),
+    ],
+)
+def test_bad_realism_names_the_sensor_and_the_value(sensor, match):
+    with pytest.raises(evs.InvalidParameterError, match=match):
+        evs.StackScenario(bearing_stack(**sensor()), (0.0, 0.0, 0.0), desired=(0.0, 2.0))
+
+
+def test_bad_limits_and_ranges_are_named():
+    with pytest.raises(evs.EvsError, match=r"actuator.limits: got 3 values, expected 2"):
+        evs.StackScenario(
+            bearing_stack(),
+            (0.0, 0.0, 0.0),
+            desired=(0.0, 2.0),
+            actuator=evs.Actuator(limits=(1, 1, 1)),
+        )
+    with pytest.raises(evs.InvalidParameterError, match=r"actuator.limits\[1\] = -1.0"):
+        evs.StackScenario(
+            bearing_stack(),
+            (0.0, 0.0, 0.0),
+            desired=(0.0, 2.0),
+            actuator=evs.Actuator(limits=(1, -1)),
+        )
+    stack = evs.Stack(
+        evs.Robot.unicycle(),
+        [(6.0, 3.0)],
+        [evs.Bearing(0), evs.Range(0, measurement=evs.RangeSensor(resolution=-0.1))],
+    )
+    with pytest.raises(evs.InvalidParameterError, match=r"sensors\[1\]\.measurement\.resolution"):
+        evs.StackScenario(stack, (0.0, 0.0, 0.0), desired=(0.0, 2.0))
+    # Image points with no range and no desired pose: the depth is unobservable.
+    sc = four_points()
+    with pytest.raises(evs.InvalidParameterError, match=r"sensors\[0\]\.calibration\.depth"):
+        evs.StackScenario(sc.stack, sc.initial_pose, desired=sc.desired_features)
+    ok = evs.StackScenario(
+        evs.Stack(
+            sc.stack.robot,
+            sc.stack.landmarks,
+            [
+                evs.ImagePoint(i, measurement=evs.Camera(), calibration=evs.Calibration(depth=2.0))
+                for i in range(4)
+            ],
+        ),
+        sc.initial_pose,
+        desired=sc.desired_features,
+    )
+    assert ok.is_realistic
