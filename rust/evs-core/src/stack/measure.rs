@@ -7,11 +7,12 @@
 //! | measurement | on | reading | controller's feature |
 //! |---|---|---|---|
 //! | [`Measurement::Exact`] | any | `h(p_s)` | the reading |
-//! | [`CameraModel`] | bearing | `u = c_u + f_px y/x + σ z`, rounded if `quantize` | `γ̂ = λ (u − ĉ_u) / f̂_px` |
-//! | [`CameraModel`] | image point | `(u, v) = c + f_px (X, Y)/Z + σ z` | `λ (u − ĉ_u, v − ĉ_v) / f̂_px` |
-//! | [`RangeSensor`] | range | `δ + σ z`, quantized to `resolution` | the reading |
-//! | [`Sonar`] | range | time of flight `2 l / c`, `l = δ − r + σ z` (eq. 2) | `δ̂ = ĉ t / 2 + r̂` (eq. 3) |
+//! | [`CameraModel`] | bearing | `u = c_u + f_px y/x + σz` | `γ̂ = λ (u − ĉ_u) / f̂_px` |
+//! | [`CameraModel`] | image point | `c + f_px (X, Y)/Z + σz` | `λ (u − ĉ_u, v − ĉ_v) / f̂_px` |
+//! | [`RangeSensor`] | range | `δ + σz`, quantized | the reading |
+//! | [`Sonar`] | range | `t = 2 l / c`, `l = δ − r + σz` (eq. 2) | `δ̂ = ĉ t / 2 + r̂` (eq. 3) |
 //!
+//! Pixels are rounded if `quantize`; `l` and the plain range to their resolution.
 //! `f_px = focal_mm · pixels_per_mm`; `f̂_px`, `ĉ`, `ĉ_sound`, `r̂` are the calibration's
 //! (default: the truth). A camera gives no reading behind it or outside its field of view
 //! (per image axis for an image point: `|atan(X/Z)| ≤ fov_u / 2`, `|atan(Y/Z)| ≤ fov_v / 2`);
