@@ -275,6 +275,38 @@ impl StackController {
         cond
     }
 
+    /// `u = J⁽⁻¹⁾ rate` into `u` by this law's inversion policy, for a given feature rate (a
+    /// real loop's feed-forward of a moving landmark): the map [`StackController::control_into`]
+    /// applies to `K (s* − s)`. NaN inputs for a `j` or `rate` of the wrong shape or not finite.
+    pub(crate) fn invert_rate_into(
+        &self,
+        j: &DMatrix<f64>,
+        rate: &DVector<f64>,
+        ws: &mut LawScratch,
+        u: &mut DVector<f64>,
+    ) {
+        let m = self.inputs;
+        if u.len() != m
+            || j.shape() != (self.desired.len(), m)
+            || rate.len() != self.desired.len()
+            || !j
+                .as_slice()
+                .iter()
+                .chain(rate.as_slice())
+                .all(|x| x.is_finite())
+        {
+            u.fill(f64::NAN);
+            return;
+        }
+        ws.fit(self.desired.len(), m);
+        ws.rate.copy_from(rate);
+        if self.control_fast(j, false, ws, u.as_mut_slice()).is_some() {
+            return;
+        }
+        let (v, _) = self.control_svd(j, &ws.rate, false);
+        u.copy_from(&v);
+    }
+
     /// The law without a `DMatrix` SVD, where that gives the contract's answer (module
     /// [`super::small`]): `Exact`, and `Auto` / `PseudoInverse` on a full-rank `J` whose
     /// condition number is known to be within the policy's limit (`max_condition` for `Auto`;

@@ -37,8 +37,8 @@ pub use composition::Stack;
 pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};
 pub use measure::{CameraModel, Measurement, RangeSensor, SensorCalibration, SensorRealism};
 pub use real::{
-    StackActuator, StackRealRun, StackRealism, simulate_stack_real, simulate_stack_real_batch,
-    simulate_stack_real_cancellable,
+    LandmarkMotion, StackActuator, StackRealRun, StackRealism, simulate_stack_real,
+    simulate_stack_real_batch, simulate_stack_real_cancellable,
 };
 pub use robot::Robot;
 pub use sensor::{Mount, Sensor, SensorModel};

@@ -25,12 +25,12 @@
 //! A range estimate `≤ 0` reaching the law is a `Collision` (as the 2×2 loop).
 
 use super::batch::{StackGains, row_controllers, validate_rows};
-use super::check_pose;
 use super::composition::{JacobianScratch, Stack};
 use super::inversion::{LawScratch, StackController};
 use super::measure::{Placement, SensorRealism, placements, reconstruct};
 use super::sensor::Mount;
 use super::simulate::{Chart, Eval, StackOutcome, StackScenario, StackTrajectory, Tracker};
+use super::{Space, check_pose};
 use crate::batch::BatchOptions;
 use crate::error::{EvsError, Result};
 use crate::realism::{Actuator, Saturation, Timing, trajectory_rng};
@@ -102,6 +102,125 @@ impl StackActuator {
     }
 }
 
+/// How a landmark moves in the world frame; `w₀` is the stack's landmark, its position at
+/// `t = 0` (a circle with an explicit centre starts at the circle's point at `t = 0`).
+/// The 3-D form of [`crate::realism::TargetMotion`] (the same arithmetic in `x, y`); a circle
+/// lies in the horizontal plane of its centre.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum LandmarkMotion {
+    /// `w(t) = w₀`.
+    #[default]
+    Static,
+    /// `w(t) = w₀ + v t`, m/s (planar stacks: `v_z` is ignored).
+    Linear { velocity: Vector3<f64> },
+    /// `w(t) = c + ρ (cos(ω t + φ₀), sin(ω t + φ₀), 0)`; `center = None`: the circle through
+    /// `w₀` at `t = 0`, `c = w₀ − ρ (cos φ₀, sin φ₀, 0)`.
+    Circular {
+        center: Option<Vector3<f64>>,
+        radius: f64,
+        rate: f64,
+        phase: f64,
+    },
+}
+
+impl LandmarkMotion {
+    /// The 2×2 loop's target motion as a landmark motion.
+    pub fn from_target(m: &crate::realism::TargetMotion) -> LandmarkMotion {
+        use crate::realism::TargetMotion as T;
+        match *m {
+            T::Static => LandmarkMotion::Static,
+            T::Linear { velocity } => LandmarkMotion::Linear {
+                velocity: Vector3::new(velocity.x, velocity.y, 0.0),
+            },
+            T::Circular {
+                center,
+                radius,
+                rate,
+                phase,
+            } => LandmarkMotion::Circular {
+                center: center.map(|c| Vector3::new(c.x, c.y, 0.0)),
+                radius,
+                rate,
+                phase,
+            },
+        }
+    }
+
+    fn validate(&self, i: usize) -> Result<()> {
+        let name = |f: &str| format!("landmark_motion[{i}].{f}");
+        let finite = |f: String, x: f64| {
+            if x.is_finite() {
+                Ok(())
+            } else {
+                Err(EvsError::invalid_field(f, x, "must be finite"))
+            }
+        };
+        match *self {
+            LandmarkMotion::Static => Ok(()),
+            LandmarkMotion::Linear { velocity } => {
+                (0..3).try_for_each(|k| finite(name(&format!("velocity[{k}]")), velocity[k]))
+            }
+            LandmarkMotion::Circular {
+                center,
+                radius,
+                rate,
+                phase,
+            } => {
+                if let Some(c) = center {
+                    (0..3).try_for_each(|k| finite(name(&format!("center[{k}]")), c[k]))?;
+                }
+                if !(radius.is_finite() && radius > 0.0) {
+                    return Err(EvsError::invalid_field(
+                        name("radius"),
+                        radius,
+                        "must be finite and > 0",
+                    ));
+                }
+                finite(name("rate"), rate)?;
+                finite(name("phase"), phase)
+            }
+        }
+    }
+
+    /// `w(t)`, m, world frame.
+    #[inline]
+    pub fn position(&self, t: f64, w0: &Vector3<f64>) -> Vector3<f64> {
+        match *self {
+            LandmarkMotion::Static => *w0,
+            LandmarkMotion::Linear { velocity } => w0 + velocity * t,
+            LandmarkMotion::Circular {
+                center,
+                radius,
+                rate,
+                phase,
+            } => {
+                let c = center
+                    .unwrap_or_else(|| w0 - Vector3::new(phase.cos(), phase.sin(), 0.0) * radius);
+                let (sin, cos) = (rate * t + phase).sin_cos();
+                c + Vector3::new(cos, sin, 0.0) * radius
+            }
+        }
+    }
+
+    /// `ẇ(t)`, m/s, world frame.
+    #[inline]
+    pub fn velocity(&self, t: f64) -> Vector3<f64> {
+        match *self {
+            LandmarkMotion::Static => Vector3::zeros(),
+            LandmarkMotion::Linear { velocity } => velocity,
+            LandmarkMotion::Circular {
+                radius,
+                rate,
+                phase,
+                ..
+            } => {
+                let (sin, cos) = (rate * t + phase).sin_cos();
+                Vector3::new(-sin, cos, 0.0) * (radius * rate)
+            }
+        }
+    }
+}
+
 /// Everything that makes a stack's loop real. The default (exact sensors, a sample every
 /// step, no limits) is the ideal digital loop.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -114,6 +233,12 @@ pub struct StackRealism {
     /// The pose whose landmark depths (directions) the controller assumes where its readings
     /// do not fix them ([`super::measure`]).
     pub desired_pose: Option<Vec<f64>>,
+    /// How the landmarks move: none (static), one for every landmark, or one per landmark.
+    pub landmark_motion: Vec<LandmarkMotion>,
+    /// Feed-forward of the estimated landmark-induced feature rate (as
+    /// [`crate::realism::simulate_real`]): `u_k = Ĵ⁽⁻¹⁾ (K (s* − ŝ_k) − ŝ̇_L)`,
+    /// `ŝ̇_L = (ŝ_k − ŝ_{k−1}) / T − Ĵ u_{k−1}`.
+    pub feedforward: bool,
 }
 
 /// A realism checked against its stack, with what the controller derives from it once.
@@ -125,6 +250,9 @@ struct Prepared {
     plan: Vec<Placement>,
     timing: Timing,
     actuator: StackActuator,
+    /// One per landmark, empty if none moves.
+    motion: Vec<LandmarkMotion>,
+    feedforward: bool,
 }
 
 impl StackRealism {
@@ -179,6 +307,27 @@ impl StackRealism {
         let believed = Stack::new(stack.robot().clone(), landmarks, believed_sensors)?;
         let calibrations: Vec<_> = sensors.iter().map(|r| r.calibration).collect();
         let plan = placements(stack, &mounts, &calibrations, self.desired_pose.as_deref())?;
+        let l = stack.landmarks().len();
+        let motion = match self.landmark_motion.len() {
+            0 => vec![],
+            1 => vec![self.landmark_motion[0]; l],
+            n if n == l => self.landmark_motion.clone(),
+            n => {
+                return Err(EvsError::Shape {
+                    name: "landmark_motion",
+                    got: format!("{n} motions"),
+                    expected: format!("1 (every landmark) or {l} (one per landmark)"),
+                });
+            }
+        };
+        for (i, m) in motion.iter().enumerate() {
+            m.validate(i)?;
+        }
+        let motion = if motion.iter().all(|m| *m == LandmarkMotion::Static) {
+            vec![]
+        } else {
+            motion
+        };
         Ok(Prepared {
             sensors,
             believed,
@@ -186,6 +335,8 @@ impl StackRealism {
             plan,
             timing,
             actuator: self.actuator.clone(),
+            motion,
+            feedforward: self.feedforward,
         })
     }
 }
@@ -309,9 +460,20 @@ fn run(
         return Ok(Recorder::finish(rec, outcome));
     }
     let chart = Chart { stack };
+    let moving = (!prep.motion.is_empty()).then_some(Moving {
+        chart,
+        motion: &prep.motion,
+    });
     let timing = prep.timing;
+    let period = timing.steps_per_sample as f64 * sc.dt;
     let mut rng = trajectory_rng(seed, index);
     let mut q = chart.initial_state(pose);
+    if let Some(mv) = &moving {
+        let p0 =
+            super::Frame::from_vector(stack.space(), pose).inverse_transform(&mv.world(0, 0.0));
+        let pd = stack.space().point_dim();
+        q.rows_mut(0, pd).copy_from_slice(&p0.as_slice()[..pd]);
+    }
     let mut e = Eval::new(stack);
     let floor = sc.range_floor();
     let mut world = vec![0.0; stack.pose_dim()];
@@ -330,6 +492,11 @@ fn run(
     let mut jacobian = JacobianScratch::new(&prep.believed);
     let mut law = LawScratch::new(k, m);
     let mut condition = f64::NAN;
+    // Feed-forward: the last estimate acted on, the controls applied at the last `latency + 1`
+    // samples (the oldest was applied between the two estimates acted on), buffers.
+    let mut previous_used: Option<DVector<f64>> = None;
+    let mut applied: VecDeque<DVector<f64>> = VecDeque::new();
+    let (mut drift, mut u_ff) = (DVector::zeros(k), DVector::zeros(m));
     let ranges: Vec<usize> = (0..stack.sensors().len())
         .filter(|&i| !stack.sensors()[i].model.is_camera())
         .map(|i| stack.feature_offset(i))
@@ -346,7 +513,10 @@ fn run(
         }
         let t = step as f64 * sc.dt;
         // The truth at this sample.
-        chart.body_points_into(&q, &mut e.points);
+        match &moving {
+            None => chart.body_points_into(&q, &mut e.points),
+            Some(mv) => mv.body_points_into(&q, t, &mut e.points),
+        }
         match stack.check(&e.points, Some(floor)) {
             Ok(nearest) => e.nearest = nearest,
             Err(v) => {
@@ -394,6 +564,22 @@ fn run(
                     Some((&mut j_hat, &mut jacobian)),
                 );
                 condition = controller.control_into(&j_hat, &s_used, true, &mut law, &mut e.u);
+                if prep.feedforward {
+                    let between = applied.front().filter(|_| applied.len() > timing.latency);
+                    if let (Some(prev), Some(u_between)) = (&previous_used, between) {
+                        // ŝ̇_L = (ŝ_k − ŝ_{k−1}) / T − Ĵ u_{k−1}, and u −= Ĵ⁽⁻¹⁾ ŝ̇_L.
+                        drift.copy_from(&s_used);
+                        drift -= prev;
+                        drift /= period;
+                        drift.gemv(-1.0, &j_hat, u_between, 1.0);
+                        controller.invert_rate_into(&j_hat, &drift, &mut law, &mut u_ff);
+                        e.u -= &u_ff;
+                    }
+                    match previous_used.as_mut() {
+                        Some(p) => p.copy_from(&s_used),
+                        None => previous_used = Some(s_used.clone()),
+                    }
+                }
                 prep.actuator.apply(e.u.as_mut_slice());
                 spare.push(s_used);
             } else {
@@ -403,9 +589,18 @@ fn run(
                 stopped = Some(Status::NumericalFailure);
                 break;
             }
+            if prep.feedforward && timing.latency < samples {
+                applied.push_back(e.u.clone());
+                if applied.len() > timing.latency + 1 {
+                    applied.pop_front();
+                }
+            }
         }
         e.condition = condition;
-        chart.world_pose_into(&q, &mut world);
+        match &moving {
+            None => chart.world_pose_into(&q, &mut world),
+            Some(mv) => mv.world_pose_into(&q, t, &mut world),
+        }
         tracker.record(t, &world, Chart::arc(&q), &e);
         if let Some(r) = rec.as_mut() {
             r.sample(step, t, &world, &e, measured.as_slice());
@@ -421,6 +616,9 @@ fn run(
         // The plant under the held control.
         let (k1, rest) = ks.split_at_mut(1);
         chart.rate_into(&q, &chart.p0(&q), &e.u, &mut k1[0]);
+        if let Some(mv) = &moving {
+            mv.add_drift(&q, t, &mut k1[0]);
+        }
         for (i, h) in [(1, 0.5 * sc.dt), (2, 0.5 * sc.dt), (3, sc.dt)] {
             let prev = if i == 1 { &k1[0] } else { &rest[i - 2] };
             stage
@@ -428,6 +626,9 @@ fn run(
                 .zip(q.iter().zip(prev.iter()))
                 .for_each(|(x, (q, r))| *x = q + r * h);
             chart.rate_into(&stage, &chart.p0(&stage), &e.u, &mut rest[i - 1]);
+            if let Some(mv) = &moving {
+                mv.add_drift(&stage, t + h, &mut rest[i - 1]);
+            }
         }
         let (k1, k2, k3, k4) = (&ks[0], &ks[1], &ks[2], &ks[3]);
         for i in 0..n {
@@ -442,6 +643,59 @@ fn run(
     }
     let outcome = tracker.finish(stopped);
     Ok(Recorder::finish(rec, outcome))
+}
+
+/// The chart with moving landmarks: landmark 0 in the body frame evolves by
+/// `ṗ₀ = J_ℓ(p₀) ξ + Rᵀ ẇ₀(t)` (the fixed-landmark kinematics of [`super::simulate`] plus the
+/// landmark's own velocity, as [`crate::realism`]'s moving target), the others are
+/// `p_i = p₀ + Rᵀ (w_i(t) − w₀(t))` and the world pose is `d = w₀(t) − R p₀`.
+struct Moving<'a> {
+    chart: Chart<'a>,
+    motion: &'a [LandmarkMotion],
+}
+
+impl Moving<'_> {
+    fn planar(&self) -> bool {
+        self.chart.stack.space() == Space::Planar
+    }
+
+    /// `w_l(t)` (planar: `z = 0`).
+    fn world(&self, l: usize, t: f64) -> Vector3<f64> {
+        let mut w = self.motion[l].position(t, &self.chart.stack.landmarks()[l]);
+        if self.planar() {
+            w.z = 0.0;
+        }
+        w
+    }
+
+    fn body_points_into(&self, q: &DVector<f64>, t: f64, out: &mut Vec<Vector3<f64>>) {
+        let (r, p0, w0) = (self.chart.rotation(q), self.chart.p0(q), self.world(0, t));
+        out.clear();
+        let n = self.chart.stack.landmarks().len();
+        out.extend((0..n).map(|l| p0 + r.tr_mul(&(self.world(l, t) - w0))));
+    }
+
+    fn world_pose_into(&self, q: &DVector<f64>, t: f64, out: &mut [f64]) {
+        let d = self.world(0, t) - self.chart.rotation(q) * self.chart.p0(q);
+        if self.planar() {
+            out.copy_from_slice(&[d.x, d.y, q[2]]);
+        } else {
+            super::write_spatial_pose(&Chart::quaternion(q), &d, out);
+        }
+    }
+
+    /// Adds `Rᵀ ẇ₀(t)` to the rate of `p₀`.
+    fn add_drift(&self, q: &DVector<f64>, t: f64, rate: &mut DVector<f64>) {
+        let mut v = self.motion[0].velocity(t);
+        if self.planar() {
+            v.z = 0.0;
+        }
+        let rv = self.chart.rotation(q).tr_mul(&v);
+        let pd = if self.planar() { 2 } else { 3 };
+        for i in 0..pd {
+            rate[i] += rv[i];
+        }
+    }
 }
 
 /// Every sensor's reading at a controller sample into `s_hat` (a range without a reading

@@ -358,7 +358,7 @@ impl Chart<'_> {
         }
     }
 
-    fn quaternion(q: &DVector<f64>) -> UnitQuaternion<f64> {
+    pub(super) fn quaternion(q: &DVector<f64>) -> UnitQuaternion<f64> {
         UnitQuaternion::new_normalize(Quaternion::from(Vector4::new(q[3], q[4], q[5], q[6])))
     }
 

@@ -277,6 +277,8 @@ impl PyStackRealism {
                 mode,
             },
             desired_pose,
+            landmark_motion: Vec::new(),
+            feedforward: false,
         };
         real.validate(stack).map_err(PyEvsErr)?;
         Ok(PyStackRealism { real, dt })

@@ -67,6 +67,8 @@ fn as_stack(r: &Realism) -> StackRealism {
         timing: r.timing,
         actuator: StackActuator::from_actuator(&r.actuator),
         desired_pose: None,
+        landmark_motion: vec![LandmarkMotion::from_target(&r.target)],
+        feedforward: r.feedforward,
     }
 }
 
@@ -271,6 +273,54 @@ fn paper_stack_equals_the_2x2_real_loop() {
                     v_max: 0.3,
                     w_max: 0.2,
                     mode: Saturation::Scale,
+                },
+                ..Realism::default()
+            },
+        ),
+        (
+            "linear target",
+            Realism {
+                target: crate::realism::TargetMotion::Linear {
+                    velocity: Vector2::new(0.2, -0.1),
+                },
+                ..Realism::default()
+            },
+        ),
+        (
+            "linear target, feed-forward, period and latency",
+            Realism {
+                target: crate::realism::TargetMotion::Linear {
+                    velocity: Vector2::new(0.2, -0.1),
+                },
+                feedforward: true,
+                timing: Some(Timing {
+                    steps_per_sample: 4,
+                    latency: 1,
+                }),
+                ..Realism::default()
+            },
+        ),
+        (
+            "circular target about its own centre, feed-forward",
+            Realism {
+                target: crate::realism::TargetMotion::Circular {
+                    center: None,
+                    radius: 0.5,
+                    rate: 0.4,
+                    phase: 0.3,
+                },
+                feedforward: true,
+                ..Realism::default()
+            },
+        ),
+        (
+            "circular target with an explicit centre",
+            Realism {
+                target: crate::realism::TargetMotion::Circular {
+                    center: Some(Point2::new(6.5, 2.5)),
+                    radius: 0.7,
+                    rate: -0.3,
+                    phase: 1.0,
                 },
                 ..Realism::default()
             },
@@ -950,4 +1000,127 @@ fn the_ideal_digital_loop_tracks_the_continuous_stack_loop() {
     {
         assert!((a - b).abs() < 1e-4, "{a} {b}");
     }
+}
+
+/// The four points and a range on point 0, all moving with `motion`.
+fn moving_flyer(motion: LandmarkMotion, feedforward: bool, timing: Option<Timing>) -> StackRealism {
+    let mut real = four_point_realism(0.0, None);
+    real.sensors.push(SensorRealism::default());
+    real.landmark_motion = vec![motion];
+    real.feedforward = feedforward;
+    real.timing = timing;
+    real
+}
+
+#[test]
+fn moving_landmarks_in_se3_are_where_their_motion_puts_them() {
+    // The robot held still (no reading reaches the law): the recorded true features at t are
+    // the stack's features at the start pose with every landmark moved to w(t).
+    let sc = four_points(true);
+    let motions = [
+        LandmarkMotion::Linear {
+            velocity: Vector3::new(-0.1, 0.05, 0.08),
+        },
+        LandmarkMotion::Circular {
+            center: None,
+            radius: 0.3,
+            rate: 0.7,
+            phase: 0.2,
+        },
+    ];
+    let still = Some(Timing {
+        steps_per_sample: 1,
+        latency: 100_000,
+    });
+    for motion in motions {
+        let r = simulate_stack_real(&sc, &moving_flyer(motion, false, still), 0, 0, 1).unwrap();
+        let h = &r.trajectory;
+        assert!(h.controls.iter().all(|u| *u == 0.0));
+        for step in [0usize, 150, 600, 1200] {
+            let t = h.time[step];
+            let moved: Vec<[f64; 3]> = sc
+                .stack
+                .landmarks()
+                .iter()
+                .map(|w| {
+                    let p = motion.position(t, w);
+                    [p.x, p.y, p.z]
+                })
+                .collect();
+            let stack =
+                Stack::new(sc.stack.robot().clone(), moved, sc.stack.sensors().to_vec()).unwrap();
+            let s = stack.measure(&sc.initial_pose).unwrap();
+            let got = &h.features[9 * step..9 * step + 9];
+            for (a, b) in got.iter().zip(s.iter()) {
+                assert!((a - b).abs() < 1e-10, "{motion:?} t {t}: {a} vs {b}");
+            }
+            let pose = &h.poses[6 * step..6 * step + 6];
+            for (a, b) in pose.iter().zip(&sc.initial_pose) {
+                assert!((a - b).abs() < 1e-10, "{motion:?} t {t}: pose {pose:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn feedforward_removes_the_lag_behind_a_moving_square() {
+    // Without feed-forward the error settles where K s̃ = ṡ_L (the landmark-induced feature
+    // rate, constant when chasing a constant velocity head-on): a lag. With it, the estimate
+    // of ṡ_L from the last two readings cancels it, up to its O(T) error.
+    let motion = LandmarkMotion::Linear {
+        velocity: Vector3::new(0.0, 0.05, 0.03),
+    };
+    let timing = Some(Timing {
+        steps_per_sample: 2,
+        latency: 0,
+    });
+    let mut sc = four_points(true);
+    sc.steps = 2000;
+    let plain = simulate_stack_real(&sc, &moving_flyer(motion, false, timing), 0, 0, 0).unwrap();
+    let ff = simulate_stack_real(&sc, &moving_flyer(motion, true, timing), 0, 0, 0).unwrap();
+    let (a, b) = (plain.trajectory.outcome, ff.trajectory.outcome);
+    assert!(a.final_error > 1e-3, "{a:?}");
+    assert!(
+        b.final_error < 1e-2 * a.final_error,
+        "{} vs {}",
+        b.final_error,
+        a.final_error
+    );
+    let e = simulate_stack_real(
+        &sc,
+        &StackRealism {
+            landmark_motion: vec![motion; 3],
+            ..moving_flyer(motion, false, timing)
+        },
+        0,
+        0,
+        0,
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().starts_with("landmark_motion: got 3 motions"),
+        "{e}"
+    );
+    let e = simulate_stack_real(
+        &sc,
+        &moving_flyer(
+            LandmarkMotion::Circular {
+                center: None,
+                radius: -1.0,
+                rate: 0.0,
+                phase: 0.0,
+            },
+            false,
+            timing,
+        ),
+        0,
+        0,
+        0,
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("invalid landmark_motion[0].radius = -1.0"),
+        "{e}"
+    );
 }
