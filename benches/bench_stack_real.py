@@ -122,8 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         "- The `converged` column checks the workload (noise keeps some runs above the "
         "tolerance); it is not a quality measure.",
         "- command: `python benches/bench_stack_real.py`",
-        f"- machine: {machine()}; "
-        f"{datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
+        f"- machine: {machine()}; {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
         "",
     ]
     if not args.quick:

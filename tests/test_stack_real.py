@@ -290,3 +290,29 @@ def test_bad_limits_and_ranges_are_named():
         desired=sc.desired_features,
     )
     assert ok.is_realistic
+
+
+def test_moving_landmarks_and_feedforward_match_the_2x2_moving_target():
+    motion = evs.TargetMotion(kind="circular", radius=0.5, rate=0.4, phase=0.3, feedforward=True)
+    two = evs.Scenario(duration=8.0, target_motion=motion, timing=evs.Timing(control_period=0.02))
+    st = evs.StackScenario.paper().replace(
+        duration=8.0,
+        inversion="exact",
+        landmark_motion=motion,
+        timing=evs.Timing(control_period=0.02),
+    )
+    a, b = evs.simulate(two), evs.simulate(st)
+    assert a.status == b.status
+    for x, y in ((b.s, a.s), (b.u, a.u), (b.pose, a.pose)):
+        np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-10)
+    # A spatial stack's landmarks move in 3-D, and the motion survives TOML.
+    import tomllib
+
+    sc = four_points(
+        landmark_motion=evs.TargetMotion(kind="linear", velocity=(0.0, 0.05, 0.03)),
+    )
+    back = evs.StackScenario.from_config(tomllib.loads(sc.to_toml())["stack"])
+    assert back == sc
+    np.testing.assert_array_equal(evs.simulate(back, seed=1).s, evs.simulate(sc, seed=1).s)
+    with pytest.raises(evs.InvalidParameterError, match="3-D motion is for a spatial stack"):
+        evs.Scenario(target_motion=evs.TargetMotion(kind="linear", velocity=(0.1, 0.0, 0.0)))

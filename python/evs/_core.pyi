@@ -345,6 +345,8 @@ class StackRealism:
         limits: list[float] | None = None,
         saturation: str = "clamp",
         desired_pose: list[float] | None = None,
+        landmark_motion: list[dict[str, Any]] | None = None,
+        feedforward: bool = False,
     ) -> StackRealism: ...
 
 class _StackSimulation(TypedDict):

@@ -516,13 +516,17 @@ class TargetMotion(_Part):
                 f"invalid target_motion.kind = {self.kind!r}: "
                 f"must be one of {list(TARGET_MOTION_KINDS)}"
             )
-        set_(self, "velocity", as_vector("target_motion.velocity", self.velocity, 2))
-        if self.center is not None:
-            set_(self, "center", as_vector("target_motion.center", self.center, 2))
+        # 2 values, or 3 for a spatial stack's landmarks.
+        for name in ("velocity", "center"):
+            v = getattr(self, name)
+            if v is not None:
+                n = 3 if np.ndim(v) == 1 and len(v) == 3 else 2
+                set_(self, name, as_vector(f"target_motion.{name}", v, n))
         for name in ("radius", "rate", "phase"):
             set_(self, name, as_float(f"target_motion.{name}", getattr(self, name)))
         set_(self, "feedforward", _bool("target_motion.feedforward", self.feedforward))
-        _check_in_core(**self.core_kwargs())
+        planar = dict(velocity=self.velocity[:2], center=self.center and self.center[:2])
+        _check_in_core(**{**self.core_kwargs_of(**planar)})
 
     def _center(self, target: Any) -> np.ndarray:
         if self.center is not None:
@@ -535,6 +539,8 @@ class TargetMotion(_Part):
         """p_w(t), (n, 2) for times t (n,), given the scenario's target (the start)."""
         t = np.atleast_1d(np.asarray(t, dtype=np.float64))
         p0 = np.asarray(target, dtype=np.float64)
+        if len(p0) == 2:
+            self.core_kwargs()  # refuses a 3-D motion for a planar target
         if self.kind == "linear":
             return p0 + np.outer(t, self.velocity)
         if self.kind == "circular":
@@ -547,7 +553,28 @@ class TargetMotion(_Part):
         x, y = self.position(0.0, target)[0]
         return (float(x), float(y))
 
+    def core_kwargs_of(self, velocity: Any, center: Any) -> dict[str, Any]:
+        """`core_kwargs` with the planar part of a 3-D velocity and centre (for validation)."""
+        return dict(
+            target_motion=self.kind,
+            target_velocity=velocity,
+            target_center=center,
+            target_radius=self.radius,
+            target_rate=self.rate,
+            target_phase=self.phase,
+            feedforward=self.feedforward,
+        )
+
+    def stack_dict(self) -> dict[str, Any]:
+        """The motion of a stack's landmark (``_core.StackRealism``)."""
+        return {k: v for k, v in self.to_dict().items() if k != "feedforward"}
+
     def core_kwargs(self) -> dict[str, Any]:
+        if len(self.velocity) == 3 or (self.center is not None and len(self.center) == 3):
+            raise InvalidParameterError(
+                f"invalid target_motion = {self!r}: a 3-D motion is for a spatial stack's "
+                "landmarks (StackScenario(landmark_motion=...)); evs.Scenario's target is planar"
+            )
         return dict(
             target_motion=self.kind,
             target_velocity=self.velocity,

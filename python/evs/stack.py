@@ -19,7 +19,7 @@ import numpy as np
 from . import _core
 from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError, OutOfDomainError, ShapeError
-from .realism import Actuator, Calibration, Timing, measurement_from_dict
+from .realism import Actuator, Calibration, TargetMotion, Timing, measurement_from_dict
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -564,8 +564,10 @@ class StackScenario:
         cond(J) ≤ max_condition, damped least squares beyond), "exact" (J square, LU),
         "pinv" (Moore–Penrose), "dls" (damped least squares with μ = damping).
     timing, actuator : the digital controller (`evs.Timing`) and actuator limits
-        (`evs.Actuator`, ``limits=`` one per input) of the real loop (docs/realism.md). With
-        these or any sensor's ``measurement`` / ``calibration`` the scenario is realistic
+        (`evs.Actuator`, ``limits=`` one per input) of the real loop (docs/realism.md).
+    landmark_motion : an `evs.TargetMotion` for every landmark, or a list of one per landmark
+        (velocities and centres of 3 values for a spatial stack); feed-forward if any asks.
+        With these or any sensor's ``measurement`` / ``calibration`` the scenario is realistic
         (`is_realistic`) and `evs.simulate` / `evs.sweep` run the real loop, seeded per
         trajectory.
     """
@@ -584,6 +586,7 @@ class StackScenario:
     damping: float = 1e-2
     timing: Any = None
     actuator: Any = None
+    landmark_motion: Any = None
     _desired: Any = field(default=None, init=False, repr=False, compare=False)
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
     _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
@@ -627,13 +630,23 @@ class StackScenario:
             set_(self, "timing", Timing.from_dict(self.timing))
         if self.actuator is not None and not isinstance(self.actuator, Actuator):
             set_(self, "actuator", Actuator.from_dict(self.actuator))
+        lm = self.landmark_motion
+        if lm is not None:
+            many = lm if isinstance(lm, (list, tuple)) else [lm]
+            set_(self, "landmark_motion", tuple(TargetMotion.from_dict(m) for m in many))
         set_(self, "_core_scenario", self._build_core())
         set_(self, "_core_realism", self._build_realism())
 
     def _build_realism(self) -> Any:
         """The core's real loop (None: the ideal loop), validated against the stack."""
         sensors = [s.realism_dict() for s in self.stack.sensors]
-        if self.timing is None and self.actuator is None and all(s is None for s in sensors):
+        motions = self.landmark_motion or ()
+        if (
+            self.timing is None
+            and self.actuator is None
+            and not motions
+            and all(s is None for s in sensors)
+        ):
             return None
         timing = self.timing or Timing()
         actuator = self.actuator or Actuator()
@@ -646,6 +659,8 @@ class StackScenario:
             limits=actuator.stack_limits(self.stack.inputs),
             saturation=actuator.mode,
             desired_pose=None if self.desired_pose is None else list(self.desired_pose),
+            landmark_motion=[m.stack_dict() for m in motions],
+            feedforward=any(m.feedforward for m in motions),
         )
 
     @property
@@ -756,6 +771,10 @@ class StackScenario:
                 del d[k]
             else:
                 d[k] = _no_none(d[k].to_dict())
+        if d["landmark_motion"] is None:
+            del d["landmark_motion"]
+        else:
+            d["landmark_motion"] = [_no_none(m.to_dict()) for m in d["landmark_motion"]]
         if d["desired"] is None:
             del d["desired"]
         if d["desired_pose"] is None:

@@ -7,9 +7,10 @@ use evs_core::EvsError;
 use evs_core::realism::{Saturation, Timing};
 use evs_core::sensors::Sonar;
 use evs_core::stack::{
-    CameraModel, Measurement, Mount, RangeSensor, SensorCalibration, SensorRealism, StackActuator,
-    StackRealism,
+    CameraModel, LandmarkMotion, Measurement, Mount, RangeSensor, SensorCalibration, SensorRealism,
+    StackActuator, StackRealism,
 };
+use nalgebra::Vector3;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -192,6 +193,44 @@ fn calibration(
     })
 }
 
+/// A 2- or 3-vector (planar motions give 2; `z = 0`).
+fn vector3(d: &Bound<'_, PyDict>, at: &str, key: &str) -> PyResult<Option<Vector3<f64>>> {
+    match opt::<Vec<f64>>(d, at, key, "must be 2 or 3 real numbers")? {
+        None => Ok(None),
+        Some(v) if v.len() == 2 => Ok(Some(Vector3::new(v[0], v[1], 0.0))),
+        Some(v) if v.len() == 3 => Ok(Some(Vector3::new(v[0], v[1], v[2]))),
+        Some(v) => Err(bad(
+            format!("{at}.{key}"),
+            format!("{v:?}"),
+            "must be 2 or 3 values",
+        )),
+    }
+}
+
+/// One landmark's motion from `evs.TargetMotion`'s fields.
+fn motion(d: &Bound<'_, PyDict>, at: &str) -> PyResult<LandmarkMotion> {
+    let kind: String = field(d, at, "kind", "static".to_string(), "must be a string")?;
+    Ok(match kind.as_str() {
+        "static" => LandmarkMotion::Static,
+        "linear" => LandmarkMotion::Linear {
+            velocity: vector3(d, at, "velocity")?.unwrap_or_else(Vector3::zeros),
+        },
+        "circular" => LandmarkMotion::Circular {
+            center: vector3(d, at, "center")?,
+            radius: field(d, at, "radius", 1.0, NUMBER)?,
+            rate: field(d, at, "rate", 0.0, NUMBER)?,
+            phase: field(d, at, "phase", 0.0, NUMBER)?,
+        },
+        other => {
+            return Err(bad(
+                format!("{at}.kind"),
+                other,
+                "must be \"static\", \"linear\" or \"circular\"",
+            ));
+        }
+    })
+}
+
 /// The realism of a stack's loop (built by `evs.StackScenario`): per-sensor measurements and
 /// calibrations, timing, actuator limits, the desired pose whose depths the controller
 /// assumes where its readings do not fix them.
@@ -219,7 +258,8 @@ impl PyStackRealism {
 impl PyStackRealism {
     #[new]
     #[pyo3(signature = (stack, *, dt, sensors, control_period = None, latency = 0,
-        limits = None, saturation = "clamp", desired_pose = None))]
+        limits = None, saturation = "clamp", desired_pose = None, landmark_motion = None,
+        feedforward = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         stack: &Bound<'_, PyStack>,
@@ -230,6 +270,8 @@ impl PyStackRealism {
         limits: Option<Vec<f64>>,
         saturation: &str,
         desired_pose: Option<Vec<f64>>,
+        landmark_motion: Option<Vec<Bound<'_, PyAny>>>,
+        feedforward: bool,
     ) -> PyResult<Self> {
         let stack = &stack.get().0;
         evs_core::error::positive("dt", dt).map_err(PyEvsErr)?;
@@ -277,8 +319,16 @@ impl PyStackRealism {
                 mode,
             },
             desired_pose,
-            landmark_motion: Vec::new(),
-            feedforward: false,
+            landmark_motion: landmark_motion
+                .unwrap_or_default()
+                .iter()
+                .enumerate()
+                .map(|(i, m)| {
+                    let at = format!("landmark_motion[{i}]");
+                    motion(as_dict(m, &at)?, &at)
+                })
+                .collect::<PyResult<_>>()?,
+            feedforward,
         };
         real.validate(stack).map_err(PyEvsErr)?;
         Ok(PyStackRealism { real, dt })
