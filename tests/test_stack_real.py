@@ -316,3 +316,13 @@ def test_moving_landmarks_and_feedforward_match_the_2x2_moving_target():
     np.testing.assert_array_equal(evs.simulate(back, seed=1).s, evs.simulate(sc, seed=1).s)
     with pytest.raises(evs.InvalidParameterError, match="3-D motion is for a spatial stack"):
         evs.Scenario(target_motion=evs.TargetMotion(kind="linear", velocity=(0.1, 0.0, 0.0)))
+
+
+def test_plot_features_draws_the_estimates_of_the_real_loop():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    tr = evs.simulate(four_points(), seed=0)
+    ax = tr.plot_features()
+    assert len(ax.lines) == 8 * 3  # truth, goal and estimate per feature
+    np.testing.assert_array_equal(ax.lines[2].get_ydata(), tr.measured[:, 0])

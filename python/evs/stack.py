@@ -890,7 +890,9 @@ class StackTrajectory:
     converged), ``final_error`` (‖s − s*‖₂ at the end), ``path_length`` (world path of the
     body origin), ``min_range`` (smallest landmark distance), ``max_condition``, ``peak_u`` (m,)
     (max |u_i|), ``steps_run``. If a camera lost its landmark, the history ends at the last
-    valid sample (no NaN rows).
+    valid sample (no NaN rows). In the real loop (`StackScenario.is_realistic`) ``s`` is the
+    truth, ``measured`` (n, k) the controller's latest estimates ŝ, and ``condition`` cond(Ĵ)
+    of the law's latest evaluation (at the estimated landmarks).
     """
 
     scenario: StackScenario
@@ -935,12 +937,22 @@ class StackTrajectory:
     # -- plots (matplotlib imported lazily) --
 
     def plot_features(self, ax: Axes | None = None) -> Axes:
-        """Every feature against time, with its goal (dashed)."""
+        """Every feature against time, with its goal (dashed) and, in the real loop, the
+        controller's estimate (thin steps)."""
         ax = _axes(ax)
         names = self.scenario.stack.feature_names
         for j, name in enumerate(names):
             (line,) = ax.plot(self.t, self.s[:, j], label=name)
             ax.axhline(self.scenario.desired_features[j], ls="--", lw=0.8, c=line.get_color())
+            if self.measured is not None:  # the controller's estimate, as it holds it
+                ax.plot(
+                    self.t,
+                    self.measured[:, j],
+                    lw=0.6,
+                    alpha=0.6,
+                    drawstyle="steps-post",
+                    c=line.get_color(),
+                )
         ax.set(title="Features (dashed: s*)", xlabel="t (s)")
         ax.legend(fontsize="small")
         ax.grid(True, alpha=0.3)
