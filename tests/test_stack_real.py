@@ -326,3 +326,15 @@ def test_plot_features_draws_the_estimates_of_the_real_loop():
     ax = tr.plot_features()
     assert len(ax.lines) == 8 * 3  # truth, goal and estimate per feature
     np.testing.assert_array_equal(ax.lines[2].get_ydata(), tr.measured[:, 0])
+
+
+def test_the_recording_budget_counts_the_estimates():
+    # 5e7 steps of the paper stack: 72 bytes a sample fit the 4.4 GB budget for the ideal loop,
+    # 88 (with ŝ) do not for the real one; refused before anything runs.
+    ideal = evs.StackScenario.paper().replace(duration=5e5)
+    evs._core.stack_check_recording(ideal._core_scenario, 1)
+    real = ideal.replace(timing=evs.Timing())
+    with pytest.raises(evs.InvalidParameterError, match="samples of 88 bytes"):
+        evs.simulate(real)
+    with pytest.raises(evs.InvalidParameterError, match="samples of 88 bytes"):
+        evs.sweep(real, np.zeros((1, 3)), record=[0], record_every=1, progress=False)

@@ -368,7 +368,9 @@ class _StackSimulation(TypedDict):
     peak_u: _Array
     measured: NotRequired[_Array]
 
-def stack_check_recording(scenario: StackScenario, every: int) -> None:
+def stack_check_recording(
+    scenario: StackScenario, every: int, *, realism: StackRealism | None = None
+) -> None:
     """Raises what `stack_simulate(scenario, every)` would raise for the size of its history."""
 
 def stack_simulate(

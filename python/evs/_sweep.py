@@ -556,7 +556,9 @@ def sweep(
         # done: what it would refuse for their size is refused before the first chunk runs.
         every = min(record_every, scenario.steps + 1)
         if isinstance(scenario, StackScenario):
-            _core.stack_check_recording(scenario._core_scenario, every)
+            _core.stack_check_recording(
+                scenario._core_scenario, every, realism=scenario._core_realism
+            )
         else:
             _core.check_recording(scenario._core_scenario, every)
 

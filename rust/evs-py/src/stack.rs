@@ -420,14 +420,14 @@ fn max_recorded_samples(d: usize, k: usize, m: usize) -> usize {
 }
 
 /// `Ok` when [`stack_simulate`] can record every `every`-th step of `sc` within the byte
-/// budget.
-fn stack_recording_fits(sc: &StackScenario, every: usize) -> Result<(), EvsError> {
+/// budget; the real loop (`real`) also records the controller's `k` estimates per sample.
+fn stack_recording_fits(sc: &StackScenario, every: usize, real: bool) -> Result<(), EvsError> {
     if every == 0 {
         return Err(EvsError::invalid("every", 0, "must be >= 1"));
     }
     let (d, k, m) = (
         sc.stack.space().pose_dim(),
-        sc.stack.features(),
+        sc.stack.features() * if real { 2 } else { 1 },
         sc.stack.inputs(),
     );
     let samples = recorded_samples(sc, every);
@@ -456,8 +456,13 @@ fn stack_recording_fits(sc: &StackScenario, every: usize) -> Result<(), EvsError
 /// Raises what `stack_simulate(scenario, every)` would raise for the size of its recording,
 /// without running it: `evs.sweep` checks its `record=` before the first chunk.
 #[pyfunction]
-fn stack_check_recording(scenario: &Bound<'_, PyStackScenario>, every: usize) -> PyResult<()> {
-    Ok(stack_recording_fits(&scenario.get().0, every).map_err(PyEvsErr)?)
+#[pyo3(signature = (scenario, every, *, realism = None))]
+fn stack_check_recording(
+    scenario: &Bound<'_, PyStackScenario>,
+    every: usize,
+    realism: Option<&Bound<'_, PyStackRealism>>,
+) -> PyResult<()> {
+    Ok(stack_recording_fits(&scenario.get().0, every, realism.is_some()).map_err(PyEvsErr)?)
 }
 
 /// Simulates one closed loop of a stack, recording every `every`-th step and the last; with
@@ -474,7 +479,7 @@ fn stack_simulate<'py>(
     index: u64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let sc = &scenario.get().0;
-    stack_recording_fits(sc, every).map_err(PyEvsErr)?;
+    stack_recording_fits(sc, every, realism.is_some()).map_err(PyEvsErr)?;
     let (d, k, m) = (
         sc.stack.space().pose_dim(),
         sc.stack.features(),
