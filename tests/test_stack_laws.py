@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import pickle
+import sys
 
 import numpy as np
 import pytest
@@ -15,6 +16,11 @@ from scipy.integrate import solve_ivp
 import evs
 from evs import AdaptiveGain, Bearing, ImagePoint, Range, Robot, Stack, StackScenario
 from evs.trajectory import _from_stack
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
 
 GOAL = (0.5, 0.0, 0.0, 0.0, 0.0, 0.0)
 START = (-0.5, 0.4, 0.3, 0.1, -0.2, 0.3)
@@ -127,10 +133,9 @@ def test_laws_round_trip_through_dicts_toml_and_pickles() -> None:
     assert StackScenario.from_dict(sc.to_dict()) == sc
     assert pickle.loads(pickle.dumps(sc)) == sc
     text = sc.to_toml()
-    assert "gain = { lambda_0 = 3.0, lambda_inf = 0.5, slope_0 = 10.0 }" in text
-    import tomllib
-
-    assert StackScenario.from_config(tomllib.loads(text)["stack"]) == sc
+    table = tomllib.loads(text)["stack"]
+    assert table["gain"] == {"lambda_0": 3.0, "lambda_inf": 0.5, "slope_0": 10.0}
+    assert StackScenario.from_config(table) == sc
     # Unchanged options stay out of the dict (and of checkpoint keys).
     plain = StackScenario(four_points(), START, desired_pose=GOAL)
     assert not {"interaction", "law", "barrier", "barrier_rate"} & set(plain.to_dict())

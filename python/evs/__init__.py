@@ -30,7 +30,17 @@ from .errors import (
     ShapeError,
 )
 from .laws import INTERACTIONS, AdaptiveGain
-from .realism import Actuator, Barrier, Baseline, Calibration, Camera, Sonar, TargetMotion, Timing
+from .realism import (
+    Actuator,
+    Barrier,
+    Baseline,
+    Calibration,
+    Camera,
+    RangeSensor,
+    Sonar,
+    TargetMotion,
+    Timing,
+)
 from .result import SweepResult
 from .scenario import Scenario
 from .stack import Bearing, ImagePoint, Range, Robot, Stack, StackScenario, StackTrajectory
@@ -65,6 +75,7 @@ __all__ = [
     "InvalidParameterError",
     "OutOfDomainError",
     "Range",
+    "RangeSensor",
     "Robot",
     "Scenario",
     "ShapeError",

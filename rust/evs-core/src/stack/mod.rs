@@ -13,6 +13,8 @@
 //! | [`law`] | where `J` is evaluated (current, desired, mean); the adaptive gain | eq. 15 |
 //! | [`barrier`] | the barrier law: every camera's view, every landmark's range kept | |
 //! | [`simulate`] | the closed loop integrated by RK4 in the first landmark's chart | §5 |
+//! | [`measure`] | real sensors per stack sensor: pixels, noise, fov, sonar; calibration | §2 |
+//! | [`real`] | the digital closed loop under real sensors, latency and limits | §2, §5 |
 //! | [`batch`] | many closed loops of one scenario in parallel | |
 //! | `small` | allocation-free LU, QR and SVD at the law's sizes (`m ≤ 6`) | |
 //!
@@ -27,6 +29,8 @@ pub mod batch;
 pub mod composition;
 pub mod inversion;
 pub mod law;
+pub mod measure;
+pub mod real;
 pub mod robot;
 pub mod sensor;
 pub mod simulate;
@@ -37,6 +41,11 @@ pub use batch::{StackGains, simulate_stack_batch};
 pub use composition::Stack;
 pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};
 pub use law::{AdaptiveGain, Interaction};
+pub use measure::{CameraModel, Measurement, RangeSensor, SensorCalibration, SensorRealism};
+pub use real::{
+    LandmarkMotion, StackActuator, StackRealRun, StackRealism, simulate_stack_real,
+    simulate_stack_real_batch, simulate_stack_real_cancellable,
+};
 pub use robot::Robot;
 pub use sensor::{Mount, Sensor, SensorModel};
 pub use simulate::{
