@@ -19,9 +19,8 @@ pub enum EvsError {
         value: String,
         reason: String,
     },
-    /// A field of one entry of a list is outside its domain, named with its path
-    /// (`sensors[1].measurement.pixel_noise`): the [`EvsError::InvalidParameter`] of parts
-    /// that come in lists.
+    /// A field of one entry of a list is outside its domain: `name` is its path, such as
+    /// `sensors[2].focal_length`.
     #[error("invalid {name} = {value}: {reason}")]
     InvalidField {
         name: String,
@@ -64,10 +63,8 @@ impl EvsError {
             reason: reason.into(),
         }
     }
-}
 
-impl EvsError {
-    /// [`EvsError::InvalidField`] for the field named `name` (a path built at run time).
+    /// [`EvsError::InvalidField`]: `name` is the field's path (`sensors[2].fov`).
     pub fn invalid_field(
         name: impl Into<String>,
         value: impl ShowValue,

@@ -85,8 +85,7 @@ fn assert_same_as_2x2(name: &str, real: &Realism, k: [f64; 2], desired: [f64; 2]
     let b = simulate_stack_real(&ssc, &as_stack(real), seed, 3, 1).unwrap();
     let (oa, ob) = (a.outcome, &b.trajectory.outcome);
     assert_eq!(oa.status, ob.status, "{name}");
-    // `samples` counts the valid samples, `steps_run` the last one's index (0 for none).
-    assert_eq!(oa.samples.saturating_sub(1), ob.steps_run, "{name}");
+    assert_eq!(oa.samples, ob.samples, "{name}");
     let tol = 1e-8;
     for i in 0..3 {
         assert!(
@@ -96,15 +95,17 @@ fn assert_same_as_2x2(name: &str, real: &Realism, k: [f64; 2], desired: [f64; 2]
     }
     for i in 0..2 {
         assert!(
-            close(ob.final_features[i], oa.final_s[i], tol),
+            close(ob.final_features[i], oa.final_features[i], tol),
             "{name}: {oa:?} {ob:?}"
         );
         assert!(
-            close(ob.peak_input[i], oa.peak_abs_u[i], tol),
+            close(ob.peak_input[i], oa.peak_input[i], tol),
             "{name}: {oa:?} {ob:?}"
         );
     }
-    assert!(close(ob.final_error, oa.final_error.norm(), tol), "{name}");
+    for i in 0..2 {
+        assert!(close(ob.final_error[i], oa.final_error[i], tol), "{name}");
+    }
     assert!(close(ob.path_length, oa.path_length, tol), "{name}");
     assert!(close(ob.min_range, oa.min_range, tol), "{name}");
     assert!(
@@ -774,7 +775,7 @@ fn a_range_out_of_reach_holds_its_last_reading() {
     });
     let r = simulate_stack_real(&sc, &real, 0, 0, 1).unwrap();
     assert_eq!(r.trajectory.outcome.status, Status::TargetLost);
-    assert_eq!(r.trajectory.outcome.steps_run, 0);
+    assert_eq!(r.trajectory.outcome.samples, 0);
 }
 
 #[test]
@@ -1079,13 +1080,10 @@ fn feedforward_removes_the_lag_behind_a_moving_square() {
     let plain = simulate_stack_real(&sc, &moving_flyer(motion, false, timing), 0, 0, 0).unwrap();
     let ff = simulate_stack_real(&sc, &moving_flyer(motion, true, timing), 0, 0, 0).unwrap();
     let (a, b) = (plain.trajectory.outcome, ff.trajectory.outcome);
-    assert!(a.final_error > 1e-3, "{a:?}");
-    assert!(
-        b.final_error < 1e-2 * a.final_error,
-        "{} vs {}",
-        b.final_error,
-        a.final_error
-    );
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let (ea, eb) = (norm(&a.final_error), norm(&b.final_error));
+    assert!(ea > 1e-3, "{a:?}");
+    assert!(eb < 1e-2 * ea, "{eb} vs {ea}");
     let e = simulate_stack_real(
         &sc,
         &StackRealism {
