@@ -1004,10 +1004,9 @@ class StackTrajectory:
     simulated): the outcome schema's names (docs/outcomes.md). If a camera lost its landmark,
     the history ends at the last valid sample (no NaN rows). The plot methods are those of
     `evs.Trajectory`: ``plot_inputs``, ``plot_features``, ``plot_path``, each drawing on
-    ``ax`` (a new figure's if None) and returning it.
-    In the real loop (`StackScenario.is_realistic`) ``s`` is the truth, ``measured`` (n, k) the
-    controller's latest estimates ŝ, and ``condition`` cond(Ĵ) of the law's latest evaluation
-    (at the estimated landmarks).
+    ``ax`` (a new figure's if None) and returning it. In the real loop
+    (`StackScenario.is_realistic`) ``s`` is the truth, ``measured`` (n, k) the controller's latest
+    estimates ŝ, and ``condition`` cond(Ĵ) of the law's latest evaluation.
     """
 
     scenario: StackScenario

@@ -1080,7 +1080,7 @@ fn feedforward_removes_the_lag_behind_a_moving_square() {
     let plain = simulate_stack_real(&sc, &moving_flyer(motion, false, timing), 0, 0, 0).unwrap();
     let ff = simulate_stack_real(&sc, &moving_flyer(motion, true, timing), 0, 0, 0).unwrap();
     let (a, b) = (plain.trajectory.outcome, ff.trajectory.outcome);
-    let norm = |e: &[f64]| e.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
     let (ea, eb) = (norm(&a.final_error), norm(&b.final_error));
     assert!(ea > 1e-3, "{a:?}");
     assert!(eb < 1e-2 * ea, "{eb} vs {ea}");
