@@ -452,6 +452,25 @@ impl Stack {
         }
     }
 
+    /// The row `∂Z/∂u = (R_m a)ᵀ J_ℓ(p) M` (`m` entries, into `out`) of the depth
+    /// `Z = aᵀ R_mᵀ (p − t_m)` of the body-frame landmark `p` along the optical axis `a` of
+    /// camera sensor `sensor` (`x` for a bearing, `z` for an image point): the vision-only
+    /// baseline's depth feature ([`super::real`]).
+    pub(crate) fn depth_row(&self, sensor: usize, p: &Vector3<f64>, out: &mut [f64]) {
+        let s = &self.sensors[sensor];
+        let axis = match s.model {
+            super::SensorModel::Bearing { .. } => Vector3::x(),
+            _ => Vector3::z(),
+        };
+        let a = s.mount.rotation() * axis;
+        let mut jlm = [0.0; 3 * MAX_INPUTS];
+        self.landmark_actuation(p, &mut jlm);
+        let pd = self.space().point_dim();
+        for (c, o) in out.iter_mut().enumerate().take(self.inputs()) {
+            *o = (0..pd).fold(0.0, |acc, i| acc + a[i] * jlm[i + pd * c]);
+        }
+    }
+
     /// `J_ℓ(p) M`, `point_dim × m`, column-major into `out`.
     fn landmark_actuation(&self, p: &Vector3<f64>, out: &mut [f64; 3 * MAX_INPUTS]) {
         fn product<const R: usize, const T: usize>(

@@ -164,6 +164,17 @@ impl StackController {
         }
     }
 
+    /// The same law servoing to other desired features (the vision-only baseline's goal in
+    /// its own coordinates, [`super::real`]); `desired` has the same length.
+    pub(crate) fn with_desired_unchecked(&self, desired: DVector<f64>) -> StackController {
+        debug_assert_eq!(desired.len(), self.desired.len());
+        StackController {
+            gain: self.gain.clone(),
+            desired,
+            ..*self
+        }
+    }
+
     pub fn gain(&self) -> &DMatrix<f64> {
         &self.gain
     }

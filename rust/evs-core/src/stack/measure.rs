@@ -45,6 +45,7 @@
 
 use super::sensor::{Mount, Sensor, SensorModel};
 use super::{Frame, Space, checked_frame};
+use crate::baseline::Baseline;
 use crate::error::{EvsError, Result};
 use crate::sensors::{Camera, MAX_NOISE, Sonar};
 use nalgebra::Vector3;
@@ -493,6 +494,45 @@ impl SensorRealism {
     }
 }
 
+impl SensorRealism {
+    /// The vision-only baseline's depth estimate from camera sensor `sensor` seeing `p_s`
+    /// (true sensor frame) with the width noise draw `z`: the apparent width
+    /// `w = f_px D / Z + σ_w z` (rounded if the camera quantizes), `Ẑ = f̂_px D̂ / w`
+    /// ([`Baseline::read_width`], [`Baseline::depth`]). `Z` is the depth along the optical
+    /// axis (`x_s` for a bearing, `z_s` for an image point); an exact sensor has
+    /// `f_px = f̂_px = λ`. `None` for a width that is not positive (the blob is lost).
+    pub(crate) fn apparent_depth(
+        &self,
+        sensor: &Sensor,
+        p: &Vector3<f64>,
+        baseline: &Baseline,
+        z: f64,
+    ) -> Option<f64> {
+        let depth = depth_along_axis(&sensor.model, p);
+        let (f_px, f_hat, quantize) = match &self.measurement {
+            Measurement::Camera(c) => (
+                c.focal_px(),
+                self.calibration.focal_mm.unwrap_or(c.focal_mm) * c.pixels_per_mm,
+                c.quantize,
+            ),
+            _ => {
+                let lambda = sensor.model.focal_length().unwrap_or(1.0);
+                (lambda, lambda, false)
+            }
+        };
+        baseline.depth(f_hat, baseline.read_width(f_px, depth, z, quantize))
+    }
+}
+
+/// A camera's depth coordinate of `p_s`: along its optical axis (`x` for a bearing, `z` for
+/// an image point).
+pub(crate) fn depth_along_axis(model: &SensorModel, p: &Vector3<f64>) -> f64 {
+    match model {
+        SensorModel::Bearing { .. } => p.x,
+        _ => p.z,
+    }
+}
+
 /// How the controller places one landmark (module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum Placement {
@@ -500,6 +540,9 @@ pub(crate) enum Placement {
     RayAndRange { camera: usize, range: usize },
     /// The ray of camera `camera` at the assumed depth along its optical axis.
     RayAtDepth { camera: usize, depth: f64 },
+    /// The ray of camera `camera` at the depth estimated from the landmark's apparent size
+    /// (the vision-only baseline, [`crate::baseline`]), entry `slot` of the estimate vector.
+    RayAtApparentSize { camera: usize, slot: usize },
     /// Range `range` along the direction (unit, in the believed frame of that range
     /// sensor) the landmark has at the desired pose.
     RangeAlong {
@@ -542,11 +585,8 @@ pub(crate) fn placements(
                     let depth = match (calibrations[camera].depth, at_goal(l)) {
                         (Some(d), _) => d,
                         (None, Some(p)) => {
-                            let ps = in_believed(camera, &p);
-                            let d = match sensors[camera].model {
-                                SensorModel::Bearing { .. } => ps.x,
-                                _ => ps.z,
-                            };
+                            let d =
+                                depth_along_axis(&sensors[camera].model, &in_believed(camera, &p));
                             if !(d > 0.0 && d.is_finite()) {
                                 return Err(EvsError::invalid_field(
                                     format!("sensors[{camera}].calibration.depth"),
@@ -649,6 +689,11 @@ pub(crate) fn reconstruct(
                 let ray = camera_ray(&sensors[camera].model, est(camera));
                 let m = &believed[camera];
                 m.translation() + m.rotation() * (ray * depth)
+            }
+            Placement::RayAtApparentSize { camera, slot } => {
+                let ray = camera_ray(&sensors[camera].model, est(camera));
+                let m = &believed[camera];
+                m.translation() + m.rotation() * (ray * s_hat[slot])
             }
             Placement::RangeAlong { range, direction } => {
                 let m = &believed[range];

@@ -23,17 +23,33 @@
 //! A camera that cannot see its landmark ends the run (`TargetLost`); a range with no reading
 //! (out of reach, between beams) holds its last one, and `TargetLost` if it never had one.
 //! A range estimate `≤ 0` reaching the law is a `Collision` (as the 2×2 loop).
+//!
+//! **The vision-only baseline** ([`StackRealism::baseline`], [`crate::baseline`] on any
+//! stack). Each camera measures its landmark's apparent width `w = f_px D / Z + σ_w z` (`Z`
+//! along its optical axis; one draw per camera per sample from [`stream_rng`]`(seed, index,
+//! 1)`, so the pixel and range noise stay those of the EVS loop) and the controller estimates
+//! `Ẑ = f̂_px D̂ / w`. It reads no range: every landmark is placed on its first camera's ray at
+//! that camera's `Ẑ` (`Placement::RayAtApparentSize`), and a range's feature is replaced by
+//! its landmark's `Ẑ`, its goal by the depth `Z*` of the landmark the EVS controller would
+//! place from `s*` (the ray of `s*` cut by the sphere `δ*`). The law is
+//! `u = Ĵ_b⁽⁻¹⁾ K (s_b* − ŝ_b)`, `Ĵ_b` the believed stack's rows with every replaced row the
+//! depth's `∂Z/∂u`, at the current estimate's landmarks or the goal's ([`InteractionAt`]).
+//! For `[Bearing, Range]` on a unicycle `s_b = (γ, Z)`, `s_b* = (γ*, δ* λ / η*)` and `Ĵ_b` is
+//! [`crate::baseline::ibvs_interaction_matrix`]: the 2×2 `law = "ibvs"` loop, to round-off
+//! (`tests::baseline::the_paper_stack_under_the_baseline_is_the_2x2_ibvs_loop`).
 
 use super::batch::{StackGains, row_controllers, validate_rows};
 use super::composition::{JacobianScratch, Stack};
 use super::inversion::{LawScratch, StackController};
-use super::measure::{Placement, SensorRealism, placements, reconstruct};
+use super::measure::{Placement, SensorRealism, depth_along_axis, placements, reconstruct};
 use super::sensor::Mount;
 use super::simulate::{Chart, Eval, StackOutcome, StackScenario, StackTrajectory, Tracker};
+use super::small::MAX_INPUTS;
 use super::{Space, check_pose};
+use crate::baseline::{Baseline, InteractionAt};
 use crate::batch::BatchOptions;
 use crate::error::{EvsError, Result};
-use crate::realism::{Actuator, Saturation, Timing, trajectory_rng};
+use crate::realism::{Actuator, Saturation, Timing, stream_rng, trajectory_rng};
 use crate::simulation::{CANCEL_POLL_STEPS, MAX_CONTROL, Status};
 use nalgebra::{DMatrix, DVector, Vector3};
 use rand::RngExt;
@@ -239,6 +255,26 @@ pub struct StackRealism {
     /// [`crate::realism::simulate_real`]): `u_k = Ĵ⁽⁻¹⁾ (K (s* − ŝ_k) − ŝ̇_L)`,
     /// `ŝ̇_L = (ŝ_k − ŝ_{k−1}) / T − Ĵ u_{k−1}`.
     pub feedforward: bool,
+    /// `Some`: the vision-only baseline law instead of EVS (module docs, "The vision-only
+    /// baseline"): depth from each camera's apparent size, no range read.
+    pub baseline: Option<Baseline>,
+}
+
+/// The vision-only baseline on a stack, as the controller prepares it (module docs).
+struct BaselinePlan {
+    model: Baseline,
+    /// Per landmark: the first camera on it (sensor order), whose apparent size gives its depth.
+    cameras: Vec<Option<usize>>,
+    /// Every landmark seen by a camera on that camera's ray at its estimated depth (entry
+    /// `k + l` of the estimate vector).
+    plan: Vec<Placement>,
+    /// `(feature row, landmark)` of every range: its feature is replaced by the landmark's
+    /// estimated depth.
+    replaced: Vec<(usize, usize)>,
+    /// `s_b*`: `s*` with every replaced row the landmark's depth at the goal.
+    goal: DVector<f64>,
+    /// `Ĵ_b` at the goal's landmarks (`InteractionAt::Desired`).
+    goal_j: DMatrix<f64>,
 }
 
 /// A realism checked against its stack, with what the controller derives from it once.
@@ -253,6 +289,7 @@ struct Prepared {
     /// One per landmark, empty if none moves.
     motion: Vec<LandmarkMotion>,
     feedforward: bool,
+    baseline: Option<BaselinePlan>,
 }
 
 impl StackRealism {
@@ -328,6 +365,10 @@ impl StackRealism {
         } else {
             motion
         };
+        let baseline = self
+            .baseline
+            .map(|b| baseline_plan(stack, &b, &plan))
+            .transpose()?;
         Ok(Prepared {
             sensors,
             believed,
@@ -337,7 +378,170 @@ impl StackRealism {
             actuator: self.actuator.clone(),
             motion,
             feedforward: self.feedforward,
+            baseline,
         })
+    }
+
+    /// [`StackRealism::prepare`] for the scenario `sc`, with the baseline's goal from its
+    /// desired features.
+    fn prepare_for(&self, sc: &StackScenario) -> Result<Prepared> {
+        let mut prep = self.prepare(&sc.stack)?;
+        if prep.baseline.is_some() {
+            let goal = baseline_goal(&sc.stack, &prep, sc.controller.desired())?;
+            if let Some(b) = prep.baseline.as_mut() {
+                (b.goal, b.goal_j) = goal;
+            }
+        }
+        Ok(prep)
+    }
+}
+
+/// The baseline's plan for `stack` (module docs), refusing a stack without a camera and a
+/// range on a landmark no camera sees.
+fn baseline_plan(stack: &Stack, b: &Baseline, plan: &[Placement]) -> Result<BaselinePlan> {
+    b.validate()?;
+    let sensors = stack.sensors();
+    let k = stack.features();
+    let cameras: Vec<Option<usize>> = (0..stack.landmarks().len())
+        .map(|l| {
+            sensors
+                .iter()
+                .position(|s| s.landmark == l && s.model.is_camera())
+        })
+        .collect();
+    if cameras.iter().all(Option::is_none) {
+        return Err(EvsError::invalid_field(
+            "baseline".to_string(),
+            "a stack without a camera",
+            "the vision-only baseline servoes camera features: give the stack a bearing or an \
+             image point",
+        ));
+    }
+    let mut replaced = Vec::new();
+    for (i, s) in sensors.iter().enumerate() {
+        if s.model.is_camera() {
+            continue;
+        }
+        if cameras[s.landmark].is_none() {
+            return Err(EvsError::invalid_field(
+                format!("sensors[{i}]"),
+                "a range on a landmark no camera sees",
+                format!(
+                    "the vision-only baseline reads no range and estimates landmark {}'s depth \
+                     from a camera's apparent size: the landmark needs a camera",
+                    s.landmark
+                ),
+            ));
+        }
+        replaced.push((stack.feature_offset(i), s.landmark));
+    }
+    let plan = cameras
+        .iter()
+        .zip(plan)
+        .enumerate()
+        .map(|(l, (c, p))| match c {
+            Some(camera) => Placement::RayAtApparentSize {
+                camera: *camera,
+                slot: k + l,
+            },
+            None => *p,
+        })
+        .collect();
+    Ok(BaselinePlan {
+        model: *b,
+        cameras,
+        plan,
+        replaced,
+        goal: DVector::zeros(0),
+        goal_j: DMatrix::zeros(0, 0),
+    })
+}
+
+/// `(s_b*, Ĵ_b(p̂*))`: the EVS goal `s*` in the baseline's coordinates (module docs), each
+/// landmark placed from `s*` as the EVS controller places it (its ray cut by its range's
+/// sphere, or at the assumed depth), its depth along its camera's optical axis then `Z*`.
+fn baseline_goal(
+    stack: &Stack,
+    prep: &Prepared,
+    desired: &DVector<f64>,
+) -> Result<(DVector<f64>, DMatrix<f64>)> {
+    let b = prep.baseline.as_ref().expect("a baseline");
+    let (k, l) = (stack.features(), stack.landmarks().len());
+    let mut points = Vec::with_capacity(l);
+    if !reconstruct(
+        stack,
+        &prep.mounts,
+        &prep.plan,
+        desired.as_slice(),
+        &mut points,
+    ) {
+        return Err(EvsError::invalid(
+            "desired",
+            format!("{:?}", desired.as_slice()),
+            "a camera's ray at the desired features misses its range's sphere: the baseline \
+             cannot express the goal as a depth",
+        ));
+    }
+    let mut extended = DVector::zeros(k + l);
+    extended.rows_mut(0, k).copy_from(desired);
+    for (l, c) in b.cameras.iter().enumerate() {
+        if let Some(c) = *c {
+            let m = &prep.mounts[c];
+            let p_s = m.rotation().tr_mul(&(points[l] - m.translation()));
+            extended[k + l] = depth_along_axis(&stack.sensors()[c].model, &p_s);
+        }
+    }
+    let mut goal = desired.clone();
+    for &(row, l) in &b.replaced {
+        goal[row] = extended[k + l];
+    }
+    if !reconstruct(
+        stack,
+        &prep.mounts,
+        &b.plan,
+        extended.as_slice(),
+        &mut points,
+    ) {
+        unreachable!("rays at a depth always place their landmark");
+    }
+    let mut j = DMatrix::zeros(k, stack.inputs());
+    baseline_jacobian(
+        &prep.believed,
+        b,
+        &points,
+        &mut j,
+        &mut JacobianScratch::new(stack),
+    );
+    Ok((goal, j))
+}
+
+/// `Ĵ_b` at the landmarks `points`: the believed stack's rows, every replaced range row the
+/// row of its landmark's depth along its camera's optical axis ([`Stack::depth_row`]).
+fn baseline_jacobian(
+    believed: &Stack,
+    b: &BaselinePlan,
+    points: &[Vector3<f64>],
+    j: &mut DMatrix<f64>,
+    scratch: &mut JacobianScratch,
+) {
+    let mut s = DVector::zeros(believed.features());
+    believed.evaluate_into(points, &mut s, Some((j, scratch)));
+    fill_depth_rows(believed, b, points, j);
+}
+
+fn fill_depth_rows(
+    believed: &Stack,
+    b: &BaselinePlan,
+    points: &[Vector3<f64>],
+    j: &mut DMatrix<f64>,
+) {
+    let mut row = [0.0; MAX_INPUTS];
+    for &(r, l) in &b.replaced {
+        let camera = b.cameras[l].expect("checked by baseline_plan");
+        believed.depth_row(camera, &points[l], &mut row);
+        for c in 0..j.ncols() {
+            j[(r, c)] = row[c];
+        }
     }
 }
 
@@ -361,7 +565,7 @@ pub fn simulate_stack_real(
     index: u64,
     every: usize,
 ) -> Result<StackRealRun> {
-    let prep = real.prepare(&sc.stack)?;
+    let prep = real.prepare_for(sc)?;
     run(
         sc,
         &sc.controller,
@@ -384,7 +588,7 @@ pub fn simulate_stack_real_cancellable(
     every: usize,
     cancel: &AtomicBool,
 ) -> Result<StackRealRun> {
-    let prep = real.prepare(&sc.stack)?;
+    let prep = real.prepare_for(sc)?;
     run(
         sc,
         &sc.controller,
@@ -411,7 +615,7 @@ pub fn simulate_stack_real_batch(
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<StackOutcome>> {
     use rayon::prelude::*;
-    let prep = real.prepare(&sc.stack)?;
+    let prep = real.prepare_for(sc)?;
     let d = sc.stack.pose_dim();
     let n = validate_rows(poses, sc.stack.space())?;
     let controllers = row_controllers(&sc.controller, gains, n)?;
@@ -467,6 +671,14 @@ fn run(
     let timing = prep.timing;
     let period = timing.steps_per_sample as f64 * sc.dt;
     let mut rng = trajectory_rng(seed, index);
+    // The baseline: its width noise on its own stream, its goal, its depth slots after `ŝ`.
+    let baseline = prep.baseline.as_ref();
+    let mut size_rng = baseline.map(|_| stream_rng(seed, index, 1));
+    let baseline_law = baseline.map(|b| controller.with_desired_unchecked(b.goal.clone()));
+    let law_controller = baseline_law.as_ref().unwrap_or(controller);
+    let plan = baseline.map_or(&prep.plan, |b| &b.plan);
+    let slots = k + baseline.map_or(0, |_| stack.landmarks().len());
+    let mut s_law = DVector::zeros(k);
     let mut q = chart.initial_state(pose);
     if let Some(mv) = &moving {
         let p0 =
@@ -482,7 +694,7 @@ fn run(
     let samples = sc.steps / timing.steps_per_sample + 1;
     let mut pipeline: VecDeque<DVector<f64>> = VecDeque::new();
     let mut spare: Vec<DVector<f64>> = Vec::new();
-    let mut s_hat = DVector::zeros(k);
+    let mut s_hat = DVector::zeros(slots);
     let mut seen = vec![false; stack.sensors().len()];
     let mut measured = DVector::from_element(k, f64::NAN);
     // The controller's model: its landmarks, `Ĵ` and the law's buffers.
@@ -530,15 +742,18 @@ fn run(
             break;
         }
         if step % timing.steps_per_sample == 0 {
-            if let Err(status) =
-                read_sensors(stack, prep, &e.points, &mut rng, &mut s_hat, &mut seen)
-            {
+            let read = read_sensors(stack, prep, &e.points, &mut rng, &mut s_hat, &mut seen)
+                .and_then(|()| match (baseline, size_rng.as_mut()) {
+                    (Some(b), Some(r)) => read_sizes(stack, prep, b, &e.points, r, &mut s_hat),
+                    _ => Ok(()),
+                });
+            if let Err(status) = read {
                 stopped = Some(status);
                 break;
             }
-            measured.copy_from(&s_hat);
+            measured.copy_from(&s_hat.rows(0, k));
             if timing.latency < samples {
-                let mut v = spare.pop().unwrap_or_else(|| DVector::zeros(k));
+                let mut v = spare.pop().unwrap_or_else(|| DVector::zeros(slots));
                 v.copy_from(&s_hat);
                 pipeline.push_back(v);
             }
@@ -551,7 +766,7 @@ fn run(
                 if !reconstruct(
                     stack,
                     &prep.mounts,
-                    &prep.plan,
+                    plan,
                     s_used.as_slice(),
                     &mut points_hat,
                 ) {
@@ -563,21 +778,36 @@ fn run(
                     &mut s_model,
                     Some((&mut j_hat, &mut jacobian)),
                 );
-                condition = controller.control_into(&j_hat, &s_used, true, &mut law, &mut e.u);
+                // The law's features and matrix: the baseline's (`ŝ_b`, `Ĵ_b` at the current
+                // or the goal's landmarks), else `ŝ` and `Ĵ`.
+                let (s_now, j_law) = match baseline {
+                    None => (&s_used, &j_hat),
+                    Some(b) => {
+                        fill_depth_rows(&prep.believed, b, &points_hat, &mut j_hat);
+                        s_law.copy_from(&s_used.rows(0, k));
+                        let j = match b.model.interaction {
+                            InteractionAt::Current => &j_hat,
+                            InteractionAt::Desired => &b.goal_j,
+                        };
+                        (&s_law, j)
+                    }
+                };
+                condition = law_controller.control_into(j_law, s_now, true, &mut law, &mut e.u);
                 if prep.feedforward {
                     let between = applied.front().filter(|_| applied.len() > timing.latency);
                     if let (Some(prev), Some(u_between)) = (&previous_used, between) {
-                        // ŝ̇_L = (ŝ_k − ŝ_{k−1}) / T − Ĵ u_{k−1}, and u −= Ĵ⁽⁻¹⁾ ŝ̇_L.
-                        drift.copy_from(&s_used);
+                        // ŝ̇_L = (ŝ_k − ŝ_{k−1}) / T − Ĵ u_{k−1}, and u −= Ĵ⁽⁻¹⁾ ŝ̇_L (`Ĵ` the
+                        // current matrix, `Ĵ⁽⁻¹⁾` the law's).
+                        drift.copy_from(s_now);
                         drift -= prev;
                         drift /= period;
                         drift.gemv(-1.0, &j_hat, u_between, 1.0);
-                        controller.invert_rate_into(&j_hat, &drift, &mut law, &mut u_ff);
+                        law_controller.invert_rate_into(j_law, &drift, &mut law, &mut u_ff);
                         e.u -= &u_ff;
                     }
                     match previous_used.as_mut() {
-                        Some(p) => p.copy_from(&s_used),
-                        None => previous_used = Some(s_used.clone()),
+                        Some(p) => p.copy_from(s_now),
+                        None => previous_used = Some(s_now.clone()),
                     }
                 }
                 prep.actuator.apply(e.u.as_mut_slice());
@@ -708,11 +938,15 @@ fn read_sensors(
     s_hat: &mut DVector<f64>,
     seen: &mut [bool],
 ) -> std::result::Result<(), Status> {
+    let vision_only = prep.baseline.is_some();
     for (i, (sensor, real)) in stack.sensors().iter().zip(&prep.sensors).enumerate() {
         let n = sensor.features();
         let mut z = [0.0; 2];
         for z in z.iter_mut().take(n) {
             *z = rng.sample(StandardNormal);
+        }
+        if vision_only && !sensor.model.is_camera() {
+            continue; // the baseline reads no range (its noise is drawn all the same)
         }
         let p = sensor.in_sensor_frame(&points[sensor.landmark]);
         let row = stack.feature_offset(i);
@@ -722,6 +956,38 @@ fn read_sensors(
             Ok(false) if !seen[i] => return Err(Status::TargetLost),
             Ok(false) => {} // hold the last reading
         }
+    }
+    Ok(())
+}
+
+/// The baseline's readings at a controller sample: every camera's apparent width, one normal
+/// of the width stream per camera in sensor order; the depth of each landmark from its first
+/// camera into entry `k + l` of `s_hat`, and into every range's row. `TargetLost` for a width
+/// that is not positive.
+fn read_sizes(
+    stack: &Stack,
+    prep: &Prepared,
+    b: &BaselinePlan,
+    points: &[Vector3<f64>],
+    rng: &mut rand_pcg::Pcg64Mcg,
+    s_hat: &mut DVector<f64>,
+) -> std::result::Result<(), Status> {
+    let k = stack.features();
+    for (i, (sensor, real)) in stack.sensors().iter().zip(&prep.sensors).enumerate() {
+        if !sensor.model.is_camera() {
+            continue;
+        }
+        let z: f64 = rng.sample(StandardNormal);
+        let p = sensor.in_sensor_frame(&points[sensor.landmark]);
+        let depth = real
+            .apparent_depth(sensor, &p, &b.model, z)
+            .ok_or(Status::TargetLost)?;
+        if b.cameras[sensor.landmark] == Some(i) {
+            s_hat[k + sensor.landmark] = depth;
+        }
+    }
+    for &(row, l) in &b.replaced {
+        s_hat[row] = s_hat[k + l];
     }
     Ok(())
 }

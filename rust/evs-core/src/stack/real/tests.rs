@@ -69,6 +69,7 @@ fn as_stack(r: &Realism) -> StackRealism {
         desired_pose: None,
         landmark_motion: vec![LandmarkMotion::from_target(&r.target)],
         feedforward: r.feedforward,
+        baseline: r.baseline,
     }
 }
 
@@ -1124,3 +1125,5 @@ fn feedforward_removes_the_lag_behind_a_moving_square() {
         "{e}"
     );
 }
+
+mod baseline;
