@@ -323,6 +323,8 @@ class StackScenario:
         inversion: str,
         max_condition: float,
         damping: float,
+        *,
+        law: str = "evs",
     ) -> StackScenario: ...
     @property
     def steps(self) -> int:
@@ -347,6 +349,7 @@ class StackRealism:
         desired_pose: list[float] | None = None,
         landmark_motion: list[dict[str, Any]] | None = None,
         feedforward: bool = False,
+        baseline: dict[str, Any] | None = None,
     ) -> StackRealism: ...
 
 class _StackSimulation(TypedDict):

@@ -19,7 +19,14 @@ import numpy as np
 from . import _core
 from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError, OutOfDomainError, ShapeError
-from .realism import Actuator, Calibration, TargetMotion, Timing, measurement_from_dict
+from .realism import (
+    Actuator,
+    Baseline,
+    Calibration,
+    TargetMotion,
+    Timing,
+    measurement_from_dict,
+)
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -570,6 +577,12 @@ class StackScenario:
         With these or any sensor's ``measurement`` / ``calibration`` the scenario is realistic
         (`is_realistic`) and `evs.simulate` / `evs.sweep` run the real loop, seeded per
         trajectory.
+    law : "evs" (the proportional law) or "ibvs": the vision-only baseline (docs/stacks.md,
+        "The vision-only baseline"), which always runs the real loop. It reads the cameras
+        only: each landmark's depth comes from its blob's apparent size, and a range's feature
+        is replaced by that depth (its goal by the depth at s*).
+    baseline : an `evs.Baseline` (target size, assumed size, width noise in px, interaction at
+        the current or desired features), used when ``law == "ibvs"``; None: its defaults.
     """
 
     stack: Stack
@@ -587,6 +600,8 @@ class StackScenario:
     timing: Any = None
     actuator: Any = None
     landmark_motion: Any = None
+    law: str = "evs"
+    baseline: Any = None
     _desired: Any = field(default=None, init=False, repr=False, compare=False)
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
     _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
@@ -634,6 +649,10 @@ class StackScenario:
         if lm is not None:
             many = lm if isinstance(lm, (list, tuple)) else [lm]
             set_(self, "landmark_motion", tuple(TargetMotion.from_dict(m) for m in many))
+        if not isinstance(self.law, str):
+            raise InvalidParameterError(f"invalid law = {self.law!r}: must be a string")
+        if self.baseline is not None and not isinstance(self.baseline, Baseline):
+            set_(self, "baseline", Baseline.from_dict(self.baseline))
         set_(self, "_core_scenario", self._build_core())
         set_(self, "_core_realism", self._build_realism())
 
@@ -641,8 +660,10 @@ class StackScenario:
         """The core's real loop (None: the ideal loop), validated against the stack."""
         sensors = [s.realism_dict() for s in self.stack.sensors]
         motions = self.landmark_motion or ()
+        ibvs = self.law == "ibvs"
         if (
-            self.timing is None
+            not ibvs
+            and self.timing is None
             and self.actuator is None
             and not motions
             and all(s is None for s in sensors)
@@ -661,11 +682,13 @@ class StackScenario:
             desired_pose=None if self.desired_pose is None else list(self.desired_pose),
             landmark_motion=[m.stack_dict() for m in motions],
             feedforward=any(m.feedforward for m in motions),
+            baseline=(self.baseline or Baseline()).to_dict() if ibvs else None,
         )
 
     @property
     def is_realistic(self) -> bool:
-        """Whether the loop is the real one (sensors, calibration, timing or limits given)."""
+        """Whether the loop is the real one (sensors, calibration, timing, limits or landmark
+        motion given, or the baseline law)."""
         return self._core_realism is not None
 
     def _build_core(self) -> Any:
@@ -681,6 +704,7 @@ class StackScenario:
             self.inversion,
             self.max_condition,
             self.damping,
+            law=self.law,
         )
 
     def __getstate__(self) -> dict[str, Any]:
@@ -775,6 +799,12 @@ class StackScenario:
             del d["landmark_motion"]
         else:
             d["landmark_motion"] = [_no_none(m.to_dict()) for m in d["landmark_motion"]]
+        if d["law"] == "evs":
+            del d["law"]
+        if d["baseline"] is None:
+            del d["baseline"]
+        else:
+            d["baseline"] = _no_none(d["baseline"].to_dict())
         if d["desired"] is None:
             del d["desired"]
         if d["desired_pose"] is None:

@@ -428,34 +428,13 @@ impl PyRealism {
         baseline_size_noise: f64,
         baseline_interaction: &str,
     ) -> EvsResult<Self> {
-        use evs_core::baseline::{Baseline, InteractionAt};
-        if baseline_depth_from != "size" {
-            return Err(EvsError::invalid(
-                "baseline.depth_from",
-                baseline_depth_from,
-                "must be \"size\" (depth from the apparent size)",
-            )
-            .into());
-        }
-        let interaction = match baseline_interaction {
-            "current" => InteractionAt::Current,
-            "desired" => InteractionAt::Desired,
-            other => {
-                return Err(EvsError::invalid(
-                    "baseline.interaction",
-                    other,
-                    "must be \"current\" or \"desired\"",
-                )
-                .into());
-            }
-        };
-        let baseline = Baseline {
-            target_size: baseline_target_size,
-            assumed_size: baseline_assumed_size.unwrap_or(baseline_target_size),
-            size_noise: baseline_size_noise,
-            interaction,
-        };
-        baseline.validate()?;
+        let baseline = baseline_from(
+            baseline_depth_from,
+            baseline_target_size,
+            baseline_assumed_size,
+            baseline_size_noise,
+            baseline_interaction,
+        )?;
         let baseline = match law {
             "evs" => None,
             "ibvs" => Some(baseline),
@@ -1145,4 +1124,43 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_CONTROL", simulation::MAX_CONTROL)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
+}
+
+/// The vision-only baseline from the binding's arguments (`evs.Baseline`'s fields), validated:
+/// `depth_from` must be `"size"`, `interaction` `"current"` or `"desired"`; `assumed_size`
+/// `None` is the true size.
+pub(crate) fn baseline_from(
+    depth_from: &str,
+    target_size: f64,
+    assumed_size: Option<f64>,
+    size_noise: f64,
+    interaction: &str,
+) -> Result<evs_core::baseline::Baseline, EvsError> {
+    use evs_core::baseline::{Baseline, InteractionAt};
+    if depth_from != "size" {
+        return Err(EvsError::invalid(
+            "baseline.depth_from",
+            depth_from,
+            "must be \"size\" (depth from the apparent size)",
+        ));
+    }
+    let interaction = match interaction {
+        "current" => InteractionAt::Current,
+        "desired" => InteractionAt::Desired,
+        other => {
+            return Err(EvsError::invalid(
+                "baseline.interaction",
+                other,
+                "must be \"current\" or \"desired\"",
+            ));
+        }
+    };
+    let baseline = Baseline {
+        target_size,
+        assumed_size: assumed_size.unwrap_or(target_size),
+        size_noise,
+        interaction,
+    };
+    baseline.validate()?;
+    Ok(baseline)
 }

@@ -353,7 +353,7 @@ struct PyStackScenario(StackScenario);
 impl PyStackScenario {
     #[new]
     #[pyo3(signature = (stack, initial_pose, gain, desired, dt, duration, tolerance, min_range,
-        inversion, max_condition, damping))]
+        inversion, max_condition, damping, *, law = "evs"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         stack: &Bound<'_, PyStack>,
@@ -367,7 +367,18 @@ impl PyStackScenario {
         inversion: &str,
         max_condition: f64,
         damping: f64,
+        law: &str,
     ) -> EvsResult<Self> {
+        // "ibvs" runs the vision-only baseline of the real loop: the `StackRealism` carries it.
+        if !matches!(law, "evs" | "ibvs") {
+            return Err(EvsError::invalid(
+                "law",
+                law,
+                "must be \"evs\" (the proportional law) or \"ibvs\" (the vision-only baseline) \
+                 for a stack",
+            )
+            .into());
+        }
         let stack = stack.get().0.clone();
         let k = stack.features();
         if gain.shape() != [k, k] {

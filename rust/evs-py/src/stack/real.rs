@@ -73,6 +73,21 @@ fn as_dict<'a, 'py>(v: &'a Bound<'py, PyAny>, at: &str) -> PyResult<&'a Bound<'p
 
 const NUMBER: &str = "must be a real number";
 
+/// The vision-only baseline from the dict of `evs.Baseline`'s fields.
+fn vision_baseline(d: &Bound<'_, PyDict>) -> PyResult<evs_core::baseline::Baseline> {
+    const TEXT: &str = "must be a string";
+    let depth_from: String = field(d, "baseline", "depth_from", "size".into(), TEXT)?;
+    let interaction: String = field(d, "baseline", "interaction", "current".into(), TEXT)?;
+    Ok(crate::baseline_from(
+        &depth_from,
+        field(d, "baseline", "target_size", 0.5, NUMBER)?,
+        opt(d, "baseline", "assumed_size", NUMBER)?,
+        field(d, "baseline", "size_noise", 0.0, NUMBER)?,
+        &interaction,
+    )
+    .map_err(PyEvsErr)?)
+}
+
 fn measurement(d: &Bound<'_, PyDict>, at: &str) -> PyResult<Measurement> {
     let kind: String = field(d, at, "kind", String::new(), "must be a string")?;
     Ok(match kind.as_str() {
@@ -259,7 +274,7 @@ impl PyStackRealism {
     #[new]
     #[pyo3(signature = (stack, *, dt, sensors, control_period = None, latency = 0,
         limits = None, saturation = "clamp", desired_pose = None, landmark_motion = None,
-        feedforward = false))]
+        feedforward = false, baseline = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         stack: &Bound<'_, PyStack>,
@@ -272,6 +287,7 @@ impl PyStackRealism {
         desired_pose: Option<Vec<f64>>,
         landmark_motion: Option<Vec<Bound<'_, PyAny>>>,
         feedforward: bool,
+        baseline: Option<Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let stack = &stack.get().0;
         evs_core::error::positive("dt", dt).map_err(PyEvsErr)?;
@@ -329,6 +345,9 @@ impl PyStackRealism {
                 })
                 .collect::<PyResult<_>>()?,
             feedforward,
+            baseline: baseline
+                .map(|b| vision_baseline(as_dict(&b, "baseline")?))
+                .transpose()?,
         };
         real.validate(stack).map_err(PyEvsErr)?;
         Ok(PyStackRealism { real, dt })
