@@ -384,6 +384,7 @@ class StackRealism:
         desired_pose: list[float] | None = None,
         landmark_motion: list[dict[str, Any]] | None = None,
         feedforward: bool = False,
+        baseline: dict[str, Any] | None = None,
     ) -> StackRealism: ...
 
 class _StackSimulation(TypedDict):

@@ -21,7 +21,15 @@ from ._schema import Layout, renamed
 from ._validate import as_float, as_vector, check_keys
 from .errors import InvalidParameterError, OutOfDomainError, ShapeError
 from .laws import AdaptiveGain
-from .realism import Actuator, Barrier, Calibration, TargetMotion, Timing, measurement_from_dict
+from .realism import (
+    Actuator,
+    Barrier,
+    Baseline,
+    Calibration,
+    TargetMotion,
+    Timing,
+    measurement_from_dict,
+)
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -551,7 +559,8 @@ class StackScenario:
     interaction : where the law evaluates J: "current" (the paper's eq. 15), "desired"
         (J* at ``desired_pose``, which it then needs) or "mean" (½ (J + J*)), as ViSP's
         vpServo CURRENT / DESIRED / MEAN. ``condition`` is then cond of that matrix.
-    law : "evs" (the proportional law) or "barrier": the proportional law corrected as
+    law : "evs" (the proportional law), "ibvs" (the vision-only baseline, below) or
+        "barrier": the proportional law corrected as
         little as possible so that every camera's features stay within ``barrier.fov`` (None:
         each camera's own ``fov``) and every landmark farther than ``barrier.min_range``
         (None: ``min_range``) from the body origin, with ḣ ≥ −``barrier_rate`` h for each such
@@ -567,6 +576,12 @@ class StackScenario:
         With these or any sensor's ``measurement`` / ``calibration`` the scenario is realistic
         (`is_realistic`) and `evs.simulate` / `evs.sweep` run the real loop, seeded per
         trajectory.
+    law="ibvs" : the vision-only baseline (docs/stacks.md, "The vision-only baseline"),
+        which always runs the real loop. It reads the cameras
+        only: each landmark's depth comes from its blob's apparent size, and a range's feature
+        is replaced by that depth (its goal by the depth at s*).
+    baseline : an `evs.Baseline` (target size, assumed size, width noise in px, interaction at
+        the current or desired features), used when ``law == "ibvs"``; None: its defaults.
     """
 
     stack: Stack
@@ -588,6 +603,7 @@ class StackScenario:
     timing: Any = None
     actuator: Any = None
     landmark_motion: Any = None
+    baseline: Any = None
     _desired: Any = field(default=None, init=False, repr=False, compare=False)
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
     _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
@@ -647,6 +663,8 @@ class StackScenario:
         if lm is not None:
             many = lm if isinstance(lm, (list, tuple)) else [lm]
             set_(self, "landmark_motion", tuple(TargetMotion.from_dict(m) for m in many))
+        if self.baseline is not None and not isinstance(self.baseline, Baseline):
+            set_(self, "baseline", Baseline.from_dict(self.baseline))
         set_(self, "_core_scenario", self._build_core())
         set_(self, "_core_realism", self._build_realism())
 
@@ -654,8 +672,10 @@ class StackScenario:
         """The core's real loop (None: the ideal loop), validated against the stack."""
         sensors = [s.realism_dict() for s in self.stack.sensors]
         motions = self.landmark_motion or ()
+        ibvs = self.law == "ibvs"
         if (
-            self.timing is None
+            not ibvs
+            and self.timing is None
             and self.actuator is None
             and not motions
             and all(s is None for s in sensors)
@@ -674,11 +694,13 @@ class StackScenario:
             desired_pose=None if self.desired_pose is None else list(self.desired_pose),
             landmark_motion=[m.stack_dict() for m in motions],
             feedforward=any(m.feedforward for m in motions),
+            baseline=(self.baseline or Baseline()).to_dict() if ibvs else None,
         )
 
     @property
     def is_realistic(self) -> bool:
-        """Whether the loop is the real one (sensors, calibration, timing or limits given)."""
+        """Whether the loop is the real one (sensors, calibration, timing, limits or landmark
+        motion given, or the baseline law)."""
         return self._core_realism is not None
 
     def _build_core(self) -> Any:
@@ -876,6 +898,12 @@ class StackScenario:
             del d["landmark_motion"]
         else:
             d["landmark_motion"] = [_no_none(m.to_dict()) for m in d["landmark_motion"]]
+        if d["law"] == "evs":
+            del d["law"]
+        if d["baseline"] is None:
+            del d["baseline"]
+        else:
+            d["baseline"] = _no_none(d["baseline"].to_dict())
         if d["desired"] is None:
             del d["desired"]
         if d["desired_pose"] is None:

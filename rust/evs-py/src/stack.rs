@@ -430,7 +430,8 @@ impl PyStackScenario {
             controller = controller.with_adaptive_gain(g.get().0);
         }
         match law {
-            "evs" => {}
+            // "ibvs" runs the vision-only baseline of the real loop: the `StackRealism` carries it.
+            "evs" | "ibvs" => {}
             "barrier" => {
                 let b = StackBarrier::new(
                     &stack,
@@ -444,7 +445,8 @@ impl PyStackScenario {
                 return Err(EvsError::invalid(
                     "law",
                     other,
-                    "must be \"evs\" (the proportional law) or \"barrier\" for a stack",
+                    "must be \"evs\" (the proportional law), \"barrier\" (the safe law) or \
+                     \"ibvs\" (the vision-only baseline) for a stack",
                 )
                 .into());
             }
