@@ -387,6 +387,24 @@ impl StackRealism {
     fn prepare_for(&self, sc: &StackScenario) -> Result<Prepared> {
         let mut prep = self.prepare(&sc.stack)?;
         if prep.baseline.is_some() {
+            // The baseline is a law of its own: it evaluates its matrix where its `interaction`
+            // says, and it is not filtered by the barrier.
+            if sc.controller.barrier().is_some() {
+                return Err(EvsError::invalid(
+                    "law",
+                    "barrier",
+                    "the vision-only baseline and the barrier are two laws: choose one",
+                ));
+            }
+            let at = sc.controller.interaction();
+            if at != super::Interaction::Current {
+                return Err(EvsError::invalid(
+                    "interaction",
+                    at.name(),
+                    "the vision-only baseline takes its interaction from its own settings \
+                     (baseline.interaction): leave the scenario's at \"current\"",
+                ));
+            }
             let goal = baseline_goal(&sc.stack, &prep, sc.controller.desired())?;
             if let Some(b) = prep.baseline.as_mut() {
                 (b.goal, b.goal_j) = goal;
@@ -809,6 +827,14 @@ fn run(
                         Some(p) => p.copy_from(s_now),
                         None => previous_used = Some(s_now.clone()),
                     }
+                }
+                // The barrier corrects the law at the controller's estimates (p̂, ŝ, Ĵ): its
+                // guarantee is the continuous loop's; sampled, held and noisy it is approximate.
+                if let Some(b) = law_controller.barrier()
+                    && !b.filter(&points_hat, &s_used, &j_hat, &mut e.u, &mut law.barrier)
+                {
+                    stopped = Some(Status::NumericalFailure);
+                    break;
                 }
                 prep.actuator.apply(e.u.as_mut_slice());
                 spare.push(s_used);

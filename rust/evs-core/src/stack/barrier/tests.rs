@@ -466,3 +466,56 @@ fn the_guarantee_holds_for_a_wide_j_and_every_inversion() {
         assert!(min_h(&stack, &b, &safe) > 0.0, "{inversion:?}");
     }
 }
+
+#[test]
+fn the_real_loop_applies_the_barrier_at_its_estimates() {
+    use crate::stack::measure::{CameraModel, Measurement, SensorRealism};
+    use crate::stack::real::{StackRealism, simulate_stack_real};
+    // The view case above, through the real loop: exact sensors read every step, then a
+    // camera of 0.5 px noise with rounding, sampled every 2 steps. The proportional law
+    // loses the landmark in both; the barrier, applied to the controller's estimates, keeps
+    // it and converges, and without noise its view margin stays positive at every sample.
+    let (stack, desired, k) = paper(Some(1.2), [2.0, 2.5, 0.0, 1.0], [0.0, 2.0]);
+    let b = StackBarrier::new(&stack, None, 0.5, 1.0).unwrap();
+    let prop = loop_of(&stack, &k, &desired, None, &[0.0; 3], 0.5, 20.0);
+    let safe = loop_of(&stack, &k, &desired, Some(&b), &[0.0; 3], 0.5, 20.0);
+    let exact = StackRealism::default();
+    let noisy = StackRealism {
+        sensors: vec![
+            SensorRealism {
+                measurement: Measurement::Camera(CameraModel {
+                    pixel_noise: 0.5,
+                    quantize: true,
+                    ..CameraModel::default()
+                }),
+                ..Default::default()
+            },
+            SensorRealism::default(),
+        ],
+        timing: Some(crate::realism::Timing::from_period(0.02, 0.01, 0).unwrap()),
+        ..Default::default()
+    };
+    for (name, real) in [("exact", &exact), ("noisy", &noisy)] {
+        let p = simulate_stack_real(&prop, real, 3, 0, 1).unwrap().trajectory;
+        assert_eq!(p.outcome.status, Status::TargetLost, "{name}");
+        let s = simulate_stack_real(&safe, real, 3, 0, 1).unwrap().trajectory;
+        assert_eq!(s.outcome.status, Status::Converged, "{name}: {:?}", s.outcome);
+        let bound = (0.6f64).tan();
+        assert!(s.features.chunks(2).all(|f| f[0].abs() < bound), "{name}");
+        if name == "exact" {
+            assert!(min_h(&stack, &b, &s) > 0.0);
+        }
+    }
+    // The real loop refuses the barrier together with the vision-only baseline.
+    let ibvs = StackRealism {
+        baseline: Some(crate::baseline::Baseline {
+            target_size: 0.2,
+            assumed_size: 0.2,
+            size_noise: 0.0,
+            interaction: Default::default(),
+        }),
+        ..Default::default()
+    };
+    let e = simulate_stack_real(&safe, &ibvs, 3, 0, 1).unwrap_err().to_string();
+    assert!(e.contains("law = \"barrier\"") || e.contains("law = barrier"), "{e}");
+}
