@@ -164,6 +164,10 @@ def override(doc: dict[str, Any], factor: dict[str, Any], value: float) -> dict[
         if head == "timing":
             stack.setdefault("timing", {})[rest[0]] = type(mult)(v)
             continue
+        if head == "baseline":  # the law = "ibvs" arms only: the blobs' width noise
+            if "baseline" in stack:
+                stack["baseline"][rest[0]] = v
+            continue
         for s in stack["sensors"]:
             if s["model"] == head:
                 s.setdefault(rest[0], {})[rest[1]] = v
