@@ -366,24 +366,24 @@ def plot(rows: list[dict[str, Any]], spec: dict[str, Any], figdir: Path) -> None
         for (arm, a), style in zip(spec["arms"].items(), styles, strict=False):
             sel = [r for r in rows if r["factor"] == factor and r["arm"] == arm]
             x = np.array([r["value"] for r in sel], dtype=float)
-            for ax, (key, ci, label, log) in zip(axes.flat, panels, strict=True):
+            for ax, (key, ci, label, _) in zip(axes.flat, panels, strict=True):
                 lo, hi = INTERVALS[ci]
                 y = np.array([r[key] for r in sel], dtype=float)
                 err = np.abs(np.array([[r[lo] for r in sel], [r[hi] for r in sel]]) - y)
                 ax.errorbar(x, y, yerr=err, capsize=3, label=a["label"], **style)  # type: ignore[arg-type]
                 ax.set_ylabel(label)
-                if log:
-                    ax.set_yscale("log")
-                    ax.set_ylim(bottom=log)
-                else:
-                    ax.set_ylim(-0.03, 1.03)
-        for ax in axes.flat:
+        for ax, (_, _, _, floor) in zip(axes.flat, panels, strict=True):
+            if floor:
+                ax.set_yscale("log")
+                ax.set_ylim(bottom=floor)
+            else:
+                ax.set_ylim(-0.03, 1.03)
             ax.set_xlabel(spec[factor]["label"])
             ax.grid(True, alpha=0.3)
         axes[0, 0].legend(loc="best", fontsize=8)
         fig.suptitle(
-            f"{factor.replace('_', ' ')}: n = {n} starts per point; errors: final pose against "
-            "the goal, runs that lasted the whole duration; 95 % intervals"
+            f"{factor.replace('_', ' ')}: n = {n} starts per point, 95 % intervals\n"
+            "errors: the final pose against the goal, over the runs that lasted the whole duration"
         )
         fig.savefig(figdir / f"{factor}.png", dpi=72)
         plt.close(fig)
