@@ -100,8 +100,12 @@ def test_optical_mount_is_the_image_points_default() -> None:
     np.testing.assert_allclose(explicit.measure(pose), default.measure(pose), atol=1e-14)
 
 
-def test_arms_differ_only_by_their_range_and_marker() -> None:
+def test_arms_differ_only_by_their_law_range_and_marker() -> None:
     ibvs, ev, marker = (copy.deepcopy(ARMS[a]) for a in ("ibvs_zstar", "evs", "evs_marker"))
+    size = copy.deepcopy(ARMS["ibvs_size"])
+    assert size["stack"].pop("law") == "ibvs"
+    assert size["stack"].pop("baseline")["target_size"] == 0.04
+    assert size == ibvs
     rng = ev["stack"]["sensors"].pop()
     assert rng["model"] == "range" and rng["landmark"] == 4
     assert ev["stack"].pop("landmarks")[4] == [1.0, -0.15, 0.1]
@@ -193,8 +197,9 @@ def test_focal_error_biases_depth_as_the_least_squares_equilibrium(
     # S = Σ Xᵢ² = 8 · 0.1². The centre point's features stay 0.
     _, table = rows
     z_star, k, s = 0.75, 1 / ratio, 8 * 0.1**2
-    ibvs = float(row(table, "focal_error", ratio, "ibvs_zstar")["median_position_error_mm"])
-    assert ibvs == pytest.approx(1e3 * z_star * abs(1 / ratio - 1), rel=0.01)
+    for arm in ("ibvs_size", "ibvs_zstar"):  # its depth estimate only changes its gain
+        ibvs = float(row(table, "focal_error", ratio, arm)["median_position_error_mm"])
+        assert ibvs == pytest.approx(1e3 * z_star * abs(1 / ratio - 1), rel=0.01)
     z = brentq(lambda z: s * k / (z * z_star) * (k / z - 1 / z_star) - (z - z_star), 0.5, 1.0)
     marker = float(row(table, "focal_error", ratio, "evs_marker")["median_position_error_mm"])
     assert marker == pytest.approx(1e3 * abs(z - z_star), rel=0.03)

@@ -342,12 +342,6 @@ def plot(rows: list[dict[str, Any]], spec: dict[str, Any], figdir: Path) -> None
     import matplotlib.pyplot as plt
 
     figdir.mkdir(parents=True, exist_ok=True)
-    styles = [
-        dict(color="tab:red", marker="s"),
-        dict(color="tab:blue", marker="o"),
-        dict(color="tab:green", marker="^"),
-        dict(color="tab:purple", marker="v"),
-    ]
     # (column, interval columns, y label, the floor of a log scale or 0 for a rate)
     panels = (
         ("convergence_rate", "rate", "convergence rate (true features)", 0.0),
@@ -363,14 +357,14 @@ def plot(rows: list[dict[str, Any]], spec: dict[str, Any], figdir: Path) -> None
     n = rows[0]["n"] if rows else 0
     for factor in FACTORS:
         fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
-        for (arm, a), style in zip(spec["arms"].items(), styles, strict=False):
+        for arm, a in spec["arms"].items():
             sel = [r for r in rows if r["factor"] == factor and r["arm"] == arm]
             x = np.array([r["value"] for r in sel], dtype=float)
             for ax, (key, ci, label, _) in zip(axes.flat, panels, strict=True):
                 lo, hi = INTERVALS[ci]
                 y = np.array([r[key] for r in sel], dtype=float)
                 err = np.abs(np.array([[r[lo] for r in sel], [r[hi] for r in sel]]) - y)
-                ax.errorbar(x, y, yerr=err, capsize=3, label=a["label"], **style)  # type: ignore[arg-type]
+                ax.errorbar(x, y, yerr=err, capsize=3, label=a["label"], **a["style"])
                 ax.set_ylabel(label)
         for ax, (_, _, _, floor) in zip(axes.flat, panels, strict=True):
             if floor:
