@@ -898,8 +898,6 @@ class StackScenario:
             del d["landmark_motion"]
         else:
             d["landmark_motion"] = [_no_none(m.to_dict()) for m in d["landmark_motion"]]
-        if d["law"] == "evs":
-            del d["law"]
         if d["baseline"] is None:
             del d["baseline"]
         else:
