@@ -169,6 +169,32 @@ def test_barrier_keeps_the_view_where_the_proportional_law_loses_it() -> None:
         np.testing.assert_array_equal(res.columns["final_pose"][i], one.final_pose)
 
 
+def test_barrier_runs_in_the_real_loop() -> None:
+    # The case above with a digital controller (every 2 steps) and a noisy, rounded camera:
+    # the real loop applies the barrier at its estimates, so it keeps the view the
+    # proportional law loses; a sweep is the same seeded loop, row for row.
+    sc = StackScenario(
+        Stack(
+            Robot.unicycle(), [(6.0, 3.0)],
+            [Bearing(0, fov=1.2, measurement=evs.Camera(pixel_noise=0.5, quantize=True)), Range(0)],
+        ),
+        (0.0, 0.0, 0.0), desired=(0.0, 2.0), gain=((2.0, 2.5), (0.0, 1.0)), min_range=0.5,
+        tolerance=0.02, timing=evs.Timing(control_period=0.02),
+    )  # fmt: skip
+    assert sc.is_realistic
+    assert evs.simulate(sc, seed=4).status == "target_lost"
+    safe = sc.replace(law="barrier")
+    tr = evs.simulate(safe, seed=4)
+    assert tr.status == "converged"
+    assert np.abs(tr.s[:, 0]).max() < math.tan(0.6)
+    poses = np.array([(0.0, 0.0, 0.0), (0.5, -0.5, 0.3)])
+    res = evs.sweep(safe, initial_poses=poses, seed=4, progress=False)
+    for i in range(2):
+        one = evs.simulate(safe.replace(initial_pose=poses[i]), seed=4, index=i)
+        assert res.status[i] == one.status
+        np.testing.assert_array_equal(res.columns["final_pose"][i], one.final_pose)
+
+
 def test_barrier_keeps_the_four_point_flyer_in_view() -> None:
     st = Stack(
         Robot.free_flyer(),
@@ -191,8 +217,11 @@ def test_bad_barriers_are_refused_naming_the_value() -> None:
     sc = StackScenario(paper_stack(1.2), (0.0, 0.0, 0.0), desired=(0.0, 2.0))
     with pytest.raises(evs.InvalidParameterError, match=r"barrier.rate = 0.0"):
         sc.replace(law="barrier", barrier_rate=0.0)
-    with pytest.raises(evs.InvalidParameterError, match="invalid law = ibvs"):
-        sc.replace(law="ibvs")
+    with pytest.raises(evs.InvalidParameterError, match="invalid law = lqr"):
+        sc.replace(law="lqr")
+    # The baseline takes its interaction from its own settings, not the scenario's.
+    with pytest.raises(evs.InvalidParameterError, match='interaction = "?desired'):
+        sc.replace(law="ibvs", interaction="desired", desired=None, desired_pose=(4.0, 3.0, 0.0))
     with pytest.raises(evs.OutOfDomainError, match="outside the barrier's bound"):
         sc.replace(law="barrier", barrier=evs.Barrier(fov=0.5), desired=(0.3, 2.0))
     with pytest.raises(evs.OutOfDomainError, match="not beyond the barrier's min_range"):

@@ -386,6 +386,8 @@ class StackRealism:
         feedforward: bool = False,
         baseline: dict[str, Any] | None = None,
     ) -> StackRealism: ...
+    def validate_for(self, scenario: StackScenario) -> None:
+        """Raises what `stack_simulate` would for this realism on ``scenario``."""
 
 class _StackSimulation(TypedDict):
     t: _Array

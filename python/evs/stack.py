@@ -683,7 +683,7 @@ class StackScenario:
             return None
         timing = self.timing or Timing()
         actuator = self.actuator or Actuator()
-        return _core.StackRealism(
+        realism = _core.StackRealism(
             self.stack._core_stack,
             dt=self.dt,
             sensors=sensors,
@@ -696,6 +696,8 @@ class StackScenario:
             feedforward=any(m.feedforward for m in motions),
             baseline=(self.baseline or Baseline()).to_dict() if ibvs else None,
         )
+        realism.validate_for(self._core_scenario)
+        return realism
 
     @property
     def is_realistic(self) -> bool:

@@ -382,6 +382,13 @@ impl StackRealism {
         })
     }
 
+    /// `Ok` if this realism runs the scenario `sc` ([`StackRealism::validate`] against its
+    /// stack, and what depends on its controller: the baseline's goal and law); the error
+    /// [`simulate_stack_real`] would return.
+    pub fn validate_for(&self, sc: &StackScenario) -> Result<()> {
+        self.prepare_for(sc).map(|_| ())
+    }
+
     /// [`StackRealism::prepare`] for the scenario `sc`, with the baseline's goal from its
     /// desired features.
     fn prepare_for(&self, sc: &StackScenario) -> Result<Prepared> {

@@ -352,4 +352,12 @@ impl PyStackRealism {
         real.validate(stack).map_err(PyEvsErr)?;
         Ok(PyStackRealism { real, dt })
     }
+
+    /// Raises the error `simulate` would for this realism on `scenario` (its dt, its stack,
+    /// and what depends on its controller: the baseline's goal and law).
+    fn validate_for(&self, scenario: &Bound<'_, super::PyStackScenario>) -> PyResult<()> {
+        let sc = &scenario.get().0;
+        self.for_dt(sc.dt)?.validate_for(sc).map_err(PyEvsErr)?;
+        Ok(())
+    }
 }
