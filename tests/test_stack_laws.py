@@ -220,7 +220,7 @@ def test_bad_barriers_are_refused_naming_the_value() -> None:
     with pytest.raises(evs.InvalidParameterError, match="invalid law = lqr"):
         sc.replace(law="lqr")
     # The baseline takes its interaction from its own settings, not the scenario's.
-    with pytest.raises(evs.InvalidParameterError, match='interaction = "?desired'):
+    with pytest.raises(evs.InvalidParameterError, match=r'interaction = "?desired'):
         sc.replace(law="ibvs", interaction="desired", desired=None, desired_pose=(4.0, 3.0, 0.0))
     with pytest.raises(evs.OutOfDomainError, match="outside the barrier's bound"):
         sc.replace(law="barrier", barrier=evs.Barrier(fov=0.5), desired=(0.3, 2.0))

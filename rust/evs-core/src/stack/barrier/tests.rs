@@ -496,10 +496,19 @@ fn the_real_loop_applies_the_barrier_at_its_estimates() {
         ..Default::default()
     };
     for (name, real) in [("exact", &exact), ("noisy", &noisy)] {
-        let p = simulate_stack_real(&prop, real, 3, 0, 1).unwrap().trajectory;
+        let p = simulate_stack_real(&prop, real, 3, 0, 1)
+            .unwrap()
+            .trajectory;
         assert_eq!(p.outcome.status, Status::TargetLost, "{name}");
-        let s = simulate_stack_real(&safe, real, 3, 0, 1).unwrap().trajectory;
-        assert_eq!(s.outcome.status, Status::Converged, "{name}: {:?}", s.outcome);
+        let s = simulate_stack_real(&safe, real, 3, 0, 1)
+            .unwrap()
+            .trajectory;
+        assert_eq!(
+            s.outcome.status,
+            Status::Converged,
+            "{name}: {:?}",
+            s.outcome
+        );
         let bound = (0.6f64).tan();
         assert!(s.features.chunks(2).all(|f| f[0].abs() < bound), "{name}");
         if name == "exact" {
@@ -516,6 +525,11 @@ fn the_real_loop_applies_the_barrier_at_its_estimates() {
         }),
         ..Default::default()
     };
-    let e = simulate_stack_real(&safe, &ibvs, 3, 0, 1).unwrap_err().to_string();
-    assert!(e.contains("law = \"barrier\"") || e.contains("law = barrier"), "{e}");
+    let e = simulate_stack_real(&safe, &ibvs, 3, 0, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("law = \"barrier\"") || e.contains("law = barrier"),
+        "{e}"
+    );
 }
