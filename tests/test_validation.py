@@ -54,6 +54,23 @@ def test_sensor_errors_name_the_sensor(sensors, message):
         Stack(Robot.free_flyer(), LANDMARKS, sensors)
 
 
+def test_mount_of_the_wrong_space_is_named_by_the_core():
+    # A 3-value (planar) mount on the free flyer, a 6-value one on the unicycle: the core's
+    # pose check, named by the sensor.
+    with pytest.raises(
+        evs.ShapeError, match=r"^sensors\[1\]\.mount: got 3 values, expected 6 \(spatial"
+    ):
+        Stack(Robot.free_flyer(), LANDMARKS, [ImagePoint(0), ImagePoint(1, mount=(0, 0, 0))])
+    with pytest.raises(
+        evs.ShapeError, match=r"^sensors\[0\]\.mount: got 6 values, expected 3 \(planar"
+    ):
+        Stack(Robot.unicycle(), [(3.0, 0.0)], [Bearing(0, mount=(0, 0, 0, 0, 0, 0))])
+    with pytest.raises(
+        evs.InvalidParameterError, match=r"^invalid sensors\[0\]\.mount = .*must be finite"
+    ):
+        Stack(Robot.unicycle(), [(3.0, 0.0)], [Bearing(0, mount=(0, math.nan, 0))])
+
+
 def test_range_sensor_has_no_field_of_view_in_the_core():
     with pytest.raises(evs.InvalidParameterError, match=r"^invalid sensors\[0\]\.focal_length"):
         Stack(Robot.unicycle(), [(3.0, 0.0)], [Bearing(0, focal_length=0.0), Range(0)])

@@ -226,10 +226,6 @@ class _Sensor:
                     f"{self.model}.mount has shape {m.shape}, expected (3,) [x, y, θ] or (6,) "
                     "[x, y, z, rx, ry, rz]"
                 )
-            if not np.all(np.isfinite(m)):
-                raise InvalidParameterError(
-                    f"invalid {self.model}.mount = {self.mount!r}: must be finite"
-                )
             set_(self, "mount", tuple(float(v) for v in m))
         # Conversions only: the domains (focal length > 0, a field of view in (0, π), the
         # landmark index, the robot's space) are the core's, checked when the `Stack` is built,
@@ -425,12 +421,6 @@ class Stack:
                 "evs.Range, evs.ImagePoint"
             )
         sensors = tuple(sensor_from_dict(s, f"sensors[{i}]") for i, s in enumerate(sensors))
-        for i, s in enumerate(sensors):
-            if s.mount is not None and len(s.mount) != _TWIST_DIM[space]:
-                raise ShapeError(
-                    f"sensors[{i}].mount has {len(s.mount)} values, expected "
-                    f"{_TWIST_DIM[space]} (a {space} pose vector)"
-                )
         set_(self, "sensors", sensors)
         set_(self, "_core_stack", self._build_core())
 

@@ -35,17 +35,47 @@ impl From<PyEvsErr> for PyErr {
             EvsError::OutOfDomain(_) => "OutOfDomainError",
             EvsError::Cancelled => "CancelledError",
         };
-        let msg = e.to_string();
-        Python::attach(|py| {
-            match py
-                .import("evs.errors")
-                .and_then(|m| m.getattr(class))
-                .and_then(|c| c.call1((msg.clone(),)))
-            {
-                Ok(exc) => PyErr::from_value(exc),
-                Err(_) => PyRuntimeError::new_err(msg),
-            }
+        py_error(class, e.to_string())
+    }
+}
+
+/// An instance of `evs.errors.<class>` with message `msg`.
+fn py_error(class: &str, msg: String) -> PyErr {
+    Python::attach(|py| {
+        match py
+            .import("evs.errors")
+            .and_then(|m| m.getattr(class))
+            .and_then(|c| c.call1((msg.clone(),)))
+        {
+            Ok(exc) => PyErr::from_value(exc),
+            Err(_) => PyRuntimeError::new_err(msg),
+        }
+    })
+}
+
+/// The core's error `e` about a field of the entry at `path` (such as `sensors[2]`), its name
+/// prefixed by the path: `invalid sensors[2].mount = ...`.
+fn within(path: &str, e: EvsError) -> PyErr {
+    match e {
+        EvsError::InvalidParameter {
+            name,
+            value,
+            reason,
+        } => PyEvsErr(EvsError::InvalidField {
+            name: format!("{path}.{name}"),
+            value,
+            reason,
         })
+        .into(),
+        EvsError::Shape {
+            name,
+            got,
+            expected,
+        } => py_error(
+            "ShapeError",
+            format!("{path}.{name}: got {got}, expected {expected}"),
+        ),
+        other => PyEvsErr(other).into(),
     }
 }
 

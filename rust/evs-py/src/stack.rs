@@ -165,7 +165,8 @@ fn sensor_from(i: usize, d: &Bound<'_, PyAny>, space: Space) -> PyResult<Sensor>
         let m: Vec<f64> = v
             .extract()
             .map_err(|_| bad_sensor(i, "mount", v.to_string(), "must be a list of real numbers"))?;
-        sensor.mount = Mount::from_vector(space, &m).map_err(PyEvsErr)?;
+        sensor.mount = Mount::from_vector(space, &m)
+            .map_err(|e| crate::within(&format!("sensors[{i}]"), e))?;
     }
     if let Some(v) = get("fov")? {
         sensor.fov = Some(
