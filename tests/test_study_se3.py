@@ -178,12 +178,20 @@ def test_unperturbed_loops_reach_the_goal(rows: tuple[Path, list[dict[str, str]]
 def test_pixel_noise_propagates_linearly(rows: tuple[Path, list[dict[str, str]]]) -> None:
     # The same noise draws z scaled by σ: in the linear regime the final pose error doubles
     # run by run when σ doubles (the noiseless residual is 0.05-0.2 mm of 8 mm).
+    # Depth from apparent size is the exception: its width noise (σ too) perturbs L̂ itself
+    # at every sample and stalls the weakly observed mode, so its error more than doubles.
     _, table = rows
+    error = {
+        (arm, s): float(row(table, "pixel_noise", s, arm)["median_position_error_mm"])
+        for arm in ARMS
+        for s in (1, 2)
+    }
     for arm in ARMS:
-        one, two = (
-            float(row(table, "pixel_noise", s, arm)["median_position_error_mm"]) for s in (1, 2)
-        )
-        assert two / one == pytest.approx(2.0, rel=0.05)
+        ratio = error[arm, 2] / error[arm, 1]
+        if arm == "ibvs_size":
+            assert ratio > 2.5 and error[arm, 2] > 2 * error["ibvs_zstar", 2]
+        else:
+            assert ratio == pytest.approx(2.0, rel=0.05)
 
 
 @pytest.mark.parametrize("ratio", [0.9, 1.1])
