@@ -305,7 +305,7 @@ impl BarrierLaw {
 /// `log1p(z) = ln(1 + z)` to a few ulps from any accurate `ln` (Goldberg's trick: `u = 1 + z`
 /// is rounded, `u − 1` is exact, and `z / (u − 1)` corrects the rounding). Branch-free.
 #[inline(always)]
-fn log1p_from(z: f64, ln: &impl Fn(f64) -> f64) -> f64 {
+pub(crate) fn log1p_from(z: f64, ln: &impl Fn(f64) -> f64) -> f64 {
     let u = 1.0 + z;
     let d = u - 1.0;
     // `d == 0` (|z| below half an ulp of 1): log1p(z) = z to within z²/2.

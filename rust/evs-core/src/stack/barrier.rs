@@ -35,7 +35,10 @@
 //! the constraints are on the state and use the current `J`. Sampling, noise, latency and
 //! model error weaken it as for the 2×2 barrier (docs/safe_law.md).
 //!
-//! **Why not the 2×2 law's formula.** [`crate::safe`] maps `Ω` onto the plane by a
+//! **The 2×2 law's map**, [`BarrierMethod::Map`] ([`super::feature_map`]), is the other
+//! method, where it applies.
+//!
+//! **Why not the 2×2 law's formula by default.** [`crate::safe`] maps `Ω` onto the plane by a
 //! diffeomorphism `ψ` and asks `ṡ* = −Dψ⁻¹ K (ψ(s) − ψ(s*))`; its guarantee needs `ṡ = ṡ*`,
 //! i.e. a square invertible `J`, and a safe set that is a box in the features. A general
 //! stack has tall `J` (four image points on six inputs: `ṡ = J J⁺ ṡ*` only) and landmarks whose
@@ -55,11 +58,48 @@ use nalgebra::{DMatrix, DVector, Vector3};
 /// adds or drops one constraint); reaching it leaves a feasible, not minimal, `u`.
 pub const QP_MAX_ITERATIONS: usize = 64;
 
-/// The barrier of a stack: the view bound of each camera feature, `δ_min` and `α`.
+/// How a stack's barrier keeps its safe set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BarrierMethod {
+    /// Control barrier functions (module docs): the proportional law, corrected as little as
+    /// possible; any `J`, every landmark's range.
+    #[default]
+    Cbf,
+    /// The 2×2 law's map of the feature box onto `Rᵏ` ([`super::feature_map`]): the
+    /// proportional law in mapped coordinates; a square `J`, the ranges that are features.
+    Map,
+}
+
+impl BarrierMethod {
+    pub fn from_name(name: &str) -> Result<BarrierMethod> {
+        match name {
+            "cbf" => Ok(BarrierMethod::Cbf),
+            "map" => Ok(BarrierMethod::Map),
+            other => Err(EvsError::invalid(
+                "barrier.method",
+                other,
+                "must be \"cbf\" (control barrier functions, any J) or \"map\" (the 2×2 \
+                 law's feature map, a square J)",
+            )),
+        }
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            BarrierMethod::Cbf => "cbf",
+            BarrierMethod::Map => "map",
+        }
+    }
+}
+
+/// The barrier of a stack: the view bound of each camera feature, `δ_min`, `α` and the method.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StackBarrier {
     /// `(feature row, b)` for every feature of a camera with a field of view.
     bounds: Vec<(usize, f64)>,
+    /// The feature rows of the range sensors (the `Map` method's range constraints).
+    ranges: Vec<usize>,
+    method: BarrierMethod,
     min_range: f64,
     rate: f64,
     landmarks: usize,
@@ -104,6 +144,10 @@ impl StackBarrier {
                 }
             }
         }
+        let ranges = (0..stack.sensors().len())
+            .filter(|&i| matches!(stack.sensors()[i].model, SensorModel::Range))
+            .map(|i| stack.feature_offset(i))
+            .collect();
         let m = stack.robot().actuation();
         let (pd, rot) = match stack.space() {
             Space::Planar => (2, 1),
@@ -117,6 +161,8 @@ impl StackBarrier {
         }
         Ok(StackBarrier {
             bounds,
+            ranges,
+            method: BarrierMethod::Cbf,
             min_range,
             rate,
             landmarks: stack.landmarks().len(),
@@ -124,6 +170,16 @@ impl StackBarrier {
             translation,
             point_dim: pd,
         })
+    }
+
+    /// The same barrier by `method` (`Map` is checked against the stack and the goal when a
+    /// controller takes it, [`super::StackController::with_barrier`]).
+    pub fn with_method(self, method: BarrierMethod) -> StackBarrier {
+        StackBarrier { method, ..self }
+    }
+
+    pub fn method(&self) -> BarrierMethod {
+        self.method
     }
 
     /// `δ_min`, m.
@@ -141,9 +197,19 @@ impl StackBarrier {
         self.landmarks
     }
 
-    /// The number of constraints: the bounded camera features, then one per landmark.
+    /// The number of constraints: the bounded camera features, then one per landmark (`Cbf`)
+    /// or one per range feature (`Map`).
     pub fn constraint_count(&self) -> usize {
-        self.bounds.len() + self.landmarks
+        self.bounds.len()
+            + match self.method {
+                BarrierMethod::Cbf => self.landmarks,
+                BarrierMethod::Map => self.ranges.len(),
+            }
+    }
+
+    /// The feature rows of the range sensors.
+    pub fn range_rows(&self) -> &[usize] {
+        &self.ranges
     }
 
     /// `(feature row, b)` of every bounded camera feature, in constraint order.
@@ -213,8 +279,19 @@ impl StackBarrier {
     }
 
     /// `hᵢ` at the landmarks `points` (body frame) and features `s`: all `≥ 0` inside the safe
-    /// set.
+    /// set. `Map`: the bounded camera features' `1 − (c/b)²`, then each range feature's
+    /// `δ − δ_min`.
     pub fn values(&self, points: &[Vector3<f64>], s: &DVector<f64>) -> Vec<f64> {
+        if self.method == BarrierMethod::Map {
+            // The feature box: the bounded camera features, then each range feature.
+            let view = self.bounds.iter().map(|&(r, b)| {
+                let c = s[r] / b;
+                (1.0 - c) * (1.0 + c)
+            });
+            return view
+                .chain(self.ranges.iter().map(|&r| s[r] - self.min_range))
+                .collect();
+        }
         let (mut h, mut a) = (Vec::new(), Vec::new());
         let j = DMatrix::zeros(s.len(), self.inputs);
         self.constraints(points, s, &j, &mut h, &mut a);
@@ -233,6 +310,9 @@ impl StackBarrier {
     ) -> bool {
         if !u.iter().all(|x| x.is_finite()) {
             return false;
+        }
+        if self.method == BarrierMethod::Map {
+            return true; // the map law is already safe (the controller's rate)
         }
         self.constraints(points, s, j, &mut ws.h, &mut ws.a);
         if !ws.h.iter().chain(&ws.a).all(|x| x.is_finite()) {

@@ -20,8 +20,9 @@
 //! leaves what the bound cannot decide to the SVD. DLS and ill-conditioned or rank-deficient
 //! `J` take the SVD path (`control_svd`), as before.
 
-use super::barrier::{BarrierScratch, StackBarrier};
+use super::barrier::{BarrierMethod, BarrierScratch, StackBarrier};
 use super::composition::Stack;
+use super::feature_map::FeatureMap;
 use super::law::{AdaptiveGain, Interaction};
 use super::small::{
     MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve,
@@ -80,6 +81,8 @@ pub struct StackController {
     /// `K = λ(‖s − s*‖) I` instead of `gain`.
     adaptive: Option<AdaptiveGain>,
     barrier: Option<StackBarrier>,
+    /// The barrier's feature map (its `Map` method), built for `desired`.
+    feature_map: Option<FeatureMap>,
 }
 
 impl StackController {
@@ -160,6 +163,7 @@ impl StackController {
             desired_j: None,
             adaptive: None,
             barrier: None,
+            feature_map: None,
         })
     }
 
@@ -233,10 +237,22 @@ impl StackController {
 
     /// The same law filtered by `barrier` (built for `stack`). Errors (`OutOfDomain`) if a
     /// camera feature of `s*` is outside its bound.
+    /// With [`BarrierMethod::Map`] the law's rate becomes the map law's
+    /// ([`super::feature_map`]); that errors unless `J` is square.
     pub fn with_barrier(self, stack: &Stack, barrier: StackBarrier) -> Result<StackController> {
         barrier.check_goal(stack, &self.desired)?;
+        let feature_map = match barrier.method() {
+            BarrierMethod::Cbf => None,
+            BarrierMethod::Map => Some(FeatureMap::new(
+                stack,
+                barrier.bounds(),
+                barrier.min_range(),
+                &self.desired,
+            )?),
+        };
         Ok(StackController {
             barrier: Some(barrier),
+            feature_map,
             ..self
         })
     }
@@ -331,8 +347,23 @@ impl StackController {
 
     /// `ṡ* = K (s* − s)`: the feature velocity under which `s̃ = s − s*` obeys `ṡ̃ = −K s̃`
     /// (with an adaptive gain `K = λ(‖s − s*‖₂) I`).
+    /// Under a barrier's map ([`BarrierMethod::Map`]) it is the map law's rate instead.
     pub fn desired_rate(&self, s: &DVector<f64>) -> DVector<f64> {
         let e = &self.desired - s;
+        if let Some(map) = &self.feature_map
+            && s.len() == self.desired.len()
+        {
+            let lambda = self.adaptive.as_ref().map(|a| a.value(e.norm()));
+            let (mut w, mut rate) = (vec![0.0; s.len()], DVector::zeros(s.len()));
+            map.rate_into(
+                &self.gain,
+                lambda,
+                s.as_slice(),
+                &mut w,
+                rate.as_mut_slice(),
+            );
+            return rate;
+        }
         match &self.adaptive {
             Some(a) => {
                 let lambda = a.value(e.norm());
@@ -408,7 +439,11 @@ impl StackController {
             ws.diff.as_slice(),
             ws.rate.as_mut_slice(),
         );
-        if let Some(a) = &self.adaptive {
+        if let Some(map) = &self.feature_map {
+            // The barrier's map law: ṡ* = −Dψ⁻¹ K (ψ(s̄) − ψ(s*)).
+            let lambda = self.adaptive.as_ref().map(|a| a.value(ws.diff.norm()));
+            map.rate_into(&self.gain, lambda, s.as_slice(), &mut ws.mapped, rate);
+        } else if let Some(a) = &self.adaptive {
             let lambda = a.value(ws.diff.norm());
             rate.iter_mut()
                 .zip(diff)
@@ -701,6 +736,8 @@ pub(crate) struct LawScratch {
     law_j: DMatrix<f64>,
     /// The barrier's constraints and active set.
     pub(crate) barrier: BarrierScratch,
+    /// `ψ(s̄) − ψ(s*)` of the barrier's map law.
+    mapped: Vec<f64>,
 }
 
 impl LawScratch {
@@ -713,6 +750,7 @@ impl LawScratch {
             square: [0.0; MAX_INPUTS * MAX_INPUTS],
             law_j: DMatrix::zeros(k, m),
             barrier: BarrierScratch::default(),
+            mapped: vec![0.0; k],
         }
     }
 

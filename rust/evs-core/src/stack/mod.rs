@@ -27,6 +27,7 @@
 pub mod barrier;
 pub mod batch;
 pub mod composition;
+pub mod feature_map;
 pub mod inversion;
 pub mod law;
 pub mod measure;
@@ -36,7 +37,7 @@ pub mod sensor;
 pub mod simulate;
 mod small;
 
-pub use barrier::StackBarrier;
+pub use barrier::{BarrierMethod, StackBarrier};
 pub use batch::{StackGains, simulate_stack_batch};
 pub use composition::Stack;
 pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};

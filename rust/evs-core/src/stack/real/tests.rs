@@ -80,9 +80,30 @@ fn close(a: f64, b: f64, tol: f64) -> bool {
 /// The 2×2 real loop and the stack real loop of the same realism: same status and sample
 /// count, the same numbers to round-off, sample by sample.
 fn assert_same_as_2x2(name: &str, real: &Realism, k: [f64; 2], desired: [f64; 2], seed: u64) {
-    let sc = paper_2x2(k, desired, 10.0);
+    assert_same_as_2x2_under(name, real, k, desired, seed, None);
+}
+
+/// [`assert_same_as_2x2`], under the barrier law of a view `fov` and `δ_min` if `barrier`
+/// (the 2×2 law and the stack's map method).
+fn assert_same_as_2x2_under(
+    name: &str,
+    real: &Realism,
+    k: [f64; 2],
+    desired: [f64; 2],
+    seed: u64,
+    barrier: Option<(Option<f64>, f64)>,
+) {
+    let mut sc = paper_2x2(k, desired, 10.0);
+    let mut ssc = paper_stack_scenario(k, desired, 10.0);
+    if let Some((fov, dmin)) = barrier {
+        let set = crate::safe::SafeSet::from_fov(fov, 1.0, dmin).unwrap();
+        sc.controller = sc.controller.with_barrier(set).unwrap();
+        let b = crate::stack::StackBarrier::new(&ssc.stack, fov, dmin, 1.0)
+            .unwrap()
+            .with_method(crate::stack::BarrierMethod::Map);
+        ssc.controller = ssc.controller.clone().with_barrier(&ssc.stack, b).unwrap();
+    }
     let a = simulate_real(&sc, real, &sc.controller, seed, 3, 1);
-    let ssc = paper_stack_scenario(k, desired, 10.0);
     let b = simulate_stack_real(&ssc, &as_stack(real), seed, 3, 1).unwrap();
     let (oa, ob) = (a.outcome, &b.trajectory.outcome);
     assert_eq!(oa.status, ob.status, "{name}");
@@ -140,8 +161,8 @@ fn assert_same_as_2x2(name: &str, real: &Realism, k: [f64; 2], desired: [f64; 2]
     }
 }
 
-#[test]
-fn paper_stack_equals_the_2x2_real_loop() {
+/// Realism settings that exercise every part of the 2×2 real loop.
+fn realism_cases() -> Vec<(&'static str, Realism)> {
     let noisy_cam = Camera {
         pixel_noise: 2.0,
         ..Camera::default()
@@ -155,7 +176,7 @@ fn paper_stack_equals_the_2x2_real_loop() {
         range_resolution: 0.005,
         max_range: 20.0,
     };
-    let cases: Vec<(&str, Realism)> = vec![
+    let cases: Vec<(&'static str, Realism)> = vec![
         ("ideal digital", Realism::default()),
         (
             "pixel noise",
@@ -355,6 +376,12 @@ fn paper_stack_equals_the_2x2_real_loop() {
             },
         ),
     ];
+    cases
+}
+
+#[test]
+fn paper_stack_equals_the_2x2_real_loop() {
+    let cases = realism_cases();
     let mut statuses = std::collections::BTreeSet::new();
     for (name, real) in &cases {
         for (k, desired) in [([1.0, 1.0], [0.0, 2.0]), ([2.0, 0.7], [0.2, 1.5])] {
@@ -370,6 +397,20 @@ fn paper_stack_equals_the_2x2_real_loop() {
     }
     // The cases reach more than one status, so the statuses are compared, not assumed.
     assert!(statuses.len() >= 2, "{statuses:?}");
+}
+
+#[test]
+fn paper_stack_under_the_map_barrier_equals_the_2x2_barrier_real_loop() {
+    // The 2×2 barrier law (crate::safe) and the stack's map method, through every part of the
+    // real loop: a 1.2 rad view and δ_min = 0.3, with and without a bound on the bearing.
+    for (name, real) in &realism_cases() {
+        for (k, desired) in [([1.0, 1.0], [0.0, 2.0]), ([2.0, 0.7], [0.2, 1.5])] {
+            for barrier in [(Some(1.2), 0.3), (None, 0.5)] {
+                let label = format!("{name}, barrier {barrier:?}");
+                assert_same_as_2x2_under(&label, real, k, desired, 11, Some(barrier));
+            }
+        }
+    }
 }
 
 #[test]
