@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.linalg import expm as scipy_expm
 
 import evs
 from evs import AdaptiveGain, Bearing, ImagePoint, Range, Robot, Stack, StackScenario
@@ -299,10 +300,67 @@ def test_adaptive_gain_on_the_2x2_scenario() -> None:
 def test_the_2x2_options_refuse_what_their_stack_cannot_run() -> None:
     with pytest.raises(evs.InvalidParameterError, match="ideal one"):
         TWO.replace(interaction="desired", camera=evs.Camera())
-    with pytest.raises(evs.InvalidParameterError, match="law = 'barrier'"):
-        TWO.replace(gain=AdaptiveGain(2.0, 1.0, 1.0), law="barrier")
+    with pytest.raises(evs.InvalidParameterError, match="law = 'ibvs'"):
+        TWO.replace(gain=AdaptiveGain(2.0, 1.0, 1.0), law="ibvs")
     with pytest.raises(evs.InvalidParameterError, match="invalid interaction = goal"):
         TWO.replace(interaction="goal")
+
+
+SAFE = evs.Scenario(
+    law="barrier",
+    barrier=evs.Barrier(fov=math.radians(70), min_range=0.4),
+    gain=((2.0, 2.5), (0.0, 1.0)),
+    min_range=0.4,
+)
+
+
+def test_the_2x2_barrier_is_its_stack_under_the_map_to_round_off() -> None:
+    st = SAFE.as_stack()
+    assert not SAFE.runs_as_stack
+    assert st.law == "barrier" and st.barrier == evs.Barrier(math.radians(70), 0.4, "map")
+    a, b = evs.simulate(SAFE), evs.simulate(st)
+    assert a.status == b.status == "converged"
+    for x, y in ((a.t, b.t), (a.pose, b.pose), (a.s, b.s), (a.u, b.u)):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+    # The map law's guarantee on the stack: ψ(s) − ψ(s*) decays as exp(−K t) (to RK4's error
+    # at dt = 0.01 for this non-normal K, about 1e-6 of ψ's O(1) start).
+    law = SAFE.barrier_law
+    assert law is not None
+    w = np.array([law.psi_error(s) for s in b.s])
+    expected = np.array([scipy_expm(-SAFE.gain_matrix * t) @ w[0] for t in b.t])
+    np.testing.assert_allclose(w, expected, atol=5e-6)
+
+
+def test_the_cbf_barrier_on_the_2x2_scenario_runs_as_its_stack() -> None:
+    cbf = SAFE.replace(barrier=evs.Barrier(fov=math.radians(70), min_range=0.4, method="cbf"))
+    assert cbf.runs_as_stack and cbf.as_stack().barrier.method == "cbf"
+    a, c = evs.simulate(SAFE), evs.simulate(cbf)
+    assert isinstance(c, evs.Trajectory) and c.status == "converged"
+    assert np.abs(c.s[:, 0]).max() < math.tan(math.radians(35)) and c.min_range > 0.4
+    # Another law on the same set: it is the proportional law where nothing binds, so its
+    # path differs from the map law's, which bends every path.
+    n = min(len(a.t), len(c.t))
+    assert np.abs(a.pose[:n] - c.pose[:n]).max() > 1e-3
+    assert "method" not in SAFE.to_dict()["barrier"]
+    assert evs.Scenario.from_dict(cbf.to_dict()) == cbf
+
+
+def test_barrier_methods_are_the_cores() -> None:
+    with pytest.raises(evs.InvalidParameterError, match=r"^invalid barrier.method = .*qp"):
+        evs.Barrier(method="qp")
+    with pytest.raises(evs.InvalidParameterError, match="needs a square J"):
+        StackScenario(
+            four_points(fov=0.9), START, desired_pose=GOAL, law="barrier",
+            barrier=evs.Barrier(method="map"),
+        )  # fmt: skip
+    # On a square J the map law runs the stack's sweeps as its simulate, row for row.
+    sc = SAFE.as_stack()
+    poses = np.array([(0.0, 0.0, 0.0), (0.5, -0.5, 0.3)])
+    res = evs.sweep(sc, initial_poses=poses, progress=False)
+    for i in range(2):
+        one = evs.simulate(sc.replace(initial_pose=poses[i]))
+        assert res.status[i] == one.status
+        np.testing.assert_array_equal(res.columns["final_pose"][i], one.final_pose)
 
 
 def test_laws_in_sweep_configs() -> None:

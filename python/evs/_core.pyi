@@ -232,9 +232,11 @@ def check_gain_rows(
     positive definite (the core's one criterion), as `gains[first_index + i]`, and how many
     are. `gains` as the scenario's batch function takes them."""
 
-def check_barrier(fov: float | None = None, min_range: float | None = None) -> None:
+def check_barrier(
+    fov: float | None = None, min_range: float | None = None, method: str | None = None
+) -> None:
     """Raises what the core's `SafeSet::from_fov` raises for this field of view and minimum
-    range (None: the defaults)."""
+    range (None: the defaults), and `BarrierMethod::from_name` for ``method``."""
 
 def robot_actuation(name: str) -> tuple[str, _Array]:
     """A named robot's space ("planar" / "spatial") and actuation matrix M (twist_dim × m)."""
@@ -350,6 +352,7 @@ class StackScenario:
         barrier_fov: float | None = None,
         barrier_min_range: float | None = None,
         barrier_rate: float = 1.0,
+        barrier_method: str = "cbf",
     ) -> StackScenario: ...
     @property
     def steps(self) -> int:

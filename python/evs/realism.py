@@ -644,27 +644,39 @@ class Barrier(_Part):
     ``ψ(s)`` that go to infinity on the edge of Ω, so in the continuous loop the features never
     leave Ω, for any positive-definite K.
 
-    It is not a part of the real loop: with no sensors given the loop stays the ideal one.
+    A barrier adds no realism: with no sensors given the loop stays the ideal one, and with
+    them the real loop runs the law on the controller's readings.
 
     Parameters
     ----------
     fov : full field of view the bearing must stay within, rad, in (0, π); None: the scenario's
         ``camera.fov`` (if a camera with a field of view is given), else no bearing bound.
     min_range : the range must stay above this, m (>= 0); None: the scenario's ``min_range``.
+    method : how the law keeps the set: "map" (the law above, the 2×2 `Scenario`'s) or "cbf"
+        (control barrier functions: the proportional law corrected as little as possible,
+        docs/safe_law.md, "Any stack"); None: the scenario's own, "map" for a `Scenario`
+        and "cbf" for a `StackScenario`. "map" needs a square J; a `Scenario` with "cbf" runs
+        as its stack (`runs_as_stack`).
     """
 
     key: ClassVar[str] = "barrier"
+    omit_default: ClassVar[tuple[str, ...]] = ("method",)
 
     fov: float | None = None
     min_range: float | None = None
+    method: str | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "fov", _optional_float("barrier.fov", self.fov))
         set_(self, "min_range", _optional_float("barrier.min_range", self.min_range))
-        # The core's safe set (`SafeSet::from_fov`); the goal s* is checked against Ω by the
-        # Scenario that uses it.
-        _core.check_barrier(self.fov, self.min_range)
+        if self.method is not None and not isinstance(self.method, str):
+            raise InvalidParameterError(
+                f"invalid barrier.method = {self.method!r}: must be a string or None"
+            )
+        # The core's safe set (`SafeSet::from_fov`) and method; the goal s* is checked against
+        # Ω by the Scenario that uses it.
+        _core.check_barrier(self.fov, self.min_range, self.method)
 
     def resolve(self, camera: Camera | None, min_range: float) -> tuple[float | None, float]:
         """(fov, min_range) with the defaults filled in from the scenario."""

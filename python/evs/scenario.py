@@ -128,14 +128,15 @@ class Scenario:
         # After the scenario: dt is valid here, and the control period is checked against it.
         set_(self, "_core_realism", build_realism(self.dt, self._parts(), self.law))
         if self.runs_as_stack:
-            if self.law != "evs" or self._core_realism is not None:
+            if self.law == "ibvs" or self._core_realism is not None:
                 raise InvalidParameterError(
-                    f"invalid interaction = {self.interaction!r} / gain = {self.gain!r} with "
-                    f"law = {self.law!r}"
+                    f"invalid interaction = {self.interaction!r} / gain = {self.gain!r} / "
+                    f"barrier = {self.barrier!r} with law = {self.law!r}"
                     + (" and a real loop" if self._core_realism is not None else "")
                     + ": these run on the scenario's stack (as_stack()), whose loop is the "
-                    "ideal one under the proportional law here; use law='evs' without "
-                    "camera, sonar, calibration, timing, actuator, target_motion"
+                    "ideal one under the proportional or barrier law here; use law='evs' or "
+                    "'barrier' without camera, sonar, calibration, timing, actuator, "
+                    "target_motion (or a StackScenario, whose real loop has them all)"
                 )
             self.as_stack()  # the core's checks of the interaction and the goal
 
@@ -243,22 +244,26 @@ class Scenario:
     @property
     def runs_as_stack(self) -> bool:
         """Whether `evs.simulate` and `evs.sweep` run this scenario as `as_stack()`: its
-        interaction is not "current" or its gain is adaptive (the 2×2 engine has neither)."""
-        return self.interaction != "current" or isinstance(self.gain, AdaptiveGain)
+        interaction is not "current", its gain is adaptive, or its barrier's method is
+        "cbf" (the 2×2 engine has none of these)."""
+        cbf = self.law == "barrier" and self.barrier is not None and self.barrier.method == "cbf"
+        return self.interaction != "current" or isinstance(self.gain, AdaptiveGain) or cbf
 
     def as_stack(self) -> StackScenario:
         """The same closed loop as a `StackScenario`: a unicycle, the target as its landmark,
         ``[Bearing(0, focal_length), Range(0)]``, the same start, s*, K, interaction, dt,
         duration, tolerance and min_range. With a goal interaction its ``desired_pose`` is the
         pose at heading 0 whose features are s* (the target at ``(δ* λ, γ* δ*) / √(λ² + γ*²)``
-        in the body frame), where J(s*) is evaluated. Ideal, proportional scenarios only:
-        `evs.simulate` of it equals `evs.simulate(self)` to round-off."""
+        in the body frame), where J(s*) is evaluated. Under ``law="barrier"`` its law is
+        the barrier of the same safe set by the scenario's method (``Barrier.method``, None:
+        "map", the 2×2 law). Ideal scenarios under law="evs" or "barrier" only: `evs.simulate`
+        of it equals `evs.simulate(self)` to round-off."""
         from .stack import Bearing, Range, Robot, Stack, StackScenario
 
-        if self._core_realism is not None or self.law != "evs" or self.target_motion is not None:
+        if self._core_realism is not None or self.law == "ibvs" or self.target_motion is not None:
             raise InvalidParameterError(
-                "as_stack: only an ideal scenario under law='evs' has a stack equivalent here "
-                f"(law = {self.law!r}, realistic = {self.is_realistic})"
+                "as_stack: only an ideal scenario under law='evs' or 'barrier' has a stack "
+                f"equivalent here (law = {self.law!r}, realistic = {self.is_realistic})"
             )
         stack = Stack(
             Robot.unicycle(),
@@ -274,6 +279,13 @@ class Scenario:
             min_range=self.min_range,
             interaction=self.interaction,
         )
+        if self.law == "barrier":
+            b = self.barrier or Barrier()
+            fov, min_range = b.resolve(self.camera, self.min_range)
+            common.update(
+                law="barrier",
+                barrier=Barrier(fov=fov, min_range=min_range, method=b.method or "map"),
+            )
         if self.interaction == "current":
             return StackScenario(stack, self.initial_pose, desired=self.desired, **common)
         (g, d), lam = self.desired, self.focal_length

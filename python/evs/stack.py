@@ -556,7 +556,8 @@ class StackScenario:
         (None: ``min_range``) from the body origin, with ḣ ≥ −``barrier_rate`` h for each such
         constraint h ≥ 0 (docs/safe_law.md, "Any stack").
     barrier, barrier_rate : the barrier's safe set (an `evs.Barrier`, None: its defaults) and
-        its rate α (1/s, > 0), used when ``law == "barrier"``.
+        its rate α (1/s, > 0), used when ``law == "barrier"``. ``Barrier(method="map")`` runs
+        the 2×2 law's feature map instead of barrier functions (a square J only; α unused).
 
     ``gain`` may also be an `evs.AdaptiveGain`: K = λ(‖s − s*‖₂) I.
     timing, actuator : the digital controller (`evs.Timing`) and actuator limits
@@ -717,6 +718,7 @@ class StackScenario:
             barrier_fov=barrier.fov,
             barrier_min_range=barrier.min_range,
             barrier_rate=as_float("barrier_rate", self.barrier_rate),
+            barrier_method=barrier.method or "cbf",
         )
 
     def barrier_values(self, pose: Any) -> np.ndarray | None:

@@ -582,9 +582,12 @@ impl PyRealism {
 /// Refuses a barrier's safe set as the core builds it (`SafeSet::from_fov`): a field of view
 /// outside `(0, π)`, a minimum range below 0 or not finite; `None` fields are the defaults.
 #[pyfunction]
-#[pyo3(signature = (fov = None, min_range = None))]
-fn check_barrier(fov: Option<f64>, min_range: Option<f64>) -> PyResult<()> {
+#[pyo3(signature = (fov = None, min_range = None, method = None))]
+fn check_barrier(fov: Option<f64>, min_range: Option<f64>, method: Option<&str>) -> PyResult<()> {
     SafeSet::from_fov(fov, 1.0, min_range.unwrap_or(0.0)).map_err(PyEvsErr)?;
+    if let Some(m) = method {
+        evs_core::stack::BarrierMethod::from_name(m).map_err(PyEvsErr)?;
+    }
     Ok(())
 }
 

@@ -9,9 +9,9 @@ use super::{
 use evs_core::EvsError;
 use evs_core::simulation::MAX_RECORDED_SAMPLES;
 use evs_core::stack::{
-    AdaptiveGain, Interaction, Inversion, Mount, Robot, Sensor, SensorModel, Space, Stack,
-    StackBarrier, StackController, StackGains, StackOutcome, StackScenario, recorded_samples,
-    simulate_stack_batch, simulate_stack_cancellable, simulate_stack_real_batch,
+    AdaptiveGain, BarrierMethod, Interaction, Inversion, Mount, Robot, Sensor, SensorModel, Space,
+    Stack, StackBarrier, StackController, StackGains, StackOutcome, StackScenario,
+    recorded_samples, simulate_stack_batch, simulate_stack_cancellable, simulate_stack_real_batch,
     simulate_stack_real_cancellable,
 };
 use nalgebra::{DMatrix, DVector};
@@ -377,7 +377,7 @@ impl PyStackScenario {
     #[pyo3(signature = (stack, initial_pose, gain, desired, dt, duration, tolerance, min_range,
         inversion, max_condition, damping, *, interaction = "current", desired_pose = None,
         adaptive_gain = None, law = "evs", barrier_fov = None, barrier_min_range = None,
-        barrier_rate = 1.0))]
+        barrier_rate = 1.0, barrier_method = "cbf"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         stack: &Bound<'_, PyStack>,
@@ -398,6 +398,7 @@ impl PyStackScenario {
         barrier_fov: Option<f64>,
         barrier_min_range: Option<f64>,
         barrier_rate: f64,
+        barrier_method: &str,
     ) -> EvsResult<Self> {
         let stack = stack.get().0.clone();
         let k = stack.features();
@@ -439,7 +440,8 @@ impl PyStackScenario {
                     barrier_fov,
                     barrier_min_range.unwrap_or(min_range),
                     barrier_rate,
-                )?;
+                )?
+                .with_method(BarrierMethod::from_name(barrier_method)?);
                 controller = controller.with_barrier(&stack, b)?;
             }
             other => {
