@@ -298,10 +298,13 @@ def test_adaptive_gain_on_the_2x2_scenario() -> None:
 
 
 def test_the_2x2_options_refuse_what_their_stack_cannot_run() -> None:
-    with pytest.raises(evs.InvalidParameterError, match="ideal one"):
-        TWO.replace(interaction="desired", camera=evs.Camera())
-    with pytest.raises(evs.InvalidParameterError, match="law = 'ibvs'"):
-        TWO.replace(gain=AdaptiveGain(2.0, 1.0, 1.0), law="ibvs")
+    # The real loop runs on the stack too; the baseline keeps its own interaction, and a
+    # camera offset has no stack counterpart.
+    assert TWO.replace(interaction="desired", camera=evs.Camera()).runs_as_stack
+    with pytest.raises(evs.InvalidParameterError, match=r'interaction = "?desired'):
+        TWO.replace(interaction="desired", law="ibvs")
+    with pytest.raises(evs.InvalidParameterError, match=r"camera\.offset"):
+        TWO.replace(interaction="desired", camera=evs.Camera(offset=(0.05, 0.0)))
     with pytest.raises(evs.InvalidParameterError, match="invalid interaction = goal"):
         TWO.replace(interaction="goal")
 

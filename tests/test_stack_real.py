@@ -338,3 +338,73 @@ def test_the_recording_budget_counts_the_estimates():
         evs.simulate(real)
     with pytest.raises(evs.InvalidParameterError, match="samples of 88 bytes"):
         evs.sweep(real, np.zeros((1, 3)), record=[0], record_every=1, progress=False)
+
+
+# -- evs.Scenario.as_stack() of every realism part and law: the 2×2 loop is its stack --
+
+AS_STACK_CASES = {
+    "sensors, calibration, timing, limits": dict(
+        camera=CAMERA,
+        sonar=SONAR,
+        calibration=evs.Calibration(**CAL),
+        timing=TIMING,
+        actuator=ACTUATOR,
+    ),
+    "a timing only (default sensors)": dict(timing=evs.Timing(control_period=0.05, latency=1)),
+    "moving target with feed-forward": dict(
+        target_motion=evs.TargetMotion(kind="linear", velocity=(0.1, -0.05), feedforward=True),
+        camera=evs.Camera(pixel_noise=0.5),
+        actuator=evs.Actuator(v_max=0.8, w_max=0.6),
+    ),
+    "barrier law": dict(
+        law="barrier",
+        barrier=evs.Barrier(fov=1.2, min_range=0.4),
+        gain=((2.0, 2.5), (0.0, 1.0)),
+        min_range=0.4,
+        camera=evs.Camera(pixel_noise=0.5),
+        timing=evs.Timing(control_period=0.02),
+    ),
+    "vision-only baseline": dict(
+        law="ibvs",
+        baseline=evs.Baseline(target_size=0.5, assumed_size=0.55, size_noise=1.0),
+        camera=CAMERA,
+        timing=TIMING,
+    ),
+}
+
+
+@pytest.mark.parametrize("name", list(AS_STACK_CASES))
+def test_every_realistic_2x2_scenario_is_its_stack(name):
+    two = evs.Scenario(duration=8.0, **AS_STACK_CASES[name])
+    st = two.as_stack()
+    assert two.is_realistic and st.is_realistic and st.law == two.law
+    a = evs.simulate(two, seed=5, index=9)
+    b = evs.simulate(st, seed=5, index=9)
+    assert a.status == b.status
+    np.testing.assert_allclose(b.t, a.t, rtol=0, atol=0)
+    for x, y in ((b.s, a.s), (b.u, a.u), (b.pose, a.pose)):
+        np.testing.assert_allclose(x, y, rtol=1e-8, atol=1e-10)
+    # The controller's readings; the baseline's second is its depth estimate in the 2×2 loop
+    # and the (unused) range reading on the stack.
+    cols = 1 if two.law == "ibvs" else 2
+    np.testing.assert_allclose(b.measured[:, :cols], a.measured[:, :cols], rtol=1e-8, atol=1e-10)
+
+
+def test_a_realistic_2x2_scenario_with_a_goal_interaction_runs_as_its_stack():
+    # The 2×2 engine has no goal interaction: the scenario runs its stack's real loop, seeded
+    # as the stack's, and a sweep's rows are that simulate.
+    two = evs.Scenario(duration=8.0, interaction="mean", camera=CAMERA, timing=TIMING)
+    assert two.runs_as_stack
+    a = evs.simulate(two, seed=3, index=1)
+    b = evs.simulate(two.as_stack(), seed=3, index=1)
+    assert isinstance(a, evs.Trajectory) and a.status == b.status
+    np.testing.assert_array_equal(a.u, b.u)
+    np.testing.assert_array_equal(a.measured, b.measured)
+    poses = np.array([(0.0, 0.0, 0.0), (0.5, -0.5, 0.3)])
+    res = evs.sweep(two, initial_poses=poses, seed=3, progress=False)
+    for i in range(2):
+        one = evs.simulate(two.replace(initial_pose=poses[i]), seed=3, index=i)
+        assert res.status[i] == one.status
+        np.testing.assert_array_equal(res.columns["final_pose"][i], one.pose[-1])
+    with pytest.raises(evs.InvalidParameterError, match=r"camera\.offset"):
+        evs.Scenario(interaction="mean", camera=evs.Camera(offset=(0.1, 0.0)))

@@ -71,10 +71,10 @@ class Scenario:
         (J(s*), constant) or "mean" (½ (J(s) + J(s*))), as ViSP's vpServo offers them.
 
     ``gain`` may also be an `evs.AdaptiveGain` (K = λ(‖s − s*‖₂) I). A scenario with a
-    non-current interaction or an adaptive gain (`runs_as_stack`) is run by `evs.simulate` and
-    `evs.sweep` as its equivalent stack, `as_stack()` (``[Bearing, Range]`` on a unicycle),
-    by the stack's reference loop: the 2×2 engine has only the paper's law. It must then be
-    ideal (no part of the real loop) under ``law="evs"``.
+    non-current interaction, an adaptive gain or ``Barrier(method="cbf")`` (`runs_as_stack`)
+    is run by `evs.simulate` and `evs.sweep` as its equivalent stack, `as_stack()`
+    (``[Bearing, Range]`` on a unicycle), by the stack's loop, ideal or real: the 2×2 engine
+    has none of these.
 
     Defaults are the paper's Section 5 example (see `Scenario.paper`).
     """
@@ -128,17 +128,7 @@ class Scenario:
         # After the scenario: dt is valid here, and the control period is checked against it.
         set_(self, "_core_realism", build_realism(self.dt, self._parts(), self.law))
         if self.runs_as_stack:
-            if self.law == "ibvs" or self._core_realism is not None:
-                raise InvalidParameterError(
-                    f"invalid interaction = {self.interaction!r} / gain = {self.gain!r} / "
-                    f"barrier = {self.barrier!r} with law = {self.law!r}"
-                    + (" and a real loop" if self._core_realism is not None else "")
-                    + ": these run on the scenario's stack (as_stack()), whose loop is the "
-                    "ideal one under the proportional or barrier law here; use law='evs' or "
-                    "'barrier' without camera, sonar, calibration, timing, actuator, "
-                    "target_motion (or a StackScenario, whose real loop has them all)"
-                )
-            self.as_stack()  # the core's checks of the interaction and the goal
+            self.as_stack()  # the core's checks of the interaction, the goal and the realism
 
     def _parts(self) -> dict[str, Any]:
         return {cls.key: getattr(self, cls.key) for cls in PARTS}
@@ -256,19 +246,48 @@ class Scenario:
         pose at heading 0 whose features are s* (the target at ``(δ* λ, γ* δ*) / √(λ² + γ*²)``
         in the body frame), where J(s*) is evaluated. Under ``law="barrier"`` its law is
         the barrier of the same safe set by the scenario's method (``Barrier.method``, None:
-        "map", the 2×2 law). Ideal scenarios under law="evs" or "barrier" only: `evs.simulate`
-        of it equals `evs.simulate(self)` to round-off."""
+        "map", the 2×2 law); under ``law="ibvs"`` the same baseline.
+
+        A realistic scenario's parts go to the stack's sensors as the real loop reads them:
+        the camera measures the bearing, the sonar the range (each the part's default if the
+        scenario has none), the calibration's focal length is the bearing's, its speed of sound
+        and ring radius the range's; timing, actuator limits and target motion (the landmark's)
+        are the same. A camera offset has no counterpart (a stack camera sits at its mount):
+        it is refused. `evs.simulate` of the stack, with the same ``seed`` and ``index``,
+        equals `evs.simulate(self)` to round-off, ideal or real (tests/test_stack_real.py)."""
         from .stack import Bearing, Range, Robot, Stack, StackScenario
 
-        if self._core_realism is not None or self.law == "ibvs" or self.target_motion is not None:
+        real = self._core_realism is not None
+        camera = self.camera or Camera()
+        cal = self.calibration or Calibration()
+        if real and (camera.offset != (0.0, 0.0) or cal.camera_offset not in (None, (0.0, 0.0))):
             raise InvalidParameterError(
-                "as_stack: only an ideal scenario under law='evs' or 'barrier' has a stack "
-                f"equivalent here (law = {self.law!r}, realistic = {self.is_realistic})"
+                f"as_stack: camera.offset = {camera.offset} / calibration.camera_offset = "
+                f"{cal.camera_offset} have no stack counterpart (a stack camera sits at its "
+                "sensor's mount); build a StackScenario with Bearing(mount=...) instead"
+            )
+        sensors: dict[str, Any] = {}
+        if real:
+            bearing_cal = None if cal.focal_mm is None else Calibration(focal_mm=cal.focal_mm)
+            sonar_cal = (cal.speed_of_sound, cal.ring_radius) != (None, None)
+            sensors = dict(
+                bearing=dict(measurement=camera, calibration=bearing_cal),
+                range=dict(
+                    measurement=self.sonar or Sonar(),
+                    calibration=Calibration(
+                        speed_of_sound=cal.speed_of_sound, ring_radius=cal.ring_radius
+                    )
+                    if sonar_cal
+                    else None,
+                ),
             )
         stack = Stack(
             Robot.unicycle(),
             [self.target],
-            [Bearing(0, focal_length=self.focal_length), Range(0)],
+            [
+                Bearing(0, focal_length=self.focal_length, **sensors.get("bearing", {})),
+                Range(0, **sensors.get("range", {})),
+            ],
         )
         gain = self.gain if isinstance(self.gain, AdaptiveGain) else self.gain_matrix
         common: dict[str, Any] = dict(
@@ -278,7 +297,14 @@ class Scenario:
             tolerance=self.tolerance,
             min_range=self.min_range,
             interaction=self.interaction,
+            inversion="exact",  # the 2×2 law's closed-form J⁻¹
         )
+        if real:
+            common.update(
+                timing=self.timing or Timing(),
+                actuator=self.actuator,
+                landmark_motion=self.target_motion,
+            )
         if self.law == "barrier":
             b = self.barrier or Barrier()
             fov, min_range = b.resolve(self.camera, self.min_range)
@@ -286,6 +312,8 @@ class Scenario:
                 law="barrier",
                 barrier=Barrier(fov=fov, min_range=min_range, method=b.method or "map"),
             )
+        elif self.law == "ibvs":
+            common.update(law="ibvs", baseline=self.baseline or Baseline())
         if self.interaction == "current":
             return StackScenario(stack, self.initial_pose, desired=self.desired, **common)
         (g, d), lam = self.desired, self.focal_length

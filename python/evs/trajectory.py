@@ -328,7 +328,7 @@ def simulate(
         raise InvalidParameterError(f"invalid every = {every!r}: must be an integer >= 1")
     seed, index = as_int("seed", seed, 0, U64_MAX), as_int("index", index, 0, U64_MAX)
     if scenario.runs_as_stack:
-        return _from_stack(scenario, simulate_stack(scenario.as_stack(), every))
+        return _from_stack(scenario, simulate_stack(scenario.as_stack(), every, seed, index))
     # Decimating by more than the number of steps keeps the first and the last sample, as
     # every = steps + 1 does; clamping keeps huge values from overflowing the core's usize.
     every = min(int(every), scenario.steps + 1)
@@ -355,10 +355,10 @@ def simulate(
 
 def _from_stack(scenario: Scenario, tr: StackTrajectory) -> Trajectory:
     """The `Trajectory` of a scenario run as its stack (`Scenario.as_stack`): the same
-    history (u = (v, ω) in both) and the 2×2 outcome fields."""
-    tx, ty = scenario.target
+    history (u = (v, ω) in both), the readings of a real loop and the 2×2 outcome fields."""
+    path = scenario.target_path(tr.t)
     th = tr.pose[:, 2]
-    dx, dy = tx - tr.pose[:, 0], ty - tr.pose[:, 1]
+    dx, dy = path[:, 0] - tr.pose[:, 0], path[:, 1] - tr.pose[:, 1]
     landmark = np.column_stack(
         [np.cos(th) * dx + np.sin(th) * dy, -np.sin(th) * dx + np.cos(th) * dy]
     )
@@ -376,7 +376,8 @@ def _from_stack(scenario: Scenario, tr: StackTrajectory) -> Trajectory:
         max_abs_bearing=float(np.abs(tr.s[:, 0]).max()) if len(tr.t) else math.nan,
         peak_input=tr.peak_input,
         samples=tr.samples,
-        target_path=scenario.target_path(tr.t),
+        measured=tr.measured,
+        target_path=path,
     )
 
 
