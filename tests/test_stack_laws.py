@@ -348,6 +348,28 @@ def test_the_cbf_barrier_on_the_2x2_scenario_runs_as_its_stack() -> None:
     assert evs.Scenario.from_dict(cbf.to_dict()) == cbf
 
 
+def test_the_map_barrier_takes_only_what_keeps_its_guarantee() -> None:
+    # ṡ = J u = ṡ* is its guarantee: a goal interaction or damping is refused, naming it; a
+    # 2×2 Scenario with a goal interaction takes the barrier functions instead.
+    with pytest.raises(evs.InvalidParameterError, match=r"invalid interaction = .*desired"):
+        SAFE.replace(interaction="desired", barrier=evs.Barrier(math.radians(70), 0.4, "map"))
+    with pytest.raises(evs.InvalidParameterError, match=r"invalid inversion = .*dls"):
+        SAFE.as_stack().replace(inversion="dls")
+    routed = SAFE.replace(interaction="desired")
+    assert routed.runs_as_stack and routed.as_stack().barrier.method == "cbf"
+    assert routed.barrier_law is None and SAFE.barrier_law is not None
+    tr = evs.simulate(routed)
+    assert tr.status == "converged" and np.abs(tr.s[:, 0]).max() < math.tan(math.radians(35))
+    # A range below δ_min under the map is named by its feature.
+    st = StackScenario(
+        Stack(Robot.unicycle(), [(6.0, 3.0), (6.0, -3.0)], [Bearing(0), Range(1)]),
+        (0.0, 0.0, 0.0), desired=(0.0, 2.0), law="barrier",
+        barrier=evs.Barrier(min_range=0.5, method="map"),
+    )  # fmt: skip
+    with pytest.raises(evs.OutOfDomainError, match=r"range feature 1 is within barrier.min_range"):
+        evs.simulate(st.replace(initial_pose=(5.9, -3.0, 0.0)))
+
+
 def test_barrier_methods_are_the_cores() -> None:
     with pytest.raises(evs.InvalidParameterError, match=r"^invalid barrier.method = .*qp"):
         evs.Barrier(method="qp")

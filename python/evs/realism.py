@@ -655,8 +655,9 @@ class Barrier(_Part):
     method : how the law keeps the set: "map" (the law above, the 2×2 `Scenario`'s) or "cbf"
         (control barrier functions: the proportional law corrected as little as possible,
         docs/safe_law.md, "Any stack"); None: the scenario's own, "map" for a `Scenario`
-        and "cbf" for a `StackScenario`. "map" needs a square J; a `Scenario` with "cbf" runs
-        as its stack (`runs_as_stack`).
+        (with a goal interaction, which the map cannot take: "cbf") and "cbf" for a
+        `StackScenario`. "map" needs a square J, the current interaction and no damped least
+        squares; a `Scenario` with "cbf" runs as its stack (`runs_as_stack`).
     """
 
     key: ClassVar[str] = "barrier"

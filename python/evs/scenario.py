@@ -204,9 +204,19 @@ class Scenario:
 
     @property
     def barrier_law(self) -> _core.BarrierLaw | None:
-        """The barrier law's maps (ψ, Dψ, the safe set's bounds) when ``law == "barrier"``,
-        else None."""
+        """The barrier law's maps (ψ, Dψ, the safe set's bounds) when ``law == "barrier"``
+        by the map method (the 2×2 law), else None (the "cbf" method runs on the stack:
+        ``as_stack().barrier_values``)."""
+        if self.law == "barrier" and self.runs_as_stack and self._barrier_method() == "cbf":
+            return None
         return self._core_scenario.barrier_law
+
+    def _barrier_method(self) -> str:
+        """The barrier's method on this scenario: the given one, else "map" with the current
+        interaction (the 2×2 law) and "cbf" with a goal interaction (which the map cannot
+        take)."""
+        given = None if self.barrier is None else self.barrier.method
+        return given or ("map" if self.interaction == "current" else "cbf")
 
     @property
     def is_realistic(self) -> bool:
@@ -245,8 +255,9 @@ class Scenario:
         duration, tolerance and min_range. With a goal interaction its ``desired_pose`` is the
         pose at heading 0 whose features are s* (the target at ``(δ* λ, γ* δ*) / √(λ² + γ*²)``
         in the body frame), where J(s*) is evaluated. Under ``law="barrier"`` its law is
-        the barrier of the same safe set by the scenario's method (``Barrier.method``, None:
-        "map", the 2×2 law); under ``law="ibvs"`` the same baseline.
+        the barrier of the same safe set by the scenario's method (``Barrier.method``; None:
+        "map", the 2×2 law, with the current interaction and "cbf" with a goal interaction,
+        which the map cannot take); under ``law="ibvs"`` the same baseline.
 
         A realistic scenario's parts go to the stack's sensors as the real loop reads them:
         the camera measures the bearing, the sonar the range (each the part's default if the
@@ -310,7 +321,7 @@ class Scenario:
             fov, min_range = b.resolve(self.camera, self.min_range)
             common.update(
                 law="barrier",
-                barrier=Barrier(fov=fov, min_range=min_range, method=b.method or "map"),
+                barrier=Barrier(fov=fov, min_range=min_range, method=self._barrier_method()),
             )
         elif self.law == "ibvs":
             common.update(law="ibvs", baseline=self.baseline or Baseline())

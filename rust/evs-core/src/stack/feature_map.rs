@@ -17,7 +17,9 @@
 //! (`a = c/b`, `β = c*/b`.) **The law** is the proportional law in `w`:
 //! `ṡ* = −Dψ(s)⁻¹ K (ψ(s) − ψ(s*))`, then `u = J⁽⁻¹⁾ ṡ*` by the controller's inversion.
 //!
-//! **The guarantee.** With a square invertible `J`, the ideal loop has `ṡ = ṡ*`, so
+//! **The guarantee.** With a square invertible `J`, the current interaction and an exact
+//! solve (not damped least squares; `Auto` while `cond J ≤ max_condition`), the ideal loop has
+//! `ṡ = ṡ*`, so
 //! `ψ(s(t)) − ψ(s*) = exp(−K t) (ψ(s₀) − ψ(s*))` stays finite: `s` never reaches the box's
 //! edge, where `ψ` is infinite, for any positive-definite `K`. That needs `k = m`: a tall `J`
 //! reaches only `ṡ = J J⁺ ṡ*`, which the barrier functions of [`super::barrier`] handle. The

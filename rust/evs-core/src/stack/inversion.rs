@@ -177,6 +177,9 @@ impl StackController {
         interaction: Interaction,
         desired_pose: Option<&[f64]>,
     ) -> Result<StackController> {
+        if self.feature_map.is_some() {
+            map_law_fits(interaction, self.inversion)?;
+        }
         if interaction == Interaction::Current {
             return Ok(StackController {
                 interaction,
@@ -238,9 +241,13 @@ impl StackController {
     /// The same law filtered by `barrier` (built for `stack`). Errors (`OutOfDomain`) if a
     /// camera feature of `s*` is outside its bound.
     /// With [`BarrierMethod::Map`] the law's rate becomes the map law's
-    /// ([`super::feature_map`]); that errors unless `J` is square.
+    /// ([`super::feature_map`]); that errors unless `J` is square and the law delivers
+    /// `ṡ = ṡ*`: the current interaction and an inversion other than damped least squares.
     pub fn with_barrier(self, stack: &Stack, barrier: StackBarrier) -> Result<StackController> {
         barrier.check_goal(stack, &self.desired)?;
+        if barrier.method() == BarrierMethod::Map {
+            map_law_fits(self.interaction, self.inversion)?;
+        }
         let feature_map = match barrier.method() {
             BarrierMethod::Cbf => None,
             BarrierMethod::Map => Some(FeatureMap::new(
@@ -759,6 +766,28 @@ impl LawScratch {
             *self = LawScratch::new(k, m);
         }
     }
+}
+
+/// `Ok` if the map law's guarantee can hold under `interaction` and `inversion`: it needs
+/// `ṡ = J u = ṡ*`, which a goal interaction (`J*` or a mean instead of `J`) and damping break.
+fn map_law_fits(interaction: Interaction, inversion: Inversion) -> Result<()> {
+    if interaction != Interaction::Current {
+        return Err(EvsError::invalid(
+            "interaction",
+            interaction.name(),
+            "the barrier's map method needs the current J (its guarantee is ṡ = J u = ṡ*): \
+             use interaction = \"current\" or barrier.method = \"cbf\"",
+        ));
+    }
+    if inversion == Inversion::DampedLeastSquares {
+        return Err(EvsError::invalid(
+            "inversion",
+            "dls",
+            "the barrier's map method needs ṡ = J u = ṡ*, which damping breaks: use \
+             \"exact\", \"auto\" or barrier.method = \"cbf\"",
+        ));
+    }
+    Ok(())
 }
 
 /// `J u = b` by LU; NaN if `J` is singular.

@@ -686,6 +686,13 @@ fn describe_constraint(stack: &Stack, b: &super::StackBarrier, i: usize, h: f64)
         Some(&(r, bound)) => {
             format!("feature {r} is beyond the view bound ±{bound:?} (h = 1 − (s/b)² = {h:?})")
         }
+        None if b.method() == super::BarrierMethod::Map => {
+            let r = b.range_rows()[i - b.bounds().len()];
+            format!(
+                "range feature {r} is within barrier.min_range = {:?} (h = δ − δ_min = {h:?})",
+                b.min_range()
+            )
+        }
         None => {
             let l = i - b.bounds().len();
             format!(

@@ -221,3 +221,63 @@ fn dpsi_inverse_is_the_derivative_of_psi() {
     let free = FeatureMap::new(&paper, &[], 0.0, &desired).unwrap();
     assert_eq!(free.axes[0].parts(0.7), (0.7 - 0.2, 1.0));
 }
+
+#[test]
+fn the_map_refuses_a_goal_interaction_and_damping() {
+    // Its guarantee is ṡ = J u = ṡ*: J* or ½(J + J*) and damped least squares break it.
+    let stack = paper_stack();
+    let map = || {
+        StackBarrier::new(&stack, Some(1.0), 0.0, 1.0)
+            .unwrap()
+            .with_method(BarrierMethod::Map)
+    };
+    let law = |inversion| {
+        StackController::new(
+            &stack,
+            DMatrix::identity(2, 2),
+            DVector::from_vec(vec![0.0, 2.0]),
+            inversion,
+            1e6,
+            0.01,
+        )
+        .unwrap()
+    };
+    let goal = [4.0, 3.0, 0.0];
+    let desired = law(Inversion::Exact)
+        .with_interaction(&stack, crate::stack::Interaction::Desired, Some(&goal))
+        .unwrap();
+    let e = desired
+        .clone()
+        .with_barrier(&stack, map())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("invalid interaction = ") && e.contains("desired"),
+        "{e}"
+    );
+    // In the other order too.
+    let e = law(Inversion::Exact)
+        .with_barrier(&stack, map())
+        .unwrap()
+        .with_interaction(&stack, crate::stack::Interaction::Mean, Some(&goal))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mean"), "{e}");
+    let e = law(Inversion::DampedLeastSquares)
+        .with_barrier(&stack, map())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("invalid inversion = ") && e.contains("dls"),
+        "{e}"
+    );
+    // The barrier functions take both.
+    assert!(
+        desired
+            .with_barrier(
+                &stack,
+                StackBarrier::new(&stack, Some(1.0), 0.0, 1.0).unwrap()
+            )
+            .is_ok()
+    );
+}
