@@ -766,6 +766,19 @@ fn run(
             stopped = Some(Status::NumericalFailure);
             break;
         }
+        if step == 0
+            && let Some(b) = law_controller.barrier()
+            && let Some(i) = b.values(&e.points, &e.s).iter().position(|h| !(*h > 0.0))
+        {
+            // A true start outside the barrier's safe set: the row's status, no sample (as
+            // the ideal loop and the 2×2 real loop give it).
+            stopped = Some(if i < b.bounds().len() {
+                Status::TargetLost
+            } else {
+                Status::Collision
+            });
+            break;
+        }
         if step % timing.steps_per_sample == 0 {
             let read = read_sensors(stack, prep, &e.points, &mut rng, &mut s_hat, &mut seen)
                 .and_then(|()| match (baseline, size_rng.as_mut()) {

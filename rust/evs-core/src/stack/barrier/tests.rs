@@ -515,6 +515,20 @@ fn the_real_loop_applies_the_barrier_at_its_estimates() {
             assert!(min_h(&stack, &b, &s) > 0.0);
         }
     }
+    // A true start outside the safe set is that row's status with no sample, as in the
+    // ideal loop (from the origin γ = 0.5: beyond a 0.5 rad barrier, inside the 1.2 rad view;
+    // the scenario is built facing the landmark, where the start is inside).
+    let narrow = StackBarrier::new(&stack, Some(0.5), 0.5, 1.0).unwrap();
+    let facing = [0.0, 0.0, 0.5f64.atan()];
+    let mut outside = loop_of(&stack, &k, &desired, Some(&narrow), &facing, 0.5, 20.0);
+    outside.initial_pose = vec![0.0; 3];
+    for real in [&exact, &noisy] {
+        let o = simulate_stack_real(&outside, real, 3, 0, 1)
+            .unwrap()
+            .trajectory
+            .outcome;
+        assert_eq!((o.status, o.samples), (Status::TargetLost, 0));
+    }
     // The real loop refuses the barrier together with the vision-only baseline.
     let ibvs = StackRealism {
         baseline: Some(crate::baseline::Baseline {
