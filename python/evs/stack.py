@@ -723,7 +723,8 @@ class StackScenario:
 
     def barrier_values(self, pose: Any) -> np.ndarray | None:
         """The barrier's constraint values hᵢ at a world pose: one per bounded camera
-        feature (``1 − (c/b)²``), then one per landmark (``ρ − δ_min``); all > 0 inside the
+        feature (``1 − (c/b)²``), then one per landmark (``ρ − δ_min``), or under
+        ``Barrier(method="map")`` one per range feature (``δ − δ_min``); all > 0 inside the
         safe set. None unless ``law == "barrier"``."""
         h = self._core_scenario.barrier_values(self.stack._pose(pose))
         return None if h is None else np.asarray(h)

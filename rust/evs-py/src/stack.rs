@@ -460,7 +460,8 @@ impl PyStackScenario {
     }
 
     /// The barrier's constraint values hᵢ at a world pose (bounded camera features, then one
-    /// range per landmark; all > 0 inside the safe set), or None without a barrier.
+    /// range per landmark, or per range feature under the map method; all > 0 inside the safe
+    /// set), or None without a barrier.
     fn barrier_values<'py>(
         &self,
         py: Python<'py>,
