@@ -368,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     steps_numpy = min(steps, 200)  # its cost per step does not depend on how many follow
     mvtb_steps = 20 if args.quick else 400
 
+    load_start = os.getloadavg()[0]
     exe = build_visp()
     world, s_star = task_numbers()
     poses = starts(n)
@@ -509,7 +510,6 @@ def main(argv: list[str] | None = None) -> int:
         f"{steps} steps (numpy {steps_numpy}); numba {n_numba} starts; ViSP one loop of {steps} "
         "steps (3 repeats inside each).",
         "",
-        "",
         "| row | per | workers | CPU / wall | median | best | × ViSP law | × evs RK4, 1 worker |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
@@ -534,13 +534,16 @@ def main(argv: list[str] | None = None) -> int:
         "`vpServo::computeControlLaw`; its loop step adds `vpExponentialMap::direct` and the "
         "pose update. Built with g++ -O3 against Debian's libvisp-dev.",
         "- evs's RK4 step evaluates the law at the 4 stages (4 projections, 4 8 × 6 SVDs) and "
-        "keeps every outcome metric; ViSP, numpy, numba and mvtb evaluate it once per step and "
-        "hold it (ViSP's loop). evs's real loop, which samples and holds the law too, assumes "
-        "the depths at the goal on a camera-only stack, so it is not this task.",
+        "keeps every outcome metric, so its law costs at most a quarter of its step "
+        f"({fmt(evs_one / 4)} on one worker); ViSP, numpy, numba and mvtb evaluate it once per "
+        "step and hold it (ViSP's loop). evs's real loop, which samples and holds the law too, "
+        "assumes the depths at the goal on a camera-only stack, so it is not this task.",
         f"- numba: compile time {numba_compile:.1f} s, excluded.",
         *[f"- {note}" for note in notes],
         "- command: `python benches/bench_stack_ibvs.py`"
         + (f" {shlex.join(argv)}" if argv else ""),
+        f"- load average (1 min) at the start and the end: {load_start:.1f}, "
+        f"{os.getloadavg()[0]:.1f}",
         f"- machine: {machine()}; {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
         "",
     ]
