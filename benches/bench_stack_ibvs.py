@@ -383,7 +383,6 @@ def main(argv: list[str] | None = None) -> int:
     numba_compile = time.perf_counter() - t0
     reference = np_first[0]
     notes: list[str] = []
-    visp: dict[str, Any] | None = None
     if exe is not None:
         visp = run_visp(exe, steps, 1, CHECK_STEPS)
         reference = visp["velocity"]
@@ -440,8 +439,8 @@ def main(argv: list[str] | None = None) -> int:
     ncpu = os.cpu_count() or 1
     sc = scenario(steps)
 
-    def sweep(s: evs.StackScenario, workers: int | None) -> Callable[[], None]:
-        return lambda: evs.sweep(s, poses, workers=workers, progress=False) and None
+    def sweep(s: evs.StackScenario, workers: int | None) -> Callable[[], evs.SweepResult]:
+        return lambda: evs.sweep(s, poses, workers=workers, progress=False)
 
     rows: list[tuple[str, str, str, int, Callable[[], Any]]] = [
         ("evs.sweep, RK4", "trajectory-step", "1", n * steps, sweep(sc, 1)),
