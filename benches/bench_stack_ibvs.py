@@ -46,6 +46,7 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from datetime import datetime, timezone
@@ -125,11 +126,13 @@ def visp_flags() -> list[str] | None:
     if shutil.which("cmake"):
         flags = []
         for mode in ("COMPILE", "LINK"):
-            r = subprocess.run(
-                [*CMAKE_FIND_VISP, f"-DMODE={mode}"],
-                capture_output=True,
-                text=True,
-            )
+            with tempfile.TemporaryDirectory() as scratch:  # cmake leaves CMakeFiles/ in its cwd
+                r = subprocess.run(
+                    [*CMAKE_FIND_VISP, f"-DMODE={mode}"],
+                    capture_output=True,
+                    text=True,
+                    cwd=scratch,
+                )
             if r.returncode != 0 or "not found" in r.stdout:
                 return None
             flags += shlex.split(r.stdout)
