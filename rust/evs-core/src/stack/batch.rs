@@ -3,12 +3,18 @@
 //! runs (same code, same arithmetic), so row `i` equals `simulate_stack` of the scenario with
 //! pose `i` and gain `i` bit for bit, whatever the thread count (proven in the tests).
 //!
+//! Where the law fits it (a constant-gain proportional law on the current `J` of
+//! `m ≤ k ≤ 12` features and `m ≤ 6` inputs, no barrier, no damped least squares:
+//! [`super::inversion::fixed`]), each row evaluates the law in fixed-size arrays instead;
+//! its rows equal `simulate_stack`'s to round-off (statuses exactly), and are the same bits
+//! whatever the thread count. [`StackEngine::Reference`] forces the reference loop.
+//!
 //! Malformed input is refused up front, naming the row; a start outside the sensors' domain
 //! is not an error (as [`crate::batch::simulate_batch`]): that row gets its status with
 //! `samples = 0` and NaN features. A row that fails mid-run just gets its status.
 
-use super::inversion::{StackController, check_gain};
-use super::simulate::{StackOutcome, StackScenario};
+use super::inversion::{StackController, check_gain, fixed};
+use super::simulate::{ClosedLoop, StackOutcome, StackScenario};
 use super::{Frame, Space};
 use crate::batch::BatchOptions;
 use crate::error::{EvsError, Result};
@@ -29,6 +35,16 @@ pub enum StackGains<'a> {
     Full(&'a [f64]),
 }
 
+/// Which loop a stack batch runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StackEngine {
+    /// The fixed-size law where the controller fits it, else the reference.
+    #[default]
+    Auto,
+    /// `simulate_stack`'s loop for every row, bit for bit.
+    Reference,
+}
+
 /// Simulates `poses.len() / pose_dim` closed loops (rows of pose vectors) and returns one
 /// outcome each, in row order. Errors on malformed input (no rows, a length that is not a
 /// multiple, a non-finite entry, a gain row of the wrong size or not positive definite),
@@ -38,6 +54,17 @@ pub fn simulate_stack_batch(
     poses: &[f64],
     gains: StackGains<'_>,
     opts: &BatchOptions<'_>,
+) -> Result<Vec<StackOutcome>> {
+    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Auto)
+}
+
+/// [`simulate_stack_batch`] on the given engine.
+pub fn simulate_stack_batch_on(
+    sc: &StackScenario,
+    poses: &[f64],
+    gains: StackGains<'_>,
+    opts: &BatchOptions<'_>,
+    engine: StackEngine,
 ) -> Result<Vec<StackOutcome>> {
     let d = sc.stack.pose_dim();
     let n = validate_rows(poses, sc.stack.space())?;
@@ -50,11 +77,12 @@ pub fn simulate_stack_batch(
                 if opts.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
                     return Err(EvsError::Cancelled);
                 }
-                let out = sc.closed_loop(controller(i)).run(
-                    &poses[d * i..d * (i + 1)],
-                    None,
-                    opts.cancel,
-                )?;
+                let c = controller(i);
+                let lp = ClosedLoop {
+                    fixed: engine == StackEngine::Auto && fixed::fits(c),
+                    ..sc.closed_loop(c)
+                };
+                let out = lp.run(&poses[d * i..d * (i + 1)], None, opts.cancel)?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(1, Ordering::Relaxed);
                 }

@@ -17,6 +17,7 @@
 //! | [`real`] | the digital closed loop under real sensors, latency and limits | §2, §5 |
 //! | [`batch`] | many closed loops of one scenario in parallel | |
 //! | `small` | allocation-free LU, QR and SVD at the law's sizes (`m ≤ 6`) | |
+//! | `inversion::fixed` | the law in fixed-size arrays for the batch (`m ≤ k ≤ 12`) | eqs. 13, 15 |
 //!
 //! Conventions (the contract `docs/dev/stack-api.md`): body twists `ξ = (ω, v)`, ω first
 //! (eq. 8); pose vectors `[x, y, θ]` (planar) and `[x, y, z, rx, ry, rz]` (spatial, rotation
@@ -38,7 +39,7 @@ pub mod simulate;
 mod small;
 
 pub use barrier::{BarrierMethod, StackBarrier};
-pub use batch::{StackGains, simulate_stack_batch};
+pub use batch::{StackEngine, StackGains, simulate_stack_batch, simulate_stack_batch_on};
 pub use composition::Stack;
 pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};
 pub use law::{AdaptiveGain, Interaction};

@@ -1,11 +1,22 @@
 use super::*;
 use crate::simulation::{MAX_CONTROL, Status};
+use crate::stack::StackBarrier;
 use crate::stack::fixtures::*;
 use crate::stack::{Inversion, Robot, Sensor, SensorModel, Stack, simulate_stack};
 use nalgebra::DVector;
 use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 /// A unicycle on two landmarks with bearing + range each (4 × 2, pseudo-inverse / DLS).
+/// The reference engine: `simulate_stack`'s loop for every row, bit for bit.
+fn reference_batch(
+    sc: &StackScenario,
+    poses: &[f64],
+    gains: StackGains<'_>,
+    opts: &BatchOptions<'_>,
+) -> Result<Vec<StackOutcome>> {
+    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Reference)
+}
+
 fn scenario(duration: f64) -> StackScenario {
     let sensors = (0..2)
         .flat_map(|l| {
@@ -99,7 +110,7 @@ fn rows_equal_simulate_stack_bit_for_bit() {
 fn check_rows(sc: &StackScenario, n: usize) {
     let k = sc.stack.features();
     let (poses, scalars) = inputs(n);
-    let out = simulate_stack_batch(
+    let out = reference_batch(
         sc,
         &poses,
         StackGains::Scalar(&scalars),
@@ -148,7 +159,7 @@ fn gain_layouts_agree() {
     let run = |g| {
         format!(
             "{:?}",
-            simulate_stack_batch(&sc, &poses, g, &BatchOptions::default()).unwrap()
+            reference_batch(&sc, &poses, g, &BatchOptions::default()).unwrap()
         )
     };
     let a = run(StackGains::Scalar(&scalars));
@@ -157,7 +168,7 @@ fn gain_layouts_agree() {
     // A full, non-symmetric gain row is read row-major.
     let k = skewed_gain(4, 3);
     let rows: Vec<f64> = k.transpose().as_slice().to_vec();
-    let one = simulate_stack_batch(
+    let one = reference_batch(
         &sc,
         &[0.0, 0.0, 0.0],
         StackGains::Full(&rows),
@@ -169,7 +180,7 @@ fn gain_layouts_agree() {
         format!("{:?}", reference(&sc, &[0.0, 0.0, 0.0], k).unwrap())
     );
     // The scenario's gain.
-    let s = simulate_stack_batch(
+    let s = reference_batch(
         &sc,
         &[0.0, 0.0, 0.0],
         StackGains::Scenario,
@@ -189,7 +200,7 @@ fn bit_identical_across_threads_and_chunking() {
     let run = |p: &[f64], g: &[f64], threads| {
         format!(
             "{:?}",
-            simulate_stack_batch(
+            reference_batch(
                 &sc,
                 p,
                 StackGains::Scalar(g),
@@ -203,14 +214,14 @@ fn bit_identical_across_threads_and_chunking() {
     };
     let one = run(&poses, &scalars, Some(1));
     assert_eq!(one, run(&poses, &scalars, Some(2)));
-    let all = simulate_stack_batch(
+    let all = reference_batch(
         &sc,
         &poses,
         StackGains::Scalar(&scalars),
         &BatchOptions::default(),
     )
     .unwrap();
-    let tail = simulate_stack_batch(
+    let tail = reference_batch(
         &sc,
         &poses[9..],
         StackGains::Scalar(&scalars[3..]),
@@ -245,7 +256,7 @@ fn spatial_batch_rows_match() {
         3.0,
     ];
     let diag: Vec<f64> = (0..18).map(|i| 0.5 + 0.1 * i as f64).collect();
-    let out = simulate_stack_batch(
+    let out = reference_batch(
         &sc,
         &poses,
         StackGains::Diagonal(&diag),
@@ -266,7 +277,7 @@ fn spatial_batch_rows_match() {
 fn bad_input_names_the_row() {
     let sc = scenario(1.0);
     let opts = BatchOptions::default();
-    let e = simulate_stack_batch(
+    let e = reference_batch(
         &sc,
         &[0.0, 0.0, 0.0, 1.0, f64::NAN, 0.0],
         StackGains::Scenario,
@@ -274,13 +285,12 @@ fn bad_input_names_the_row() {
     )
     .unwrap_err();
     assert!(e.to_string().contains("row 1"), "{e}");
-    let e =
-        simulate_stack_batch(&sc, &[0.0; 6], StackGains::Scalar(&[1.0, -1.0]), &opts).unwrap_err();
+    let e = reference_batch(&sc, &[0.0; 6], StackGains::Scalar(&[1.0, -1.0]), &opts).unwrap_err();
     assert!(
         e.to_string().contains("row 1") && e.to_string().contains("gain"),
         "{e}"
     );
-    let e = simulate_stack_batch(
+    let e = reference_batch(
         &sc,
         &[0.0; 6],
         StackGains::Diagonal(&[1.0, 1.0, 1.0, 1.0, 1.0, f64::NAN, 1.0, 1.0]),
@@ -289,19 +299,19 @@ fn bad_input_names_the_row() {
     .unwrap_err();
     assert!(e.to_string().contains("row 1"), "{e}");
     assert!(matches!(
-        simulate_stack_batch(&sc, &[], StackGains::Scenario, &opts),
+        reference_batch(&sc, &[], StackGains::Scenario, &opts),
         Err(EvsError::Shape { .. })
     ));
     assert!(matches!(
-        simulate_stack_batch(&sc, &[0.0; 4], StackGains::Scenario, &opts),
+        reference_batch(&sc, &[0.0; 4], StackGains::Scenario, &opts),
         Err(EvsError::Shape { .. })
     ));
     assert!(matches!(
-        simulate_stack_batch(&sc, &[0.0; 6], StackGains::Diagonal(&[1.0; 4]), &opts),
+        reference_batch(&sc, &[0.0; 6], StackGains::Diagonal(&[1.0; 4]), &opts),
         Err(EvsError::Shape { name: "gains", .. })
     ));
     assert!(matches!(
-        simulate_stack_batch(&sc, &[0.0; 3], StackGains::Full(&[1.0; 4]), &opts),
+        reference_batch(&sc, &[0.0; 3], StackGains::Full(&[1.0; 4]), &opts),
         Err(EvsError::Shape { name: "gains", .. })
     ));
 }
@@ -316,7 +326,7 @@ fn cancel_stops_a_trajectory_mid_run() {
             cancel: Some(flag),
             ..Default::default()
         };
-        simulate_stack_batch(&sc, &poses, StackGains::Scalar(&scalars), &opts)
+        reference_batch(&sc, &poses, StackGains::Scalar(&scalars), &opts)
     });
     assert!(matches!(r, Err(EvsError::Cancelled)), "{r:?}");
 }
@@ -326,7 +336,7 @@ fn cancel_stops_and_progress_counts() {
     let sc = scenario(1.0);
     let (poses, scalars) = inputs(4);
     let flag = AtomicBool::new(true);
-    let r = simulate_stack_batch(
+    let r = reference_batch(
         &sc,
         &poses,
         StackGains::Scalar(&scalars),
@@ -337,7 +347,7 @@ fn cancel_stops_and_progress_counts() {
     );
     assert!(matches!(r, Err(EvsError::Cancelled)));
     let done = AtomicUsize::new(0);
-    simulate_stack_batch(
+    reference_batch(
         &sc,
         &poses,
         StackGains::Scalar(&scalars),
@@ -373,8 +383,8 @@ fn overflowing_rotation_rows_are_refused() {
     .unwrap();
     let sc = StackScenario::new(stack, c, &[0.0; 6], 0.05, 1.0, 1e-3, 0.0).unwrap();
     let poses = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2e154];
-    let e = simulate_stack_batch(&sc, &poses, StackGains::Scenario, &BatchOptions::default())
-        .unwrap_err();
+    let e =
+        reference_batch(&sc, &poses, StackGains::Scenario, &BatchOptions::default()).unwrap_err();
     assert!(
         matches!(
             &e,
@@ -405,7 +415,7 @@ fn a_control_beyond_the_bound_is_a_numerical_failure_in_rows_and_simulate() {
     )
     .unwrap();
     let base = StackScenario::new(stack, c, &[0.0; 3], 1e-12, 1e-10, 1e-3, 0.0).unwrap();
-    let rows = simulate_stack_batch(
+    let rows = reference_batch(
         &base,
         &[0.0; 6],
         StackGains::Scalar(&[1e10, 1e8]),
@@ -439,4 +449,263 @@ fn a_control_beyond_the_bound_is_a_numerical_failure_in_rows_and_simulate() {
         );
         assert_eq!(format!("{row:?}"), format!("{o:?}"));
     }
+}
+
+/// `a` equals `b` to `1e-9` relative (`1e-9` absolute below 1); NaN equals NaN.
+fn close(a: f64, b: f64) -> bool {
+    (a.is_nan() && b.is_nan()) || a == b || (a - b).abs() <= 1e-9 * b.abs().max(1.0)
+}
+
+/// Runs `poses` on the default engine and compares every row with the reference's (which is
+/// `simulate_stack`'s, bit for bit): statuses and sample counts exactly, numbers to round-off.
+/// Returns the statuses seen.
+fn check_fixed_rows(
+    sc: &StackScenario,
+    poses: &[f64],
+    gains: StackGains<'_>,
+) -> std::collections::HashSet<Status> {
+    let opts = BatchOptions::default();
+    let fast = simulate_stack_batch(sc, poses, gains, &opts).unwrap();
+    let slow = reference_batch(sc, poses, gains, &opts).unwrap();
+    let mut seen = std::collections::HashSet::new();
+    for (i, (f, r)) in fast.iter().zip(&slow).enumerate() {
+        seen.insert(f.status);
+        assert_eq!(
+            (f.status, f.converged, f.samples),
+            (r.status, r.converged, r.samples),
+            "row {i}: {f:?} vs {r:?}"
+        );
+        let numbers = |o: &StackOutcome| {
+            [
+                o.convergence_time,
+                o.path_length,
+                o.min_range,
+                o.max_condition,
+            ]
+            .into_iter()
+            .chain(o.final_pose.iter().copied())
+            .chain(o.final_features.iter().copied())
+            .chain(o.final_error.iter().copied())
+            .chain(o.peak_input.iter().copied())
+            .collect::<Vec<_>>()
+        };
+        for (a, b) in numbers(f).into_iter().zip(numbers(r)) {
+            assert!(close(a, b), "row {i}: {a:?} vs {b:?}\n{f:?}\n{r:?}");
+        }
+    }
+    seen
+}
+
+/// Rows of poses `centre + spread · (uniform − ½)`, entry by entry.
+fn around(centre: &[f64], spread: &[f64], n: usize, seed: u64) -> Vec<f64> {
+    let mut r = uniform(seed);
+    (0..n)
+        .flat_map(|_| {
+            centre
+                .iter()
+                .zip(spread)
+                .map(|(c, s)| c + s * (r() - 0.5))
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+/// The free flyer on four image points (`J` of 8 × 6), as the bench runs it.
+fn four_point_flyer(inversion: Inversion, duration: f64) -> StackScenario {
+    let landmarks: Vec<[f64; 3]> = (0..4)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / 4.0;
+            [5.0 + 0.3 * (i % 2) as f64, a.cos(), 0.7 * a.sin()]
+        })
+        .collect();
+    let sensors = (0..4)
+        .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
+        .collect();
+    let stack = Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap();
+    let desired = stack.measure(&[0.5, 0.2, 0.1, 0.05, -0.05, 0.1]).unwrap();
+    let c = StackController::new(
+        &stack,
+        DMatrix::identity(8, 8),
+        desired,
+        inversion,
+        1e6,
+        1e-3,
+    )
+    .unwrap();
+    StackScenario::new(stack, c, &[0.0; 6], 0.02, duration, 1e-3, 0.0).unwrap()
+}
+
+#[test]
+fn fixed_rows_equal_simulate_stack_on_the_four_point_flyer() {
+    for inversion in [Inversion::Auto, Inversion::PseudoInverse] {
+        let sc = four_point_flyer(inversion, 3.0);
+        assert!(fixed::fits(&sc.controller));
+        // Some starts turn a landmark out of view (a large rotation): TargetLost.
+        let poses = around(&[0.0; 6], &[2.0, 1.2, 1.2, 0.4, 0.4, 1.6], 24, 5);
+        let scalars: Vec<f64> = (0..24).map(|i| 0.3 + 0.2 * i as f64).collect();
+        let seen = check_fixed_rows(&sc, &poses, StackGains::Scalar(&scalars));
+        assert!(seen.contains(&Status::Converged), "{seen:?}");
+        // Directly against simulate_stack, too.
+        let one = StackScenario {
+            initial_pose: poses[..6].to_vec(),
+            ..sc.clone()
+        };
+        let row = &simulate_stack_batch(
+            &sc,
+            &poses[..6],
+            StackGains::Scenario,
+            &BatchOptions::default(),
+        )
+        .unwrap()[0];
+        let r = simulate_stack(&one, usize::MAX).outcome;
+        assert_eq!((row.status, row.samples), (r.status, r.samples));
+        assert!(close(row.max_condition, r.max_condition));
+    }
+}
+
+#[test]
+fn fixed_rows_equal_simulate_stack_on_the_paper_unicycle() {
+    let sc = StackScenario {
+        dt: 0.05,
+        steps: 160,
+        tolerance: 1e-2,
+        min_range: 0.3,
+        ..paper_scenario(DMatrix::identity(2, 2), 1.0)
+    };
+    assert!(fixed::fits(&sc.controller));
+    let (poses, scalars) = inputs(40);
+    let seen = check_fixed_rows(&sc, &poses, StackGains::Scalar(&scalars));
+    assert!(seen.len() >= 3, "want several statuses, saw {seen:?}");
+}
+
+#[test]
+fn fixed_rows_equal_simulate_stack_on_omnidirectional_and_mixed_stacks() {
+    // Planar: two bearings and two ranges on an omnidirectional robot (4 × 3).
+    let planar = planar_stack(Robot::omnidirectional());
+    // Spatial: two image points and two ranges, on a free flyer (6 × 6) and on a 4-input
+    // custom robot (6 × 4).
+    let spatial = spatial_stack(Robot::free_flyer());
+    let custom = spatial_stack(custom_spatial());
+    let cases = [
+        (planar, vec![1.0, 0.3, 0.1], vec![1.6, 1.6, 0.8]),
+        (spatial, vec![0.0; 6], vec![0.8, 0.8, 0.8, 0.3, 0.3, 0.3]),
+        (custom, vec![0.0; 6], vec![0.6, 0.6, 0.6, 0.2, 0.2, 0.2]),
+    ];
+    for (n, (stack, centre, spread)) in cases.into_iter().enumerate() {
+        let (k, m) = (stack.features(), stack.inputs());
+        let goal: Vec<f64> = centre.iter().map(|c| c + 0.1).collect();
+        let desired = stack.measure(&goal).unwrap();
+        let c = StackController::new(
+            &stack,
+            skewed_gain(k, 3 + n as u64) * 3.0,
+            desired,
+            Inversion::Auto,
+            1e6,
+            1e-3,
+        )
+        .unwrap();
+        let sc = StackScenario::new(stack, c, &goal, 0.02, 5.0, 1e-3, 0.2).unwrap();
+        assert!(fixed::fits(&sc.controller), "{k} × {m}");
+        let poses = around(&centre, &spread, 16, 11 + n as u64);
+        let seen = check_fixed_rows(&sc, &poses, StackGains::Scenario);
+        // The tall planar stack servos slowly from far starts: it need not converge in 5 s.
+        assert!(
+            seen.contains(&Status::Converged) || (k > m && seen.contains(&Status::NotConverged)),
+            "{k} × {m}: {seen:?}"
+        );
+    }
+}
+
+#[test]
+fn fixed_rows_are_the_same_bits_whatever_threads_and_chunking() {
+    let sc = four_point_flyer(Inversion::Auto, 1.0);
+    let poses = around(&[0.0; 6], &[1.0, 0.6, 0.6, 0.2, 0.2, 0.3], 9, 7);
+    let run = |p: &[f64], threads| {
+        let opts = BatchOptions {
+            threads,
+            ..Default::default()
+        };
+        format!(
+            "{:?}",
+            simulate_stack_batch(&sc, p, StackGains::Scenario, &opts).unwrap()
+        )
+    };
+    let one = run(&poses, Some(1));
+    assert_eq!(one, run(&poses, Some(2)));
+    let all =
+        simulate_stack_batch(&sc, &poses, StackGains::Scenario, &BatchOptions::default()).unwrap();
+    let tail = run(&poses[18..], Some(2));
+    assert_eq!(format!("{:?}", &all[3..]), tail);
+}
+
+#[test]
+fn laws_beyond_the_fixed_path_run_the_reference() {
+    let base = four_point_flyer(Inversion::Auto, 1.0);
+    let stack = base.stack.clone();
+    let goal = [0.5, 0.2, 0.1, 0.05, -0.05, 0.1];
+    let c = &base.controller;
+    let with = |inversion| {
+        StackController::new(
+            &stack,
+            c.gain().clone(),
+            c.desired().clone(),
+            inversion,
+            1e6,
+            1e-3,
+        )
+        .unwrap()
+    };
+    let barrier = StackBarrier::new(&stack, Some(1.2), 0.3, 1.0).unwrap();
+    let controllers = [
+        with(Inversion::DampedLeastSquares),
+        c.clone()
+            .with_adaptive_gain(crate::stack::AdaptiveGain::new(4.0, 1.0, 10.0).unwrap()),
+        c.clone()
+            .with_interaction(&stack, crate::stack::Interaction::Desired, Some(&goal))
+            .unwrap(),
+        c.clone()
+            .with_interaction(&stack, crate::stack::Interaction::Mean, Some(&goal))
+            .unwrap(),
+        c.clone().with_barrier(&stack, barrier).unwrap(),
+    ];
+    let poses = around(&[0.0; 6], &[0.6, 0.4, 0.4, 0.1, 0.1, 0.2], 4, 13);
+    for (i, controller) in controllers.into_iter().enumerate() {
+        assert!(!fixed::fits(&controller), "law {i}");
+        let sc = StackScenario {
+            controller,
+            ..base.clone()
+        };
+        let opts = BatchOptions::default();
+        assert_eq!(
+            format!(
+                "{:?}",
+                simulate_stack_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
+            ),
+            format!(
+                "{:?}",
+                reference_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
+            ),
+            "law {i}"
+        );
+    }
+    // A wide J (one image point on a free flyer: 2 × 6) is beyond the path too.
+    let wide = Stack::new(
+        Robot::free_flyer(),
+        vec![[5.0, 0.0, 0.0]],
+        vec![Sensor::new(
+            SensorModel::ImagePoint { focal_length: 1.0 },
+            0,
+        )],
+    )
+    .unwrap();
+    let c = StackController::new(
+        &wide,
+        DMatrix::identity(2, 2),
+        DVector::from_vec(vec![0.1, 0.0]),
+        Inversion::Auto,
+        1e6,
+        1e-3,
+    )
+    .unwrap();
+    assert!(!fixed::fits(&c));
 }
