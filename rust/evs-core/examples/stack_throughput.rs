@@ -1,0 +1,84 @@
+//! Throughput of the stack batch on the four-point free flyer (8×6 `J`, proportional law,
+//! current interaction, ideal loop) from low-discrepancy starts: the reference loop and the
+//! fixed-size law, alternately in one run, median of 5 each.
+//! `cargo run --release -p evs-core --example stack_throughput -- [N] [threads] [inversion]`
+//! (`inversion`: `auto` or `pinv`).
+
+use evs_core::batch::BatchOptions;
+use evs_core::stack::{
+    Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackEngine, StackGains,
+    StackScenario, simulate_stack_batch_on,
+};
+use nalgebra::DMatrix;
+use std::time::Instant;
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let n: usize = args.next().map_or(2_000, |a| a.parse().expect("N"));
+    let threads: Option<usize> = args.next().map(|a| a.parse().expect("threads"));
+    let inversion = match args.next().as_deref() {
+        None | Some("auto") => Inversion::Auto,
+        Some("pinv") => Inversion::PseudoInverse,
+        Some(other) => panic!("inversion {other:?}: auto or pinv"),
+    };
+    let landmarks: Vec<[f64; 3]> = (0..4)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / 4.0;
+            [5.0 + 0.3 * (i % 2) as f64, a.cos(), 0.7 * a.sin()]
+        })
+        .collect();
+    let sensors = (0..4)
+        .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
+        .collect();
+    let stack = Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap();
+    let desired = stack.measure(&[0.5, 0.2, 0.1, 0.05, -0.05, 0.1]).unwrap();
+    let controller = StackController::new(
+        &stack,
+        DMatrix::identity(8, 8),
+        desired,
+        inversion,
+        1e6,
+        1e-3,
+    )
+    .unwrap();
+    let sc = StackScenario::new(stack, controller, &[0.0; 6], 0.01, 5.0, 1e-3, 0.0).unwrap();
+    // Low-discrepancy starts in a box around the origin, small rotations.
+    let mut poses = Vec::with_capacity(6 * n);
+    for i in 0..n {
+        let f = |a: f64| (i as f64 * a).fract() - 0.5;
+        poses.extend_from_slice(&[
+            1.0 * f(0.618_033_988_7),
+            0.6 * f(0.754_877_666_2),
+            0.6 * f(0.569_840_290_9),
+            0.2 * f(0.412_454_033_6),
+            0.2 * f(0.303_123_897_1),
+            0.3 * f(0.245_122_333_9),
+        ]);
+    }
+    let opts = BatchOptions {
+        threads,
+        ..Default::default()
+    };
+    let engines = [StackEngine::Reference, StackEngine::Auto];
+    let mut times = [Vec::new(), Vec::new()];
+    for _ in 0..5 {
+        for (engine, times) in engines.iter().zip(&mut times) {
+            let t = Instant::now();
+            let out =
+                simulate_stack_batch_on(&sc, &poses, StackGains::Scenario, &opts, *engine).unwrap();
+            times.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(out);
+        }
+    }
+    for (engine, times) in engines.iter().zip(&mut times) {
+        times.sort_by(f64::total_cmp);
+        let median = times[times.len() / 2];
+        println!(
+            "{engine:?}: {n} trajectories × {} steps, {} ({threads:?} threads): median {median:.3} s, \
+             {:.3} M trajectory-steps/s",
+            sc.steps,
+            inversion.name(),
+            (n * sc.steps) as f64 / median / 1e6
+        );
+    }
+}
