@@ -10,9 +10,9 @@ use evs_core::EvsError;
 use evs_core::simulation::MAX_RECORDED_SAMPLES;
 use evs_core::stack::{
     AdaptiveGain, BarrierMethod, Interaction, Inversion, Mount, Robot, Sensor, SensorModel, Space,
-    Stack, StackBarrier, StackController, StackGains, StackOutcome, StackScenario,
-    recorded_samples, simulate_stack_batch, simulate_stack_cancellable, simulate_stack_real_batch,
-    simulate_stack_real_cancellable,
+    Stack, StackBarrier, StackController, StackEngine, StackGains, StackOutcome, StackScenario,
+    recorded_samples, simulate_stack_batch_on, simulate_stack_cancellable,
+    simulate_stack_real_batch, simulate_stack_real_cancellable,
 };
 use nalgebra::{DMatrix, DVector};
 use numpy::{
@@ -652,7 +652,12 @@ fn stack_batch_simulate<'py>(
     let real = realism.map(|r| r.get().for_dt(sc.dt)).transpose()?;
     let outcomes = py
         .detach(|| match real {
-            None => simulate_stack_batch(sc, pose_slice, gain_sel, &opts),
+            // The reference loop: `evs.sweep` rows are pinned bit for bit to `evs.simulate`
+            // (tests/test_domain_edge.py, test_stack_sweep.py); the fixed-size engine agrees
+            // only to round-off.
+            None => {
+                simulate_stack_batch_on(sc, pose_slice, gain_sel, &opts, StackEngine::Reference)
+            }
             Some(real) => simulate_stack_real_batch(
                 sc,
                 real,
