@@ -59,7 +59,7 @@ fn main() {
         threads,
         ..Default::default()
     };
-    let engines = [StackEngine::Reference, StackEngine::Auto];
+    let engines = [StackEngine::Reference, StackEngine::FixedSize];
     let mut times = [Vec::new(), Vec::new()];
     for _ in 0..5 {
         for (engine, times) in engines.iter().zip(&mut times) {

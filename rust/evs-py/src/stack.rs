@@ -652,9 +652,7 @@ fn stack_batch_simulate<'py>(
     let real = realism.map(|r| r.get().for_dt(sc.dt)).transpose()?;
     let outcomes = py
         .detach(|| match real {
-            // The reference loop: `evs.sweep` rows are pinned bit for bit to `evs.simulate`
-            // (tests/test_domain_edge.py, test_stack_sweep.py); the fixed-size engine agrees
-            // only to round-off.
+            // The reference loop: `evs.sweep` rows are `evs.simulate` bit for bit.
             None => {
                 simulate_stack_batch_on(sc, pose_slice, gain_sel, &opts, StackEngine::Reference)
             }

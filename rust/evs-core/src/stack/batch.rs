@@ -3,11 +3,11 @@
 //! runs (same code, same arithmetic), so row `i` equals `simulate_stack` of the scenario with
 //! pose `i` and gain `i` bit for bit, whatever the thread count (proven in the tests).
 //!
-//! Where the law fits it (a constant-gain proportional law on the current `J` of
-//! `m ≤ k ≤ 12` features and `m ≤ 6` inputs, no barrier, no damped least squares:
-//! [`super::inversion::fixed`]), each row evaluates the law in fixed-size arrays instead;
-//! its rows equal `simulate_stack`'s to round-off (statuses exactly), and are the same bits
-//! whatever the thread count. [`StackEngine::Reference`] forces the reference loop.
+//! [`StackEngine::FixedSize`] (opt-in, [`simulate_stack_batch_on`]): where the law fits it (a
+//! constant-gain proportional law on the current `J` of `m ≤ k ≤ 12` features and `m ≤ 6`
+//! inputs, no barrier, no damped least squares: [`super::inversion::fixed`]), each row
+//! evaluates the law in fixed-size arrays instead; its rows equal `simulate_stack`'s to
+//! round-off (statuses exactly), and are the same bits whatever the thread count.
 //!
 //! Malformed input is refused up front, naming the row; a start outside the sensors' domain
 //! is not an error (as [`crate::batch::simulate_batch`]): that row gets its status with
@@ -38,11 +38,15 @@ pub enum StackGains<'a> {
 /// Which loop a stack batch runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum StackEngine {
-    /// The fixed-size law where the controller fits it, else the reference.
+    /// `simulate_stack`'s loop for every row, bit for bit (the default, and `evs.sweep`'s).
     #[default]
-    Auto,
-    /// `simulate_stack`'s loop for every row, bit for bit.
     Reference,
+    /// The fixed-size law ([`super::inversion::fixed`]) where the controller fits it, else the
+    /// reference: rows equal `simulate_stack`'s to round-off (statuses exactly), the same bits
+    /// whatever the threads. Opt-in while it is the first step of the vectorized engine: about
+    /// 1.1–1.3× the reference on the four-point free flyer (`examples/stack_throughput.rs`), and
+    /// its QR solve of a square `J` is not LU's for `cond J` beyond about 1e7.
+    FixedSize,
 }
 
 /// Simulates `poses.len() / pose_dim` closed loops (rows of pose vectors) and returns one
@@ -55,7 +59,7 @@ pub fn simulate_stack_batch(
     gains: StackGains<'_>,
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<StackOutcome>> {
-    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Auto)
+    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Reference)
 }
 
 /// [`simulate_stack_batch`] on the given engine.
@@ -79,7 +83,7 @@ pub fn simulate_stack_batch_on(
                 }
                 let c = controller(i);
                 let lp = ClosedLoop {
-                    fixed: engine == StackEngine::Auto && fixed::fits(c),
+                    fixed: engine == StackEngine::FixedSize && fixed::fits(c),
                     ..sc.closed_loop(c)
                 };
                 let out = lp.run(&poses[d * i..d * (i + 1)], None, opts.cancel)?;

@@ -17,6 +17,16 @@ fn reference_batch(
     simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Reference)
 }
 
+/// The fixed-size engine (opt-in).
+fn fixed_batch(
+    sc: &StackScenario,
+    poses: &[f64],
+    gains: StackGains<'_>,
+    opts: &BatchOptions<'_>,
+) -> Result<Vec<StackOutcome>> {
+    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::FixedSize)
+}
+
 fn scenario(duration: f64) -> StackScenario {
     let sensors = (0..2)
         .flat_map(|l| {
@@ -456,7 +466,7 @@ fn close(a: f64, b: f64) -> bool {
     (a.is_nan() && b.is_nan()) || a == b || (a - b).abs() <= 1e-9 * b.abs().max(1.0)
 }
 
-/// Runs `poses` on the default engine and compares every row with the reference's (which is
+/// Runs `poses` on the fixed-size engine and compares every row with the reference's (which is
 /// `simulate_stack`'s, bit for bit): statuses and sample counts exactly, numbers to round-off.
 /// Returns the statuses seen.
 fn check_fixed_rows(
@@ -465,7 +475,7 @@ fn check_fixed_rows(
     gains: StackGains<'_>,
 ) -> std::collections::HashSet<Status> {
     let opts = BatchOptions::default();
-    let fast = simulate_stack_batch(sc, poses, gains, &opts).unwrap();
+    let fast = fixed_batch(sc, poses, gains, &opts).unwrap();
     let slow = reference_batch(sc, poses, gains, &opts).unwrap();
     let mut seen = std::collections::HashSet::new();
     for (i, (f, r)) in fast.iter().zip(&slow).enumerate() {
@@ -550,7 +560,7 @@ fn fixed_rows_equal_simulate_stack_on_the_four_point_flyer() {
             initial_pose: poses[..6].to_vec(),
             ..sc.clone()
         };
-        let row = &simulate_stack_batch(
+        let row = &fixed_batch(
             &sc,
             &poses[..6],
             StackGains::Scenario,
@@ -627,13 +637,12 @@ fn fixed_rows_are_the_same_bits_whatever_threads_and_chunking() {
         };
         format!(
             "{:?}",
-            simulate_stack_batch(&sc, p, StackGains::Scenario, &opts).unwrap()
+            fixed_batch(&sc, p, StackGains::Scenario, &opts).unwrap()
         )
     };
     let one = run(&poses, Some(1));
     assert_eq!(one, run(&poses, Some(2)));
-    let all =
-        simulate_stack_batch(&sc, &poses, StackGains::Scenario, &BatchOptions::default()).unwrap();
+    let all = fixed_batch(&sc, &poses, StackGains::Scenario, &BatchOptions::default()).unwrap();
     let tail = run(&poses[18..], Some(2));
     assert_eq!(format!("{:?}", &all[3..]), tail);
 }
@@ -679,7 +688,7 @@ fn laws_beyond_the_fixed_path_run_the_reference() {
         assert_eq!(
             format!(
                 "{:?}",
-                simulate_stack_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
+                fixed_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
             ),
             format!(
                 "{:?}",
