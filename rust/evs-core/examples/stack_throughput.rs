@@ -74,8 +74,8 @@ fn main() {
         times.sort_by(f64::total_cmp);
         let median = times[times.len() / 2];
         println!(
-            "{engine:?}: {n} trajectories × {} steps, {} ({threads:?} threads): median {median:.3} s, \
-             {:.3} M trajectory-steps/s",
+            "{engine:?}: {n} trajectories × {} steps, {} ({threads:?} threads): \
+             median {median:.3} s, {:.3} M trajectory-steps/s",
             sc.steps,
             inversion.name(),
             (n * sc.steps) as f64 / median / 1e6

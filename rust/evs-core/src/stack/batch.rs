@@ -5,7 +5,7 @@
 //!
 //! [`StackEngine::FixedSize`] (opt-in, [`simulate_stack_batch_on`]): where the law fits it (a
 //! constant-gain proportional law on the current `J` of `m ≤ k ≤ 12` features and `m ≤ 6`
-//! inputs, no barrier, no damped least squares: [`super::inversion::fixed`]), each row
+//! inputs, no barrier, no damped least squares: `inversion::fixed`), each row
 //! evaluates the law in fixed-size arrays instead; its rows equal `simulate_stack`'s to
 //! round-off (statuses exactly), and are the same bits whatever the thread count.
 //!
@@ -41,7 +41,7 @@ pub enum StackEngine {
     /// `simulate_stack`'s loop for every row, bit for bit (the default, and `evs.sweep`'s).
     #[default]
     Reference,
-    /// The fixed-size law ([`super::inversion::fixed`]) where the controller fits it, else the
+    /// The fixed-size law (`inversion::fixed`) where the controller fits it, else the
     /// reference: rows equal `simulate_stack`'s to round-off (statuses exactly), the same bits
     /// whatever the threads. Opt-in while it is the first step of the vectorized engine: about
     /// 1.1–1.3× the reference on the four-point free flyer (`examples/stack_throughput.rs`), and
