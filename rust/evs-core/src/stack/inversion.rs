@@ -425,15 +425,7 @@ impl StackController {
         u: &mut DVector<f64>,
     ) -> f64 {
         let m = self.inputs;
-        if u.len() != m
-            || j.shape() != (self.desired.len(), m)
-            || s.len() != self.desired.len()
-            || !j
-                .as_slice()
-                .iter()
-                .chain(s.as_slice())
-                .all(|x| x.is_finite())
-        {
+        if !self.law_inputs_fit(j, s, u) {
             u.fill(f64::NAN);
             return f64::NAN;
         }
@@ -441,11 +433,7 @@ impl StackController {
         // ṡ* = K (s* − s), in the order of `desired_rate`'s `gemv` (same bits).
         ws.diff.copy_from(&self.desired);
         ws.diff -= s;
-        let (gain, diff, rate) = (
-            self.gain.as_slice(),
-            ws.diff.as_slice(),
-            ws.rate.as_mut_slice(),
-        );
+        let (diff, rate) = (ws.diff.as_slice(), ws.rate.as_mut_slice());
         if let Some(map) = &self.feature_map {
             // The barrier's map law: ṡ* = −Dψ⁻¹ K (ψ(s̄) − ψ(s*)).
             let lambda = self.adaptive.as_ref().map(|a| a.value(ws.diff.norm()));
@@ -455,15 +443,8 @@ impl StackController {
             rate.iter_mut()
                 .zip(diff)
                 .for_each(|(out, d)| *out = lambda * d);
-        } else if self.diagonal_gain {
-            // The off-diagonal terms are exact zeros (finite `s* − s`): the same sums.
-            let k = rate.len();
-            rate.iter_mut()
-                .zip(diff)
-                .enumerate()
-                .for_each(|(r, (out, d))| *out = gain[r * (k + 1)] * d);
         } else {
-            gemv_columns(gain, diff, rate);
+            self.gain_times(diff, rate);
         }
         let Some(star) = &self.desired_j else {
             return self.solve(j, want_condition, ws, u);
@@ -483,6 +464,35 @@ impl StackController {
         let cond = self.solve(&law_j, want_condition, ws, u);
         ws.law_j = law_j;
         cond
+    }
+
+    /// Whether `j` (`k × m`), the feature vector or rate `v` (`k`) and `u` (`m`) have the law's
+    /// shapes and `j`, `v` are finite: what the law needs to give finite inputs.
+    fn law_inputs_fit(&self, j: &DMatrix<f64>, v: &DVector<f64>, u: &DVector<f64>) -> bool {
+        let (k, m) = (self.desired.len(), self.inputs);
+        u.len() == m
+            && j.shape() == (k, m)
+            && v.len() == k
+            && j.as_slice()
+                .iter()
+                .chain(v.as_slice())
+                .all(|x| x.is_finite())
+    }
+
+    /// `rate = K diff` for the constant gain, in the order of `desired_rate`'s `gemv` (same
+    /// bits); a diagonal `K` by its diagonal alone (the off-diagonal terms are exact zeros for
+    /// a finite `diff`: the same sums).
+    pub(crate) fn gain_times(&self, diff: &[f64], rate: &mut [f64]) {
+        let gain = self.gain.as_slice();
+        if self.diagonal_gain {
+            let k = rate.len();
+            rate.iter_mut()
+                .zip(diff)
+                .enumerate()
+                .for_each(|(r, (out, d))| *out = gain[r * (k + 1)] * d);
+        } else {
+            gemv_columns(gain, diff, rate);
+        }
     }
 
     /// `u = Ĵ⁽⁻¹⁾ ṡ*` for `ṡ*` in `ws.rate` (module docs); returns `cond Ĵ`.
@@ -512,15 +522,7 @@ impl StackController {
         u: &mut DVector<f64>,
     ) {
         let m = self.inputs;
-        if u.len() != m
-            || j.shape() != (self.desired.len(), m)
-            || rate.len() != self.desired.len()
-            || !j
-                .as_slice()
-                .iter()
-                .chain(rate.as_slice())
-                .all(|x| x.is_finite())
-        {
+        if !self.law_inputs_fit(j, rate, u) {
             u.fill(f64::NAN);
             return;
         }

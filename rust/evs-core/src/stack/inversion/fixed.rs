@@ -98,24 +98,13 @@ fn solve<const K: usize, const M: usize>(
     if !a.iter().flatten().chain(s.iter()).all(|x| x.is_finite()) {
         return None;
     }
-    // ṡ* = K (s* − s).
+    // ṡ* = K (s* − s), as the reference law computes it; the padding rows stay 0.
     let mut rate = [0.0; K];
-    let (gain, desired) = (c.gain.as_slice(), c.desired.as_slice());
     let mut diff = [0.0; MAX_FEATURES];
-    for r in 0..k {
-        diff[r] = desired[r] - s[r];
+    for (d, (star, s)) in diff.iter_mut().zip(c.desired.iter().zip(s.iter())) {
+        *d = star - s;
     }
-    if c.diagonal_gain {
-        for r in 0..k {
-            rate[r] = gain[r * (k + 1)] * diff[r];
-        }
-    } else {
-        for (col, d) in gain.chunks_exact(k).zip(&diff[..k]) {
-            for r in 0..k {
-                rate[r] += col[r] * d;
-            }
-        }
-    }
+    c.gain_times(&diff[..k], &mut rate[..k]);
     let tau = householder::<K, M>(&mut a)?;
     let limit = match c.inversion {
         Inversion::Exact => f64::INFINITY,
