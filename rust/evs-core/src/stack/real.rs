@@ -590,17 +590,7 @@ pub fn simulate_stack_real(
     index: u64,
     every: usize,
 ) -> Result<StackRealRun> {
-    let prep = real.prepare_for(sc)?;
-    run(
-        sc,
-        &sc.controller,
-        &prep,
-        &sc.initial_pose,
-        seed,
-        index,
-        every,
-        None,
-    )
+    simulate_one(sc, real, seed, index, every, None)
 }
 
 /// [`simulate_stack_real`], stopping with [`EvsError::Cancelled`] within
@@ -613,17 +603,21 @@ pub fn simulate_stack_real_cancellable(
     every: usize,
     cancel: &AtomicBool,
 ) -> Result<StackRealRun> {
+    simulate_one(sc, real, seed, index, every, Some(cancel))
+}
+
+/// The scenario's own start through [`run`], cancellable if `cancel` is given.
+fn simulate_one(
+    sc: &StackScenario,
+    real: &StackRealism,
+    seed: u64,
+    index: u64,
+    every: usize,
+    cancel: Option<&AtomicBool>,
+) -> Result<StackRealRun> {
     let prep = real.prepare_for(sc)?;
-    run(
-        sc,
-        &sc.controller,
-        &prep,
-        &sc.initial_pose,
-        seed,
-        index,
-        every,
-        Some(cancel),
-    )
+    let pose = &sc.initial_pose;
+    run(sc, &sc.controller, &prep, pose, seed, index, every, cancel)
 }
 
 /// Realistic loops of `sc` from many starts (rows of pose vectors) with per-row gains, as
