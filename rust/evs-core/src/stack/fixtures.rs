@@ -173,3 +173,26 @@ pub fn skewed_gain(n: usize, seed: u64) -> DMatrix<f64> {
     }
     k
 }
+
+/// The free flyer facing a 0.6 m square of four image points 2 m ahead (λ = 1), each with
+/// the field of view `fov` if given.
+pub fn square_of_points(fov: Option<f64>) -> Stack {
+    let point = |l| {
+        let s = Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l);
+        match fov {
+            Some(f) => s.with_fov(f),
+            None => s,
+        }
+    };
+    Stack::new(
+        Robot::free_flyer(),
+        vec![
+            [2.0, 0.3, 0.3],
+            [2.0, -0.3, 0.3],
+            [2.0, -0.3, -0.3],
+            [2.0, 0.3, -0.3],
+        ],
+        (0..4).map(point).collect(),
+    )
+    .unwrap()
+}

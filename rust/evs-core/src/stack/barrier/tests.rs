@@ -304,18 +304,7 @@ fn the_four_point_flyer_keeps_every_point_in_view() {
     // rotation about the optical axis swings the points out of view under the proportional
     // law; the barrier keeps all eight image coordinates and four ranges, to convergence.
     use crate::stack::Interaction;
-    let img = |l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l).with_fov(0.85);
-    let stack = Stack::new(
-        Robot::free_flyer(),
-        vec![
-            [2.0, 0.3, 0.3],
-            [2.0, -0.3, 0.3],
-            [2.0, -0.3, -0.3],
-            [2.0, 0.3, -0.3],
-        ],
-        (0..4).map(img).collect(),
-    )
-    .unwrap();
+    let stack = square_of_points(Some(0.85));
     let goal = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0];
     let desired = stack.measure(&goal).unwrap();
     let b = StackBarrier::new(&stack, None, 0.3, 2.0).unwrap();

@@ -3,7 +3,7 @@ use crate::controller::{Controller, Gain};
 use crate::safe::SafeSet;
 use crate::simulation::{Scenario, Status, simulate};
 use crate::stack::barrier::{BarrierMethod, StackBarrier};
-use crate::stack::fixtures::paper_stack;
+use crate::stack::fixtures::{paper_stack, square_of_points};
 use crate::stack::simulate::{StackScenario, simulate_stack};
 use crate::stack::{Inversion, Robot, Sensor, SensorModel, StackController};
 use nalgebra::{Matrix2, Point2, Vector2, Vector3};
@@ -156,19 +156,7 @@ fn the_map_law_makes_psi_decay_as_minus_k() {
 
 #[test]
 fn the_map_needs_a_square_j_and_a_goal_inside_the_box() {
-    let four = Stack::new(
-        Robot::free_flyer(),
-        vec![
-            [2.0, 0.3, 0.3],
-            [2.0, -0.3, 0.3],
-            [2.0, -0.3, -0.3],
-            [2.0, 0.3, -0.3],
-        ],
-        (0..4)
-            .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
-            .collect(),
-    )
-    .unwrap();
+    let four = square_of_points(None);
     let desired = four.measure(&[0.5, 0.0, 0.0, 0.0, 0.0, 0.0]).unwrap();
     let e = FeatureMap::new(&four, &[], 0.0, &desired)
         .unwrap_err()
