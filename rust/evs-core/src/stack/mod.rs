@@ -35,6 +35,7 @@ pub mod measure;
 pub mod real;
 pub mod robot;
 pub mod sensor;
+pub(crate) mod simd;
 pub mod simulate;
 mod small;
 

@@ -1,0 +1,19 @@
+//! The vectorized stack engine: closed loops of one [`super::StackScenario`] advanced side by
+//! side, one trajectory per SIMD lane, in fixed-size arrays with no heap allocation per step.
+//!
+//! | file | what |
+//! |---|---|
+//! | `pack` | `Pack<W>`: one value per lane, IEEE operations only |
+//! | `law` | `u = Ĵ⁽⁻¹⁾ ṡ*` in lanes: LU, Householder QR, damped least squares, `cond Ĵ` |
+//!
+//! Bounds: `k ≤ MAX_K` features and `m ≤ MAX_M` inputs; larger stacks run the reference loop.
+
+pub(crate) mod law;
+pub(crate) mod pack;
+
+/// The most features the engine holds: six image points, or any mix of bearings, ranges and
+/// image points up to twelve rows.
+pub(crate) const MAX_K: usize = 12;
+
+/// The most inputs: `dim se(3)`.
+pub(crate) const MAX_M: usize = 6;

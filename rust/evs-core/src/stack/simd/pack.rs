@@ -1,0 +1,201 @@
+//! `Pack<W>`: `W` trajectories' values of one quantity, every operation lane by lane.
+//!
+//! Only correctly rounded IEEE 754 operations are used (+, −, ×, ÷, √, the fused multiply-add
+//! `mul_add`, compare, select), so a lane's bits depend neither on `W` nor on the instruction
+//! set the code is compiled for: inside the kernels' `#[target_feature]` functions LLVM turns
+//! the element loops into AVX2 or AVX-512 instructions (`mul_add` into FMA), the baseline
+//! build calls the C library's `fma` (slower, the same result). `Pack<1>` is the scalar loop
+//! `simulate_stack` runs, with the same arithmetic.
+
+use core::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
+
+/// One value per lane.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Pack<const W: usize>(pub [f64; W]);
+
+/// One flag per lane.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Mask<const W: usize>(pub [bool; W]);
+
+macro_rules! lanewise {
+    ($ty:ident, $($trait:ident $method:ident $op:tt),*) => {$(
+        impl<const W: usize> $trait for $ty<W> {
+            type Output = $ty<W>;
+            #[inline(always)]
+            fn $method(self, o: Self) -> Self {
+                $ty(core::array::from_fn(|i| self.0[i] $op o.0[i]))
+            }
+        }
+    )*};
+}
+lanewise!(Pack, Add add +, Sub sub -, Mul mul *, Div div /);
+lanewise!(Mask, BitAnd bitand &, BitOr bitor |);
+
+impl<const W: usize> Neg for Pack<W> {
+    type Output = Pack<W>;
+    #[inline(always)]
+    fn neg(self) -> Self {
+        Pack(core::array::from_fn(|i| -self.0[i]))
+    }
+}
+
+impl<const W: usize> Not for Mask<W> {
+    type Output = Mask<W>;
+    #[inline(always)]
+    fn not(self) -> Self {
+        Mask(core::array::from_fn(|i| !self.0[i]))
+    }
+}
+
+impl<const W: usize> Mask<W> {
+    #[inline(always)]
+    pub fn splat(b: bool) -> Self {
+        Mask([b; W])
+    }
+
+    /// Whether any lane is set.
+    #[inline(always)]
+    pub fn any(self) -> bool {
+        self.0.iter().fold(false, |a, &b| a | b)
+    }
+
+    /// Whether every lane is set.
+    #[inline(always)]
+    pub fn all(self) -> bool {
+        self.0.iter().fold(true, |a, &b| a & b)
+    }
+}
+
+impl<const W: usize> Pack<W> {
+    #[inline(always)]
+    pub fn splat(v: f64) -> Self {
+        Pack([v; W])
+    }
+
+    #[inline(always)]
+    pub fn zero() -> Self {
+        Pack([0.0; W])
+    }
+
+    #[inline(always)]
+    pub fn sqrt(self) -> Self {
+        Pack(core::array::from_fn(|i| self.0[i].sqrt()))
+    }
+
+    /// `self · a + b` rounded once (IEEE 754 fused multiply-add).
+    #[inline(always)]
+    pub fn mul_add(self, a: Self, b: Self) -> Self {
+        Pack(core::array::from_fn(|i| self.0[i].mul_add(a.0[i], b.0[i])))
+    }
+
+    #[inline(always)]
+    pub fn abs(self) -> Self {
+        Pack(core::array::from_fn(|i| self.0[i].abs()))
+    }
+
+    #[inline(always)]
+    pub fn lt(self, o: Self) -> Mask<W> {
+        Mask(core::array::from_fn(|i| self.0[i] < o.0[i]))
+    }
+
+    #[inline(always)]
+    pub fn le(self, o: Self) -> Mask<W> {
+        Mask(core::array::from_fn(|i| self.0[i] <= o.0[i]))
+    }
+
+    #[inline(always)]
+    pub fn gt(self, o: Self) -> Mask<W> {
+        Mask(core::array::from_fn(|i| self.0[i] > o.0[i]))
+    }
+
+    #[inline(always)]
+    pub fn ge(self, o: Self) -> Mask<W> {
+        Mask(core::array::from_fn(|i| self.0[i] >= o.0[i]))
+    }
+
+    #[inline(always)]
+    pub fn eq(self, o: Self) -> Mask<W> {
+        Mask(core::array::from_fn(|i| self.0[i] == o.0[i]))
+    }
+
+    /// The lanes that are NaN.
+    #[inline(always)]
+    pub fn is_nan(self) -> Mask<W> {
+        Mask(core::array::from_fn(|i| self.0[i].is_nan()))
+    }
+
+    /// The lanes that are finite.
+    #[inline(always)]
+    pub fn is_finite(self) -> Mask<W> {
+        Mask(core::array::from_fn(|i| self.0[i].is_finite()))
+    }
+
+    /// `if m { a } else { b }` lane by lane: a select, never a branch.
+    #[inline(always)]
+    pub fn select(m: Mask<W>, a: Self, b: Self) -> Self {
+        Pack(core::array::from_fn(|i| {
+            core::hint::select_unpredictable(m.0[i], a.0[i], b.0[i])
+        }))
+    }
+
+    /// `max(self, o)` with `f64::max`'s NaN rule (a NaN operand gives the other).
+    #[inline(always)]
+    pub fn max(self, o: Self) -> Self {
+        Pack(core::array::from_fn(|i| self.0[i].max(o.0[i])))
+    }
+
+    /// `min(self, o)` with `f64::min`'s NaN rule.
+    #[inline(always)]
+    pub fn min(self, o: Self) -> Self {
+        Pack(core::array::from_fn(|i| self.0[i].min(o.0[i])))
+    }
+
+    /// A scalar function lane by lane (transcendentals: the same scalar code on every
+    /// instruction set).
+    #[inline(always)]
+    pub fn map(self, f: impl Fn(f64) -> f64) -> Self {
+        Pack(core::array::from_fn(|i| f(self.0[i])))
+    }
+
+    /// A scalar function of two results lane by lane (`sin_cos`).
+    #[inline(always)]
+    pub fn map2(self, f: impl Fn(f64) -> (f64, f64)) -> (Self, Self) {
+        let mut a = [0.0; W];
+        let mut b = [0.0; W];
+        for i in 0..W {
+            (a[i], b[i]) = f(self.0[i]);
+        }
+        (Pack(a), Pack(b))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lanes_compute_what_scalars_compute() {
+        let a = Pack([1.5, -0.0, f64::NAN, 3.0]);
+        let b = Pack([2.0, 0.0, 1.0, f64::INFINITY]);
+        let c = Pack([0.1, 0.2, 0.3, -0.4]);
+        for i in 0..4 {
+            let (x, y, z) = (a.0[i], b.0[i], c.0[i]);
+            let same = |p: f64, q: f64| p.to_bits() == q.to_bits() || (p.is_nan() && q.is_nan());
+            assert!(same((a + b).0[i], x + y));
+            assert!(same((a - b).0[i], x - y));
+            assert!(same((a * b).0[i], x * y));
+            assert!(same((a / b).0[i], x / y));
+            assert!(same(a.mul_add(b, c).0[i], x.mul_add(y, z)));
+            assert!(same(a.max(b).0[i], x.max(y)));
+            assert!(same(a.min(b).0[i], x.min(y)));
+            assert!(same(b.sqrt().0[i], y.sqrt()));
+            assert_eq!(a.lt(b).0[i], x < y);
+            assert_eq!(a.is_nan().0[i], x.is_nan());
+            assert_eq!(
+                Pack::select(a.lt(b), a, c).0[i].to_bits(),
+                if x < y { x } else { z }.to_bits()
+            );
+        }
+        assert!(a.is_nan().any() && !a.is_nan().all() && a.eq(a).0 == [true, true, false, true]);
+    }
+}
