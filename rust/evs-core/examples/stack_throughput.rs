@@ -1,6 +1,6 @@
 //! Throughput of the stack batch on the four-point free flyer (8×6 `J`, proportional law,
-//! current interaction, ideal loop) from low-discrepancy starts: the reference loop and the
-//! fixed-size law, alternately in one run, median of 5 each.
+//! current interaction, ideal loop) from low-discrepancy starts: the SIMD engine, the general
+//! loop and the fixed-size law, alternately in one run, median of 5 each.
 //! `cargo run --release -p evs-core --example stack_throughput -- [N] [threads] [inversion]`
 //! (`inversion`: `auto` or `pinv`).
 
@@ -59,8 +59,18 @@ fn main() {
         threads,
         ..Default::default()
     };
-    let engines = [StackEngine::Reference, StackEngine::FixedSize];
-    let mut times = [Vec::new(), Vec::new()];
+    let all = [
+        StackEngine::Lanes,
+        StackEngine::General,
+        StackEngine::FixedSize,
+    ];
+    // EVS_ENGINES=lanes (or general, fixed) runs one engine alone, for profiling.
+    let only = std::env::var("EVS_ENGINES").unwrap_or_default();
+    let engines: Vec<_> = all
+        .into_iter()
+        .filter(|e| only.is_empty() || format!("{e:?}").to_lowercase().starts_with(&only))
+        .collect();
+    let mut times = vec![Vec::new(); engines.len()];
     for _ in 0..5 {
         for (engine, times) in engines.iter().zip(&mut times) {
             let t = Instant::now();

@@ -653,9 +653,7 @@ fn stack_batch_simulate<'py>(
     let outcomes = py
         .detach(|| match real {
             // The reference loop: `evs.sweep` rows are `evs.simulate` bit for bit.
-            None => {
-                simulate_stack_batch_on(sc, pose_slice, gain_sel, &opts, StackEngine::Reference)
-            }
+            None => simulate_stack_batch_on(sc, pose_slice, gain_sel, &opts, StackEngine::General),
             Some(real) => simulate_stack_real_batch(
                 sc,
                 real,

@@ -38,14 +38,19 @@ pub enum StackGains<'a> {
 /// Which loop a stack batch runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum StackEngine {
-    /// `simulate_stack`'s loop for every row, bit for bit (the default, and `evs.sweep`'s).
+    /// The loop [`simulate_stack`](super::simulate_stack) runs, so that every row equals it
+    /// bit for bit (the default, and `evs.sweep`'s): the SIMD engine (module `simd`: packs of
+    /// trajectories in vector lanes, the instruction set chosen at run time) wherever it holds
+    /// the scenario (at most 12 features and 6 inputs, no barrier), the general loop elsewhere.
     #[default]
-    Reference,
-    /// The fixed-size law (`inversion::fixed`) where the controller fits it, else the
-    /// reference: rows equal `simulate_stack`'s to round-off (statuses exactly), the same bits
-    /// whatever the threads. Opt-in while it is the first step of the vectorized engine: about
-    /// 1.1–1.3× the reference on the four-point free flyer (`examples/stack_throughput.rs`), and
-    /// its QR solve of a square `J` is not LU's for `cond J` beyond about 1e7.
+    Lanes,
+    /// The general loop (heap matrices, one trajectory per task) for every row: the engine
+    /// of stacks beyond the SIMD engine's bounds, for comparison. Its rows equal the SIMD
+    /// engine's to round-off.
+    General,
+    /// The general loop with the law in fixed-size arrays (`inversion::fixed`) where the
+    /// controller fits it: rows equal the general loop's to round-off (statuses exactly). Its
+    /// QR solve of a square `J` is not LU's for `cond J` beyond about 1e7.
     FixedSize,
 }
 
@@ -59,7 +64,7 @@ pub fn simulate_stack_batch(
     gains: StackGains<'_>,
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<StackOutcome>> {
-    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Reference)
+    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Lanes)
 }
 
 /// [`simulate_stack_batch`] on the given engine.
@@ -74,6 +79,12 @@ pub fn simulate_stack_batch_on(
     let n = validate_rows(poses, sc.stack.space())?;
     let controllers = row_controllers(&sc.controller, gains, n)?;
     let controller = |i: usize| controllers.as_ref().map_or(&sc.controller, |c| &c[i]);
+    if engine == StackEngine::Lanes
+        && let Some(plan) = super::simd::field::Plan::new(sc)
+    {
+        let isa = crate::batch::select_isa().0;
+        return super::simd::kernel::batch(isa, &plan, sc, poses, &controller, opts);
+    }
     let work = || {
         (0..n)
             .into_par_iter()

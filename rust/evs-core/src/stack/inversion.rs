@@ -334,6 +334,11 @@ impl StackController {
     pub fn desired(&self) -> &DVector<f64> {
         &self.desired
     }
+    /// Whether `K` is diagonal (the law multiplies by its diagonal alone).
+    pub(crate) fn has_diagonal_gain(&self) -> bool {
+        self.diagonal_gain
+    }
+
     pub fn inversion(&self) -> Inversion {
         self.inversion
     }

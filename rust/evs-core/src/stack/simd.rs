@@ -8,6 +8,8 @@
 //!
 //! Bounds: `k ≤ MAX_K` features and `m ≤ MAX_M` inputs; larger stacks run the reference loop.
 
+pub(crate) mod field;
+pub(crate) mod kernel;
 pub(crate) mod law;
 pub(crate) mod pack;
 
@@ -17,3 +19,5 @@ pub(crate) const MAX_K: usize = 12;
 
 /// The most inputs: `dim se(3)`.
 pub(crate) const MAX_M: usize = 6;
+#[cfg(test)]
+mod tests;

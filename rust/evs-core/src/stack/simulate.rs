@@ -320,7 +320,30 @@ fn stack_run(
     let consistent = check_pose("initial_pose", sc.stack.space(), &sc.initial_pose).is_ok()
         && (sc.controller.features(), sc.controller.inputs())
             == (sc.stack.features(), sc.stack.inputs());
-    let outcome = if consistent {
+    let plan = if consistent {
+        super::simd::field::Plan::new(sc)
+    } else {
+        None
+    };
+    let outcome = if let Some(plan) = plan {
+        // The engine's arithmetic on one lane: the rows of a batch, bit for bit.
+        let isa = crate::batch::select_isa().0;
+        let mut pose = vec![0.0; sc.stack.pose_dim()];
+        let mut on_sample = |x: &super::simd::kernel::Sample| {
+            plan.world_pose(x.state, &mut pose);
+            rec.sample_values(x.k, x.t, &pose, x.s, x.u, x.condition);
+        };
+        let out = super::simd::kernel::simulate_one(
+            isa,
+            &plan,
+            sc,
+            &sc.initial_pose,
+            &mut on_sample,
+            cancel,
+        )?;
+        rec.flush();
+        out
+    } else if consistent {
         sc.closed_loop(&sc.controller)
             .run(&sc.initial_pose, Some(&mut rec), cancel)?
     } else {
@@ -749,17 +772,29 @@ impl Recorder {
     }
 
     fn sample(&mut self, k: usize, t: f64, pose: &[f64], e: &Eval) {
+        self.sample_values(k, t, pose, e.s.as_slice(), e.u.as_slice(), e.condition);
+    }
+
+    pub(super) fn sample_values(
+        &mut self,
+        k: usize,
+        t: f64,
+        pose: &[f64],
+        s: &[f64],
+        u: &[f64],
+        condition: f64,
+    ) {
         if k.is_multiple_of(self.every) {
             self.pending = false;
-            self.push(t, pose, e.s.as_slice(), e.u.as_slice(), e.condition);
+            self.push(t, pose, s, u, condition);
         } else {
             self.pending = true;
             let last = &mut self.last;
             last.0 = t;
             last.1.copy_from_slice(pose);
-            last.2.copy_from_slice(e.s.as_slice());
-            last.3.copy_from_slice(e.u.as_slice());
-            last.4 = e.condition;
+            last.2.copy_from_slice(s);
+            last.3.copy_from_slice(u);
+            last.4 = condition;
         }
     }
 
@@ -771,7 +806,7 @@ impl Recorder {
         self.condition.push(c);
     }
 
-    fn flush(&mut self) {
+    pub(super) fn flush(&mut self) {
         if std::mem::take(&mut self.pending) {
             let (t, pose, s, u, c) = std::mem::take(&mut self.last);
             self.push(t, &pose, &s, &u, c);

@@ -7,14 +7,14 @@ use nalgebra::DVector;
 use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 /// A unicycle on two landmarks with bearing + range each (4 × 2, pseudo-inverse / DLS).
-/// The reference engine: `simulate_stack`'s loop for every row, bit for bit.
+/// The default engine: `simulate_stack`'s loop for every row, bit for bit.
 fn reference_batch(
     sc: &StackScenario,
     poses: &[f64],
     gains: StackGains<'_>,
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<StackOutcome>> {
-    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Reference)
+    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Lanes)
 }
 
 /// The fixed-size engine (opt-in).
