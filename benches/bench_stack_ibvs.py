@@ -76,6 +76,7 @@ CD_T_O = np.array([0.0, 0.0, 0.75])
 CHECK_STEPS = 5  # velocities compared
 #: Perturbations of the start (evs's body frame): a 10 cm cube, rotations up to 5°.
 BOX, SPREAD = 0.05, math.radians(5.0)
+PAPER_N = 20_000  # starts of the paper's 2×2 rows (annulus 3-8 m, target within ±30°)
 
 
 def se3_study() -> ModuleType:
@@ -445,9 +446,45 @@ def main(argv: list[str] | None = None) -> int:
     def sweep(s: evs.StackScenario, workers: int | None) -> Callable[[], evs.SweepResult]:
         return lambda: evs.sweep(s, poses, workers=workers, progress=False)
 
+    def general(s: evs.StackScenario, workers: int | None) -> Callable[[], evs.SweepResult]:
+        # The general loop (heap matrices, one trajectory per task) in the same process.
+        def run() -> evs.SweepResult:
+            os.environ["EVS_STACK_ENGINE"] = "general"
+            try:
+                return evs.sweep(s, poses[:n_general], workers=workers, progress=False)
+            finally:
+                del os.environ["EVS_STACK_ENGINE"]
+
+        return run
+
+    # The paper's 2×2 case through the stack engine and through its dedicated kernel.
+    paper_starts = evs.samplers.Annulus(radius=(3.0, 8.0), heading_spread=math.radians(30.0))
+    paper_steps = evs.Scenario.paper().steps
+
+    def paper(s: Any) -> Callable[[], evs.SweepResult]:
+        return lambda: evs.sweep(
+            s, paper_starts, n=PAPER_N, seed=0, workers=1, progress=False
+        )
+
+    n_general = max(n // 10, 8)  # about 15 times slower: fewer starts, the same cost per step
     rows: list[tuple[str, str, str, int, Callable[[], Any]]] = [
         ("evs.sweep, RK4", "trajectory-step", "1", n * steps, sweep(sc, 1)),
         ("evs.sweep, RK4", "trajectory-step", str(ncpu), n * steps, sweep(sc, None)),
+        ("evs.sweep, RK4, general loop", "trajectory-step", "1", n_general * steps, general(sc, 1)),
+        (
+            "paper 2×2, evs.StackScenario.paper()",
+            "trajectory-step",
+            "1",
+            PAPER_N * paper_steps,
+            paper(evs.StackScenario.paper()),
+        ),
+        (
+            "paper 2×2, evs.Scenario.paper() (2×2 kernel)",
+            "trajectory-step",
+            "1",
+            PAPER_N * paper_steps,
+            paper(evs.Scenario.paper()),
+        ),
         (
             "numpy (vectorized over starts)",
             "trajectory-step",
@@ -546,6 +583,7 @@ def main(argv: list[str] | None = None) -> int:
         + (f" {shlex.join(argv)}" if argv else ""),
         f"- load average (1 min) at the start and the end: {load_start:.1f}, "
         f"{os.getloadavg()[0]:.1f}",
+        f"- instruction set dispatched: {evs._core.simd_target()}",
         f"- machine: {machine()}; {datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
         "",
     ]

@@ -1,6 +1,6 @@
 //! Throughput of the stack batch on the four-point free flyer (8×6 `J`, proportional law,
-//! current interaction, ideal loop) from low-discrepancy starts: the SIMD engine, the general
-//! loop and the fixed-size law, alternately in one run, median of 5 each.
+//! current interaction, ideal loop) from low-discrepancy starts: the SIMD engine and the general
+//! loop, alternately in one run, median of 5 each.
 //! `cargo run --release -p evs-core --example stack_throughput -- [N] [threads] [inversion]`
 //! (`inversion`: `auto` or `pinv`).
 
@@ -59,12 +59,8 @@ fn main() {
         threads,
         ..Default::default()
     };
-    let all = [
-        StackEngine::Lanes,
-        StackEngine::General,
-        StackEngine::FixedSize,
-    ];
-    // EVS_ENGINES=lanes (or general, fixed) runs one engine alone, for profiling.
+    let all = [StackEngine::Lanes, StackEngine::General];
+    // EVS_ENGINES=lanes (or general) runs one engine alone, for profiling.
     let only = std::env::var("EVS_ENGINES").unwrap_or_default();
     let engines: Vec<_> = all
         .into_iter()

@@ -652,8 +652,8 @@ fn stack_batch_simulate<'py>(
     let real = realism.map(|r| r.get().for_dt(sc.dt)).transpose()?;
     let outcomes = py
         .detach(|| match real {
-            // The reference loop: `evs.sweep` rows are `evs.simulate` bit for bit.
-            None => simulate_stack_batch_on(sc, pose_slice, gain_sel, &opts, StackEngine::General),
+            // `simulate_stack`'s engine: `evs.sweep` rows are `evs.simulate` bit for bit.
+            None => simulate_stack_batch_on(sc, pose_slice, gain_sel, &opts, StackEngine::Lanes),
             Some(real) => simulate_stack_real_batch(
                 sc,
                 real,

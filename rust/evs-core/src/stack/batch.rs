@@ -3,18 +3,16 @@
 //! runs (same code, same arithmetic), so row `i` equals `simulate_stack` of the scenario with
 //! pose `i` and gain `i` bit for bit, whatever the thread count (proven in the tests).
 //!
-//! [`StackEngine::FixedSize`] (opt-in, [`simulate_stack_batch_on`]): where the law fits it (a
-//! constant-gain proportional law on the current `J` of `m ≤ k ≤ 12` features and `m ≤ 6`
-//! inputs, no barrier, no damped least squares: `inversion::fixed`), each row
-//! evaluates the law in fixed-size arrays instead; its rows equal `simulate_stack`'s to
-//! round-off (statuses exactly), and are the same bits whatever the thread count.
+//! That loop is the SIMD engine (module `simd`: packs of trajectories in vector lanes) wherever
+//! it holds the scenario, the general loop elsewhere ([`StackEngine`]); the general loop for
+//! every row is [`StackEngine::General`] of [`simulate_stack_batch_on`].
 //!
 //! Malformed input is refused up front, naming the row; a start outside the sensors' domain
 //! is not an error (as [`crate::batch::simulate_batch`]): that row gets its status with
 //! `samples = 0` and NaN features. A row that fails mid-run just gets its status.
 
-use super::inversion::{StackController, check_gain, fixed};
-use super::simulate::{ClosedLoop, StackOutcome, StackScenario};
+use super::inversion::{StackController, check_gain};
+use super::simulate::{StackOutcome, StackScenario};
 use super::{Frame, Space};
 use crate::batch::BatchOptions;
 use crate::error::{EvsError, Result};
@@ -48,10 +46,6 @@ pub enum StackEngine {
     /// of stacks beyond the SIMD engine's bounds, for comparison. Its rows equal the SIMD
     /// engine's to round-off.
     General,
-    /// The general loop with the law in fixed-size arrays (`inversion::fixed`) where the
-    /// controller fits it: rows equal the general loop's to round-off (statuses exactly). Its
-    /// QR solve of a square `J` is not LU's for `cond J` beyond about 1e7.
-    FixedSize,
 }
 
 /// Simulates `poses.len() / pose_dim` closed loops (rows of pose vectors) and returns one
@@ -80,6 +74,7 @@ pub fn simulate_stack_batch_on(
     let controllers = row_controllers(&sc.controller, gains, n)?;
     let controller = |i: usize| controllers.as_ref().map_or(&sc.controller, |c| &c[i]);
     if engine == StackEngine::Lanes
+        && super::simd::enabled()
         && let Some(plan) = super::simd::field::Plan::new(sc)
     {
         let isa = crate::batch::select_isa().0;
@@ -93,10 +88,7 @@ pub fn simulate_stack_batch_on(
                     return Err(EvsError::Cancelled);
                 }
                 let c = controller(i);
-                let lp = ClosedLoop {
-                    fixed: engine == StackEngine::FixedSize && fixed::fits(c),
-                    ..sc.closed_loop(c)
-                };
+                let lp = sc.closed_loop(c);
                 let out = lp.run(&poses[d * i..d * (i + 1)], None, opts.cancel)?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(1, Ordering::Relaxed);

@@ -752,9 +752,6 @@ pub(crate) struct LawScratch {
     pub(crate) barrier: BarrierScratch,
     /// `ψ(s̄) − ψ(s*)` of the barrier's map law.
     mapped: Vec<f64>,
-    /// The right singular vectors of the last `R` of the fixed-size law (module `fixed`), its
-    /// warm start; `None` before the first.
-    singular_basis: Option<[[f64; MAX_INPUTS]; MAX_INPUTS]>,
 }
 
 impl LawScratch {
@@ -768,7 +765,6 @@ impl LawScratch {
             law_j: DMatrix::zeros(k, m),
             barrier: BarrierScratch::default(),
             mapped: vec![0.0; k],
-            singular_basis: None,
         }
     }
 
@@ -939,8 +935,6 @@ pub(crate) fn check_gain(k: &DMatrix<f64>, n: usize, row: Option<usize>) -> Resu
     }
     Ok(())
 }
-
-pub(crate) mod fixed;
 
 #[cfg(test)]
 mod tests;

@@ -17,7 +17,7 @@
 //! | [`real`] | the digital closed loop under real sensors, latency and limits | §2, §5 |
 //! | [`batch`] | many closed loops of one scenario in parallel | |
 //! | `small` | allocation-free LU, QR and SVD at the law's sizes (`m ≤ 6`) | |
-//! | `inversion::fixed` | the law in fixed-size arrays for the batch (`m ≤ k ≤ 12`) | eqs. 13, 15 |
+//! | `simd` | the SIMD engine: packs of trajectories in vector lanes (`k ≤ 12`, `m ≤ 6`) | §5 |
 //!
 //! Conventions (the contract `docs/dev/stack-api.md`): body twists `ξ = (ω, v)`, ω first
 //! (eq. 8); pose vectors `[x, y, θ]` (planar) and `[x, y, z, rx, ry, rz]` (spatial, rotation

@@ -13,6 +13,13 @@ pub(crate) mod kernel;
 pub(crate) mod law;
 pub(crate) mod pack;
 
+/// Whether `simulate_stack` and the default batch run this engine where it holds the scenario:
+/// yes unless the environment has `EVS_STACK_ENGINE=general` (read at every call), which runs
+/// the general loop instead, for benchmarks against it in one process.
+pub(crate) fn enabled() -> bool {
+    std::env::var_os("EVS_STACK_ENGINE").is_none_or(|v| v != "general")
+}
+
 /// The most features the engine holds: six image points, or any mix of bearings, ranges and
 /// image points up to twelve rows.
 pub(crate) const MAX_K: usize = 12;

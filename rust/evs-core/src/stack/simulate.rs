@@ -28,7 +28,7 @@
 //! the run as [`Status::NumericalFailure`].
 
 use super::composition::{JacobianScratch, Stack, pose_at};
-use super::inversion::{LawScratch, StackController, fixed};
+use super::inversion::{LawScratch, StackController};
 use super::{Frame, Space, check_pose, checked_frame, planar_rotation, write_spatial_pose};
 use crate::error::{EvsError, Result};
 use crate::simulation::{
@@ -278,7 +278,6 @@ impl StackScenario {
             steps: self.steps,
             tolerance: self.tolerance,
             floor: self.range_floor(),
-            fixed: false,
         }
     }
 }
@@ -320,7 +319,7 @@ fn stack_run(
     let consistent = check_pose("initial_pose", sc.stack.space(), &sc.initial_pose).is_ok()
         && (sc.controller.features(), sc.controller.inputs())
             == (sc.stack.features(), sc.stack.inputs());
-    let plan = if consistent {
+    let plan = if consistent && super::simd::enabled() {
         super::simd::field::Plan::new(sc)
     } else {
         None
@@ -564,9 +563,6 @@ pub(crate) struct ClosedLoop<'a> {
     pub steps: usize,
     pub tolerance: f64,
     pub floor: f64,
-    /// Whether the law runs in fixed-size arrays ([`super::inversion::fixed`]); only where
-    /// the controller fits it.
-    pub fixed: bool,
 }
 
 impl ClosedLoop<'_> {
@@ -586,19 +582,9 @@ impl ClosedLoop<'_> {
             .map_err(|v| v.status())?;
         stack.evaluate_into(&e.points, &mut e.s, Some((&mut e.j, &mut e.jacobian)));
         // A non-finite s or J (an overflow) gives NaN inputs: NumericalFailure either way.
-        e.condition = if self.fixed {
-            fixed::control_into(
-                self.controller,
-                &e.j,
-                &e.s,
-                want_condition,
-                &mut e.law,
-                &mut e.u,
-            )
-        } else {
+        e.condition =
             self.controller
-                .control_into(&e.j, &e.s, want_condition, &mut e.law, &mut e.u)
-        };
+                .control_into(&e.j, &e.s, want_condition, &mut e.law, &mut e.u);
         if let Some(b) = self.controller.barrier()
             && !b.filter(&e.points, &e.s, &e.j, &mut e.u, &mut e.law.barrier)
         {

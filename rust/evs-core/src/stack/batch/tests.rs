@@ -2,6 +2,7 @@ use super::*;
 use crate::simulation::{MAX_CONTROL, Status};
 use crate::stack::StackBarrier;
 use crate::stack::fixtures::*;
+use crate::stack::simd::field::Plan;
 use crate::stack::{Inversion, Robot, Sensor, SensorModel, Stack, simulate_stack};
 use nalgebra::DVector;
 use std::sync::atomic::{AtomicBool, AtomicUsize};
@@ -17,14 +18,14 @@ fn reference_batch(
     simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::Lanes)
 }
 
-/// The fixed-size engine (opt-in).
-fn fixed_batch(
+/// The general loop for every row.
+fn general_batch(
     sc: &StackScenario,
     poses: &[f64],
     gains: StackGains<'_>,
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<StackOutcome>> {
-    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::FixedSize)
+    simulate_stack_batch_on(sc, poses, gains, opts, StackEngine::General)
 }
 
 fn scenario(duration: f64) -> StackScenario {
@@ -466,17 +467,17 @@ fn close(a: f64, b: f64) -> bool {
     (a.is_nan() && b.is_nan()) || a == b || (a - b).abs() <= 1e-9 * b.abs().max(1.0)
 }
 
-/// Runs `poses` on the fixed-size engine and compares every row with the reference's (which is
+/// Runs `poses` on the general loop and compares every row with the default engine's (which is
 /// `simulate_stack`'s, bit for bit): statuses and sample counts exactly, numbers to round-off.
 /// Returns the statuses seen.
-fn check_fixed_rows(
+fn check_general_rows(
     sc: &StackScenario,
     poses: &[f64],
     gains: StackGains<'_>,
 ) -> std::collections::HashSet<Status> {
     let opts = BatchOptions::default();
-    let fast = fixed_batch(sc, poses, gains, &opts).unwrap();
-    let slow = reference_batch(sc, poses, gains, &opts).unwrap();
+    let fast = reference_batch(sc, poses, gains, &opts).unwrap();
+    let slow = general_batch(sc, poses, gains, &opts).unwrap();
     let mut seen = std::collections::HashSet::new();
     for (i, (f, r)) in fast.iter().zip(&slow).enumerate() {
         seen.insert(f.status);
@@ -546,21 +547,21 @@ fn four_point_flyer(inversion: Inversion, duration: f64) -> StackScenario {
 }
 
 #[test]
-fn fixed_rows_equal_simulate_stack_on_the_four_point_flyer() {
+fn simd_rows_equal_the_general_loop_on_the_four_point_flyer() {
     for inversion in [Inversion::Auto, Inversion::PseudoInverse] {
         let sc = four_point_flyer(inversion, 3.0);
-        assert!(fixed::fits(&sc.controller));
+        assert!(Plan::new(&sc).is_some());
         // Some starts turn a landmark out of view (a large rotation): TargetLost.
         let poses = around(&[0.0; 6], &[2.0, 1.2, 1.2, 0.4, 0.4, 1.6], 24, 5);
         let scalars: Vec<f64> = (0..24).map(|i| 0.3 + 0.2 * i as f64).collect();
-        let seen = check_fixed_rows(&sc, &poses, StackGains::Scalar(&scalars));
+        let seen = check_general_rows(&sc, &poses, StackGains::Scalar(&scalars));
         assert!(seen.contains(&Status::Converged), "{seen:?}");
         // Directly against simulate_stack, too.
         let one = StackScenario {
             initial_pose: poses[..6].to_vec(),
             ..sc.clone()
         };
-        let row = &fixed_batch(
+        let row = &reference_batch(
             &sc,
             &poses[..6],
             StackGains::Scenario,
@@ -568,13 +569,12 @@ fn fixed_rows_equal_simulate_stack_on_the_four_point_flyer() {
         )
         .unwrap()[0];
         let r = simulate_stack(&one, usize::MAX).outcome;
-        assert_eq!((row.status, row.samples), (r.status, r.samples));
-        assert!(close(row.max_condition, r.max_condition));
+        assert_eq!(format!("{row:?}"), format!("{r:?}"));
     }
 }
 
 #[test]
-fn fixed_rows_equal_simulate_stack_on_the_paper_unicycle() {
+fn simd_rows_equal_the_general_loop_on_the_paper_unicycle() {
     let sc = StackScenario {
         dt: 0.05,
         steps: 160,
@@ -582,14 +582,14 @@ fn fixed_rows_equal_simulate_stack_on_the_paper_unicycle() {
         min_range: 0.3,
         ..paper_scenario(DMatrix::identity(2, 2), 1.0)
     };
-    assert!(fixed::fits(&sc.controller));
+    assert!(Plan::new(&sc).is_some());
     let (poses, scalars) = inputs(40);
-    let seen = check_fixed_rows(&sc, &poses, StackGains::Scalar(&scalars));
+    let seen = check_general_rows(&sc, &poses, StackGains::Scalar(&scalars));
     assert!(seen.len() >= 3, "want several statuses, saw {seen:?}");
 }
 
 #[test]
-fn fixed_rows_equal_simulate_stack_on_omnidirectional_and_mixed_stacks() {
+fn simd_rows_equal_the_general_loop_on_omnidirectional_and_mixed_stacks() {
     // Planar: two bearings and two ranges on an omnidirectional robot (4 × 3).
     let planar = planar_stack(Robot::omnidirectional());
     // Spatial: two image points and two ranges, on a free flyer (6 × 6) and on a 4-input
@@ -615,9 +615,9 @@ fn fixed_rows_equal_simulate_stack_on_omnidirectional_and_mixed_stacks() {
         )
         .unwrap();
         let sc = StackScenario::new(stack, c, &goal, 0.02, 5.0, 1e-3, 0.2).unwrap();
-        assert!(fixed::fits(&sc.controller), "{k} × {m}");
+        assert!(Plan::new(&sc).is_some(), "{k} × {m}");
         let poses = around(&centre, &spread, 16, 11 + n as u64);
-        let seen = check_fixed_rows(&sc, &poses, StackGains::Scenario);
+        let seen = check_general_rows(&sc, &poses, StackGains::Scenario);
         // The tall planar stack servos slowly from far starts: it need not converge in 5 s.
         assert!(
             seen.contains(&Status::Converged) || (k > m && seen.contains(&Status::NotConverged)),
@@ -627,7 +627,7 @@ fn fixed_rows_equal_simulate_stack_on_omnidirectional_and_mixed_stacks() {
 }
 
 #[test]
-fn fixed_rows_are_the_same_bits_whatever_threads_and_chunking() {
+fn simd_rows_are_the_same_bits_whatever_threads_and_chunking() {
     let sc = four_point_flyer(Inversion::Auto, 1.0);
     let poses = around(&[0.0; 6], &[1.0, 0.6, 0.6, 0.2, 0.2, 0.3], 9, 7);
     let run = |p: &[f64], threads| {
@@ -637,84 +637,53 @@ fn fixed_rows_are_the_same_bits_whatever_threads_and_chunking() {
         };
         format!(
             "{:?}",
-            fixed_batch(&sc, p, StackGains::Scenario, &opts).unwrap()
+            reference_batch(&sc, p, StackGains::Scenario, &opts).unwrap()
         )
     };
     let one = run(&poses, Some(1));
     assert_eq!(one, run(&poses, Some(2)));
-    let all = fixed_batch(&sc, &poses, StackGains::Scenario, &BatchOptions::default()).unwrap();
+    let all = reference_batch(&sc, &poses, StackGains::Scenario, &BatchOptions::default()).unwrap();
     let tail = run(&poses[18..], Some(2));
     assert_eq!(format!("{:?}", &all[3..]), tail);
 }
 
 #[test]
-fn laws_beyond_the_fixed_path_run_the_reference() {
+fn laws_beyond_the_simd_engine_run_the_general_loop() {
     let base = four_point_flyer(Inversion::Auto, 1.0);
     let stack = base.stack.clone();
     let goal = [0.5, 0.2, 0.1, 0.05, -0.05, 0.1];
     let c = &base.controller;
-    let with = |inversion| {
-        StackController::new(
-            &stack,
-            c.gain().clone(),
-            c.desired().clone(),
-            inversion,
-            1e6,
-            1e-3,
-        )
-        .unwrap()
-    };
-    let barrier = StackBarrier::new(&stack, Some(1.2), 0.3, 1.0).unwrap();
-    let controllers = [
-        with(Inversion::DampedLeastSquares),
+    let held = [
         c.clone()
             .with_adaptive_gain(crate::stack::AdaptiveGain::new(4.0, 1.0, 10.0).unwrap()),
         c.clone()
-            .with_interaction(&stack, crate::stack::Interaction::Desired, Some(&goal))
-            .unwrap(),
-        c.clone()
             .with_interaction(&stack, crate::stack::Interaction::Mean, Some(&goal))
             .unwrap(),
-        c.clone().with_barrier(&stack, barrier).unwrap(),
     ];
-    let poses = around(&[0.0; 6], &[0.6, 0.4, 0.4, 0.1, 0.1, 0.2], 4, 13);
-    for (i, controller) in controllers.into_iter().enumerate() {
-        assert!(!fixed::fits(&controller), "law {i}");
+    for (i, controller) in held.into_iter().enumerate() {
         let sc = StackScenario {
             controller,
             ..base.clone()
         };
-        let opts = BatchOptions::default();
-        assert_eq!(
-            format!(
-                "{:?}",
-                fixed_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
-            ),
-            format!(
-                "{:?}",
-                reference_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
-            ),
-            "law {i}"
-        );
+        assert!(Plan::new(&sc).is_some(), "law {i}");
     }
-    // A wide J (one image point on a free flyer: 2 × 6) is beyond the path too.
-    let wide = Stack::new(
-        Robot::free_flyer(),
-        vec![[5.0, 0.0, 0.0]],
-        vec![Sensor::new(
-            SensorModel::ImagePoint { focal_length: 1.0 },
-            0,
-        )],
-    )
-    .unwrap();
-    let c = StackController::new(
-        &wide,
-        DMatrix::identity(2, 2),
-        DVector::from_vec(vec![0.1, 0.0]),
-        Inversion::Auto,
-        1e6,
-        1e-3,
-    )
-    .unwrap();
-    assert!(!fixed::fits(&c));
+    // A barrier is beyond the engine: the default batch is the general loop, bit for bit.
+    let barrier = StackBarrier::new(&stack, Some(1.2), 0.3, 1.0).unwrap();
+    let sc = StackScenario {
+        controller: c.clone().with_barrier(&stack, barrier).unwrap(),
+        ..base.clone()
+    };
+    assert!(Plan::new(&sc).is_none());
+    let poses = around(&[0.0; 6], &[0.6, 0.4, 0.4, 0.1, 0.1, 0.2], 4, 13);
+    let opts = BatchOptions::default();
+    assert_eq!(
+        format!(
+            "{:?}",
+            reference_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
+        ),
+        format!(
+            "{:?}",
+            general_batch(&sc, &poses, StackGains::Scenario, &opts).unwrap()
+        ),
+    );
 }

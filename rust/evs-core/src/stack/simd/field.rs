@@ -271,14 +271,18 @@ impl Plan {
                 camera_domain(sp, &sensor_points[i], fail);
             }
         }
-        let floor = Pack::splat(self.floor);
-        let mut nearest = Pack::splat(f64::INFINITY);
+        // √ is monotone and correctly rounded: √(min ‖p‖²) = min √‖p‖², so one root gives the
+        // nearest range and every landmark's collision test.
+        let mut nearest2 = Pack::splat(f64::INFINITY);
         for p in &e.points[..nl] {
-            let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-            mark(fail, range.le(floor), Status::Collision);
-            nearest = nearest.min(range);
+            nearest2 = nearest2.min(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
         }
-        e.nearest = nearest;
+        e.nearest = nearest2.sqrt();
+        mark(
+            fail,
+            e.nearest.le(Pack::splat(self.floor)),
+            Status::Collision,
+        );
         for (i, sp) in self.sensors.iter().enumerate() {
             if !sp.model.is_camera() {
                 let p = &sensor_points[i];
@@ -521,13 +525,15 @@ fn camera_domain<const W: usize>(
 ) {
     let nan = p[0].is_nan() | p[1].is_nan() | p[2].is_nan();
     mark(fail, nan, Status::NumericalFailure);
-    let z = Pack::zero();
-    let (depth, off) = match sp.model {
-        SensorModel::Bearing { .. } => (p[0], (p[1] / p[0]).abs()),
-        _ => (p[2], (p[0] / p[2]).abs().max((p[1] / p[2]).abs())),
-    };
-    let mut lost = depth.le(z);
+    let bearing = matches!(sp.model, SensorModel::Bearing { .. });
+    let depth = if bearing { p[0] } else { p[2] };
+    let mut lost = depth.le(Pack::zero());
     if let Some(t) = sp.tan_half_fov {
+        let off = if bearing {
+            (p[1] / p[0]).abs()
+        } else {
+            (p[0] / p[2]).abs().max((p[1] / p[2]).abs())
+        };
         lost = lost | off.gt(Pack::splat(t));
     }
     mark(fail, lost, Status::TargetLost);
@@ -547,22 +553,24 @@ fn values_and_body_jacobian<const W: usize>(
             let l = Pack::splat(focal_length);
             let inv_x = Pack::splat(1.0) / p[0];
             (
-                [l * p[1] / p[0], z],
+                [l * p[1] * inv_x, z],
                 [[-l * p[1] * inv_x * inv_x, l * inv_x, z], [z; 3]],
             )
         }
         SensorModel::Range => {
             let d = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-            ([d, z], [[p[0] / d, p[1] / d, p[2] / d], [z; 3]])
+            let inv = Pack::splat(1.0) / d;
+            ([d, z], [[p[0] * inv, p[1] * inv, p[2] * inv], [z; 3]])
         }
         SensorModel::ImagePoint { focal_length } => {
             let l = Pack::splat(focal_length);
             let inv_z = Pack::splat(1.0) / p[2];
+            let (x, y) = (p[0] * inv_z, p[1] * inv_z);
             (
-                [l * p[0] / p[2], l * p[1] / p[2]],
+                [l * x, l * y],
                 [
-                    [l * inv_z, z, -l * p[0] * inv_z * inv_z],
-                    [z, l * inv_z, -l * p[1] * inv_z * inv_z],
+                    [l * inv_z, z, -l * x * inv_z],
+                    [z, l * inv_z, -l * y * inv_z],
                 ],
             )
         }
