@@ -658,47 +658,88 @@ impl StackController {
         rate: &DVector<f64>,
         want_condition: bool,
     ) -> (DVector<f64>, f64) {
-        let m = self.inputs;
-        let bad = || (DVector::from_element(m, f64::NAN), f64::NAN);
-        let (policy, mut cond) = match self.inversion {
-            Inversion::Auto => {
-                let cond = condition_number(j);
-                if cond.is_nan() {
-                    return bad();
-                }
-                let policy = match (cond <= self.max_condition, j.is_square()) {
-                    (true, true) => Inversion::Exact,
-                    (true, false) => Inversion::PseudoInverse,
-                    (false, _) => Inversion::DampedLeastSquares,
-                };
-                (policy, cond)
-            }
-            Inversion::Exact if want_condition => match condition_number(j) {
-                c if c.is_nan() => return bad(),
-                c => (Inversion::Exact, c),
-            },
-            other => (other, f64::NAN),
-        };
-        let u = match policy {
-            Inversion::Exact => solve_exact(j, rate),
-            _ => {
-                let Some(svd) =
-                    SVD::try_new(j.clone(), true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
-                else {
-                    return bad();
-                };
-                if cond.is_nan() {
-                    cond = condition_from(svd.singular_values.as_slice());
-                }
-                if policy == Inversion::PseudoInverse {
-                    regularised(j, &svd, rate, 0.0, PINV_RCOND * svd.singular_values.max())
-                } else {
-                    regularised(j, &svd, rate, self.damping, 0.0)
-                }
-            }
-        };
+        svd_law(
+            self.inversion,
+            self.max_condition,
+            self.damping,
+            j,
+            rate,
+            want_condition,
+        )
+    }
+
+    /// `(u, cond Ĵ)` for a given `ṡ*` = `rate`: what [`StackController::control_into`] does
+    /// once it has the rate (the fast path, else the SVD). NaN for bad shapes or values.
+    #[cfg(test)]
+    pub(crate) fn control_rate(
+        &self,
+        j: &DMatrix<f64>,
+        rate: &DVector<f64>,
+        want_condition: bool,
+    ) -> (DVector<f64>, f64) {
+        let mut u = DVector::zeros(self.inputs);
+        if !self.law_inputs_fit(j, rate, &u) {
+            u.fill(f64::NAN);
+            return (u, f64::NAN);
+        }
+        let mut ws = LawScratch::new(self.features(), self.inputs);
+        ws.rate.copy_from(rate);
+        let cond = self.solve(j, want_condition, &mut ws, &mut u);
         (u, cond)
     }
+}
+
+/// [`StackController`]'s SVD law (its `control_svd`) for `inversion`, `max_condition` and
+/// `damping`: `cond J` ([`condition_number`]) to decide, then LU, or the pseudo-inverse or
+/// DLS from the SVD with its singular vectors. `j` is `k × m` and finite, `rate` has `k`
+/// finite entries.
+pub(crate) fn svd_law(
+    inversion: Inversion,
+    max_condition: f64,
+    damping: f64,
+    j: &DMatrix<f64>,
+    rate: &DVector<f64>,
+    want_condition: bool,
+) -> (DVector<f64>, f64) {
+    let m = j.ncols();
+    let bad = || (DVector::from_element(m, f64::NAN), f64::NAN);
+    let (policy, mut cond) = match inversion {
+        Inversion::Auto => {
+            let cond = condition_number(j);
+            if cond.is_nan() {
+                return bad();
+            }
+            let policy = match (cond <= max_condition, j.is_square()) {
+                (true, true) => Inversion::Exact,
+                (true, false) => Inversion::PseudoInverse,
+                (false, _) => Inversion::DampedLeastSquares,
+            };
+            (policy, cond)
+        }
+        Inversion::Exact if want_condition => match condition_number(j) {
+            c if c.is_nan() => return bad(),
+            c => (Inversion::Exact, c),
+        },
+        other => (other, f64::NAN),
+    };
+    let u = match policy {
+        Inversion::Exact => solve_exact(j, rate),
+        _ => {
+            let Some(svd) = SVD::try_new(j.clone(), true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
+            else {
+                return bad();
+            };
+            if cond.is_nan() {
+                cond = condition_from(svd.singular_values.as_slice());
+            }
+            if policy == Inversion::PseudoInverse {
+                regularised(j, &svd, rate, 0.0, PINV_RCOND * svd.singular_values.max())
+            } else {
+                regularised(j, &svd, rate, damping, 0.0)
+            }
+        }
+    };
+    (u, cond)
 }
 
 /// `rate = K diff` for a column-major `K`, column by column in the order of nalgebra's `gemv`
@@ -724,12 +765,12 @@ fn is_diagonal(k: &DMatrix<f64>) -> bool {
 
 /// Above this `cond J` the pseudo-inverse is left to the SVD (which drops singular values
 /// below `PINV_RCOND σ_max`); below it none is dropped and QR gives the same `J⁺ ṡ*`.
-const FAST_PINV_LIMIT: f64 = 1e10;
+pub(crate) const FAST_PINV_LIMIT: f64 = 1e10;
 
 /// Whether a computed upper bound of `cond J` proves `cond J ≤ limit`: the bound carries the
 /// inverse's rounding (`~ n ε cond`), hence the margin, and is trusted only up to
 /// [`FAST_PINV_LIMIT`].
-fn certified(bound: f64, limit: f64) -> bool {
+pub(crate) fn certified(bound: f64, limit: f64) -> bool {
     bound <= FAST_PINV_LIMIT && bound * (1.0 + 1e-4) <= limit
 }
 
