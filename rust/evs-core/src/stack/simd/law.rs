@@ -1,75 +1,838 @@
-//! `u = Ĵ⁽⁻¹⁾ ṡ*` in lanes (temporary: normal equations, for the kernel's first tests).
+//! `u = Ĵ⁽⁻¹⁾ ṡ*` in lanes: the reference law ([`StackController::control_into`]'s inversion
+//! policies) over `Pack<W>`, every lane's bits a function of that lane's `Ĵ` and `ṡ*` alone.
+//!
+//! | policy | factor | solve |
+//! |---|---|---|
+//! | `Exact`, square `Auto` | LU with partial pivoting (row swaps by selects) | `L U u = P ṡ*` |
+//! | `PseudoInverse`, non-square `Auto`, `k ≥ m` | Householder `J = Q R` | `R u = (Qᵀ ṡ*)[..m]` |
+//! | the same, wide (`k < m`) | `Jᵀ = Q R` | least norm `u = Q [R⁻ᵀ ṡ*; 0]` |
+//! | `DampedLeastSquares`, `μ > 0` | `[J; μ I] = Q R` | least squares of `[ṡ*; 0]` |
+//!
+//! The last is the contract's DLS: `min ‖J u − ṡ*‖² + μ² ‖u‖²` is the least-squares problem of
+//! `[J; μ I] u ≈ [ṡ*; 0]`, whose normal equations `(JᵀJ + μ² I) u = Jᵀ ṡ*` are solved by
+//! `u = Σ σᵢ/(σᵢ² + μ²) vᵢ uᵢᵀ ṡ*`.
+//!
+//! The LU is the reference's operation for operation (no fused multiply-add), so `Exact` and
+//! a square `Auto` below `max_condition` give the reference's `u` bit for bit.
+//!
+//! `cond Ĵ = σ_max / σ_min` (the decision of `Auto` and of the pseudo-inverse's fast path):
+//! - exact: one-sided (Hestenes) Jacobi on the columns of `Ĵ` (square) or of its triangular
+//!   factor `R` (`n = min(k, m)` columns), no singular vectors; a lane whose pairs are all
+//!   orthogonal to `ε` is frozen by the rotation `c = 1, s = 0` (an exact no-op), so the
+//!   sweeps other lanes still need leave its bits alone;
+//! - bound: `‖A‖_F ‖A⁻¹‖_F` of `A = Ĵ` (square, from the LU) or `A = R`, with
+//!   `cond₂ ≤ bound ≤ n cond₂`; it certifies a decision when `bound (1 + 1e-4) ≤ limit` (the
+//!   reference's margin); the lanes it leaves undecided get the exact `cond` (computed for the
+//!   whole pack only if any lane is undecided).
+//!
+//! Lanes whose answer QR cannot give are handed, lane by lane, to the reference's SVD law
+//! (`svd_law`, a `DMatrix` SVD of that lane's `Ĵ`): the pseudo-inverse with `cond Ĵ` above
+//! `FAST_PINV_LIMIT` or a rank-deficient `R` (singular values would be dropped), a non-square
+//! `Auto` between `FAST_PINV_LIMIT` and `max_condition`, and DLS with `μ` so small that
+//! `[J; μ I]` may be worse conditioned than `FAST_PINV_LIMIT`
+//! (`√(‖J‖_F² + μ²) / μ > FAST_PINV_LIMIT`), including `μ = 0` (the SVD's pseudo-inverse
+//! without truncation).
+//!
+//! A lane with a non-finite `Ĵ` or `ṡ*` gets NaN inputs and NaN `cond`; it is replaced by
+//! `Ĵ = I` (its leading block) and `ṡ* = 0` for the arithmetic, so it costs its neighbours
+//! nothing.
 
-use super::pack::Pack;
+use super::pack::{Mask, Pack};
 use super::{MAX_K, MAX_M};
-use crate::stack::inversion::StackController;
+use crate::stack::inversion::{FAST_PINV_LIMIT, Inversion, StackController, svd_law};
+use nalgebra::{DMatrix, DVector};
 
 /// `Ĵ`, row-major, `k × m` used.
 pub(crate) type Jacobian<const W: usize> = [[Pack<W>; MAX_M]; MAX_K];
 
-/// What `cond Ĵ` reports.
+/// Rows of the damped problem `[J; μ I]`.
+const AUGMENTED: usize = MAX_K + MAX_M;
+
+/// Jacobi sweeps at most: an `n ≤ 6` factor converges in well under 10 from `V = I`.
+const JACOBI_SWEEPS: usize = 30;
+
+/// Columns by rows: `a[c][r]`.
+type Columns<const W: usize, const R: usize> = [[Pack<W>; R]; MAX_M];
+
+/// What [`LaneLaw::solve`] reports as `cond Ĵ` where asked. The policy's decisions are the
+/// exact condition number's in both modes.
+///
+/// Cost per lane on AVX2 (`W = 8`), `k = 8`, `m = 6`, measured by
+/// `tests::timing` (`cargo test --release -p evs-core --lib simd::law -- --ignored
+/// --nocapture`): the pseudo-inverse is ~35 ns without `cond`, ~150 ns with the exact one,
+/// ~45 ns with the bound.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum ConditionMode {
+    /// `σ_max / σ_min` by one-sided Jacobi (the reference's value to round-off, ~1e-15 cond
+    /// relative): some ten sweeps of `n (n − 1) / 2` plane rotations.
     Exact,
+    /// The bound `‖A‖_F ‖A⁻¹‖_F`, `cond₂ ≤ bound ≤ n cond₂` (`n = min(k, m)`): `n` triangular
+    /// solves, a few times cheaper than Jacobi.
     Bound,
 }
 
-#[derive(Debug, Clone, Copy)]
+/// One controller's inversion policy, for [`LaneLaw::solve`].
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct LaneLaw {
     k: usize,
     m: usize,
+    inversion: Inversion,
+    max_condition: f64,
+    damping: f64,
+    condition: ConditionMode,
+}
+
+/// How a lane's `u` is obtained after the decision.
+#[derive(Clone, Copy)]
+struct Lanes<const W: usize> {
+    /// The damped problem `[J; μ I]` in lanes.
+    damped: Mask<W>,
+    /// The reference's SVD law, lane by lane.
+    reference: Mask<W>,
 }
 
 impl LaneLaw {
-    pub(crate) fn new(c: &StackController, _mode: ConditionMode) -> Option<LaneLaw> {
-        (c.features() <= MAX_K && c.inputs() <= MAX_M && c.barrier().is_none()).then_some(LaneLaw {
-            k: c.features(),
-            m: c.inputs(),
+    /// The law of `controller`; `None` where it does not fit: `k > MAX_K`, `m > MAX_M`, an
+    /// empty `Ĵ`, or a barrier (its correction, and its feature map's rate, are not a plain
+    /// inversion). The interaction (`Ĵ`) and the gain (`ṡ*`) are the caller's.
+    pub(crate) fn new(controller: &StackController, condition: ConditionMode) -> Option<LaneLaw> {
+        let (k, m) = (controller.features(), controller.inputs());
+        if !(1..=MAX_K).contains(&k) || !(1..=MAX_M).contains(&m) || controller.barrier().is_some()
+        {
+            return None;
+        }
+        Some(LaneLaw {
+            k,
+            m,
+            inversion: controller.inversion(),
+            max_condition: controller.max_condition(),
+            damping: controller.damping(),
+            condition,
         })
     }
 
+    /// `k`.
+    pub(crate) fn features(&self) -> usize {
+        self.k
+    }
+
+    /// `m`.
+    pub(crate) fn inputs(&self) -> usize {
+        self.m
+    }
+
+    /// `u = Ĵ⁽⁻¹⁾ rate` lane by lane (`rate = ṡ*`, `k` entries used; `j`: `k × m` used,
+    /// row-major; `u`: `m` entries written, the rest untouched); returns `cond Ĵ` per lane as
+    /// the [`ConditionMode`] says (NaN where `!want_condition`, and in a lane whose `Ĵ` or
+    /// `ṡ*` is not finite, whose `u` is NaN too).
     #[inline(always)]
     pub(crate) fn solve<const W: usize>(
         &self,
         j: &Jacobian<W>,
         rate: &[Pack<W>; MAX_K],
-        _want_condition: bool,
+        want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
     ) -> Pack<W> {
         let (k, m) = (self.k, self.m);
-        let z = Pack::zero();
-        let mut a = [[z; MAX_M]; MAX_M];
-        let mut b = [z; MAX_M];
-        for r in 0..m {
+        let mut finite = Mask::splat(true);
+        for r in 0..k {
             for c in 0..m {
-                let mut acc = z;
-                for i in 0..k {
-                    acc = acc + j[i][r] * j[i][c];
+                finite = finite & j[r][c].is_finite();
+            }
+            finite = finite & rate[r].is_finite();
+        }
+        let cond = if finite.all() {
+            self.solve_finite(j, rate, want_condition, u)
+        } else {
+            // Non-finite lanes: Ĵ = I, ṡ* = 0 for the arithmetic, NaN results.
+            let mut clean_j = *j;
+            let mut clean_rate = *rate;
+            for r in 0..k {
+                for c in 0..m {
+                    let one = Pack::splat(if r == c { 1.0 } else { 0.0 });
+                    clean_j[r][c] = Pack::select(finite, j[r][c], one);
                 }
-                a[r][c] = acc;
+                clean_rate[r] = Pack::select(finite, rate[r], Pack::zero());
             }
-            let mut acc = z;
-            for i in 0..k {
-                acc = acc + j[i][r] * rate[i];
+            let cond = self.solve_finite(&clean_j, &clean_rate, want_condition, u);
+            let nan = Pack::splat(f64::NAN);
+            for x in u.iter_mut().take(m) {
+                *x = Pack::select(finite, *x, nan);
             }
-            b[r] = acc;
+            Pack::select(finite, cond, nan)
+        };
+        if want_condition {
+            cond
+        } else {
+            Pack::splat(f64::NAN)
         }
-        for p in 0..m {
-            for r in p + 1..m {
-                let f = a[r][p] / a[p][p];
-                for c in p..m {
-                    a[r][c] = a[r][c] - f * a[p][c];
+    }
+
+    #[inline(always)]
+    fn solve_finite<const W: usize>(
+        &self,
+        j: &Jacobian<W>,
+        rate: &[Pack<W>; MAX_K],
+        want_condition: bool,
+        u: &mut [Pack<W>; MAX_M],
+    ) -> Pack<W> {
+        let square = self.k == self.m;
+        let (cond, lanes) = match self.inversion {
+            Inversion::Exact => (self.square(j, rate, want_condition, u), None),
+            Inversion::Auto if square => {
+                let (cond, lanes) = self.square_auto(j, rate, want_condition, u);
+                (cond, Some(lanes))
+            }
+            Inversion::DampedLeastSquares => {
+                let reference = if self.damping > 0.0 {
+                    self.damped(j, rate, Mask::splat(true), u);
+                    self.damping_unsafe(j)
+                } else {
+                    Mask::splat(true)
+                };
+                let cond = if want_condition {
+                    self.factor_condition(j)
+                } else {
+                    Pack::splat(f64::NAN)
+                };
+                (
+                    cond,
+                    Some(Lanes {
+                        damped: Mask::splat(false),
+                        reference,
+                    }),
+                )
+            }
+            _ => {
+                let (cond, lanes) = self.least_squares(j, rate, want_condition, u);
+                (cond, Some(lanes))
+            }
+        };
+        if let Some(lanes) = lanes {
+            if lanes.damped.any() {
+                self.damped(j, rate, lanes.damped, u);
+            }
+            if lanes.reference.any() {
+                self.reference(j, rate, want_condition, lanes.reference, u);
+            }
+        }
+        cond
+    }
+
+    /// The lanes where `[J; μ I]` is not certified to be conditioned within
+    /// `FAST_PINV_LIMIT`: `cond [J; μ I] ≤ √(σ_max² + μ²) / μ ≤ √(‖J‖_F² + μ²) / μ`.
+    #[inline(always)]
+    fn damping_unsafe<const W: usize>(&self, j: &Jacobian<W>) -> Mask<W> {
+        let mu2 = Pack::splat(self.damping * self.damping);
+        let mut norm2 = mu2;
+        for row in j.iter().take(self.k) {
+            for x in row.iter().take(self.m) {
+                norm2 = x.mul_add(*x, norm2);
+            }
+        }
+        let limit2 = Pack::splat(FAST_PINV_LIMIT * FAST_PINV_LIMIT);
+        // NaN (μ = 0 and J = 0) counts as unsafe too.
+        !norm2.le(limit2 * mu2)
+    }
+
+    /// `Exact`: LU, NaN `u` where a pivot is exactly zero; `cond` where asked.
+    #[inline(always)]
+    fn square<const W: usize>(
+        &self,
+        j: &Jacobian<W>,
+        rate: &[Pack<W>; MAX_K],
+        want_condition: bool,
+        u: &mut [Pack<W>; MAX_M],
+    ) -> Pack<W> {
+        let lu = Lu::new(j, rate, self.m);
+        lu.write(u, Mask::splat(true));
+        if !want_condition {
+            return Pack::splat(f64::NAN);
+        }
+        match self.condition {
+            ConditionMode::Exact => square_condition(j, self.m),
+            ConditionMode::Bound => lu.bound(j),
+        }
+    }
+
+    /// Square `Auto`: LU where `cond ≤ max_condition` (NaN where singular), DLS beyond.
+    #[inline(always)]
+    fn square_auto<const W: usize>(
+        &self,
+        j: &Jacobian<W>,
+        rate: &[Pack<W>; MAX_K],
+        want_condition: bool,
+        u: &mut [Pack<W>; MAX_M],
+    ) -> (Pack<W>, Lanes<W>) {
+        let m = self.m;
+        let lu = Lu::new(j, rate, m);
+        let limit = self.max_condition;
+        let (cond, within) = if want_condition && self.condition == ConditionMode::Exact {
+            let cond = square_condition(j, m);
+            (cond, cond.le(Pack::splat(limit)))
+        } else {
+            let bound = lu.bound(j);
+            let sure = certified_lanes(bound, limit);
+            let within = if sure.all() {
+                sure
+            } else {
+                sure | square_condition(j, m).le(Pack::splat(limit))
+            };
+            (bound, within)
+        };
+        lu.write(u, within);
+        (cond, self.beyond(!within))
+    }
+
+    /// Lanes beyond `max_condition`: DLS in lanes, or the reference where `μ` is too small.
+    #[inline(always)]
+    fn beyond<const W: usize>(&self, lanes: Mask<W>) -> Lanes<W> {
+        if self.damping > 0.0 {
+            Lanes {
+                damped: lanes,
+                reference: Mask::splat(false),
+            }
+        } else {
+            Lanes {
+                damped: Mask::splat(false),
+                reference: lanes,
+            }
+        }
+    }
+
+    /// `PseudoInverse`, non-square `Auto`: QR of `J` or `Jᵀ`, where no
+    /// singular value would be dropped (`cond ≤ FAST_PINV_LIMIT`) and, for `Auto`,
+    /// `cond ≤ max_condition`.
+    #[inline(always)]
+    fn least_squares<const W: usize>(
+        &self,
+        j: &Jacobian<W>,
+        rate: &[Pack<W>; MAX_K],
+        want_condition: bool,
+        u: &mut [Pack<W>; MAX_M],
+    ) -> (Pack<W>, Lanes<W>) {
+        let (k, m) = (self.k, self.m);
+        let tall = k >= m;
+        let (rows, n) = if tall { (k, m) } else { (m, k) };
+        let mut a: Columns<W, MAX_K> = [[Pack::zero(); MAX_K]; MAX_M];
+        let mut x = [Pack::zero(); MAX_K];
+        if tall {
+            for (r, row) in j.iter().enumerate().take(k) {
+                for c in 0..m {
+                    a[c][r] = row[c];
                 }
-                b[r] = b[r] - f * b[p];
+            }
+            x[..k].copy_from_slice(&rate[..k]);
+        } else {
+            for c in 0..k {
+                a[c][..m].copy_from_slice(&j[c][..m]);
             }
         }
-        for r in (0..m).rev() {
-            let mut acc = b[r];
-            for c in r + 1..m {
-                acc = acc - a[r][c] * u[c];
+        let qr = Qr::new(&mut a, rows, n, if tall { Some(&mut x) } else { None });
+        let limit = match self.inversion {
+            Inversion::Auto => self.max_condition.min(FAST_PINV_LIMIT),
+            _ => FAST_PINV_LIMIT,
+        };
+        let full = !qr.deficient;
+        let by_jacobi = want_condition && self.condition == ConditionMode::Exact;
+        let (bound, sure) = if by_jacobi {
+            (Pack::splat(f64::NAN), Mask::splat(false))
+        } else {
+            let bound = Pack::select(full, triangle_bound(&a, n), Pack::splat(f64::INFINITY));
+            (bound, certified_lanes(bound, limit) & full)
+        };
+        // The exact cond, for all lanes if any lane needs it (NaN otherwise).
+        let exact = if by_jacobi || !sure.all() {
+            jacobi_condition(triangle(&a, n), n, n)
+        } else {
+            Pack::splat(f64::NAN)
+        };
+        let fast = sure | (full & exact.le(Pack::splat(limit)));
+        // For `Auto`, the exact cond of the lanes the fast path does not take decides
+        // between the SVD's pseudo-inverse and DLS.
+        let lanes = if self.inversion == Inversion::Auto {
+            let beyond = !fast & !exact.le(Pack::splat(self.max_condition));
+            let damped = self.beyond(beyond);
+            Lanes {
+                damped: damped.damped,
+                reference: damped.reference | (!fast & !beyond),
             }
-            u[r] = acc / a[r][r];
+        } else {
+            Lanes {
+                damped: Mask::splat(false),
+                reference: !fast,
+            }
+        };
+        if tall {
+            back_substitute(&a, n, &mut x);
+        } else {
+            x[..k].copy_from_slice(&rate[..k]);
+            forward_substitute_transposed(&a, n, &mut x);
+            for v in x.iter_mut().take(rows).skip(n) {
+                *v = Pack::zero();
+            }
+            qr.apply_q(&a, &mut x);
         }
-        Pack::splat(f64::NAN)
+        for c in 0..m {
+            u[c] = Pack::select(fast, x[c], u[c]);
+        }
+        (if by_jacobi { exact } else { bound }, lanes)
+    }
+
+    /// DLS (`μ > 0`) into the lanes of `lanes`: least squares of `[J; μ I] u ≈ [ṡ*; 0]`.
+    #[inline(always)]
+    fn damped<const W: usize>(
+        &self,
+        j: &Jacobian<W>,
+        rate: &[Pack<W>; MAX_K],
+        lanes: Mask<W>,
+        u: &mut [Pack<W>; MAX_M],
+    ) {
+        let (k, m) = (self.k, self.m);
+        let rows = k + m;
+        let mut a: Columns<W, AUGMENTED> = [[Pack::zero(); AUGMENTED]; MAX_M];
+        let mut x = [Pack::zero(); AUGMENTED];
+        for (r, row) in j.iter().enumerate().take(k) {
+            for c in 0..m {
+                a[c][r] = row[c];
+            }
+        }
+        for (c, col) in a.iter_mut().enumerate().take(m) {
+            col[k + c] = Pack::splat(self.damping);
+        }
+        x[..k].copy_from_slice(&rate[..k]);
+        Qr::new(&mut a, rows, m, Some(&mut x));
+        back_substitute(&a, m, &mut x);
+        for c in 0..m {
+            u[c] = Pack::select(lanes, x[c], u[c]);
+        }
+    }
+
+    /// `cond J` as the mode says, from the QR of `J` or `Jᵀ` (DLS, which does not factor `J`).
+    #[inline(always)]
+    fn factor_condition<const W: usize>(&self, j: &Jacobian<W>) -> Pack<W> {
+        let (k, m) = (self.k, self.m);
+        let (rows, n) = if k >= m { (k, m) } else { (m, k) };
+        let mut a: Columns<W, MAX_K> = [[Pack::zero(); MAX_K]; MAX_M];
+        for c in 0..n {
+            for r in 0..rows {
+                a[c][r] = if k >= m { j[r][c] } else { j[c][r] };
+            }
+        }
+        let qr = Qr::new(&mut a, rows, n, None);
+        match self.condition {
+            ConditionMode::Exact => jacobi_condition(triangle(&a, n), n, n),
+            ConditionMode::Bound => Pack::select(
+                qr.deficient,
+                Pack::splat(f64::INFINITY),
+                triangle_bound(&a, n),
+            ),
+        }
+    }
+
+    /// The reference's SVD law for the lanes of `lanes`, one `DMatrix` each.
+    #[cold]
+    #[inline(never)]
+    fn reference<const W: usize>(
+        &self,
+        j: &Jacobian<W>,
+        rate: &[Pack<W>; MAX_K],
+        want_condition: bool,
+        lanes: Mask<W>,
+        u: &mut [Pack<W>; MAX_M],
+    ) {
+        let (k, m) = (self.k, self.m);
+        for i in (0..W).filter(|&i| lanes.0[i]) {
+            let jm = DMatrix::from_fn(k, m, |r, c| j[r][c].0[i]);
+            let rm = DVector::from_fn(k, |r, _| rate[r].0[i]);
+            let (v, _) = svd_law(
+                self.inversion,
+                self.max_condition,
+                self.damping,
+                &jm,
+                &rm,
+                want_condition,
+            );
+            for c in 0..m {
+                u[c].0[i] = v[c];
+            }
+        }
     }
 }
+
+/// The reference's `certified` lane by lane: `bound ≤ FAST_PINV_LIMIT` and
+/// `bound (1 + 1e-4) ≤ limit`.
+#[inline(always)]
+fn certified_lanes<const W: usize>(bound: Pack<W>, limit: f64) -> Mask<W> {
+    bound.le(Pack::splat(FAST_PINV_LIMIT))
+        & (bound * Pack::splat(1.0 + 1e-4)).le(Pack::splat(limit))
+}
+
+/// LU with partial pivoting of the square `Ĵ` (`n × n`), nalgebra's and the reference's
+/// algorithm operation for operation (the first largest pivot, multipliers by the pivot's
+/// reciprocal, no fused multiply-add); `x` the solution of `Ĵ x = ṡ*`, the rows swapped and
+/// eliminated on the fly.
+struct Lu<const W: usize> {
+    /// `L` (unit, below the diagonal) and `U`, row-major.
+    lu: [[Pack<W>; MAX_M]; MAX_M],
+    x: [Pack<W>; MAX_M],
+    /// An exactly zero pivot.
+    singular: Mask<W>,
+    n: usize,
+}
+
+impl<const W: usize> Lu<W> {
+    #[inline(always)]
+    fn new(j: &Jacobian<W>, rate: &[Pack<W>; MAX_K], n: usize) -> Lu<W> {
+        let mut lu = [[Pack::zero(); MAX_M]; MAX_M];
+        for (dst, src) in lu.iter_mut().zip(j).take(n) {
+            dst[..n].copy_from_slice(&src[..n]);
+        }
+        let mut x = [Pack::zero(); MAX_M];
+        x[..n].copy_from_slice(&rate[..n]);
+        let mut singular = Mask::splat(false);
+        for i in 0..n {
+            let mut best = lu[i][i].abs();
+            let mut pivot = Pack::splat(i as f64);
+            for (r, row) in lu.iter().enumerate().take(n).skip(i + 1) {
+                let larger = row[i].abs().gt(best);
+                best = Pack::select(larger, row[i].abs(), best);
+                pivot = Pack::select(larger, Pack::splat(r as f64), pivot);
+            }
+            for r in i + 1..n {
+                let swap = pivot.eq(Pack::splat(r as f64));
+                if !swap.any() {
+                    continue;
+                }
+                for c in 0..n {
+                    let (a, b) = (lu[i][c], lu[r][c]);
+                    lu[i][c] = Pack::select(swap, b, a);
+                    lu[r][c] = Pack::select(swap, a, b);
+                }
+                let (a, b) = (x[i], x[r]);
+                x[i] = Pack::select(swap, b, a);
+                x[r] = Pack::select(swap, a, b);
+            }
+            let diag = lu[i][i];
+            singular = singular | diag.eq(Pack::zero());
+            let inv = Pack::splat(1.0) / diag;
+            for r in i + 1..n {
+                let l = lu[r][i] * inv;
+                lu[r][i] = l;
+                for c in i + 1..n {
+                    lu[r][c] = lu[r][c] - lu[i][c] * l;
+                }
+                x[r] = x[r] - x[i] * l;
+            }
+        }
+        for i in (0..n).rev() {
+            x[i] = x[i] / lu[i][i];
+            for r in 0..i {
+                x[r] = x[r] - x[i] * lu[r][i];
+            }
+        }
+        Lu { lu, x, singular, n }
+    }
+
+    /// `u = x` in `lanes` (NaN where singular).
+    #[inline(always)]
+    fn write(&self, u: &mut [Pack<W>; MAX_M], lanes: Mask<W>) {
+        let nan = Pack::splat(f64::NAN);
+        for c in 0..self.n {
+            u[c] = Pack::select(lanes, Pack::select(self.singular, nan, self.x[c]), u[c]);
+        }
+    }
+
+    /// `‖Ĵ‖_F ‖Ĵ⁻¹‖_F` (`∞` where singular), with `‖Ĵ⁻¹‖_F = ‖U⁻¹ L⁻¹‖_F` (`P` is orthogonal):
+    /// column `c` of `L⁻¹` by forward substitution of `L y = e_c` (`y` zero above `c`), then
+    /// `U x = y`.
+    #[inline(always)]
+    fn bound(&self, j: &Jacobian<W>) -> Pack<W> {
+        let n = self.n;
+        let lu = &self.lu;
+        let mut norm2 = Pack::zero();
+        for row in j.iter().take(n) {
+            for x in row.iter().take(n) {
+                norm2 = x.mul_add(*x, norm2);
+            }
+        }
+        let mut inv_diag = [Pack::zero(); MAX_M];
+        for i in 0..n {
+            inv_diag[i] = Pack::splat(1.0) / lu[i][i];
+        }
+        let mut inv2 = Pack::zero();
+        for c in 0..n {
+            let mut y = [Pack::zero(); MAX_M];
+            y[c] = Pack::splat(1.0);
+            for r in c + 1..n {
+                let mut s = Pack::zero();
+                for l in c..r {
+                    s = lu[r][l].mul_add(y[l], s);
+                }
+                y[r] = -s;
+            }
+            for i in (0..n).rev() {
+                let mut s = y[i];
+                for l in i + 1..n {
+                    s = (-lu[i][l]).mul_add(y[l], s);
+                }
+                y[i] = s * inv_diag[i];
+                inv2 = y[i].mul_add(y[i], inv2);
+            }
+        }
+        Pack::select(
+            self.singular,
+            Pack::splat(f64::INFINITY),
+            (norm2 * inv2).sqrt(),
+        )
+    }
+}
+
+/// Householder QR `A = Q R` of a `rows × n` matrix held by columns (`rows ≥ n`), LAPACK's
+/// `geqr2` layout: `R` on and above the diagonal, the reflectors' tails below (leading 1
+/// implicit); `Qᵀ` applied on the fly to `rhs` if given.
+struct Qr<const W: usize> {
+    tau: [Pack<W>; MAX_M],
+    /// `R` has an exactly zero or non-finite diagonal entry.
+    deficient: Mask<W>,
+    rows: usize,
+    n: usize,
+}
+
+impl<const W: usize> Qr<W> {
+    #[inline(always)]
+    fn new<const R: usize>(
+        a: &mut Columns<W, R>,
+        rows: usize,
+        n: usize,
+        mut rhs: Option<&mut [Pack<W>; R]>,
+    ) -> Qr<W> {
+        let mut tau = [Pack::zero(); MAX_M];
+        let mut deficient = Mask::splat(false);
+        for j in 0..n {
+            let (done, rest) = a.split_at_mut(j + 1);
+            let col = &mut done[j];
+            let alpha = col[j];
+            let mut tail2 = Pack::zero();
+            for x in &col[j + 1..rows] {
+                tail2 = x.mul_add(*x, tail2);
+            }
+            // H = I − τ v vᵀ, v = (1, x_tail / (α − β)), β = −sign(α) ‖x‖; H = I where the
+            // tail is already zero.
+            let norm = alpha.mul_add(alpha, tail2).sqrt();
+            let beta = Pack::select(alpha.lt(Pack::zero()), norm, -norm);
+            let trivial = tail2.eq(Pack::zero());
+            let t = Pack::select(trivial, Pack::zero(), (beta - alpha) / beta);
+            let scale = Pack::splat(1.0) / (alpha - beta);
+            for x in &mut col[j + 1..rows] {
+                *x = Pack::select(trivial, *x, *x * scale);
+            }
+            col[j] = Pack::select(trivial, alpha, beta);
+            tau[j] = t;
+            let v = &col[j + 1..rows];
+            for c in rest.iter_mut().take(n - j - 1) {
+                reflect(v, t, &mut c[j..rows]);
+            }
+            if let Some(b) = rhs.as_deref_mut() {
+                reflect(v, t, &mut b[j..rows]);
+            }
+            let d = col[j];
+            deficient = deficient | d.eq(Pack::zero()) | !d.is_finite();
+        }
+        Qr {
+            tau,
+            deficient,
+            rows,
+            n,
+        }
+    }
+
+    /// `b ← Q b`.
+    #[inline(always)]
+    fn apply_q<const R: usize>(&self, a: &Columns<W, R>, b: &mut [Pack<W>; R]) {
+        for j in (0..self.n).rev() {
+            reflect(&a[j][j + 1..self.rows], self.tau[j], &mut b[j..self.rows]);
+        }
+    }
+}
+
+/// `b ← (I − τ v vᵀ) b` with `v = (1, tail)`.
+#[inline(always)]
+fn reflect<const W: usize>(tail: &[Pack<W>], tau: Pack<W>, b: &mut [Pack<W>]) {
+    let (head, rest) = b
+        .split_first_mut()
+        .expect("a reflector acts on one entry at least");
+    let mut w = *head;
+    for (v, x) in tail.iter().zip(rest.iter()) {
+        w = v.mul_add(*x, w);
+    }
+    let tw = -(tau * w);
+    *head = *head + tw;
+    for (v, x) in tail.iter().zip(rest.iter_mut()) {
+        *x = tw.mul_add(*v, *x);
+    }
+}
+
+/// `R x = b` in place on `b[..n]`.
+#[inline(always)]
+fn back_substitute<const W: usize, const R: usize>(
+    a: &Columns<W, R>,
+    n: usize,
+    b: &mut [Pack<W>; R],
+) {
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for c in i + 1..n {
+            s = (-a[c][i]).mul_add(b[c], s);
+        }
+        b[i] = s / a[i][i];
+    }
+}
+
+/// `Rᵀ y = b` in place on `b[..n]`.
+#[inline(always)]
+fn forward_substitute_transposed<const W: usize, const R: usize>(
+    a: &Columns<W, R>,
+    n: usize,
+    b: &mut [Pack<W>; R],
+) {
+    for i in 0..n {
+        let mut s = b[i];
+        for l in 0..i {
+            s = (-a[i][l]).mul_add(b[l], s);
+        }
+        b[i] = s / a[i][i];
+    }
+}
+
+/// `R` (the upper triangle of the factor) by columns, zeros below the diagonal.
+#[inline(always)]
+fn triangle<const W: usize, const R: usize>(
+    a: &Columns<W, R>,
+    n: usize,
+) -> [[Pack<W>; MAX_M]; MAX_M] {
+    let mut r = [[Pack::zero(); MAX_M]; MAX_M];
+    for c in 0..n {
+        r[c][..=c].copy_from_slice(&a[c][..=c]);
+    }
+    r
+}
+
+/// `‖R‖_F ‖R⁻¹‖_F`: column `c` of `R⁻¹` by back substitution of `R x = e_c`.
+#[inline(always)]
+fn triangle_bound<const W: usize, const R: usize>(a: &Columns<W, R>, n: usize) -> Pack<W> {
+    let mut norm2 = Pack::zero();
+    let mut inv_diag = [Pack::zero(); MAX_M];
+    for c in 0..n {
+        for x in &a[c][..=c] {
+            norm2 = x.mul_add(*x, norm2);
+        }
+        inv_diag[c] = Pack::splat(1.0) / a[c][c];
+    }
+    let mut inv2 = Pack::zero();
+    for c in 0..n {
+        let mut x = [Pack::zero(); MAX_M];
+        x[c] = inv_diag[c];
+        inv2 = x[c].mul_add(x[c], inv2);
+        for i in (0..c).rev() {
+            let mut s = Pack::zero();
+            for l in i + 1..=c {
+                s = a[l][i].mul_add(x[l], s);
+            }
+            x[i] = -(s * inv_diag[i]);
+            inv2 = x[i].mul_add(x[i], inv2);
+        }
+    }
+    (norm2 * inv2).sqrt()
+}
+
+/// `Σ x_r y_r` over the first `rows` entries.
+#[inline(always)]
+fn dot<const W: usize>(x: &[Pack<W>; MAX_M], y: &[Pack<W>; MAX_M], rows: usize) -> Pack<W> {
+    let mut s = Pack::zero();
+    for r in 0..rows {
+        s = x[r].mul_add(y[r], s);
+    }
+    s
+}
+
+/// `cond Ĵ` of a square `Ĵ` (`n × n`) by Jacobi on its columns.
+#[inline(always)]
+fn square_condition<const W: usize>(j: &Jacobian<W>, n: usize) -> Pack<W> {
+    let mut cols = [[Pack::zero(); MAX_M]; MAX_M];
+    for (r, row) in j.iter().enumerate().take(n) {
+        for c in 0..n {
+            cols[c][r] = row[c];
+        }
+    }
+    jacobi_condition(cols, n, n)
+}
+
+/// `σ_max / σ_min` (`∞` if `σ_min = 0`) of the `rows × n` matrix of columns `w` by one-sided
+/// (Hestenes) Jacobi: plane rotations of column pairs until every pair is orthogonal to
+/// `ε` (`(w_pᵀ w_q)² ≤ ε² ‖w_p‖² ‖w_q‖²`); the singular values are then the column norms,
+/// each to a few ulps relative. A pair already orthogonal gets `c = 1, s = 0` (no change),
+/// so a converged lane stays as it is while other lanes sweep on.
+#[inline(always)]
+fn jacobi_condition<const W: usize>(
+    mut w: [[Pack<W>; MAX_M]; MAX_M],
+    rows: usize,
+    n: usize,
+) -> Pack<W> {
+    let eps2 = Pack::splat(f64::EPSILON * f64::EPSILON);
+    let (one, zero) = (Pack::splat(1.0), Pack::zero());
+    let mut norm2 = [zero; MAX_M];
+    for _ in 0..JACOBI_SWEEPS {
+        for (s, col) in norm2.iter_mut().zip(&w).take(n) {
+            *s = dot(col, col, rows);
+        }
+        let mut rotated = Mask::splat(false);
+        for p in 0..n {
+            for q in p + 1..n {
+                let (alpha, beta) = (norm2[p], norm2[q]);
+                let gamma = dot(&w[p], &w[q], rows);
+                let rotate = (gamma * gamma).gt(eps2 * alpha * beta);
+                if !rotate.any() {
+                    continue;
+                }
+                rotated = rotated | rotate;
+                // t = tan θ, the smaller root of t² + 2ζ t − 1 = 0, ζ = (β − α) / 2γ, zeroes
+                // w_pᵀ w_q; then ‖w_p‖² −= t γ, ‖w_q‖² += t γ.
+                let zeta = (beta - alpha) / (gamma + gamma);
+                let size = zeta.abs();
+                let sign = Pack::select(zeta.lt(zero), -one, one);
+                let t = Pack::select(
+                    size.gt(Pack::splat(1e8)),
+                    Pack::splat(0.5) / zeta,
+                    sign / (size + zeta.mul_add(zeta, one).sqrt()),
+                );
+                let t = Pack::select(rotate, t, zero);
+                let cs = one / t.mul_add(t, one).sqrt();
+                let cs = Pack::select(rotate, cs, one);
+                let sn = cs * t;
+                let (lo, hi) = w.split_at_mut(q);
+                for (x, y) in lo[p].iter_mut().zip(hi[0].iter_mut()).take(rows) {
+                    let (xp, xq) = (*x, *y);
+                    *x = cs.mul_add(xp, -(sn * xq));
+                    *y = sn.mul_add(xp, cs * xq);
+                }
+                norm2[p] = Pack::select(rotate, (-t).mul_add(gamma, alpha), alpha);
+                norm2[q] = Pack::select(rotate, t.mul_add(gamma, beta), beta);
+            }
+        }
+        if !rotated.any() {
+            break;
+        }
+    }
+    let mut max = Pack::splat(f64::NEG_INFINITY);
+    let mut min = Pack::splat(f64::INFINITY);
+    for col in w.iter().take(n) {
+        let sigma = dot(col, col, rows).sqrt();
+        max = max.max(sigma);
+        min = min.min(sigma);
+    }
+    Pack::select(min.gt(zero), max / min, Pack::splat(f64::INFINITY))
+}
+
+#[cfg(test)]
+mod tests;
