@@ -2,7 +2,7 @@
 //! current interaction, ideal loop) from low-discrepancy starts: the SIMD engine and the general
 //! loop, alternately in one run, median of 5 each.
 //! `cargo run --release -p evs-core --example stack_throughput -- [N] [threads] [inversion]`
-//! (`inversion`: `auto` or `pinv`).
+//! (`inversion`: `auto` or `pinv`). `EVS_GEOMETRY=paper` runs the paper's 2 × 2 stack instead.
 
 use evs_core::batch::BatchOptions;
 use evs_core::stack::{
@@ -21,6 +21,47 @@ fn main() {
         Some("pinv") => Inversion::PseudoInverse,
         Some(other) => panic!("inversion {other:?}: auto or pinv"),
     };
+    let (sc, poses) = if std::env::var("EVS_GEOMETRY").is_ok_and(|g| g == "paper") {
+        paper(n, inversion)
+    } else {
+        four_points(n, inversion)
+    };
+    let opts = BatchOptions {
+        threads,
+        ..Default::default()
+    };
+    let all = [StackEngine::Lanes, StackEngine::General];
+    // EVS_ENGINES=lanes (or general) runs one engine alone, for profiling.
+    let only = std::env::var("EVS_ENGINES").unwrap_or_default();
+    let engines: Vec<_> = all
+        .into_iter()
+        .filter(|e| only.is_empty() || format!("{e:?}").to_lowercase().starts_with(&only))
+        .collect();
+    let mut times = vec![Vec::new(); engines.len()];
+    for _ in 0..5 {
+        for (engine, times) in engines.iter().zip(&mut times) {
+            let t = Instant::now();
+            let out =
+                simulate_stack_batch_on(&sc, &poses, StackGains::Scenario, &opts, *engine).unwrap();
+            times.push(t.elapsed().as_secs_f64());
+            std::hint::black_box(out);
+        }
+    }
+    for (engine, times) in engines.iter().zip(&mut times) {
+        times.sort_by(f64::total_cmp);
+        let median = times[times.len() / 2];
+        println!(
+            "{engine:?}: {n} trajectories × {} steps, {} ({threads:?} threads): \
+             median {median:.3} s, {:.3} M trajectory-steps/s",
+            sc.steps,
+            inversion.name(),
+            (n * sc.steps) as f64 / median / 1e6
+        );
+    }
+}
+
+/// The free flyer on four image points, low-discrepancy starts around the origin.
+fn four_points(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
     let landmarks: Vec<[f64; 3]> = (0..4)
         .map(|i| {
             let a = std::f64::consts::TAU * i as f64 / 4.0;
@@ -55,36 +96,38 @@ fn main() {
             0.3 * f(0.245_122_333_9),
         ]);
     }
-    let opts = BatchOptions {
-        threads,
-        ..Default::default()
-    };
-    let all = [StackEngine::Lanes, StackEngine::General];
-    // EVS_ENGINES=lanes (or general) runs one engine alone, for profiling.
-    let only = std::env::var("EVS_ENGINES").unwrap_or_default();
-    let engines: Vec<_> = all
-        .into_iter()
-        .filter(|e| only.is_empty() || format!("{e:?}").to_lowercase().starts_with(&only))
-        .collect();
-    let mut times = vec![Vec::new(); engines.len()];
-    for _ in 0..5 {
-        for (engine, times) in engines.iter().zip(&mut times) {
-            let t = Instant::now();
-            let out =
-                simulate_stack_batch_on(&sc, &poses, StackGains::Scenario, &opts, *engine).unwrap();
-            times.push(t.elapsed().as_secs_f64());
-            std::hint::black_box(out);
-        }
-    }
-    for (engine, times) in engines.iter().zip(&mut times) {
-        times.sort_by(f64::total_cmp);
-        let median = times[times.len() / 2];
-        println!(
-            "{engine:?}: {n} trajectories × {} steps, {} ({threads:?} threads): \
-             median {median:.3} s, {:.3} M trajectory-steps/s",
-            sc.steps,
-            inversion.name(),
-            (n * sc.steps) as f64 / median / 1e6
+    (sc, poses)
+}
+
+/// The paper's unicycle with a bearing and a range of one target (2 × 2), 20 s at dt = 0.01,
+/// starts in the 3–8 m annulus around the target facing it within ±30°.
+fn paper(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
+    let sensors = vec![
+        Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0),
+        Sensor::new(SensorModel::Range, 0),
+    ];
+    let stack = Stack::new(Robot::unicycle(), vec![[6.0, 3.0, 0.0]], sensors).unwrap();
+    let desired = nalgebra::DVector::from_vec(vec![0.0, 2.0]);
+    let controller = StackController::new(
+        &stack,
+        DMatrix::identity(2, 2),
+        desired,
+        inversion,
+        1e8,
+        1e-3,
+    )
+    .unwrap();
+    let sc = StackScenario::new(stack, controller, &[0.0; 3], 0.01, 20.0, 1e-3, 0.0).unwrap();
+    let mut poses = Vec::with_capacity(3 * n);
+    for i in 0..n {
+        let f = |a: f64| (i as f64 * a).fract();
+        let (r, phi) = (
+            (9.0 + 55.0 * f(0.618_033_988_7)).sqrt(),
+            std::f64::consts::TAU * f(0.754_877_666_2),
         );
+        let (x, y) = (6.0 + r * phi.cos(), 3.0 + r * phi.sin());
+        let heading = (3.0 - y).atan2(6.0 - x) + (f(0.569_840_290_9) - 0.5) * 60f64.to_radians();
+        poses.extend_from_slice(&[x, y, heading]);
     }
+    (sc, poses)
 }

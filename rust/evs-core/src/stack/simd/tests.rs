@@ -192,7 +192,7 @@ fn cases() -> Vec<Case> {
             "square 3x3",
             square3.clone(),
             &goal,
-            &[0.0, 0.0, 0.0],
+            &[1.5, 0.3, 0.1],
             c,
             3.0,
         );
