@@ -42,6 +42,7 @@ use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How an actuator limit is enforced.
@@ -341,6 +342,177 @@ pub fn simulate_real_cancellable(
     )
 }
 
+/// One trajectory's digital controller: its noise streams, the readings waiting out the
+/// latency, the feed-forward's memory and the last valid range. [`Sampler::sample`] is
+/// everything the loop does at a controller sample; the plant between samples needs none of
+/// it, so one loop body serves the scalar run and the lanes of [`crate::batch`] alike.
+pub(crate) struct Sampler<'a> {
+    real: &'a Realism,
+    controller: &'a Controller,
+    timing: Timing,
+    /// Samples in the run: a latency at least this long never delivers a reading.
+    samples: usize,
+    period: f64,
+    lambda: f64,
+    ibvs_goal: Features,
+    est_focal_px: f64,
+    rng: Pcg64Mcg,
+    size_rng: Option<Pcg64Mcg>,
+    /// Readings waiting out the latency, oldest first.
+    pipeline: VecDeque<Features>,
+    /// Feed-forward: the last reading acted on, and the controls applied at the last
+    /// `latency + 1` samples (the oldest is the one applied between the two readings acted on).
+    previous_used: Option<Features>,
+    applied: VecDeque<Vector2<f64>>,
+    /// The last valid range, held through dropouts.
+    last_tof: Option<f64>,
+    /// The controller's latest reading (NaN before the first).
+    pub(crate) measured: Features,
+}
+
+impl<'a> Sampler<'a> {
+    pub(crate) fn new(
+        sc: &Scenario,
+        real: &'a Realism,
+        controller: &'a Controller,
+        seed: u64,
+        index: u64,
+    ) -> Self {
+        let timing = real.timing();
+        let samples = sc.steps / timing.steps_per_sample + 1;
+        let lambda = controller.focal_length();
+        Sampler {
+            real,
+            controller,
+            timing,
+            samples,
+            period: timing.steps_per_sample as f64 * sc.dt,
+            lambda,
+            ibvs_goal: ibvs_desired(controller.desired(), lambda),
+            est_focal_px: real.calibration.focal_px(&real.camera),
+            rng: trajectory_rng(seed, index),
+            size_rng: real.baseline.map(|_| stream_rng(seed, index, 1)),
+            pipeline: VecDeque::with_capacity(timing.latency.min(samples) + 1),
+            previous_used: None,
+            applied: VecDeque::new(),
+            last_tof: None,
+            measured: Vector2::repeat(f64::NAN),
+        }
+    }
+
+    /// The controller's sample with the body-frame target at `p`: draws the noise, reads the
+    /// sensors, runs the law on the reading `latency` samples old, applies the limits.
+    /// Returns the control to hold until the next sample, or why the run stops.
+    pub(crate) fn sample(&mut self, p: &Point2<f64>) -> std::result::Result<Vector2<f64>, Status> {
+        let (real, timing, lambda) = (self.real, self.timing, self.lambda);
+        // Noise is drawn at every controller sample, used or not, so that the stream
+        // does not depend on what the sensors saw.
+        let (zc, zs): (f64, f64) = (
+            self.rng.sample(StandardNormal),
+            self.rng.sample(StandardNormal),
+        );
+        // The baseline's width noise comes from its own stream: both laws see the same
+        // pixel and range noise for the same (seed, index).
+        let zw: f64 = self
+            .size_rng
+            .as_mut()
+            .map_or(0.0, |r| r.sample(StandardNormal));
+        let pixel = real.camera.read(p, zc).ok_or(Status::TargetLost)?;
+        let s_hat = if let Some(b) = real.baseline {
+            // Vision only: bearing and depth from the apparent width, no sonar.
+            let width = b.read_width(
+                real.camera.focal_px(),
+                p.x - real.camera.offset.x,
+                zw,
+                real.camera.quantize,
+            );
+            let depth = b
+                .depth(self.est_focal_px, width)
+                .ok_or(Status::TargetLost)?;
+            Vector2::new(lambda * pixel / self.est_focal_px, depth)
+        } else {
+            // No echo (between beams, out of range): hold the last range.
+            let tof = real
+                .sonar
+                .read(p, zs)
+                .or(self.last_tof)
+                .ok_or(Status::TargetLost)?;
+            self.last_tof = Some(tof);
+            controller_features(
+                pixel,
+                tof,
+                lambda,
+                &real.camera,
+                &real.sonar,
+                &real.calibration,
+            )
+            .ok_or(Status::TargetLost)?
+        };
+        self.measured = s_hat;
+        if timing.latency < self.samples {
+            self.pipeline.push_back(s_hat);
+        }
+        let u = if self.pipeline.len() > timing.latency {
+            let s_used = self.pipeline.pop_front().expect("non-empty");
+            if !(s_used[1] > 0.0) {
+                return Err(Status::Collision);
+            }
+            let mut law = match real.baseline {
+                None => self.controller.step_unchecked(&s_used),
+                Some(b) => ibvs_law(
+                    &s_used,
+                    &self.ibvs_goal,
+                    self.controller.gain().matrix(),
+                    lambda,
+                    b.interaction,
+                ),
+            };
+            if real.feedforward {
+                if let (Some(prev), Some(u_between)) = (
+                    self.previous_used,
+                    self.applied
+                        .front()
+                        .filter(|_| self.applied.len() > timing.latency),
+                ) {
+                    let (l, l_inv) = match real.baseline {
+                        None => (
+                            interaction_matrix(&s_used, lambda),
+                            interaction_matrix_inverse(&s_used, lambda),
+                        ),
+                        Some(b) => {
+                            let at = if b.interaction == InteractionAt::Current {
+                                s_used
+                            } else {
+                                self.ibvs_goal
+                            };
+                            (
+                                ibvs_interaction_matrix(&s_used, lambda),
+                                ibvs_interaction_matrix_inverse(&at, lambda),
+                            )
+                        }
+                    };
+                    let target_rate = (s_used - prev) / self.period - l * u_between;
+                    law -= l_inv * target_rate;
+                }
+                self.previous_used = Some(s_used);
+            }
+            real.actuator.apply(law)
+        } else {
+            Vector2::zeros() // nothing to act on yet: stand still
+        };
+        if !(u[0].is_finite() && u[1].is_finite()) {
+            return Err(Status::NumericalFailure);
+        }
+        if real.feedforward && timing.latency < self.samples {
+            self.applied.push_back(u);
+            if self.applied.len() > timing.latency + 1 {
+                self.applied.pop_front();
+            }
+        }
+        Ok(u)
+    }
+}
+
 /// [`simulate_real`], stopping with [`EvsError::Cancelled`] within [`CANCEL_POLL_STEPS`]
 /// steps of `cancel` being set (a sweep's trajectories may be 10⁹ steps long).
 fn run_real(
@@ -353,8 +525,7 @@ fn run_real(
     cancel: Option<&AtomicBool>,
 ) -> Result<RealRun> {
     let timing = real.timing();
-    let mut rng = trajectory_rng(seed, index);
-    let mut size_rng = real.baseline.map(|_| stream_rng(seed, index, 1));
+    let mut sampler = Sampler::new(sc, real, controller, seed, index);
     let mut tracker = OutcomeTracker::new(sc);
     let motion = real.target;
     let p0 = sc.target;
@@ -375,23 +546,8 @@ fn run_real(
     });
     let mut measured_rows = Vec::new();
     let mut target_rows = Vec::new();
-    // Readings waiting out the latency, oldest first; the last valid range for dropouts.
-    // A latency longer than the run never delivers a reading: no need to hold more than that.
-    let samples = sc.steps / timing.steps_per_sample + 1;
-    let mut pipeline: std::collections::VecDeque<Features> =
-        std::collections::VecDeque::with_capacity(timing.latency.min(samples) + 1);
-    // Feed-forward: the last reading acted on, and the controls applied at the last
-    // `latency + 1` samples (the oldest is the one applied between the two readings acted on).
-    let mut previous_used: Option<Features> = None;
-    let mut applied: std::collections::VecDeque<Vector2<f64>> = std::collections::VecDeque::new();
-    let period = timing.steps_per_sample as f64 * sc.dt;
-    let mut last_tof: Option<f64> = None;
     let mut u = Vector2::zeros();
-    let mut measured = Vector2::repeat(f64::NAN);
     let mut stopped = None;
-    let lambda = controller.focal_length();
-    let ibvs_goal = ibvs_desired(controller.desired(), lambda);
-    let est_focal_px = real.calibration.focal_px(&real.camera);
     for k in 0..=sc.steps {
         if k % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
             return Err(EvsError::Cancelled);
@@ -407,109 +563,11 @@ fn run_real(
             }
         };
         if k % timing.steps_per_sample == 0 {
-            // Noise is drawn at every controller sample, used or not, so that the stream
-            // does not depend on what the sensors saw.
-            let (zc, zs): (f64, f64) = (rng.sample(StandardNormal), rng.sample(StandardNormal));
-            // The baseline's width noise comes from its own stream: both laws see the same
-            // pixel and range noise for the same (seed, index).
-            let zw: f64 = size_rng.as_mut().map_or(0.0, |r| r.sample(StandardNormal));
-            let Some(pixel) = real.camera.read(&p, zc) else {
-                stopped = Some(Status::TargetLost);
-                break;
-            };
-            let s_hat = if let Some(b) = real.baseline {
-                // Vision only: bearing and depth from the apparent width, no sonar.
-                let width = b.read_width(
-                    real.camera.focal_px(),
-                    p.x - real.camera.offset.x,
-                    zw,
-                    real.camera.quantize,
-                );
-                let Some(depth) = b.depth(est_focal_px, width) else {
-                    stopped = Some(Status::TargetLost);
+            match sampler.sample(&p) {
+                Ok(next) => u = next,
+                Err(status) => {
+                    stopped = Some(status);
                     break;
-                };
-                Vector2::new(lambda * pixel / est_focal_px, depth)
-            } else {
-                // No echo (between beams, out of range): hold the last range.
-                let tof = real.sonar.read(&p, zs).or(last_tof);
-                let Some(tof) = tof else {
-                    stopped = Some(Status::TargetLost);
-                    break;
-                };
-                last_tof = Some(tof);
-                let Some(s_hat) = controller_features(
-                    pixel,
-                    tof,
-                    lambda,
-                    &real.camera,
-                    &real.sonar,
-                    &real.calibration,
-                ) else {
-                    stopped = Some(Status::TargetLost);
-                    break;
-                };
-                s_hat
-            };
-            measured = s_hat;
-            if timing.latency < samples {
-                pipeline.push_back(s_hat);
-            }
-            u = if pipeline.len() > timing.latency {
-                let s_used = pipeline.pop_front().expect("non-empty");
-                if !(s_used[1] > 0.0) {
-                    stopped = Some(Status::Collision);
-                    break;
-                }
-                let mut law = match real.baseline {
-                    None => controller.step_unchecked(&s_used),
-                    Some(b) => ibvs_law(
-                        &s_used,
-                        &ibvs_goal,
-                        controller.gain().matrix(),
-                        lambda,
-                        b.interaction,
-                    ),
-                };
-                if real.feedforward {
-                    if let (Some(prev), Some(u_between)) = (
-                        previous_used,
-                        applied.front().filter(|_| applied.len() > timing.latency),
-                    ) {
-                        let (l, l_inv) = match real.baseline {
-                            None => (
-                                interaction_matrix(&s_used, lambda),
-                                interaction_matrix_inverse(&s_used, lambda),
-                            ),
-                            Some(b) => {
-                                let at = if b.interaction == InteractionAt::Current {
-                                    s_used
-                                } else {
-                                    ibvs_goal
-                                };
-                                (
-                                    ibvs_interaction_matrix(&s_used, lambda),
-                                    ibvs_interaction_matrix_inverse(&at, lambda),
-                                )
-                            }
-                        };
-                        let target_rate = (s_used - prev) / period - l * u_between;
-                        law -= l_inv * target_rate;
-                    }
-                    previous_used = Some(s_used);
-                }
-                real.actuator.apply(law)
-            } else {
-                Vector2::zeros() // nothing to act on yet: stand still
-            };
-            if !(u[0].is_finite() && u[1].is_finite()) {
-                stopped = Some(Status::NumericalFailure);
-                break;
-            }
-            if real.feedforward && timing.latency < samples {
-                applied.push_back(u);
-                if applied.len() > timing.latency + 1 {
-                    applied.pop_front();
                 }
             }
         }
@@ -524,7 +582,7 @@ fn run_real(
             h.s.extend_from_slice(s_true.as_slice());
             h.u.extend_from_slice(u.as_slice());
             h.landmark.extend_from_slice(&[p.x, p.y]);
-            measured_rows.extend_from_slice(measured.as_slice());
+            measured_rows.extend_from_slice(sampler.measured.as_slice());
             target_rows.extend_from_slice(&[p_w.x, p_w.y]);
         }
         // On the applied control, after the limits: only it drives the plant, and a law's
