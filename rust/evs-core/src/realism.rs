@@ -548,6 +548,11 @@ fn run_real(
     let mut target_rows = Vec::new();
     let mut u = Vector2::zeros();
     let mut stopped = None;
+    // Steps to the next controller sample (a count rather than `k % steps_per_sample`, an
+    // integer division per step); the time and state of the last recorded sample, whose world
+    // pose is worked out once, at the end.
+    let mut until_sample = 0;
+    let mut last_recorded = None;
     for k in 0..=sc.steps {
         if k % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
             return Err(EvsError::Cancelled);
@@ -562,7 +567,7 @@ fn run_real(
                 break;
             }
         };
-        if k % timing.steps_per_sample == 0 {
+        if until_sample == 0 {
             match sampler.sample(&p) {
                 Ok(next) => u = next,
                 Err(status) => {
@@ -570,13 +575,16 @@ fn run_real(
                     break;
                 }
             }
+            until_sample = timing.steps_per_sample;
         }
-        let p_w = motion.position(t, &p0);
-        let pose = sc.world_pose_at(&q, &p_w);
-        tracker.record(t, &pose, q[3], &s_true, &u);
+        until_sample -= 1;
+        tracker.record_sample(t, q[3], &s_true, &u);
+        last_recorded = Some((t, q));
         if let Some(h) = history.as_mut()
             && (k % record_every == 0 || k == sc.steps)
         {
+            let p_w = motion.position(t, &p0);
+            let pose = sc.world_pose_at(&q, &p_w);
             h.t.push(t);
             h.pose.extend_from_slice(pose.as_slice());
             h.s.extend_from_slice(s_true.as_slice());
@@ -617,6 +625,9 @@ fn run_real(
             break;
         }
         q = next;
+    }
+    if let Some((t, q)) = last_recorded {
+        tracker.set_final_pose(&sc.world_pose_at(&q, &motion.position(t, &p0)));
     }
     let outcome = tracker.finish(stopped);
     if let Some(h) = history.as_mut() {

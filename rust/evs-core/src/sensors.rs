@@ -201,7 +201,10 @@ impl Sonar {
     pub fn read(&self, p: &Point2<f64>, z: f64) -> Option<f64> {
         let delta = (p.x * p.x + p.y * p.y).sqrt();
         let l_true = delta - self.ring_radius;
-        if !(l_true >= self.ring_radius) || delta > self.max_range || !self.in_beam(p.y.atan2(p.x))
+        // Without transducers every bearing is in the beam: no `atan2` (a libm call).
+        if !(l_true >= self.ring_radius)
+            || delta > self.max_range
+            || (self.transducers != 0 && !self.in_beam(p.y.atan2(p.x)))
         {
             return None;
         }

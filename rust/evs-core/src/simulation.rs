@@ -417,9 +417,17 @@ impl OutcomeTracker {
         s: &Features,
         u: &Vector2<f64>,
     ) {
+        self.record_sample(t, arc, s, u);
+        self.out.final_pose = *pose;
+    }
+
+    /// [`OutcomeTracker::record`] without the world pose, for a loop that works the pose out
+    /// (a `sin_cos`) only for its last sample and gives it to
+    /// [`OutcomeTracker::set_final_pose`].
+    #[inline]
+    pub fn record_sample(&mut self, t: f64, arc: f64, s: &Features, u: &Vector2<f64>) {
         let o = &mut self.out;
         o.path_length = arc;
-        o.final_pose = *pose;
         o.final_features = *s;
         o.final_error = s - self.desired;
         o.min_range = o.min_range.min(s[1]);
@@ -431,6 +439,11 @@ impl OutcomeTracker {
         } else {
             self.inside_since = None;
         }
+    }
+
+    /// The world pose of the last recorded sample (see [`OutcomeTracker::record_sample`]).
+    pub fn set_final_pose(&mut self, pose: &Vector3<f64>) {
+        self.out.final_pose = *pose;
     }
 
     /// Closes the record: `stopped` is the reason the run ended early, if it did.
