@@ -38,6 +38,10 @@ pub(crate) trait Num:
     /// `self · a + b` rounded once (IEEE 754 fused multiply-add).
     fn mul_add(self, a: Self, b: Self) -> Self;
     fn abs(self) -> Self;
+    /// `f64::max` lane by lane (IEEE maxNum: the other operand where one is NaN).
+    fn max(self, o: Self) -> Self;
+    /// `f64::min` lane by lane.
+    fn min(self, o: Self) -> Self;
     fn gt(self, o: Self) -> Self::Mask;
     fn lt(self, o: Self) -> Self::Mask;
     fn eq(self, o: Self) -> Self::Mask;
@@ -87,6 +91,14 @@ impl Num for f64 {
     #[inline(always)]
     fn abs(self) -> Self {
         f64::abs(self)
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        f64::max(self, o)
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        f64::min(self, o)
     }
     #[inline(always)]
     fn gt(self, o: Self) -> bool {
@@ -208,6 +220,14 @@ impl Num for Group {
     #[inline(always)]
     fn abs(self) -> Self {
         Group(per_lane!(|g| self.0[g].abs()))
+    }
+    #[inline(always)]
+    fn max(self, o: Self) -> Self {
+        Group(per_lane!(|g| self.0[g].max(o.0[g])))
+    }
+    #[inline(always)]
+    fn min(self, o: Self) -> Self {
+        Group(per_lane!(|g| self.0[g].min(o.0[g])))
     }
     #[inline(always)]
     fn gt(self, o: Self) -> GroupMask {
