@@ -981,6 +981,9 @@ fn run_lanes<L: LaneLaw>(
     Ok(())
 }
 
+/// The instruction sets and the run-time choice among them, for the real loop's lanes too.
+pub(crate) use kernels::{Isa, select as select_isa};
+
 /// The kernel of one instruction set (see [`kernels`]) for the law `L`.
 type KernelFn<L> = fn(&StepParams<L>, &LaneGains, &mut Lanes, Option<&AtomicBool>) -> Result<()>;
 

@@ -113,6 +113,8 @@ pub mod lanes;
 #[cfg(feature = "std")]
 pub mod outcome;
 #[cfg(feature = "std")]
+mod real_lanes;
+#[cfg(feature = "std")]
 pub mod realism;
 pub mod safe;
 #[cfg(feature = "std")]

@@ -33,6 +33,8 @@ use crate::feature::Features;
 use crate::integrator::rk4_step_t;
 use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
 use crate::landmark::landmark_map_xyt;
+use crate::lanes::LANES;
+use crate::real_lanes::{self, Row};
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
 use crate::simulation::{
     CANCEL_POLL_STEPS, LoopState, MAX_CONTROL, Outcome, OutcomeTracker, Scenario, Status,
@@ -269,7 +271,7 @@ impl Realism {
         self.actuator.validate()
     }
 
-    fn timing(&self) -> Timing {
+    pub(crate) fn timing(&self) -> Timing {
         self.timing.unwrap_or(Timing {
             steps_per_sample: 1,
             latency: 0,
@@ -402,7 +404,9 @@ impl<'a> Sampler<'a> {
 
     /// The controller's sample with the body-frame target at `p`: draws the noise, reads the
     /// sensors, runs the law on the reading `latency` samples old, applies the limits.
-    /// Returns the control to hold until the next sample, or why the run stops.
+    /// Returns the control to hold until the next sample, or why the run stops. Inlined, so
+    /// that the lane kernel of each instruction set compiles it with that set's instructions.
+    #[inline(always)]
     pub(crate) fn sample(&mut self, p: &Point2<f64>) -> std::result::Result<Vector2<f64>, Status> {
         let (real, timing, lambda) = (self.real, self.timing, self.lambda);
         // Noise is drawn at every controller sample, used or not, so that the stream
@@ -668,8 +672,11 @@ fn moving_plant_rate(q: &LoopState, u: &Vector2<f64>, v_w: &Vector2<f64>) -> Loo
 }
 
 /// Realistic loops for a batch, as [`crate::batch::simulate_batch`] (same inputs, same
-/// outcomes), one trajectory per rayon task. Row `i` draws its noise from
-/// `trajectory_rng(seed, first_index + i)`, so chunks of a sweep reproduce the whole.
+/// outcomes). Row `i` draws its noise from `trajectory_rng(seed, first_index + i)`, so
+/// chunks of a sweep reproduce the whole. A static target's rows run in SIMD lanes of
+/// trajectories, one block of lanes per rayon task (the plant in vector instructions, the
+/// controller samples one lane at a time); a moving target's one trajectory per task. Either
+/// way row `i` is [`simulate_real`] of its start to the bit, on every instruction set.
 pub fn simulate_batch_real(
     sc: &Scenario,
     real: &Realism,
@@ -683,6 +690,56 @@ pub fn simulate_batch_real(
     real.validate()?;
     let n = validate_poses(poses)?;
     let k = gain_rows(sc, gains, n)?;
+    let row_of = |i: usize| -> Result<(Scenario, Option<Status>)> {
+        let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
+        let g = Gain::new(Matrix2::new(k[i][0], k[i][1], k[i][2], k[i][3]))?;
+        let controller = sc.controller.with_gain(g); // the scenario's law, this row's gain
+        let row = Scenario {
+            initial_pose: pose,
+            controller,
+            ..*sc
+        };
+        let p = landmark_map_xyt(&pose, &real.target.initial_position(&sc.target));
+        // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
+        Ok((row, row.outside_safe_set(&p)))
+    };
+    if real.target == TargetMotion::Static {
+        // Lanes of trajectories (`crate::real_lanes`), each row as `simulate_real` of it.
+        let run = || -> Result<Vec<Outcome>> {
+            let mut out = vec![OutcomeTracker::new(sc).finish(None); n];
+            out.par_chunks_mut(LANES)
+                .enumerate()
+                .try_for_each(|(b, chunk)| -> Result<()> {
+                    let (mut rows, mut slots) = (Vec::with_capacity(LANES), Vec::new());
+                    for (j, o) in chunk.iter_mut().enumerate() {
+                        let i = b * LANES + j;
+                        match row_of(i)? {
+                            (row, Some(status)) => {
+                                *o = OutcomeTracker::new(&row).finish(Some(status));
+                            }
+                            (row, None) => {
+                                rows.push(Row {
+                                    pose: row.initial_pose,
+                                    controller: row.controller,
+                                    index: first_index + i as u64,
+                                });
+                                slots.push(j);
+                            }
+                        }
+                    }
+                    let outs = real_lanes::run_block(None, sc, real, &rows, seed, opts.cancel)?;
+                    for (j, o) in slots.into_iter().zip(outs) {
+                        chunk[j] = o;
+                    }
+                    if let Some(c) = opts.completed {
+                        c.fetch_add(chunk.len(), Ordering::Relaxed);
+                    }
+                    Ok(())
+                })?;
+            Ok(out)
+        };
+        return opts.run(run);
+    }
     let run = || -> Result<Vec<Outcome>> {
         (0..n)
             .into_par_iter()
@@ -691,21 +748,12 @@ pub fn simulate_batch_real(
                 if opts.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
                     return Err(EvsError::Cancelled);
                 }
-                let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
-                let g = Gain::new(Matrix2::new(k[i][0], k[i][1], k[i][2], k[i][3]))?;
-                let controller = sc.controller.with_gain(g); // the scenario's law, this row's gain
-                let row = Scenario {
-                    initial_pose: pose,
-                    controller,
-                    ..*sc
-                };
-                let p = landmark_map_xyt(&pose, &real.target.initial_position(&sc.target));
-                let out = match row.outside_safe_set(&p) {
-                    // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
-                    Some(status) => OutcomeTracker::new(&row).finish(Some(status)),
-                    None => {
+                let out = match row_of(i)? {
+                    (row, Some(status)) => OutcomeTracker::new(&row).finish(Some(status)),
+                    (row, None) => {
                         let index = first_index + i as u64;
-                        run_real(&row, real, &controller, seed, index, 0, opts.cancel)?.outcome
+                        let c = row.controller;
+                        run_real(&row, real, &c, seed, index, 0, opts.cancel)?.outcome
                     }
                 };
                 if let Some(c) = opts.completed {
