@@ -10,6 +10,12 @@ all through the public `evs.sweep` (`progress=False`, all cores):
                       scalar per-trajectory loop, no noise
     real, noisy       pixel noise 1 px, sonar noise 1 cm, a 0.05 s control period (every 5th
                       step), latency 1 sample
+    real, noisy, scaled saturation
+                      the same with actuator limits |u1| <= 0.5 m/s, |u2| <= 1 rad/s in "scale"
+                      mode (issue 12's configuration)
+
+The real rows of a static target run in SIMD lanes of trajectories (the ideal kernel's
+instruction-set dispatch), the controller samples one lane at a time.
 
 Repeats are interleaved (round robin) and medians reported. Throughput is trajectory-steps per
 second, N x 2000 / median wall time (the nominal steps); "simulated steps/s" counts the steps the
@@ -47,13 +53,17 @@ def workload() -> tuple[
     evs.Scenario, dict[str, evs.Scenario], samplers.Annulus, samplers.UniformGain
 ]:
     ideal = evs.Scenario.paper()
+    noisy = ideal.replace(
+        camera=evs.Camera(pixel_noise=1.0),
+        sonar=evs.Sonar(range_noise=0.01),
+        timing=evs.Timing(control_period=0.05, latency=1),
+    )
     rows = {
         "ideal": ideal,
         "real, perfect": ideal.replace(timing=evs.Timing()),
-        "real, noisy": ideal.replace(
-            camera=evs.Camera(pixel_noise=1.0),
-            sonar=evs.Sonar(range_noise=0.01),
-            timing=evs.Timing(control_period=0.05, latency=1),
+        "real, noisy": noisy,
+        "real, noisy, scaled saturation": noisy.replace(
+            actuator=evs.Actuator(v_max=0.5, w_max=1.0, mode="scale")
         ),
     }
     poses = samplers.Annulus(radius=(3.0, 8.0), heading_spread=math.radians(30.0))
@@ -84,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             times[name].append(time.perf_counter() - t0)
             results[name] = res
             print(
-                f"  repeat {rep + 1}/{repeats} {name:<14} {times[name][-1]:.3f} s", file=sys.stderr
+                f"  repeat {rep + 1}/{repeats} {name:<30} {times[name][-1]:.3f} s", file=sys.stderr
             )
 
     base = statistics.median(times["ideal"])
@@ -109,15 +119,20 @@ def main(argv: list[str] | None = None) -> int:
             f"| {simulated / med:.3g} | {med / base:.2f} | {np.mean(res.converged):.3f} |"
         )
     noisy = rows["real, noisy"]
+    scaled = rows["real, noisy, scaled saturation"]
     lines += [
         "",
         "- ideal: `evs.Scenario.paper()`, the continuous-time loop on the SIMD batch kernel "
         f"(`{evs._core.simd_target()}` here).",
-        "- real, perfect: `timing=evs.Timing()`: the real loop's scalar per-trajectory code "
-        "(one rayon task per trajectory) with perfect sensors sampled at every step.",
+        "- real, perfect: `timing=evs.Timing()`: perfect sensors sampled at every step. The real "
+        "rows of a static target run in SIMD lanes of 64 trajectories (the plant, on the "
+        f"dispatched `{evs._core.simd_target()}` kernel), the controller samples one lane at a "
+        "time with each trajectory's own noise streams.",
         f"- real, noisy: camera {noisy.camera}, sonar range_noise = {noisy.sonar.range_noise} m, "
         f"timing {noisy.timing}: the law runs at every 5th step; two normal draws per "
         "controller sample.",
+        f"- real, noisy, scaled saturation: the same with actuator {scaled.actuator} "
+        "(issue 12's configuration).",
         "- Outcomes are judged on the true features with the paper's tolerance (1e-3), which the "
         "noisy runs meet less often: the `converged` column checks the workload, it is not a "
         "quality measure.",
