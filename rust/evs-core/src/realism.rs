@@ -33,6 +33,8 @@ use crate::feature::Features;
 use crate::integrator::rk4_step_t;
 use crate::jacobian::{interaction_matrix, interaction_matrix_inverse};
 use crate::landmark::landmark_map_xyt;
+use crate::lanes::LANES;
+use crate::real_lanes::{self, Row};
 use crate::sensors::{Calibration, Camera, Sonar, controller_features};
 use crate::simulation::{
     CANCEL_POLL_STEPS, LoopState, MAX_CONTROL, Outcome, OutcomeTracker, Scenario, Status,
@@ -42,6 +44,7 @@ use nalgebra::{Matrix2, Point2, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
 use rand_pcg::Pcg64Mcg;
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// How an actuator limit is enforced.
@@ -268,7 +271,7 @@ impl Realism {
         self.actuator.validate()
     }
 
-    fn timing(&self) -> Timing {
+    pub(crate) fn timing(&self) -> Timing {
         self.timing.unwrap_or(Timing {
             steps_per_sample: 1,
             latency: 0,
@@ -341,6 +344,179 @@ pub fn simulate_real_cancellable(
     )
 }
 
+/// One trajectory's digital controller: its noise streams, the readings waiting out the
+/// latency, the feed-forward's memory and the last valid range. [`Sampler::sample`] is
+/// everything the loop does at a controller sample; the plant between samples needs none of
+/// it, so one loop body serves the scalar run and the lanes of [`crate::batch`] alike.
+pub(crate) struct Sampler<'a> {
+    real: &'a Realism,
+    controller: &'a Controller,
+    timing: Timing,
+    /// Samples in the run: a latency at least this long never delivers a reading.
+    samples: usize,
+    period: f64,
+    lambda: f64,
+    ibvs_goal: Features,
+    est_focal_px: f64,
+    rng: Pcg64Mcg,
+    size_rng: Option<Pcg64Mcg>,
+    /// Readings waiting out the latency, oldest first.
+    pipeline: VecDeque<Features>,
+    /// Feed-forward: the last reading acted on, and the controls applied at the last
+    /// `latency + 1` samples (the oldest is the one applied between the two readings acted on).
+    previous_used: Option<Features>,
+    applied: VecDeque<Vector2<f64>>,
+    /// The last valid range, held through dropouts.
+    last_tof: Option<f64>,
+    /// The controller's latest reading (NaN before the first).
+    pub(crate) measured: Features,
+}
+
+impl<'a> Sampler<'a> {
+    pub(crate) fn new(
+        sc: &Scenario,
+        real: &'a Realism,
+        controller: &'a Controller,
+        seed: u64,
+        index: u64,
+    ) -> Self {
+        let timing = real.timing();
+        let samples = sc.steps / timing.steps_per_sample + 1;
+        let lambda = controller.focal_length();
+        Sampler {
+            real,
+            controller,
+            timing,
+            samples,
+            period: timing.steps_per_sample as f64 * sc.dt,
+            lambda,
+            ibvs_goal: ibvs_desired(controller.desired(), lambda),
+            est_focal_px: real.calibration.focal_px(&real.camera),
+            rng: trajectory_rng(seed, index),
+            size_rng: real.baseline.map(|_| stream_rng(seed, index, 1)),
+            pipeline: VecDeque::with_capacity(timing.latency.min(samples) + 1),
+            previous_used: None,
+            applied: VecDeque::new(),
+            last_tof: None,
+            measured: Vector2::repeat(f64::NAN),
+        }
+    }
+
+    /// The controller's sample with the body-frame target at `p`: draws the noise, reads the
+    /// sensors, runs the law on the reading `latency` samples old, applies the limits.
+    /// Returns the control to hold until the next sample, or why the run stops. Inlined, so
+    /// that the lane kernel of each instruction set compiles it with that set's instructions.
+    #[inline(always)]
+    pub(crate) fn sample(&mut self, p: &Point2<f64>) -> std::result::Result<Vector2<f64>, Status> {
+        let (real, timing, lambda) = (self.real, self.timing, self.lambda);
+        // Noise is drawn at every controller sample, used or not, so that the stream
+        // does not depend on what the sensors saw.
+        let (zc, zs): (f64, f64) = (
+            self.rng.sample(StandardNormal),
+            self.rng.sample(StandardNormal),
+        );
+        // The baseline's width noise comes from its own stream: both laws see the same
+        // pixel and range noise for the same (seed, index).
+        let zw: f64 = self
+            .size_rng
+            .as_mut()
+            .map_or(0.0, |r| r.sample(StandardNormal));
+        let pixel = real.camera.read(p, zc).ok_or(Status::TargetLost)?;
+        let s_hat = if let Some(b) = real.baseline {
+            // Vision only: bearing and depth from the apparent width, no sonar.
+            let width = b.read_width(
+                real.camera.focal_px(),
+                p.x - real.camera.offset.x,
+                zw,
+                real.camera.quantize,
+            );
+            let depth = b
+                .depth(self.est_focal_px, width)
+                .ok_or(Status::TargetLost)?;
+            Vector2::new(lambda * pixel / self.est_focal_px, depth)
+        } else {
+            // No echo (between beams, out of range): hold the last range.
+            let tof = real
+                .sonar
+                .read(p, zs)
+                .or(self.last_tof)
+                .ok_or(Status::TargetLost)?;
+            self.last_tof = Some(tof);
+            controller_features(
+                pixel,
+                tof,
+                lambda,
+                &real.camera,
+                &real.sonar,
+                &real.calibration,
+            )
+            .ok_or(Status::TargetLost)?
+        };
+        self.measured = s_hat;
+        if timing.latency < self.samples {
+            self.pipeline.push_back(s_hat);
+        }
+        let u = if self.pipeline.len() > timing.latency {
+            let s_used = self.pipeline.pop_front().expect("non-empty");
+            if !(s_used[1] > 0.0) {
+                return Err(Status::Collision);
+            }
+            let mut law = match real.baseline {
+                None => self.controller.step_unchecked(&s_used),
+                Some(b) => ibvs_law(
+                    &s_used,
+                    &self.ibvs_goal,
+                    self.controller.gain().matrix(),
+                    lambda,
+                    b.interaction,
+                ),
+            };
+            if real.feedforward {
+                if let (Some(prev), Some(u_between)) = (
+                    self.previous_used,
+                    self.applied
+                        .front()
+                        .filter(|_| self.applied.len() > timing.latency),
+                ) {
+                    let (l, l_inv) = match real.baseline {
+                        None => (
+                            interaction_matrix(&s_used, lambda),
+                            interaction_matrix_inverse(&s_used, lambda),
+                        ),
+                        Some(b) => {
+                            let at = if b.interaction == InteractionAt::Current {
+                                s_used
+                            } else {
+                                self.ibvs_goal
+                            };
+                            (
+                                ibvs_interaction_matrix(&s_used, lambda),
+                                ibvs_interaction_matrix_inverse(&at, lambda),
+                            )
+                        }
+                    };
+                    let target_rate = (s_used - prev) / self.period - l * u_between;
+                    law -= l_inv * target_rate;
+                }
+                self.previous_used = Some(s_used);
+            }
+            real.actuator.apply(law)
+        } else {
+            Vector2::zeros() // nothing to act on yet: stand still
+        };
+        if !(u[0].is_finite() && u[1].is_finite()) {
+            return Err(Status::NumericalFailure);
+        }
+        if real.feedforward && timing.latency < self.samples {
+            self.applied.push_back(u);
+            if self.applied.len() > timing.latency + 1 {
+                self.applied.pop_front();
+            }
+        }
+        Ok(u)
+    }
+}
+
 /// [`simulate_real`], stopping with [`EvsError::Cancelled`] within [`CANCEL_POLL_STEPS`]
 /// steps of `cancel` being set (a sweep's trajectories may be 10⁹ steps long).
 fn run_real(
@@ -353,8 +529,7 @@ fn run_real(
     cancel: Option<&AtomicBool>,
 ) -> Result<RealRun> {
     let timing = real.timing();
-    let mut rng = trajectory_rng(seed, index);
-    let mut size_rng = real.baseline.map(|_| stream_rng(seed, index, 1));
+    let mut sampler = Sampler::new(sc, real, controller, seed, index);
     let mut tracker = OutcomeTracker::new(sc);
     let motion = real.target;
     let p0 = sc.target;
@@ -375,23 +550,13 @@ fn run_real(
     });
     let mut measured_rows = Vec::new();
     let mut target_rows = Vec::new();
-    // Readings waiting out the latency, oldest first; the last valid range for dropouts.
-    // A latency longer than the run never delivers a reading: no need to hold more than that.
-    let samples = sc.steps / timing.steps_per_sample + 1;
-    let mut pipeline: std::collections::VecDeque<Features> =
-        std::collections::VecDeque::with_capacity(timing.latency.min(samples) + 1);
-    // Feed-forward: the last reading acted on, and the controls applied at the last
-    // `latency + 1` samples (the oldest is the one applied between the two readings acted on).
-    let mut previous_used: Option<Features> = None;
-    let mut applied: std::collections::VecDeque<Vector2<f64>> = std::collections::VecDeque::new();
-    let period = timing.steps_per_sample as f64 * sc.dt;
-    let mut last_tof: Option<f64> = None;
     let mut u = Vector2::zeros();
-    let mut measured = Vector2::repeat(f64::NAN);
     let mut stopped = None;
-    let lambda = controller.focal_length();
-    let ibvs_goal = ibvs_desired(controller.desired(), lambda);
-    let est_focal_px = real.calibration.focal_px(&real.camera);
+    // Steps to the next controller sample (a count rather than `k % steps_per_sample`, an
+    // integer division per step); the time and state of the last recorded sample, whose world
+    // pose is worked out once, at the end.
+    let mut until_sample = 0;
+    let mut last_recorded = None;
     for k in 0..=sc.steps {
         if k % CANCEL_POLL_STEPS == 0 && cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
             return Err(EvsError::Cancelled);
@@ -406,125 +571,30 @@ fn run_real(
                 break;
             }
         };
-        if k % timing.steps_per_sample == 0 {
-            // Noise is drawn at every controller sample, used or not, so that the stream
-            // does not depend on what the sensors saw.
-            let (zc, zs): (f64, f64) = (rng.sample(StandardNormal), rng.sample(StandardNormal));
-            // The baseline's width noise comes from its own stream: both laws see the same
-            // pixel and range noise for the same (seed, index).
-            let zw: f64 = size_rng.as_mut().map_or(0.0, |r| r.sample(StandardNormal));
-            let Some(pixel) = real.camera.read(&p, zc) else {
-                stopped = Some(Status::TargetLost);
-                break;
-            };
-            let s_hat = if let Some(b) = real.baseline {
-                // Vision only: bearing and depth from the apparent width, no sonar.
-                let width = b.read_width(
-                    real.camera.focal_px(),
-                    p.x - real.camera.offset.x,
-                    zw,
-                    real.camera.quantize,
-                );
-                let Some(depth) = b.depth(est_focal_px, width) else {
-                    stopped = Some(Status::TargetLost);
-                    break;
-                };
-                Vector2::new(lambda * pixel / est_focal_px, depth)
-            } else {
-                // No echo (between beams, out of range): hold the last range.
-                let tof = real.sonar.read(&p, zs).or(last_tof);
-                let Some(tof) = tof else {
-                    stopped = Some(Status::TargetLost);
-                    break;
-                };
-                last_tof = Some(tof);
-                let Some(s_hat) = controller_features(
-                    pixel,
-                    tof,
-                    lambda,
-                    &real.camera,
-                    &real.sonar,
-                    &real.calibration,
-                ) else {
-                    stopped = Some(Status::TargetLost);
-                    break;
-                };
-                s_hat
-            };
-            measured = s_hat;
-            if timing.latency < samples {
-                pipeline.push_back(s_hat);
-            }
-            u = if pipeline.len() > timing.latency {
-                let s_used = pipeline.pop_front().expect("non-empty");
-                if !(s_used[1] > 0.0) {
-                    stopped = Some(Status::Collision);
+        if until_sample == 0 {
+            match sampler.sample(&p) {
+                Ok(next) => u = next,
+                Err(status) => {
+                    stopped = Some(status);
                     break;
                 }
-                let mut law = match real.baseline {
-                    None => controller.step_unchecked(&s_used),
-                    Some(b) => ibvs_law(
-                        &s_used,
-                        &ibvs_goal,
-                        controller.gain().matrix(),
-                        lambda,
-                        b.interaction,
-                    ),
-                };
-                if real.feedforward {
-                    if let (Some(prev), Some(u_between)) = (
-                        previous_used,
-                        applied.front().filter(|_| applied.len() > timing.latency),
-                    ) {
-                        let (l, l_inv) = match real.baseline {
-                            None => (
-                                interaction_matrix(&s_used, lambda),
-                                interaction_matrix_inverse(&s_used, lambda),
-                            ),
-                            Some(b) => {
-                                let at = if b.interaction == InteractionAt::Current {
-                                    s_used
-                                } else {
-                                    ibvs_goal
-                                };
-                                (
-                                    ibvs_interaction_matrix(&s_used, lambda),
-                                    ibvs_interaction_matrix_inverse(&at, lambda),
-                                )
-                            }
-                        };
-                        let target_rate = (s_used - prev) / period - l * u_between;
-                        law -= l_inv * target_rate;
-                    }
-                    previous_used = Some(s_used);
-                }
-                real.actuator.apply(law)
-            } else {
-                Vector2::zeros() // nothing to act on yet: stand still
-            };
-            if !(u[0].is_finite() && u[1].is_finite()) {
-                stopped = Some(Status::NumericalFailure);
-                break;
             }
-            if real.feedforward && timing.latency < samples {
-                applied.push_back(u);
-                if applied.len() > timing.latency + 1 {
-                    applied.pop_front();
-                }
-            }
+            until_sample = timing.steps_per_sample;
         }
-        let p_w = motion.position(t, &p0);
-        let pose = sc.world_pose_at(&q, &p_w);
-        tracker.record(t, &pose, q[3], &s_true, &u);
+        until_sample -= 1;
+        tracker.record_sample(t, q[3], &s_true, &u);
+        last_recorded = Some((t, q));
         if let Some(h) = history.as_mut()
             && (k % record_every == 0 || k == sc.steps)
         {
+            let p_w = motion.position(t, &p0);
+            let pose = sc.world_pose_at(&q, &p_w);
             h.t.push(t);
             h.pose.extend_from_slice(pose.as_slice());
             h.s.extend_from_slice(s_true.as_slice());
             h.u.extend_from_slice(u.as_slice());
             h.landmark.extend_from_slice(&[p.x, p.y]);
-            measured_rows.extend_from_slice(measured.as_slice());
+            measured_rows.extend_from_slice(sampler.measured.as_slice());
             target_rows.extend_from_slice(&[p_w.x, p_w.y]);
         }
         // On the applied control, after the limits: only it drives the plant, and a law's
@@ -559,6 +629,9 @@ fn run_real(
             break;
         }
         q = next;
+    }
+    if let Some((t, q)) = last_recorded {
+        tracker.set_final_pose(&sc.world_pose_at(&q, &motion.position(t, &p0)));
     }
     let outcome = tracker.finish(stopped);
     if let Some(h) = history.as_mut() {
@@ -599,8 +672,11 @@ fn moving_plant_rate(q: &LoopState, u: &Vector2<f64>, v_w: &Vector2<f64>) -> Loo
 }
 
 /// Realistic loops for a batch, as [`crate::batch::simulate_batch`] (same inputs, same
-/// outcomes), one trajectory per rayon task. Row `i` draws its noise from
-/// `trajectory_rng(seed, first_index + i)`, so chunks of a sweep reproduce the whole.
+/// outcomes). Row `i` draws its noise from `trajectory_rng(seed, first_index + i)`, so
+/// chunks of a sweep reproduce the whole. A static target's rows run in SIMD lanes of
+/// trajectories, one block of lanes per rayon task (the plant in vector instructions, the
+/// controller samples one lane at a time); a moving target's one trajectory per task. Either
+/// way row `i` is [`simulate_real`] of its start to the bit, on every instruction set.
 pub fn simulate_batch_real(
     sc: &Scenario,
     real: &Realism,
@@ -614,6 +690,56 @@ pub fn simulate_batch_real(
     real.validate()?;
     let n = validate_poses(poses)?;
     let k = gain_rows(sc, gains, n)?;
+    let row_of = |i: usize| -> Result<(Scenario, Option<Status>)> {
+        let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
+        let g = Gain::new(Matrix2::new(k[i][0], k[i][1], k[i][2], k[i][3]))?;
+        let controller = sc.controller.with_gain(g); // the scenario's law, this row's gain
+        let row = Scenario {
+            initial_pose: pose,
+            controller,
+            ..*sc
+        };
+        let p = landmark_map_xyt(&pose, &real.target.initial_position(&sc.target));
+        // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
+        Ok((row, row.outside_safe_set(&p)))
+    };
+    if real.target == TargetMotion::Static {
+        // Lanes of trajectories (`crate::real_lanes`), each row as `simulate_real` of it.
+        let run = || -> Result<Vec<Outcome>> {
+            let mut out = vec![OutcomeTracker::new(sc).finish(None); n];
+            out.par_chunks_mut(LANES)
+                .enumerate()
+                .try_for_each(|(b, chunk)| -> Result<()> {
+                    let (mut rows, mut slots) = (Vec::with_capacity(LANES), Vec::new());
+                    for (j, o) in chunk.iter_mut().enumerate() {
+                        let i = b * LANES + j;
+                        match row_of(i)? {
+                            (row, Some(status)) => {
+                                *o = OutcomeTracker::new(&row).finish(Some(status));
+                            }
+                            (row, None) => {
+                                rows.push(Row {
+                                    pose: row.initial_pose,
+                                    controller: row.controller,
+                                    index: first_index + i as u64,
+                                });
+                                slots.push(j);
+                            }
+                        }
+                    }
+                    let outs = real_lanes::run_block(None, sc, real, &rows, seed, opts.cancel)?;
+                    for (j, o) in slots.into_iter().zip(outs) {
+                        chunk[j] = o;
+                    }
+                    if let Some(c) = opts.completed {
+                        c.fetch_add(chunk.len(), Ordering::Relaxed);
+                    }
+                    Ok(())
+                })?;
+            Ok(out)
+        };
+        return opts.run(run);
+    }
     let run = || -> Result<Vec<Outcome>> {
         (0..n)
             .into_par_iter()
@@ -622,21 +748,12 @@ pub fn simulate_batch_real(
                 if opts.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
                     return Err(EvsError::Cancelled);
                 }
-                let pose = Vector3::new(poses[3 * i], poses[3 * i + 1], poses[3 * i + 2]);
-                let g = Gain::new(Matrix2::new(k[i][0], k[i][1], k[i][2], k[i][3]))?;
-                let controller = sc.controller.with_gain(g); // the scenario's law, this row's gain
-                let row = Scenario {
-                    initial_pose: pose,
-                    controller,
-                    ..*sc
-                };
-                let p = landmark_map_xyt(&pose, &real.target.initial_position(&sc.target));
-                let out = match row.outside_safe_set(&p) {
-                    // A barrier law's start outside its safe set: refused, as `Scenario::new` does.
-                    Some(status) => OutcomeTracker::new(&row).finish(Some(status)),
-                    None => {
+                let out = match row_of(i)? {
+                    (row, Some(status)) => OutcomeTracker::new(&row).finish(Some(status)),
+                    (row, None) => {
                         let index = first_index + i as u64;
-                        run_real(&row, real, &controller, seed, index, 0, opts.cancel)?.outcome
+                        let c = row.controller;
+                        run_real(&row, real, &c, seed, index, 0, opts.cancel)?.outcome
                     }
                 };
                 if let Some(c) = opts.completed {
