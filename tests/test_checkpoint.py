@@ -3,6 +3,7 @@ uninterrupted run, bit for bit; corrupt or foreign directories refused without t
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -260,3 +261,58 @@ def test_array_inputs_checkpoint_and_resume(tmp_path):
     P2[5, 0] += 1e-12  # a different array, even by one ulp-ish, is another sweep
     with pytest.raises(evs.CheckpointError, match="initial_poses"):
         evs.sweep(SC, P2, G, chunk_size=400, out=out, resume=True, progress=False)
+
+
+def _array_fingerprint(a: np.ndarray) -> dict:
+    h = hashlib.sha256()
+    h.update(str(a.shape).encode())
+    h.update(a.tobytes())
+    return {"array": h.hexdigest(), "shape": list(a.shape)}
+
+
+def test_a_checkpoint_written_by_hand_in_the_manifest_format_resumes(tmp_path):
+    """The manifest of a sweep of arrays, built here field by field as evs writes it (version
+    2; an array's fingerprint is the SHA-256 of its shape's repr and its bytes, a sampler's its
+    own dict), with one finished chunk: `evs.sweep(resume=True)` continues it to the result of
+    an uninterrupted run. A change of the description or of a fingerprint would leave every
+    checkpoint on disk unresumable: this test says so."""
+    from evs.checkpoint import Checkpoint, sweep_key
+
+    P = POSES.sample(1200, seed=0, scenario=SC)
+    G = np.array([np.diag(k) for k in GAINS.sample(1200, seed=0)])  # (N, 2, 2)
+    ref = evs.sweep(SC, P, G, chunk_size=400, progress=False)
+    description = {
+        "scenario": SC.to_dict(),
+        "initial_poses": _array_fingerprint(P),
+        "gains": _array_fingerprint(G),
+        "seed": 0,
+        "n": 1200,
+        "chunk_size": 400,
+        "gain_shape": [2, 2],
+        "sampler_block": 65536,
+    }
+    key = hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()
+    assert sweep_key(description) == key
+    manifest = {
+        "format": "evs.sweep-checkpoint",
+        "version": 2,
+        "evs_version": evs.__version__,
+        "key": key,
+        "sweep": description,
+    }
+    out = tmp_path / "ck"
+    out.mkdir()
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True))
+    piece = {k: v[400:800] for k, v in dict(ref.columns).items()}
+    Checkpoint(out, manifest).write_chunk(
+        1, evs.SweepResult(SC, piece, seed=0, complete=False, n_total=1200, inputs=ref.inputs)
+    )
+    assert ref.inputs == {k: description[k] for k in ("initial_poses", "gains")}
+    res = evs.sweep(SC, P, G, out=out, resume=True, progress=False)  # chunk_size: the manifest's
+    assert same(res, ref) and res.inputs == ref.inputs
+    assert same(evs.SweepResult.load(out), ref)
+    assert json.loads((out / "manifest.json").read_text()) == manifest  # read, not rewritten
+    fresh = tmp_path / "fresh"
+    evs.sweep(SC, P, G, chunk_size=400, out=fresh, progress=False)
+    written = json.loads((fresh / "manifest.json").read_text())
+    assert (written["key"], written["sweep"]) == (key, description)  # what evs writes today
