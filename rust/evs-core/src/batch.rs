@@ -981,7 +981,8 @@ fn run_lanes<L: LaneLaw>(
     Ok(())
 }
 
-/// The instruction sets and the run-time choice among them, for the real loop's lanes too.
+/// The instruction sets and the run-time choice among them, for the real loop's lanes and the
+/// stack engine too.
 pub(crate) use kernels::{Isa, select as select_isa};
 
 /// The kernel of one instruction set (see [`kernels`]) for the law `L`.
@@ -990,8 +991,6 @@ type KernelFn<L> = fn(&StepParams<L>, &LaneGains, &mut Lanes, Option<&AtomicBool
 /// One copy of the kernel per instruction set and per law, each compiled with its target
 /// features and chosen at run time, so one wheel runs on any x86-64 and uses AVX2 or AVX-512
 /// where the CPU has them.
-/// The instruction sets of the kernels, for the stack engine's dispatch.
-pub(crate) use kernels::{Isa, select as select_isa};
 
 mod kernels {
     use super::*;
