@@ -37,6 +37,9 @@
 //! `Ĵ = I` (its leading block) and `ṡ* = 0` for the arithmetic, so it costs its neighbours
 //! nothing.
 
+// Matrix code: index loops over rows and columns read as the equations do.
+#![allow(clippy::needless_range_loop)]
+
 use super::pack::{Mask, Pack};
 use super::{MAX_K, MAX_M};
 use crate::stack::inversion::{FAST_PINV_LIMIT, Inversion, StackController, svd_law};
@@ -50,6 +53,27 @@ const AUGMENTED: usize = MAX_K + MAX_M;
 
 /// Jacobi sweeps at most: an `n ≤ 6` factor converges in well under 10 from `V = I`.
 const JACOBI_SWEEPS: usize = 30;
+
+/// The Jacobi pairs of six columns in round-robin order: five rounds of three disjoint
+/// pairs, so that consecutive rotations are independent (their latencies overlap); fewer
+/// columns skip the pairs beyond them.
+const PAIRS: [(usize, usize); 15] = [
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (0, 2),
+    (1, 4),
+    (3, 5),
+    (0, 3),
+    (2, 4),
+    (1, 5),
+    (0, 4),
+    (1, 3),
+    (2, 5),
+    (1, 2),
+    (3, 4),
+    (0, 5),
+];
 
 /// Columns by rows: `a[c][r]`.
 type Columns<const W: usize, const R: usize> = [[Pack<W>; R]; MAX_M];
@@ -68,6 +92,7 @@ pub(crate) enum ConditionMode {
     Exact,
     /// The bound `‖A‖_F ‖A⁻¹‖_F`, `cond₂ ≤ bound ≤ n cond₂` (`n = min(k, m)`): `n` triangular
     /// solves, a few times cheaper than Jacobi.
+    #[cfg_attr(not(test), allow(dead_code))]
     Bound,
 }
 
@@ -109,16 +134,6 @@ impl LaneLaw {
             damping: controller.damping(),
             condition,
         })
-    }
-
-    /// `k`.
-    pub(crate) fn features(&self) -> usize {
-        self.k
-    }
-
-    /// `m`.
-    pub(crate) fn inputs(&self) -> usize {
-        self.m
     }
 
     /// `u = Ĵ⁽⁻¹⁾ rate` lane by lane (`rate = ṡ*`, `k` entries used; `j`: `k × m` used,
@@ -787,38 +802,36 @@ fn jacobi_condition<const W: usize>(
             *s = dot(col, col, rows);
         }
         let mut rotated = Mask::splat(false);
-        for p in 0..n {
-            for q in p + 1..n {
-                let (alpha, beta) = (norm2[p], norm2[q]);
-                let gamma = dot(&w[p], &w[q], rows);
-                let rotate = (gamma * gamma).gt(eps2 * alpha * beta);
-                if !rotate.any() {
-                    continue;
-                }
-                rotated = rotated | rotate;
-                // t = tan θ, the smaller root of t² + 2ζ t − 1 = 0, ζ = (β − α) / 2γ, zeroes
-                // w_pᵀ w_q; then ‖w_p‖² −= t γ, ‖w_q‖² += t γ.
-                let zeta = (beta - alpha) / (gamma + gamma);
-                let size = zeta.abs();
-                let sign = Pack::select(zeta.lt(zero), -one, one);
-                let t = Pack::select(
-                    size.gt(Pack::splat(1e8)),
-                    Pack::splat(0.5) / zeta,
-                    sign / (size + zeta.mul_add(zeta, one).sqrt()),
-                );
-                let t = Pack::select(rotate, t, zero);
-                let cs = one / t.mul_add(t, one).sqrt();
-                let cs = Pack::select(rotate, cs, one);
-                let sn = cs * t;
-                let (lo, hi) = w.split_at_mut(q);
-                for (x, y) in lo[p].iter_mut().zip(hi[0].iter_mut()).take(rows) {
-                    let (xp, xq) = (*x, *y);
-                    *x = cs.mul_add(xp, -(sn * xq));
-                    *y = sn.mul_add(xp, cs * xq);
-                }
-                norm2[p] = Pack::select(rotate, (-t).mul_add(gamma, alpha), alpha);
-                norm2[q] = Pack::select(rotate, t.mul_add(gamma, beta), beta);
+        for &(p, q) in PAIRS.iter().filter(|&&(_, q)| q < n) {
+            let (alpha, beta) = (norm2[p], norm2[q]);
+            let gamma = dot(&w[p], &w[q], rows);
+            let rotate = (gamma * gamma).gt(eps2 * alpha * beta);
+            if !rotate.any() {
+                continue;
             }
+            rotated = rotated | rotate;
+            // t = tan θ, the smaller root of t² + 2ζ t − 1 = 0, ζ = (β − α) / 2γ, zeroes
+            // w_pᵀ w_q; then ‖w_p‖² −= t γ, ‖w_q‖² += t γ. Lanes that do not rotate get
+            // t = 0: c = 1, s = 0 and unchanged norms, exactly.
+            let zeta = (beta - alpha) / (gamma + gamma);
+            let size = zeta.abs();
+            let sign = Pack::select(zeta.lt(zero), -one, one);
+            let t = Pack::select(
+                size.gt(Pack::splat(1e8)),
+                Pack::splat(0.5) / zeta,
+                sign / (size + zeta.mul_add(zeta, one).sqrt()),
+            );
+            let t = Pack::select(rotate, t, zero);
+            let cs = one / t.mul_add(t, one).sqrt();
+            let sn = cs * t;
+            let (lo, hi) = w.split_at_mut(q);
+            for (x, y) in lo[p].iter_mut().zip(hi[0].iter_mut()).take(rows) {
+                let (xp, xq) = (*x, *y);
+                *x = cs.mul_add(xp, -(sn * xq));
+                *y = sn.mul_add(xp, cs * xq);
+            }
+            norm2[p] = (-t).mul_add(gamma, alpha);
+            norm2[q] = t.mul_add(gamma, beta);
         }
         if !rotated.any() {
             break;

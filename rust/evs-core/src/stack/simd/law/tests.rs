@@ -449,12 +449,17 @@ fn timing() {
                     if !want && mode == ConditionMode::Bound {
                         continue;
                     }
-                    let calls = 200_000;
-                    // SAFETY: the CPU has AVX2 and FMA (checked above).
-                    unsafe { repeat(&law, &j, &rate, want, calls / 10) };
-                    let t = std::time::Instant::now();
-                    let s = unsafe { repeat(&law, &j, &rate, want, calls) };
-                    let ns = t.elapsed().as_nanos() as f64 / (calls * 8) as f64;
+                    // The fastest of 40 runs of 2000 calls: the machine is shared.
+                    let calls = 2000;
+                    let mut best = f64::INFINITY;
+                    let mut s = 0.0;
+                    for _ in 0..40 {
+                        let t = std::time::Instant::now();
+                        // SAFETY: the CPU has AVX2 and FMA (checked above).
+                        s += unsafe { repeat(&law, &j, &rate, want, calls) };
+                        best = best.min(t.elapsed().as_nanos() as f64);
+                    }
+                    let ns = best / (calls * 8) as f64;
                     let cond = if want {
                         format!("{mode:?} cond")
                     } else {
