@@ -26,6 +26,7 @@ fn main() {
     } else {
         four_points(n, inversion)
     };
+    let repeats: usize = std::env::var("EVS_REPEATS").map_or(5, |r| r.parse().expect("repeats"));
     let opts = BatchOptions {
         threads,
         ..Default::default()
@@ -38,7 +39,7 @@ fn main() {
         .filter(|e| only.is_empty() || format!("{e:?}").to_lowercase().starts_with(&only))
         .collect();
     let mut times = vec![Vec::new(); engines.len()];
-    for _ in 0..5 {
+    for _ in 0..repeats {
         for (engine, times) in engines.iter().zip(&mut times) {
             let t = Instant::now();
             let out =
@@ -52,9 +53,10 @@ fn main() {
         let median = times[times.len() / 2];
         println!(
             "{engine:?}: {n} trajectories × {} steps, {} ({threads:?} threads): \
-             median {median:.3} s, {:.3} M trajectory-steps/s",
+             median {median:.3} s (best {:.3} s), {:.3} M trajectory-steps/s",
             sc.steps,
             inversion.name(),
+            times[0],
             (n * sc.steps) as f64 / median / 1e6
         );
     }

@@ -991,7 +991,6 @@ type KernelFn<L> = fn(&StepParams<L>, &LaneGains, &mut Lanes, Option<&AtomicBool
 /// One copy of the kernel per instruction set and per law, each compiled with its target
 /// features and chosen at run time, so one wheel runs on any x86-64 and uses AVX2 or AVX-512
 /// where the CPU has them.
-
 mod kernels {
     use super::*;
 

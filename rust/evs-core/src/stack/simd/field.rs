@@ -4,6 +4,9 @@
 //! reference loop (`stack::simulate`) operation for operation where it can; where it differs
 //! (the law's factorizations, the field-of-view test by tangent), results agree to round-off.
 
+// Matrix loops index several arrays by row and column, as the equations do.
+#![allow(clippy::needless_range_loop)]
+
 use super::law::{Jacobian, LaneLaw};
 use super::pack::{Mask, Pack};
 use super::{MAX_K, MAX_M};

@@ -109,11 +109,6 @@ impl<const W: usize> Pack<W> {
     }
 
     #[inline(always)]
-    pub fn ge(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| self.0[i] >= o.0[i]))
-    }
-
-    #[inline(always)]
     pub fn eq(self, o: Self) -> Mask<W> {
         Mask(core::array::from_fn(|i| self.0[i] == o.0[i]))
     }
