@@ -14,6 +14,10 @@ cdMo = (0, 0, 0.75 m, no rotation), λ = 0.5, the interaction matrix at the curr
                         (the law and ``vpExponentialMap::direct``)
     evs.sweep           the task as an `evs.StackScenario` (RK4, the law at each of the 4
                         stages), starts perturbed around ViSP's start, ``workers=1`` and all cores
+                        (the SIMD stack engine); and one worker on the general loop
+                        (``EVS_STACK_ENGINE=general`` around the call)
+    paper 2×2           ``evs.StackScenario.paper()`` on the stack engine and ``evs.Scenario.paper()``
+                        on the dedicated 2×2 kernel, the same starts, one worker
     numpy               the tutorial's loop vectorized over the starts: projection, the 8 × 6
                         interaction matrix, ``np.linalg.pinv``, the SE(3) exponential map
     numba               the same as ``@njit`` loops over starts and steps, one thread

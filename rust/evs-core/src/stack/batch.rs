@@ -39,7 +39,8 @@ pub enum StackEngine {
     /// The loop [`simulate_stack`](super::simulate_stack) runs, so that every row equals it
     /// bit for bit (the default, and `evs.sweep`'s): the SIMD engine (module `simd`: packs of
     /// trajectories in vector lanes, the instruction set chosen at run time) wherever it holds
-    /// the scenario (at most 12 features and 6 inputs, no barrier), the general loop elsewhere.
+    /// the scenario (at most 12 features, 6 inputs and 12 landmarks, no barrier), the general
+    /// loop elsewhere.
     #[default]
     Lanes,
     /// The general loop (heap matrices, one trajectory per task) for every row: the engine

@@ -4,9 +4,13 @@
 //! | file | what |
 //! |---|---|
 //! | `pack` | `Pack<W>`: one value per lane, IEEE operations only |
+//! | `field` | the scenario as a `Plan`; landmarks, domain checks, `s`, `J = J_h J_ℓ M`, `q̇` |
 //! | `law` | `u = Ĵ⁽⁻¹⁾ ṡ*` in lanes: LU, Householder QR, damped least squares, `cond Ĵ` |
+//! | `kernel` | RK4 over a pack, outcomes lane by lane, the batch, the instruction-set dispatch |
 //!
-//! Bounds: `k ≤ MAX_K` features and `m ≤ MAX_M` inputs; larger stacks run the reference loop.
+//! Bounds: `k ≤ MAX_K` features, `m ≤ MAX_M` inputs and `MAX_K` landmarks, no barrier; other
+//! scenarios run the general loop (`stack::simulate`). Design and measurements:
+//! `docs/dev/stack-simd.md`.
 
 pub(crate) mod field;
 pub(crate) mod kernel;
@@ -15,7 +19,8 @@ pub(crate) mod pack;
 
 /// Whether `simulate_stack` and the default batch run this engine where it holds the scenario:
 /// yes unless the environment has `EVS_STACK_ENGINE=general` (read at every call), which runs
-/// the general loop instead, for benchmarks against it in one process.
+/// the general loop instead, for benchmarks against it in one process (a benchmark switch:
+/// set it before the calls, not from another thread during one).
 pub(crate) fn enabled() -> bool {
     std::env::var_os("EVS_STACK_ENGINE").is_none_or(|v| v != "general")
 }

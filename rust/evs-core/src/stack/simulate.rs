@@ -17,9 +17,13 @@
 //! by LU of the composed `J` instead of the closed-form `J⁻¹`), proven sample by sample in
 //! `tests::paper_trajectory_matches_the_2x2_path`.
 //!
-//! One `Workspace` per trajectory holds every buffer of a field evaluation (the landmarks
-//! in the body frame, `s`, `J`, `J_ℓ M`, the law's scratch) and of the RK4 step, so a run
-//! allocates nothing per step unless the law needs a full SVD.
+//! [`simulate_stack`] runs this loop on the SIMD engine ([`super::simd`], one lane) wherever
+//! that engine holds the scenario, so that batch rows equal it bit for bit; this file's
+//! general loop runs the rest (a barrier, more than 12 features or 6 inputs) and the one-step
+//! APIs ([`StackScenario::rk4_step`], [`StackScenario::closed_loop_rate`]). One `Workspace` per
+//! trajectory holds every buffer of a field evaluation (the landmarks in the body frame, `s`,
+//! `J`, `J_ℓ M`, the law's scratch) and of the RK4 step, so a run allocates nothing per step
+//! unless the law needs a full SVD.
 //!
 //! Outcomes follow the 2×2 path's rules ([`crate::simulation::OutcomeTracker`]): a run stops
 //! at the first sample or RK4 stage outside the law's domain, with the reason as its status;

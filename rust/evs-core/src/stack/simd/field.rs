@@ -1,7 +1,7 @@
 //! The closed-loop field in lanes: from the chart state `q` of `W` trajectories to their
 //! features `s`, `J = J_h J_ℓ M` (eq. 11), the law's inputs `u` and the state rate `q̇`, with
 //! the domain checks of [`crate::stack::Stack`] in its order. The arithmetic follows the
-//! reference loop (`stack::simulate`) operation for operation where it can; where it differs
+//! general loop (`stack::simulate`) operation for operation where it can; where it differs
 //! (the law's factorizations, the field-of-view test by tangent), results agree to round-off.
 
 // Matrix loops index several arrays by row and column, as the equations do.
@@ -242,11 +242,15 @@ impl Plan {
 
     /// The field at `q` (`want_condition`: report `cond Ĵ`, the sampled stage) into `e` and
     /// its rate into `rate`; the lanes whose state is outside the law's domain get the status
-    /// the reference loop gives them in `fail` (their values are garbage).
+    /// the general loop gives them in `fail` (their values are garbage). Lanes not `alive`
+    /// (stopped, or padding) solve `I u = 0`, so that their stale state never sends the law
+    /// down its slow paths.
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn eval<const W: usize>(
         &self,
         q: &State<W>,
+        alive: Mask<W>,
         gain: &PackGain<W>,
         want_condition: bool,
         e: &mut Eval<W>,
@@ -296,29 +300,26 @@ impl Plan {
             }
         }
         // s and J = J_h(body) (J_ℓ M), sensor by sensor (`Stack::evaluate_with`).
-        let need_j = self.interaction != Interaction::Desired;
-        if need_j {
-            for l in 0..nl {
-                if self.observed[l] {
-                    self.landmark_actuation(e.points[l], &mut e.jlm[l]);
-                }
+        // The current J even for the desired interaction: the general loop refuses a
+        // non-finite one there too.
+        for l in 0..nl {
+            if self.observed[l] {
+                self.landmark_actuation(e.points[l], &mut e.jlm[l]);
             }
         }
         let pd = self.space.point_dim();
         for (i, sp) in self.sensors.iter().enumerate() {
-            let (values, jh) = values_and_body_jacobian(sp, &sensor_points[i], need_j);
+            let (values, jh) = values_and_body_jacobian(sp, &sensor_points[i]);
             let n = sp.model.features();
             e.s[sp.row..sp.row + n].copy_from_slice(&values[..n]);
-            if need_j {
-                let col = &e.jlm[sp.landmark];
-                for rr in 0..n {
-                    for c in 0..m {
-                        let mut acc = Pack::zero();
-                        for a in 0..pd {
-                            acc = acc + jh[rr][a] * col[a][c];
-                        }
-                        e.j[sp.row + rr][c] = acc;
+            let col = &e.jlm[sp.landmark];
+            for rr in 0..n {
+                for c in 0..m {
+                    let mut acc = Pack::zero();
+                    for a in 0..pd {
+                        acc = acc + jh[rr][a] * col[a][c];
                     }
+                    e.j[sp.row + rr][c] = acc;
                 }
             }
         }
@@ -360,6 +361,13 @@ impl Plan {
         match self.interaction {
             Interaction::Current => {}
             Interaction::Desired => {
+                let mut finite = Mask::splat(true);
+                for r in 0..k {
+                    for c in 0..m {
+                        finite = finite & e.j[r][c].is_finite();
+                    }
+                }
+                mark(fail, !finite, Status::NumericalFailure);
                 for r in 0..k {
                     for c in 0..m {
                         e.j[r][c] = Pack::splat(self.desired_j[r][c]);
@@ -373,6 +381,16 @@ impl Plan {
                         e.j[r][c] = half * (e.j[r][c] + Pack::splat(self.desired_j[r][c]));
                     }
                 }
+            }
+        }
+        if !alive.all() {
+            let (zero, one) = (Pack::zero(), Pack::splat(1.0));
+            for r in 0..k {
+                for c in 0..m {
+                    let eye = if r == c { one } else { zero };
+                    e.j[r][c] = Pack::select(alive, e.j[r][c], eye);
+                }
+                e.sdot[r] = Pack::select(alive, e.sdot[r], zero);
             }
         }
         e.condition = self.law.solve(&e.j, &e.sdot, want_condition, &mut e.u);
@@ -542,13 +560,12 @@ fn camera_domain<const W: usize>(
     mark(fail, lost, Status::TargetLost);
 }
 
-/// `h(p_s)` and, if `with_j`, `J_h(body) = J_s R_mᵀ` (`Sensor::values_and_body_jacobian`).
+/// `h(p_s)` and `J_h(body) = J_s R_mᵀ` (`Sensor::values_and_body_jacobian`).
 #[inline(always)]
 #[allow(clippy::type_complexity)]
 fn values_and_body_jacobian<const W: usize>(
     sp: &SensorPlan,
     p: &[Pack<W>; 3],
-    with_j: bool,
 ) -> ([Pack<W>; 2], [[Pack<W>; 3]; 2]) {
     let z = Pack::zero();
     let (values, js) = match sp.model {
@@ -578,9 +595,6 @@ fn values_and_body_jacobian<const W: usize>(
             )
         }
     };
-    if !with_j {
-        return (values, js);
-    }
     let jh = match &sp.mount {
         None => js,
         Some((r, _)) => {

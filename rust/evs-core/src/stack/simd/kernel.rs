@@ -65,6 +65,7 @@ pub(crate) fn run_pack<const W: usize>(
     plan: &Plan,
     q0: &State<W>,
     poses: [&[f64]; W],
+    lanes: usize,
     gain: &PackGain<W>,
     mut on_sample: Option<&mut dyn FnMut(&Sample)>,
     cancel: Option<&AtomicBool>,
@@ -83,8 +84,9 @@ pub(crate) fn run_pack<const W: usize>(
     };
     let mut q = *q0;
     let mut stopped: [Option<Status>; W] = [None; W];
-    // Lanes still running; a stopped lane keeps its last state, computed but unused.
-    let mut alive = Mask::splat(true);
+    // Lanes still running; a stopped lane keeps its last state, computed but unused. The
+    // spare lanes of a batch's last pack (from `lanes` on) never run.
+    let mut alive = Mask(core::array::from_fn(|lane| lane < lanes));
     let mut e = Eval::<W>::new();
     let mut kr: [State<W>; 4] = [[Pack::zero(); MAX_STATE]; 4];
     let (dt, tol2) = (plan.dt, plan.tolerance * plan.tolerance);
@@ -93,7 +95,7 @@ pub(crate) fn run_pack<const W: usize>(
             return Err(EvsError::Cancelled);
         }
         let mut fail = [None; W];
-        plan.eval(&q, gain, true, &mut e, &mut kr[0], &mut fail);
+        plan.eval(&q, alive, gain, true, &mut e, &mut kr[0], &mut fail);
         alive = stop(&mut stopped, alive, &fail);
         if !alive.any() {
             break;
@@ -157,7 +159,7 @@ pub(crate) fn run_pack<const W: usize>(
             let (done, rest) = kr.split_at_mut(i);
             let _ = done;
             let mut fail = [None; W];
-            plan.eval(&stage, gain, false, &mut e, &mut rest[0], &mut fail);
+            plan.eval(&stage, alive, gain, false, &mut e, &mut rest[0], &mut fail);
             alive = stop(&mut stopped, alive, &fail);
         }
         let (two, sixth) = (Pack::splat(2.0), Pack::splat(dt / 6.0));
@@ -272,11 +274,12 @@ fn pack_portable<const W: usize>(
     plan: &Plan,
     q0: &State<W>,
     poses: [&[f64]; W],
+    lanes: usize,
     gain: &PackGain<W>,
     on_sample: Option<&mut dyn FnMut(&Sample)>,
     cancel: Option<&AtomicBool>,
 ) -> Result<[StackOutcome; W]> {
-    run_pack(plan, q0, poses, gain, on_sample, cancel)
+    run_pack(plan, q0, poses, lanes, gain, on_sample, cancel)
 }
 
 macro_rules! featured_pack {
@@ -288,24 +291,26 @@ macro_rules! featured_pack {
             plan: &Plan,
             q0: &State<W>,
             poses: [&[f64]; W],
+            lanes: usize,
             gain: &PackGain<W>,
             on_sample: Option<&mut dyn FnMut(&Sample)>,
             cancel: Option<&AtomicBool>,
         ) -> Result<[StackOutcome; W]> {
-            run_pack(plan, q0, poses, gain, on_sample, cancel)
+            run_pack(plan, q0, poses, lanes, gain, on_sample, cancel)
         }
         #[cfg(target_arch = "x86_64")]
         fn $safe<const W: usize>(
             plan: &Plan,
             q0: &State<W>,
             poses: [&[f64]; W],
+            lanes: usize,
             gain: &PackGain<W>,
             on_sample: Option<&mut dyn FnMut(&Sample)>,
             cancel: Option<&AtomicBool>,
         ) -> Result<[StackOutcome; W]> {
             // SAFETY: `kernels::select` names this instruction set only where the CPU has it,
             // and the tests call it only after detecting the features.
-            unsafe { $unchecked(plan, q0, poses, gain, on_sample, cancel) }
+            unsafe { $unchecked(plan, q0, poses, lanes, gain, on_sample, cancel) }
         }
     };
 }
@@ -320,6 +325,7 @@ type PackFn<const W: usize> = fn(
     &Plan,
     &State<W>,
     [&[f64]; W],
+    usize,
     &PackGain<W>,
     Option<&mut dyn FnMut(&Sample)>,
     Option<&AtomicBool>,
@@ -348,7 +354,7 @@ pub(crate) fn simulate_one(
     let mut q0: State<1> = [Pack::zero(); MAX_STATE];
     start_state(sc, pose, &mut q0, 0);
     let gain = pack_gain::<1>(plan.k, [&sc.controller]);
-    let [out] = pack_kernel::<1>(isa)(plan, &q0, [pose], &gain, Some(on_sample), cancel)?;
+    let [out] = pack_kernel::<1>(isa)(plan, &q0, [pose], 1, &gain, Some(on_sample), cancel)?;
     Ok(out)
 }
 
@@ -379,8 +385,8 @@ fn batch_packs<'c, const W: usize>(
                     start_state(sc, pose, &mut q0, lane);
                 }
                 let gain = pack_gain::<W>(plan.k, rows.map(controller));
-                let out = kernel(plan, &q0, row_poses, &gain, None, opts.cancel)?;
                 let real = W.min(n - p * W);
+                let out = kernel(plan, &q0, row_poses, real, &gain, None, opts.cancel)?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(real, Ordering::Relaxed);
                 }

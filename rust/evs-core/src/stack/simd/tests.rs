@@ -8,7 +8,7 @@ use crate::simulation::Status;
 use crate::stack::fixtures::*;
 use crate::stack::law::{AdaptiveGain, Interaction};
 use crate::stack::{
-    Inversion, Robot, Sensor, SensorModel, Space, Stack, StackController, StackEngine, StackGains,
+    Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackEngine, StackGains,
     StackOutcome, StackScenario, simulate_stack_batch_on,
 };
 use nalgebra::{DMatrix, DVector};
@@ -92,11 +92,10 @@ fn starts(center: &[f64], spread: f64, n: usize, seed: u64) -> Vec<f64> {
 
 fn cases() -> Vec<Case> {
     let mut out = Vec::new();
-    let mut push = |name, stack: Stack, goal: &[f64], start: &[f64], c: StackController, dur| {
+    let mut push = |name, stack: Stack, _goal: &[f64], start: &[f64], c: StackController, dur| {
         let sc = StackScenario::new(stack, c, start, 0.02, dur * 0.5, 1e-3, 0.1).unwrap();
         let poses = starts(start, 0.3, 10, 7);
         out.push(Case { name, sc, poses });
-        let _ = goal;
     };
     let paper = paper_stack();
     let c = controller(&paper, &[3.0, 1.5, 0.4], Inversion::Auto);
@@ -226,6 +225,7 @@ fn every_case_is_held_by_the_engine() {
 
 #[test]
 fn lanes_equal_the_general_loop_to_round_off() {
+    let mut all = std::collections::BTreeSet::new();
     for case in cases() {
         let opts = BatchOptions::default();
         let run = |e| {
@@ -261,7 +261,13 @@ fn lanes_equal_the_general_loop_to_round_off() {
             }
         }
         eprintln!("{}: {statuses:?}", case.name);
+        all.extend(statuses.into_keys());
     }
+    // The cases end in several ways (a camera's field of view is left by some starts).
+    assert!(
+        all.contains("TargetLost") && all.contains("NotConverged"),
+        "{all:?}"
+    );
 }
 
 #[test]
@@ -335,5 +341,115 @@ fn a_failing_lane_leaves_its_neighbours_alone() {
     assert_eq!(out[1].samples, 0);
     assert_eq!(bits(&out[0]), bits(&alone[0]));
     assert_eq!(bits(&out[2]), bits(&alone[0]));
-    let _ = Space::Spatial;
+}
+
+/// One row per gain form and failure, in one pack: each equals `simulate_stack` of its start
+/// and gain alone, bit for bit, and the general loop's status and sample count.
+#[test]
+fn mixed_gains_and_mid_run_failures_share_a_pack() {
+    // The goal's image is wider than the 1 rad field of view (the square 0.5 m ahead): every
+    // run that closes in loses a point on the way.
+    let goal = [1.5, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let desired = square_of_points(None).measure(&goal).unwrap();
+    let square = square_of_points(Some(1.0));
+    let c = StackController::new(
+        &square,
+        DMatrix::identity(8, 8),
+        desired,
+        Inversion::PseudoInverse,
+        1e6,
+        1e-2,
+    )
+    .unwrap();
+    let sc = StackScenario::new(square, c, &[0.0; 6], 0.02, 2.0, 1e-3, 0.1).unwrap();
+    let good = [0.2, 0.05, 0.0, 0.0, 0.0, 0.1];
+    let (l1, l2, l3) = (
+        [0.3, 0.0, 0.0, 0.0, 0.0, -0.1],
+        [0.0, 0.1, 0.1, 0.1, 0.0, 0.05],
+        [0.5, -0.1, 0.0, 0.0, 0.1, 0.0],
+    );
+    let diagonal = DMatrix::identity(8, 8) * 1.5;
+    let full = skewed_gain(8, 5);
+    let violent = DMatrix::identity(8, 8) * 1e12; // u beyond MAX_CONTROL at the first sample
+    let rows: Vec<(&[f64], &DMatrix<f64>)> = vec![
+        (&good, &diagonal),
+        (&l1, &full),
+        (&good, &full),
+        (&good, &violent),
+        (&l2, &diagonal),
+        (&good, &diagonal),
+        (&good, &full),
+        (&l3, &full),
+        (&l1, &diagonal),
+        (&l2, &full),
+    ];
+    let poses: Vec<f64> = rows.iter().flat_map(|(p, _)| p.to_vec()).collect();
+    let gains: Vec<f64> = rows
+        .iter()
+        .flat_map(|(_, g)| g.transpose().as_slice().to_vec())
+        .collect();
+    let opts = BatchOptions::default();
+    let run = |e| simulate_stack_batch_on(&sc, &poses, StackGains::Full(&gains), &opts, e).unwrap();
+    let (lanes, general) = (run(StackEngine::Lanes), run(StackEngine::General));
+    let mut seen = std::collections::BTreeSet::new();
+    for (i, (pose, gain)) in rows.iter().enumerate() {
+        let one = StackScenario {
+            controller: sc.controller.with_gain((*gain).clone()).unwrap(),
+            initial_pose: pose.to_vec(),
+            ..sc.clone()
+        };
+        let alone = crate::stack::simulate_stack(&one, usize::MAX).outcome;
+        assert_eq!(bits(&lanes[i]), bits(&alone), "row {i}");
+        assert_eq!(
+            (lanes[i].status, lanes[i].samples),
+            (general[i].status, general[i].samples),
+            "row {i}"
+        );
+        seen.insert((format!("{:?}", lanes[i].status), lanes[i].samples > 0));
+    }
+    for want in ["TargetLost", "NumericalFailure"] {
+        assert!(
+            seen.contains(&(want.to_string(), true)),
+            "{want} mid-run: {seen:?}"
+        );
+    }
+}
+
+/// A collision (a landmark within `min_range`) ends the lane as the general loop ends it.
+#[test]
+fn collisions_match_the_general_loop() {
+    // The paper's sensors on the target (6, 3), and an unobserved obstacle on the way there.
+    let sensors = vec![
+        Sensor::new(SensorModel::Bearing { focal_length: 1.0 }, 0),
+        Sensor::new(SensorModel::Range, 0),
+    ];
+    let stack = Stack::new(
+        Robot::unicycle(),
+        vec![[6.0, 3.0, 0.0], [2.0, 3.1, 0.0]],
+        sensors,
+    )
+    .unwrap();
+    let desired = DVector::from_vec(vec![0.0, 2.0]);
+    let c = StackController::new(
+        &stack,
+        DMatrix::identity(2, 2),
+        desired,
+        Inversion::Auto,
+        1e8,
+        1e-3,
+    )
+    .unwrap();
+    let sc = StackScenario::new(stack, c, &[0.0, 3.0, 0.0], 0.02, 6.0, 1e-3, 0.5).unwrap();
+    let poses = starts(&[0.0, 3.0, 0.0], 0.1, 9, 3);
+    let opts = BatchOptions::default();
+    let run = |e| simulate_stack_batch_on(&sc, &poses, StackGains::Scenario, &opts, e).unwrap();
+    let (lanes, general) = (run(StackEngine::Lanes), run(StackEngine::General));
+    for (i, (a, b)) in lanes.iter().zip(&general).enumerate() {
+        assert_eq!(a.status, Status::Collision, "row {i}: {a:?}");
+        assert_eq!((a.status, a.samples), (b.status, b.samples), "row {i}");
+        assert!(
+            a.samples > 1 && close(a.min_range, b.min_range, 1e-9),
+            "row {i}"
+        );
+    }
 }
