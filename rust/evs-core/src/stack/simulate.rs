@@ -17,7 +17,7 @@
 //! by LU of the composed `J` instead of the closed-form `J⁻¹`), proven sample by sample in
 //! `tests::paper_trajectory_matches_the_2x2_path`.
 //!
-//! [`simulate_stack`] runs this loop on the SIMD engine ([`super::simd`], one lane) wherever
+//! [`simulate_stack`] runs this loop on the SIMD engine (module `simd`, one lane) wherever
 //! that engine holds the scenario, so that batch rows equal it bit for bit; this file's
 //! general loop runs the rest (a barrier, more than 12 features or 6 inputs) and the one-step
 //! APIs ([`StackScenario::rk4_step`], [`StackScenario::closed_loop_rate`]). One `Workspace` per
