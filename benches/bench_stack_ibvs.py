@@ -576,7 +576,7 @@ def main(argv: list[str] | None = None) -> int:
         "- ViSP's law evaluation: 4 `vpPoint::track` + 4 `vpFeatureBuilder::create` + "
         "`vpServo::computeControlLaw`; its loop step adds `vpExponentialMap::direct` and the "
         "pose update. Built with g++ -O3 against Debian's libvisp-dev.",
-        "- evs's RK4 step evaluates the law at the 4 stages (4 projections, 4 8 × 6 SVDs) and "
+        "- evs's RK4 step evaluates the law at the 4 stages (4 projections, 4 8 × 6 QR solves, a Jacobi `cond` at the sample) and "
         "keeps every outcome metric, so its law costs at most a quarter of its step "
         f"({fmt(evs_one / 4)} on one worker); ViSP, numpy, numba and mvtb evaluate it once per "
         "step and hold it (ViSP's loop). evs's real loop, which samples and holds the law too, "
