@@ -16,8 +16,9 @@ cdMo = (0, 0, 0.75 m, no rotation), λ = 0.5, the interaction matrix at the curr
                         stages), starts perturbed around ViSP's start, ``workers=1`` and all cores
                         (the SIMD stack engine); and one worker on the general loop
                         (``EVS_STACK_ENGINE=general`` around the call)
-    paper 2×2           ``evs.StackScenario.paper()`` on the stack engine and ``evs.Scenario.paper()``
-                        on the dedicated 2×2 kernel, the same starts, one worker
+    paper 2×2           ``evs.StackScenario.paper()`` on the stack engine and
+                        ``evs.Scenario.paper()`` on the dedicated 2×2 kernel, the same starts,
+                        one worker
     numpy               the tutorial's loop vectorized over the starts: projection, the 8 × 6
                         interaction matrix, ``np.linalg.pinv``, the SE(3) exponential map
     numba               the same as ``@njit`` loops over starts and steps, one thread
@@ -466,9 +467,7 @@ def main(argv: list[str] | None = None) -> int:
     paper_steps = evs.Scenario.paper().steps
 
     def paper(s: Any) -> Callable[[], evs.SweepResult]:
-        return lambda: evs.sweep(
-            s, paper_starts, n=PAPER_N, seed=0, workers=1, progress=False
-        )
+        return lambda: evs.sweep(s, paper_starts, n=PAPER_N, seed=0, workers=1, progress=False)
 
     n_general = max(n // 10, 8)  # about 15 times slower: fewer starts, the same cost per step
     rows: list[tuple[str, str, str, int, Callable[[], Any]]] = [
@@ -576,7 +575,8 @@ def main(argv: list[str] | None = None) -> int:
         "- ViSP's law evaluation: 4 `vpPoint::track` + 4 `vpFeatureBuilder::create` + "
         "`vpServo::computeControlLaw`; its loop step adds `vpExponentialMap::direct` and the "
         "pose update. Built with g++ -O3 against Debian's libvisp-dev.",
-        "- evs's RK4 step evaluates the law at the 4 stages (4 projections, 4 8 × 6 QR solves, a Jacobi `cond` at the sample) and "
+        "- evs's RK4 step evaluates the law at the 4 stages (4 projections, 4 8 × 6 QR solves, "
+        "a Jacobi `cond` at the sample) and "
         "keeps every outcome metric, so its law costs at most a quarter of its step "
         f"({fmt(evs_one / 4)} on one worker); ViSP, numpy, numba and mvtb evaluate it once per "
         "step and hold it (ViSP's loop). evs's real loop, which samples and holds the law too, "
