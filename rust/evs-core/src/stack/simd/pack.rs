@@ -181,8 +181,12 @@ mod tests {
             assert!(same((a * b).0[i], x * y));
             assert!(same((a / b).0[i], x / y));
             assert!(same(a.mul_add(b, c).0[i], x.mul_add(y, z)));
-            assert!(same(a.max(b).0[i], x.max(y)));
-            assert!(same(a.min(b).0[i], x.min(y)));
+            // `f64::max` / `min` may return either zero of `max(−0, +0)` (IEEE 754 maxNum),
+            // and a vector and a scalar build may differ there: the engine takes maxima of
+            // values whose zero has no sign that matters (|u|, cond ≥ 1).
+            let same_value = |p: f64, q: f64| same(p, q) || (p == 0.0 && q == 0.0);
+            assert!(same_value(a.max(b).0[i], x.max(y)));
+            assert!(same_value(a.min(b).0[i], x.min(y)));
             assert!(same(b.sqrt().0[i], y.sqrt()));
             assert_eq!(a.lt(b).0[i], x < y);
             assert_eq!(a.is_nan().0[i], x.is_nan());
