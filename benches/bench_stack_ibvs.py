@@ -15,7 +15,8 @@ cdMo = (0, 0, 0.75 m, no rotation), λ = 0.5, the interaction matrix at the curr
     evs.sweep           the task as an `evs.StackScenario` (RK4, the law at each of the 4
                         stages), starts perturbed around ViSP's start, ``workers=1`` and all cores
                         (the SIMD stack engine); and one worker on the general loop
-                        (``EVS_STACK_ENGINE=general`` around the call)
+                        (``EVS_STACK_ENGINE=general`` around the call); the SIMD engine
+                        again with ``condition="bound"`` (cond J reported as the cheap bound)
     paper 2×2           ``evs.StackScenario.paper()`` on the stack engine and
                         ``evs.Scenario.paper()`` on the dedicated 2×2 kernel, the same starts,
                         one worker
@@ -473,6 +474,20 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[tuple[str, str, str, int, Callable[[], Any]]] = [
         ("evs.sweep, RK4", "trajectory-step", "1", n * steps, sweep(sc, 1)),
         ("evs.sweep, RK4", "trajectory-step", str(ncpu), n * steps, sweep(sc, None)),
+        (
+            'evs.sweep, RK4, condition="bound"',
+            "trajectory-step",
+            "1",
+            n * steps,
+            sweep(sc.replace(condition="bound"), 1),
+        ),
+        (
+            'evs.sweep, RK4, condition="bound"',
+            "trajectory-step",
+            str(ncpu),
+            n * steps,
+            sweep(sc.replace(condition="bound"), None),
+        ),
         ("evs.sweep, RK4, general loop", "trajectory-step", "1", n_general * steps, general(sc, 1)),
         (
             "paper 2×2, evs.StackScenario.paper()",

@@ -507,6 +507,8 @@ PLANAR = Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(0)])
         (lambda: PAPER.replace(inversion="lu"), InvalidParameterError, "inversion = 'lu'"),
         (lambda: PAPER.replace(dt=0.0), InvalidParameterError, "dt"),
         (lambda: PAPER.replace(max_condition=0.5), InvalidParameterError, "max_condition"),
+        (lambda: PAPER.replace(condition="svd"), InvalidParameterError, "condition = svd"),
+        (lambda: PAPER.replace(condition=2), InvalidParameterError, "condition = 2"),
         (lambda: PAPER.replace(stack="unicycle"), InvalidParameterError, "must be an evs.Stack"),
         (
             lambda: Stack(Robot.unicycle(), [(6.0, 3.0)], [Bearing(0), Range(1)]),

@@ -244,6 +244,36 @@ def test_ctrl_c_stops_a_running_stack_sweep(tmp_path):
     assert same(evs.SweepResult.load(tmp_path / "ck"), res)
 
 
+@pytest.mark.parametrize("inversion", ["pinv", "dls", "auto"])
+def test_condition_bound_brackets_cond_and_changes_nothing_else(inversion):
+    """``condition="bound"`` reports ‖R‖_F ‖R⁻¹‖_F, between cond(J) and min(k, m) cond(J) of
+    the same samples, recomputed here by numpy's SVD of J at each recorded pose; every other
+    column is the exact mode's, and sweep rows equal `evs.simulate`."""
+    exact = SPATIAL.replace(inversion=inversion, duration=1.0)
+    bound = exact.replace(condition="bound")
+    assert bound.to_dict()["condition"] == "bound" and "condition" not in exact.to_dict()
+    assert StackScenario.from_dict(bound.to_dict()) == bound
+    te, tb = evs.simulate(exact), evs.simulate(bound)
+    np.testing.assert_array_equal(tb.pose, te.pose)
+    np.testing.assert_array_equal(tb.u, te.u)
+    cond = np.array([np.linalg.cond(bound.stack.interaction_matrix(p)) for p in tb.pose])
+    n = min(bound.stack.features, bound.stack.inputs)
+    assert np.all(tb.condition >= cond * (1 - 1e-9)) and np.all(
+        tb.condition <= n * cond * (1 + 1e-9)
+    )
+    assert not np.allclose(tb.condition, cond, rtol=1e-3)  # a bound, not the value
+    np.testing.assert_allclose(te.condition, cond, rtol=1e-9)
+    a = evs.sweep(exact, SPATIAL_POSES, n=40, seed=5, progress=False)
+    b = evs.sweep(bound, SPATIAL_POSES, n=40, seed=5, progress=False)
+    for col in a.columns:
+        if col != "max_condition":
+            np.testing.assert_array_equal(a.columns[col], b.columns[col], err_msg=col)
+    ratio = b.columns["max_condition"] / a.columns["max_condition"]
+    assert np.all(ratio >= 1 - 1e-12) and np.all(ratio <= n * (1 + 1e-12))
+    row = evs.simulate(bound.replace(initial_pose=tuple(b.columns["initial_pose"][7])))
+    assert row.max_condition == b.columns["max_condition"][7]
+
+
 def test_spatial_box_is_counter_based():
     box = S.SpatialBox(low=(-1.0, 0.0, 2.0), high=(1.0, 0.5, 2.0), rotation_spread=0.7)
     rows = box.sample(300, seed=9)

@@ -353,6 +353,7 @@ class StackScenario:
         barrier_min_range: float | None = None,
         barrier_rate: float = 1.0,
         barrier_method: str = "cbf",
+        condition: str = "exact",
     ) -> StackScenario: ...
     @property
     def steps(self) -> int:

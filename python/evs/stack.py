@@ -528,6 +528,7 @@ _LAW_DEFAULTS: dict[str, Any] = {
     "law": "evs",
     "barrier": None,
     "barrier_rate": 1.0,
+    "condition": "exact",
 }
 
 
@@ -558,6 +559,12 @@ class StackScenario:
     barrier, barrier_rate : the barrier's safe set (an `evs.Barrier`, None: its defaults) and
         its rate α (1/s, > 0), used when ``law == "barrier"``. ``Barrier(method="map")`` runs
         the 2×2 law's feature map instead of barrier functions (a square J only; α unused).
+
+    condition : what the results report as cond(J) (``condition`` per sample,
+        ``max_condition`` per run): "exact" (σ_max / σ_min) or "bound" (‖A‖_F ‖A⁻¹‖_F of J's
+        square factor, between cond(J) and min(k, m) cond(J), a few times cheaper in the
+        batch engine; docs/stacks.md, "Condition number"). The law's decisions (``auto``'s
+        switch to damping at ``max_condition``) are the exact value's in both modes.
 
     ``gain`` may also be an `evs.AdaptiveGain`: K = λ(‖s − s*‖₂) I.
     timing, actuator : the digital controller (`evs.Timing`) and actuator limits
@@ -595,6 +602,7 @@ class StackScenario:
     actuator: Any = None
     landmark_motion: Any = None
     baseline: Any = None
+    condition: str = "exact"
     _desired: Any = field(default=None, init=False, repr=False, compare=False)
     _core_scenario: Any = field(default=None, init=False, repr=False, compare=False)
     _core_realism: Any = field(default=None, init=False, repr=False, compare=False)
@@ -634,7 +642,7 @@ class StackScenario:
             raise InvalidParameterError(
                 f"invalid inversion = {self.inversion!r}: must be one of {list(INVERSIONS)}"
             )
-        for name in ("interaction", "law"):
+        for name in ("interaction", "law", "condition"):
             if not isinstance(getattr(self, name), str):
                 raise InvalidParameterError(
                     f"invalid {name} = {getattr(self, name)!r}: must be a string"
@@ -719,6 +727,7 @@ class StackScenario:
             barrier_min_range=barrier.min_range,
             barrier_rate=as_float("barrier_rate", self.barrier_rate),
             barrier_method=barrier.method or "cbf",
+            condition=self.condition,
         )
 
     def barrier_values(self, pose: Any) -> np.ndarray | None:

@@ -9,10 +9,10 @@ use super::{
 use evs_core::EvsError;
 use evs_core::simulation::MAX_RECORDED_SAMPLES;
 use evs_core::stack::{
-    AdaptiveGain, BarrierMethod, Interaction, Inversion, Mount, Robot, Sensor, SensorModel, Space,
-    Stack, StackBarrier, StackController, StackEngine, StackGains, StackOutcome, StackScenario,
-    recorded_samples, simulate_stack_batch_on, simulate_stack_cancellable,
-    simulate_stack_real_batch, simulate_stack_real_cancellable,
+    AdaptiveGain, BarrierMethod, ConditionMode, Interaction, Inversion, Mount, Robot, Sensor,
+    SensorModel, Space, Stack, StackBarrier, StackController, StackEngine, StackGains,
+    StackOutcome, StackScenario, recorded_samples, simulate_stack_batch_on,
+    simulate_stack_cancellable, simulate_stack_real_batch, simulate_stack_real_cancellable,
 };
 use nalgebra::{DMatrix, DVector};
 use numpy::{
@@ -377,7 +377,7 @@ impl PyStackScenario {
     #[pyo3(signature = (stack, initial_pose, gain, desired, dt, duration, tolerance, min_range,
         inversion, max_condition, damping, *, interaction = "current", desired_pose = None,
         adaptive_gain = None, law = "evs", barrier_fov = None, barrier_min_range = None,
-        barrier_rate = 1.0, barrier_method = "cbf"))]
+        barrier_rate = 1.0, barrier_method = "cbf", condition = "exact"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         stack: &Bound<'_, PyStack>,
@@ -399,6 +399,7 @@ impl PyStackScenario {
         barrier_min_range: Option<f64>,
         barrier_rate: f64,
         barrier_method: &str,
+        condition: &str,
     ) -> EvsResult<Self> {
         let stack = stack.get().0.clone();
         let k = stack.features();
@@ -427,7 +428,8 @@ impl PyStackScenario {
             max_condition,
             damping,
         )?
-        .with_interaction(&stack, Interaction::from_name(interaction)?, goal)?;
+        .with_interaction(&stack, Interaction::from_name(interaction)?, goal)?
+        .with_condition(ConditionMode::from_name(condition)?);
         if let Some(g) = adaptive_gain {
             controller = controller.with_adaptive_gain(g.get().0);
         }

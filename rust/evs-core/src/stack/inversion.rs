@@ -58,6 +58,47 @@ impl Inversion {
     }
 }
 
+/// What the law reports as `cond Ĵ` at a sample (the outcome's `max_condition`, the
+/// trajectory's `condition`). The inversion's decisions (`Auto`'s switch to damping, the
+/// pseudo-inverse's fast path) are the exact condition number's in both modes: only the
+/// reported value differs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum ConditionMode {
+    /// `σ_max / σ_min` of `Ĵ`, by an SVD (the general loop) or one-sided Jacobi (the lanes).
+    #[default]
+    Exact,
+    /// The upper bound `‖A‖_F ‖A⁻¹‖_F` of the square factor `A` of `Ĵ` (`Ĵ` itself if square,
+    /// from its LU; else the triangular `R` of the QR of `Ĵ` or `Ĵᵀ`), with
+    /// `cond Ĵ ≤ bound ≤ n cond Ĵ`, `n = min(k, m)`; `∞` for a singular or rank-deficient `Ĵ`.
+    /// A few times cheaper than the exact value in the lanes (docs/stacks.md, "Condition
+    /// number").
+    Bound,
+}
+
+impl ConditionMode {
+    /// `"exact"` or `"bound"`, as the Python layer spells it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            ConditionMode::Exact => "exact",
+            ConditionMode::Bound => "bound",
+        }
+    }
+
+    /// The mode of a name ([`ConditionMode::name`]); errors naming `condition`.
+    pub fn from_name(name: &str) -> Result<ConditionMode> {
+        match name {
+            "exact" => Ok(ConditionMode::Exact),
+            "bound" => Ok(ConditionMode::Bound),
+            other => Err(EvsError::invalid(
+                "condition",
+                other,
+                "must be \"exact\" (cond J by an SVD) or \"bound\" (the cheap upper bound \
+                 ‖A‖_F ‖A⁻¹‖_F of J's square factor)",
+            )),
+        }
+    }
+}
+
 /// Singular values below this fraction of `σ_max` count as zero in the pseudo-inverse.
 pub const PINV_RCOND: f64 = 1e-12;
 
@@ -72,6 +113,8 @@ pub struct StackController {
     inversion: Inversion,
     max_condition: f64,
     damping: f64,
+    /// What `cond Ĵ` the law reports.
+    condition: ConditionMode,
     inputs: usize,
     /// Whether `K` is diagonal, so that `ṡ*` needs only its diagonal.
     diagonal_gain: bool,
@@ -157,6 +200,7 @@ impl StackController {
             inversion,
             max_condition,
             damping,
+            condition: ConditionMode::Exact,
             inputs: m,
             diagonal_gain,
             interaction: Interaction::Current,
@@ -236,6 +280,15 @@ impl StackController {
             adaptive: Some(gain),
             ..self
         }
+    }
+
+    /// The same law reporting `cond Ĵ` as `condition` says ([`ConditionMode`]).
+    pub fn with_condition(self, condition: ConditionMode) -> StackController {
+        StackController { condition, ..self }
+    }
+
+    pub fn condition(&self) -> ConditionMode {
+        self.condition
     }
 
     /// The same law filtered by `barrier` (built for `stack`). Errors (`OutOfDomain`) if a
@@ -508,6 +561,15 @@ impl StackController {
         ws: &mut LawScratch,
         u: &mut DVector<f64>,
     ) -> f64 {
+        if want_condition && self.condition == ConditionMode::Bound {
+            // `u` as where no `cond` is asked (the decisions are the exact value's), then
+            // the bound.
+            if self.control_fast(j, false, ws, u.as_mut_slice()).is_none() {
+                let (v, _) = self.control_svd(j, &ws.rate, false);
+                u.copy_from(&v);
+            }
+            return condition_bound(j, ws);
+        }
         if let Some(cond) = self.control_fast(j, want_condition, ws, u.as_mut_slice()) {
             return cond;
         }
@@ -687,6 +749,33 @@ impl StackController {
         let cond = self.solve(j, want_condition, &mut ws, &mut u);
         (u, cond)
     }
+}
+
+/// [`ConditionMode::Bound`]'s value for a finite `j` (`k × m`): `‖J‖_F ‖J⁻¹‖_F` from the LU of
+/// a square `J`, `‖R‖_F ‖R⁻¹‖_F` from the QR of a tall `J` or of a wide `Jᵀ`; `∞` where the
+/// factor is singular. (`min(k, m) ≤ MAX_INPUTS`: a robot has at most six inputs.)
+fn condition_bound(j: &DMatrix<f64>, ws: &mut LawScratch) -> f64 {
+    let (k, m) = j.shape();
+    let (rows, cols) = if k >= m { (k, m) } else { (m, k) };
+    if cols > MAX_INPUTS {
+        return condition_number(j);
+    }
+    if k == m {
+        let zero = [0.0; MAX_INPUTS];
+        let mut x = [0.0; MAX_INPUTS];
+        return lu_solve(j.as_slice(), m, &zero[..m], &mut x[..m], true).unwrap_or(f64::INFINITY);
+    }
+    let buffer = &mut ws.qr[..rows * cols];
+    if k >= m {
+        buffer.copy_from_slice(j.as_slice());
+    } else {
+        for (c, col) in buffer.chunks_exact_mut(rows).enumerate() {
+            col.iter_mut()
+                .zip(j.row(c).iter())
+                .for_each(|(x, v)| *x = *v);
+        }
+    }
+    Qr::new(buffer, rows, cols).map_or(f64::INFINITY, |qr| qr.condition_bound())
 }
 
 /// [`StackController`]'s SVD law (its `control_svd`) for `inversion`, `max_condition` and

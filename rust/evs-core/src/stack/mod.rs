@@ -42,7 +42,7 @@ mod small;
 pub use barrier::{BarrierMethod, StackBarrier};
 pub use batch::{StackEngine, StackGains, simulate_stack_batch, simulate_stack_batch_on};
 pub use composition::Stack;
-pub use inversion::{Inversion, StackController, check_gain_rows, condition_number};
+pub use inversion::{ConditionMode, Inversion, StackController, check_gain_rows, condition_number};
 pub use law::{AdaptiveGain, Interaction};
 pub use measure::{CameraModel, Measurement, RangeSensor, SensorCalibration, SensorRealism};
 pub use real::{

@@ -544,3 +544,59 @@ fn gain_definiteness_is_scale_invariant() {
     let v = DVector::from_column_slice(&[1e150, 2e-150, 3.0]);
     assert!(check_gain(&(&v * v.transpose()), 3, None).is_err());
 }
+
+/// `ConditionMode::Bound` reports `‖A‖_F ‖A⁻¹‖_F` of `J`'s square factor, within
+/// `[cond J, n cond J]` (`n = min(k, m)`), `∞` for a singular `J`, and leaves `u` as the exact
+/// mode gives it (the decisions are the exact `cond`'s), on every shape and inversion, across
+/// `max_condition`.
+#[test]
+fn the_condition_bound_brackets_cond_and_leaves_u_alone() {
+    for (k, m) in [(3, 3), (6, 6), (8, 6), (2, 5), (6, 2), (13, 6), (4, 6)] {
+        for inversion in [
+            Inversion::Auto,
+            Inversion::Exact,
+            Inversion::PseudoInverse,
+            Inversion::DampedLeastSquares,
+        ] {
+            if inversion == Inversion::Exact && k != m {
+                continue;
+            }
+            for seed in 0..8 {
+                let mut j = random(k, m, 100 + seed);
+                if seed == 7 {
+                    // An ill-conditioned J (cond ~1e6): auto damps it (max_condition 1e3).
+                    let c = j.column(0) + j.column(1) * 1e-6;
+                    j.column_mut(1).copy_from(&c);
+                }
+                let s = DVector::from_fn(k, |i, _| 0.3 * i as f64 - 0.5);
+                let exact = controller(k, m, inversion, 1e3, 1e-2);
+                let bound = exact.clone().with_condition(ConditionMode::Bound);
+                let ((ue, ce), (ub, cb)) = (exact.step(&j, &s), bound.step(&j, &s));
+                let n = k.min(m) as f64;
+                let what = format!("{k}×{m} {inversion:?} seed {seed}: {cb} vs {ce}");
+                assert!(
+                    cb >= ce * (1.0 - 1e-9) && cb <= n * ce * (1.0 + 1e-9),
+                    "{what}"
+                );
+                assert!(vrel(&ub, &ue) < 1e-9, "{what}: {ub} vs {ue}");
+            }
+        }
+    }
+    let singular = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 4.0]);
+    let c = controller(2, 2, Inversion::Exact, 1e6, 0.0).with_condition(ConditionMode::Bound);
+    assert_eq!(
+        c.step(&singular, &DVector::from_vec(vec![0.1, 0.2])).1,
+        f64::INFINITY
+    );
+}
+
+#[test]
+fn the_condition_mode_is_named() {
+    for mode in [ConditionMode::Exact, ConditionMode::Bound] {
+        assert_eq!(ConditionMode::from_name(mode.name()).unwrap(), mode);
+    }
+    let e = ConditionMode::from_name("estimate")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("condition") && e.contains("estimate"), "{e}");
+}

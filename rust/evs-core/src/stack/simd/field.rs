@@ -74,7 +74,7 @@ impl Plan {
         if c.barrier().is_some() || (c.features(), c.inputs()) != (k, m) {
             return None;
         }
-        let law = LaneLaw::new(c, super::law::ConditionMode::Exact)?;
+        let law = LaneLaw::new(c, c.condition())?;
         let w0 = stack.landmarks()[0];
         let sensors = stack
             .sensors()

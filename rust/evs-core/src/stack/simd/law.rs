@@ -42,7 +42,9 @@
 
 use super::pack::{Mask, Pack};
 use super::{MAX_K, MAX_M};
-use crate::stack::inversion::{FAST_PINV_LIMIT, Inversion, StackController, svd_law};
+use crate::stack::inversion::{
+    ConditionMode, FAST_PINV_LIMIT, Inversion, StackController, svd_law,
+};
 use nalgebra::{DMatrix, DVector};
 
 /// `Ĵ`, row-major, `k × m` used.
@@ -77,25 +79,6 @@ const PAIRS: [(usize, usize); 15] = [
 
 /// Columns by rows: `a[c][r]`.
 type Columns<const W: usize, const R: usize> = [[Pack<W>; R]; MAX_M];
-
-/// What [`LaneLaw::solve`] reports as `cond Ĵ` where asked. The policy's decisions are the
-/// exact condition number's in both modes.
-///
-/// Cost per lane on AVX2 (`W = 8`), measured by `tests::timing` (`cargo test --release -p
-/// evs-core --lib simd::law -- --ignored --nocapture`, the fastest of 40 runs on a shared
-/// 2-core AMD EPYC, ±30 % between runs): `k = 8, m = 6` pseudo-inverse ~140 ns without
-/// `cond`, ~730 ns with the exact one, ~150–180 ns with the bound; `Exact` `6 × 6`
-/// ~100–190 ns without, ~700 ns exact, ~210 ns bound; DLS `8 × 6` ~250 ns, ~880 ns exact.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum ConditionMode {
-    /// `σ_max / σ_min` by one-sided Jacobi (the reference's value to round-off, ~1e-15 cond
-    /// relative): about seven sweeps of `n (n − 1) / 2` plane rotations for a random `8 × 6`.
-    Exact,
-    /// The bound `‖A‖_F ‖A⁻¹‖_F`, `cond₂ ≤ bound ≤ n cond₂` (`n = min(k, m)`): `n` triangular
-    /// solves, a few times cheaper than Jacobi.
-    #[cfg_attr(not(test), allow(dead_code))]
-    Bound,
-}
 
 /// One controller's inversion policy, for [`LaneLaw::solve`].
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -8,8 +8,8 @@ use crate::simulation::Status;
 use crate::stack::fixtures::*;
 use crate::stack::law::{AdaptiveGain, Interaction};
 use crate::stack::{
-    Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackEngine, StackGains,
-    StackOutcome, StackScenario, simulate_stack_batch_on,
+    ConditionMode, Inversion, Robot, Sensor, SensorModel, Stack, StackController, StackEngine,
+    StackGains, StackOutcome, StackScenario, simulate_stack_batch_on,
 };
 use nalgebra::{DMatrix, DVector};
 
@@ -71,6 +71,7 @@ fn controller(stack: &Stack, goal: &[f64], inversion: Inversion) -> StackControl
     .unwrap()
 }
 
+#[derive(Clone)]
 struct Case {
     name: &'static str,
     sc: StackScenario,
@@ -225,8 +226,25 @@ fn every_case_is_held_by_the_engine() {
 
 #[test]
 fn lanes_equal_the_general_loop_to_round_off() {
+    lanes_equal_the_general_loop(ConditionMode::Exact);
+}
+
+#[test]
+fn lanes_equal_the_general_loop_reporting_the_bound() {
+    lanes_equal_the_general_loop(ConditionMode::Bound);
+}
+
+/// `case` reporting `cond J` as `mode` says.
+fn with_condition(case: &Case, mode: ConditionMode) -> StackScenario {
+    let mut sc = case.sc.clone();
+    sc.controller = sc.controller.with_condition(mode);
+    sc
+}
+
+fn lanes_equal_the_general_loop(mode: ConditionMode) {
     let mut all = std::collections::BTreeSet::new();
-    for case in cases() {
+    for mut case in cases() {
+        case.sc = with_condition(&case, mode);
         let opts = BatchOptions::default();
         let run = |e| {
             simulate_stack_batch_on(&case.sc, &case.poses, StackGains::Scenario, &opts, e).unwrap()
@@ -270,9 +288,48 @@ fn lanes_equal_the_general_loop_to_round_off() {
     );
 }
 
+/// The bound changes what is reported, not the law: in the lanes every other number is the
+/// same bits, and `max_condition` lies in `[cond, n cond]`, `n = min(k, m)`.
+#[test]
+fn the_bound_is_reported_within_its_limits_and_changes_nothing_else() {
+    let opts = BatchOptions::default();
+    for case in cases() {
+        let run = |mode| {
+            let sc = with_condition(&case, mode);
+            simulate_stack_batch_on(
+                &sc,
+                &case.poses,
+                StackGains::Scenario,
+                &opts,
+                StackEngine::Lanes,
+            )
+            .unwrap()
+        };
+        let (exact, bound) = (run(ConditionMode::Exact), run(ConditionMode::Bound));
+        let n = case.sc.stack.features().min(case.sc.stack.inputs()) as f64;
+        for (i, (a, b)) in exact.iter().zip(&bound).enumerate() {
+            let what = format!("{} row {i}: {a:?} vs {b:?}", case.name);
+            let (mut x, mut y) = (bits(a), bits(b));
+            x.remove(5);
+            y.remove(5);
+            assert_eq!(x, y, "{what}");
+            let (c, e) = (b.max_condition, a.max_condition);
+            assert!(
+                (c >= e * (1.0 - 1e-12) && c <= n * e * (1.0 + 1e-12))
+                    || (a.samples == 0 && c.is_nan()),
+                "{what}: bound {c} against cond {e}"
+            );
+        }
+    }
+}
+
 #[test]
 fn rows_are_the_same_bits_on_every_isa_width_and_thread_count() {
-    for case in cases() {
+    for (mut case, mode) in cases()
+        .into_iter()
+        .flat_map(|c| [(c.clone(), ConditionMode::Exact), (c, ConditionMode::Bound)])
+    {
+        case.sc = with_condition(&case, mode);
         let plan = Plan::new(&case.sc).unwrap();
         let c = |_: usize| &case.sc.controller;
         let reference: Vec<_> = kernel::batch_width(
