@@ -660,7 +660,226 @@ pub fn simulate_stack_real_batch(
     opts.run(work)
 }
 
-/// The loop (module docs). `Err` only if cancelled.
+/// The controller of one trajectory: its noise streams, latency pipeline, model and law
+/// buffers, and the control it holds between samples. [`StackSampler::sample`] is the whole
+/// controller sample; the scalar loop ([`run`]) and the lane kernel (`lanes`) call the same
+/// code, so a lane and the scalar loop draw and compute the same at every sample.
+struct StackSampler<'a> {
+    stack: &'a Stack,
+    prep: &'a Prepared,
+    /// The scenario's controller, and the baseline's law (its own goal) if it runs.
+    controller: &'a StackController,
+    baseline_law: Option<StackController>,
+    plan: &'a [Placement],
+    rng: rand_pcg::Pcg64Mcg,
+    /// The baseline's width noise, on its own stream.
+    size_rng: Option<rand_pcg::Pcg64Mcg>,
+    period: f64,
+    /// Samples in the run: a latency at least this long never delivers a reading.
+    samples: usize,
+    /// Readings waiting out the latency, oldest first, and spent buffers to reuse.
+    pipeline: VecDeque<DVector<f64>>,
+    spare: Vec<DVector<f64>>,
+    s_hat: DVector<f64>,
+    seen: Vec<bool>,
+    /// `ŝ` of the latest sample (NaN before the first reading), the recorder's.
+    measured: DVector<f64>,
+    // The controller's model: its landmarks, `Ĵ` and the law's buffers.
+    points_hat: Vec<Vector3<f64>>,
+    j_hat: DMatrix<f64>,
+    s_model: DVector<f64>,
+    s_law: DVector<f64>,
+    jacobian: JacobianScratch,
+    law: LawScratch,
+    /// `cond Ĵ` of the law's latest evaluation (NaN before the first).
+    condition: f64,
+    // Feed-forward: the last estimate acted on, the controls applied at the last
+    // `latency + 1` samples (the oldest was applied between the two estimates acted on).
+    previous_used: Option<DVector<f64>>,
+    applied: VecDeque<DVector<f64>>,
+    drift: DVector<f64>,
+    u_ff: DVector<f64>,
+    /// Feature rows of the ranges.
+    ranges: Vec<usize>,
+    /// The control held until the next sample.
+    u: DVector<f64>,
+}
+
+impl<'a> StackSampler<'a> {
+    /// The controller of trajectory `index` of a sweep seeded `seed`.
+    fn new(
+        sc: &'a StackScenario,
+        controller: &'a StackController,
+        prep: &'a Prepared,
+        seed: u64,
+        index: u64,
+    ) -> StackSampler<'a> {
+        let stack = &sc.stack;
+        let (k, m) = (stack.features(), stack.inputs());
+        let timing = prep.timing;
+        let baseline = prep.baseline.as_ref();
+        let slots = k + baseline.map_or(0, |_| stack.landmarks().len());
+        StackSampler {
+            stack,
+            prep,
+            controller,
+            baseline_law: baseline.map(|b| controller.with_desired_unchecked(b.goal.clone())),
+            plan: baseline.map_or(&prep.plan, |b| &b.plan),
+            rng: trajectory_rng(seed, index),
+            size_rng: baseline.map(|_| stream_rng(seed, index, 1)),
+            period: timing.steps_per_sample as f64 * sc.dt,
+            samples: sc.steps / timing.steps_per_sample + 1,
+            pipeline: VecDeque::new(),
+            spare: Vec::new(),
+            s_hat: DVector::zeros(slots),
+            seen: vec![false; stack.sensors().len()],
+            measured: DVector::from_element(k, f64::NAN),
+            points_hat: Vec::with_capacity(stack.landmarks().len()),
+            j_hat: DMatrix::zeros(k, m),
+            s_model: DVector::zeros(k),
+            s_law: DVector::zeros(k),
+            jacobian: JacobianScratch::new(&prep.believed),
+            law: LawScratch::new(k, m),
+            condition: f64::NAN,
+            previous_used: None,
+            applied: VecDeque::new(),
+            drift: DVector::zeros(k),
+            u_ff: DVector::zeros(m),
+            ranges: (0..stack.sensors().len())
+                .filter(|&i| !stack.sensors()[i].model.is_camera())
+                .map(|i| stack.feature_offset(i))
+                .collect(),
+            u: DVector::zeros(m),
+        }
+    }
+
+    /// The law the controller runs: the baseline's if any, else the scenario's.
+    fn law_controller(&self) -> &StackController {
+        self.baseline_law.as_ref().unwrap_or(self.controller)
+    }
+
+    /// One controller sample at the true landmarks `points` (body frame): read every sensor,
+    /// queue the reading, and once the latency is served place the landmarks, evaluate the
+    /// law (feed-forward, barrier, limits) into [`StackSampler::u`]. `Err` is the run's
+    /// status (a lost target, a collision, a non-finite control).
+    fn sample(&mut self, points: &[Vector3<f64>]) -> std::result::Result<(), Status> {
+        let (stack, prep) = (self.stack, self.prep);
+        let k = stack.features();
+        let timing = prep.timing;
+        let baseline = prep.baseline.as_ref();
+        read_sensors(
+            stack,
+            prep,
+            points,
+            &mut self.rng,
+            &mut self.s_hat,
+            &mut self.seen,
+        )?;
+        if let (Some(b), Some(r)) = (baseline, self.size_rng.as_mut()) {
+            read_sizes(stack, prep, b, points, r, &mut self.s_hat)?;
+        }
+        self.measured.copy_from(&self.s_hat.rows(0, k));
+        if timing.latency < self.samples {
+            let slots = self.s_hat.len();
+            let mut v = self.spare.pop().unwrap_or_else(|| DVector::zeros(slots));
+            v.copy_from(&self.s_hat);
+            self.pipeline.push_back(v);
+        }
+        let law_controller = self.baseline_law.as_ref().unwrap_or(self.controller);
+        if self.pipeline.len() > timing.latency {
+            let s_used = self.pipeline.pop_front().expect("non-empty");
+            if self.ranges.iter().any(|&r| !(s_used[r] > 0.0)) {
+                return Err(Status::Collision);
+            }
+            if !reconstruct(
+                stack,
+                &prep.mounts,
+                self.plan,
+                s_used.as_slice(),
+                &mut self.points_hat,
+            ) {
+                return Err(Status::TargetLost);
+            }
+            prep.believed.evaluate_into(
+                &self.points_hat,
+                &mut self.s_model,
+                Some((&mut self.j_hat, &mut self.jacobian)),
+            );
+            // The law's features and matrix: the baseline's (`ŝ_b`, `Ĵ_b` at the current
+            // or the goal's landmarks), else `ŝ` and `Ĵ`.
+            if let Some(b) = baseline {
+                fill_depth_rows(&prep.believed, b, &self.points_hat, &mut self.j_hat);
+                self.s_law.copy_from(&s_used.rows(0, k));
+            }
+            let (s_now, j_law) = match baseline {
+                None => (&s_used, &self.j_hat),
+                Some(b) => {
+                    let j = match b.model.interaction {
+                        InteractionAt::Current => &self.j_hat,
+                        InteractionAt::Desired => &b.goal_j,
+                    };
+                    (&self.s_law, j)
+                }
+            };
+            self.condition =
+                law_controller.control_into(j_law, s_now, true, &mut self.law, &mut self.u);
+            if prep.feedforward {
+                let between = self
+                    .applied
+                    .front()
+                    .filter(|_| self.applied.len() > timing.latency);
+                if let (Some(prev), Some(u_between)) = (&self.previous_used, between) {
+                    // ŝ̇_L = (ŝ_k − ŝ_{k−1}) / T − Ĵ u_{k−1}, and u −= Ĵ⁽⁻¹⁾ ŝ̇_L (`Ĵ` the
+                    // current matrix, `Ĵ⁽⁻¹⁾` the law's).
+                    self.drift.copy_from(s_now);
+                    self.drift -= prev;
+                    self.drift /= self.period;
+                    self.drift.gemv(-1.0, &self.j_hat, u_between, 1.0);
+                    law_controller.invert_rate_into(
+                        j_law,
+                        &self.drift,
+                        &mut self.law,
+                        &mut self.u_ff,
+                    );
+                    self.u -= &self.u_ff;
+                }
+                match self.previous_used.as_mut() {
+                    Some(p) => p.copy_from(s_now),
+                    None => self.previous_used = Some(s_now.clone()),
+                }
+            }
+            // The barrier corrects the law at the controller's estimates (p̂, ŝ, Ĵ): its
+            // guarantee is the continuous loop's; sampled, held and noisy it is approximate.
+            if let Some(b) = law_controller.barrier()
+                && !b.filter(
+                    &self.points_hat,
+                    &s_used,
+                    &self.j_hat,
+                    &mut self.u,
+                    &mut self.law.barrier,
+                )
+            {
+                return Err(Status::NumericalFailure);
+            }
+            prep.actuator.apply(self.u.as_mut_slice());
+            self.spare.push(s_used);
+        } else {
+            self.u.fill(0.0); // nothing to act on yet: stand still
+        }
+        if !self.u.iter().all(|x| x.is_finite()) {
+            return Err(Status::NumericalFailure);
+        }
+        if prep.feedforward && timing.latency < self.samples {
+            self.applied.push_back(self.u.clone());
+            if self.applied.len() > timing.latency + 1 {
+                self.applied.pop_front();
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The loop (module docs), every trajectory's plant in scalars. `Err` only if cancelled.
 #[allow(clippy::too_many_arguments)]
 fn run(
     sc: &StackScenario,
@@ -688,16 +907,7 @@ fn run(
         motion: &prep.motion,
     });
     let timing = prep.timing;
-    let period = timing.steps_per_sample as f64 * sc.dt;
-    let mut rng = trajectory_rng(seed, index);
-    // The baseline: its width noise on its own stream, its goal, its depth slots after `ŝ`.
-    let baseline = prep.baseline.as_ref();
-    let mut size_rng = baseline.map(|_| stream_rng(seed, index, 1));
-    let baseline_law = baseline.map(|b| controller.with_desired_unchecked(b.goal.clone()));
-    let law_controller = baseline_law.as_ref().unwrap_or(controller);
-    let plan = baseline.map_or(&prep.plan, |b| &b.plan);
-    let slots = k + baseline.map_or(0, |_| stack.landmarks().len());
-    let mut s_law = DVector::zeros(k);
+    let mut sampler = StackSampler::new(sc, controller, prep, seed, index);
     let mut q = chart.initial_state(pose);
     if let Some(mv) = &moving {
         let p0 =
@@ -708,30 +918,6 @@ fn run(
     let mut e = Eval::new(stack);
     let floor = sc.range_floor();
     let mut world = vec![0.0; stack.pose_dim()];
-    // Readings waiting out the latency, oldest first, and spent buffers to reuse. A latency
-    // longer than the run never delivers a reading: no need to hold more than that.
-    let samples = sc.steps / timing.steps_per_sample + 1;
-    let mut pipeline: VecDeque<DVector<f64>> = VecDeque::new();
-    let mut spare: Vec<DVector<f64>> = Vec::new();
-    let mut s_hat = DVector::zeros(slots);
-    let mut seen = vec![false; stack.sensors().len()];
-    let mut measured = DVector::from_element(k, f64::NAN);
-    // The controller's model: its landmarks, `Ĵ` and the law's buffers.
-    let mut points_hat = Vec::with_capacity(stack.landmarks().len());
-    let mut j_hat = DMatrix::zeros(k, m);
-    let mut s_model = DVector::zeros(k);
-    let mut jacobian = JacobianScratch::new(&prep.believed);
-    let mut law = LawScratch::new(k, m);
-    let mut condition = f64::NAN;
-    // Feed-forward: the last estimate acted on, the controls applied at the last `latency + 1`
-    // samples (the oldest was applied between the two estimates acted on), buffers.
-    let mut previous_used: Option<DVector<f64>> = None;
-    let mut applied: VecDeque<DVector<f64>> = VecDeque::new();
-    let (mut drift, mut u_ff) = (DVector::zeros(k), DVector::zeros(m));
-    let ranges: Vec<usize> = (0..stack.sensors().len())
-        .filter(|&i| !stack.sensors()[i].model.is_camera())
-        .map(|i| stack.feature_offset(i))
-        .collect();
     let n = q.len();
     let mut ks = vec![DVector::zeros(n); 4];
     let mut stage = DVector::zeros(n);
@@ -761,7 +947,7 @@ fn run(
             break;
         }
         if step == 0
-            && let Some(b) = law_controller.barrier()
+            && let Some(b) = sampler.law_controller().barrier()
             && let Some(i) = b.values(&e.points, &e.s).iter().position(|h| !(*h > 0.0))
         {
             // A true start outside the barrier's safe set: the row's status, no sample (as
@@ -774,106 +960,29 @@ fn run(
             break;
         }
         if step % timing.steps_per_sample == 0 {
-            let read = read_sensors(stack, prep, &e.points, &mut rng, &mut s_hat, &mut seen)
-                .and_then(|()| match (baseline, size_rng.as_mut()) {
-                    (Some(b), Some(r)) => read_sizes(stack, prep, b, &e.points, r, &mut s_hat),
-                    _ => Ok(()),
-                });
-            if let Err(status) = read {
+            if let Err(status) = sampler.sample(&e.points) {
                 stopped = Some(status);
                 break;
             }
-            measured.copy_from(&s_hat.rows(0, k));
-            if timing.latency < samples {
-                let mut v = spare.pop().unwrap_or_else(|| DVector::zeros(slots));
-                v.copy_from(&s_hat);
-                pipeline.push_back(v);
-            }
-            if pipeline.len() > timing.latency {
-                let s_used = pipeline.pop_front().expect("non-empty");
-                if ranges.iter().any(|&r| !(s_used[r] > 0.0)) {
-                    stopped = Some(Status::Collision);
-                    break;
-                }
-                if !reconstruct(
-                    stack,
-                    &prep.mounts,
-                    plan,
-                    s_used.as_slice(),
-                    &mut points_hat,
-                ) {
-                    stopped = Some(Status::TargetLost);
-                    break;
-                }
-                prep.believed.evaluate_into(
-                    &points_hat,
-                    &mut s_model,
-                    Some((&mut j_hat, &mut jacobian)),
-                );
-                // The law's features and matrix: the baseline's (`ŝ_b`, `Ĵ_b` at the current
-                // or the goal's landmarks), else `ŝ` and `Ĵ`.
-                let (s_now, j_law) = match baseline {
-                    None => (&s_used, &j_hat),
-                    Some(b) => {
-                        fill_depth_rows(&prep.believed, b, &points_hat, &mut j_hat);
-                        s_law.copy_from(&s_used.rows(0, k));
-                        let j = match b.model.interaction {
-                            InteractionAt::Current => &j_hat,
-                            InteractionAt::Desired => &b.goal_j,
-                        };
-                        (&s_law, j)
-                    }
-                };
-                condition = law_controller.control_into(j_law, s_now, true, &mut law, &mut e.u);
-                if prep.feedforward {
-                    let between = applied.front().filter(|_| applied.len() > timing.latency);
-                    if let (Some(prev), Some(u_between)) = (&previous_used, between) {
-                        // ŝ̇_L = (ŝ_k − ŝ_{k−1}) / T − Ĵ u_{k−1}, and u −= Ĵ⁽⁻¹⁾ ŝ̇_L (`Ĵ` the
-                        // current matrix, `Ĵ⁽⁻¹⁾` the law's).
-                        drift.copy_from(s_now);
-                        drift -= prev;
-                        drift /= period;
-                        drift.gemv(-1.0, &j_hat, u_between, 1.0);
-                        law_controller.invert_rate_into(j_law, &drift, &mut law, &mut u_ff);
-                        e.u -= &u_ff;
-                    }
-                    match previous_used.as_mut() {
-                        Some(p) => p.copy_from(s_now),
-                        None => previous_used = Some(s_now.clone()),
-                    }
-                }
-                // The barrier corrects the law at the controller's estimates (p̂, ŝ, Ĵ): its
-                // guarantee is the continuous loop's; sampled, held and noisy it is approximate.
-                if let Some(b) = law_controller.barrier()
-                    && !b.filter(&points_hat, &s_used, &j_hat, &mut e.u, &mut law.barrier)
-                {
-                    stopped = Some(Status::NumericalFailure);
-                    break;
-                }
-                prep.actuator.apply(e.u.as_mut_slice());
-                spare.push(s_used);
-            } else {
-                e.u.fill(0.0); // nothing to act on yet: stand still
-            }
-            if !e.u.iter().all(|x| x.is_finite()) {
-                stopped = Some(Status::NumericalFailure);
-                break;
-            }
-            if prep.feedforward && timing.latency < samples {
-                applied.push_back(e.u.clone());
-                if applied.len() > timing.latency + 1 {
-                    applied.pop_front();
-                }
-            }
+            e.u.copy_from(&sampler.u);
         }
-        e.condition = condition;
+        e.condition = sampler.condition;
         match &moving {
             None => chart.world_pose_into(&q, &mut world),
             Some(mv) => mv.world_pose_into(&q, t, &mut world),
         }
         tracker.record(t, &world, Chart::arc(&q), &e);
         if let Some(r) = rec.as_mut() {
-            r.sample(step, t, &world, &e, measured.as_slice());
+            let (s, u) = (e.s.as_slice(), e.u.as_slice());
+            r.sample(
+                step,
+                t,
+                &world,
+                s,
+                u,
+                e.condition,
+                sampler.measured.as_slice(),
+            );
         }
         // On the applied control, after the limits (as the 2×2 real loop).
         if e.u.iter().any(|x| x.abs() > MAX_CONTROL) {
@@ -1061,24 +1170,27 @@ impl Recorder {
         }
     }
 
-    fn sample(&mut self, step: usize, t: f64, pose: &[f64], e: &Eval, measured: &[f64]) {
+    #[allow(clippy::too_many_arguments)]
+    fn sample(
+        &mut self,
+        step: usize,
+        t: f64,
+        pose: &[f64],
+        s: &[f64],
+        u: &[f64],
+        condition: f64,
+        measured: &[f64],
+    ) {
         if step.is_multiple_of(self.every) {
             self.pending = None;
-            self.push(
-                t,
-                pose,
-                e.s.as_slice(),
-                e.u.as_slice(),
-                e.condition,
-                measured,
-            );
+            self.push(t, pose, s, u, condition, measured);
         } else {
             let row = (
                 t,
                 pose.to_vec(),
-                e.s.as_slice().to_vec(),
-                e.u.as_slice().to_vec(),
-                e.condition,
+                s.to_vec(),
+                u.to_vec(),
+                condition,
                 measured.to_vec(),
             );
             self.pending = Some(row);
