@@ -20,6 +20,12 @@
 //! `[Bearing, Range]` on a unicycle draws what the 2×2 loop draws (its camera, then its
 //! sonar): the same run to round-off, proven in `tests::paper_stack_equals_the_2x2_real_loop`.
 //!
+//! **In lanes.** Where the stack SIMD engine holds the scenario (at most 12 features, 6
+//! inputs, 12 landmarks, no barrier) and no landmark moves, the plant, the truth and the
+//! outcome run in SIMD lanes and each trajectory's controller sample is the same scalar code
+//! as here, with its own noise streams: [`simulate_stack_real`] is one lane, so every row of
+//! [`simulate_stack_real_batch`] equals it bit for bit (design: `docs/dev/stack-real-lanes.md`).
+//!
 //! A camera that cannot see its landmark ends the run (`TargetLost`); a range with no reading
 //! (out of reach, between beams) holds its last one, and `TargetLost` if it never had one.
 //! A range estimate `≤ 0` reaching the law is a `Collision` (as the 2×2 loop).
@@ -617,11 +623,34 @@ fn simulate_one(
 ) -> Result<StackRealRun> {
     let prep = real.prepare_for(sc)?;
     let pose = &sc.initial_pose;
-    run(sc, &sc.controller, &prep, pose, seed, index, every, cancel)
+    let consistent = check_pose("initial_pose", sc.stack.space(), pose).is_ok()
+        && (sc.controller.features(), sc.controller.inputs())
+            == (sc.stack.features(), sc.stack.inputs());
+    let Some(plan) = lanes::plan(sc, &prep).filter(|_| consistent) else {
+        return run(sc, &sc.controller, &prep, pose, seed, index, every, cancel);
+    };
+    // One lane of the lane kernel: the rows of a batch, bit for bit.
+    let isa = crate::batch::select_isa().0;
+    let mut rec = (every > 0).then(|| Recorder::new(sc, every));
+    let mut world = vec![0.0; sc.stack.pose_dim()];
+    let sampler = StackSampler::new(sc, &sc.controller, &prep, seed, index);
+    let outcome = {
+        let mut record = |x: &lanes::Sample| {
+            if let Some(r) = rec.as_mut() {
+                plan.world_pose(x.state, &mut world);
+                r.sample(x.step, x.t, &world, x.s, x.u, x.condition, x.measured);
+            }
+        };
+        let on_sample = (every > 0).then_some(&mut record as &mut dyn FnMut(&lanes::Sample));
+        lanes::simulate_one(isa, &plan, sc, &prep, pose, sampler, on_sample, cancel)?
+    };
+    Ok(Recorder::finish(rec, outcome))
 }
 
 /// Realistic loops of `sc` from many starts (rows of pose vectors) with per-row gains, as
-/// [`super::simulate_stack_batch`], one trajectory per rayon task. Row `i` draws its noise
+/// [`super::simulate_stack_batch`]: in packs of SIMD lanes where the lane kernel holds the
+/// scenario (every row then equals [`simulate_stack_real`] of its start to the bit), else one
+/// trajectory per rayon task. Row `i` draws its noise
 /// from `trajectory_rng(seed, first_index + i)`, so chunks of a sweep reproduce the whole,
 /// whatever the threads.
 pub fn simulate_stack_real_batch(
@@ -639,6 +668,20 @@ pub fn simulate_stack_real_batch(
     let n = validate_rows(poses, sc.stack.space())?;
     let controllers = row_controllers(&sc.controller, gains, n)?;
     let controller = |i: usize| controllers.as_ref().map_or(&sc.controller, |c| &c[i]);
+    if let Some(plan) = lanes::plan(sc, &prep) {
+        let isa = crate::batch::select_isa().0;
+        return lanes::batch::<{ lanes::PACK }>(
+            isa,
+            &plan,
+            sc,
+            &prep,
+            poses,
+            &controller,
+            seed,
+            first_index,
+            opts,
+        );
+    }
     let work = || {
         (0..n)
             .into_par_iter()
@@ -1232,6 +1275,8 @@ impl Recorder {
         }
     }
 }
+
+mod lanes;
 
 #[cfg(test)]
 mod tests;

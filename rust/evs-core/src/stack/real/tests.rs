@@ -1166,3 +1166,4 @@ fn feedforward_removes_the_lag_behind_a_moving_square() {
 }
 
 mod baseline;
+mod lanes;

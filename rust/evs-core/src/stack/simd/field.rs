@@ -158,7 +158,7 @@ pub(crate) struct Eval<const W: usize> {
     pub condition: Pack<W>,
     pub nearest: Pack<W>,
     j: Jacobian<W>,
-    points: [[Pack<W>; 3]; MAX_LANDMARKS],
+    pub points: [[Pack<W>; 3]; MAX_LANDMARKS],
     /// Each sensor's landmark in its frame.
     sensor_points: [[Pack<W>; 3]; MAX_K],
     /// `J_ℓ M` of each landmark, `point_dim × m`.
@@ -233,33 +233,26 @@ fn tr_mul_add<const W: usize>(
 impl Plan {
     /// The chart's `p₀`, as a point of 3-D.
     #[inline(always)]
-    fn p0<const W: usize>(&self, q: &State<W>) -> [Pack<W>; 3] {
+    pub(crate) fn p0<const W: usize>(&self, q: &State<W>) -> [Pack<W>; 3] {
         match self.space {
             Space::Planar => [q[0], q[1], Pack::zero()],
             Space::Spatial => [q[0], q[1], q[2]],
         }
     }
 
-    /// The field at `q` (`want_condition`: report `cond Ĵ`, the sampled stage) into `e` and
-    /// its rate into `rate`; the lanes whose state is outside the law's domain get the status
-    /// the general loop gives them in `fail` (their values are garbage). Lanes not `alive`
-    /// (stopped, or padding) solve `I u = 0`, so that their stale state never sends the law
-    /// down its slow paths.
+    /// The truth at `q`: the landmarks in the body frame (`e.points`), each sensor's landmark
+    /// in its frame, the domain checks in `Stack::check`'s order (the first failure of a lane
+    /// into `fail`) and the nearest range `e.nearest`. Returns `p₀`.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn eval<const W: usize>(
+    fn truth<const W: usize>(
         &self,
         q: &State<W>,
-        alive: Mask<W>,
-        gain: &PackGain<W>,
-        want_condition: bool,
         e: &mut Eval<W>,
-        rate: &mut State<W>,
         fail: &mut [Option<Status>; W],
-    ) {
+    ) -> [Pack<W>; 3] {
         let r = rotation(self.space, q);
         let p0 = self.p0(q);
-        let (nl, k, m) = (self.landmarks(), self.k, self.m);
+        let nl = self.landmarks();
         for (l, o) in self.offsets.iter().enumerate() {
             let o = o.map(Pack::splat);
             e.points[l] = if l == 0 { p0 } else { tr_mul_add(&r, o, p0) };
@@ -299,6 +292,46 @@ impl Plan {
                 mark(fail, nan | at, Status::NumericalFailure);
             }
         }
+        p0
+    }
+
+    /// The true features of the real loop's plant at `q` (its truth and domain checks, as
+    /// [`Plan::eval`], without `J` or the law): `e.points`, `e.nearest`, `e.s`. Returns `p₀`.
+    #[inline(always)]
+    pub(crate) fn observe<const W: usize>(
+        &self,
+        q: &State<W>,
+        e: &mut Eval<W>,
+        fail: &mut [Option<Status>; W],
+    ) -> [Pack<W>; 3] {
+        let p0 = self.truth(q, e, fail);
+        for (i, sp) in self.sensors.iter().enumerate() {
+            let (values, _) = values_and_body_jacobian(sp, &e.sensor_points[i]);
+            let n = sp.model.features();
+            e.s[sp.row..sp.row + n].copy_from_slice(&values[..n]);
+        }
+        p0
+    }
+
+    /// The field at `q` (`want_condition`: report `cond Ĵ`, the sampled stage) into `e` and
+    /// its rate into `rate`; the lanes whose state is outside the law's domain get the status
+    /// the general loop gives them in `fail` (their values are garbage). Lanes not `alive`
+    /// (stopped, or padding) solve `I u = 0`, so that their stale state never sends the law
+    /// down its slow paths.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn eval<const W: usize>(
+        &self,
+        q: &State<W>,
+        alive: Mask<W>,
+        gain: &PackGain<W>,
+        want_condition: bool,
+        e: &mut Eval<W>,
+        rate: &mut State<W>,
+        fail: &mut [Option<Status>; W],
+    ) {
+        let p0 = self.truth(q, e, fail);
+        let (nl, k, m) = (self.landmarks(), self.k, self.m);
         // s and J = J_h(body) (J_ℓ M), sensor by sensor (`Stack::evaluate_with`).
         // The current J even for the desired interaction: the general loop refuses a
         // non-finite one there too.
@@ -309,7 +342,7 @@ impl Plan {
         }
         let pd = self.space.point_dim();
         for (i, sp) in self.sensors.iter().enumerate() {
-            let (values, jh) = values_and_body_jacobian(sp, &sensor_points[i]);
+            let (values, jh) = values_and_body_jacobian(sp, &e.sensor_points[i]);
             let n = sp.model.features();
             e.s[sp.row..sp.row + n].copy_from_slice(&values[..n]);
             let col = &e.jlm[sp.landmark];
@@ -443,7 +476,7 @@ impl Plan {
 
     /// `q̇` for the body twist `ξ = M u` (`Chart::rate_into`).
     #[inline(always)]
-    fn rate<const W: usize>(
+    pub(crate) fn rate<const W: usize>(
         &self,
         q: &State<W>,
         p0: [Pack<W>; 3],
