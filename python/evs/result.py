@@ -279,7 +279,8 @@ class SweepResult:
         title = self.scenario._draw_goal(ax)
         ax.set(title=f"Basin of convergence ({title})", xlabel="x (m)", ylabel="y (m)")
         ax.set_aspect("equal", adjustable="datalim")
-        legend = ax.legend(loc="upper right", fontsize="small")
+        # Below the axes: inside, the legend hid the starts it describes.
+        legend = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize="small")
         for h in legend.legend_handles:
             if h is not None and hasattr(
                 h, "set_sizes"
