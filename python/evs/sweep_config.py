@@ -172,6 +172,15 @@ def _stack_scenario(doc: dict[str, Any]) -> Any:
 
 def load(path: str | os.PathLike[str]) -> SweepConfig:
     """Reads and validates a sweep's TOML file; every error names the file (and the key)."""
+    doc = read(path)
+    try:
+        return parse(doc)
+    except EvsError as exc:
+        raise type(exc)(f"{path}: {exc}") from None
+
+
+def read(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """A TOML file's document; an unreadable or invalid file is an error naming it."""
     if sys.version_info >= (3, 11):
         import tomllib
     else:  # pragma: no cover
@@ -180,7 +189,7 @@ def load(path: str | os.PathLike[str]) -> SweepConfig:
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8")
-        doc = tomllib.loads(text)
+        doc: dict[str, Any] = tomllib.loads(text)
     except FileNotFoundError:
         raise InvalidParameterError(f"config file {str(path)!r} not found") from None
     except UnicodeDecodeError as exc:
@@ -193,10 +202,7 @@ def load(path: str | os.PathLike[str]) -> SweepConfig:
         raise InvalidParameterError(f"{path}: not valid TOML: {exc}") from None
     except OSError as exc:
         raise InvalidParameterError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    try:
-        return parse(doc)
-    except EvsError as exc:
-        raise type(exc)(f"{path}: {exc}") from None
+    return doc
 
 
-__all__ = ["SweepConfig", "load", "parse"]
+__all__ = ["SweepConfig", "load", "parse", "read"]
