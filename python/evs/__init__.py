@@ -9,6 +9,16 @@ from __future__ import annotations
 
 from . import _core, samplers
 from ._sweep import sweep
+from .analysis import (
+    BasinResult,
+    CompareResult,
+    SensitivityResult,
+    TuneResult,
+    basin,
+    compare,
+    sensitivity,
+    tune,
+)
 from .controller import (
     Controller,
     feature_jacobian,
@@ -63,12 +73,14 @@ __all__ = [
     "AdaptiveGain",
     "Barrier",
     "Baseline",
+    "BasinResult",
     "Bearing",
     "Calibration",
     "Camera",
     "CancelledError",
     "CheckpointError",
     "CheckpointIOError",
+    "CompareResult",
     "Controller",
     "EvsError",
     "ImagePoint",
@@ -78,6 +90,7 @@ __all__ = [
     "RangeSensor",
     "Robot",
     "Scenario",
+    "SensitivityResult",
     "ShapeError",
     "Sonar",
     "Stack",
@@ -87,6 +100,9 @@ __all__ = [
     "TargetMotion",
     "Timing",
     "Trajectory",
+    "TuneResult",
+    "basin",
+    "compare",
     "feature_jacobian",
     "feature_map",
     "feature_map_inverse",
@@ -96,6 +112,8 @@ __all__ = [
     "landmark_jacobian",
     "landmark_map",
     "samplers",
+    "sensitivity",
     "simulate",
     "sweep",
+    "tune",
 ]
