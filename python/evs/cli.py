@@ -1,4 +1,5 @@
-"""The ``evs`` command line: ``evs paper --out DIR``, ``evs sweep CONFIG.toml --out DIR`` and
+"""The ``evs`` command line: ``evs paper --out DIR``, ``evs sweep CONFIG.toml --out DIR``, the
+analyses ``evs basin | sensitivity | tune | compare CONFIG.toml --out DIR`` and
 ``evs example NAME --out DIR`` (also as ``python -m evs ...``)."""
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -67,6 +68,15 @@ SWEEP_OUTPUTS = (
     "convergence_time.png",
     "success_vs_gain.png",
 )
+
+
+#: The analyses' verbs (docs/analyses.md) and what each does.
+ANALYSIS_COMMANDS = {
+    "basin": "basin of attraction of one law and gain in two pose coordinates",
+    "sensitivity": "Sobol indices of an outcome with respect to chosen inputs (SALib)",
+    "tune": "gain design with Optuna, checked against the scenario's gain on fresh starts",
+    "compare": "the same starts under several laws or stacks, side by side",
+}
 
 
 def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
@@ -175,6 +185,77 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _analysis(args: argparse.Namespace) -> int:
+    """``evs basin | sensitivity | tune | compare CONFIG.toml --out DIR``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from .analysis import config as analysis_config
+    from .errors import InvalidParameterError, OutOfDomainError, ShapeError
+
+    kind = args.command
+    cfg = analysis_config.load(args.config, kind)
+    out = Path(args.out)
+    if (out / f"{kind}.json").exists() and not args.force:
+        raise InvalidParameterError(
+            f"--out {out} already holds the results of an `evs {kind}` ({kind}.json); pass"
+            " --force to overwrite them, or choose another directory (nothing was overwritten)"
+        )
+    if args.workers is not None:
+        cfg.sweep.workers = args.workers
+    try:
+        result = analysis_config.run(cfg, seed=args.seed, progress=not args.no_progress)
+    except (InvalidParameterError, ShapeError, OutOfDomainError) as exc:  # name the file too
+        raise type(exc)(f"{args.config}: [{kind}]: {exc}") from None
+    written = result.save(out)
+    title = config_title(Path(args.config).read_text(encoding="utf-8", errors="replace"))
+    print(f"evs {kind} {args.config}" + (f": {title}" if title else ""))
+    print(_headline(kind, result))
+    t = result.timing
+    print(
+        f"CPU time {t['cpu_total_s']:.2f} s, of which the {int(t['trajectories'])} trajectories'"
+        f" sweeps {t['cpu_sweeps_s']:.2f} s (analysis overhead {t['overhead_fraction']:.1%})"
+    )
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def _headline(kind: str, result: Any) -> str:
+    """The analysis's result in a few lines, for the terminal."""
+    if kind == "basin":
+        h = result.headline()
+        c0, c1 = h["coordinates"]
+        return (
+            f"basin in ({c0}, {c1}), {h['cells'][0]}x{h['cells'][1]} cells,"
+            f" {h['trajectories']} trajectories in {h['rounds']} sweeps\n"
+            f"area {h['area']:.4g} [{h['area_low']:.4g}, {h['area_high']:.4g}]"
+            f" ({h['confidence']:.0%}) of {h['box_area']:.4g}: fraction {h['fraction']:.4f}"
+            f" [{h['fraction_low']:.4f}, {h['fraction_high']:.4f}]"
+        )
+    if kind == "sensitivity":
+        lines = [f"Sobol indices of {result.outcome} ({len(result.Y)} samples):"]
+        for name, s1, c1, st, ct in zip(
+            result.inputs, result.S1, result.S1_conf, result.ST, result.ST_conf, strict=True
+        ):
+            lines.append(f"  {name:<28} S1 {s1:7.3f} ± {c1:.3f}   ST {st:7.3f} ± {ct:.3f}")
+        return "\n".join(lines)
+    if kind == "tune":
+        v = result.validation
+        lines = [f"best of {len(result.history)} trials: {result.best_params}"]
+        lines.append(f"gain {result.best_gain}; {result.objective} {result.best_value:.4g}")
+        for name in ("tuned", "baseline"):
+            r = v[name]
+            lines.append(
+                f"  {name:<8} on {r['n']} fresh starts: convergence rate"
+                f" {r['convergence_rate']:.4f} [{r['convergence_rate_low']:.4f},"
+                f" {r['convergence_rate_high']:.4f}], mean time {r['mean_convergence_time']:.3g} s"
+            )
+        return "\n".join(lines)
+    text: str = result.table_text()
+    return text
+
+
 def example_names() -> list[str]:
     """The example sweep configs shipped in the package (``evs/examples/NAME.toml``)."""
     from importlib.resources import files
@@ -215,8 +296,11 @@ def _example(args: argparse.Namespace) -> int:
     if target.exists() and not args.force:
         raise InvalidParameterError(f"{target} exists; pass --force to overwrite it")
     out.mkdir(parents=True, exist_ok=True)
-    target.write_bytes((files("evs") / "examples" / f"{name}.toml").read_bytes())
-    print(f"wrote {target}; run it with: evs sweep {target} --out {out / (name + '-out')}")
+    data = (files("evs") / "examples" / f"{name}.toml").read_bytes()
+    target.write_bytes(data)
+    # An analysis's example runs with its own verb: the file holds its table.
+    verb = next((k for k in ANALYSIS_COMMANDS if f"\n[{k}]".encode() in b"\n" + data), "sweep")
+    print(f"wrote {target}; run it with: evs {verb} {target} --out {out / (name + '-out')}")
     return 0
 
 
@@ -273,6 +357,20 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--scheduler-timeout", type=float, default=30.0, help=argparse.SUPPRESS)
     q.add_argument("--no-progress", action="store_true", help="no progress bar")
     q.set_defaults(func=_sweep)
+
+    for kind, what in ANALYSIS_COMMANDS.items():
+        a = sub.add_parser(kind, help=f"{what} from a TOML config (docs/analyses.md)")
+        a.add_argument("config", help=f"the TOML file, a sweep config with a [{kind}] table")
+        a.add_argument(
+            "--out",
+            required=True,
+            help=f"directory for {kind}.parquet, {kind}.json, {kind}.png and the trajectories",
+        )
+        a.add_argument("--seed", type=int, help=f"seed (overrides {kind}.seed and sweep.seed)")
+        a.add_argument("--workers", type=int, help="threads per sweep chunk (default: all cores)")
+        a.add_argument("--force", action="store_true", help="overwrite results in --out")
+        a.add_argument("--no-progress", action="store_true", help="no progress bar")
+        a.set_defaults(func=_analysis)
 
     e = sub.add_parser(
         "example",
