@@ -1,0 +1,434 @@
+"""The analyses of docs/analyses.md: basins, Sobol indices, gain design, law comparison.
+
+Every test runs a few thousand short trajectories at most, and times nothing."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import binomtest
+
+import evs
+from evs import samplers
+from evs.analysis import OUTCOMES, config, wilson
+
+EXAMPLES = Path(evs.__file__).parent / "examples"
+PAPER = evs.Scenario.paper()
+#: A box of starts around the paper's target (6, 3) whose cell edges fall on x = 6.
+BOX = {"x": (-4.0, 12.0), "y": (-5.0, 11.0)}
+FACING = PAPER.replace(initial_pose=(0.0, 0.0, math.atan2(3.0, 6.0)))  # bearing error 0
+
+
+# -- Wilson intervals --
+
+
+@settings(deadline=None, max_examples=200)
+@given(st.integers(1, 5000), st.data(), st.sampled_from([0.8, 0.9, 0.95, 0.99]))
+def test_wilson_matches_scipys_independent_implementation(n: int, data, conf: float) -> None:
+    k = data.draw(st.integers(0, n))
+    lo, hi = wilson(k, n, conf)
+    ref = binomtest(k, n).proportion_ci(confidence_level=conf, method="wilson")
+    assert lo == pytest.approx(ref.low, abs=1e-12) and hi == pytest.approx(ref.high, abs=1e-12)
+
+
+def test_wilson_is_the_root_of_the_score_equation() -> None:
+    # The bounds are the p with |k/n - p| = z sqrt(p (1 - p) / n): the roots of a quadratic.
+    k, n, z = 7, 20, 1.959963984540054
+    p = k / n
+    roots = np.sort(np.roots([1 + z * z / n, -(2 * p + z * z / n), p * p]))
+    lo, hi = wilson(k, n, 0.95)
+    assert [float(lo), float(hi)] == pytest.approx(roots.tolist(), abs=1e-12)
+    # Elementwise on arrays; no trial at all is the whole interval.
+    lo, hi = wilson([0, 5, 10], [0, 10, 10])
+    assert lo[0] == 0 and hi[0] == 1 and lo[2] < 1 and hi[2] == 1 and lo[1] < 0.5 < hi[1]
+
+
+# -- basins --
+
+
+def test_basin_of_the_paper_is_the_half_plane_where_the_target_is_ahead() -> None:
+    # Heading 0 (the paper's): the ideal loop with K = I converges from every start that sees
+    # the target (x < 6) and from none behind it. 32 cells of 0.5 m put an edge on x = 6.
+    b = evs.basin(PAPER, BOX, cells=32, heading="world", progress=False, paths=0)
+    rate = b.rate()
+    assert (rate[:20] == 1).all() and (rate[20:] == 0).all()
+    assert (b.rate("target_lost")[20:] == 1).all()  # the failure status, per cell
+    a = b.area()
+    assert a["area"] == pytest.approx(10 * 16) and a["area_low"] < 160 <= a["area_high"]
+    assert a["fraction"] == pytest.approx(160 / 256)
+    # y does not matter: every column of cells holds one value.
+    assert (rate == rate[:, :1]).all()
+    lo, hi = b.interval()
+    assert (lo[rate == 1] > 0).all() and (hi[rate == 0] < 1).all()
+
+
+def test_basin_where_every_start_converges_and_where_none_does() -> None:
+    facing = evs.basin(PAPER, BOX, cells=16, heading="target", progress=False, paths=0)
+    assert (facing.rate() == 1).all()  # K = I keeps the target centred from any start
+    behind = evs.basin(
+        PAPER, {"x": (7.0, 12.0), "y": (-5.0, 11.0)}, cells=8, heading="world", progress=False
+    )
+    assert (behind.rate() == 0).all() and behind.area()["area"] == 0
+    assert behind.area()["fraction_high"] < 0.1
+
+
+def test_refinement_spends_the_budget_on_the_boundary_only() -> None:
+    b = evs.basin(
+        PAPER, BOX, cells=32, heading="world", half_width=0.2, budget=3000, progress=False
+    )
+    n = b.n
+    assert len(b.result) <= 3000 and b.rounds > 1 and int(n.sum()) == len(b.result)
+    assert (n[19:21] > 1).all()  # the two columns beside x = 6
+    assert (np.delete(n, [19, 20], axis=0) == 1).all()  # the rest: the first pass only
+    assert (b.rate()[:20] == 1).all() and (b.rate()[20:] == 0).all()  # the answer holds
+    # Every row of the result lies in its cell.
+    x = b.result.initial_pose[:, 0]
+    ex, _ = b.edges()
+    col = b.cell // 32
+    assert ((ex[col] <= x) & (x <= ex[col + 1])).all()
+
+
+def test_basin_sobol_starts_and_sampled_coordinates_are_reproducible() -> None:
+    kw = dict(cells=8, starts="sobol", per_cell=4, sampled={"theta": (-0.3, 0.3)}, progress=False)
+    a = evs.basin(PAPER, BOX, seed=3, **kw)
+    b = evs.basin(PAPER, BOX, seed=3, **kw)
+    c = evs.basin(PAPER, BOX, seed=4, **kw)
+    assert np.array_equal(a.result.initial_pose, b.result.initial_pose)
+    assert np.array_equal(a.result.final_pose, b.result.final_pose)
+    assert np.array_equal(a.counts, b.counts)
+    assert not np.array_equal(a.result.initial_pose, c.result.initial_pose)
+    assert a.counts.sum() == 8 * 8 * 4
+    off = a.result.initial_pose[:, 2] - np.arctan2(
+        3 - a.result.initial_pose[:, 1], 6 - a.result.initial_pose[:, 0]
+    )
+    assert (np.abs(off) <= 0.3 + 1e-12).all() and np.ptp(off) > 0.3  # theta sampled
+
+
+def test_basin_writes_its_table_config_figure_and_trajectories(tmp_path: Path) -> None:
+    b = evs.basin(PAPER, BOX, cells=8, heading="world", progress=False)
+    paths = b.save(tmp_path)
+    assert {p.name for p in paths} == {
+        "basin.parquet", "basin.json", "basin.png", "results.parquet"
+    }  # fmt: skip
+    table = pq.read_table(tmp_path / "basin.parquet")
+    assert table.num_rows == 64 and {"x", "y", "n", "convergence_rate"} <= set(table.column_names)
+    assert {"convergence_rate_low", "convergence_rate_high", "target_lost_rate"} <= set(
+        table.column_names
+    )
+    meta = json.loads((tmp_path / "basin.json").read_text())
+    assert meta["config"]["axes"] == {"x": [-4.0, 12.0], "y": [-5.0, 11.0]}
+    assert meta["area"] == pytest.approx(b.area()["area"])
+    assert meta["timing"]["cpu_sweeps_s"] <= meta["timing"]["cpu_total_s"]
+    assert len(evs.SweepResult.load(tmp_path / "results.parquet")) == 64
+
+
+def test_basin_of_a_stack() -> None:
+    b = evs.basin(evs.StackScenario.paper(), BOX, cells=6, heading="target", progress=False)
+    assert (b.rate() == 1).all()
+    theta = evs.basin(
+        PAPER, {"x": (-4.0, 2.0), "theta": (-0.4, 0.4)}, cells=4, fixed={"y": 3.0},
+        progress=False,
+    )  # fmt: skip
+    assert b.counts.shape == (6, 6, 5) and theta.coordinates == ("x", "theta")
+    assert (theta.result.initial_pose[:, 1] == 3.0).all()
+
+
+# -- sensitivity --
+
+
+def test_sobol_indices_of_an_outcome_that_depends_on_one_input() -> None:
+    # Facing the target, the bearing error is 0: the convergence time depends on k2 alone
+    # (the range error decays as e^(-k2 t)), not on k1 nor on min_range (no collision).
+    r = evs.sensitivity(
+        FACING,
+        {"gain_k1": (0.5, 2.0), "gain_k2": (0.5, 2.0), "min_range": (0.0, 0.5)},
+        "convergence_time",
+        n=64,
+        starts_per_sample=1,
+        progress=False,
+    )
+    st_k1, st_k2, st_range = r.ST
+    assert st_k2 == pytest.approx(1.0, abs=0.1) and r.S1[1] == pytest.approx(1.0, abs=0.2)
+    assert abs(st_k1) < 0.02 and abs(st_range) < 0.02
+    assert r.headline()["largest_total"] == "gain_k2"
+    # min_range is a scenario field: one sweep per value it takes (the rows share values).
+    assert r.config["sweeps"] == len(np.unique(r.X[:, 2])) < len(r.Y)
+    assert len(r.Y) == 64 * (3 + 2)
+
+
+def test_sobol_indices_agree_with_salibs_ishigami_reference() -> None:
+    # The estimator is SALib's: on the Ishigami function its indices are the known ones.
+    from SALib.analyze import sobol as analyze
+    from SALib.sample import sobol as sample
+    from SALib.test_functions import Ishigami
+
+    problem = {"num_vars": 3, "names": ["x1", "x2", "x3"], "bounds": [[-math.pi, math.pi]] * 3}
+    x = sample.sample(problem, 1024, calc_second_order=False, seed=0)
+    s = analyze.analyze(problem, Ishigami.evaluate(x), calc_second_order=False, seed=0)
+    assert s["ST"] == pytest.approx([0.558, 0.442, 0.244], abs=0.05)
+
+
+def test_sensitivity_reproducible_saved_and_per_sample_averaged(tmp_path: Path) -> None:
+    kw = dict(
+        n=8, initial_poses=samplers.Annulus(radius=(1.0, 6.0), heading_spread=0.3),
+        starts_per_sample=4, progress=False, seed=1,
+    )  # fmt: skip
+    inputs = {"gain_k1": (0.5, 2.0), "initial_pose_theta": (-0.2, 0.2)}
+    a = evs.sensitivity(PAPER, inputs, "final_error", **kw)
+    b = evs.sensitivity(PAPER, inputs, "final_error", **kw)
+    assert np.array_equal(a.Y, b.Y) and np.array_equal(a.ST, b.ST, equal_nan=True)
+    assert a.config["sweeps"] == 1  # every input is per trajectory: one sweep
+    paths = a.save(tmp_path)
+    assert {p.name for p in paths} >= {"sensitivity.parquet", "sensitivity.png", "samples.parquet"}
+    assert pq.read_table(tmp_path / "sensitivity.parquet").column("input").to_pylist() == list(
+        inputs
+    )
+    assert json.loads((tmp_path / "sensitivity.json").read_text())["outcome"] == "final_error"
+
+
+def test_sensitivity_of_a_stack_with_sampled_starts_and_gains() -> None:
+    # The stack's gain is a scalar: an isotropic gain sampler's rows arrive as scalars, the
+    # same for every row of SALib's sample; "gain" is the stack's field by its dotted key.
+    r = evs.sensitivity(
+        evs.StackScenario.paper(),
+        {"initial_pose_x": (-2.0, 2.0), "gain": (0.5, 2.0)},
+        "convergence_time",
+        n=4,
+        starts_per_sample=4,
+        initial_poses=samplers.Annulus(radius=(1.0, 5.0)),
+        progress=False,
+    )
+    assert len(r.Y) == 4 * 4 and np.isfinite(r.Y).all()
+    s = evs.sensitivity(
+        evs.StackScenario.paper(),
+        {"initial_pose_x": (-2.0, 2.0)},
+        "final_error",
+        n=4,
+        starts_per_sample=4,
+        gains=samplers.LogUniformGain(k1=(0.5, 2.0)),
+        progress=False,
+    )
+    assert s.config["sweeps"] == 1
+
+
+def test_an_outcome_no_input_changes_warns_and_has_no_indices() -> None:
+    with pytest.warns(RuntimeWarning, match="the same"):
+        r = evs.sensitivity(
+            FACING, {"gain_k1": (0.5, 2.0)}, "converged", n=4, starts_per_sample=1,
+            progress=False,
+        )  # fmt: skip
+    assert np.isnan(r.ST).all()
+
+
+def test_integer_fields_are_rounded() -> None:
+    sc = PAPER.replace(timing=evs.Timing(control_period=0.05, latency=0))
+    r = evs.sensitivity(
+        sc, {"timing.latency": (0, 3)}, "convergence_time", n=4, starts_per_sample=1,
+        progress=False,
+    )  # fmt: skip
+    assert r.config["sweeps"] <= 4  # the rows share at most the four latencies 0..3
+
+
+# -- gain design --
+
+
+def test_tune_beats_a_bad_first_gain_on_a_tiny_budget() -> None:
+    starts = samplers.Annulus(radius=(1.0, 6.0), heading_spread=0.3)
+    t = evs.tune(
+        PAPER, initial_poses=starts, n=32, trials=6, validate_n=64, progress=False,
+        initial={"k1": 0.1, "k2": 0.1},  # e^-2 in the 20 s: never within the tolerance
+    )  # fmt: skip
+    first = t.history[0]
+    assert first["k1"] == 0.1 and first["k2"] == 0.1 and first["value"] == 0.0
+    assert t.best_value > 0.5 and t.best_value == max(h["value"] for h in t.history)
+    assert t.validation["tuned"]["convergence_rate"] > 0.5
+    assert t.validation["baseline"]["gain"] == [[1.0, 0.0], [0.0, 1.0]]
+    assert t.validation["tuned"]["n"] == 64
+
+
+def test_tune_constraints_decide_success_and_are_reproducible(tmp_path: Path) -> None:
+    starts = samplers.Annulus(radius=(1.0, 6.0), heading_spread=0.3)
+    kw = dict(initial_poses=starts, n=16, trials=4, validate_n=16, progress=False, seed=2)
+    none = evs.tune(PAPER, constraints={"min_range": (">=", 100.0)}, **kw)
+    assert all(h["value"] == 0 for h in none.history)  # no run stays 100 m away
+    assert none.validation["baseline"]["constraint_violations"] == 16
+    a = evs.tune(PAPER, objective="convergence_time", gain="full", **kw)
+    b = evs.tune(PAPER, objective="convergence_time", gain="full", **kw)
+    assert a.history == b.history and a.best_gain == b.best_gain
+    assert np.array(a.best_gain).shape == (2, 2)
+    paths = a.save(tmp_path)
+    assert {p.name for p in paths} == {
+        "tune.parquet", "tune.json", "tune.png", "tuned.parquet", "baseline.parquet"
+    }  # fmt: skip
+    assert pq.read_table(tmp_path / "tune.parquet").num_rows == 4
+
+
+def test_tune_an_adaptive_gain_with_cma_es() -> None:
+    t = evs.tune(
+        FACING, gain="adaptive", sampler="cmaes", n=4, trials=3, validate_n=4, progress=False,
+        bounds={"lambda_inf": (0.5, 1.0), "lambda_0": (1.0, 4.0), "slope_0": (1.0, 10.0)},
+    )  # fmt: skip
+    assert set(t.best_gain) == {"lambda_0", "lambda_inf", "slope_0"}
+
+
+# -- comparison --
+
+
+def test_compare_runs_the_same_starts_under_each_law(tmp_path: Path) -> None:
+    sc = PAPER.replace(camera=evs.Camera(fov=1.05), min_range=0.25, tolerance=0.02)
+    starts = samplers.Annulus(radius=(1.0, 6.0), heading_spread=0.45)
+    c = evs.compare(sc, starts, laws=["evs", "ibvs", "barrier"], n=64, progress=False)
+    poses = [r.initial_pose for r in c.results.values()]
+    assert all(np.array_equal(poses[0], p) for p in poses)
+    rows = c.rows()
+    assert [r["variant"] for r in rows] == ["evs", "ibvs", "barrier"]
+    for r in rows:
+        assert sum(r[s] for s in evs.STATUSES) == r["n"] == 64
+        assert r["convergence_rate_low"] <= r["convergence_rate"] <= r["convergence_rate_high"]
+    again = evs.compare(sc, starts, laws=["evs", "ibvs", "barrier"], n=64, progress=False)
+    assert again.rows() == rows
+    assert "barrier" in c.table_text()
+    paths = c.save(tmp_path)
+    assert {p.name for p in paths} >= {"compare.parquet", "compare.png", "ibvs.parquet"}
+    stacks = evs.compare(
+        {"exact": evs.StackScenario.paper(), "paper": PAPER}, starts, n=16, progress=False
+    )
+    np.testing.assert_allclose(
+        stacks.results["exact"].final_pose, stacks.results["paper"].final_pose, atol=1e-6
+    )
+
+
+# -- bad input: typed evs errors that name the value --
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: evs.basin(PAPER, {"x": (0, 1), "q": (0, 1)}), "unknown coordinate 'q'"),
+        (lambda: evs.basin(PAPER, {"x": (1, 1), "y": (0, 1)}), r"bounds of x.*low = 1 .*< high"),
+        (lambda: evs.basin(PAPER, {"x": (2, 1), "y": (0, 1)}), "bounds of x"),
+        (lambda: evs.basin(PAPER, BOX, budget=0), "budget = 0"),
+        (lambda: evs.basin(PAPER, BOX, cells=4, budget=8), "budget = 8"),
+        (lambda: evs.basin(PAPER, BOX, per_cell=3), "per_cell = 3"),
+        (lambda: evs.basin(PAPER, BOX, starts="halton"), "'halton'"),
+        (lambda: evs.basin(PAPER, BOX, fixed={"x": 1.0}), "'x' is both"),
+        (lambda: evs.sensitivity(PAPER, {"gain_k1": (0, 1)}, "speed"), "unknown outcome 'speed'"),
+        (lambda: evs.sensitivity(PAPER, {"gain_k1": (2, 1)}), "bounds of gain_k1"),
+        (lambda: evs.sensitivity(PAPER, {"camera.zoom": (0, 1)}), "'camera.zoom'"),
+        (lambda: evs.sensitivity(PAPER, {"initial_pose_w": (0, 1)}), "'initial_pose_w'"),
+        (lambda: evs.sensitivity(PAPER, {"gain_k1": (0, 1)}, n=6), "n = 6"),
+        (lambda: evs.tune(PAPER, constraints={"speed": ("<=", 1)}), "unknown column 'speed'"),
+        (lambda: evs.tune(PAPER, constraints={"min_range": ("==", 1)}), "min_range"),
+        (lambda: evs.tune(PAPER, bounds={"k3": (1, 2)}), "unknown gain parameter 'k3'"),
+        (lambda: evs.tune(PAPER, bounds={"k1": (3, 2)}), "bounds of k1"),
+        (lambda: evs.tune(PAPER, trials=0), "trials = 0"),
+        (lambda: evs.tune(PAPER, objective="speed"), "unknown objective 'speed'"),
+        (lambda: evs.compare(PAPER, laws=["pid"], n=4), "unknown law 'pid'"),
+        (lambda: evs.compare(PAPER, n=4), "needs laws"),
+    ],
+)
+def test_bad_input_is_a_typed_error_naming_the_value(call, match: str) -> None:
+    with pytest.raises(evs.InvalidParameterError, match=match):
+        call()
+
+
+def test_outcomes_are_sweep_result_columns() -> None:
+    res = evs.sweep(PAPER, np.array([[0.0, 0.0, 0.4], [1.0, 0.0, 0.3]]), progress=False)
+    assert set(OUTCOMES) >= {"converged", "convergence_time", "final_error", "peak_input"}
+    np.testing.assert_array_equal(OUTCOMES["peak_input"](res), res.peak_input.max(axis=1))
+    np.testing.assert_array_equal(
+        OUTCOMES["final_error"](res), np.linalg.norm(res.final_error, axis=1)
+    )
+
+
+# -- the TOML files and the CLI --
+
+
+@pytest.mark.parametrize("kind", config.ANALYSES)
+def test_every_shipped_analysis_example_parses(kind: str) -> None:
+    cfg = config.load(EXAMPLES / f"{kind}.toml", kind)
+    assert cfg.kind == kind and set(cfg.options) <= set(config.KEYS[kind])
+
+
+SMALL_BASIN = """\
+# A small basin
+[scenario]
+min_range = 0.25
+
+[basin]
+axes = { x = [-4.0, 12.0], y = [-5.0, 11.0] }
+cells = [8, 8]
+heading = "world"
+"""
+
+
+def evs_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "evs", *args], cwd=cwd, capture_output=True, text=True,
+        timeout=300, env={"MPLBACKEND": "Agg", "PATH": "/usr/bin:/bin"},
+    )  # fmt: skip
+
+
+def test_cli_basin_writes_results_and_refuses_to_overwrite(tmp_path: Path) -> None:
+    (tmp_path / "b.toml").write_text(SMALL_BASIN)
+    proc = evs_cli("basin", "b.toml", "--out", "out", "--no-progress", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "evs basin b.toml: A small basin" in proc.stdout and "area " in proc.stdout
+    assert "analysis overhead" in proc.stdout
+    for name in ("basin.parquet", "basin.json", "basin.png", "results.parquet"):
+        assert (tmp_path / "out" / name).is_file()
+    again = evs_cli("basin", "b.toml", "--out", "out", cwd=tmp_path)
+    assert again.returncode == 2 and "--force" in again.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        (SMALL_BASIN.replace("cells", "cellz"), "basin.cellz"),
+        (SMALL_BASIN.replace('heading = "world"', "budget = 0"), "budget = 0"),
+        (SMALL_BASIN.replace("x = [-4.0", "w = [-4.0"), "unknown coordinate 'w'"),
+        ("[scenario]\n", r"no \[basin\] table"),
+        (SMALL_BASIN + "\n[tune]\ntrials = 3\n", r"\[tune\] is the table of `evs tune`"),
+    ],
+)
+def test_cli_errors_name_the_key_or_value(tmp_path: Path, text: str, match: str) -> None:
+    import re
+
+    (tmp_path / "b.toml").write_text(text)
+    proc = evs_cli("basin", "b.toml", "--out", "out", "--no-progress", cwd=tmp_path)
+    assert proc.returncode == 2 and re.search(match, proc.stderr), proc.stderr
+    assert proc.stderr.startswith("evs: error: b.toml: ")
+
+
+def test_cli_compare_variants_from_dotted_keys(tmp_path: Path) -> None:
+    (tmp_path / "c.toml").write_text(
+        "[sweep]\nn = 32\n[initial_poses]\nsampler = 'annulus'\nradius = [1.0, 6.0]\n"
+        "heading_spread = 0.3\n[compare.variants.current]\n'scenario.interaction' = 'current'\n"
+        "[compare.variants.desired]\n'scenario.interaction' = 'desired'\n"
+    )
+    proc = evs_cli("compare", "c.toml", "--out", "out", "--no-progress", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    meta = json.loads((tmp_path / "out" / "compare.json").read_text())
+    assert [r["variant"] for r in meta["table"]] == ["current", "desired"]
+    assert meta["scenarios"]["desired"]["interaction"] == "desired"
+
+
+def test_example_of_an_analysis_names_its_verb(tmp_path: Path) -> None:
+    proc = evs_cli("example", "tune", "--out", ".", cwd=tmp_path)
+    assert proc.returncode == 0 and "run it with: evs tune" in proc.stdout
+
+
+def test_no_warning_from_the_analyses_imports() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        import evs.analysis  # noqa: F401
