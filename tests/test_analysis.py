@@ -196,6 +196,16 @@ def test_sensitivity_reproducible_saved_and_per_sample_averaged(tmp_path: Path) 
     assert json.loads((tmp_path / "sensitivity.json").read_text())["outcome"] == "final_error"
 
 
+def test_sensitivity_intervals_are_reproducible_with_seed_0() -> None:
+    # SALib's analyze.sobol leaves its bootstrap unseeded for seed=0; evs passes it a
+    # nonzero seed derived from the analysis's.
+    inputs = {"gain_k1": (0.5, 2.0), "gain_k2": (0.5, 2.0)}
+    kw = dict(n=16, starts_per_sample=1, progress=False, seed=0)
+    a = evs.sensitivity(PAPER, inputs, "convergence_time", **kw)
+    b = evs.sensitivity(PAPER, inputs, "convergence_time", **kw)
+    assert np.array_equal(a.S1_conf, b.S1_conf) and np.array_equal(a.ST_conf, b.ST_conf)
+
+
 def test_sensitivity_of_a_stack_with_sampled_starts_and_gains() -> None:
     # The stack's gain is a scalar: an isotropic gain sampler's rows arrive as scalars, the
     # same for every row of SALib's sample; "gain" is the stack's field by its dotted key.

@@ -401,7 +401,9 @@ def sensitivity(
                 num_resamples=num_resamples,
                 conf_level=conf,
                 print_to_console=False,
-                seed=seed,
+                # SALib seeds its bootstrap only for a truthy seed (`if seed:`): 0 would
+                # leave the intervals unseeded. A nonzero seed derived from ours fixes them.
+                seed=int(np.random.SeedSequence([seed, 0x5A1B]).generate_state(1)[0]) or 1,
             )
     config = {
         "inputs": {k: list(b) for k, b in bounds.items()},
