@@ -283,6 +283,18 @@ def test_tune_constraints_decide_success_and_are_reproducible(tmp_path: Path) ->
     assert pq.read_table(tmp_path / "tune.parquet").num_rows == 4
 
 
+def test_tune_a_stacks_diagonal_gain() -> None:
+    starts = samplers.Annulus(radius=(1.0, 6.0), heading_spread=0.3)
+    t = evs.tune(
+        evs.StackScenario.paper(), initial_poses=starts, n=16, trials=4, validate_n=16,
+        progress=False, initial={"k1": 0.1, "k2": 0.1},
+    )  # fmt: skip
+    assert t.history[0]["value"] == 0 and t.best_value == 1.0
+    assert t.validation["baseline"]["gain"] == 1.0  # the stack's scalar K = I
+    with pytest.raises(evs.InvalidParameterError, match="gain = 'full'"):
+        evs.tune(evs.StackScenario.paper(), gain="full")
+
+
 def test_tune_an_adaptive_gain_with_cma_es() -> None:
     t = evs.tune(
         FACING, gain="adaptive", sampler="cmaes", n=4, trials=3, validate_n=4, progress=False,

@@ -16,6 +16,7 @@ from ..laws import AdaptiveGain
 from ..result import SweepResult
 from ..samplers import Sampler, check_seed
 from ..scenario import Scenario
+from ..stack import StackScenario
 from ._common import (
     Account,
     AnyScenario,
@@ -236,13 +237,14 @@ def tune(
 
     Parameters
     ----------
-    scenario : Scenario
+    scenario : Scenario or StackScenario
         The loop; its gain is the baseline.
     bounds : mapping, optional
         Search bounds of the gain family's parameters (default `GAINS`), a subset allowed:
         the others keep their defaults.
     gain : {"diagonal", "full", "adaptive"}
-        K = diag(k1, k2), a full 2×2 K, or an `evs.AdaptiveGain`.
+        K = diag(k1, k2) (a stack: k1 ... one per feature), a full 2×2 K (a `Scenario`
+        only), or an `evs.AdaptiveGain`.
     objective : {"convergence_rate", "convergence_time"}
         Maximise the rate of successes, or minimise the censored mean convergence time.
     constraints : mapping, optional
@@ -287,13 +289,14 @@ def tune(
     """
     optuna = need("optuna")
     scenario = check_scenario(scenario)
-    if not isinstance(scenario, Scenario):
-        raise InvalidParameterError(
-            "evs.tune searches the 2×2 gain of an evs.Scenario; for a stack, sweep"
-            " its scalar gain (evs.sensitivity or evs.sweep with a GainGrid)"
-        )
     if gain not in GAINS:
         raise InvalidParameterError(f"invalid gain = {gain!r}: must be one of {', '.join(GAINS)}")
+    stack = not isinstance(scenario, Scenario)
+    if stack and gain == "full":
+        raise InvalidParameterError(
+            "gain = 'full' is the 2×2 K of an evs.Scenario; a stack's gain is tuned as"
+            " 'diagonal' (k1 ... one per feature) or 'adaptive'"
+        )
     if objective not in OBJECTIVES:
         raise InvalidParameterError(
             f"unknown objective {objective!r}: must be one of {', '.join(OBJECTIVES)}"
@@ -301,6 +304,8 @@ def tune(
     if sampler not in ("tpe", "cmaes"):
         raise InvalidParameterError(f"invalid sampler = {sampler!r}: must be 'tpe' or 'cmaes'")
     space = dict(GAINS[gain])
+    if isinstance(scenario, StackScenario) and gain == "diagonal":  # one per feature
+        space = {f"k{i + 1}": (0.1, 10.0) for i in range(scenario.features)}
     for k, b in (bounds or {}).items():
         if k not in space:
             raise InvalidParameterError(
@@ -323,18 +328,18 @@ def tune(
     validate_n = check_int("validate_n", validate_n)
     conf = check_confidence(confidence)
     seed = check_seed(seed)
-    gain_shape = (2,) if gain == "diagonal" else (2, 2)
+    gain_shape = (len(space),) if gain == "diagonal" else (2, 2)
     cons = _constraints(scenario, gain_shape, constraints)
 
     def rows(a: int, b: int) -> np.ndarray:
         if initial_poses is None:
             return np.tile(np.asarray(scenario.initial_pose, dtype=float), (b - a, 1))
         if isinstance(initial_poses, Sampler):
-            return initial_poses.draw(seed, a, b, scenario)
+            return initial_poses.draw(seed, a, b, scenario)  # type: ignore[arg-type]
         arr = np.asarray(initial_poses, dtype=float)
         return arr[: b - a] if a == 0 else arr  # an array: its rows, for tuning and checking
 
-    def make(params: Mapping[str, float]) -> tuple[Scenario, np.ndarray | None] | None:
+    def make(params: Mapping[str, float]) -> tuple[AnyScenario, np.ndarray | None] | None:
         """The scenario and gain rows of a parameter set, None if the gain is invalid."""
         if gain == "adaptive":
             try:
@@ -342,7 +347,7 @@ def tune(
             except EvsError:
                 return None
         if gain == "diagonal":
-            return scenario, np.array([params["k1"], params["k2"]])
+            return scenario, np.array([params[k] for k in space])
         k = np.array([[params["k11"], params["k12"]], [params["k21"], params["k22"]]])
         if np.linalg.eigvalsh(0.5 * (k + k.T)).min() <= 0:  # xᵀKx > 0 fails
             return None
@@ -353,7 +358,7 @@ def tune(
     starts = rows(0, n)
     history: list[dict[str, Any]] = []
 
-    def run(sc: Scenario, g: np.ndarray | None, poses: np.ndarray) -> SweepResult:
+    def run(sc: AnyScenario, g: np.ndarray | None, poses: np.ndarray) -> SweepResult:
         gains = None if g is None else np.repeat(g[None], len(poses), axis=0)
         return account.sweep(sc, poses, gains, seed=seed, progress=False, workers=workers)
 
@@ -408,9 +413,15 @@ def tune(
     tuned_sc, tuned_g = made
     best_gain: Any
     if tuned_g is None:  # an adaptive gain: its parameters
+        assert isinstance(tuned_sc.gain, AdaptiveGain)
         best_gain = tuned_sc.gain.to_dict()
     else:
         best_gain = (np.diag(tuned_g) if tuned_g.ndim == 1 else tuned_g).tolist()
+    baseline_gain = (
+        np.asarray(scenario.gain_matrix).tolist()
+        if isinstance(scenario, Scenario)
+        else scenario.to_dict()["gain"]
+    )
     fresh = rows(n, n + validate_n)
     results = {"tuned": run(tuned_sc, tuned_g, fresh), "baseline": run(scenario, None, fresh)}
     validation = {}
@@ -418,7 +429,7 @@ def tune(
         success, t, broke = _score(res, cons)
         low, high = wilson(success.sum(), len(res), conf)
         validation[name] = {
-            "gain": best_gain if name == "tuned" else np.asarray(scenario.gain_matrix).tolist(),
+            "gain": best_gain if name == "tuned" else baseline_gain,
             "n": len(res),
             "converged": int(success.sum()),
             "convergence_rate": float(success.mean()),
