@@ -26,6 +26,7 @@ from .errors import (
     CheckpointIOError,
     EvsError,
     InvalidParameterError,
+    MissingDependencyError,
     OutOfDomainError,
     ShapeError,
 )
@@ -73,6 +74,7 @@ __all__ = [
     "EvsError",
     "ImagePoint",
     "InvalidParameterError",
+    "MissingDependencyError",
     "OutOfDomainError",
     "Range",
     "RangeSensor",

@@ -22,6 +22,11 @@ class OutOfDomainError(EvsError, ValueError):
     at the robot)."""
 
 
+class MissingDependencyError(EvsError, ImportError):
+    """An optional tool or package that a call needs is not installed (pandas for
+    ``to_pandas``, ffmpeg for an .mp4 animation); the message names it and how to get it."""
+
+
 class CancelledError(EvsError):
     """A long computation was interrupted."""
 
@@ -52,6 +57,7 @@ __all__ = [
     "CheckpointIOError",
     "EvsError",
     "InvalidParameterError",
+    "MissingDependencyError",
     "OutOfDomainError",
     "ShapeError",
 ]
