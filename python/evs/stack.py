@@ -32,6 +32,9 @@ from .realism import (
 )
 
 if TYPE_CHECKING:
+    import os
+    from pathlib import Path
+
     from matplotlib.axes import Axes
 
 SPACES = ("planar", "spatial")
@@ -1106,10 +1109,79 @@ class StackTrajectory:
                     drawstyle="steps-post",
                     c=line.get_color(),
                 )
-        ax.set(title="Features (dashed: s*)", xlabel="t (s)")
+        ax.set(
+            title="Features (dashed: s*)", xlabel="t (s)", ylabel="s (bearing, image: 1; range: m)"
+        )
         ax.legend(fontsize="small")
         ax.grid(True, alpha=0.3)
         return ax
+
+    def plot_error(self, ax: Axes | None = None, log: bool = True) -> Axes:
+        """|s_j − s*_j| of every feature against time, on a log axis by default: the
+        proportional law's exponential decay is a straight line of slope −k_j."""
+        from . import _figures
+
+        names = self.scenario.stack.feature_names
+        return _figures.plot_error(ax, self.t, self.error, names, log)
+
+    def _cameras(self) -> list[tuple[_Sensor, int, float, np.ndarray]]:
+        """(sensor, first feature index, px per image unit, principal point) of each camera."""
+        from . import _figures
+
+        out: list[tuple[_Sensor, int, float, np.ndarray]] = []
+        at = 0
+        for sensor in self.scenario.stack.sensors:
+            if isinstance(sensor, (Bearing, ImagePoint)):
+                cam = sensor.measurement if hasattr(sensor.measurement, "focal_mm") else None
+                scale, _, _ = _figures.pixel_scale(sensor.focal_length, cam)
+                pp = np.array(cam.principal_point if cam is not None else (0.0, 0.0))
+                out.append((sensor, at, scale, pp))
+            at += sensor.n_features
+        return out
+
+    def image_pixels(self) -> list[np.ndarray]:
+        """Each camera's features in pixels, in the order of the sensors: (n, 2) ``(u, v)`` for
+        an `ImagePoint` (``λ X/Z`` scaled by f · ppm / λ, plus the principal point), (n,) ``u``
+        for a `Bearing`; f and ppm are the sensor's `evs.Camera`'s, else the paper's 5 mm and
+        120 px/mm."""
+        out = []
+        for sensor, at, scale, pp in self._cameras():
+            k = sensor.n_features
+            out.append(
+                self.s[:, at : at + k] * scale + pp[:k] if k == 2 else self.s[:, at] * scale + pp[0]
+            )
+        return out
+
+    def plot_image_plane(self, ax: Axes | None = None) -> Axes:
+        """The image plane in pixels (`image_pixels`): for image points the standard IBVS
+        figure, the (u, v) path of every point with its start, end and goal; for bearings
+        (a planar camera's image is a line) each pixel column against time."""
+        from . import _figures
+
+        cams = self._cameras()
+        if not cams:
+            raise InvalidParameterError(
+                "this stack has no camera (Bearing or ImagePoint): it has no image plane"
+            )
+        pixels = self.image_pixels()
+        goal = self.scenario.desired_features
+        points = [
+            (f"point {c[0].landmark}", px, goal[c[1] : c[1] + 2] * c[2] + c[3])
+            for c, px in zip(cams, pixels, strict=True)
+            if isinstance(c[0], ImagePoint)
+        ]
+        first = cams[0][0]
+        cam = first.measurement if hasattr(first.measurement, "focal_mm") else None
+        if points:
+            label = _figures.scale_label("u", first.focal_length, cam)
+            return _figures.plot_image_points(ax, points, label.removeprefix("u "))
+        lines = [
+            (f"γ[{c[0].landmark}]", px, float(goal[c[1]] * c[2] + c[3][0]))
+            for c, px in zip(cams, pixels, strict=True)
+        ]
+        return _figures.plot_image_line(
+            ax, self.t, lines, _figures.scale_label("γ", first.focal_length, cam)
+        )
 
     def plot_controls(self, ax: Axes | None = None) -> Axes:
         """Deprecated: `plot_inputs`."""
@@ -1121,7 +1193,7 @@ class StackTrajectory:
         ax = _axes(ax)
         for j, name in enumerate(self.scenario.stack.robot.input_names):
             ax.plot(self.t, self.u[:, j], label=f"${name}$" if name.isascii() else name)
-        ax.set(title="Control inputs", xlabel="t (s)")
+        ax.set(title="Control inputs", xlabel="t (s)", ylabel="u (ω: rad/s, v: m/s)")
         ax.legend(fontsize="small")
         ax.grid(True, alpha=0.3)
         return ax
@@ -1169,11 +1241,134 @@ class StackTrajectory:
             ax3.scatter(*p[0, :3], marker="o", label="start")
             ax3.scatter(*p[-1, :3], marker="s", label="end")
             ax3.scatter(lm[:, 0], lm[:, 1], lm[:, 2], c="r", marker="*", s=80, label="landmarks")
+            from . import _figures
+
+            # The camera's orientation along the path (the first image point's camera, else
+            # the body frame), at about 8 samples; axes equal so that the frames are not skewed.
+            cam = next((c for c in self.scenario.stack.sensors if isinstance(c, ImagePoint)), None)
+            mount = cam.mount if cam is not None else (0.0,) * 6
+            origins, rots = _figures.camera_frames(p, mount)
+            pts = np.vstack([p[:, :3], lm])
+            length = 0.08 * max(float(np.ptp(pts, axis=0).max()), 1e-9)
+            pick = np.unique(np.linspace(0, len(p) - 1, min(len(p), 8)).round().astype(int))
+            _figures.draw_frames(ax3, origins[pick], rots[pick], length)
+            ax3.plot([], [], c="tab:blue", label="camera z (optical axis)" if cam else "body z")
+            _figures.equal_3d(ax3, pts)
             ax3.set(title="Path", xlabel="x (m)", ylabel="y (m)")
             ax3.set_zlabel("z (m)")
         ax.legend(fontsize="small")
         ax.grid(True, alpha=0.3)
         return ax
+
+    def animate(
+        self,
+        path: str | os.PathLike[str],
+        fps: float = 20.0,
+        frames: int | None = 100,
+    ) -> Path:
+        """Writes an animation of the run, as `evs.Trajectory.animate`: the robot, each
+        sensor's ray to its landmark, the landmarks and the path so far (x–y for a planar
+        stack; in 3-D, equal axes, with the camera's frame, for a spatial one).
+
+        Parameters
+        ----------
+        path : the file to write: ``.gif`` (Pillow) or ``.mp4`` (ffmpeg, if on ``PATH``).
+        fps : frames per second.
+        frames : at most this many frames, evenly spread over the samples; None: 100.
+
+        Returns
+        -------
+        pathlib.Path
+            ``path``.
+
+        Raises
+        ------
+        InvalidParameterError
+            An unknown suffix, ``fps`` ≤ 0 or ``frames`` < 1.
+        MissingDependencyError
+            The format's writer is not installed (ffmpeg for .mp4).
+        CheckpointIOError
+            ``path`` cannot be written.
+        """
+        import matplotlib.patches as mpatches
+        import matplotlib.pyplot as plt
+
+        from . import _figures
+
+        idx = _figures.frame_indices(len(self), frames)
+        stack = self.scenario.stack
+        lm = np.array(stack.landmarks)
+        p = self.pose
+        sensors = stack.sensors
+        if stack.space == "planar":
+            fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+            pts = np.vstack([p[:, :2], lm])
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            pad = 0.15 * max(float((hi - lo).max()), 1.0)
+            ax.set(xlim=(lo[0] - pad, hi[0] + pad), ylim=(lo[1] - pad, hi[1] + pad))
+            ax.set_aspect("equal")
+            ax.set(xlabel="x (m)", ylabel="y (m)")
+            ax.grid(True, alpha=0.3)
+            ax.plot(lm[:, 0], lm[:, 1], "r*", ms=12, label="landmarks")
+            (trail,) = ax.plot([], [], "C0", label="robot path")
+            rays = [ax.plot([], [], "C1-", lw=0.8)[0] for _ in sensors]
+            rays[0].set_label("sensor rays")
+            size = 0.04 * float((hi - lo).max() + 2 * pad)
+            robot = mpatches.Polygon(np.zeros((3, 2)), closed=True, fc="C0", ec="k")
+            ax.add_patch(robot)
+            ax.legend(loc="upper right", fontsize="small")
+
+            def update(i: int) -> Any:
+                x, y, th = p[i]
+                c, s_ = np.cos(th), np.sin(th)
+                rot = np.array([[c, -s_], [s_, c]])
+                shape = np.array([[1.5, 0.0], [-0.8, 0.7], [-0.8, -0.7]]) * size
+                robot.set_xy(shape @ rot.T + (x, y))
+                trail.set_data(p[: i + 1, 0], p[: i + 1, 1])
+                for ray, sensor in zip(rays, sensors, strict=True):
+                    m = (0.0, 0.0) if sensor.mount is None else sensor.mount[:2]
+                    o = rot @ np.asarray(m) + (x, y)
+                    tx, ty = lm[sensor.landmark]
+                    ray.set_data([o[0], tx], [o[1], ty])
+                ax.set_title(f"t = {self.t[i]:.2f} s   ({self.status})")
+                return ()
+
+            return _figures.write_animation(fig, update, idx, path, fps)
+
+        else:
+            fig = plt.figure(figsize=(6, 5.5), constrained_layout=True)
+            ax3: Any = fig.add_subplot(projection="3d")
+            pts = np.vstack([p[:, :3], lm])
+            _figures.equal_3d(ax3, pts)
+            ax3.set(xlabel="x (m)", ylabel="y (m)")
+            ax3.set_zlabel("z (m)")
+            ax3.scatter(lm[:, 0], lm[:, 1], lm[:, 2], c="r", marker="*", s=80, label="landmarks")
+            (trail3,) = ax3.plot([], [], [], "C0", label="robot path")
+            cams = [c for c in sensors if isinstance(c, ImagePoint)]
+            mount = cams[0].mount if cams else (0.0,) * 6
+            origins, rots = _figures.camera_frames(p, mount)
+            rays3 = [ax3.plot([], [], [], "C1-", lw=0.8)[0] for _ in cams]
+            if rays3:
+                rays3[0].set_label("camera rays")
+            length = 0.12 * max(float(np.ptp(pts, axis=0).max()), 1e-9)
+            ax3.legend(loc="upper right", fontsize="small")
+            frame: list[Any] = []
+
+            def update3(i: int) -> Any:
+                trail3.set_data_3d(p[: i + 1, 0], p[: i + 1, 1], p[: i + 1, 2])
+                for ray, sensor in zip(rays3, cams, strict=True):
+                    o, _ = _figures.camera_frames(p[i : i + 1], sensor.mount)
+                    q = lm[sensor.landmark]
+                    ray.set_data_3d([o[0, 0], q[0]], [o[0, 1], q[1]], [o[0, 2], q[2]])
+                while frame:  # the camera's frame: redrawn at each sample
+                    frame.pop().remove()
+                before = len(ax3.collections)
+                _figures.draw_frames(ax3, origins[i : i + 1], rots[i : i + 1], length)
+                frame.extend(ax3.collections[before:])
+                ax3.set_title(f"t = {self.t[i]:.2f} s   ({self.status})")
+                return ()
+
+        return _figures.write_animation(fig, update3, idx, path, fps)
 
 
 def _axes(ax: Axes | None) -> Axes:

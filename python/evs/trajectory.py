@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, overload
+from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 
-from . import _core
+from . import _core, _figures
 from ._schema import renamed
 from .errors import InvalidParameterError, OutOfDomainError
 from .realism import U64_MAX, as_int
@@ -16,6 +16,9 @@ from .scenario import Scenario
 from .stack import StackScenario, StackTrajectory, simulate_stack
 
 if TYPE_CHECKING:
+    import os
+    from pathlib import Path
+
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
@@ -128,7 +131,7 @@ class Trajectory:
         ax = _axes(ax)
         ax.plot(self.t, self.u[:, 0], label="$u_1$ forward speed (m/s)")
         ax.plot(self.t, self.u[:, 1], label="$u_2$ turn rate (rad/s)")
-        ax.set(title="Control Inputs", xlabel="t (s)")
+        ax.set(title="Control Inputs", xlabel="t (s)", ylabel="$u_1$ (m/s), $u_2$ (rad/s)")
         ax.legend()
         ax.grid(True, alpha=0.3)
         return ax
@@ -155,7 +158,8 @@ class Trajectory:
                 label=r"$\hat\gamma$ measured",
             )
         ax.axhline(self.scenario.desired[0] * scale, ls="--", c="k", lw=0.8, label=r"$\gamma^*$")
-        ax.set(title="Image Feature", xlabel="t (s)", ylabel="pixels")
+        ylabel = self._pixel_label(focal_mm, pixels_per_mm)
+        ax.set(title="Image Feature", xlabel="t (s)", ylabel=ylabel)
         ax.legend()
         ax.grid(True, alpha=0.3)
         return ax
@@ -174,7 +178,7 @@ class Trajectory:
                 self.t, self.measured[:, 1], lw=0.7, alpha=0.8, drawstyle="steps-post", label=label
             )
         ax.axhline(self.scenario.desired[1], ls="--", c="k", lw=0.8, label=r"$\delta^*$")
-        ax.set(title="Distance", xlabel="t (s)", ylabel="m")
+        ax.set(title="Distance", xlabel="t (s)", ylabel=r"$\delta$ (m)")
         ax.legend()
         ax.grid(True, alpha=0.3)
         return ax
@@ -241,24 +245,149 @@ class Trajectory:
         for j, name in enumerate((r"$\gamma$", r"$\delta$ (m)")):
             (line,) = ax.plot(self.t, self.s[:, j], label=name)
             ax.axhline(self.scenario.desired[j], ls="--", lw=0.8, c=line.get_color())
-        ax.set(title="Features (dashed: s*)", xlabel="t (s)")
+        ax.set(title="Features (dashed: s*)", xlabel="t (s)", ylabel=r"$\gamma$ (1), $\delta$ (m)")
         ax.legend(fontsize="small")
         ax.grid(True, alpha=0.3)
         return ax
 
+    def _pixel_label(self, focal_mm: float | None, pixels_per_mm: float | None) -> str:
+        """The γ axis label: pixels, and the scale that made them (f · ppm / λ)."""
+        cam = self.scenario.camera
+        f = focal_mm if focal_mm is not None else (cam.focal_mm if cam else PAPER_FOCAL_MM)
+        ppm = (
+            pixels_per_mm
+            if pixels_per_mm is not None
+            else (cam.pixels_per_mm if cam else PAPER_PIXELS_PER_MM)
+        )
+        lam = self.scenario.focal_length
+        return f"$\\gamma$ (px) = $\\gamma/\\lambda$ × {f:g} mm × {ppm:g} px/mm (λ = {lam:g})"
+
+    def plot_error(self, ax: Axes | None = None, log: bool = True) -> Axes:
+        """|γ − γ*| and |δ − δ*| (m) against time, on a log axis by default: the proportional
+        law's exponential decay (ṡ = −K s̃) is a straight line of slope −k_j (per unit of
+        time, in decades: −k_j / ln 10)."""
+        return _figures.plot_error(ax, self.t, self.error, ("γ", "δ"), log)
+
+    def plot_image_plane(
+        self,
+        ax: Axes | None = None,
+        focal_mm: float | None = None,
+        pixels_per_mm: float | None = None,
+    ) -> Axes:
+        """The camera's image plane, which for this planar camera is a line: the bearing's
+        pixel column (`bearing_pixels`) against time, with its start, end and goal."""
+        scale = self._pixel_scale(focal_mm, pixels_per_mm)
+        u = self.bearing_pixels(focal_mm, pixels_per_mm)
+        goal = self.scenario.desired[0] * scale
+        return _figures.plot_image_line(
+            ax, self.t, [("γ", u, goal)], self._pixel_label(focal_mm, pixels_per_mm)
+        )
+
     def plot_path(self, ax: Axes | None = None) -> Axes:
-        """The robot's path in the world, as on every trajectory (`plot_world_path`)."""
+        """The robot's path in the world, as on every trajectory (`plot_world_path`): equal
+        axes, the heading along the path."""
         return self.plot_world_path(ax)
 
-    def plot_figure5(self) -> Figure:
-        """The paper's Figure 5: control inputs, image feature (pixels), distance."""
+    def plot_figure5(self, log_error: bool = False) -> Figure:
+        """The paper's Figure 5: control inputs, image feature (pixels), distance; with
+        ``log_error`` a fourth panel, |s − s*| on a log scale (`plot_error`)."""
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True, constrained_layout=True)
+        rows = 4 if log_error else 3
+        fig, axes = plt.subplots(
+            rows, 1, figsize=(7, 2.7 * rows), sharex=True, constrained_layout=True
+        )
         self.plot_inputs(axes[0])
         self.plot_image_feature(axes[1])
         self.plot_distance(axes[2])
+        if log_error:
+            self.plot_error(axes[3], log=True)
         return fig
+
+    def animate(
+        self,
+        path: str | os.PathLike[str],
+        fps: float = 20.0,
+        frames: int | None = 100,
+    ) -> Path:
+        """Writes an animation of the run: the robot (a triangle along its heading), the
+        camera's ray to the target (dashed while out of the field of view), the sonar's range
+        circle, the target (its path, if it moves), the goal circle and the path so far.
+
+        Parameters
+        ----------
+        path : the file to write: ``.gif`` (Pillow) or ``.mp4`` (ffmpeg, if on ``PATH``).
+        fps : frames per second.
+        frames : at most this many frames, evenly spread over the samples (first and last
+            kept); None: 100.
+
+        Returns
+        -------
+        pathlib.Path
+            ``path``.
+
+        Raises
+        ------
+        InvalidParameterError
+            An unknown suffix, ``fps`` ≤ 0 or ``frames`` < 1.
+        MissingDependencyError
+            The format's writer is not installed (ffmpeg for .mp4).
+        CheckpointIOError
+            ``path`` cannot be written.
+        """
+        import matplotlib.patches as mpatches
+        import matplotlib.pyplot as plt
+
+        idx = _figures.frame_indices(len(self), frames)
+        target = (
+            self.target_path if self.target_path is not None else self.scenario.target_path(self.t)
+        )
+        fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+        xy = self.pose[:, :2]
+        pts = np.vstack([xy, target])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pad = 0.1 * float((hi - lo).max()) + self.scenario.desired[1]
+        ax.set(xlim=(lo[0] - pad, hi[0] + pad), ylim=(lo[1] - pad, hi[1] + pad))
+        ax.set_aspect("equal")
+        ax.set(xlabel="x (m)", ylabel="y (m)")
+        ax.grid(True, alpha=0.3)
+        if np.any(target != target[0]):
+            ax.plot(target[:, 0], target[:, 1], "r:", lw=1, label="target path")
+        (trail,) = ax.plot([], [], "C0", label="robot path")
+        (ray,) = ax.plot([], [], "C1-", lw=1, label="camera ray")
+        (tgt,) = ax.plot([], [], "r*", ms=12, label="target")
+        size = 0.04 * float((hi - lo).max() + 2 * pad)
+        robot = mpatches.Polygon(np.zeros((3, 2)), closed=True, fc="C0", ec="k")
+        ax.add_patch(robot)
+        sonar = mpatches.Circle((0, 0), 0, fill=False, ec="C2", lw=0.8, label="sonar range")
+        goal = mpatches.Circle(
+            (0, 0), self.scenario.desired[1], fill=False, ls="--", ec="gray", label=r"$\delta^*$"
+        )
+        ax.add_patch(sonar)
+        ax.add_patch(goal)
+        ax.legend(loc="upper right", fontsize="small")
+        cam = self.scenario.camera
+        fov = None if cam is None or cam.fov is None else float(np.min(cam.fov))
+
+        def update(i: int) -> Any:
+            x, y, th = self.pose[i]
+            c, s_ = np.cos(th), np.sin(th)
+            shape = np.array([[1.5, 0.0], [-0.8, 0.7], [-0.8, -0.7]]) * size
+            robot.set_xy(shape @ np.array([[c, s_], [-s_, c]]) + (x, y))
+            trail.set_data(xy[: i + 1, 0], xy[: i + 1, 1])
+            tx, ty = target[i]
+            tgt.set_data([tx], [ty])
+            ray.set_data([x, tx], [y, ty])
+            angle = abs(np.arctan2(self.landmark[i, 1], self.landmark[i, 0]))
+            in_view = fov is None or angle <= fov / 2
+            ray.set_linestyle("-" if in_view else "--")
+            sonar.set_center((x, y))
+            sonar.set_radius(float(self.s[i, 1]))
+            goal.set_center((tx, ty))
+            ax.set_title(f"t = {self.t[i]:.2f} s   ({self.status})")
+            return ()
+
+        return _figures.write_animation(fig, update, idx, path, fps)
 
     def plot_paths(self) -> Figure:
         """The paper's Figure 6: target path in the body frame, robot path in the world."""
