@@ -8,6 +8,7 @@ The mathematics and the simulation run in a Rust core (``evs._core``).
 from __future__ import annotations
 
 from . import _core, samplers
+from ._keep import load_trajectory
 from ._sweep import sweep
 from .controller import (
     Controller,
@@ -97,6 +98,7 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_jacobian",
     "landmark_map",
+    "load_trajectory",
     "samplers",
     "simulate",
     "sweep",

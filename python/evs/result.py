@@ -116,6 +116,13 @@ class SweepResult:
         rate = float(np.mean(self.columns["converged"])) if len(self) else float("nan")
         return f"SweepResult(n={len(self)}{flag}, convergence_rate={rate:.4f}, seed={self.seed})"
 
+    def _repr_html_(self) -> str:
+        """A compact summary for Jupyter: size, seed, convergence rate, and per status its
+        count, share and median time (`summary`)."""
+        from ._keep import sweep_html
+
+        return sweep_html(self)
+
     # -- tables --
 
     def _flat(self) -> list[tuple[str, np.ndarray]]:

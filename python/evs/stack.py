@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     import os
     from pathlib import Path
 
+    import pandas
     from matplotlib.axes import Axes
 
 SPACES = ("planar", "spatial")
@@ -1369,6 +1370,39 @@ class StackTrajectory:
                 return ()
 
         return _figures.write_animation(fig, update3, idx, path, fps)
+
+    # -- results people can keep (as `evs.Trajectory`) --
+
+    def to_pandas(self) -> pandas.DataFrame:
+        """One row per sample: ``t``, ``pose_x``, ... (the pose's coordinates), ``s_0``, ...
+        (features), ``u_0``, ... (inputs), ``condition`` and, in the real loop,
+        ``measured_0``, ... (the names of a stack sweep's table); needs pandas."""
+        from . import _keep
+
+        return _keep.to_pandas(self)
+
+    def save(self, path: str | os.PathLike[str], format: str | None = None) -> Path:
+        """Writes the trajectory and its scenario to ``path`` (Parquet or npz), as
+        `evs.Trajectory.save`; `evs.load_trajectory` reads it back bit for bit."""
+        from . import _keep
+
+        return _keep.save(self, path, format)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], format: str | None = None) -> StackTrajectory:
+        """The `StackTrajectory` that `save` wrote to ``path`` (`evs.load_trajectory`)."""
+        from . import _keep
+        from .errors import CheckpointError
+
+        tr = _keep.load(path, format)
+        if not isinstance(tr, cls):
+            raise CheckpointError(f"{path} holds an evs.{type(tr).__name__}, not a {cls.__name__}")
+        return tr
+
+    def _repr_html_(self) -> str:
+        from . import _keep
+
+        return _keep.trajectory_html(self)
 
 
 def _axes(ax: Axes | None) -> Axes:

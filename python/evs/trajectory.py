@@ -8,9 +8,9 @@ from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 
-from . import _core, _figures
+from . import _core, _figures, _keep
 from ._schema import renamed
-from .errors import InvalidParameterError, OutOfDomainError
+from .errors import CheckpointError, InvalidParameterError, OutOfDomainError
 from .realism import U64_MAX, as_int
 from .scenario import Scenario
 from .stack import StackScenario, StackTrajectory, simulate_stack
@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     import os
     from pathlib import Path
 
+    import pandas
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
@@ -388,6 +389,42 @@ class Trajectory:
             return ()
 
         return _figures.write_animation(fig, update, idx, path, fps)
+
+    # -- results people can keep --
+
+    def to_pandas(self) -> pandas.DataFrame:
+        """One row per sample: ``t``, ``pose_x``, ``pose_y``, ``pose_theta``, ``s_gamma``,
+        ``s_delta``, ``u_u1``, ``u_u2``, ``landmark_x``, ``landmark_y``, ``target_path_x``,
+        ``target_path_y`` and, in the real loop, ``measured_gamma``, ``measured_delta`` (the
+        names of a sweep's table, `evs.SweepResult.to_pandas`); needs pandas."""
+        return _keep.to_pandas(self)
+
+    def save(self, path: str | os.PathLike[str], format: str | None = None) -> Path:
+        """Writes the trajectory and its scenario to ``path``, atomically: Parquet
+        (``.parquet``, the columns of `to_pandas`, everything else in the metadata, with a
+        whole-file checksum) or numpy's ``.npz`` (one array per field); ``format`` overrides
+        the suffix. `evs.load_trajectory` (or `Trajectory.load`) reads it back bit for bit.
+
+        Raises
+        ------
+        InvalidParameterError
+            An unknown suffix or ``format``.
+        CheckpointIOError
+            ``path`` cannot be written.
+        """
+        return _keep.save(self, path, format)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], format: str | None = None) -> Trajectory:
+        """The `Trajectory` that `save` wrote to ``path`` (`evs.load_trajectory`);
+        `CheckpointError` if the file holds another kind of trajectory or is damaged."""
+        tr = _keep.load(path, format)
+        if not isinstance(tr, cls):
+            raise CheckpointError(f"{path} holds an evs.{type(tr).__name__}, not a {cls.__name__}")
+        return tr
+
+    def _repr_html_(self) -> str:
+        return _keep.trajectory_html(self)
 
     def plot_paths(self) -> Figure:
         """The paper's Figure 6: target path in the body frame, robot path in the world."""
