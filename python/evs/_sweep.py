@@ -441,6 +441,40 @@ def sweep(
     docs/realism.md) runs the real loop; trajectory i draws its noise from the stream
     ``(seed, i)``, so the same ``seed`` fixes the samplers and the noise (it must then be
     below 2**64), and row i is ``evs.simulate(..., seed=seed, index=i)`` exactly.
+
+    Returns
+    -------
+    evs.SweepResult
+        One row per trajectory: the inputs (``initial_pose``, ``gain``) and the outcome
+        columns (``status``, ``converged``, ``convergence_time``, ``final_error``, ...;
+        docs/outcomes.md), with ``summary()``, ``to_pandas()``, ``save(path)`` and plots
+        (``plot_basin``). ``complete`` is False if the sweep was interrupted.
+
+    Raises
+    ------
+    InvalidParameterError
+        A parameter outside its domain (the message names it, and the row for a bad row of
+        ``initial_poses`` or ``gains``).
+    ShapeError
+        ``initial_poses`` or ``gains`` of the wrong shape.
+    CheckpointError
+        ``out`` holds another sweep, is in use, or a file in it is damaged.
+
+    Examples
+    --------
+    >>> import evs
+    >>> from evs import samplers
+    >>> res = evs.sweep(
+    ...     evs.Scenario.paper(),
+    ...     initial_poses=samplers.Annulus(radius=(1.0, 6.0), heading_spread=0.5),
+    ...     n=200,
+    ...     seed=0,
+    ...     progress=False,
+    ... )
+    >>> len(res), res.status.shape
+    (200, (200,))
+    >>> sorted(res.summary()["status_counts"]) == sorted(evs.STATUSES)
+    True
     """
     if not isinstance(scenario, (Scenario, StackScenario)):
         raise InvalidParameterError(

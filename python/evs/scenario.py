@@ -70,6 +70,8 @@ class Scenario:
     interaction : where the law evaluates J: "current" (the paper's eq. 15), "desired"
         (J(s*), constant) or "mean" (½ (J(s) + J(s*))), as ViSP's vpServo offers them.
 
+    Notes
+    -----
     ``gain`` may also be an `evs.AdaptiveGain` (K = λ(‖s − s*‖₂) I). A scenario with a
     non-current interaction, an adaptive gain or ``Barrier(method="cbf")`` (`runs_as_stack`)
     is run by `evs.simulate` and `evs.sweep` as its equivalent stack, `as_stack()`

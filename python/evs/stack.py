@@ -545,6 +545,7 @@ class StackScenario:
     initial_pose : the robot's world pose at t = 0 (pose_dim values).
     desired, desired_pose : exactly one: s* (k values), or a world pose whose features are s*.
     gain : K, a scalar (K = k I), k diagonal entries, or a k × k matrix; positive definite.
+        It may also be an `evs.AdaptiveGain`: K = λ(‖s − s*‖₂) I.
     dt, duration, tolerance, min_range : as `evs.Scenario` (RK4 step, simulated time,
         convergence threshold on ‖s − s*‖₂, the distance to any landmark that is a collision).
     inversion : how u = J⁽⁻¹⁾ ṡ* is solved: "auto" (exact or pseudo-inverse while
@@ -562,8 +563,6 @@ class StackScenario:
     barrier, barrier_rate : the barrier's safe set (an `evs.Barrier`, None: its defaults) and
         its rate α (1/s, > 0), used when ``law == "barrier"``. ``Barrier(method="map")`` runs
         the 2×2 law's feature map instead of barrier functions (a square J only; α unused).
-
-    ``gain`` may also be an `evs.AdaptiveGain`: K = λ(‖s − s*‖₂) I.
     timing, actuator : the digital controller (`evs.Timing`) and actuator limits
         (`evs.Actuator`, ``limits=`` one per input) of the real loop (docs/realism.md).
     landmark_motion : an `evs.TargetMotion` for every landmark, or a list of one per landmark

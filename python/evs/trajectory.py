@@ -483,6 +483,42 @@ def simulate(
     For an `evs.StackScenario` (a general stack, docs/stacks.md) it returns an
     `evs.StackTrajectory`; a realistic one (`StackScenario.is_realistic`) draws its noise from
     the same ``(seed, index)`` streams.
+
+    Parameters
+    ----------
+    scenario : evs.Scenario or evs.StackScenario
+        The closed loop: the paper's 2×2 camera + sonar loop, or a general stack.
+    every : int
+        Record every ``every``-th RK4 step (and always the last), ≥ 1.
+    seed, index : int
+        The noise stream ``(seed, index)`` of a realistic scenario, in [0, 2**64).
+
+    Returns
+    -------
+    evs.Trajectory or evs.StackTrajectory
+        The recorded history, one row per recorded sample (``t``, ``pose``, ``s``, ``u``, ...),
+        its outcome (``status``, ``convergence_time``, ``final_error``, ...) and its figures
+        (``plot_figure5``, ``plot_image_plane``, ``plot_path``, ``animate``). It keeps:
+        ``to_pandas()``, ``save(path)`` and `evs.load_trajectory`.
+
+    Raises
+    ------
+    InvalidParameterError
+        ``scenario`` is not a scenario, ``every`` < 1, or ``seed`` / ``index`` out of range.
+    OutOfDomainError
+        A realistic loop whose first reading already fails.
+
+    Examples
+    --------
+    >>> import evs
+    >>> tr = evs.simulate(evs.Scenario.paper())
+    >>> tr.status
+    'converged'
+    >>> tr.s.shape, tr.u.shape
+    ((2001, 2), (2001, 2))
+    >>> bool(abs(tr.final_features[1] - 2.0) < 1e-6)  # the sonar range reaches δ* = 2 m
+    True
+    >>> fig = tr.plot_figure5(log_error=True)  # the paper's Figure 5, with |s − s*| in log
     """
     if isinstance(scenario, StackScenario):  # a general stack (docs/stacks.md)
         return simulate_stack(scenario, every, seed, index)
