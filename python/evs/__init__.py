@@ -8,6 +8,7 @@ The mathematics and the simulation run in a Rust core (``evs._core``).
 from __future__ import annotations
 
 from . import _core, samplers
+from ._keep import load_trajectory
 from ._sweep import sweep
 from .analysis import (
     BasinResult,
@@ -36,6 +37,7 @@ from .errors import (
     CheckpointIOError,
     EvsError,
     InvalidParameterError,
+    MissingDependencyError,
     OutOfDomainError,
     ShapeError,
 )
@@ -85,6 +87,7 @@ __all__ = [
     "EvsError",
     "ImagePoint",
     "InvalidParameterError",
+    "MissingDependencyError",
     "OutOfDomainError",
     "Range",
     "RangeSensor",
@@ -111,6 +114,7 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_jacobian",
     "landmark_map",
+    "load_trajectory",
     "samplers",
     "sensitivity",
     "simulate",
