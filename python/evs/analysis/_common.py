@@ -17,7 +17,7 @@ import numpy as np
 from .._files import to_json, write_parquet_atomic
 from .._sweep import sweep
 from .._table import empty_columns
-from ..errors import EvsError, InvalidParameterError
+from ..errors import InvalidParameterError, MissingDependencyError
 from ..result import SweepResult
 from ..scenario import Scenario
 from ..stack import StackScenario
@@ -32,7 +32,9 @@ def need(module: str) -> Any:
     try:
         return importlib.import_module(module)
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise EvsError(f"this analysis needs {module}: pip install 'evs[analysis]'") from exc
+        raise MissingDependencyError(
+            f"this analysis needs {module}: pip install 'evs[analysis]'"
+        ) from exc
 
 
 def z_value(confidence: float) -> float:
