@@ -454,3 +454,12 @@ def test_no_warning_from_the_analyses_imports() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         import evs.analysis  # noqa: F401
+
+
+def test_save_into_an_unusable_directory_is_a_typed_error_naming_it(tmp_path: Path) -> None:
+    b = evs.basin(PAPER, BOX, cells=2, heading="world", progress=False, paths=0)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    for out in (blocker, blocker / "sub"):
+        with pytest.raises(evs.CheckpointIOError, match=str(blocker)):
+            b.save(out)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .._files import to_json, write_parquet_atomic
+from .._files import io_error, to_json, write_parquet_atomic
 from .._sweep import sweep
 from .._table import empty_columns
 from ..errors import InvalidParameterError, MissingDependencyError
@@ -253,19 +253,29 @@ def save_outputs(
     """Writes ``NAME.parquet`` (the table), ``NAME.json`` (config and headline), ``NAME.png``
     and each ``results[key]`` as ``KEY.parquet`` into ``out``; returns the paths."""
     d = Path(out)
-    d.mkdir(parents=True, exist_ok=True)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the way, no permission: name the directory
+        raise io_error("create the directory", d, exc) from exc
     table = table.replace_schema_metadata({"evs": to_json(dict(meta))})
     write_parquet_atomic(table, d / f"{name}.parquet")
     written = [d / f"{name}.parquet"]
-    (d / f"{name}.json").write_text(to_json(dict(meta), indent=2) + "\n")
+    try:
+        (d / f"{name}.json").write_text(to_json(dict(meta), indent=2) + "\n")
+    except OSError as exc:
+        raise io_error("write", d / f"{name}.json", exc) from exc
     written.append(d / f"{name}.json")
     for key, res in (results or {}).items():
         written.append(res.save(d / f"{key}.parquet"))
     if figure is not None:
         import matplotlib.pyplot as plt
 
-        figure.savefig(d / f"{name}.png", dpi=110)
-        plt.close(figure)
+        try:
+            figure.savefig(d / f"{name}.png", dpi=110)
+        except OSError as exc:
+            raise io_error("write", d / f"{name}.png", exc) from exc
+        finally:
+            plt.close(figure)
         written.append(d / f"{name}.png")
     return written
 
