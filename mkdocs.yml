@@ -55,6 +55,7 @@ nav:
       - General stacks: stacks.md
       - The safe law: safe_law.md
       - Figures and results to keep: figures.md
+      - "Analyses: basins, sensitivity, tuning, comparison": analyses.md
   - Studies:
       - EVS against the vision-only baseline: study.md
       - IBVS against EVS in SE(3): study_se3.md
