@@ -166,16 +166,26 @@ def test_sobol_indices_of_an_outcome_that_depends_on_one_input() -> None:
     assert len(r.Y) == 64 * (3 + 2)
 
 
-def test_sobol_indices_agree_with_salibs_ishigami_reference() -> None:
-    # The estimator is SALib's: on the Ishigami function its indices are the known ones.
-    from SALib.analyze import sobol as analyze
-    from SALib.sample import sobol as sample
-    from SALib.test_functions import Ishigami
-
-    problem = {"num_vars": 3, "names": ["x1", "x2", "x3"], "bounds": [[-math.pi, math.pi]] * 3}
-    x = sample.sample(problem, 1024, calc_second_order=False, seed=0)
-    s = analyze.analyze(problem, Ishigami.evaluate(x), calc_second_order=False, seed=0)
-    assert s["ST"] == pytest.approx([0.558, 0.442, 0.244], abs=0.05)
+def test_each_row_of_the_sample_gets_the_outcome_of_its_own_inputs() -> None:
+    # The rows are grouped by their scenario-level inputs into sweeps and scattered back:
+    # row r's outcome must be that of a direct sweep with row r's min_range, gains and start.
+    starts = np.array([[0.0, 0.0, 0.3], [1.0, -1.0, 0.6]])
+    r = evs.sensitivity(
+        PAPER,
+        {"gain_k1": (0.5, 2.0), "min_range": (0.0, 0.5), "initial_pose_theta": (0.2, 0.6)},
+        "convergence_time",
+        n=4,
+        initial_poses=starts,
+        starts_per_sample=2,
+        progress=False,
+    )
+    for row in (0, 7, len(r.Y) - 1):
+        k1, min_range, theta = r.X[row]
+        poses = starts.copy()
+        poses[:, 2] = theta
+        gains = np.array([[k1, 1.0], [k1, 1.0]])
+        res = evs.sweep(PAPER.replace(min_range=min_range), poses, gains, progress=False)
+        assert r.Y[row] == np.mean(OUTCOMES["convergence_time"](res))
 
 
 def test_sensitivity_reproducible_saved_and_per_sample_averaged(tmp_path: Path) -> None:
