@@ -155,7 +155,8 @@ class TuneResult:
         )
         ax_v.bar(names, rate, yerr=np.maximum(err, 0), capsize=6, color=["tab:green", "tab:gray"])
         n = self.validation[names[0]]["n"]
-        ax_v.set(ylim=(0, 1.05), ylabel="convergence rate (95 % Wilson)",
+        conf = float(self.config.get("confidence", 0.95))
+        ax_v.set(ylim=(0, 1.05), ylabel=f"convergence rate ({conf:.0%} Wilson)",
                  title=f"Fresh starts (n = {n})")  # fmt: skip
         ax_v.grid(True, axis="y", alpha=0.3)
         return fig
