@@ -236,8 +236,11 @@ def sensitivity(
 
     Each row of SALib's sample (``n × (inputs + 2)`` rows) sets the inputs; its outcome is the
     mean over ``starts_per_sample`` trajectories whose starts and gains are the same for every
-    row (common random numbers). Rows that share the scenario-level inputs run in one
-    `evs.sweep` (all rows at once when every input is a start coordinate or a gain).
+    row (common random numbers). The real loop's noise is not common: each trajectory of a
+    sweep draws its own stream ``(seed, index in the sweep)``, so in a noisy scenario the
+    noise adds to the rows' variance (reproducibly). Rows that share the scenario-level inputs
+    run in one `evs.sweep` (all rows at once when every input is a start coordinate or a
+    gain).
 
     Parameters
     ----------
