@@ -364,6 +364,7 @@ def test_compare_runs_the_same_starts_under_each_law(tmp_path: Path) -> None:
         (lambda: evs.tune(PAPER, bounds={"k3": (1, 2)}), "unknown gain parameter 'k3'"),
         (lambda: evs.tune(PAPER, bounds={"k1": (3, 2)}), "bounds of k1"),
         (lambda: evs.tune(PAPER, trials=0), "trials = 0"),
+        (lambda: evs.tune(PAPER, initial={"k1": "fast"}), "initial k1 = 'fast'"),
         (lambda: evs.tune(PAPER, objective="speed"), "unknown objective 'speed'"),
         (lambda: evs.compare(PAPER, laws=["pid"], n=4), "unknown law 'pid'"),
         (lambda: evs.compare(PAPER, n=4), "needs laws"),

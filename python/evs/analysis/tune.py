@@ -322,6 +322,8 @@ def tune(
             raise InvalidParameterError(
                 f"unknown gain parameter {k!r} in initial: the parameters are {', '.join(space)}"
             )
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InvalidParameterError(f"invalid initial {k} = {v!r}: must be a number")
         if not space[k][0] <= float(v) <= space[k][1]:
             raise InvalidParameterError(f"invalid initial {k} = {v!r}: outside {list(space[k])}")
     n = check_int("n", n)
