@@ -91,6 +91,11 @@ def test_refinement_spends_the_budget_on_the_boundary_only() -> None:
     assert (n[19:21] > 1).all()  # the two columns beside x = 6
     assert (np.delete(n, [19, 20], axis=0) == 1).all()  # the rest: the first pass only
     assert (b.rate()[:20] == 1).all() and (b.rate()[20:] == 0).all()  # the answer holds
+    # The headline rate is the box's share, not the share of the (boundary-heavy) runs.
+    h = b.headline()
+    assert h["convergence_rate"] == pytest.approx(20 / 32)
+    assert h["converged_runs"] == int(b.counts[..., 0].sum())
+    assert h["converged_runs"] / h["trajectories"] != pytest.approx(20 / 32, abs=0.01)
     # Every row of the result lies in its cell.
     x = b.result.initial_pose[:, 0]
     ex, _ = b.edges()

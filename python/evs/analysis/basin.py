@@ -159,15 +159,24 @@ class BasinResult:
         return pa.table(cols)
 
     def headline(self) -> dict[str, Any]:
-        """The numbers `save` writes to ``basin.json`` besides the config."""
+        """The numbers `save` writes to ``basin.json`` besides the config.
+
+        ``convergence_rate`` (with ``_low`` and ``_high``) is the share of the box from which
+        a start converges, the stratified ``fraction`` of `area`: the refinement runs more
+        starts near the boundary, so the share of all runs that converged
+        (``converged_runs / trajectories``) is no estimate of it."""
+        a = self.area()
         return {
             "coordinates": list(self.coordinates),
             "cells": list(self.cells),
             "trajectories": len(self.result),
+            "converged_runs": int(np.sum(self.result.columns["converged"])),
             "rounds": self.rounds,
             "confidence": self.confidence,
-            "convergence_rate": float(np.mean(self.result.columns["converged"])),
-            **self.area(),
+            "convergence_rate": a["fraction"],
+            "convergence_rate_low": a["fraction_low"],
+            "convergence_rate_high": a["fraction_high"],
+            **a,
             "max_interval_width": float(np.max(np.subtract(*self.interval()[::-1]))),
         }
 
