@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 
-from . import _core, _figures, _keep
+from . import _core, _figures
 from ._schema import renamed
 from .errors import CheckpointError, InvalidParameterError, OutOfDomainError
 from .realism import U64_MAX, as_int
@@ -397,6 +397,8 @@ class Trajectory:
         ``s_delta``, ``u_u1``, ``u_u2``, ``landmark_x``, ``landmark_y``, ``target_path_x``,
         ``target_path_y`` and, in the real loop, ``measured_gamma``, ``measured_delta`` (the
         names of a sweep's table, `evs.SweepResult.to_pandas`); needs pandas."""
+        from . import _keep
+
         return _keep.to_pandas(self)
 
     def save(self, path: str | os.PathLike[str], format: str | None = None) -> Path:
@@ -412,18 +414,24 @@ class Trajectory:
         CheckpointIOError
             ``path`` cannot be written.
         """
+        from . import _keep
+
         return _keep.save(self, path, format)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], format: str | None = None) -> Trajectory:
         """The `Trajectory` that `save` wrote to ``path`` (`evs.load_trajectory`);
         `CheckpointError` if the file holds another kind of trajectory or is damaged."""
+        from . import _keep
+
         tr = _keep.load(path, format)
         if not isinstance(tr, cls):
             raise CheckpointError(f"{path} holds an evs.{type(tr).__name__}, not a {cls.__name__}")
         return tr
 
     def _repr_html_(self) -> str:
+        from . import _keep
+
         return _keep.trajectory_html(self)
 
     def plot_paths(self) -> Figure:
