@@ -310,6 +310,50 @@ def test_tune_a_stacks_diagonal_gain() -> None:
         evs.tune(evs.StackScenario.paper(), gain="full")
 
 
+def test_tune_by_default_draws_fresh_starts_around_the_scenarios_start() -> None:
+    t = evs.tune(PAPER, n=16, trials=2, validate_n=32, progress=False)
+    # The paper's start (0, 0, 0) is 6.7 m from the target, 0.46 rad off facing it: an
+    # annulus of 3.4 to 10.1 m, headings within 0.46 rad of facing the target.
+    d, off = math.hypot(6, 3), math.atan2(3, 6)
+    assert t.config["initial_poses"] == {
+        "sampler": "annulus", "radius": [d / 2, 1.5 * d], "heading_spread": off,
+        "angle": [-math.pi, math.pi], "center": None,
+    }  # fmt: skip
+    s = t.starts
+    assert s.shape == (16, 3) and len(np.unique(s, axis=0)) == 16  # not one start 16 times
+    r = np.hypot(s[:, 0] - 6, s[:, 1] - 3)
+    assert ((d / 2 <= r) & (r <= 1.5 * d)).all()
+    fresh = t.results["tuned"].initial_pose
+    assert np.array_equal(fresh, t.results["baseline"].initial_pose) and len(fresh) == 32
+    assert not (fresh[:, None, :] == s[None, :, :]).all(axis=2).any()  # no start reused
+    # A spatial stack: a box around its start.
+    square = [(2.0, 0.5, 0.3), (2.0, -0.5, 0.3), (2.0, -0.5, -0.3), (2.0, 0.5, -0.3)]
+    points = [evs.ImagePoint(i) for i in range(4)]
+    sc = evs.StackScenario(
+        evs.Stack(evs.Robot.free_flyer(), square, points),
+        initial_pose=(-0.5, 0.3, 0.2, 0.1, -0.1, 0.3), desired_pose=[0.0] * 6, duration=4.0,
+    )  # fmt: skip
+    box = evs.analysis.default_starts(sc)
+    assert isinstance(box, samplers.SpatialBox)
+    h = math.dist((-0.5, 0.3, 0.2), square[0]) / 4
+    assert box.low == pytest.approx((-0.5 - h, 0.3 - h, 0.2 - h))
+    assert box.high == pytest.approx((-0.5 + h, 0.3 + h, 0.2 + h))
+    assert box.rotation_spread == pytest.approx(math.hypot(0.1, 0.1, 0.3))  # holds the start
+    s = evs.tune(sc, n=4, trials=1, validate_n=4, progress=False).starts
+    assert s.shape == (4, 6) and len(np.unique(s, axis=0)) == 4
+
+
+def test_tune_an_array_of_starts_must_hold_the_fresh_ones_too() -> None:
+    rows = samplers.Annulus(radius=(1.0, 6.0)).sample(24, seed=1, scenario=PAPER)
+    t = evs.tune(PAPER, initial_poses=rows, n=16, trials=2, validate_n=8, progress=False)
+    assert np.array_equal(t.starts, rows[:16])
+    assert np.array_equal(t.results["tuned"].initial_pose, rows[16:])
+    assert t.config["initial_poses"] == {"array": [24, 3]}
+    for n, v in ((32, 8), (16, 9)):  # fewer rows than n, or than n + validate_n
+        with pytest.raises(evs.InvalidParameterError, match=rf"shape \(24, 3\).*{n + v} rows"):
+            evs.tune(PAPER, initial_poses=rows, n=n, trials=1, validate_n=v, progress=False)
+
+
 def test_tune_an_adaptive_gain_with_cma_es() -> None:
     t = evs.tune(
         FACING, gain="adaptive", sampler="cmaes", n=4, trials=3, validate_n=4, progress=False,

@@ -9,7 +9,7 @@ from ._common import OUTCOMES, wilson
 from .basin import BasinResult, basin
 from .compare import CompareResult, compare
 from .sensitivity import SensitivityResult, sensitivity
-from .tune import GAINS, OBJECTIVES, TuneResult, tune
+from .tune import GAINS, OBJECTIVES, TuneResult, default_starts, tune
 
 __all__ = [
     "GAINS",
@@ -21,6 +21,7 @@ __all__ = [
     "TuneResult",
     "basin",
     "compare",
+    "default_starts",
     "sensitivity",
     "tune",
     "wilson",

@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import EvsError, InvalidParameterError
 from ..laws import AdaptiveGain
 from ..result import SweepResult
-from ..samplers import Sampler, check_seed
+from ..samplers import Annulus, PoseSampler, Sampler, SpatialBox, check_seed
 from ..scenario import Scenario
 from ..stack import StackScenario
 from ._common import (
@@ -71,6 +71,8 @@ class TuneResult:
         ``mean_convergence_time`` (censored at the duration), ``constraint_violations``.
     results : dict of SweepResult
         The validation sweeps, ``tuned`` and ``baseline``.
+    starts : numpy.ndarray
+        The ``n`` starts every trial ran (the validation's are disjoint from them).
     config, timing : dict
     """
 
@@ -84,6 +86,7 @@ class TuneResult:
     objective: str = "convergence_rate"
     config: dict[str, Any] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)
+    starts: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @property
     def table(self) -> pyarrow.Table:
@@ -196,6 +199,33 @@ def _constraints(
     return out
 
 
+def default_starts(scenario: AnyScenario) -> PoseSampler:
+    """The start distribution of `tune` without ``initial_poses``: the sweep's samplers,
+    spread around the scenario's own start so that it lies inside.
+
+    A `Scenario` or a planar stack: `samplers.Annulus` around the target (a stack's first
+    landmark), radius d/2 to 3d/2 for the start's distance d to it (1 m if it is 0), facing
+    the target up to ``heading_spread`` = the start's own offset from facing it. A spatial
+    stack: `samplers.SpatialBox`, the start's position ± d/4 per axis (d to the first
+    landmark; ± 0.25 m if 0), rotations up to max(0.25, the start's rotation angle) rad.
+    """
+    pose = np.asarray(scenario.initial_pose, dtype=float)
+    if isinstance(scenario, Scenario) or scenario.stack.space == "planar":
+        target = np.asarray(scenario.target, dtype=float)
+        gap = target - pose[:2]
+        d = float(np.hypot(*gap)) or 1.0
+        offset = abs(float(np.angle(np.exp(1j * (math.atan2(gap[1], gap[0]) - pose[2])))))
+        return Annulus(radius=(d / 2, 3 * d / 2), heading_spread=min(math.pi, offset))
+    landmark = np.asarray(scenario.stack.landmarks[0], dtype=float)
+    h = float(np.linalg.norm(landmark - pose[:3])) / 4 or 0.25
+    angle = float(np.linalg.norm(pose[3:]))
+    return SpatialBox(
+        low=tuple(pose[:3] - h),
+        high=tuple(pose[:3] + h),
+        rotation_spread=min(math.pi, max(0.25, angle)),
+    )
+
+
 def _score(
     res: SweepResult, constraints: list[tuple[str, str, float]]
 ) -> tuple[np.ndarray, np.ndarray, int]:
@@ -253,10 +283,11 @@ def tune(
         their SweepResult names, whole (``peak_input``: every input) or flat
         (``peak_input_u1``, ``max_abs_bearing``, ``min_range``).
     initial_poses : sampler or array, optional
-        The start distribution (default: the scenario's start). An array's rows serve both
-        the search and the check: only a sampler has fresh starts.
+        The start distribution (default: `default_starts`, around the scenario's start).
+        An array needs at least ``n + validate_n`` rows: rows 0..n-1 tune, the next
+        ``validate_n`` check, so that the check never reuses a tuning start.
     n : int
-        Starts per trial (rows 0..n-1 of the sampler).
+        Starts per trial (rows 0..n-1 of the sampler or array).
     trials : int
         Optuna trials (the budget).
     sampler : {"tpe", "cmaes"}
@@ -264,7 +295,7 @@ def tune(
     initial : mapping, optional
         Parameters of a first trial to enqueue (a gain to start from).
     validate_n : int
-        Fresh starts of the comparison (rows n..n+validate_n-1 of a sampler).
+        Fresh starts of the comparison (rows n..n+validate_n-1 of the sampler or array).
     confidence : float
         Level of the Wilson intervals of the comparison.
     seed : int
@@ -334,13 +365,31 @@ def tune(
     gain_shape = (len(space),) if gain == "diagonal" else (2, 2)
     cons = _constraints(scenario, gain_shape, constraints)
 
+    source: Any = default_starts(scenario) if initial_poses is None else initial_poses
+    if isinstance(source, Sampler):
+        origin: Any = source.fingerprint()
+    else:
+        try:
+            source = np.asarray(source, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidParameterError(
+                f"invalid initial_poses = {initial_poses!r}: must be a pose sampler or an"
+                " array of pose rows"
+            ) from None
+        if source.ndim != 2 or len(source) < n + validate_n:
+            raise InvalidParameterError(
+                f"invalid initial_poses: an array of shape {source.shape} must have at least"
+                f" n + validate_n = {n} + {validate_n} = {n + validate_n} rows (rows 0..{n - 1}"
+                " tune, the rest give the fresh starts of the check); pass fewer n or"
+                " validate_n, or a sampler"
+            )
+        origin = {"array": list(source.shape)}
+
     def rows(a: int, b: int) -> np.ndarray:
-        if initial_poses is None:
-            return np.tile(np.asarray(scenario.initial_pose, dtype=float), (b - a, 1))
-        if isinstance(initial_poses, Sampler):
-            return initial_poses.draw(seed, a, b, scenario)  # type: ignore[arg-type]
-        arr = np.asarray(initial_poses, dtype=float)
-        return arr[: b - a] if a == 0 else arr  # an array: its rows, for tuning and checking
+        """Rows [a, b) of the starts: the check's (a = n) never overlap the trials'."""
+        if isinstance(source, Sampler):
+            return source.draw(seed, a, b, scenario)  # type: ignore[arg-type]
+        return np.array(source[a:b])
 
     def make(params: Mapping[str, float]) -> tuple[AnyScenario, np.ndarray | None] | None:
         """The scenario and gain rows of a parameter set, None if the gain is invalid."""
@@ -451,6 +500,7 @@ def tune(
         "sampler": sampler,
         "initial": dict(initial or {}),
         "validate_n": validate_n,
+        "initial_poses": origin,
         "confidence": conf,
         "seed": seed,
     }
@@ -465,7 +515,8 @@ def tune(
         objective=objective,
         config=config,
         timing=account.report(),
+        starts=starts,
     )
 
 
-__all__ = ["GAINS", "OBJECTIVES", "TuneResult", "tune"]
+__all__ = ["GAINS", "OBJECTIVES", "TuneResult", "default_starts", "tune"]
