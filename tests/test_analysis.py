@@ -103,6 +103,73 @@ def test_refinement_spends_the_budget_on_the_boundary_only() -> None:
     assert ((ex[col] <= x) & (x <= ex[col + 1])).all()
 
 
+def test_refinement_splits_the_boundary_cells_down_to_the_resolution() -> None:
+    # Heading 0: converges exactly where x < 6. 0.5 m cells split twice to 0.125 m.
+    kw = dict(cells=32, heading="world", resolution=0.125, budget=6000, progress=False)
+    b = evs.basin(PAPER, BOX, paths=0, seed=5, **kw)
+    e, edge, n = b.leaf_bounds(), b.boundary(), b.leaf_n
+    wx, wy = e[:, 1] - e[:, 0], e[:, 3] - e[:, 2]
+    assert b.refined and b.depth == (2, 2) and edge.sum() == 2 * 128  # two columns of 16 m
+    assert (wx[edge] == 0.125).all() and (wy[edge] == 0.125).all()  # at the resolution
+    assert ((e[edge, 0] == 6) | (e[edge, 1] == 6)).all()  # along x = 6, on either side
+    split = (wx < 0.5) | (wy < 0.5)
+    assert (e[split, 0] >= 5.5).all() and (e[split, 1] <= 6.5).all()  # only beside x = 6
+    assert (wx[~split] == 0.5).all() and not (edge & (wx > 0.125)).any()
+    # Every leaf has a run, and each row lies in its leaf; spent: 32² + 64·3 + 128·3 < budget.
+    assert (n >= 1).all() and int(n.sum()) == len(b.result) == 1024 + 192 + 384
+    p = b.result.initial_pose
+    box = e[b.leaf]
+    assert ((box[:, 0] <= p[:, 0]) & (p[:, 0] <= box[:, 1])).all()
+    assert ((box[:, 2] <= p[:, 1]) & (p[:, 1] <= box[:, 3])).all()
+    assert b.n.sum() == len(b.result) and b.rounds == 3
+    # The area weighs leaves by their size: 160 m² exactly (a count of leaves would say 50 %).
+    a = b.area()
+    assert a["area"] == pytest.approx(160) and a["area_low"] < 160 < a["area_high"]
+    assert a["box_area"] == pytest.approx(256)
+    rate = b.leaf_rate()
+    assert (rate[e[:, 1] <= 6] == 1).all() and (rate[e[:, 0] >= 6] == 0).all()
+    t = b.table
+    assert t.num_rows == len(b.leaves)
+    assert np.sum(np.multiply(t["x_width"], t["y_width"])) == pytest.approx(256)
+    # Reproducible to the bit for a seed; another seed draws other refinement starts.
+    again = evs.basin(PAPER, BOX, paths=0, seed=5, **kw)
+    other = evs.basin(PAPER, BOX, paths=0, seed=6, **kw)
+    assert np.array_equal(again.leaves, b.leaves)
+    assert np.array_equal(again.leaf_counts, b.leaf_counts)
+    assert np.array_equal(again.result.initial_pose, p)
+    assert not np.array_equal(other.result.initial_pose, p)
+    # The figure draws one rectangle per leaf, in both panels.
+    from matplotlib.collections import PolyCollection
+
+    fig = b.plot()
+    polys = [c for a_ in fig.axes[:2] for c in a_.collections if isinstance(c, PolyCollection)]
+    assert [len(c.get_paths()) for c in polys] == [len(b.leaves)] * 2
+
+
+def test_refinement_stops_at_the_budget_and_at_a_coarser_resolution_per_coordinate() -> None:
+    short = evs.basin(
+        PAPER, BOX, cells=32, heading="world", resolution=0.125, budget=1300, progress=False
+    )
+    assert len(short.result) <= 1300 and short.refined
+    e, edge = short.leaf_bounds(), short.boundary()
+    assert (e[edge, 1] - e[edge, 0] > 0.125).any()  # the budget ran out first
+    assert short.area()["area_low"] < 160 < short.area()["area_high"]
+    # Finer in x only: y keeps its 0.5 m, each split makes two children, not four.
+    xs = evs.basin(
+        PAPER, BOX, cells=32, heading="world", resolution=(0.125, 0.5), budget=6000,
+        progress=False, paths=0,
+    )  # fmt: skip
+    e, edge = xs.leaf_bounds(), xs.boundary()
+    assert xs.depth == (2, 0) and (e[:, 3] - e[:, 2] == 0.5).all()
+    assert (e[edge, 1] - e[edge, 0] == 0.125).all()
+    assert len(xs.result) == 1024 + 64 + 64  # one new start per new child
+    assert xs.area()["area"] == pytest.approx(160)
+    with pytest.raises(evs.InvalidParameterError, match="resolution = 0"):
+        evs.basin(PAPER, BOX, resolution=0)
+    with pytest.raises(evs.InvalidParameterError, match="resolution = 'fine'"):
+        evs.basin(PAPER, BOX, resolution="fine")
+
+
 def test_basin_sobol_starts_and_sampled_coordinates_are_reproducible() -> None:
     kw = dict(cells=8, starts="sobol", per_cell=4, sampled={"theta": (-0.3, 0.3)}, progress=False)
     a = evs.basin(PAPER, BOX, seed=3, **kw)

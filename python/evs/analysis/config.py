@@ -18,7 +18,7 @@ from ..sweep_config import SweepConfig
 KEYS: dict[str, tuple[str, ...]] = {
     "basin": (
         "axes", "cells", "starts", "per_cell", "heading", "fixed", "sampled", "half_width",
-        "budget", "paths", "confidence", "seed",
+        "resolution", "budget", "paths", "confidence", "seed",
     ),
     "sensitivity": (
         "inputs", "outcome", "n", "starts_per_sample", "sampling", "confidence",
