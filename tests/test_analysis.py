@@ -236,6 +236,12 @@ def test_sobol_indices_of_an_outcome_that_depends_on_one_input() -> None:
     # min_range is a scenario field: one sweep per value it takes (the rows share values).
     assert r.config["sweeps"] == len(np.unique(r.X[:, 2])) < len(r.Y)
     assert len(r.Y) == 64 * (3 + 2)
+    # The figure's y range holds every interval, ST's too: push ST − conf below S1 − conf.
+    import dataclasses
+
+    low = dataclasses.replace(r, ST=np.array([-0.3, 1.0, 0.0]), ST_conf=np.array([0.2, 0.3, 0]))
+    lo, hi = low.plot().axes[0].get_ylim()
+    assert lo <= -0.5 < (low.S1 - low.S1_conf).min() and hi >= 1.3
 
 
 def test_each_row_of_the_sample_gets_the_outcome_of_its_own_inputs() -> None:
@@ -448,6 +454,9 @@ def test_compare_runs_the_same_starts_under_each_law(tmp_path: Path) -> None:
     assert "barrier" in c.table_text()
     paths = c.save(tmp_path)
     assert {p.name for p in paths} >= {"compare.parquet", "compare.png", "ibvs.parquet"}
+    meta = json.loads((tmp_path / "compare.json").read_text())  # as docs/analyses.md says
+    assert set(meta) == {"analysis", "config", "timing", "table", "scenarios"}
+    assert set(meta["scenarios"]) == {"evs", "ibvs", "barrier"} and len(meta["table"]) == 3
     stacks = evs.compare(
         {"exact": evs.StackScenario.paper(), "paper": PAPER}, starts, n=16, progress=False
     )

@@ -147,11 +147,20 @@ class SensitivityResult:
         ax.set(
             ylabel=f"Sobol index ({self.confidence:.0%} interval)",
             title=f"Sensitivity of {self.outcome} ({len(self.Y)} samples)",
-            ylim=(min(-0.05, float(np.nanmin(self.S1 - self.S1_conf, initial=0))), 1.1),
+            ylim=self._ylim(),
         )
         ax.legend(loc="upper right", fontsize="small")
         ax.grid(True, axis="y", alpha=0.3)
         return fig
+
+    def _ylim(self) -> tuple[float, float]:
+        """From below the lowest interval (S1 or ST, minus its conf) to above the highest."""
+        low = np.concatenate([self.S1 - self.S1_conf, self.ST - self.ST_conf])
+        high = np.concatenate([self.S1 + self.S1_conf, self.ST + self.ST_conf])
+        with warnings.catch_warnings():  # an index that is NaN throughout (no input matters)
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo, hi = float(np.nanmin(low, initial=0)), float(np.nanmax(high, initial=1))
+        return min(-0.05, lo - 0.05), max(1.1, hi + 0.05)
 
 
 def _per_row(scenario: AnyScenario) -> dict[str, tuple[str, int]]:
