@@ -8,7 +8,18 @@ The mathematics and the simulation run in a Rust core (``evs._core``).
 from __future__ import annotations
 
 from . import _core, samplers
+from ._keep import load_trajectory
 from ._sweep import sweep
+from .analysis import (
+    BasinResult,
+    CompareResult,
+    SensitivityResult,
+    TuneResult,
+    basin,
+    compare,
+    sensitivity,
+    tune,
+)
 from .controller import (
     Controller,
     feature_jacobian,
@@ -26,6 +37,7 @@ from .errors import (
     CheckpointIOError,
     EvsError,
     InvalidParameterError,
+    MissingDependencyError,
     OutOfDomainError,
     ShapeError,
 )
@@ -63,21 +75,25 @@ __all__ = [
     "AdaptiveGain",
     "Barrier",
     "Baseline",
+    "BasinResult",
     "Bearing",
     "Calibration",
     "Camera",
     "CancelledError",
     "CheckpointError",
     "CheckpointIOError",
+    "CompareResult",
     "Controller",
     "EvsError",
     "ImagePoint",
     "InvalidParameterError",
+    "MissingDependencyError",
     "OutOfDomainError",
     "Range",
     "RangeSensor",
     "Robot",
     "Scenario",
+    "SensitivityResult",
     "ShapeError",
     "Sonar",
     "Stack",
@@ -87,6 +103,9 @@ __all__ = [
     "TargetMotion",
     "Timing",
     "Trajectory",
+    "TuneResult",
+    "basin",
+    "compare",
     "feature_jacobian",
     "feature_map",
     "feature_map_inverse",
@@ -95,7 +114,10 @@ __all__ = [
     "interaction_matrix_inverse",
     "landmark_jacobian",
     "landmark_map",
+    "load_trajectory",
     "samplers",
+    "sensitivity",
     "simulate",
     "sweep",
+    "tune",
 ]

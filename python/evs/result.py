@@ -116,6 +116,13 @@ class SweepResult:
         rate = float(np.mean(self.columns["converged"])) if len(self) else float("nan")
         return f"SweepResult(n={len(self)}{flag}, convergence_rate={rate:.4f}, seed={self.seed})"
 
+    def _repr_html_(self) -> str:
+        """A compact summary for Jupyter: size, seed, convergence rate, and per status its
+        count, share and median time (`summary`)."""
+        from ._keep import sweep_html
+
+        return sweep_html(self)
+
     # -- tables --
 
     def _flat(self) -> list[tuple[str, np.ndarray]]:
@@ -279,7 +286,8 @@ class SweepResult:
         title = self.scenario._draw_goal(ax)
         ax.set(title=f"Basin of convergence ({title})", xlabel="x (m)", ylabel="y (m)")
         ax.set_aspect("equal", adjustable="datalim")
-        legend = ax.legend(loc="upper right", fontsize="small")
+        # Below the axes: inside, the legend hid the starts it describes.
+        legend = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize="small")
         for h in legend.legend_handles:
             if h is not None and hasattr(
                 h, "set_sizes"
