@@ -562,9 +562,11 @@ impl StackController {
         u: &mut DVector<f64>,
     ) -> f64 {
         if want_condition && self.condition == ConditionMode::Bound {
-            // `u` as where no `cond` is asked (the decisions are the exact value's), then
-            // the bound.
-            if self.control_fast(j, false, ws, u.as_mut_slice()).is_none() {
+            // `u` as the exact mode gives it: the fast path where the bound certifies it, else
+            // where the exact `cond` allows it, else the SVD; then the bound.
+            if self.control_fast(j, false, ws, u.as_mut_slice()).is_none()
+                && self.control_fast(j, true, ws, u.as_mut_slice()).is_none()
+            {
                 let (v, _) = self.control_svd(j, &ws.rate, false);
                 u.copy_from(&v);
             }

@@ -546,8 +546,8 @@ fn gain_definiteness_is_scale_invariant() {
 }
 
 /// `ConditionMode::Bound` reports `‖A‖_F ‖A⁻¹‖_F` of `J`'s square factor, within
-/// `[cond J, n cond J]` (`n = min(k, m)`), `∞` for a singular `J`, and leaves `u` as the exact
-/// mode gives it (the decisions are the exact `cond`'s), on every shape and inversion, across
+/// `[cond J, n cond J]` (`n = min(k, m)`), `∞` for a singular `J`, and leaves `u` the exact
+/// mode's bits (the decisions are the exact `cond`'s), on every shape and inversion, across
 /// `max_condition`.
 #[test]
 fn the_condition_bound_brackets_cond_and_leaves_u_alone() {
@@ -578,7 +578,8 @@ fn the_condition_bound_brackets_cond_and_leaves_u_alone() {
                     cb >= ce * (1.0 - 1e-9) && cb <= n * ce * (1.0 + 1e-9),
                     "{what}"
                 );
-                assert!(vrel(&ub, &ue) < 1e-9, "{what}: {ub} vs {ue}");
+                let bits = |u: &DVector<f64>| u.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&ub), bits(&ue), "{what}: {ub} vs {ue}");
             }
         }
     }
