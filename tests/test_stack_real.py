@@ -408,3 +408,25 @@ def test_a_realistic_2x2_scenario_with_a_goal_interaction_runs_as_its_stack():
         np.testing.assert_array_equal(res.columns["final_pose"][i], one.pose[-1])
     with pytest.raises(evs.InvalidParameterError, match=r"camera\.offset"):
         evs.Scenario(interaction="mean", camera=evs.Camera(offset=(0.1, 0.0)))
+
+
+@pytest.mark.parametrize("inversion", ["pinv", "auto"])
+def test_condition_bound_in_the_real_loop_changes_only_the_reported_cond(inversion):
+    """The real loop reports the bound of Ĵ's factor where asked and keeps every other number
+    of the exact mode to the bit (the law's u is the exact mode's), in a sweep as in simulate."""
+    exact = four_points(inversion=inversion, max_condition=50.0).replace(duration=1.0)
+    bound = exact.replace(condition="bound")
+    te, tb = evs.simulate(exact, seed=2), evs.simulate(bound, seed=2)
+    for x, y in ((te.u, tb.u), (te.s, tb.s), (te.pose, tb.pose), (te.measured, tb.measured)):
+        np.testing.assert_array_equal(x, y)
+    ok = np.isfinite(te.condition)
+    assert ok.sum() > 10
+    ratio = tb.condition[ok] / te.condition[ok]
+    assert np.all(ratio >= 1 - 1e-9) and np.all(ratio <= 6 * (1 + 1e-9)) and ratio.max() > 1.001
+    starts = evs.samplers.SpatialBox(low=(-0.2,) * 3, high=(0.2,) * 3, rotation_spread=0.1)
+    a = evs.sweep(exact, starts, n=24, seed=4, progress=False)
+    b = evs.sweep(bound, starts, n=24, seed=4, progress=False)
+    for col in a.columns:
+        if col != "max_condition":
+            np.testing.assert_array_equal(a.columns[col], b.columns[col], err_msg=col)
+    assert np.all(b.columns["max_condition"] >= a.columns["max_condition"] * (1 - 1e-9))

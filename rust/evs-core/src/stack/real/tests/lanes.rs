@@ -271,6 +271,7 @@ fn the_lane_kernel_is_the_scalar_loop_to_round_off() {
                     (&ha.poses, &hb.poses),
                     (&ha.features, &hb.features),
                     (&ha.controls, &hb.controls),
+                    (&ha.condition, &hb.condition),
                     (&scalar.measured, &lane.measured),
                 ] {
                     assert_eq!(x.len(), y.len(), "{what}");
