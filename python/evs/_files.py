@@ -9,6 +9,7 @@ import math
 import os
 import uuid
 import warnings
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,19 +42,26 @@ class DamagedFileError(CheckpointError):
     Parquet): a resumed sweep recomputes such a chunk."""
 
 
-def write_parquet_atomic(table: pyarrow.Table, path: Path) -> None:
+def write_parquet_atomic(
+    table: pyarrow.Table, path: Path, more: Iterable[pyarrow.Table] = ()
+) -> str:
     """Writes to a temporary file beside ``path``, with the whole-file checksum in its footer,
     syncs it, renames it into place: a reader (or a resumed sweep after kill -9) sees the old
     file, the new one, or none, never half; any later change of a byte is detected on reading.
-    """
+    ``more``: tables of the same schema appended one at a time (a file larger than memory).
+    Returns the checksum (hex SHA-256)."""
     import pyarrow.parquet as pq
 
     # Dictionary-encoding float columns costs time for nothing; the status column gains.
     dictionary = ["status"] if "status" in table.column_names else False
+    digest = ""
 
     def write(f: Any) -> None:
+        nonlocal digest
         with pq.ParquetWriter(f, table.schema, use_dictionary=dictionary) as w:
             w.write_table(table)
+            for t in more:
+                w.write_table(t.cast(table.schema) if t.schema != table.schema else t)
             w.add_key_value_metadata({CHECKSUM_KEY: (CHECKSUM_MARKER + _ZEROS).decode()})
         f.flush()
         size = f.tell()
@@ -66,6 +74,7 @@ def write_parquet_atomic(table: pyarrow.Table, path: Path) -> None:
         f.seek(size)
 
     write_atomic(path, "w+b", write)
+    return digest
 
 
 def _checksum_offset(f: Any, size: int, path: Any) -> int | None:
@@ -188,17 +197,20 @@ def write_atomic(path: Path, mode: str, write: Any) -> None:
             pass
 
 
-def read_parquet(path: Path, checksum: bool | None = None) -> pyarrow.Table:
-    """The table in ``path``, after its whole-file checksum is verified. ``checksum=True``: a
-    file without one is damaged; None: a table whose evs metadata does not promise one is
-    accepted with a warning (written by an earlier version); False: not required."""
+def read_parquet(
+    path: Path, checksum: bool | None = None, columns: Sequence[str] | None = None
+) -> pyarrow.Table:
+    """The table in ``path`` (only ``columns``, if given), after its whole-file checksum is
+    verified. ``checksum=True``: a file without one is damaged; None: a table whose evs metadata
+    does not promise one is accepted with a warning (written by an earlier version); False: not
+    required."""
     import pyarrow.parquet as pq
 
     verified = verify_checksum(path)
     if not verified and checksum:
         raise DamagedFileError(f"{path} is damaged: its footer has no evs checksum")
     try:
-        table = pq.read_table(path)
+        table = pq.read_table(path, columns=None if columns is None else list(columns))
     except FileNotFoundError:
         raise
     except Exception as exc:

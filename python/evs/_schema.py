@@ -92,11 +92,14 @@ class Columns(dict[str, np.ndarray]):
     """A result's columns by the schema's names; the names of earlier versions still read,
     with a DeprecationWarning (``steps_run``: ``samples − 1``, at least 0)."""
 
+    def _has(self, key: str) -> bool:
+        return dict.__contains__(self, key)
+
     def _old(self, key: object) -> str | None:
-        if isinstance(key, str) and not dict.__contains__(self, key):
-            if key in RENAMED and dict.__contains__(self, RENAMED[key]):
+        if isinstance(key, str) and not self._has(key):
+            if key in RENAMED and self._has(RENAMED[key]):
                 return RENAMED[key]
-            if key == "steps_run" and dict.__contains__(self, "samples"):
+            if key == "steps_run" and self._has("samples"):
                 return key
         return None
 
@@ -106,14 +109,14 @@ class Columns(dict[str, np.ndarray]):
             raise KeyError(key)
         if new == "steps_run":
             renamed("steps_run", "samples", 4)
-            steps: np.ndarray = np.maximum(dict.__getitem__(self, "samples") - 1, 0)
+            steps: np.ndarray = np.maximum(self["samples"] - 1, 0)
             return steps
         renamed(key, new, 4)
-        col: np.ndarray = dict.__getitem__(self, new)
+        col: np.ndarray = self[new]
         return col
 
     def __contains__(self, key: object) -> bool:
-        return dict.__contains__(self, key) or self._old(key) is not None
+        return (isinstance(key, str) and self._has(key)) or self._old(key) is not None
 
     def get(self, key: str, default: Any = None) -> Any:
         return self[key] if key in self else default

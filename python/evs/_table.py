@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -75,10 +75,14 @@ def table_metadata(table: pyarrow.Table, path: Any = "table") -> dict[str, Any]:
 
 
 def columns_from_arrow(
-    table: pyarrow.Table, path: Any = "table", scenario: Any = None
+    table: pyarrow.Table,
+    path: Any = "table",
+    scenario: Any = None,
+    only: Collection[str] | None = None,
 ) -> dict[str, np.ndarray]:
     """The numpy columns of a table written by `SweepResult.to_arrow` (of a sweep of
-    ``scenario``: a `StackScenario` has its own columns; None: the 2×2 loop's)."""
+    ``scenario``: a `StackScenario` has its own columns; None: the 2×2 loop's); ``only``: just
+    these columns (the table may then hold just their flat columns)."""
     import pyarrow as pa
 
     names = set(table.column_names)
@@ -93,6 +97,8 @@ def columns_from_arrow(
     inputs, outputs = column_specs(scenario)
     legacy: list[str] = []
     for name, (trail, dtype, parts) in {**inputs, **outputs}.items():
+        if only is not None and name not in only:
+            continue
         if name == "status_code":
             status = table.column("status") if "status" in names else None
             if status is None:
@@ -122,6 +128,8 @@ def columns_from_arrow(
         out[name] = np.ascontiguousarray(arr, dtype=dtype)
     for name in legacy:
         out[name] = _legacy_column(name, out, table, names, scenario, path)
+    if only is not None and "gain" not in only:
+        return out
     layout = _layout(scenario)
     for trail in layout.gain_shapes:
         gain_cols = layout.gain_names(trail)
