@@ -202,18 +202,18 @@ def test_a_truncated_chunk_is_refused_on_load_and_set_aside_and_recomputed_on_re
     with pytest.raises(evs.CheckpointError, match=r"cannot read .*chunk-000001\.parquet"):
         evs.SweepResult.load(out)
     assert snapshot(out) == snap
-    with pytest.warns(RuntimeWarning, match="kept as chunk-000001.parquet.corrupt"):
+    with pytest.warns(RuntimeWarning, match="kept as _chunk-000001.parquet.corrupt"):
         res = evs.sweep(
             SC, POSES, GAINS, n=1500, chunk_size=500, out=out, resume=True, progress=False
         )
     assert same(res, ref) and same(evs.SweepResult.load(out), ref)
-    assert (out / "chunk-000001.parquet.corrupt").read_bytes() == damaged  # kept, not deleted
+    assert (out / "_chunk-000001.parquet.corrupt").read_bytes() == damaged  # kept, not deleted
 
 
 def test_a_corrupt_manifest_is_refused_and_kept(tmp_path):
     out = tmp_path / "ck"
     evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, progress=False)
-    manifest = out / "manifest.json"
+    manifest = out / "_manifest.json"
     manifest.write_text("{ not json")
     with pytest.raises(evs.CheckpointError, match="corrupt checkpoint manifest"):
         evs.sweep(SC, POSES, GAINS, n=1500, chunk_size=500, out=out, resume=True, progress=False)
@@ -232,9 +232,9 @@ def test_tampered_manifest_and_foreign_chunks_are_refused(tmp_path):
         evs.sweep(
             SC, POSES, GAINS, n=1000, chunk_size=500, seed=1, out=a, resume=True, progress=False
         )
-    m = json.loads((b / "manifest.json").read_text())
+    m = json.loads((b / "_manifest.json").read_text())
     m["sweep"]["seed"] = 1  # edited by hand without the key
-    (b / "manifest.json").write_text(json.dumps(m))
+    (b / "_manifest.json").write_text(json.dumps(m))
     with pytest.raises(evs.CheckpointError, match="key does not match"):
         evs.sweep(
             SC, POSES, GAINS, n=1000, chunk_size=500, seed=1, out=b, resume=True, progress=False
@@ -304,7 +304,7 @@ def test_a_checkpoint_written_by_hand_in_the_manifest_format_resumes(tmp_path):
     out.mkdir()
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True))
     piece = {k: v[400:800] for k, v in dict(ref.columns).items()}
-    Checkpoint(out, manifest).write_chunk(
+    Checkpoint(out, manifest).sink().write(
         1, evs.SweepResult(SC, piece, seed=0, complete=False, n_total=1200, inputs=ref.inputs)
     )
     assert ref.inputs == {k: description[k] for k in ("initial_poses", "gains")}
@@ -314,5 +314,5 @@ def test_a_checkpoint_written_by_hand_in_the_manifest_format_resumes(tmp_path):
     assert json.loads((out / "manifest.json").read_text()) == manifest  # read, not rewritten
     fresh = tmp_path / "fresh"
     evs.sweep(SC, P, G, chunk_size=400, out=fresh, progress=False)
-    written = json.loads((fresh / "manifest.json").read_text())
+    written = json.loads((fresh / "_manifest.json").read_text())
     assert (written["key"], written["sweep"]) == (key, description)  # what evs writes today

@@ -115,7 +115,7 @@ def test_cli_with_scheduler(client, tmp_path, capsys):
     cfg = sweep_config.load(example)
     cfg.n = 300
     local = evs.sweep(cfg.scenario, progress=False, **cfg.sweep_kwargs())
-    assert same(evs.SweepResult.load(tmp_path / "results.parquet"), local)
+    assert same(evs.SweepResult.load(tmp_path / "results"), local)
 
 
 def test_cli_with_an_unreachable_scheduler(tmp_path, capsys):
@@ -138,3 +138,43 @@ def test_cli_with_an_unreachable_scheduler(tmp_path, capsys):
     )
     assert rc == 2 and "cannot reach the Dask scheduler" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_workers_write_their_chunks(client, reference, tmp_path):
+    """With out=, each worker writes the chunks it ran to the shared directory itself and the
+    client gets small records: the files say which process wrote them, and the result read
+    from them is the local sweep's, bit for bit, as is a resume on the cluster."""
+    import json
+    import os
+
+    import pyarrow.parquet as pq
+
+    out = tmp_path / "shared"
+    res = evs.sweep(
+        SC, POSES, GAINS, n=4000, seed=8, executor=client, chunk_size=500, out=out, progress=False
+    )
+    assert res.path == out and same(res, reference)
+    assert res.summary() == reference.summary()
+    workers = set(client.run(os.getpid).values())
+    writers = {
+        json.loads(pq.read_schema(f).metadata[b"evs_chunk"])["writer"]["pid"]
+        for f in sorted(out.glob("chunk-*.parquet"))
+    }
+    assert writers <= workers and os.getpid() not in writers and len(writers) == 2
+    for i in (1, 6):
+        (out / f"chunk-{i:06d}.parquet").unlink()
+    again = evs.sweep(
+        SC,
+        POSES,
+        GAINS,
+        n=4000,
+        seed=8,
+        executor=client,
+        chunk_size=500,
+        out=out,
+        resume=True,
+        progress=False,
+    )
+    assert again.complete and same(again, reference)
+    lazy = again.where(status="converged").to_dask()
+    assert np.array_equal(lazy.compute()["index"].to_numpy(), reference.index[reference.converged])

@@ -92,11 +92,11 @@ def test_resume_sets_a_damaged_chunk_aside_and_recomputes_it(tmp_path, reference
     c.write_bytes(bad)
     with pytest.raises(evs.CheckpointError, match=r"chunk-000000\.parquet.*resume"):
         evs.SweepResult.load(out)
-    with pytest.warns(RuntimeWarning, match="chunk-000000.parquet.corrupt"):
+    with pytest.warns(RuntimeWarning, match="_chunk-000000.parquet.corrupt"):
         res = evs.sweep(SC, POSES, GAINS, out=out, resume=True, **KW)
     assert same(res, reference)
     assert c.read_bytes() == data  # recomputed to the same bytes
-    assert (out / "chunk-000000.parquet.corrupt").read_bytes() == bad  # kept, never deleted
+    assert (out / "_chunk-000000.parquet.corrupt").read_bytes() == bad  # kept, never deleted
     assert same(evs.SweepResult.load(out), reference)
 
 
@@ -109,8 +109,8 @@ def test_a_second_damaged_copy_is_kept_under_another_name(tmp_path, reference):
         c.write_bytes(flip(data, 8 * 200 + k))
         with pytest.warns(RuntimeWarning, match="damaged"):
             assert same(evs.sweep(SC, POSES, GAINS, out=out, resume=True, **KW), reference)
-    assert (out / "chunk-000001.parquet.corrupt").read_bytes() == flip(data, 8 * 200 + 1)
-    assert (out / "chunk-000001.parquet.corrupt-2").read_bytes() == flip(data, 8 * 200 + 2)
+    assert (out / "_chunk-000001.parquet.corrupt").read_bytes() == flip(data, 8 * 200 + 1)
+    assert (out / "_chunk-000001.parquet.corrupt-2").read_bytes() == flip(data, 8 * 200 + 2)
 
 
 def test_every_flipped_bit_of_a_saved_result_is_detected(tmp_path, reference):
@@ -156,9 +156,10 @@ def test_checkpoints_of_an_earlier_version_load_and_resume_with_a_warning(tmp_pa
     evs.sweep(SC, POSES, GAINS, out=out, **KW)
     for c in sorted(out.glob("chunk-*.parquet")):
         pq.write_table(_without_checksum(pq.read_table(c)), c)  # as version 1 wrote them
-    m = json.loads((out / "manifest.json").read_text())
+    m = json.loads((out / "_manifest.json").read_text())
     m["version"] = 1
-    (out / "manifest.json").write_text(json.dumps(m))
+    (out / "manifest.json").write_text(json.dumps(m))  # as version 1 named it
+    (out / "_manifest.json").unlink()
     with pytest.warns(RuntimeWarning, match="without checksums"):
         assert same(evs.SweepResult.load(out), reference)
     (out / "chunk-000001.parquet").unlink()

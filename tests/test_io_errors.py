@@ -20,12 +20,16 @@ SC = evs.Scenario(duration=1.0)
 POSES = S.Annulus(radius=(0.5, 6.0))
 
 # Runs inside a private mount namespace, as root: `ro` is a read-only tmpfs, `full` a 48 KiB one
-# (the manifest fits, a chunk does not). Root ignores permission bits, not these.
+# (the manifest fits, a chunk does not). Root ignores permission bits, not these. The sweep's
+# check of the free space up front is switched off in the child: this is the disk filling up
+# once the sweep runs (another writer), which it must survive without a torn file.
 CHILD = textwrap.dedent(
     """
     import json, os, sys, warnings
     import evs
+    import evs._sweep
     from evs import samplers as S
+    evs._sweep._free_bytes = lambda out: None
     root = sys.argv[1]
     sc = evs.Scenario(duration=1.0)
     poses = S.Annulus(radius=(0.5, 6.0))
@@ -103,7 +107,7 @@ def test_read_only_and_full_file_systems(tmp_path):
     assert "Read-only file system" in rep["sweep_ro"]["msg"]
     assert "No space left on device" in rep["sweep_full"]["msg"]
     # The manifest fitted; the chunk that did not fit left nothing, nor did the lock.
-    assert rep["full_ck_left"] == ["manifest.json"]
+    assert rep["full_ck_left"] == ["_manifest.json"]
     assert rep["full_left"] == ["ck"]
 
 

@@ -89,7 +89,7 @@ def test_two_cli_sweeps_into_one_directory(tmp_path):
     cmd = [sys.executable, "-m", "evs", "sweep", str(cfg), "--out", str(out), "--no-progress"]
     first = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for_chunks(first, out / "checkpoint", 1)
+        wait_for_chunks(first, out / "results", 1)
         for extra in ([], ["--resume"]):
             second = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=120)
             assert second.returncode == 2, second.stderr
@@ -100,11 +100,11 @@ def test_two_cli_sweeps_into_one_directory(tmp_path):
         first.kill()
         first.wait(10)
     # The killed sweep's lock is stale: a resume takes over (stopped by SIGTERM after a chunk).
-    kept = len(list((out / "checkpoint").glob("chunk-*.parquet")))
+    kept = len(list((out / "results").glob("chunk-*.parquet")))
     resumed = subprocess.Popen(
         [*cmd, "--resume"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
-    wait_for_chunks(resumed, out / "checkpoint", kept + 1)
+    wait_for_chunks(resumed, out / "results", kept + 1)
     resumed.send_signal(signal.SIGTERM)  # the CLI stops on it as on Ctrl-C
     _, stderr = resumed.communicate(timeout=60)
     assert resumed.returncode == 130, stderr

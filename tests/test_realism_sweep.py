@@ -212,7 +212,7 @@ def test_example_config_end_to_end(tmp_path, capsys):
         == 0
     )
     assert "convergence rate" in capsys.readouterr().out
-    res = evs.SweepResult.load(out / "results.parquet")
+    res = evs.SweepResult.load(out / "results")
     cfg.n, cfg.seed = 300, 2
     direct = evs.sweep(sc, progress=False, **cfg.sweep_kwargs())
     assert same(res, direct) and res.scenario == sc

@@ -498,7 +498,7 @@ def test_checkpoint_manifest_is_standard_json_with_an_infinite_max_condition(tmp
     sc = PLANAR.replace(max_condition=np.inf, duration=0.5)
     out = tmp_path / "ck"
     res = evs.sweep(sc, POSES, GAINS, n=40, seed=3, chunk_size=20, out=out, progress=False)
-    text = (out / "manifest.json").read_text()
+    text = (out / "_manifest.json").read_text()
 
     def refuse(name: str) -> None:
         raise ValueError(f"not standard JSON: {name}")
@@ -530,8 +530,8 @@ def test_a_checkpoint_written_with_infinity_literals_is_still_read_and_resumed(t
     from evs.checkpoint import read_manifest
 
     old = read_manifest(out)
-    (out / "manifest.json").write_text(json.dumps(old, indent=1, sort_keys=True))
-    assert "Infinity" in (out / "manifest.json").read_text()
+    (out / "_manifest.json").write_text(json.dumps(old, indent=1, sort_keys=True))
+    assert "Infinity" in (out / "_manifest.json").read_text()
     (out / "chunk-000001.parquet").unlink()
     assert same(
         evs.sweep(sc, POSES, GAINS, n=40, seed=3, out=out, resume=True, progress=False), res
@@ -539,8 +539,8 @@ def test_a_checkpoint_written_with_infinity_literals_is_still_read_and_resumed(t
     # a finite max_condition: the manifest and its key are what they were
     fin = tmp_path / "fin"
     evs.sweep(PLANAR.replace(duration=0.5), POSES, GAINS, n=20, seed=3, out=fin, progress=False)
-    m = json.loads((fin / "manifest.json").read_text())
-    assert (fin / "manifest.json").read_text() == json.dumps(m, indent=1, sort_keys=True)
+    m = json.loads((fin / "_manifest.json").read_text())
+    assert (fin / "_manifest.json").read_text() == json.dumps(m, indent=1, sort_keys=True)
 
 
 # -- the TOML example and the CLI --
@@ -570,12 +570,12 @@ def test_example_config_end_to_end(tmp_path, capsys):
         == 0
     )
     assert "convergence rate" in capsys.readouterr().out
-    for f in ("results.parquet", "summary.json", "basin.png", "convergence_time.png"):
+    for f in ("results/_manifest.json", "summary.json", "basin.png", "convergence_time.png"):
         assert (out / f).is_file()
     cfg = sweep_config.load(EXAMPLE)
     assert isinstance(cfg.scenario, StackScenario)
     cfg.n, cfg.chunk_size = 24, 8
-    res = evs.SweepResult.load(out / "results.parquet")
+    res = evs.SweepResult.load(out / "results")
     assert res.scenario == cfg.scenario and same(
         res, evs.sweep(cfg.scenario, progress=False, **cfg.sweep_kwargs())
     )

@@ -4,6 +4,7 @@ config errors that name the key."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -20,9 +21,8 @@ from evs.cli import main
 EXAMPLE = Path(evs.__file__).parent / "examples" / "sweep.toml"
 OUTPUTS = [
     "basin.png",
-    "checkpoint",
     "convergence_time.png",
-    "results.parquet",
+    "results",
     "success_vs_gain.png",
     "summary.json",
 ]
@@ -55,7 +55,8 @@ def test_example_end_to_end(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "convergence rate" in printed and "wrote" in printed
     assert sorted(p.name for p in out.iterdir()) == OUTPUTS
-    res = evs.SweepResult.load(out / "results.parquet")
+    res = evs.SweepResult.load(out / "results")
+    assert res.path == out / "results"  # the rows stay on disk: one copy, the checkpoint
     cfg = sweep_config.load(EXAMPLE)
     assert len(res) == 400 and res.seed == 5 and res.scenario == cfg.scenario
     cfg.n, cfg.seed = 400, 5
@@ -81,19 +82,21 @@ def test_rerun_needs_resume_and_resume_completes(tmp_path, capsys):
         "--no-progress",
     ]
     assert main(args) == 0
-    before = (out / "results.parquet").read_bytes()
+    full = evs.SweepResult.load(out / "results")
+    full = evs.SweepResult(full.scenario, dict(full.columns.items()))  # read into memory
+    before = (out / "summary.json").read_bytes()
     capsys.readouterr()
     assert main(args) == 2
     err = capsys.readouterr().err
     assert "already holds" in err and "--resume" in err
-    assert (out / "results.parquet").read_bytes() == before
-    # lose the results and a chunk: --resume recomputes only that chunk, to the same table
-    (out / "results.parquet").unlink()
-    (out / "checkpoint" / "chunk-000001.parquet").unlink()
+    assert (out / "summary.json").read_bytes() == before
+    # lose a chunk: --resume recomputes only that chunk, to the same table
+    kept = (out / "results" / "chunk-000000.parquet").stat().st_mtime_ns
+    (out / "results" / "chunk-000001.parquet").unlink()
     assert main([*args, "--resume"]) == 0
-    assert same(
-        evs.SweepResult.load(out / "results.parquet"), evs.SweepResult.load(out / "checkpoint")
-    )
+    assert same(evs.SweepResult.load(out / "results"), full)
+    assert (out / "results" / "chunk-000000.parquet").stat().st_mtime_ns == kept
+    assert (out / "summary.json").read_bytes() == before
     capsys.readouterr()
     assert (
         main([*args[:-3], "--seed", "9", "--resume", "--no-progress"]) == 2
@@ -120,7 +123,7 @@ def test_python_dash_m(tmp_path):
         timeout=120,
     )
     assert p.returncode == 0, p.stderr
-    assert (tmp_path / "results.parquet").exists()
+    assert (tmp_path / "results" / "_manifest.json").exists()
 
 
 GRID = """
@@ -139,7 +142,7 @@ def test_grid_config_without_gains(tmp_path, capsys):
     cfg = tmp_path / "grid.toml"
     cfg.write_text(GRID)
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
-    res = evs.SweepResult.load(tmp_path / "o" / "results.parquet")
+    res = evs.SweepResult.load(tmp_path / "o" / "results")
     assert len(res) == 20 and np.array_equal(res.gain, [[1.0, 1.0]] * 20)
     assert not (
         tmp_path / "o" / "success_vs_gain.png"
@@ -189,7 +192,7 @@ def test_config_errors_name_the_key(tmp_path, capsys, text, match):
     import re
 
     assert re.search(match, err), err
-    assert not (tmp_path / "o" / "results.parquet").exists()
+    assert not (tmp_path / "o" / "results").exists()
 
 
 @pytest.mark.parametrize(
@@ -214,13 +217,19 @@ def test_a_config_that_is_a_directory_is_a_clear_error(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("n", [2**63 - 1, 10**12])
-def test_a_sweep_too_large_for_memory_is_refused_up_front(tmp_path, capsys, n):
+def test_a_sweep_too_large_for_the_disk_is_refused_up_front(tmp_path, capsys, n):
+    """The CLI keeps the rows on disk, not in memory: what must fit is the files."""
+    import shutil
+
     cfg = tmp_path / "big.toml"
     cfg.write_text(f"[initial_poses]\nsampler = 'annulus'\n[sweep]\nn = {n}\n")
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"evs: error: invalid n = {n}: the result's columns would need"), err
-    assert "bytes per trajectory" in err and "of memory here" in err
+    assert err.startswith(f"evs: error: invalid n = {n}: the sweep's files would need"), err
+    per = int(re.search(r"\((\d+) bytes per trajectory", err).group(1))
+    free = shutil.disk_usage(tmp_path).free
+    fit = int(re.search(r"at most about (\d+) trajectories fit", err).group(1))
+    assert abs(fit - free // per) <= 10**6 // per + 1  # the disk moves a little meanwhile
     assert not (tmp_path / "o").exists()
 
 
@@ -260,7 +269,7 @@ def test_interrupted_cli_keeps_the_finished_chunks(tmp_path, sig):
         text=True,
     )
     t0 = time.monotonic()
-    while not list((out / "checkpoint").glob("chunk-*.parquet")):
+    while not list((out / "results").glob("chunk-*.parquet")):
         assert p.poll() is None and time.monotonic() - t0 < 60, p.communicate()
         time.sleep(0.01)
     t0 = time.monotonic()
@@ -269,7 +278,7 @@ def test_interrupted_cli_keeps_the_finished_chunks(tmp_path, sig):
     assert time.monotonic() - t0 < 3.0
     assert p.returncode == 130, err
     assert "interrupted after" in err and "--resume" in err
-    kept = list((out / "checkpoint").glob("chunk-*.parquet"))
-    assert 0 < len(kept) < 200 and not (out / "results.parquet").exists()
-    partial = evs.SweepResult.load(out / "checkpoint")
+    kept = list((out / "results").glob("chunk-*.parquet"))
+    assert 0 < len(kept) < 200 and not (out / "summary.json").exists()
+    partial = evs.SweepResult.load(out / "results")
     assert not partial.complete and len(partial) == 1000 * len(kept)

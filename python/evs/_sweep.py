@@ -27,9 +27,11 @@ from typing import Any, cast
 import numpy as np
 
 from . import _core
+from ._dataset import ChunkDataset
+from ._stream import TALLY_COLUMNS, Tally, sample_rate
 from ._table import column_specs, empty_columns
-from .checkpoint import Checkpoint, chunk_ranges, read_manifest
-from .errors import EvsError, InvalidParameterError, ShapeError
+from .checkpoint import Checkpoint, ChunkSink, chunk_ranges, manifest_file, read_manifest
+from .errors import CheckpointError, EvsError, InvalidParameterError, ShapeError
 from .realism import U64_MAX
 from .result import STATUSES, SweepResult
 from .samplers import BLOCK, GainSampler, PoseSampler, Sampler, check_seed
@@ -95,10 +97,16 @@ def _bytes(b: float) -> str:
 
 
 def check_fits(
-    n: int, scenario: Scenario | StackScenario, gain_shape: Sequence[int], source: str = "n"
+    n: int,
+    scenario: Scenario | StackScenario,
+    gain_shape: Sequence[int],
+    source: str = "n",
+    out: Path | None = None,
 ) -> None:
     """Refuses (`InvalidParameterError`) before any work a sweep whose result cannot be held:
-    more rows than int64 indices, or columns larger than `MEMORY_FRACTION` of the memory."""
+    more rows than int64 indices; in memory (no ``out``), columns larger than `MEMORY_FRACTION`
+    of the memory; on disk, files larger than the free space at ``out`` (before compression,
+    which saves little on these columns)."""
     what = f"n = {n}" + ("" if source == "n" else f" (the rows of {source})")
     if n > I64_MAX:
         raise InvalidParameterError(
@@ -106,13 +114,24 @@ def check_fits(
         )
     per = bytes_per_row(scenario, gain_shape)
     need = n * per
+    if out is not None:
+        free = _free_bytes(out)
+        if free is not None and need > free:
+            raise InvalidParameterError(
+                f"invalid {what}: the sweep's files would need about {_bytes(need)} ({per} bytes"
+                f" per trajectory before compression), more than the {_bytes(free)} free at"
+                f" out = {str(out)!r}; at most about {free // per} trajectories fit: free some"
+                " space or choose another out"
+            )
+        return
     mem = memory_bytes()
     if mem is not None and need > MEMORY_FRACTION * mem:
         fit = int(MEMORY_FRACTION * mem) // per
         raise InvalidParameterError(
             f"invalid {what}: the result's columns would need {_bytes(need)} ({per} bytes per"
             f" trajectory), more than {MEMORY_FRACTION:.0%} of the {_bytes(mem)} of memory here;"
-            f" at most about {fit} trajectories fit: split the sweep (seeds, sub-grids)"
+            f" at most about {fit} trajectories fit: pass out=DIR to keep the rows on disk"
+            " (evs sweep always does)"
         )
 
 
@@ -223,7 +242,9 @@ def _rows(
 @dataclass(frozen=True)
 class ChunkTask:
     """Rows [start, stop) of a sweep. ``poses``/``gains`` are the rows themselves (arrays) or
-    a sampler that regenerates them from ``seed``; None means the scenario's own."""
+    a sampler that regenerates them from ``seed``; None means the scenario's own. With a
+    ``sink`` (a sweep directory), the process that runs the chunk writes it there as chunk
+    number ``chunk`` and returns only a `ChunkRecord`."""
 
     scenario: Scenario | StackScenario
     poses: Input
@@ -232,10 +253,27 @@ class ChunkTask:
     start: int
     stop: int
     workers: int | None
+    chunk: int = 0
+    sink: ChunkSink | None = None
+    n_total: int = 0
+    inputs: dict[str, Any] | None = None
 
 
-def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
-    """Simulates one chunk; returns the engine's columns."""
+@dataclass(frozen=True)
+class ChunkRecord:
+    """What a chunk written to a sweep directory sends back: which rows, the file's checksum,
+    and the tally the summary and plots are made of (small whatever the chunk's size)."""
+
+    chunk: int
+    start: int
+    stop: int
+    sha256: str
+    tally: Tally
+
+
+def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray] | ChunkRecord:
+    """Simulates one chunk; returns its columns, or writes them to ``task.sink`` and returns
+    its `ChunkRecord`."""
     sc = task.scenario
     poses = _rows(task.poses, task.start, task.stop, task.seed, sc, np.asarray(sc.initial_pose))
     gains = (
@@ -247,7 +285,32 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray]:
     # aligned C-contiguous float64 (a copy only when needed).
     poses = np.require(poses, np.float64, ["C", "A"])
     gains = None if gains is None else np.require(gains, np.float64, ["C", "A"])
-    return _batch(sc, poses, gains, task.workers, cancel, task.seed, task.start)
+    if task.sink is not None:
+        task.sink.check_visible()  # before the work: a worker that cannot see out says so
+    engine = _batch(sc, poses, gains, task.workers, cancel, task.seed, task.start)
+    m = task.stop - task.start
+    gain_rows = (
+        gains
+        if gains is not None
+        else np.broadcast_to(sc._default_gain(), (m, *sc._default_gain().shape))
+    )
+    piece = {
+        "index": np.arange(task.start, task.stop, dtype=np.int64),
+        "initial_pose": poses,
+        "gain": np.ascontiguousarray(gain_rows, dtype=np.float64),
+    }
+    for name, (trail, dtype, _) in column_specs(sc)[1].items():
+        piece[name] = np.asarray(engine[name], dtype=dtype).reshape(m, *trail)
+    if task.sink is None:
+        return piece
+    digest = task.sink.write(
+        task.chunk,
+        SweepResult(
+            sc, piece, seed=task.seed, complete=False, n_total=task.n_total, inputs=task.inputs
+        ),
+    )
+    tally = Tally.of(piece, sc.dt, sample_rate(task.n_total))
+    return ChunkRecord(task.chunk, task.start, task.stop, digest, tally)
 
 
 def _batch(
@@ -331,14 +394,14 @@ def _run_tasks(
     tasks: Iterable[tuple[int, ChunkTask]],
     window: int,
     tokens: bool,
-    on_done: Callable[[int, ChunkTask, dict[str, np.ndarray]], None],
+    on_done: Callable[[int, ChunkTask, Any], None],
     on_poll: Callable[[int], None],
 ) -> None:
     """Keeps up to ``window`` chunks in flight, handing each result to ``on_done`` as it
     finishes. Waits in short slices so Ctrl-C lands within ``POLL``; then cancels what is
     queued, cancels the running chunks through their tokens (in-process executors) and
     raises `_Interrupted`."""
-    pending: dict[cf.Future[dict[str, np.ndarray]], tuple[int, ChunkTask, Any]] = {}
+    pending: dict[cf.Future[Any], tuple[int, ChunkTask, Any]] = {}
     it = iter(tasks)
     exhausted = False
     try:
@@ -359,6 +422,8 @@ def _run_tasks(
                 i, task, _ = pending.pop(fut)
                 try:
                     cols = fut.result()
+                except CheckpointError:
+                    raise  # a chunk file that could not be written: the message names it
                 except EvsError as exc:
                     raise type(exc)(f"trajectories [{task.start}, {task.stop}): {exc}") from exc
                 with _signals_deferred():
@@ -547,15 +612,13 @@ def sweep(
         )
         gain_default = np.zeros(gain_shape)
 
-    check_fits(n, scenario, gain_shape, n_source)
     ck: Checkpoint | None = None
-    if (
-        out is not None
-        and resume
-        and chunk_size is None
-        and os.path.isfile(os.path.join(out, "manifest.json"))
-    ):
-        chunk_size = int(read_manifest(Path(out))["sweep"]["chunk_size"])  # resume what was started
+    if out is not None:
+        out = _local_path(out)
+        if resume and chunk_size is None and manifest_file(out) is not None:
+            chunk_size = int(read_manifest(out)["sweep"]["chunk_size"])  # resume what was started
+    # A resumed sweep's files are (partly) there already: only a new one's must fit.
+    check_fits(n, scenario, gain_shape, n_source, out if out is not None and not resume else None)
     chunk_size = chunk_size or default_chunk_size(n)
     inputs = {"initial_poses": _fingerprint(poses), "gains": _fingerprint(gain_in)}
     if out is not None:
@@ -570,54 +633,26 @@ def sweep(
         }
         ck = Checkpoint.open(out, description, resume)
 
+    ranges = chunk_ranges(n, chunk_size)
+    done = np.zeros(len(ranges), bool)
+    # In memory: the columns. On disk: one small tally per finished chunk.
+    cols = empty_columns(n, gain_shape, scenario) if ck is None else {}
+    rate = sample_rate(n)
+    tally = Tally(dt=scenario.dt, rate=rate)  # of the finished chunks
     try:
-        ranges = chunk_ranges(n, chunk_size)
-        cols = empty_columns(n, gain_shape, scenario)
-        outputs = column_specs(scenario)[1]
-        done = np.zeros(len(ranges), bool)
-
-        def store(
-            i: int, engine: dict[str, np.ndarray] | None, piece: dict[str, np.ndarray] | None = None
-        ) -> None:
-            a, b = ranges[i]
-            if piece is None:
-                assert engine is not None
-                piece = {
-                    "index": np.arange(a, b, dtype=np.int64),
-                    "initial_pose": _rows(
-                        poses if not isinstance(poses, np.ndarray) else poses[a:b],
-                        a,
-                        b,
-                        seed,
-                        scenario,
-                        np.asarray(scenario.initial_pose),
-                    ),
-                    "gain": _rows(
-                        gain_in if not isinstance(gain_in, np.ndarray) else gain_in[a:b],
-                        a,
-                        b,
-                        seed,
-                        scenario,
-                        gain_default,
-                    ),
-                }
-                for name, (trail, dtype, _) in outputs.items():
-                    src = engine[name]
-                    piece[name] = np.asarray(src, dtype=dtype).reshape(b - a, *trail)
-                if ck is not None:
-                    ck.write_chunk(
-                        i,
-                        SweepResult(
-                            scenario, piece, seed=seed, complete=False, n_total=n, inputs=inputs
-                        ),
-                    )
-            for k, v in piece.items():
-                cols[k][a:b] = v
-            done[i] = True
-
         if ck is not None:
-            for i, piece in ck.finished(repair=True):
-                store(i, None, piece)
+            for i, piece in ck.finished(repair=True, only=TALLY_COLUMNS):
+                tally.merge(Tally.of(piece, scenario.dt, rate))
+                done[i] = True
+
+        def store(i: int, result: dict[str, np.ndarray] | ChunkRecord) -> None:
+            if isinstance(result, ChunkRecord):
+                tally.merge(result.tally)
+            else:
+                a, b = ranges[i]
+                for k, v in result.items():
+                    cols[k][a:b] = v
+            done[i] = True
 
         ex, owned = _coerce_executor(executor)
         in_process = ex is None or isinstance(ex, cf.ThreadPoolExecutor)
@@ -627,6 +662,7 @@ def sweep(
         per_task_workers = workers if workers is not None or local else 1
         assert ex is not None
         todo = [i for i in range(len(ranges)) if not done[i]]
+        sink = None if ck is None else ck.sink()
 
         def task(i: int) -> ChunkTask:
             a, b = ranges[i]
@@ -638,6 +674,10 @@ def sweep(
                 a,
                 b,
                 per_task_workers,
+                chunk=i,
+                sink=sink,
+                n_total=n,
+                inputs=inputs,
             )
 
         bar = _progress_bar(
@@ -645,8 +685,8 @@ def sweep(
         )
         finished_rows = [bar.n if bar is not None else 0]
 
-        def on_done(i: int, _task: ChunkTask, engine: dict[str, np.ndarray]) -> None:
-            store(i, engine)
+        def on_done(i: int, _task: ChunkTask, result: Any) -> None:
+            store(i, result)
             a, b = ranges[i]
             finished_rows[0] += b - a
 
@@ -670,30 +710,87 @@ def sweep(
                 ex.shutdown(
                     wait=False
                 )  # the Dask client's executor: cancels what is left; the client stays open
+        if ck is not None and not done.all():
+            # Chunks written while the sweep was being stopped are whole files: count them.
+            for i in ck.chunk_numbers():
+                if not done[i]:
+                    try:
+                        piece = ck.read_chunk(i, TALLY_COLUMNS)
+                        tally.merge(Tally.of(piece, scenario.dt, rate))
+                        done[i] = True
+                    except CheckpointError:
+                        pass  # being written or damaged: a resumed sweep sorts it out
     finally:
         if ck is not None:
             ck.close()  # the directory's lock
 
     complete = bool(done.all())
-    if not complete:
-        rows = np.concatenate(
-            [np.arange(a, b) for (a, b), d in zip(ranges, done, strict=True) if d] or [np.arange(0)]
+    if ck is not None:
+        data = ChunkDataset(ck.path, scenario, gain_shape, ck.parts(np.flatnonzero(done).tolist()))
+        res = SweepResult._of_dataset(
+            data,
+            seed=seed,
+            complete=complete,
+            n_total=n,
+            inputs=inputs,
+            tally=tally,
         )
-        cols = {k: v[rows] for k, v in cols.items()}
+    else:
+        if not complete:
+            rows = np.concatenate(
+                [np.arange(a, b) for (a, b), d in zip(ranges, done, strict=True) if d]
+                or [np.arange(0)]
+            )
+            cols = {k: v[rows] for k, v in cols.items()}
+        res = SweepResult(scenario, cols, seed=seed, complete=complete, n_total=n, inputs=inputs)
+    if not complete:
         where = (
             f"; finished chunks are in {str(out)!r}, continue with resume=True"
             if out is not None
             else ""
         )
         warnings.warn(
-            f"sweep interrupted: returning {len(rows)} of {n} trajectories (complete=False){where}",
+            f"sweep interrupted: returning {len(res)} of {n} trajectories (complete=False){where}",
             RuntimeWarning,
             stacklevel=2,
         )
-    records = _record(scenario, cols, record, record_every, gain_in is not None, seed)
-    return SweepResult(
-        scenario, cols, seed=seed, complete=complete, n_total=n, inputs=inputs, records=records
-    )
+    if record:
+        picked = (
+            res if ck is None else res.where(index=record).select("samples", "initial_pose", "gain")
+        )
+        res.records = _record(
+            scenario, dict(picked.columns.items()), record, record_every, gain_in is not None, seed
+        )
+    return res
+
+
+def _local_path(out: str | os.PathLike[str]) -> Path:
+    """``out`` as an absolute path (workers may run elsewhere, in another directory); a URL
+    is refused: chunks are renamed into place and the directory locked, which needs a file
+    system (a shared one for a cluster)."""
+    text = os.fspath(out)
+    if isinstance(text, str) and "://" in text and not text.startswith("file://"):
+        raise InvalidParameterError(
+            f"invalid out = {text!r}: evs writes sweeps to a file system path (for a Dask"
+            " cluster, one that the client and every worker mount at the same place); object"
+            " stores and other fsspec URLs are not supported yet"
+        )
+    if isinstance(text, str) and text.startswith("file://"):
+        text = text[len("file://") :]
+    return Path(text).absolute()
+
+
+def _free_bytes(out: Path) -> int | None:
+    """Free bytes on the file system that holds (or will hold) ``out``; None if unknown."""
+    import shutil
+
+    where = out
+    while not where.exists() and where.parent != where:
+        where = where.parent
+    try:
+        return shutil.disk_usage(where).free
+    except OSError:
+        return None
 
 
 def _record(
@@ -735,4 +832,4 @@ def _progress_bar(progress: bool, total: int, initial: int) -> Any:
     )
 
 
-__all__ = ["STATUSES", "ChunkTask", "default_chunk_size", "run_chunk", "sweep"]
+__all__ = ["STATUSES", "ChunkRecord", "ChunkTask", "default_chunk_size", "run_chunk", "sweep"]

@@ -1,15 +1,21 @@
-"""Checkpoint directories of `evs.sweep(out=DIR)`.
+"""Sweep directories of `evs.sweep(out=DIR)`: the sweep's checkpoint and its result, one set
+of files.
 
-Layout: ``DIR/manifest.json`` describes the sweep (scenario, input fingerprints, seed, n,
+Layout: ``DIR/_manifest.json`` describes the sweep (scenario, input fingerprints, seed, n,
 chunk size) and carries the SHA-256 ``key`` of that description; ``DIR/chunk-NNNNNN.parquet``
 holds the finished rows ``[i * chunk_size, (i + 1) * chunk_size)``, stamped with the key and
-carrying the SHA-256 of its own bytes in its footer (`result.write_parquet_atomic`). Every
+carrying the SHA-256 of its own bytes in its footer (`result.write_parquet_atomic`). The chunk
+files are a partitioned Parquet dataset: readers of the directory (pyarrow, pandas, Dask,
+DuckDB) skip the names that start with ``_`` or ``.``. Directories of earlier versions (format
+versions 1 and 2) have ``DIR/manifest.json`` instead; they load and resume as before. The chunk
+files may be written by the process that runs the chunk (a Dask worker): `ChunkSink`. Every
 file is written to a temporary name and renamed into place, so a sweep killed at any instant
 (kill -9 included) leaves only whole files. ``DIR/.evs-lock`` exists while a sweep runs: it
 holds an exclusive lock (``flock``: the kernel drops it when the process dies, kill -9
 included) and the pid and host of that sweep. Nothing here ever deletes or overwrites a chunk
 or a manifest: a damaged chunk is renamed ``chunk-NNNNNN.parquet.corrupt`` before it is
-recomputed; only our own leftover temporary files are removed.
+recomputed (``_chunk-NNNNNN.parquet.corrupt``); only our own leftover temporary files are
+removed.
 """
 
 from __future__ import annotations
@@ -22,13 +28,15 @@ import re
 import socket
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import _core
+from ._dataset import Part, flat_names
 from ._files import (
     DamagedFileError,
     from_json,
@@ -44,15 +52,18 @@ from .errors import CheckpointError, EvsError
 if TYPE_CHECKING:
     from .result import SweepResult
 
-MANIFEST = "manifest.json"
+MANIFEST = "_manifest.json"
+#: The manifest's name in directories of format versions 1 and 2.
+LEGACY_MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "evs.sweep-checkpoint"
+#: Version 3: the manifest is ``_manifest.json`` (the directory reads as a Parquet dataset).
 #: Version 2: every chunk carries a whole-file checksum. Version 1 (no checksums) still loads
 #: and resumes, with a warning that its chunks cannot be verified.
-MANIFEST_VERSION = 2
-MANIFEST_VERSIONS = (1, 2)
+MANIFEST_VERSION = 3
+MANIFEST_VERSIONS = (1, 2, 3)
 LOCK = ".evs-lock"
 CHUNK_RE = re.compile(r"^chunk-(\d{6,})\.parquet$")
-TMP_RE = re.compile(r"^\.(chunk-\d{6,}\.parquet|manifest\.json)\.tmp-\d+-[0-9a-f]{8}$")
+TMP_RE = re.compile(r"^\.(chunk-\d{6,}\.parquet|_?manifest\.json)\.tmp-\d+-[0-9a-f]{8}$")
 
 
 def chunk_name(i: int) -> str:
@@ -71,8 +82,20 @@ def chunk_ranges(n: int, chunk_size: int) -> list[tuple[int, int]]:
     return [(a, min(n, a + chunk_size)) for a in range(0, n, chunk_size)]
 
 
+def manifest_file(path: Path) -> Path | None:
+    """The manifest of the sweep directory ``path`` (of any version), None if it has none."""
+    for name in (MANIFEST, LEGACY_MANIFEST):
+        if (path / name).is_file():
+            return path / name
+    return None
+
+
 def read_manifest(path: Path) -> dict[str, Any]:
-    f = path / MANIFEST
+    f = manifest_file(path)
+    if f is None:
+        raise CheckpointError(
+            f"{path} is not an evs checkpoint directory: no {MANIFEST} (or {LEGACY_MANIFEST})"
+        )
     try:
         m = from_json(f.read_text())
     except FileNotFoundError:
@@ -83,6 +106,7 @@ def read_manifest(path: Path) -> dict[str, Any]:
         not isinstance(m, dict)
         or m.get("format") != MANIFEST_FORMAT
         or m.get("version") not in MANIFEST_VERSIONS
+        or (f.name == MANIFEST) != (m.get("version", 0) >= 3)
     ):
         raise CheckpointError(
             f"{f} is not an evs checkpoint manifest of version {MANIFEST_VERSIONS[0]}"
@@ -293,7 +317,11 @@ class Checkpoint:
             _write_json_atomic(manifest, path / MANIFEST)
             return cls(path, manifest, lock)
         if not resume:
-            what = "a sweep checkpoint" if MANIFEST in entries else f"{len(entries)} file(s)"
+            what = (
+                "a sweep checkpoint"
+                if MANIFEST in entries or LEGACY_MANIFEST in entries
+                else f"{len(entries)} file(s)"
+            )
             raise CheckpointError(
                 f"out = {str(path)!r} already holds {what}; pass resume=True (evs sweep --resume)"
                 " to continue that sweep, or choose an empty or new directory (nothing was"
@@ -330,10 +358,12 @@ class Checkpoint:
                 except OSError as exc:
                     raise io_error("remove", path / e, exc) from exc
 
-    def finished(self, repair: bool = False) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    def finished(
+        self, repair: bool = False, only: Sequence[str] | None = None
+    ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
         """(chunk number, columns) of every chunk already on disk, verified against its
-        checksum and validated against the manifest, one at a time (a resumed sweep copies
-        each into place as it is read). A damaged chunk is a `CheckpointError`; with
+        checksum and validated against the manifest, one at a time; ``only``: just these
+        columns (and ``index``). A damaged chunk is a `CheckpointError`; with
         ``repair`` it is renamed ``*.corrupt`` instead, with a warning, and left out (to be
         recomputed)."""
         for e in sorted(os.listdir(self.path)):
@@ -341,7 +371,7 @@ class Checkpoint:
             if m:
                 i = int(m.group(1))
                 try:
-                    cols = self.read_chunk(i)
+                    cols = self.read_chunk(i, only)
                 except DamagedFileError as exc:
                     if not repair:
                         raise CheckpointError(
@@ -359,10 +389,11 @@ class Checkpoint:
 
     @staticmethod
     def _set_aside(f: Path) -> Path:
-        """Renames a damaged file to ``NAME.corrupt`` (``NAME.corrupt-2``, ... if taken)."""
+        """Renames a damaged file to ``_NAME.corrupt`` (``_NAME.corrupt-2``, ... if taken): out
+        of the dataset, kept."""
         k = 1
         while True:
-            dest = f.with_name(f.name + (".corrupt" if k == 1 else f".corrupt-{k}"))
+            dest = f.with_name("_" + f.name + (".corrupt" if k == 1 else f".corrupt-{k}"))
             if not dest.exists():
                 break
             k += 1
@@ -372,13 +403,18 @@ class Checkpoint:
             raise io_error("rename the damaged chunk", f, exc) from exc
         return dest
 
-    def read_chunk(self, i: int) -> dict[str, np.ndarray]:
+    def read_chunk(self, i: int, only: Sequence[str] | None = None) -> dict[str, np.ndarray]:
         f = self.path / chunk_name(i)
         if i >= len(self.ranges):
             raise CheckpointError(
                 f"corrupt checkpoint: {f} is beyond the sweep's {len(self.ranges)} chunks"
             )
-        table = read_parquet(f, checksum=self.checksums)
+        names = None
+        if only is not None:
+            only = ["index", *(c for c in only if c != "index")]
+            flat = flat_names(self.scenario, self.manifest["sweep"]["gain_shape"])
+            names = [c for n in only for c in flat[n]]
+        table = read_parquet(f, checksum=self.checksums, columns=names)
         table_metadata(table, f)
         try:
             info = json.loads((table.schema.metadata or {})[b"evs_chunk"])
@@ -393,21 +429,85 @@ class Checkpoint:
             stop,
         ) or table.num_rows != stop - start:
             raise CheckpointError(f"corrupt checkpoint chunk {f}: expected rows [{start}, {stop})")
-        cols = columns_from_arrow(table, f, self.scenario)
+        cols = columns_from_arrow(table, f, self.scenario, only=only)
         if not np.array_equal(cols["index"], np.arange(start, stop)):
             raise CheckpointError(
                 f"corrupt checkpoint chunk {f}: its index column is not {start}..{stop - 1}"
             )
         return cols
 
-    def write_chunk(self, i: int, piece: SweepResult) -> None:
-        start, stop = self.ranges[i]
+    def chunk_numbers(self) -> list[int]:
+        """The chunks whose files are in the directory (not verified)."""
+        try:
+            names = os.listdir(self.path)
+        except OSError as exc:
+            raise io_error("list", self.path, exc) from exc
+        found = sorted(int(m.group(1)) for m in map(CHUNK_RE.match, names) if m)
+        if found and found[-1] >= len(self.ranges):
+            raise CheckpointError(
+                f"corrupt checkpoint: {self.path / chunk_name(found[-1])} is beyond the sweep's"
+                f" {len(self.ranges)} chunks"
+            )
+        return found
+
+    def sink(self) -> ChunkSink:
+        """What a worker needs to write this sweep's chunks itself."""
+        desc = self.manifest["sweep"]
+        return ChunkSink(
+            str(self.path.resolve()), self.key, int(desc["n"]), int(desc["chunk_size"])
+        )
+
+    def parts(self, chunks: Iterable[int]) -> list[Part]:
+        """The dataset parts of the given chunk numbers."""
+        return [Part(i, *self.ranges[i], self.path / chunk_name(i)) for i in sorted(chunks)]
+
+
+@dataclass(frozen=True)
+class ChunkSink:
+    """A sweep directory as the process that runs a chunk sees it: where to write chunk i.
+
+    ``path`` must name the same directory on every worker as on the client (a shared file
+    system mounted at the same path); `write` refuses one where it finds no manifest of this
+    sweep, rather than writing chunks nobody collects."""
+
+    path: str
+    key: str
+    n: int
+    chunk_size: int
+
+    def check_visible(self) -> None:
+        where = Path(self.path)
+        if _visible.get(self.path) == self.key:
+            return
+        try:
+            manifest = read_manifest(where)
+        except CheckpointError:
+            manifest = None
+        if manifest is None or manifest["key"] != self.key:
+            raise CheckpointError(
+                f"out = {self.path!r} is not shared with the worker on host"
+                f" {socket.gethostname()!r} (pid {os.getpid()}): it finds"
+                f" {'no sweep manifest' if manifest is None else 'another sweep'} there; with a"
+                " Dask cluster, out must be a path that the client and every worker mount at the"
+                " same place (a shared file system: NFS, Lustre, ...)"
+            )
+        _visible[self.path] = self.key
+
+    def write(self, i: int, piece: SweepResult) -> str:
+        """Writes chunk ``i`` (all or nothing); returns its checksum."""
+        self.check_visible()
+        start, stop = i * self.chunk_size, min(self.n, (i + 1) * self.chunk_size)
         table = piece.to_arrow()
         meta = dict(table.schema.metadata or {})
+        writer = {"host": socket.gethostname(), "pid": os.getpid()}  # provenance
         meta[b"evs_chunk"] = json.dumps(
-            {"key": self.key, "chunk": i, "start": start, "stop": stop}
+            {"key": self.key, "chunk": i, "start": start, "stop": stop, "writer": writer}
         ).encode()
-        f = self.path / chunk_name(i)
+        f = Path(self.path) / chunk_name(i)
         if f.exists():  # never overwrite data; a resumed sweep only writes missing chunks
             raise CheckpointError(f"refusing to overwrite existing checkpoint chunk {f}")
-        write_parquet_atomic(table.replace_schema_metadata(meta), f)
+        return write_parquet_atomic(table.replace_schema_metadata(meta), f)
+
+
+#: Sweep directories this process has found shared (path -> key).
+_visible: dict[str, str] = {}

@@ -60,7 +60,13 @@ def _paper(args: argparse.Namespace) -> int:
     return 0
 
 
-#: What `evs sweep` writes into --out, besides the checkpoint directory.
+#: Where `evs sweep` keeps the sweep's rows in --out: the checkpoint and the result, one
+#: partitioned Parquet dataset (`SweepResult.load(OUT / "results")`).
+RESULTS_DIR = "results"
+#: Where earlier versions kept the checkpoint (beside a copy of it, results.parquet).
+LEGACY_CHECKPOINT_DIR = "checkpoint"
+#: What `evs sweep` writes into --out, besides the results directory (results.parquet: by
+#: earlier versions).
 SWEEP_OUTPUTS = (
     "results.parquet",
     "summary.json",
@@ -101,6 +107,9 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.chunk_size is not None:
         cfg.chunk_size = args.chunk_size
     out = Path(args.out)
+    data = out / RESULTS_DIR
+    if args.resume and not data.exists() and (out / LEGACY_CHECKPOINT_DIR).is_dir():
+        data = out / LEGACY_CHECKPOINT_DIR  # a sweep started by an earlier version
     existing = [f for f in SWEEP_OUTPUTS if (out / f).exists()]
     if existing and not args.resume:
         raise InvalidParameterError(
@@ -128,7 +137,7 @@ def _sweep(args: argparse.Namespace) -> int:
             res = sweep(
                 cfg.scenario,
                 executor=client,
-                out=out / "checkpoint",
+                out=data,
                 resume=args.resume,
                 progress=not args.no_progress,
                 **cfg.sweep_kwargs(),
@@ -141,7 +150,7 @@ def _sweep(args: argparse.Namespace) -> int:
     if not res.complete:
         print(
             f"evs sweep: interrupted after {len(res)} of {res.n_total} trajectories; the finished "
-            f"chunks are kept in {out / 'checkpoint'}; "
+            f"chunks are kept in {data}; "
             f"continue with: evs sweep {args.config} --out {out} --resume",
             file=sys.stderr,
         )
@@ -152,7 +161,7 @@ def _sweep(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    written = [res.save(out / "results.parquet")]
+    written = [data]
     summary = res.summary()
     summary["scenario"] = cfg.scenario.to_dict()
     summary["inputs"] = res.inputs
@@ -174,11 +183,13 @@ def _sweep(args: argparse.Namespace) -> int:
     title = config_title(Path(args.config).read_text(encoding="utf-8", errors="replace"))
     print(f"evs sweep {args.config}" + (f": {title}" if title else ""))
     print(res.summary_text())
-    err = np.abs(np.asarray(res.final_error, dtype=float))
-    if len(err) and err.ndim == 2 and not np.isnan(err).all():
-        names = ("gamma", "delta") if err.shape[1] == 2 and res.final_pose.shape[1] == 3 else None
-        med = np.nanmedian(err, axis=0) if names else [np.nanmedian(np.linalg.norm(err, axis=1))]
-        parts = [f"{a} {m:.3g}" for a, m in zip(names or ("||s - s*||",), med, strict=True)]
+    # From the tally's error histograms (evs._stream): within 1/128 of the median.
+    tally = res._tally_of_all()
+    k = len(tally.errors) - 1
+    if k > 0 and not np.isnan(tally.error_quantile(k, 0.5)):
+        paper = k == 2 and len(cfg.scenario._layout.pose) == 3
+        picks = [(n, j) for j, n in enumerate(("gamma", "delta"))] if paper else [("||s - s*||", k)]
+        parts = [f"{a} {tally.error_quantile(j, 0.5):.3g}" for a, j in picks]
         print(f"final error |s - s*|, median over the runs: {', '.join(parts)}")
     for p in written:
         print(f"wrote {p}")
@@ -336,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument(
         "--out",
         required=True,
-        help="directory for results.parquet, summary.json, the plots and checkpoint/",
+        help="directory for results/ (the rows, a Parquet dataset), summary.json and the plots",
     )
     q.add_argument("--n", type=int, help="number of trajectories (overrides sweep.n)")
     q.add_argument("--seed", type=int, help="seed of the samplers (overrides sweep.seed)")
