@@ -218,3 +218,83 @@ def test_an_invisible_out_is_named(tmp_path: Path) -> None:
 def test_memory_refusal_points_to_out() -> None:
     with pytest.raises(evs.InvalidParameterError, match="pass out=DIR"):
         evs.sweep(evs.Scenario.paper(), n=10**13, initial_poses=samplers.Annulus(), progress=False)
+
+
+def test_empty_selections_and_selected_columns(
+    pair: tuple[evs.SweepResult, evs.SweepResult],
+) -> None:
+    mem, disk = pair
+    for res in pair:
+        none = res.where(status="numerical_failure")
+        assert len(none) == 0 and len(none.to_pandas()) == 0 and none.to_arrow().num_rows == 0
+        assert none.summary()["n"] == 0
+        # A selection of columns keeps its summary and plots (they read the other columns).
+        sub = res.select("final_pose")
+        assert sub.summary() == mem.summary()
+        assert np.array_equal(sub.where(status="converged").index, mem.index[mem.converged])
+        # The scatter of a selection samples the selection, not the sweep.
+        assert len(res.rows(0, 1000)._sample(1000)["status_code"]) == 1000
+        with pytest.raises(evs.InvalidParameterError, match="invalid status_code 9"):
+            res.where(status_code=9)
+        with pytest.raises(evs.InvalidParameterError, match="invalid"):
+            len(res.where(converged="yes"))
+    assert disk.summary()["times_exact"]
+
+
+def test_resume_is_not_held_to_memory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A sweep on disk, started or resumed, needs no memory for its rows."""
+    import evs._sweep
+
+    out = tmp_path / "big"
+    sweep(out)
+    (out / "chunk-000001.parquet").unlink()
+    monkeypatch.setattr(evs._sweep, "memory_bytes", lambda: 100_000)  # 0.1 MB "of memory"
+    with pytest.raises(evs.InvalidParameterError, match="pass out=DIR"):
+        sweep()
+    assert sweep(out, resume=True).complete
+
+
+def test_a_chunk_written_twice_is_kept_once(tmp_path: Path) -> None:
+    """A worker of a stopped sweep may finish a chunk after the sweep was resumed: the second
+    writer keeps the valid file there; a file of another sweep is refused, and a chunk the
+    client cannot see (out not shared) is named."""
+    from evs.checkpoint import Checkpoint, read_manifest
+
+    out = tmp_path / "ck"
+    res = sweep(out)
+    ck = Checkpoint(out, read_manifest(out))
+    sink = ck.sink()
+    f = out / "chunk-000001.parquet"
+    before = f.read_bytes()
+    rows = res.rows(CHUNK, 2 * CHUNK)
+    piece = evs.SweepResult(
+        res.scenario, dict(rows.columns.items()), seed=7, complete=False, n_total=N
+    )
+    from evs._files import stored_checksum
+
+    assert sink.write(1, piece) == stored_checksum(f) and f.read_bytes() == before
+    other = tmp_path / "other"
+    sweep(other, seed=8)
+    shutil.copy(other / "chunk-000002.parquet", out / "chunk-000002.parquet")
+    with pytest.raises(evs.CheckpointError, match="refusing to overwrite"):
+        sink.write(2, piece)  # chunk 2's file is another sweep's
+    ck.confirm(1, stored_checksum(f), "here")
+    with pytest.raises(evs.CheckpointError, match="not shared with the worker on host 'node7'"):
+        ck.confirm(1, "0" * 64, "node7")
+
+
+def test_a_damaged_chunk_read_unverified_is_named(tmp_path: Path) -> None:
+    out = tmp_path / "ck"
+    sweep(out)
+    f = out / "chunk-000002.parquet"
+    f.write_bytes(f.read_bytes()[:-50])
+    res = evs.SweepResult.load(out, verify=False)
+    with pytest.raises(evs.CheckpointError, match=r"cannot read .*chunk-000002\.parquet"):
+        _ = res.final_pose
+
+
+def test_file_urls(tmp_path: Path) -> None:
+    res = sweep(f"file://localhost{tmp_path}/u", n=CHUNK)  # type: ignore[arg-type]
+    assert res.path == tmp_path / "u"
+    with pytest.raises(evs.InvalidParameterError, match="other hosts"):
+        sweep(f"file://node7{tmp_path}/v", n=CHUNK)  # type: ignore[arg-type]

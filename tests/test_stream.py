@@ -90,20 +90,25 @@ def test_any_chunking_gives_the_same_tally(
 
 
 def test_error_quantiles_within_their_bound() -> None:
-    cols = columns(np.random.default_rng(1), 50_001, k=3)
+    cols = columns(np.random.default_rng(1), 50_000, k=3)  # even n: medians interpolate
     t = Tally.of(cols, DT, 1.0)
     e = np.abs(cols["final_error"])
     norm = np.sqrt((e * e).sum(axis=1))
     for j, col in enumerate([*e.T, norm]):
         col = col[np.isfinite(col)]
         for q in (0.0, 0.1, 0.5, 0.9, 1.0):
-            # The order statistic of rank floor(q (n - 1)), as the tally reads it.
-            exact = np.sort(col)[int(np.floor(q * (len(col) - 1)))]
+            exact = float(np.quantile(col, q))
             approx = t.error_quantile(j, q)
             if exact == 0:
                 assert approx == 0
             else:
-                assert abs(approx / exact - 1) <= 1 / (2 * OCTAVE_BINS) + 1e-15, (j, q)
+                assert abs(approx / exact - 1) <= 1 / (2 * OCTAVE_BINS) + 1e-12, (j, q)
+    # Two far-apart middle values: the median is their mean, not either one.
+    two = {
+        "final_error": np.array([[1e-6], [1.0]]),
+        **{k: v[:2] for k, v in cols.items() if k != "final_error"},
+    }
+    assert abs(Tally.of(two, DT, 1.0).error_quantile(0, 0.5) / 0.5000005 - 1) <= 1 / 128
 
 
 def test_off_grid_times_are_flagged() -> None:

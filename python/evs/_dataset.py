@@ -75,6 +75,19 @@ class ChunkDataset:
     def rows(self) -> int:
         return sum(p.stop - p.start for p in self.parts)
 
+    def check_filter(self, expr: Any) -> None:
+        """`InvalidParameterError` for a filter the table cannot evaluate (a column compared
+        with a value of another type, an unknown field), before any file is read."""
+        if not self.parts:
+            return
+        import pyarrow.dataset as ds
+        import pyarrow.parquet as pq
+
+        try:
+            ds.dataset(pq.read_schema(self.parts[0].path).empty_table()).to_table(filter=expr)
+        except Exception as exc:  # pyarrow's own errors
+            raise InvalidParameterError(f"invalid where() filter {expr}: {exc}") from exc
+
     def arrow_dataset(self) -> pads.Dataset:
         import pyarrow.dataset as ds
 
@@ -110,8 +123,11 @@ class ChunkDataset:
                 raise CheckpointError(
                     f"{p.path} is missing: the sweep's directory changed since it was opened"
                 ) from None
-            except OSError as exc:
-                raise CheckpointError(f"cannot read {p.path}: {exc}") from exc
+            except Exception as exc:  # OSError, or pyarrow's own: a damaged file
+                raise CheckpointError(
+                    f"cannot read {p.path}: {exc}; SweepResult.load(DIR) names the damaged files"
+                    " and resume=True recomputes them"
+                ) from exc
             n = t.num_rows
             a, b = max(0, lo - seen), n if hi is None else min(n, hi - seen)
             seen += n
@@ -171,9 +187,19 @@ def filter_expression(flat: dict[str, list[str]], criteria: dict[str, Any]) -> A
 
 
 def _names_of_codes(value: Any) -> Any:
-    if isinstance(value, (list, tuple, set, frozenset, np.ndarray)):
-        return [STATUSES[int(v)] for v in value]
-    return STATUSES[int(value)]
+    many = isinstance(value, (list, tuple, set, frozenset, np.ndarray))
+    codes = list(value) if many else [value]
+    for c in codes:
+        if (
+            isinstance(c, bool)
+            or not isinstance(c, (int, np.integer))
+            or not 0 <= c < len(STATUSES)
+        ):
+            raise InvalidParameterError(
+                f"invalid status_code {c!r} in where(): must be an integer in [0, {len(STATUSES)})"
+            )
+    names = [STATUSES[int(c)] for c in codes]
+    return names if many else names[0]
 
 
 __all__ = ["ChunkDataset", "Part", "View", "filter_expression", "flat_names"]

@@ -3,6 +3,7 @@ that results (`evs.result`) and checkpoints (`evs.checkpoint`) share."""
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import math
@@ -43,13 +44,14 @@ class DamagedFileError(CheckpointError):
 
 
 def write_parquet_atomic(
-    table: pyarrow.Table, path: Path, more: Iterable[pyarrow.Table] = ()
+    table: pyarrow.Table, path: Path, more: Iterable[pyarrow.Table] = (), replace: bool = True
 ) -> str:
     """Writes to a temporary file beside ``path``, with the whole-file checksum in its footer,
     syncs it, renames it into place: a reader (or a resumed sweep after kill -9) sees the old
     file, the new one, or none, never half; any later change of a byte is detected on reading.
     ``more``: tables of the same schema appended one at a time (a file larger than memory).
-    Returns the checksum (hex SHA-256)."""
+    ``replace=False``: never replace an existing file (`FileExistsError`). Returns the checksum
+    (hex SHA-256)."""
     import pyarrow.parquet as pq
 
     # Dictionary-encoding float columns costs time for nothing; the status column gains.
@@ -73,8 +75,37 @@ def write_parquet_atomic(
         f.write(digest.encode())
         f.seek(size)
 
-    write_atomic(path, "w+b", write)
+    write_atomic(path, "w+b", write, replace)
     return digest
+
+
+def read_schema_metadata(path: Path) -> dict[bytes, bytes] | None:
+    """A Parquet file's schema metadata, from its footer."""
+    import pyarrow.parquet as pq
+
+    try:
+        meta: dict[bytes, bytes] | None = pq.read_schema(path).metadata
+    except OSError:
+        raise
+    except Exception as exc:  # Arrow's own: not a Parquet file
+        raise DamagedFileError(f"cannot read {path}: {exc}") from exc
+    return meta
+
+
+def stored_checksum(path: Path) -> str | None:
+    """The checksum a file's footer carries (read from its last bytes only), None if none."""
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            at = _checksum_offset(f, size, path)
+            if at is None:
+                return None
+            f.seek(at)
+            return str(f.read(_HEX).decode(errors="replace"))
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        raise io_error("read", path, exc) from exc
 
 
 def _checksum_offset(f: Any, size: int, path: Any) -> int | None:
@@ -174,10 +205,12 @@ def from_json(text: str | bytes) -> Any:
     return json.loads(text, object_hook=_untag_non_finite)
 
 
-def write_atomic(path: Path, mode: str, write: Any) -> None:
+def write_atomic(path: Path, mode: str, write: Any, replace: bool = True) -> None:
     """Writes ``path`` all or nothing: ``write(file)`` into a temporary sibling, fsync, rename.
     A crash (kill -9 included) leaves either the old file or the new one, never a torn one.
-    An `OSError` (read-only or full file system, ...) is a `CheckpointIOError` naming ``path``.
+    ``replace=False``: an existing ``path`` is kept and `FileExistsError` raised (a hard link,
+    atomic; a rename where the file system has no hard links). An `OSError` (read-only or full
+    file system, ...) is a `CheckpointIOError` naming ``path``.
     """
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
@@ -185,8 +218,11 @@ def write_atomic(path: Path, mode: str, write: Any) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except CheckpointError:
+        if replace:
+            os.replace(tmp, path)
+        else:
+            _link_no_replace(tmp, path)
+    except (CheckpointError, FileExistsError):
         raise
     except OSError as exc:
         raise io_error("write", path, exc) from exc
@@ -195,6 +231,19 @@ def write_atomic(path: Path, mode: str, write: Any) -> None:
             tmp.unlink()
         except OSError:
             pass
+
+
+def _link_no_replace(tmp: Path, path: Path) -> None:
+    try:
+        os.link(tmp, path)  # FileExistsError if path exists: never replaced
+    except FileExistsError:
+        raise
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOSYS, errno.EXDEV):
+            raise
+        if path.exists():
+            raise FileExistsError(errno.EEXIST, "exists", str(path)) from None
+        os.rename(tmp, path)
 
 
 def read_parquet(

@@ -12,8 +12,9 @@ its quantiles are then within ``dt / 2`` of the true ones.
 
 The magnitudes of the final errors, ``|s_j - s*_j|`` per feature and ``‖s - s*‖₂``, are
 counted in bins of relative width 1/64 (64 equal bins per octave, from `np.frexp`: exact and
-the same on every machine); a quantile read from them (`Tally.error_quantile`) is within a
-factor ``1 ± 1/128`` of an order statistic of the column it describes.
+the same on every machine); a quantile read from them (`Tally.error_quantile`, numpy's linear
+interpolation between bin centres) is within a factor ``1 ± 1/128`` of ``np.quantile`` of the
+column it describes.
 
 The rows kept for scatter plots are a uniform random sample fixed by the trajectory index
 alone (`sample_mask`): each row is kept if a hash of its index falls below ``rate * 2**64``, so
@@ -204,21 +205,27 @@ class Tally:
 
     def error_quantile(self, j: int, q: float) -> float:
         """The ``q`` quantile of the final error magnitude ``j`` (a feature, or the norm: the
-        last), within a factor ``1 ± 1/128`` (module doc); NaN if no run has one."""
+        last), numpy's linear interpolation between the two order statistics, each read as its
+        bin's centre: within a factor ``1 ± 1/128`` of ``np.quantile`` (module doc); NaN if no
+        run has one."""
         hist = self.errors[j] if j < len(self.errors) else {}
         n = sum(hist.values())
         if n == 0:
             return float("nan")
-        rank = q * (n - 1)
-        seen = 0
-        for b in sorted(hist):
-            seen += hist[b]
-            if seen > rank:
-                if b < 0:
-                    return 0.0
-                e, sub = divmod(b - _BIAS, OCTAVE_BINS)
-                return float(np.ldexp(0.5 + (sub + 0.5) / (2 * OCTAVE_BINS), e))
-        raise AssertionError  # pragma: no cover
+        bins = sorted(hist)
+        ends = np.cumsum([hist[b] for b in bins])
+        h = q * (n - 1)
+        lo = int(np.floor(h))
+
+        def value(i: int) -> float:
+            b = bins[int(np.searchsorted(ends, i, side="right"))]
+            if b < 0:
+                return 0.0
+            e, sub = divmod(b - _BIAS, OCTAVE_BINS)
+            return float(np.ldexp(0.5 + (sub + 0.5) / (2 * OCTAVE_BINS), e))
+
+        a, b = value(lo), value(min(lo + 1, n - 1))
+        return a + (h - lo) * (b - a)
 
     def histogram(self, code: int, bins: int) -> tuple[np.ndarray, np.ndarray]:
         """(counts, edges) of the times of status ``code`` in ``bins`` equal bins, as

@@ -16,6 +16,7 @@ import hashlib
 import math
 import os
 import signal
+import socket
 import threading
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -102,11 +103,12 @@ def check_fits(
     gain_shape: Sequence[int],
     source: str = "n",
     out: Path | None = None,
+    resume: bool = False,
 ) -> None:
     """Refuses (`InvalidParameterError`) before any work a sweep whose result cannot be held:
     more rows than int64 indices; in memory (no ``out``), columns larger than `MEMORY_FRACTION`
-    of the memory; on disk, files larger than the free space at ``out`` (before compression,
-    which saves little on these columns)."""
+    of the memory; on disk, a new sweep's files larger than the free space at ``out`` (before
+    compression, which saves little on these columns; a resumed sweep's are partly there)."""
     what = f"n = {n}" + ("" if source == "n" else f" (the rows of {source})")
     if n > I64_MAX:
         raise InvalidParameterError(
@@ -115,7 +117,7 @@ def check_fits(
     per = bytes_per_row(scenario, gain_shape)
     need = n * per
     if out is not None:
-        free = _free_bytes(out)
+        free = None if resume else _free_bytes(out)
         if free is not None and need > free:
             raise InvalidParameterError(
                 f"invalid {what}: the sweep's files would need about {_bytes(need)} ({per} bytes"
@@ -269,6 +271,7 @@ class ChunkRecord:
     stop: int
     sha256: str
     tally: Tally
+    host: str
 
 
 def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray] | ChunkRecord:
@@ -310,7 +313,7 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray] | Ch
         ),
     )
     tally = Tally.of(piece, sc.dt, sample_rate(task.n_total))
-    return ChunkRecord(task.chunk, task.start, task.stop, digest, tally)
+    return ChunkRecord(task.chunk, task.start, task.stop, digest, tally, socket.gethostname())
 
 
 def _batch(
@@ -617,8 +620,7 @@ def sweep(
         out = _local_path(out)
         if resume and chunk_size is None and manifest_file(out) is not None:
             chunk_size = int(read_manifest(out)["sweep"]["chunk_size"])  # resume what was started
-    # A resumed sweep's files are (partly) there already: only a new one's must fit.
-    check_fits(n, scenario, gain_shape, n_source, out if out is not None and not resume else None)
+    check_fits(n, scenario, gain_shape, n_source, out, resume)
     chunk_size = chunk_size or default_chunk_size(n)
     inputs = {"initial_poses": _fingerprint(poses), "gains": _fingerprint(gain_in)}
     if out is not None:
@@ -647,6 +649,8 @@ def sweep(
 
         def store(i: int, result: dict[str, np.ndarray] | ChunkRecord) -> None:
             if isinstance(result, ChunkRecord):
+                assert ck is not None
+                ck.confirm(i, result.sha256, result.host)  # the file is where the client looks
                 tally.merge(result.tally)
             else:
                 a, b = ranges[i]
@@ -769,14 +773,18 @@ def _local_path(out: str | os.PathLike[str]) -> Path:
     is refused: chunks are renamed into place and the directory locked, which needs a file
     system (a shared one for a cluster)."""
     text = os.fspath(out)
-    if isinstance(text, str) and "://" in text and not text.startswith("file://"):
-        raise InvalidParameterError(
-            f"invalid out = {text!r}: evs writes sweeps to a file system path (for a Dask"
-            " cluster, one that the client and every worker mount at the same place); object"
-            " stores and other fsspec URLs are not supported yet"
-        )
-    if isinstance(text, str) and text.startswith("file://"):
-        text = text[len("file://") :]
+    if isinstance(text, str) and "://" in text:
+        from urllib.parse import urlsplit
+        from urllib.request import url2pathname
+
+        url = urlsplit(text)
+        if url.scheme != "file" or url.netloc not in ("", "localhost"):
+            raise InvalidParameterError(
+                f"invalid out = {text!r}: evs writes sweeps to a file system path (for a Dask"
+                " cluster, one that the client and every worker mount at the same place); object"
+                " stores, other hosts and other fsspec URLs are not supported yet"
+            )
+        text = url2pathname(url.path)
     return Path(text).absolute()
 
 

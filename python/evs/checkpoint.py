@@ -42,7 +42,10 @@ from ._files import (
     from_json,
     io_error,
     read_parquet,
+    read_schema_metadata,
+    stored_checksum,
     to_json,
+    verify_checksum,
     write_atomic,
     write_parquet_atomic,
 )
@@ -347,8 +350,9 @@ class Checkpoint:
 
     @staticmethod
     def _remove_temporaries(path: Path) -> None:
-        # Only files of our own temporary pattern: the remains of a write killed mid-way (the
-        # lock guarantees no live sweep is writing them).
+        # Only files of our own temporary pattern: the remains of a write killed mid-way. The
+        # lock guarantees no live sweep writes them, but a Dask worker of a stopped sweep may
+        # still be finishing a chunk: its write then fails, and the chunk is computed again.
         for e in os.listdir(path):
             if TMP_RE.match(e):
                 try:
@@ -453,9 +457,24 @@ class Checkpoint:
     def sink(self) -> ChunkSink:
         """What a worker needs to write this sweep's chunks itself."""
         desc = self.manifest["sweep"]
-        return ChunkSink(
-            str(self.path.resolve()), self.key, int(desc["n"]), int(desc["chunk_size"])
-        )
+        return ChunkSink(str(self.path), self.key, int(desc["n"]), int(desc["chunk_size"]))
+
+    def confirm(self, i: int, sha256: str, host: str) -> None:
+        """Checks that the file a worker on ``host`` reports for chunk ``i`` is the one this
+        process sees (from its footer alone): else ``out`` is not shared with that worker."""
+        f = self.path / chunk_name(i)
+        try:
+            seen = stored_checksum(f)
+        except (FileNotFoundError, DamagedFileError):
+            seen = None
+        if seen != sha256:
+            raise CheckpointError(
+                f"out = {str(self.path)!r} is not shared with the worker on host {host!r}: it"
+                f" wrote {chunk_name(i)} there, but this process (host {socket.gethostname()!r})"
+                f" {'finds no such file' if seen is None else 'finds another file'}; with a Dask"
+                " cluster, out must be a path that the client and every worker mount at the same"
+                " place (a shared file system: NFS, Lustre, ...)"
+            )
 
     def parts(self, chunks: Iterable[int]) -> list[Part]:
         """The dataset parts of the given chunk numbers."""
@@ -494,7 +513,8 @@ class ChunkSink:
         _visible[self.path] = self.key
 
     def write(self, i: int, piece: SweepResult) -> str:
-        """Writes chunk ``i`` (all or nothing); returns its checksum."""
+        """Writes chunk ``i`` (all or nothing); returns its checksum. A valid file of this chunk
+        already there (written by a worker of a stopped sweep after it was stopped) is kept."""
         self.check_visible()
         start, stop = i * self.chunk_size, min(self.n, (i + 1) * self.chunk_size)
         table = piece.to_arrow()
@@ -504,9 +524,31 @@ class ChunkSink:
             {"key": self.key, "chunk": i, "start": start, "stop": stop, "writer": writer}
         ).encode()
         f = Path(self.path) / chunk_name(i)
-        if f.exists():  # never overwrite data; a resumed sweep only writes missing chunks
-            raise CheckpointError(f"refusing to overwrite existing checkpoint chunk {f}")
-        return write_parquet_atomic(table.replace_schema_metadata(meta), f)
+        try:  # never replace data: a resumed sweep only writes missing chunks
+            return write_parquet_atomic(table.replace_schema_metadata(meta), f, replace=False)
+        except FileExistsError:
+            pass
+        try:
+            ok = verify_checksum(f)
+            info = json.loads((read_schema_metadata(f) or {})[b"evs_chunk"])
+        except (CheckpointError, KeyError, ValueError, OSError) as exc:
+            raise CheckpointError(
+                f"refusing to overwrite existing checkpoint chunk {f}, which is not this"
+                f" chunk's ({exc}); resume the sweep to set it aside"
+            ) from exc
+        if not ok or (info.get("key"), info.get("chunk"), info.get("start"), info.get("stop")) != (
+            self.key,
+            i,
+            start,
+            stop,
+        ):
+            raise CheckpointError(
+                f"refusing to overwrite existing checkpoint chunk {f}, which is not this"
+                " chunk's; resume the sweep to set it aside"
+            )
+        digest = stored_checksum(f)
+        assert digest is not None
+        return digest
 
 
 #: Sweep directories this process has found shared (path -> key).

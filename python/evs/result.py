@@ -8,6 +8,7 @@ plots are computed chunk by chunk (`evs._stream`), in memory that does not grow 
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 from collections.abc import Sequence
@@ -95,6 +96,7 @@ class SweepResult:
         self._data: ChunkDataset | None = None
         self._view = View()
         self._cols: Columns = Columns(columns)
+        self._shown: tuple[str, ...] | None = None  # a selection of the columns (in memory)
         self._len: int | None = len(self._cols["index"])
         self._tally: Tally | None = None
         self.seed = seed
@@ -123,6 +125,7 @@ class SweepResult:
         self._data = data
         self._view = View() if view is None else view
         self._cols = LazyColumns(self)
+        self._shown = None
         self._len = None
         self._tally = tally
         self.seed = seed
@@ -138,6 +141,8 @@ class SweepResult:
     def columns(self) -> Columns:
         """The columns by name (numpy arrays). A result on disk reads each column when it is
         first asked for (the whole column: select rows first for less)."""
+        if self._shown is not None:
+            return Columns({n: dict.__getitem__(self._cols, n) for n in self._names()})
         return self._cols
 
     @property
@@ -148,7 +153,8 @@ class SweepResult:
     def _names(self) -> list[str]:
         """The columns this result shows, in table order (``index`` first)."""
         if self._data is None:
-            return list(dict.keys(self._cols))
+            every, shown = list(dict.keys(self._cols)), self._shown
+            return every if shown is None else [n for n in every if n == "index" or n in shown]
         every = list(self._data.flat)
         shown = self._view.names
         return every if shown is None else [n for n in every if n == "index" or n in shown]
@@ -182,11 +188,10 @@ class SweepResult:
     def __repr__(self) -> str:
         flag = "" if self.complete else f", complete=False (of {self.n_total})"
         where = "" if self.path is None else f", path={str(self.path)!r}"
-        t = self._tally_of_all()
-        rate = t.counts[0] / t.rows if t.rows else float("nan")
-        return (
-            f"SweepResult(n={t.rows}{flag}, convergence_rate={rate:.4f}, seed={self.seed}{where})"
-        )
+        # A result on disk shows its rate once known: a repr does not read the whole sweep.
+        t = self._tally if self._data is not None else self._tally_of_all()
+        rate = "" if t is None else f", convergence_rate={t.counts[0] / max(t.rows, 1):.4f}"
+        return f"SweepResult(n={len(self)}{flag}{rate}, seed={self.seed}{where})"
 
     def _repr_html_(self) -> str:
         """A compact summary for Jupyter: size, seed, convergence rate, and per status its
@@ -229,6 +234,7 @@ class SweepResult:
                 )
             expr = self._rows_as_filter() & expr
             view = replace(view, rows=None)
+        self._data.check_filter(expr)
         new = expr if view.filter is None else view.filter & expr
         return self._derived(replace(view, filter=new))
 
@@ -241,13 +247,13 @@ class SweepResult:
         known = self._names()
         unknown = [n for n in names if n not in known and n != "status"]
         if unknown:
-            raise InvalidParameterError(
-                f"unknown column {unknown[0]!r}: the columns are {', '.join(known)}"
-            )
+            listed = ", ".join("status" if n == "status_code" else n for n in known)
+            raise InvalidParameterError(f"unknown column {unknown[0]!r}: the columns are {listed}")
         keep = tuple("status_code" if n == "status" else n for n in names)
         if self._data is None:
-            cols = {n: self._cols[n] for n in ["index", *keep] if n in known}
-            return self._with_columns(cols)
+            out = self._with_columns(dict(dict.items(self._cols)))
+            out._shown = keep  # the summary and plots still read the other columns
+            return out
         return self._derived(replace(self._view, names=keep))
 
     def rows(self, start: int, stop: int | None = None) -> SweepResult:
@@ -311,7 +317,7 @@ class SweepResult:
         return out
 
     def _with_columns(self, cols: dict[str, np.ndarray]) -> SweepResult:
-        return SweepResult(
+        out = SweepResult(
             self.scenario,
             cols,
             seed=self.seed,
@@ -319,11 +325,13 @@ class SweepResult:
             n_total=self.n_total,
             inputs=self.inputs,
         )
+        out._shown = self._shown
+        return out
 
     def _flat_names(self) -> dict[str, list[str]]:
         shape = self._cols["gain"].shape[1:] if "gain" in dict.keys(self._cols) else ()
         every = flat_names(self.scenario, shape)
-        return {n: every[n] for n in self._names() if n in every}
+        return {n: every[n] for n in dict.keys(self._cols) if n in every}
 
     def _memory_mask(self, expr: Any, flat: list[str] | None = None) -> np.ndarray:
         """Which rows of a result in memory ``expr`` keeps (pyarrow evaluates it on the flat
@@ -343,18 +351,19 @@ class SweepResult:
 
     # -- tables --
 
-    def _flat(self) -> list[tuple[str, np.ndarray]]:
+    def _flat(self, every: bool = False) -> list[tuple[str, np.ndarray]]:
+        """The flat columns shown (``every``: of every column held)."""
         out: list[tuple[str, np.ndarray]] = []
         inputs, outputs = column_specs(self.scenario)
         specs = {**inputs, "gain": None, **outputs}
-        shown = set(self._names())
+        shown = set(dict.keys(self._cols) if every else self._names())
         for name, spec in specs.items():
             if name not in shown:
                 continue
-            col = self.columns[name]
+            col = self._cols[name]
             if name == "gain":
                 names = gain_names(self.scenario, col.shape[1:])
-                flat = col.reshape(len(col), -1)
+                flat = col.reshape(len(col), math.prod(col.shape[1:]))
                 out += [(p, flat[:, j]) for j, p in enumerate(names)]
             elif name == "status_code":
                 continue
@@ -421,13 +430,14 @@ class SweepResult:
         import pyarrow as pa
 
         arrays, names = [], []
-        for name, col in self._flat():
+        for name, col in self._flat(every=only is not None):
             if only is None or name in only:
                 arrays.append(pa.array(np.ascontiguousarray(col)))
                 names.append(name)
-        if "status_code" in self._names() and (only is None or "status" in only):
+        held = dict.keys(self._cols) if only is not None else self._names()
+        if "status_code" in held and (only is None or "status" in only):
             status = pa.DictionaryArray.from_arrays(
-                pa.array(self.columns["status_code"].astype(np.int8)), pa.array(list(STATUSES))
+                pa.array(self._cols["status_code"].astype(np.int8)), pa.array(list(STATUSES))
             )
             at = names.index("converged") if "converged" in names else len(names)
             arrays.insert(at, status)
@@ -510,7 +520,7 @@ class SweepResult:
     def _tally_of_all(self) -> Tally:
         """The tally of every row of this result (counts, exact time histograms, a sample)."""
         if self._tally is None:
-            rate = sample_rate(self.n_total)
+            rate = sample_rate(len(self))
             t = Tally(dt=self.scenario.dt, rate=rate)
             for b in self._batches(list(TALLY_COLUMNS)):
                 t.add(b)
@@ -541,6 +551,8 @@ class SweepResult:
             "convergence_rate": float(counts[0] / n) if n else None,
             "status_counts": {name: int(c) for name, c in zip(STATUSES, counts, strict=True)},
             "time_by_status": times,
+            # False only for times off the sample grid (not a sweep's): then within dt / 2.
+            "times_exact": t.exact,
         }
 
     def summary_text(self) -> str:
@@ -575,7 +587,8 @@ class SweepResult:
         """Basin of convergence: initial positions coloured by status or by convergence time
         (``color="convergence_time"``; runs that did not converge in grey), with the target
         and the goal circle. A `PoseGrid` sweep with one heading is drawn as an image; other
-        sweeps as points, an evenly strided subset above ``max_points`` rows."""
+        sweeps as points: about ``max_points`` of them, a uniform sample fixed by the trajectory
+        indices (`evs._stream.sample_mask`) when there are more."""
         if color not in ("status", "convergence_time"):
             raise InvalidParameterError(
                 f"invalid color = {color!r}: must be 'status' or 'convergence_time'"
@@ -656,7 +669,7 @@ class SweepResult:
     def _sample(self, max_points: int) -> dict[str, np.ndarray]:
         """About ``max_points`` rows drawn uniformly, fixed by their indices (`sample_mask`):
         from the tally's sample where it has enough, else read a chunk at a time."""
-        rate = sample_rate(self.n_total, max_points)
+        rate = sample_rate(len(self), max_points)
         t = self._tally_of_all()
         if t.sample is not None and rate <= t.rate:
             s = t.sample
