@@ -1,4 +1,4 @@
-"""Peak memory, time and disk of `evs sweep` against N, locally and on Dask (issue 14).
+"""Peak memory, time and disk of `evs sweep` against N, locally and on Dask.
 
 Each run is the CLI in a fresh process, as a user runs it:
 
@@ -263,7 +263,7 @@ def markdown(
 ) -> str:
     now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     lines = [
-        "# Peak memory, time and disk of `evs sweep` against N (issue 14)",
+        "# Peak memory, time and disk of `evs sweep` against N",
         "",
         f"Measured {now} by `benches/bench_memory.py`:",
         "",
