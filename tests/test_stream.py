@@ -73,11 +73,13 @@ def test_any_chunking_gives_the_same_tally(
 ) -> None:
     cols = columns(np.random.default_rng(seed), n)
     rate = 0.3
-    whole = Tally.merged([Tally.of(cols, DT, rate)], DT, rate)
+    whole = Tally.of(cols, DT, rate)
     pieces = [Tally.of(c, DT, rate) for c in split(cols, [c for c in cuts if c < n])]
     if reverse:
         pieces.reverse()
-    parts = Tally.merged(pieces, DT, rate)
+    parts = Tally(dt=DT, rate=rate)
+    for piece in pieces:
+        parts.merge(piece)
     assert parts.rows == whole.rows == n
     assert np.array_equal(parts.counts, whole.counts)
     assert parts.steps == whole.steps

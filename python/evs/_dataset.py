@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ._schema import STATUSES
+from ._schema import flat_names as schema_flat_names
 from ._table import column_specs, columns_from_arrow, gain_names
 from .errors import CheckpointError, InvalidParameterError
 
@@ -39,15 +40,10 @@ def flat_names(scenario: Any, gain_shape: Sequence[int]) -> dict[str, list[str]]
     """Each column's flat table columns (``final_pose`` -> ``final_pose_x``, ...), in table
     order; ``status_code`` is the table's ``status``."""
     inputs, outputs = column_specs(scenario)
-    out: dict[str, list[str]] = {}
-    for name, (trail, _, parts) in inputs.items():
-        out[name] = [name] if not trail else [f"{name}_{p}" for p in parts]
+    out = {n: schema_flat_names(n, trail, parts) for n, (trail, _, parts) in inputs.items()}
     out["gain"] = gain_names(scenario, tuple(gain_shape))
     for name, (trail, _, parts) in outputs.items():
-        if name == "status_code":
-            out[name] = ["status"]
-        else:
-            out[name] = [name] if not trail else [f"{name}_{p}" for p in parts]
+        out[name] = ["status"] if name == "status_code" else schema_flat_names(name, trail, parts)
     return out
 
 

@@ -94,14 +94,21 @@ def read_schema_metadata(path: Path) -> dict[bytes, bytes] | None:
 
 def stored_checksum(path: Path) -> str | None:
     """The checksum a file's footer carries (read from its last bytes only), None if none."""
+    return _read_checksum(path, compute=False)[0]
+
+
+def _read_checksum(path: Path, compute: bool) -> tuple[str | None, str | None]:
+    """(the checksum the footer carries, the file's own if ``compute``); (None, None) for a
+    file without one. An `OSError` but a missing file is a `CheckpointIOError`."""
     try:
         with open(path, "rb") as f:
             size = os.fstat(f.fileno()).st_size
             at = _checksum_offset(f, size, path)
             if at is None:
-                return None
+                return None, None
             f.seek(at)
-            return str(f.read(_HEX).decode(errors="replace"))
+            stored = f.read(_HEX).decode(errors="replace")
+            return stored, _sha256(f, size, at) if compute else None
     except FileNotFoundError:
         raise
     except OSError as exc:
@@ -151,23 +158,12 @@ def _sha256(f: Any, size: int, at: int) -> str:
 def verify_checksum(path: Path) -> bool:
     """True if ``path`` carries a whole-file checksum and matches it, False if it has none
     (a file of an earlier version); `DamagedFileError` if it does not match or is no Parquet."""
-    try:
-        with open(path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            at = _checksum_offset(f, size, path)
-            if at is None:
-                return False
-            f.seek(at)
-            stored = f.read(_HEX)
-            actual = _sha256(f, size, at)
-    except FileNotFoundError:
-        raise
-    except OSError as exc:
-        raise io_error("read", path, exc) from exc
-    if stored != actual.encode():
+    stored, actual = _read_checksum(path, compute=True)
+    if stored is None:
+        return False
+    if stored != actual:
         raise DamagedFileError(
-            f"{path} is damaged: its SHA-256 is {actual}, not the {stored.decode(errors='replace')}"
-            " it was written with"
+            f"{path} is damaged: its SHA-256 is {actual}, not the {stored} it was written with"
         )
     return True
 

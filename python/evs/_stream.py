@@ -23,7 +23,7 @@ the sample is the same whatever the chunking, executor or order of the chunks.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -149,13 +149,6 @@ class Tally:
             for k, c in theirs.items():
                 mine[k] = mine.get(k, 0) + c
         self.pieces += other.pieces
-
-    @classmethod
-    def merged(cls, tallies: Iterable[Tally], dt: float, rate: float) -> Tally:
-        out = cls(dt=float(dt), rate=float(rate))
-        for t in tallies:
-            out.merge(t)
-        return out
 
     @property
     def sample(self) -> dict[str, np.ndarray] | None:

@@ -292,11 +292,8 @@ def run_chunk(task: ChunkTask, cancel: Any = None) -> dict[str, np.ndarray] | Ch
         task.sink.check_visible()  # before the work: a worker that cannot see out says so
     engine = _batch(sc, poses, gains, task.workers, cancel, task.seed, task.start)
     m = task.stop - task.start
-    gain_rows = (
-        gains
-        if gains is not None
-        else np.broadcast_to(sc._default_gain(), (m, *sc._default_gain().shape))
-    )
+    default = sc._default_gain()
+    gain_rows = gains if gains is not None else np.broadcast_to(default, (m, *default.shape))
     piece = {
         "index": np.arange(task.start, task.stop, dtype=np.int64),
         "initial_pose": poses,
