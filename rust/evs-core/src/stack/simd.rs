@@ -17,6 +17,9 @@ pub(crate) mod kernel;
 pub(crate) mod law;
 pub(crate) mod pack;
 
+use crate::simulation::Status;
+use pack::Mask;
+
 /// Whether `simulate_stack` and the default batch run this engine where it holds the scenario:
 /// yes unless the environment has `EVS_STACK_ENGINE=general` (read at every call), which runs
 /// the general loop instead, for benchmarks against it in one process (a benchmark switch:
@@ -31,5 +34,35 @@ pub(crate) const MAX_K: usize = 12;
 
 /// The most inputs: `dim se(3)`.
 pub(crate) const MAX_M: usize = 6;
+
+/// Sets `status` to `s` in the lanes of `m` that have none yet: the first violation counts.
+#[inline(always)]
+pub(crate) fn mark_lanes<const W: usize>(status: &mut [Option<Status>; W], m: Mask<W>, s: Status) {
+    for (st, hit) in status.iter_mut().zip(m.0) {
+        if hit && st.is_none() {
+            *st = Some(s);
+        }
+    }
+}
+
+/// Sets the status of the running lanes that failed, and returns the lanes still running.
+#[inline(always)]
+pub(crate) fn stop_lanes<const W: usize>(
+    stopped: &mut [Option<Status>; W],
+    alive: Mask<W>,
+    fail: &[Option<Status>; W],
+) -> Mask<W> {
+    let mut out = alive;
+    for lane in 0..W {
+        if alive.0[lane]
+            && let Some(s) = fail[lane]
+        {
+            stopped[lane] = Some(s);
+            out.0[lane] = false;
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests;

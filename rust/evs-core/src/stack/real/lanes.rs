@@ -18,8 +18,9 @@ use crate::batch::{BatchOptions, Isa};
 use crate::error::{EvsError, Result};
 use crate::simulation::{CANCEL_POLL_STEPS, MAX_CONTROL, Status, resolve_status};
 use crate::stack::simd::field::{Eval, MAX_LANDMARKS, MAX_STATE, Plan, State};
+use crate::stack::simd::kernel::rk4_end;
 use crate::stack::simd::pack::{Mask, Pack};
-use crate::stack::simd::{MAX_K, MAX_M};
+use crate::stack::simd::{MAX_K, MAX_M, mark_lanes, stop_lanes};
 use crate::stack::simulate::{StackOutcome, StackScenario};
 use crate::stack::{StackController, simd};
 use nalgebra::Vector3;
@@ -51,35 +52,6 @@ fn start_state<const W: usize>(sc: &StackScenario, pose: &[f64], q: &mut State<W
     let chart = crate::stack::simulate::Chart { stack: &sc.stack };
     for (i, x) in chart.initial_state(pose).iter().enumerate() {
         q[i].0[lane] = *x;
-    }
-}
-
-/// Sets the status of the running lanes that failed, and returns the lanes still running.
-#[inline(always)]
-fn stop<const W: usize>(
-    stopped: &mut [Option<Status>; W],
-    alive: Mask<W>,
-    fail: &[Option<Status>; W],
-) -> Mask<W> {
-    let mut out = alive;
-    for lane in 0..W {
-        if alive.0[lane]
-            && let Some(s) = fail[lane]
-        {
-            stopped[lane] = Some(s);
-            out.0[lane] = false;
-        }
-    }
-    out
-}
-
-/// `status = s` in the lanes of `m` that have none yet.
-#[inline(always)]
-fn mark<const W: usize>(status: &mut [Option<Status>; W], m: Mask<W>, s: Status) {
-    for (st, hit) in status.iter_mut().zip(m.0) {
-        if hit && st.is_none() {
-            *st = Some(s);
-        }
     }
 }
 
@@ -130,8 +102,8 @@ fn run_pack<const W: usize>(
         for s in &e.s[..k] {
             finite = finite & s.is_finite();
         }
-        mark(&mut fail, !finite, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &fail);
+        mark_lanes(&mut fail, !finite, Status::NumericalFailure);
+        alive = stop_lanes(&mut stopped, alive, &fail);
         if !alive.any() {
             break;
         }
@@ -157,7 +129,7 @@ fn run_pack<const W: usize>(
                     }
                 }
             }
-            alive = stop(&mut stopped, alive, &fail);
+            alive = stop_lanes(&mut stopped, alive, &fail);
             if !alive.any() {
                 break;
             }
@@ -207,8 +179,8 @@ fn run_pack<const W: usize>(
         }
         // On the applied control, after the limits.
         let mut over = [None; W];
-        mark(&mut over, beyond, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &over);
+        mark_lanes(&mut over, beyond, Status::NumericalFailure);
+        alive = stop_lanes(&mut stopped, alive, &over);
         if !alive.any() || step == plan.steps {
             break;
         }
@@ -224,28 +196,7 @@ fn run_pack<const W: usize>(
             let p0 = plan.p0(&stage);
             plan.rate(&stage, p0, &u, &mut kr[i]);
         }
-        let (two, sixth) = (Pack::splat(2.0), Pack::splat(dt / 6.0));
-        let mut next = q;
-        for x in 0..sd {
-            next[x] = q[x] + (kr[0][x] + (kr[1][x] + kr[2][x]) * two + kr[3][x]) * sixth;
-        }
-        if sd == 8 {
-            let n = (next[3] * next[3] + next[4] * next[4] + next[5] * next[5] + next[6] * next[6])
-                .sqrt();
-            for x in &mut next[3..7] {
-                *x = *x / n;
-            }
-        }
-        let mut finite = Mask::splat(true);
-        for x in &next[..sd] {
-            finite = finite & x.is_finite();
-        }
-        let mut bad = [None; W];
-        mark(&mut bad, !finite, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &bad);
-        for x in 0..sd {
-            q[x] = Pack::select(alive, next[x], q[x]);
-        }
+        alive = rk4_end(&mut q, &kr, sd, dt, alive, &mut stopped);
         if !alive.any() {
             break;
         }

@@ -9,7 +9,7 @@
 
 use super::law::{Jacobian, LaneLaw};
 use super::pack::{Mask, Pack};
-use super::{MAX_K, MAX_M};
+use super::{MAX_K, MAX_M, mark_lanes};
 use crate::simulation::Status;
 use crate::stack::law::{AdaptiveGain, Interaction};
 use crate::stack::{SensorModel, Space, StackScenario};
@@ -184,16 +184,6 @@ impl<const W: usize> Eval<W> {
     }
 }
 
-/// Sets `status` to `s` in the lanes of `m` that have none yet: the first violation counts.
-#[inline(always)]
-fn mark<const W: usize>(status: &mut [Option<Status>; W], m: Mask<W>, s: Status) {
-    for (st, hit) in status.iter_mut().zip(m.0) {
-        if hit && st.is_none() {
-            *st = Some(s);
-        }
-    }
-}
-
 /// `R`, the body orientation in the world, row-major, from the chart state.
 #[inline(always)]
 fn rotation<const W: usize>(space: Space, q: &State<W>) -> [[Pack<W>; 3]; 3] {
@@ -260,7 +250,7 @@ impl Plan {
         // The domain, in `Stack::check`'s order.
         for p in &e.points[..nl] {
             let finite = p[0].is_finite() & p[1].is_finite() & p[2].is_finite();
-            mark(fail, !finite, Status::NumericalFailure);
+            mark_lanes(fail, !finite, Status::NumericalFailure);
         }
         let sensor_points = &mut e.sensor_points;
         for (i, sp) in self.sensors.iter().enumerate() {
@@ -278,7 +268,7 @@ impl Plan {
             nearest2 = nearest2.min(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
         }
         e.nearest = nearest2.sqrt();
-        mark(
+        mark_lanes(
             fail,
             e.nearest.le(Pack::splat(self.floor)),
             Status::Collision,
@@ -289,7 +279,7 @@ impl Plan {
                 let nan = p[0].is_nan() | p[1].is_nan() | p[2].is_nan();
                 let z = Pack::zero();
                 let at = p[0].eq(z) & p[1].eq(z) & p[2].eq(z);
-                mark(fail, nan | at, Status::NumericalFailure);
+                mark_lanes(fail, nan | at, Status::NumericalFailure);
             }
         }
         p0
@@ -400,7 +390,7 @@ impl Plan {
                         finite = finite & e.j[r][c].is_finite();
                     }
                 }
-                mark(fail, !finite, Status::NumericalFailure);
+                mark_lanes(fail, !finite, Status::NumericalFailure);
                 for r in 0..k {
                     for c in 0..m {
                         e.j[r][c] = Pack::splat(self.desired_j[r][c]);
@@ -431,7 +421,7 @@ impl Plan {
         for u in &e.u[..m] {
             finite = finite & u.is_finite();
         }
-        mark(fail, !finite, Status::NumericalFailure);
+        mark_lanes(fail, !finite, Status::NumericalFailure);
         self.rate(q, p0, &e.u, rate);
     }
 
@@ -578,7 +568,7 @@ fn camera_domain<const W: usize>(
     fail: &mut [Option<Status>; W],
 ) {
     let nan = p[0].is_nan() | p[1].is_nan() | p[2].is_nan();
-    mark(fail, nan, Status::NumericalFailure);
+    mark_lanes(fail, nan, Status::NumericalFailure);
     let bearing = matches!(sp.model, SensorModel::Bearing { .. });
     let depth = if bearing { p[0] } else { p[2] };
     let mut lost = depth.le(Pack::zero());
@@ -590,7 +580,7 @@ fn camera_domain<const W: usize>(
         };
         lost = lost | off.gt(Pack::splat(t));
     }
-    mark(fail, lost, Status::TargetLost);
+    mark_lanes(fail, lost, Status::TargetLost);
 }
 
 /// `h(p_s)` and `J_h(body) = J_s R_mᵀ` (`Sensor::values_and_body_jacobian`).

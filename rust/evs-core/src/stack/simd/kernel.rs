@@ -4,7 +4,7 @@
 
 use super::field::{Eval, MAX_STATE, PackGain, Plan, State};
 use super::pack::{Mask, Pack};
-use super::{MAX_K, MAX_M};
+use super::{MAX_K, MAX_M, mark_lanes, stop_lanes};
 use crate::batch::BatchOptions;
 use crate::batch::Isa;
 use crate::error::{EvsError, Result};
@@ -96,7 +96,7 @@ pub(crate) fn run_pack<const W: usize>(
         }
         let mut fail = [None; W];
         plan.eval(&q, alive, gain, true, &mut e, &mut kr[0], &mut fail);
-        alive = stop(&mut stopped, alive, &fail);
+        alive = stop_lanes(&mut stopped, alive, &fail);
         if !alive.any() {
             break;
         }
@@ -145,7 +145,7 @@ pub(crate) fn run_pack<const W: usize>(
         }
         let mut over = [None; W];
         mark_lanes(&mut over, beyond, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &over);
+        alive = stop_lanes(&mut stopped, alive, &over);
         if !alive.any() || step == plan.steps {
             break;
         }
@@ -160,30 +160,9 @@ pub(crate) fn run_pack<const W: usize>(
             let _ = done;
             let mut fail = [None; W];
             plan.eval(&stage, alive, gain, false, &mut e, &mut rest[0], &mut fail);
-            alive = stop(&mut stopped, alive, &fail);
+            alive = stop_lanes(&mut stopped, alive, &fail);
         }
-        let (two, sixth) = (Pack::splat(2.0), Pack::splat(dt / 6.0));
-        let mut next = q;
-        for x in 0..sd {
-            next[x] = q[x] + (kr[0][x] + (kr[1][x] + kr[2][x]) * two + kr[3][x]) * sixth;
-        }
-        if sd == 8 {
-            let n = (next[3] * next[3] + next[4] * next[4] + next[5] * next[5] + next[6] * next[6])
-                .sqrt();
-            for x in &mut next[3..7] {
-                *x = *x / n;
-            }
-        }
-        let mut finite = Mask::splat(true);
-        for x in &next[..sd] {
-            finite = finite & x.is_finite();
-        }
-        let mut bad = [None; W];
-        mark_lanes(&mut bad, !finite, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &bad);
-        for x in 0..sd {
-            q[x] = Pack::select(alive, next[x], q[x]);
-        }
+        alive = rk4_end(&mut q, &kr, sd, dt, alive, &mut stopped);
         if !alive.any() {
             break;
         }
@@ -226,32 +205,43 @@ pub(crate) fn run_pack<const W: usize>(
     }))
 }
 
-/// Sets the status of the running lanes that failed, and returns the lanes still running.
+/// The end of an RK4 step from the stages `kr` (`ClosedLoop::step`): `q + dt/6 (k₀ + 2k₁ +
+/// 2k₂ + k₃)` in the first `sd` rows, the quaternion (rows 3..7 of a free flyer's state)
+/// renormalised. A running lane whose new state is not finite stops with `NumericalFailure`
+/// and keeps its state, as do the stopped lanes; the others take the new state. Returns the
+/// lanes still running.
 #[inline(always)]
-fn stop<const W: usize>(
-    stopped: &mut [Option<Status>; W],
+pub(crate) fn rk4_end<const W: usize>(
+    q: &mut State<W>,
+    kr: &[State<W>; 4],
+    sd: usize,
+    dt: f64,
     alive: Mask<W>,
-    fail: &[Option<Status>; W],
+    stopped: &mut [Option<Status>; W],
 ) -> Mask<W> {
-    let mut out = alive;
-    for lane in 0..W {
-        if alive.0[lane]
-            && let Some(s) = fail[lane]
-        {
-            stopped[lane] = Some(s);
-            out.0[lane] = false;
+    let (two, sixth) = (Pack::splat(2.0), Pack::splat(dt / 6.0));
+    let mut next = *q;
+    for x in 0..sd {
+        next[x] = q[x] + (kr[0][x] + (kr[1][x] + kr[2][x]) * two + kr[3][x]) * sixth;
+    }
+    if sd == 8 {
+        let n =
+            (next[3] * next[3] + next[4] * next[4] + next[5] * next[5] + next[6] * next[6]).sqrt();
+        for x in &mut next[3..7] {
+            *x = *x / n;
         }
     }
-    out
-}
-
-#[inline(always)]
-fn mark_lanes<const W: usize>(status: &mut [Option<Status>; W], m: Mask<W>, s: Status) {
-    for (st, hit) in status.iter_mut().zip(m.0) {
-        if hit && st.is_none() {
-            *st = Some(s);
-        }
+    let mut finite = Mask::splat(true);
+    for x in &next[..sd] {
+        finite = finite & x.is_finite();
     }
+    let mut bad = [None; W];
+    mark_lanes(&mut bad, !finite, Status::NumericalFailure);
+    let alive = stop_lanes(stopped, alive, &bad);
+    for x in 0..sd {
+        q[x] = Pack::select(alive, next[x], q[x]);
+    }
+    alive
 }
 
 /// Lanes per pack on `isa`: 8, two AVX2 vectors (one AVX-512 vector) per operation, which
