@@ -981,6 +981,8 @@ fn run_lanes<L: LaneLaw>(
     Ok(())
 }
 
+#[cfg(test)]
+pub(crate) use kernels::available as available_isas;
 /// The instruction sets and the run-time choice among them, for the real loop's lanes and the
 /// stack engine too.
 pub(crate) use kernels::{Isa, select as select_isa};
@@ -1093,6 +1095,38 @@ mod kernels {
         Avx512,
     }
 
+    impl Isa {
+        /// Whether this CPU has the features the kernels of `self` are compiled with.
+        pub fn detected(self) -> bool {
+            match self {
+                Isa::Portable => true,
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx2 => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx512 => {
+                    Isa::Avx2.detected()
+                        && is_x86_feature_detected!("avx512f")
+                        && is_x86_feature_detected!("avx512dq")
+                        && is_x86_feature_detected!("avx512vl")
+                }
+            }
+        }
+    }
+
+    /// The instruction sets this CPU runs, for the tests of bit identity across them.
+    #[cfg(test)]
+    pub fn available() -> Vec<Isa> {
+        #[allow(unused_mut)]
+        let mut v = vec![Isa::Portable];
+        #[cfg(target_arch = "x86_64")]
+        v.extend(
+            [Isa::Avx2, Isa::Avx512]
+                .into_iter()
+                .filter(|i| i.detected()),
+        );
+        v
+    }
+
     /// The kernel of `isa` for the law `L`.
     pub fn kernel<L: LaneLaw>(isa: Isa) -> KernelFn<L> {
         match isa {
@@ -1113,15 +1147,10 @@ mod kernels {
             let cap = std::env::var("EVS_SIMD").unwrap_or_default();
             #[cfg(target_arch = "x86_64")]
             {
-                let has_avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
-                let has_avx512 = has_avx2
-                    && is_x86_feature_detected!("avx512f")
-                    && is_x86_feature_detected!("avx512dq")
-                    && is_x86_feature_detected!("avx512vl");
-                if has_avx512 && cap != "avx2" && cap != "portable" {
+                if Isa::Avx512.detected() && cap != "avx2" && cap != "portable" {
                     return (Isa::Avx512, "x86_64+avx512");
                 }
-                if has_avx2 && cap != "portable" {
+                if Isa::Avx2.detected() && cap != "portable" {
                     return (Isa::Avx2, "x86_64+avx2");
                 }
             }
@@ -1786,17 +1815,8 @@ mod tests {
                 format!("{out:?}")
             };
             let portable = run(Isa::Portable);
-            #[cfg(target_arch = "x86_64")]
-            {
-                if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                    assert_eq!(run(Isa::Avx2), portable);
-                }
-                if is_x86_feature_detected!("avx512f")
-                    && is_x86_feature_detected!("avx512dq")
-                    && is_x86_feature_detected!("avx512vl")
-                {
-                    assert_eq!(run(Isa::Avx512), portable);
-                }
+            for isa in available_isas() {
+                assert_eq!(run(isa), portable, "{isa:?}");
             }
             assert_eq!(run(kernels::select().0), portable);
         }
@@ -1943,25 +1963,6 @@ mod tests {
         }
     }
 
-    /// The instruction sets this CPU runs.
-    fn isas() -> Vec<kernels::Isa> {
-        #[allow(unused_mut)]
-        let mut v = vec![kernels::Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                v.push(kernels::Isa::Avx2);
-            }
-            if is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512dq")
-                && is_x86_feature_detected!("avx512vl")
-            {
-                v.push(kernels::Isa::Avx512);
-            }
-        }
-        v
-    }
-
     /// Runs rows `[x, y, θ]` with gains `[K₁₁, K₁₂, K₂₁, K₂₂]` of `sc` through the batch (the
     /// diagonal rows as `BatchGains::Diagonal`, the others as `Full`) and through `simulate`
     /// on every instruction set, and asserts that each row is `simulate` of its start to the
@@ -1977,7 +1978,7 @@ mod tests {
             .collect();
         let full: Vec<usize> = (0..gains.len()).filter(|i| !diag.contains(i)).collect();
         let mut seen = std::collections::HashMap::new();
-        for isa in isas() {
+        for isa in available_isas() {
             let mut rows = vec![None; gains.len()];
             for (idx, diagonal) in [(&diag, true), (&full, false)] {
                 if idx.is_empty() {
@@ -2101,7 +2102,7 @@ mod tests {
         assert!(r.peak_input[0] > 1e15, "{r:?}");
         assert_eq!(r.final_pose, sc.initial_pose);
         let pose = [sc.initial_pose[0], 0.0, 0.0];
-        for isa in isas() {
+        for isa in available_isas() {
             let o = simulate_batch_on(
                 isa,
                 &sc,

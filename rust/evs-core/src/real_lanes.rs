@@ -461,29 +461,11 @@ fn outcome(sc: &Scenario, p: &Params, st: &State, i: usize, r: &Row) -> Outcome 
 mod tests {
     use super::*;
     use crate::baseline::{Baseline, InteractionAt};
-    use crate::batch::{BatchGains, BatchOptions};
+    use crate::batch::{BatchGains, BatchOptions, available_isas};
     use crate::realism::{Actuator, Saturation, Timing, simulate_batch_real, simulate_real};
     use crate::safe::SafeSet;
     use crate::sensors::{Calibration, Camera, Sonar};
     use crate::{Gain, Law};
-
-    fn isas() -> Vec<Isa> {
-        #[allow(unused_mut)]
-        let mut v = vec![Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                v.push(Isa::Avx2);
-            }
-            if is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512dq")
-                && is_x86_feature_detected!("avx512vl")
-            {
-                v.push(Isa::Avx512);
-            }
-        }
-        v
-    }
 
     fn scenario(controller: Controller, dt: f64, duration: f64, min_range: f64) -> Scenario {
         Scenario::new(
@@ -611,7 +593,7 @@ mod tests {
                 format!("{o:?}")
             })
             .collect();
-        for isa in isas() {
+        for isa in available_isas() {
             for block in rows.chunks(LANES) {
                 let got = run_block(Some(isa), sc, real, block, 7, None).unwrap();
                 for (j, o) in got.iter().enumerate() {

@@ -3,7 +3,7 @@
 
 use super::field::Plan;
 use super::kernel;
-use crate::batch::{BatchOptions, Isa};
+use crate::batch::{BatchOptions, Isa, available_isas};
 use crate::simulation::Status;
 use crate::stack::fixtures::*;
 use crate::stack::law::{AdaptiveGain, Interaction};
@@ -12,24 +12,6 @@ use crate::stack::{
     StackGains, StackOutcome, StackScenario, simulate_stack_batch_on,
 };
 use nalgebra::{DMatrix, DVector};
-
-fn isas() -> Vec<Isa> {
-    #[allow(unused_mut)]
-    let mut v = vec![Isa::Portable];
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            v.push(Isa::Avx2);
-            if is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512dq")
-                && is_x86_feature_detected!("avx512vl")
-            {
-                v.push(Isa::Avx512);
-            }
-        }
-    }
-    v
-}
 
 /// Every number of an outcome as bits, for exact comparison (NaN payloads included).
 fn bits(o: &StackOutcome) -> Vec<u64> {
@@ -345,7 +327,7 @@ fn rows_are_the_same_bits_on_every_isa_width_and_thread_count() {
         .iter()
         .map(bits)
         .collect();
-        for isa in isas() {
+        for isa in available_isas() {
             for w in [1, 4, 8] {
                 for threads in if w == 8 { vec![1, 2] } else { vec![1] } {
                     let opts = BatchOptions {

@@ -4,26 +4,8 @@
 
 use super::super::lanes;
 use super::*;
-use crate::batch::Isa;
+use crate::batch::available_isas;
 use crate::stack::simulate::StackOutcome;
-
-fn isas() -> Vec<Isa> {
-    #[allow(unused_mut)]
-    let mut v = vec![Isa::Portable];
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            v.push(Isa::Avx2);
-            if is_x86_feature_detected!("avx512f")
-                && is_x86_feature_detected!("avx512dq")
-                && is_x86_feature_detected!("avx512vl")
-            {
-                v.push(Isa::Avx512);
-            }
-        }
-    }
-    v
-}
 
 /// Every number of an outcome as bits (NaN payloads included).
 fn bits(o: &StackOutcome) -> Vec<u64> {
@@ -292,7 +274,7 @@ fn the_lane_kernel_is_the_scalar_loop_to_round_off() {
 
 #[test]
 fn lane_rows_are_the_same_bits_on_every_isa_width_chunking_and_thread_count() {
-    let isas = isas();
+    let isas = available_isas();
     for (name, sc, desired_pose) in scenarios().into_iter().take(3) {
         let d = sc.stack.pose_dim();
         let mut r = uniform(9);
