@@ -1046,6 +1046,7 @@ mod kernels {
 
     /// The scalar loop of `isa` for the law `L` (AVX-512 brings a single lane nothing).
     pub fn scalar_kernel<L: LaneLaw>(isa: Isa) -> ScalarFn<L> {
+        debug_assert!(isa.detected(), "{isa:?} is not on this CPU");
         match isa {
             Isa::Portable => portable_scalar::<L>,
             #[cfg(target_arch = "x86_64")]
@@ -1129,6 +1130,7 @@ mod kernels {
 
     /// The kernel of `isa` for the law `L`.
     pub fn kernel<L: LaneLaw>(isa: Isa) -> KernelFn<L> {
+        debug_assert!(isa.detected(), "{isa:?} is not on this CPU");
         match isa {
             Isa::Portable => portable::<L>,
             #[cfg(target_arch = "x86_64")]

@@ -335,6 +335,7 @@ mod isa {
     );
 
     pub fn kernel(isa: Isa) -> KernelFn {
+        debug_assert!(isa.detected(), "{isa:?} is not on this CPU");
         match isa {
             Isa::Portable => portable,
             #[cfg(target_arch = "x86_64")]

@@ -322,6 +322,7 @@ type PackFn<const W: usize> = fn(
 ) -> Result<[StackOutcome; W]>;
 
 fn pack_kernel<const W: usize>(isa: Isa) -> PackFn<W> {
+    debug_assert!(isa.detected(), "{isa:?} is not on this CPU");
     match isa {
         Isa::Portable => pack_portable::<W>,
         #[cfg(target_arch = "x86_64")]
