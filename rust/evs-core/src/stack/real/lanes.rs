@@ -55,21 +55,34 @@ fn start_state<const W: usize>(sc: &StackScenario, pose: &[f64], q: &mut State<W
     }
 }
 
-/// Runs the pack whose start states are `q0` to the end, lane `i < samplers.len()` with
-/// controller `samplers[i]` (the spare lanes never run), calling `on_sample` for lane 0's
-/// samples if given. Returns the outcomes, or `Cancelled`. The order of the checks at a step
+/// A pack to run: the start states `q0` from `poses`, lane `i < samplers.len()` with
+/// controller `samplers[i]` (the spare lanes never run), `on_sample` called for lane 0's
+/// samples if given.
+struct PackArgs<'a, 'c, const W: usize> {
+    plan: &'a Plan,
+    q0: &'a State<W>,
+    poses: [&'a [f64]; W],
+    samplers: &'a mut [StackSampler<'c>],
+    steps_per_sample: usize,
+    on_sample: Option<&'a mut dyn FnMut(&Sample)>,
+    cancel: Option<&'a AtomicBool>,
+}
+
+/// Runs the pack `a` to the end. Returns the outcomes, or `Cancelled`. The order of the checks at a step
 /// is the scalar loop's: the truth, the features, the controller sample, the tracker, the
 /// applied control's bound, the step.
 #[inline(always)]
-fn run_pack<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    samplers: &mut [StackSampler<'_>],
-    steps_per_sample: usize,
-    mut on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
+fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]> {
+    let PackArgs {
+        plan,
+        q0,
+        poses,
+        steps_per_sample,
+        cancel,
+        ..
+    } = *a;
+    let samplers = &mut *a.samplers;
+    let mut on_sample = a.on_sample.as_deref_mut();
     let (k, m, sd) = (plan.k, plan.m, plan.state_dim);
     let nl = plan.landmarks();
     let nan = Pack::splat(f64::NAN);
@@ -239,35 +252,11 @@ fn run_pack<const W: usize>(
     }))
 }
 
-type PackFn<const W: usize> = for<'a, 'b> fn(
-    &Plan,
-    &State<W>,
-    [&[f64]; W],
-    &mut [StackSampler<'a>],
-    usize,
-    Option<&'b mut dyn FnMut(&Sample)>,
-    Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]>;
+type PackFn<const W: usize> = fn(&mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]>;
 
 /// One pack on the plain build (no `#[target_feature]`).
-fn pack_portable<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    samplers: &mut [StackSampler<'_>],
-    steps_per_sample: usize,
-    on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
-    run_pack(
-        plan,
-        q0,
-        poses,
-        samplers,
-        steps_per_sample,
-        on_sample,
-        cancel,
-    )
+fn pack_portable<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]> {
+    run_pack(a)
 }
 
 macro_rules! featured_pack {
@@ -276,47 +265,15 @@ macro_rules! featured_pack {
         #[target_feature(enable = $features)]
         #[inline(never)]
         unsafe fn $unchecked<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            samplers: &mut [StackSampler<'_>],
-            steps_per_sample: usize,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
+            a: &mut PackArgs<'_, '_, W>,
         ) -> Result<[StackOutcome; W]> {
-            run_pack(
-                plan,
-                q0,
-                poses,
-                samplers,
-                steps_per_sample,
-                on_sample,
-                cancel,
-            )
+            run_pack(a)
         }
         #[cfg(target_arch = "x86_64")]
-        fn $safe<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            samplers: &mut [StackSampler<'_>],
-            steps_per_sample: usize,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
-        ) -> Result<[StackOutcome; W]> {
+        fn $safe<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]> {
             // SAFETY: `batch::select_isa` names this instruction set only where the CPU has
             // it, and the tests call it only after detecting the features.
-            unsafe {
-                $unchecked(
-                    plan,
-                    q0,
-                    poses,
-                    samplers,
-                    steps_per_sample,
-                    on_sample,
-                    cancel,
-                )
-            }
+            unsafe { $unchecked(a) }
         }
     };
 }
@@ -353,9 +310,17 @@ pub(super) fn simulate_one(
 ) -> Result<StackOutcome> {
     let mut q0: State<1> = [Pack::zero(); MAX_STATE];
     start_state(sc, pose, &mut q0, 0);
-    let sps = prep.timing.steps_per_sample;
     let mut samplers = [sampler];
-    let [out] = pack_kernel::<1>(isa)(plan, &q0, [pose], &mut samplers, sps, on_sample, cancel)?;
+    let [out] = pack_kernel::<1>(isa)(&mut PackArgs {
+        plan,
+        q0: &q0,
+        poses: [pose],
+        samplers: &mut samplers,
+        steps_per_sample: prep.timing.steps_per_sample,
+        // Shortens the trait object's lifetime to the locals' (`&mut` holds it invariant).
+        on_sample: on_sample.map(|f| f as &mut dyn FnMut(&Sample)),
+        cancel,
+    })?;
     Ok(out)
 }
 
@@ -402,7 +367,15 @@ pub(super) fn batch<'c, const W: usize>(
                         StackSampler::new(sc, controller(i), prep, seed, index)
                     })
                     .collect();
-                let out = kernel(plan, &q0, row_poses, &mut samplers, sps, None, opts.cancel)?;
+                let out = kernel(&mut PackArgs {
+                    plan,
+                    q0: &q0,
+                    poses: row_poses,
+                    samplers: &mut samplers,
+                    steps_per_sample: sps,
+                    on_sample: None,
+                    cancel: opts.cancel,
+                })?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(real, Ordering::Relaxed);
                 }

@@ -58,18 +58,31 @@ pub(crate) fn pack_gain<const W: usize>(
     g
 }
 
-/// Runs the pack whose start states are `q0` (lane by lane) to the end, calling `on_sample`
-/// for lane 0's samples if given. Returns the outcomes, or `Cancelled`.
+/// A pack to run: the start states `q0` (lane by lane) from `poses`, the first `lanes` lanes
+/// running, `on_sample` called for lane 0's samples if given.
+pub(crate) struct PackArgs<'a, const W: usize> {
+    pub plan: &'a Plan,
+    pub q0: &'a State<W>,
+    pub poses: [&'a [f64]; W],
+    pub lanes: usize,
+    pub gain: &'a PackGain<W>,
+    pub on_sample: Option<&'a mut dyn FnMut(&Sample)>,
+    pub cancel: Option<&'a AtomicBool>,
+}
+
+/// Runs the pack `a` to the end. Returns the outcomes, or `Cancelled`.
 #[inline(always)]
-pub(crate) fn run_pack<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    lanes: usize,
-    gain: &PackGain<W>,
-    mut on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
+pub(crate) fn run_pack<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
+    let PackArgs {
+        plan,
+        q0,
+        poses,
+        lanes,
+        gain,
+        cancel,
+        ..
+    } = *a;
+    let mut on_sample = a.on_sample.as_deref_mut();
     let (k, m, sd) = (plan.k, plan.m, plan.state_dim);
     let nan = Pack::splat(f64::NAN);
     let mut tr = Tracker::<W> {
@@ -260,16 +273,8 @@ fn start_state<const W: usize>(sc: &StackScenario, pose: &[f64], q: &mut State<W
 }
 
 /// One pack of the batch on the plain build (no `#[target_feature]`).
-fn pack_portable<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    lanes: usize,
-    gain: &PackGain<W>,
-    on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
-    run_pack(plan, q0, poses, lanes, gain, on_sample, cancel)
+fn pack_portable<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
+    run_pack(a)
 }
 
 macro_rules! featured_pack {
@@ -277,30 +282,14 @@ macro_rules! featured_pack {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        unsafe fn $unchecked<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            lanes: usize,
-            gain: &PackGain<W>,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
-        ) -> Result<[StackOutcome; W]> {
-            run_pack(plan, q0, poses, lanes, gain, on_sample, cancel)
+        unsafe fn $unchecked<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
+            run_pack(a)
         }
         #[cfg(target_arch = "x86_64")]
-        fn $safe<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            lanes: usize,
-            gain: &PackGain<W>,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
-        ) -> Result<[StackOutcome; W]> {
+        fn $safe<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
             // SAFETY: `kernels::select` names this instruction set only where the CPU has it,
             // and the tests call it only after detecting the features.
-            unsafe { $unchecked(plan, q0, poses, lanes, gain, on_sample, cancel) }
+            unsafe { $unchecked(a) }
         }
     };
 }
@@ -311,15 +300,7 @@ featured_pack!(
     "avx512f,avx512dq,avx512vl,avx2,fma"
 );
 
-type PackFn<const W: usize> = fn(
-    &Plan,
-    &State<W>,
-    [&[f64]; W],
-    usize,
-    &PackGain<W>,
-    Option<&mut dyn FnMut(&Sample)>,
-    Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]>;
+type PackFn<const W: usize> = fn(&mut PackArgs<'_, W>) -> Result<[StackOutcome; W]>;
 
 fn pack_kernel<const W: usize>(isa: Isa) -> PackFn<W> {
     debug_assert!(isa.detected(), "{isa:?} is not on this CPU");
@@ -345,7 +326,15 @@ pub(crate) fn simulate_one(
     let mut q0: State<1> = [Pack::zero(); MAX_STATE];
     start_state(sc, pose, &mut q0, 0);
     let gain = pack_gain::<1>(plan.k, [&sc.controller]);
-    let [out] = pack_kernel::<1>(isa)(plan, &q0, [pose], 1, &gain, Some(on_sample), cancel)?;
+    let [out] = pack_kernel::<1>(isa)(&mut PackArgs {
+        plan,
+        q0: &q0,
+        poses: [pose],
+        lanes: 1,
+        gain: &gain,
+        on_sample: Some(on_sample),
+        cancel,
+    })?;
     Ok(out)
 }
 
@@ -377,7 +366,15 @@ fn batch_packs<'c, const W: usize>(
                 }
                 let gain = pack_gain::<W>(plan.k, rows.map(controller));
                 let real = W.min(n - p * W);
-                let out = kernel(plan, &q0, row_poses, real, &gain, None, opts.cancel)?;
+                let out = kernel(&mut PackArgs {
+                    plan,
+                    q0: &q0,
+                    poses: row_poses,
+                    lanes: real,
+                    gain: &gain,
+                    on_sample: None,
+                    cancel: opts.cancel,
+                })?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(real, Ordering::Relaxed);
                 }
