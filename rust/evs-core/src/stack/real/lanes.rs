@@ -68,9 +68,9 @@ struct PackArgs<'a, 'c, const W: usize> {
     cancel: Option<&'a AtomicBool>,
 }
 
-/// Runs the pack `a` to the end. Returns the outcomes, or `Cancelled`. The order of the checks at a step
-/// is the scalar loop's: the truth, the features, the controller sample, the tracker, the
-/// applied control's bound, the step.
+/// Runs the pack `a` to the end. Returns the outcomes, or `Cancelled`. The order of the checks
+/// at a step is the scalar loop's: the truth, the features, the controller sample, the
+/// tracker, the applied control's bound, the step.
 #[inline(always)]
 fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]> {
     let PackArgs {
