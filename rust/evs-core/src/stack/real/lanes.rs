@@ -18,8 +18,9 @@ use crate::batch::{BatchOptions, Isa};
 use crate::error::{EvsError, Result};
 use crate::simulation::{CANCEL_POLL_STEPS, MAX_CONTROL, Status, resolve_status};
 use crate::stack::simd::field::{Eval, MAX_LANDMARKS, MAX_STATE, Plan, State};
+use crate::stack::simd::kernel::rk4_end;
 use crate::stack::simd::pack::{Mask, Pack};
-use crate::stack::simd::{MAX_K, MAX_M};
+use crate::stack::simd::{MAX_K, MAX_M, mark_lanes, stop_lanes};
 use crate::stack::simulate::{StackOutcome, StackScenario};
 use crate::stack::{StackController, simd};
 use nalgebra::Vector3;
@@ -54,50 +55,34 @@ fn start_state<const W: usize>(sc: &StackScenario, pose: &[f64], q: &mut State<W
     }
 }
 
-/// Sets the status of the running lanes that failed, and returns the lanes still running.
-#[inline(always)]
-fn stop<const W: usize>(
-    stopped: &mut [Option<Status>; W],
-    alive: Mask<W>,
-    fail: &[Option<Status>; W],
-) -> Mask<W> {
-    let mut out = alive;
-    for lane in 0..W {
-        if alive.0[lane]
-            && let Some(s) = fail[lane]
-        {
-            stopped[lane] = Some(s);
-            out.0[lane] = false;
-        }
-    }
-    out
-}
-
-/// `status = s` in the lanes of `m` that have none yet.
-#[inline(always)]
-fn mark<const W: usize>(status: &mut [Option<Status>; W], m: Mask<W>, s: Status) {
-    for (st, hit) in status.iter_mut().zip(m.0) {
-        if hit && st.is_none() {
-            *st = Some(s);
-        }
-    }
-}
-
-/// Runs the pack whose start states are `q0` to the end, lane `i < samplers.len()` with
-/// controller `samplers[i]` (the spare lanes never run), calling `on_sample` for lane 0's
-/// samples if given. Returns the outcomes, or `Cancelled`. The order of the checks at a step
-/// is the scalar loop's: the truth, the features, the controller sample, the tracker, the
-/// applied control's bound, the step.
-#[inline(always)]
-fn run_pack<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    samplers: &mut [StackSampler<'_>],
+/// A pack to run: the start states `q0` from `poses`, lane `i < samplers.len()` with
+/// controller `samplers[i]` (the spare lanes never run), `on_sample` called for lane 0's
+/// samples if given.
+struct PackArgs<'a, 'c, const W: usize> {
+    plan: &'a Plan,
+    q0: &'a State<W>,
+    poses: [&'a [f64]; W],
+    samplers: &'a mut [StackSampler<'c>],
     steps_per_sample: usize,
-    mut on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
+    on_sample: Option<&'a mut dyn FnMut(&Sample)>,
+    cancel: Option<&'a AtomicBool>,
+}
+
+/// Runs the pack `a` to the end. Returns the outcomes, or `Cancelled`. The order of the checks
+/// at a step is the scalar loop's: the truth, the features, the controller sample, the
+/// tracker, the applied control's bound, the step.
+#[inline(always)]
+fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]> {
+    let PackArgs {
+        plan,
+        q0,
+        poses,
+        steps_per_sample,
+        cancel,
+        ..
+    } = *a;
+    let samplers = &mut *a.samplers;
+    let mut on_sample = a.on_sample.as_deref_mut();
     let (k, m, sd) = (plan.k, plan.m, plan.state_dim);
     let nl = plan.landmarks();
     let nan = Pack::splat(f64::NAN);
@@ -130,8 +115,8 @@ fn run_pack<const W: usize>(
         for s in &e.s[..k] {
             finite = finite & s.is_finite();
         }
-        mark(&mut fail, !finite, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &fail);
+        mark_lanes(&mut fail, !finite, Status::NumericalFailure);
+        alive = stop_lanes(&mut stopped, alive, &fail);
         if !alive.any() {
             break;
         }
@@ -157,7 +142,7 @@ fn run_pack<const W: usize>(
                     }
                 }
             }
-            alive = stop(&mut stopped, alive, &fail);
+            alive = stop_lanes(&mut stopped, alive, &fail);
             if !alive.any() {
                 break;
             }
@@ -207,8 +192,8 @@ fn run_pack<const W: usize>(
         }
         // On the applied control, after the limits.
         let mut over = [None; W];
-        mark(&mut over, beyond, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &over);
+        mark_lanes(&mut over, beyond, Status::NumericalFailure);
+        alive = stop_lanes(&mut stopped, alive, &over);
         if !alive.any() || step == plan.steps {
             break;
         }
@@ -224,28 +209,7 @@ fn run_pack<const W: usize>(
             let p0 = plan.p0(&stage);
             plan.rate(&stage, p0, &u, &mut kr[i]);
         }
-        let (two, sixth) = (Pack::splat(2.0), Pack::splat(dt / 6.0));
-        let mut next = q;
-        for x in 0..sd {
-            next[x] = q[x] + (kr[0][x] + (kr[1][x] + kr[2][x]) * two + kr[3][x]) * sixth;
-        }
-        if sd == 8 {
-            let n = (next[3] * next[3] + next[4] * next[4] + next[5] * next[5] + next[6] * next[6])
-                .sqrt();
-            for x in &mut next[3..7] {
-                *x = *x / n;
-            }
-        }
-        let mut finite = Mask::splat(true);
-        for x in &next[..sd] {
-            finite = finite & x.is_finite();
-        }
-        let mut bad = [None; W];
-        mark(&mut bad, !finite, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &bad);
-        for x in 0..sd {
-            q[x] = Pack::select(alive, next[x], q[x]);
-        }
+        alive = rk4_end(&mut q, &kr, sd, dt, alive, &mut stopped);
         if !alive.any() {
             break;
         }
@@ -288,35 +252,11 @@ fn run_pack<const W: usize>(
     }))
 }
 
-type PackFn<const W: usize> = for<'a, 'b> fn(
-    &Plan,
-    &State<W>,
-    [&[f64]; W],
-    &mut [StackSampler<'a>],
-    usize,
-    Option<&'b mut dyn FnMut(&Sample)>,
-    Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]>;
+type PackFn<const W: usize> = fn(&mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]>;
 
 /// One pack on the plain build (no `#[target_feature]`).
-fn pack_portable<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    samplers: &mut [StackSampler<'_>],
-    steps_per_sample: usize,
-    on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
-    run_pack(
-        plan,
-        q0,
-        poses,
-        samplers,
-        steps_per_sample,
-        on_sample,
-        cancel,
-    )
+fn pack_portable<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]> {
+    run_pack(a)
 }
 
 macro_rules! featured_pack {
@@ -325,47 +265,15 @@ macro_rules! featured_pack {
         #[target_feature(enable = $features)]
         #[inline(never)]
         unsafe fn $unchecked<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            samplers: &mut [StackSampler<'_>],
-            steps_per_sample: usize,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
+            a: &mut PackArgs<'_, '_, W>,
         ) -> Result<[StackOutcome; W]> {
-            run_pack(
-                plan,
-                q0,
-                poses,
-                samplers,
-                steps_per_sample,
-                on_sample,
-                cancel,
-            )
+            run_pack(a)
         }
         #[cfg(target_arch = "x86_64")]
-        fn $safe<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            samplers: &mut [StackSampler<'_>],
-            steps_per_sample: usize,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
-        ) -> Result<[StackOutcome; W]> {
+        fn $safe<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome; W]> {
             // SAFETY: `batch::select_isa` names this instruction set only where the CPU has
             // it, and the tests call it only after detecting the features.
-            unsafe {
-                $unchecked(
-                    plan,
-                    q0,
-                    poses,
-                    samplers,
-                    steps_per_sample,
-                    on_sample,
-                    cancel,
-                )
-            }
+            unsafe { $unchecked(a) }
         }
     };
 }
@@ -377,6 +285,7 @@ featured_pack!(
 );
 
 fn pack_kernel<const W: usize>(isa: Isa) -> PackFn<W> {
+    debug_assert!(isa.detected(), "{isa:?} is not on this CPU");
     match isa {
         Isa::Portable => pack_portable::<W>,
         #[cfg(target_arch = "x86_64")]
@@ -401,9 +310,17 @@ pub(super) fn simulate_one(
 ) -> Result<StackOutcome> {
     let mut q0: State<1> = [Pack::zero(); MAX_STATE];
     start_state(sc, pose, &mut q0, 0);
-    let sps = prep.timing.steps_per_sample;
     let mut samplers = [sampler];
-    let [out] = pack_kernel::<1>(isa)(plan, &q0, [pose], &mut samplers, sps, on_sample, cancel)?;
+    let [out] = pack_kernel::<1>(isa)(&mut PackArgs {
+        plan,
+        q0: &q0,
+        poses: [pose],
+        samplers: &mut samplers,
+        steps_per_sample: prep.timing.steps_per_sample,
+        // Shortens the trait object's lifetime to the locals' (`&mut` holds it invariant).
+        on_sample: on_sample.map(|f| f as &mut dyn FnMut(&Sample)),
+        cancel,
+    })?;
     Ok(out)
 }
 
@@ -450,7 +367,15 @@ pub(super) fn batch<'c, const W: usize>(
                         StackSampler::new(sc, controller(i), prep, seed, index)
                     })
                     .collect();
-                let out = kernel(plan, &q0, row_poses, &mut samplers, sps, None, opts.cancel)?;
+                let out = kernel(&mut PackArgs {
+                    plan,
+                    q0: &q0,
+                    poses: row_poses,
+                    samplers: &mut samplers,
+                    steps_per_sample: sps,
+                    on_sample: None,
+                    cancel: opts.cancel,
+                })?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(real, Ordering::Relaxed);
                 }

@@ -4,7 +4,7 @@
 
 use super::field::{Eval, MAX_STATE, PackGain, Plan, State};
 use super::pack::{Mask, Pack};
-use super::{MAX_K, MAX_M};
+use super::{MAX_K, MAX_M, mark_lanes, stop_lanes};
 use crate::batch::BatchOptions;
 use crate::batch::Isa;
 use crate::error::{EvsError, Result};
@@ -58,18 +58,31 @@ pub(crate) fn pack_gain<const W: usize>(
     g
 }
 
-/// Runs the pack whose start states are `q0` (lane by lane) to the end, calling `on_sample`
-/// for lane 0's samples if given. Returns the outcomes, or `Cancelled`.
+/// A pack to run: the start states `q0` (lane by lane) from `poses`, the first `lanes` lanes
+/// running, `on_sample` called for lane 0's samples if given.
+pub(crate) struct PackArgs<'a, const W: usize> {
+    pub plan: &'a Plan,
+    pub q0: &'a State<W>,
+    pub poses: [&'a [f64]; W],
+    pub lanes: usize,
+    pub gain: &'a PackGain<W>,
+    pub on_sample: Option<&'a mut dyn FnMut(&Sample)>,
+    pub cancel: Option<&'a AtomicBool>,
+}
+
+/// Runs the pack `a` to the end. Returns the outcomes, or `Cancelled`.
 #[inline(always)]
-pub(crate) fn run_pack<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    lanes: usize,
-    gain: &PackGain<W>,
-    mut on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
+pub(crate) fn run_pack<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
+    let PackArgs {
+        plan,
+        q0,
+        poses,
+        lanes,
+        gain,
+        cancel,
+        ..
+    } = *a;
+    let mut on_sample = a.on_sample.as_deref_mut();
     let (k, m, sd) = (plan.k, plan.m, plan.state_dim);
     let nan = Pack::splat(f64::NAN);
     let mut tr = Tracker::<W> {
@@ -96,7 +109,7 @@ pub(crate) fn run_pack<const W: usize>(
         }
         let mut fail = [None; W];
         plan.eval(&q, alive, gain, true, &mut e, &mut kr[0], &mut fail);
-        alive = stop(&mut stopped, alive, &fail);
+        alive = stop_lanes(&mut stopped, alive, &fail);
         if !alive.any() {
             break;
         }
@@ -145,7 +158,7 @@ pub(crate) fn run_pack<const W: usize>(
         }
         let mut over = [None; W];
         mark_lanes(&mut over, beyond, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &over);
+        alive = stop_lanes(&mut stopped, alive, &over);
         if !alive.any() || step == plan.steps {
             break;
         }
@@ -160,30 +173,9 @@ pub(crate) fn run_pack<const W: usize>(
             let _ = done;
             let mut fail = [None; W];
             plan.eval(&stage, alive, gain, false, &mut e, &mut rest[0], &mut fail);
-            alive = stop(&mut stopped, alive, &fail);
+            alive = stop_lanes(&mut stopped, alive, &fail);
         }
-        let (two, sixth) = (Pack::splat(2.0), Pack::splat(dt / 6.0));
-        let mut next = q;
-        for x in 0..sd {
-            next[x] = q[x] + (kr[0][x] + (kr[1][x] + kr[2][x]) * two + kr[3][x]) * sixth;
-        }
-        if sd == 8 {
-            let n = (next[3] * next[3] + next[4] * next[4] + next[5] * next[5] + next[6] * next[6])
-                .sqrt();
-            for x in &mut next[3..7] {
-                *x = *x / n;
-            }
-        }
-        let mut finite = Mask::splat(true);
-        for x in &next[..sd] {
-            finite = finite & x.is_finite();
-        }
-        let mut bad = [None; W];
-        mark_lanes(&mut bad, !finite, Status::NumericalFailure);
-        alive = stop(&mut stopped, alive, &bad);
-        for x in 0..sd {
-            q[x] = Pack::select(alive, next[x], q[x]);
-        }
+        alive = rk4_end(&mut q, &kr, sd, dt, alive, &mut stopped);
         if !alive.any() {
             break;
         }
@@ -226,32 +218,43 @@ pub(crate) fn run_pack<const W: usize>(
     }))
 }
 
-/// Sets the status of the running lanes that failed, and returns the lanes still running.
+/// The end of an RK4 step from the stages `kr` (`ClosedLoop::step`): `q + dt/6 (k₀ + 2k₁ +
+/// 2k₂ + k₃)` in the first `sd` rows, the quaternion (rows 3..7 of a free flyer's state)
+/// renormalised. A running lane whose new state is not finite stops with `NumericalFailure`
+/// and keeps its state, as do the stopped lanes; the others take the new state. Returns the
+/// lanes still running.
 #[inline(always)]
-fn stop<const W: usize>(
-    stopped: &mut [Option<Status>; W],
+pub(crate) fn rk4_end<const W: usize>(
+    q: &mut State<W>,
+    kr: &[State<W>; 4],
+    sd: usize,
+    dt: f64,
     alive: Mask<W>,
-    fail: &[Option<Status>; W],
+    stopped: &mut [Option<Status>; W],
 ) -> Mask<W> {
-    let mut out = alive;
-    for lane in 0..W {
-        if alive.0[lane]
-            && let Some(s) = fail[lane]
-        {
-            stopped[lane] = Some(s);
-            out.0[lane] = false;
+    let (two, sixth) = (Pack::splat(2.0), Pack::splat(dt / 6.0));
+    let mut next = *q;
+    for x in 0..sd {
+        next[x] = q[x] + (kr[0][x] + (kr[1][x] + kr[2][x]) * two + kr[3][x]) * sixth;
+    }
+    if sd == 8 {
+        let n =
+            (next[3] * next[3] + next[4] * next[4] + next[5] * next[5] + next[6] * next[6]).sqrt();
+        for x in &mut next[3..7] {
+            *x = *x / n;
         }
     }
-    out
-}
-
-#[inline(always)]
-fn mark_lanes<const W: usize>(status: &mut [Option<Status>; W], m: Mask<W>, s: Status) {
-    for (st, hit) in status.iter_mut().zip(m.0) {
-        if hit && st.is_none() {
-            *st = Some(s);
-        }
+    let mut finite = Mask::splat(true);
+    for x in &next[..sd] {
+        finite = finite & x.is_finite();
     }
+    let mut bad = [None; W];
+    mark_lanes(&mut bad, !finite, Status::NumericalFailure);
+    let alive = stop_lanes(stopped, alive, &bad);
+    for x in 0..sd {
+        q[x] = Pack::select(alive, next[x], q[x]);
+    }
+    alive
 }
 
 /// Lanes per pack on `isa`: 8, two AVX2 vectors (one AVX-512 vector) per operation, which
@@ -270,16 +273,8 @@ fn start_state<const W: usize>(sc: &StackScenario, pose: &[f64], q: &mut State<W
 }
 
 /// One pack of the batch on the plain build (no `#[target_feature]`).
-fn pack_portable<const W: usize>(
-    plan: &Plan,
-    q0: &State<W>,
-    poses: [&[f64]; W],
-    lanes: usize,
-    gain: &PackGain<W>,
-    on_sample: Option<&mut dyn FnMut(&Sample)>,
-    cancel: Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]> {
-    run_pack(plan, q0, poses, lanes, gain, on_sample, cancel)
+fn pack_portable<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
+    run_pack(a)
 }
 
 macro_rules! featured_pack {
@@ -287,30 +282,14 @@ macro_rules! featured_pack {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         #[inline(never)]
-        unsafe fn $unchecked<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            lanes: usize,
-            gain: &PackGain<W>,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
-        ) -> Result<[StackOutcome; W]> {
-            run_pack(plan, q0, poses, lanes, gain, on_sample, cancel)
+        unsafe fn $unchecked<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
+            run_pack(a)
         }
         #[cfg(target_arch = "x86_64")]
-        fn $safe<const W: usize>(
-            plan: &Plan,
-            q0: &State<W>,
-            poses: [&[f64]; W],
-            lanes: usize,
-            gain: &PackGain<W>,
-            on_sample: Option<&mut dyn FnMut(&Sample)>,
-            cancel: Option<&AtomicBool>,
-        ) -> Result<[StackOutcome; W]> {
+        fn $safe<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[StackOutcome; W]> {
             // SAFETY: `kernels::select` names this instruction set only where the CPU has it,
             // and the tests call it only after detecting the features.
-            unsafe { $unchecked(plan, q0, poses, lanes, gain, on_sample, cancel) }
+            unsafe { $unchecked(a) }
         }
     };
 }
@@ -321,17 +300,10 @@ featured_pack!(
     "avx512f,avx512dq,avx512vl,avx2,fma"
 );
 
-type PackFn<const W: usize> = fn(
-    &Plan,
-    &State<W>,
-    [&[f64]; W],
-    usize,
-    &PackGain<W>,
-    Option<&mut dyn FnMut(&Sample)>,
-    Option<&AtomicBool>,
-) -> Result<[StackOutcome; W]>;
+type PackFn<const W: usize> = fn(&mut PackArgs<'_, W>) -> Result<[StackOutcome; W]>;
 
 fn pack_kernel<const W: usize>(isa: Isa) -> PackFn<W> {
+    debug_assert!(isa.detected(), "{isa:?} is not on this CPU");
     match isa {
         Isa::Portable => pack_portable::<W>,
         #[cfg(target_arch = "x86_64")]
@@ -354,7 +326,15 @@ pub(crate) fn simulate_one(
     let mut q0: State<1> = [Pack::zero(); MAX_STATE];
     start_state(sc, pose, &mut q0, 0);
     let gain = pack_gain::<1>(plan.k, [&sc.controller]);
-    let [out] = pack_kernel::<1>(isa)(plan, &q0, [pose], 1, &gain, Some(on_sample), cancel)?;
+    let [out] = pack_kernel::<1>(isa)(&mut PackArgs {
+        plan,
+        q0: &q0,
+        poses: [pose],
+        lanes: 1,
+        gain: &gain,
+        on_sample: Some(on_sample),
+        cancel,
+    })?;
     Ok(out)
 }
 
@@ -386,7 +366,15 @@ fn batch_packs<'c, const W: usize>(
                 }
                 let gain = pack_gain::<W>(plan.k, rows.map(controller));
                 let real = W.min(n - p * W);
-                let out = kernel(plan, &q0, row_poses, real, &gain, None, opts.cancel)?;
+                let out = kernel(&mut PackArgs {
+                    plan,
+                    q0: &q0,
+                    poses: row_poses,
+                    lanes: real,
+                    gain: &gain,
+                    on_sample: None,
+                    cancel: opts.cancel,
+                })?;
                 if let Some(c) = opts.completed {
                     c.fetch_add(real, Ordering::Relaxed);
                 }
