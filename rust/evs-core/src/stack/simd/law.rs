@@ -16,10 +16,10 @@
 //! a square `Auto` below `max_condition` give the reference's `u` bit for bit.
 //!
 //! `cond Ĵ = σ_max / σ_min` (the decision of `Auto` and of the pseudo-inverse's fast path):
-//! - exact: one-sided (Hestenes) Jacobi on the columns of `Ĵ` (square) or of its triangular
-//!   factor `R` (`n = min(k, m)` columns), no singular vectors; a lane whose pairs are all
-//!   orthogonal to `ε` is frozen by the rotation `c = 1, s = 0` (an exact no-op), so the
-//!   sweeps other lanes still need leave its bits alone;
+//! - exact: one-sided (Hestenes) Jacobi on the columns of `Ĵ` (square) or on the rows of its
+//!   triangular factor `R` (`n = min(k, m)` of them), no singular vectors; a lane whose pairs
+//!   are all orthogonal to `ε` is frozen by the rotation `c = 1, s = 0` (an exact no-op), so
+//!   the sweeps other lanes still need leave its bits alone;
 //! - bound: `‖A‖_F ‖A⁻¹‖_F` of `A = Ĵ` (square, from the LU) or `A = R`, with
 //!   `cond₂ ≤ bound ≤ n cond₂`; it certifies a decision when `bound (1 + 1e-4) ≤ limit` (the
 //!   reference's margin); the lanes it leaves undecided get the exact `cond` (computed for the
@@ -342,7 +342,7 @@ impl LaneLaw {
         };
         // The exact cond, for all lanes if any lane needs it (NaN otherwise).
         let exact = if by_jacobi || !sure.all() {
-            jacobi_condition(triangle(&a, n), n, n)
+            jacobi_condition(triangle_rows(&a, n), n, n)
         } else {
             Pack::splat(f64::NAN)
         };
@@ -420,7 +420,7 @@ impl LaneLaw {
         }
         let qr = Qr::new(&mut a, rows, n, None);
         match self.condition {
-            ConditionMode::Exact => jacobi_condition(triangle(&a, n), n, n),
+            ConditionMode::Exact => jacobi_condition(triangle_rows(&a, n), n, n),
             ConditionMode::Bound => Pack::select(
                 qr.deficient,
                 Pack::splat(f64::INFINITY),
@@ -704,17 +704,21 @@ fn forward_substitute_transposed<const W: usize, const R: usize>(
     }
 }
 
-/// `R` (the upper triangle of the factor) by columns, zeros below the diagonal.
+/// The rows of `R` (the upper triangle of the factor) as columns: `Rᵀ`, zeros above the
+/// diagonal. `σ(Rᵀ) = σ(R)`, and one-sided Jacobi converges in fewer sweeps on the rows of a
+/// triangular factor than on its columns (Drmač and Veselić, 2008).
 #[inline(always)]
-fn triangle<const W: usize, const R: usize>(
+fn triangle_rows<const W: usize, const R: usize>(
     a: &Columns<W, R>,
     n: usize,
 ) -> [[Pack<W>; MAX_M]; MAX_M] {
-    let mut r = [[Pack::zero(); MAX_M]; MAX_M];
-    for c in 0..n {
-        r[c][..=c].copy_from_slice(&a[c][..=c]);
+    let mut rt = [[Pack::zero(); MAX_M]; MAX_M];
+    for (i, row) in rt.iter_mut().enumerate().take(n) {
+        for c in i..n {
+            row[c] = a[c][i];
+        }
     }
-    r
+    rt
 }
 
 /// `‖R‖_F ‖R⁻¹‖_F`: column `c` of `R⁻¹` by back substitution of `R x = e_c`.
