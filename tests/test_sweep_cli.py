@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -262,8 +263,9 @@ def test_interrupted_cli_keeps_the_finished_chunks(tmp_path, sig):
         "from evs.cli import main; "
         "raise SystemExit(main(sys.argv[1:]))"
     )
+    flags = ["--n", "150000", "--seed", "3", "--no-progress"]
     p = subprocess.Popen(
-        [sys.executable, "-c", code, "sweep", str(cfg), "--out", str(out), "--no-progress"],
+        [sys.executable, "-c", code, "sweep", str(cfg), "--out", str(out), *flags],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -277,8 +279,12 @@ def test_interrupted_cli_keeps_the_finished_chunks(tmp_path, sig):
     _, err = p.communicate(timeout=30)
     assert time.monotonic() - t0 < 3.0
     assert p.returncode == 130, err
-    assert "interrupted after" in err and "--resume" in err
+    assert "interrupted after" in err
+    # The hint repeats the overrides: a resume without them would be another sweep.
+    hint = shlex.split(err.split("continue with: ")[1].strip())
+    assert hint == ["evs", "sweep", str(cfg), "--out", str(out), *flags, "--resume"]
     kept = list((out / "results").glob("chunk-*.parquet"))
-    assert 0 < len(kept) < 200 and not (out / "summary.json").exists()
+    assert 0 < len(kept) < 150 and not (out / "summary.json").exists()
     partial = evs.SweepResult.load(out / "results")
     assert not partial.complete and len(partial) == 1000 * len(kept)
+    assert partial.n_total == 150000 and partial.seed == 3

@@ -5,6 +5,7 @@ analyses ``evs basin | sensitivity | tune | compare CONFIG.toml --out DIR`` and
 from __future__ import annotations
 
 import argparse
+import shlex
 import signal
 import sys
 import threading
@@ -89,6 +90,25 @@ def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _resume_command(args: argparse.Namespace) -> str:
+    """The command that continues the interrupted `evs sweep` of `args`: the same config, out
+    and overrides, plus --resume (a resume with another n or seed is refused)."""
+    argv = ["evs", "sweep", str(args.config), "--out", str(args.out)]
+    overrides = {
+        "--n": args.n,
+        "--seed": args.seed,
+        "--workers": args.workers,
+        "--chunk-size": args.chunk_size,
+        "--scheduler": args.scheduler,
+    }
+    for flag, value in overrides.items():
+        if value is not None:
+            argv += [flag, str(value)]
+    if args.no_progress:
+        argv.append("--no-progress")
+    return shlex.join([*argv, "--resume"])
+
+
 def _sweep(args: argparse.Namespace) -> int:
     import warnings
 
@@ -151,7 +171,7 @@ def _sweep(args: argparse.Namespace) -> int:
         print(
             f"evs sweep: interrupted after {len(res)} of {res.n_total} trajectories; the finished "
             f"chunks are kept in {data}; "
-            f"continue with: evs sweep {args.config} --out {out} --resume",
+            f"continue with: {_resume_command(args)}",
             file=sys.stderr,
         )
         return 130
