@@ -133,13 +133,7 @@ impl LaneLaw {
         u: &mut [Pack<W>; MAX_M],
     ) -> Pack<W> {
         let (k, m) = (self.k, self.m);
-        let mut finite = Mask::splat(true);
-        for r in 0..k {
-            for c in 0..m {
-                finite = finite & j[r][c].is_finite();
-            }
-            finite = finite & rate[r].is_finite();
-        }
+        let finite = all_finite(j, rate, k, m);
         let cond = if finite.all() {
             self.solve_finite(j, rate, want_condition, u)
         } else {
@@ -457,6 +451,27 @@ impl LaneLaw {
             }
         }
     }
+}
+
+/// The lanes whose `k × m` block of `j` and first `k` entries of `rate` are all finite:
+/// `Σ 0 · x` is `0` (or `−0`) exactly when every `x` is finite (`0 · ±∞` and `0 · NaN` are
+/// NaN), a sum the vector units run as fused multiply-adds, with one compare at the end.
+#[inline(always)]
+fn all_finite<const W: usize>(
+    j: &Jacobian<W>,
+    rate: &[Pack<W>; MAX_K],
+    k: usize,
+    m: usize,
+) -> Mask<W> {
+    let zero = Pack::zero();
+    let mut probe = zero;
+    for r in 0..k {
+        for c in 0..m {
+            probe = j[r][c].mul_add(zero, probe);
+        }
+        probe = rate[r].mul_add(zero, probe);
+    }
+    probe.eq(zero)
 }
 
 /// The reference's `certified` lane by lane: `bound ≤ FAST_PINV_LIMIT` and

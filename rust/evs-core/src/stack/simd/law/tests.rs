@@ -280,6 +280,9 @@ fn mixed(k: usize, m: usize) -> Vec<(DMatrix<f64>, DVector<f64>)> {
     let mut inf_rate = rate_of(k, 2);
     inf_rate[k - 1] = f64::INFINITY;
     lanes.push((conditioned(k, m, 2.0, 10), inf_rate));
+    let mut neg_inf = conditioned(k, m, 2.0, 12);
+    neg_inf[(k - 1, m - 1)] = f64::NEG_INFINITY;
+    lanes.push((neg_inf, rate_of(k, 6)));
     lanes.push((DMatrix::zeros(k, m), rate_of(k, 3)));
     lanes.push((DMatrix::from_element(k, m, 1.0), rate_of(k, 4)));
     lanes.push((conditioned(k, m, 3e4, 11), rate_of(k, 5)));
