@@ -38,7 +38,10 @@ pub(crate) const MAX_M: usize = 6;
 /// Sets `status` to `s` in the lanes of `m` that have none yet: the first violation counts.
 #[inline(always)]
 pub(crate) fn mark_lanes<const W: usize>(status: &mut [Option<Status>; W], m: Mask<W>, s: Status) {
-    for (st, hit) in status.iter_mut().zip(m.0) {
+    if !m.any() {
+        return;
+    }
+    for (st, hit) in status.iter_mut().zip(m.to_array()) {
         if hit && st.is_none() {
             *st = Some(s);
         }
@@ -54,11 +57,11 @@ pub(crate) fn stop_lanes<const W: usize>(
 ) -> Mask<W> {
     let mut out = alive;
     for lane in 0..W {
-        if alive.0[lane]
+        if alive.lane(lane)
             && let Some(s) = fail[lane]
         {
             stopped[lane] = Some(s);
-            out.0[lane] = false;
+            out.set(lane, false);
         }
     }
     out

@@ -97,7 +97,7 @@ fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome
     let mut inside_since = nan;
     let mut q = *q0;
     let mut stopped: [Option<Status>; W] = [None; W];
-    let mut alive = Mask(core::array::from_fn(|lane| lane < samplers.len()));
+    let mut alive = Mask::from_fn(|lane| lane < samplers.len());
     let mut e = Eval::<W>::new();
     let mut u = [Pack::<W>::zero(); MAX_M];
     let mut condition = nan;
@@ -123,7 +123,7 @@ fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome
         if step % steps_per_sample == 0 {
             let mut fail = [None; W];
             for (lane, sampler) in samplers.iter_mut().enumerate() {
-                if !alive.0[lane] {
+                if !alive.lane(lane) {
                     continue;
                 }
                 points.clear();
@@ -168,7 +168,7 @@ fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome
         let since = Pack::select(inside_since.is_nan(), Pack::splat(t), inside_since);
         inside_since = Pack::select(alive, Pack::select(inside, since, nan), inside_since);
         for lane in 0..W {
-            if alive.0[lane] {
+            if alive.lane(lane) {
                 samples[lane] += 1;
                 for (i, x) in final_state[lane].iter_mut().enumerate().take(sd) {
                     *x = q[i].0[lane];
@@ -176,7 +176,7 @@ fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome
             }
         }
         if let Some(f) = on_sample.as_deref_mut()
-            && alive.0[0]
+            && alive.lane(0)
         {
             let s: [f64; MAX_K] = core::array::from_fn(|r| e.s[r].0[0]);
             let u0: [f64; MAX_M] = core::array::from_fn(|c| u[c].0[0]);

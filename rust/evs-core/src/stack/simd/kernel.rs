@@ -48,7 +48,7 @@ pub(crate) fn pack_gain<const W: usize>(
     };
     for (lane, c) in controllers.iter().enumerate() {
         let kk = c.gain();
-        g.diagonal.0[lane] = c.has_diagonal_gain();
+        g.diagonal.set(lane, c.has_diagonal_gain());
         for r in 0..k {
             for col in 0..k {
                 g.full[r][col].0[lane] = kk[(r, col)];
@@ -99,7 +99,7 @@ pub(crate) fn run_pack<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[Stack
     let mut stopped: [Option<Status>; W] = [None; W];
     // Lanes still running; a stopped lane keeps its last state, computed but unused. The
     // spare lanes of a batch's last pack (from `lanes` on) never run.
-    let mut alive = Mask(core::array::from_fn(|lane| lane < lanes));
+    let mut alive = Mask::from_fn(|lane| lane < lanes);
     let mut e = Eval::<W>::new();
     let mut kr: [State<W>; 4] = [[Pack::zero(); MAX_STATE]; 4];
     let (dt, tol2) = (plan.dt, plan.tolerance * plan.tolerance);
@@ -135,7 +135,7 @@ pub(crate) fn run_pack<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[Stack
         let since = Pack::select(tr.inside_since.is_nan(), tp, tr.inside_since);
         tr.inside_since = Pack::select(alive, Pack::select(inside, since, nan), tr.inside_since);
         for lane in 0..W {
-            if alive.0[lane] {
+            if alive.lane(lane) {
                 tr.samples[lane] += 1;
                 for (i, x) in tr.final_state[lane].iter_mut().enumerate().take(sd) {
                     *x = q[i].0[lane];
@@ -143,7 +143,7 @@ pub(crate) fn run_pack<const W: usize>(a: &mut PackArgs<'_, W>) -> Result<[Stack
             }
         }
         if let Some(f) = on_sample.as_deref_mut()
-            && alive.0[0]
+            && alive.lane(0)
         {
             let s: [f64; MAX_K] = core::array::from_fn(|r| e.s[r].0[0]);
             let u: [f64; MAX_M] = core::array::from_fn(|c| e.u[c].0[0]);

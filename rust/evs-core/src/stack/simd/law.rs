@@ -435,7 +435,7 @@ impl LaneLaw {
         u: &mut [Pack<W>; MAX_M],
     ) {
         let (k, m) = (self.k, self.m);
-        for i in (0..W).filter(|&i| lanes.0[i]) {
+        for i in (0..W).filter(|&i| lanes.lane(i)) {
             let jm = DMatrix::from_fn(k, m, |r, c| j[r][c].0[i]);
             let rm = DVector::from_fn(k, |r, _| rate[r].0[i]);
             let (v, _) = svd_law(

@@ -13,9 +13,17 @@ use core::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct Pack<const W: usize>(pub [f64; W]);
 
-/// One flag per lane.
+/// One flag per lane, held as a vector compare leaves it: all ones for true, zero for false,
+/// so that compares, logic and selects stay in the vector registers (a `[bool; W]` costs a
+/// conversion between 64-bit and byte lanes at every use).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct Mask<const W: usize>(pub [bool; W]);
+pub(crate) struct Mask<const W: usize>([u64; W]);
+
+/// A lane's mask bits: all ones for true.
+#[inline(always)]
+const fn bits(b: bool) -> u64 {
+    (b as u64).wrapping_neg()
+}
 
 macro_rules! lanewise {
     ($ty:ident, $($trait:ident $method:ident $op:tt),*) => {$(
@@ -50,19 +58,44 @@ impl<const W: usize> Not for Mask<W> {
 impl<const W: usize> Mask<W> {
     #[inline(always)]
     pub fn splat(b: bool) -> Self {
-        Mask([b; W])
+        Mask([bits(b); W])
+    }
+
+    /// The mask whose lane `i` is `f(i)`.
+    #[inline(always)]
+    pub fn from_fn(f: impl FnMut(usize) -> bool) -> Self {
+        let mut f = f;
+        Mask(core::array::from_fn(|i| bits(f(i))))
+    }
+
+    /// Lane `i`'s flag.
+    #[inline(always)]
+    pub fn lane(self, i: usize) -> bool {
+        self.0[i] != 0
+    }
+
+    /// Sets lane `i`'s flag.
+    #[inline(always)]
+    pub fn set(&mut self, i: usize, b: bool) {
+        self.0[i] = bits(b);
+    }
+
+    /// The flags as booleans.
+    #[inline(always)]
+    pub fn to_array(self) -> [bool; W] {
+        self.0.map(|x| x != 0)
     }
 
     /// Whether any lane is set.
     #[inline(always)]
     pub fn any(self) -> bool {
-        self.0.iter().fold(false, |a, &b| a | b)
+        self.0.iter().fold(0, |a, &b| a | b) != 0
     }
 
     /// Whether every lane is set.
     #[inline(always)]
     pub fn all(self) -> bool {
-        self.0.iter().fold(true, |a, &b| a & b)
+        self.0.iter().fold(u64::MAX, |a, &b| a & b) == u64::MAX
     }
 }
 
@@ -95,41 +128,42 @@ impl<const W: usize> Pack<W> {
 
     #[inline(always)]
     pub fn lt(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| self.0[i] < o.0[i]))
+        Mask(core::array::from_fn(|i| bits(self.0[i] < o.0[i])))
     }
 
     #[inline(always)]
     pub fn le(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| self.0[i] <= o.0[i]))
+        Mask(core::array::from_fn(|i| bits(self.0[i] <= o.0[i])))
     }
 
     #[inline(always)]
     pub fn gt(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| self.0[i] > o.0[i]))
+        Mask(core::array::from_fn(|i| bits(self.0[i] > o.0[i])))
     }
 
     #[inline(always)]
     pub fn eq(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| self.0[i] == o.0[i]))
+        Mask(core::array::from_fn(|i| bits(self.0[i] == o.0[i])))
     }
 
     /// The lanes that are NaN.
     #[inline(always)]
     pub fn is_nan(self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| self.0[i].is_nan()))
+        Mask(core::array::from_fn(|i| bits(self.0[i].is_nan())))
     }
 
     /// The lanes that are finite.
     #[inline(always)]
     pub fn is_finite(self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| self.0[i].is_finite()))
+        Mask(core::array::from_fn(|i| bits(self.0[i].is_finite())))
     }
 
-    /// `if m { a } else { b }` lane by lane: a select, never a branch.
+    /// `if m { a } else { b }` lane by lane, by the mask's bits: a blend, never a branch.
     #[inline(always)]
     pub fn select(m: Mask<W>, a: Self, b: Self) -> Self {
         Pack(core::array::from_fn(|i| {
-            core::hint::select_unpredictable(m.0[i], a.0[i], b.0[i])
+            let m = m.0[i];
+            f64::from_bits((a.0[i].to_bits() & m) | (b.0[i].to_bits() & !m))
         }))
     }
 
@@ -188,13 +222,17 @@ mod tests {
             assert!(same_value(a.max(b).0[i], x.max(y)));
             assert!(same_value(a.min(b).0[i], x.min(y)));
             assert!(same(b.sqrt().0[i], y.sqrt()));
-            assert_eq!(a.lt(b).0[i], x < y);
-            assert_eq!(a.is_nan().0[i], x.is_nan());
+            assert_eq!(a.lt(b).lane(i), x < y);
+            assert_eq!(a.is_nan().lane(i), x.is_nan());
             assert_eq!(
                 Pack::select(a.lt(b), a, c).0[i].to_bits(),
                 if x < y { x } else { z }.to_bits()
             );
         }
-        assert!(a.is_nan().any() && !a.is_nan().all() && a.eq(a).0 == [true, true, false, true]);
+        assert!(
+            a.is_nan().any()
+                && !a.is_nan().all()
+                && a.eq(a).to_array() == [true, true, false, true]
+        );
     }
 }
