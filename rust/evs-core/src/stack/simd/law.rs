@@ -454,7 +454,7 @@ impl LaneLaw {
 }
 
 /// The lanes whose `k × m` block of `j` and first `k` entries of `rate` are all finite:
-/// `Σ 0 · x` is `0` (or `−0`) exactly when every `x` is finite (`0 · ±∞` and `0 · NaN` are
+/// `Σ 0 · x` is `0` exactly when every `x` is finite (`0 · ±∞` and `0 · NaN` are
 /// NaN), a sum the vector units run as fused multiply-adds, with one compare at the end.
 #[inline(always)]
 fn all_finite<const W: usize>(
@@ -720,8 +720,9 @@ fn forward_substitute_transposed<const W: usize, const R: usize>(
 }
 
 /// The rows of `R` (the upper triangle of the factor) as columns: `Rᵀ`, zeros above the
-/// diagonal. `σ(Rᵀ) = σ(R)`, and one-sided Jacobi converges in fewer sweeps on the rows of a
-/// triangular factor than on its columns (Drmač and Veselić, 2008).
+/// diagonal. `σ(Rᵀ) = σ(R)`, and one-sided Jacobi needs fewer sweeps on the rows of `R` than on
+/// its columns (measured: docs/dev/stack-simd.md; Drmač and Veselić, 2008, show it for a
+/// column-pivoted QR).
 #[inline(always)]
 fn triangle_rows<const W: usize, const R: usize>(
     a: &Columns<W, R>,

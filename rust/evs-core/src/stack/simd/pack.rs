@@ -16,8 +16,14 @@ pub(crate) struct Pack<const W: usize>(pub [f64; W]);
 /// One flag per lane, held as a vector compare leaves it: all ones for true, zero for false,
 /// so that compares, logic and selects stay in the vector registers (a `[bool; W]` costs a
 /// conversion between 64-bit and byte lanes at every use).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Mask<const W: usize>([u64; W]);
+
+impl<const W: usize> core::fmt::Debug for Mask<W> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_tuple("Mask").field(&self.to_array()).finish()
+    }
+}
 
 /// A lane's mask bits: all ones for true.
 #[inline(always)]
@@ -63,8 +69,7 @@ impl<const W: usize> Mask<W> {
 
     /// The mask whose lane `i` is `f(i)`.
     #[inline(always)]
-    pub fn from_fn(f: impl FnMut(usize) -> bool) -> Self {
-        let mut f = f;
+    pub fn from_fn(mut f: impl FnMut(usize) -> bool) -> Self {
         Mask(core::array::from_fn(|i| bits(f(i))))
     }
 
@@ -162,8 +167,8 @@ impl<const W: usize> Pack<W> {
     #[inline(always)]
     pub fn select(m: Mask<W>, a: Self, b: Self) -> Self {
         Pack(core::array::from_fn(|i| {
-            let m = m.0[i];
-            f64::from_bits((a.0[i].to_bits() & m) | (b.0[i].to_bits() & !m))
+            let lane = m.0[i];
+            f64::from_bits((a.0[i].to_bits() & lane) | (b.0[i].to_bits() & !lane))
         }))
     }
 
@@ -234,5 +239,23 @@ mod tests {
                 && !a.is_nan().all()
                 && a.eq(a).to_array() == [true, true, false, true]
         );
+    }
+
+    #[test]
+    fn masks_select_the_exact_bits_and_read_back_as_set() {
+        // A NaN with a payload, both zeros, a subnormal: select passes each through unchanged.
+        let odd = [f64::from_bits(0x7ff8_0000_dead_beef), -0.0, 0.0, 5e-324];
+        let (a, b) = (Pack(odd), Pack([1.0, 2.0, 3.0, 4.0]));
+        let mut m = Mask::from_fn(|i| i % 2 == 0);
+        m.set(1, true);
+        assert_eq!(m.to_array(), [true, true, true, false]);
+        assert!(m.lane(0) && !m.lane(3) && m.any() && !m.all() && (m | !m).all());
+        assert!(!(m & !m).any() && format!("{m:?}") == "Mask([true, true, true, false])");
+        let s = Pack::select(m, a, b);
+        for i in 0..4 {
+            let want = if m.lane(i) { a.0[i] } else { b.0[i] };
+            assert_eq!(s.0[i].to_bits(), want.to_bits());
+        }
+        assert_eq!(Pack::select(!m, a, b).0[3].to_bits(), odd[3].to_bits());
     }
 }
