@@ -234,6 +234,17 @@ def test_a_sweep_too_large_for_the_disk_is_refused_up_front(tmp_path, capsys, n)
     assert not (tmp_path / "o").exists()
 
 
+def test_resume_command_repeats_every_override():
+    from evs.cli import _resume_command, build_parser
+
+    argv = ["sweep", "my sweep.toml", "--out", "out dir", "--n", "7", "--seed", "1"]
+    argv += ["--workers", "2", "--chunk-size", "5", "--scheduler", "tcp://h:8786"]
+    hint = _resume_command(build_parser().parse_args(argv))
+    assert shlex.split(hint) == ["evs", *argv, "--resume"]
+    bare = _resume_command(build_parser().parse_args(["sweep", "c.toml", "--out", "o"]))
+    assert bare == "evs sweep c.toml --out o --resume"
+
+
 def test_missing_config(tmp_path, capsys):
     assert main(["sweep", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "not found" in capsys.readouterr().err

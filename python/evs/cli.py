@@ -92,7 +92,7 @@ def _raise_keyboard_interrupt(signum: int, frame: object) -> None:
 
 def _resume_command(args: argparse.Namespace) -> str:
     """The command that continues the interrupted `evs sweep` of `args`: the same config, out
-    and overrides, plus --resume (a resume with another n or seed is refused)."""
+    and overrides, plus --resume (a resume with another n, seed or chunk size is refused)."""
     argv = ["evs", "sweep", str(args.config), "--out", str(args.out)]
     overrides = {
         "--n": args.n,
