@@ -217,7 +217,11 @@ fn tr_mul_add<const W: usize>(
     v: [Pack<W>; 3],
     o: [Pack<W>; 3],
 ) -> [Pack<W>; 3] {
-    core::array::from_fn(|a| o[a] + (r[0][a] * v[0] + r[1][a] * v[1] + r[2][a] * v[2]))
+    let mut out = o;
+    for a in 0..3 {
+        out[a] = o[a] + (r[0][a] * v[0] + r[1][a] * v[1] + r[2][a] * v[2]);
+    }
+    out
 }
 
 impl Plan {
@@ -547,12 +551,17 @@ fn in_sensor_frame<const W: usize>(sp: &SensorPlan, p: [Pack<W>; 3]) -> [Pack<W>
     match &sp.mount {
         None => p,
         Some((r, t)) => {
-            let d: [Pack<W>; 3] = core::array::from_fn(|a| p[a] - Pack::splat(t[a]));
-            core::array::from_fn(|a| {
-                Pack::splat(r[0][a]) * d[0]
+            let mut d = p;
+            for a in 0..3 {
+                d[a] = p[a] - Pack::splat(t[a]);
+            }
+            let mut out = d;
+            for a in 0..3 {
+                out[a] = Pack::splat(r[0][a]) * d[0]
                     + Pack::splat(r[1][a]) * d[1]
-                    + Pack::splat(r[2][a]) * d[2]
-            })
+                    + Pack::splat(r[2][a]) * d[2];
+            }
+            out
         }
     }
 }
@@ -622,13 +631,15 @@ fn values_and_body_jacobian<const W: usize>(
         None => js,
         Some((r, _)) => {
             // J_s R_mᵀ: entry (i, a) = Σ_b J_s[i][b] R_m[a][b].
-            core::array::from_fn(|i| {
-                core::array::from_fn(|a| {
-                    js[i][0] * Pack::splat(r[a][0])
+            let mut jh = js;
+            for i in 0..2 {
+                for a in 0..3 {
+                    jh[i][a] = js[i][0] * Pack::splat(r[a][0])
                         + js[i][1] * Pack::splat(r[a][1])
-                        + js[i][2] * Pack::splat(r[a][2])
-                })
-            })
+                        + js[i][2] * Pack::splat(r[a][2]);
+                }
+            }
+            jh
         }
     };
     (values, jh)

@@ -31,13 +31,26 @@ const fn bits(b: bool) -> u64 {
     (b as u64).wrapping_neg()
 }
 
+/// `[f(0), …, f(W − 1)]` by a plain loop over a filled array: it inlines into the kernels'
+/// `#[target_feature]` functions and vectorizes there, where `core::array::from_fn` can leave a
+/// call to its closure outside them, compiled for the baseline instruction set.
+macro_rules! lanes {
+    (|$i:ident| $e:expr) => {{
+        let mut out = [Default::default(); W];
+        for $i in 0..W {
+            out[$i] = $e;
+        }
+        out
+    }};
+}
+
 macro_rules! lanewise {
     ($ty:ident, $($trait:ident $method:ident $op:tt),*) => {$(
         impl<const W: usize> $trait for $ty<W> {
             type Output = $ty<W>;
             #[inline(always)]
             fn $method(self, o: Self) -> Self {
-                $ty(core::array::from_fn(|i| self.0[i] $op o.0[i]))
+                $ty(lanes!(|i| self.0[i] $op o.0[i]))
             }
         }
     )*};
@@ -49,7 +62,7 @@ impl<const W: usize> Neg for Pack<W> {
     type Output = Pack<W>;
     #[inline(always)]
     fn neg(self) -> Self {
-        Pack(core::array::from_fn(|i| -self.0[i]))
+        Pack(lanes!(|i| -self.0[i]))
     }
 }
 
@@ -57,7 +70,7 @@ impl<const W: usize> Not for Mask<W> {
     type Output = Mask<W>;
     #[inline(always)]
     fn not(self) -> Self {
-        Mask(core::array::from_fn(|i| !self.0[i]))
+        Mask(lanes!(|i| !self.0[i]))
     }
 }
 
@@ -70,7 +83,7 @@ impl<const W: usize> Mask<W> {
     /// The mask whose lane `i` is `f(i)`.
     #[inline(always)]
     pub fn from_fn(mut f: impl FnMut(usize) -> bool) -> Self {
-        Mask(core::array::from_fn(|i| bits(f(i))))
+        Mask(lanes!(|i| bits(f(i))))
     }
 
     /// Lane `i`'s flag.
@@ -117,56 +130,56 @@ impl<const W: usize> Pack<W> {
 
     #[inline(always)]
     pub fn sqrt(self) -> Self {
-        Pack(core::array::from_fn(|i| self.0[i].sqrt()))
+        Pack(lanes!(|i| self.0[i].sqrt()))
     }
 
     /// `self · a + b` rounded once (IEEE 754 fused multiply-add).
     #[inline(always)]
     pub fn mul_add(self, a: Self, b: Self) -> Self {
-        Pack(core::array::from_fn(|i| self.0[i].mul_add(a.0[i], b.0[i])))
+        Pack(lanes!(|i| self.0[i].mul_add(a.0[i], b.0[i])))
     }
 
     #[inline(always)]
     pub fn abs(self) -> Self {
-        Pack(core::array::from_fn(|i| self.0[i].abs()))
+        Pack(lanes!(|i| self.0[i].abs()))
     }
 
     #[inline(always)]
     pub fn lt(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| bits(self.0[i] < o.0[i])))
+        Mask(lanes!(|i| bits(self.0[i] < o.0[i])))
     }
 
     #[inline(always)]
     pub fn le(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| bits(self.0[i] <= o.0[i])))
+        Mask(lanes!(|i| bits(self.0[i] <= o.0[i])))
     }
 
     #[inline(always)]
     pub fn gt(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| bits(self.0[i] > o.0[i])))
+        Mask(lanes!(|i| bits(self.0[i] > o.0[i])))
     }
 
     #[inline(always)]
     pub fn eq(self, o: Self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| bits(self.0[i] == o.0[i])))
+        Mask(lanes!(|i| bits(self.0[i] == o.0[i])))
     }
 
     /// The lanes that are NaN.
     #[inline(always)]
     pub fn is_nan(self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| bits(self.0[i].is_nan())))
+        Mask(lanes!(|i| bits(self.0[i].is_nan())))
     }
 
     /// The lanes that are finite.
     #[inline(always)]
     pub fn is_finite(self) -> Mask<W> {
-        Mask(core::array::from_fn(|i| bits(self.0[i].is_finite())))
+        Mask(lanes!(|i| bits(self.0[i].is_finite())))
     }
 
     /// `if m { a } else { b }` lane by lane, by the mask's bits: a blend, never a branch.
     #[inline(always)]
     pub fn select(m: Mask<W>, a: Self, b: Self) -> Self {
-        Pack(core::array::from_fn(|i| {
+        Pack(lanes!(|i| {
             let lane = m.0[i];
             f64::from_bits((a.0[i].to_bits() & lane) | (b.0[i].to_bits() & !lane))
         }))
@@ -175,20 +188,20 @@ impl<const W: usize> Pack<W> {
     /// `max(self, o)` with `f64::max`'s NaN rule (a NaN operand gives the other).
     #[inline(always)]
     pub fn max(self, o: Self) -> Self {
-        Pack(core::array::from_fn(|i| self.0[i].max(o.0[i])))
+        Pack(lanes!(|i| self.0[i].max(o.0[i])))
     }
 
     /// `min(self, o)` with `f64::min`'s NaN rule.
     #[inline(always)]
     pub fn min(self, o: Self) -> Self {
-        Pack(core::array::from_fn(|i| self.0[i].min(o.0[i])))
+        Pack(lanes!(|i| self.0[i].min(o.0[i])))
     }
 
     /// A scalar function lane by lane (transcendentals: the same scalar code on every
     /// instruction set).
     #[inline(always)]
     pub fn map(self, f: impl Fn(f64) -> f64) -> Self {
-        Pack(core::array::from_fn(|i| f(self.0[i])))
+        Pack(lanes!(|i| f(self.0[i])))
     }
 
     /// A scalar function of two results lane by lane (`sin_cos`).
