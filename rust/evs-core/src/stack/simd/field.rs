@@ -7,7 +7,7 @@
 // Matrix loops index several arrays by row and column, as the equations do.
 #![allow(clippy::needless_range_loop)]
 
-use super::law::{Jacobian, LaneLaw};
+use super::law::{Jacobian, LaneLaw, Scratch};
 use super::pack::{Mask, Pack};
 use super::{MAX_K, MAX_M, mark_lanes};
 use crate::simulation::Status;
@@ -165,6 +165,8 @@ pub(crate) struct Eval<const W: usize> {
     jlm: [[[Pack<W>; MAX_M]; 3]; MAX_LANDMARKS],
     /// `ṡ* = K (s* − s)`.
     sdot: [Pack<W>; MAX_K],
+    /// The law's working arrays.
+    scratch: Scratch<W>,
 }
 
 impl<const W: usize> Eval<W> {
@@ -180,6 +182,7 @@ impl<const W: usize> Eval<W> {
             sensor_points: [[z; 3]; MAX_K],
             jlm: [[[z; MAX_M]; 3]; MAX_LANDMARKS],
             sdot: [z; MAX_K],
+            scratch: Scratch::new(),
         }
     }
 }
@@ -420,7 +423,9 @@ impl Plan {
                 e.sdot[r] = Pack::select(alive, e.sdot[r], zero);
             }
         }
-        e.condition = self.law.solve(&e.j, &e.sdot, want_condition, &mut e.u);
+        e.condition = self
+            .law
+            .solve(&e.j, &e.sdot, want_condition, &mut e.u, &mut e.scratch);
         let mut finite = Mask::splat(true);
         for u in &e.u[..m] {
             finite = finite & u.is_finite();

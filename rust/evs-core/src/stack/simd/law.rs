@@ -80,6 +80,51 @@ const PAIRS: [(usize, usize); 15] = [
 /// Columns by rows: `a[c][r]`.
 type Columns<const W: usize, const R: usize> = [[Pack<W>; R]; MAX_M];
 
+/// The law's working arrays, kept by the caller across calls so that no call zeroes or
+/// copies them whole: every use writes the entries it reads before reading them, so what an
+/// earlier call left there never reaches a result (`tests.rs` runs the law on arrays filled
+/// with NaN and compares the bits).
+#[derive(Clone)]
+pub(crate) struct Scratch<const W: usize> {
+    /// `J` or `Jᵀ` by columns, then its QR.
+    a: Columns<W, MAX_K>,
+    /// The right-hand side, then the solution, of the QR.
+    x: [Pack<W>; MAX_K],
+    /// `[J; μ I]` by columns, then its QR.
+    augmented: Columns<W, AUGMENTED>,
+    /// `[ṡ*; 0]`, then the solution of the damped problem.
+    augmented_x: [Pack<W>; AUGMENTED],
+    /// The reflectors' scalars of the last QR.
+    tau: [Pack<W>; MAX_M],
+    /// `L` and `U` of the LU, row-major.
+    lu: [[Pack<W>; MAX_M]; MAX_M],
+    /// The LU's solution.
+    lu_x: [Pack<W>; MAX_M],
+    /// The columns the Jacobi rotates.
+    jacobi: [[Pack<W>; MAX_M]; MAX_M],
+}
+
+impl<const W: usize> Scratch<W> {
+    pub(crate) fn new() -> Self {
+        Self::filled(0.0)
+    }
+
+    /// Every entry `x` (the tests poison it with NaN).
+    pub(crate) fn filled(x: f64) -> Self {
+        let v = Pack::splat(x);
+        Scratch {
+            a: [[v; MAX_K]; MAX_M],
+            x: [v; MAX_K],
+            augmented: [[v; AUGMENTED]; MAX_M],
+            augmented_x: [v; AUGMENTED],
+            tau: [v; MAX_M],
+            lu: [[v; MAX_M]; MAX_M],
+            lu_x: [v; MAX_M],
+            jacobi: [[v; MAX_M]; MAX_M],
+        }
+    }
+}
+
 /// One controller's inversion policy, for [`LaneLaw::solve`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct LaneLaw {
@@ -123,7 +168,7 @@ impl LaneLaw {
     /// `u = Ĵ⁽⁻¹⁾ rate` lane by lane (`rate = ṡ*`, `k` entries used; `j`: `k × m` used,
     /// row-major; `u`: `m` entries written, the rest untouched); returns `cond Ĵ` per lane as
     /// the [`ConditionMode`] says (NaN where `!want_condition`, and in a lane whose `Ĵ` or
-    /// `ṡ*` is not finite, whose `u` is NaN too).
+    /// `ṡ*` is not finite, whose `u` is NaN too). `scratch` holds the working arrays.
     #[inline(always)]
     pub(crate) fn solve<const W: usize>(
         &self,
@@ -131,11 +176,12 @@ impl LaneLaw {
         rate: &[Pack<W>; MAX_K],
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
+        scratch: &mut Scratch<W>,
     ) -> Pack<W> {
         let (k, m) = (self.k, self.m);
         let finite = all_finite(j, rate, k, m);
         let cond = if finite.all() {
-            self.solve_finite(j, rate, want_condition, u)
+            self.solve_finite(j, rate, want_condition, u, scratch)
         } else {
             // Non-finite lanes: Ĵ = I, ṡ* = 0 for the arithmetic, NaN results.
             let mut clean_j = *j;
@@ -147,7 +193,7 @@ impl LaneLaw {
                 }
                 clean_rate[r] = Pack::select(finite, rate[r], Pack::zero());
             }
-            let cond = self.solve_finite(&clean_j, &clean_rate, want_condition, u);
+            let cond = self.solve_finite(&clean_j, &clean_rate, want_condition, u, scratch);
             let nan = Pack::splat(f64::NAN);
             for x in u.iter_mut().take(m) {
                 *x = Pack::select(finite, *x, nan);
@@ -168,23 +214,24 @@ impl LaneLaw {
         rate: &[Pack<W>; MAX_K],
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
+        s: &mut Scratch<W>,
     ) -> Pack<W> {
         let square = self.k == self.m;
         let (cond, lanes) = match self.inversion {
-            Inversion::Exact => (self.square(j, rate, want_condition, u), None),
+            Inversion::Exact => (self.square(j, rate, want_condition, u, s), None),
             Inversion::Auto if square => {
-                let (cond, lanes) = self.square_auto(j, rate, want_condition, u);
+                let (cond, lanes) = self.square_auto(j, rate, want_condition, u, s);
                 (cond, Some(lanes))
             }
             Inversion::DampedLeastSquares => {
                 let reference = if self.damping > 0.0 {
-                    self.damped(j, rate, Mask::splat(true), u);
+                    self.damped(j, rate, Mask::splat(true), u, s);
                     self.damping_unsafe(j)
                 } else {
                     Mask::splat(true)
                 };
                 let cond = if want_condition {
-                    self.factor_condition(j)
+                    self.factor_condition(j, s)
                 } else {
                     Pack::splat(f64::NAN)
                 };
@@ -197,13 +244,13 @@ impl LaneLaw {
                 )
             }
             _ => {
-                let (cond, lanes) = self.least_squares(j, rate, want_condition, u);
+                let (cond, lanes) = self.least_squares(j, rate, want_condition, u, s);
                 (cond, Some(lanes))
             }
         };
         if let Some(lanes) = lanes {
             if lanes.damped.any() {
-                self.damped(j, rate, lanes.damped, u);
+                self.damped(j, rate, lanes.damped, u, s);
             }
             if lanes.reference.any() {
                 self.reference(j, rate, want_condition, lanes.reference, u);
@@ -236,14 +283,15 @@ impl LaneLaw {
         rate: &[Pack<W>; MAX_K],
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
+        s: &mut Scratch<W>,
     ) -> Pack<W> {
-        let lu = Lu::new(j, rate, self.m);
+        let lu = Lu::new(j, rate, self.m, &mut s.lu, &mut s.lu_x);
         lu.write(u, Mask::splat(true));
         if !want_condition {
             return Pack::splat(f64::NAN);
         }
         match self.condition {
-            ConditionMode::Exact => square_condition(j, self.m),
+            ConditionMode::Exact => square_condition(j, self.m, &mut s.jacobi),
             ConditionMode::Bound => lu.bound(j),
         }
     }
@@ -256,12 +304,13 @@ impl LaneLaw {
         rate: &[Pack<W>; MAX_K],
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
+        s: &mut Scratch<W>,
     ) -> (Pack<W>, Lanes<W>) {
         let m = self.m;
-        let lu = Lu::new(j, rate, m);
+        let lu = Lu::new(j, rate, m, &mut s.lu, &mut s.lu_x);
         let limit = self.max_condition;
         let (cond, within) = if want_condition && self.condition == ConditionMode::Exact {
-            let cond = square_condition(j, m);
+            let cond = square_condition(j, m, &mut s.jacobi);
             (cond, cond.le(Pack::splat(limit)))
         } else {
             let bound = lu.bound(j);
@@ -269,7 +318,7 @@ impl LaneLaw {
             let within = if sure.all() {
                 sure
             } else {
-                sure | square_condition(j, m).le(Pack::splat(limit))
+                sure | square_condition(j, m, &mut s.jacobi).le(Pack::splat(limit))
             };
             (bound, within)
         };
@@ -303,12 +352,14 @@ impl LaneLaw {
         rate: &[Pack<W>; MAX_K],
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
+        s: &mut Scratch<W>,
     ) -> (Pack<W>, Lanes<W>) {
         let (k, m) = (self.k, self.m);
         let tall = k >= m;
         let (rows, n) = if tall { (k, m) } else { (m, k) };
-        let mut a: Columns<W, MAX_K> = [[Pack::zero(); MAX_K]; MAX_M];
-        let mut x = [Pack::zero(); MAX_K];
+        let Scratch {
+            a, x, tau, jacobi, ..
+        } = s;
         if tall {
             for (r, row) in j.iter().enumerate().take(k) {
                 for c in 0..m {
@@ -321,22 +372,23 @@ impl LaneLaw {
                 a[c][..m].copy_from_slice(&j[c][..m]);
             }
         }
-        let qr = Qr::new(&mut a, rows, n, if tall { Some(&mut x) } else { None });
+        let deficient = qr(a, rows, n, if tall { Some(&mut *x) } else { None }, tau);
         let limit = match self.inversion {
             Inversion::Auto => self.max_condition.min(FAST_PINV_LIMIT),
             _ => FAST_PINV_LIMIT,
         };
-        let full = !qr.deficient;
+        let full = !deficient;
         let by_jacobi = want_condition && self.condition == ConditionMode::Exact;
         let (bound, sure) = if by_jacobi {
             (Pack::splat(f64::NAN), Mask::splat(false))
         } else {
-            let bound = Pack::select(full, triangle_bound(&a, n), Pack::splat(f64::INFINITY));
+            let bound = Pack::select(full, triangle_bound(a, n), Pack::splat(f64::INFINITY));
             (bound, certified_lanes(bound, limit) & full)
         };
         // The exact cond, for all lanes if any lane needs it (NaN otherwise).
         let exact = if by_jacobi || !sure.all() {
-            jacobi_condition(triangle_rows(&a, n), n, n)
+            triangle_rows(a, n, jacobi);
+            jacobi_condition(jacobi, n, n)
         } else {
             Pack::splat(f64::NAN)
         };
@@ -357,14 +409,14 @@ impl LaneLaw {
             }
         };
         if tall {
-            back_substitute(&a, n, &mut x);
+            back_substitute(a, n, x);
         } else {
             x[..k].copy_from_slice(&rate[..k]);
-            forward_substitute_transposed(&a, n, &mut x);
+            forward_substitute_transposed(a, n, x);
             for v in x.iter_mut().take(rows).skip(n) {
                 *v = Pack::zero();
             }
-            qr.apply_q(&a, &mut x);
+            apply_q(a, tau, rows, n, x);
         }
         for c in 0..m {
             u[c] = Pack::select(fast, x[c], u[c]);
@@ -380,22 +432,28 @@ impl LaneLaw {
         rate: &[Pack<W>; MAX_K],
         lanes: Mask<W>,
         u: &mut [Pack<W>; MAX_M],
+        s: &mut Scratch<W>,
     ) {
         let (k, m) = (self.k, self.m);
         let rows = k + m;
-        let mut a: Columns<W, AUGMENTED> = [[Pack::zero(); AUGMENTED]; MAX_M];
-        let mut x = [Pack::zero(); AUGMENTED];
+        let (a, x) = (&mut s.augmented, &mut s.augmented_x);
         for (r, row) in j.iter().enumerate().take(k) {
             for c in 0..m {
                 a[c][r] = row[c];
             }
         }
+        let mu = Pack::splat(self.damping);
         for (c, col) in a.iter_mut().enumerate().take(m) {
-            col[k + c] = Pack::splat(self.damping);
+            for (i, v) in col[k..rows].iter_mut().enumerate() {
+                *v = if i == c { mu } else { Pack::zero() };
+            }
         }
         x[..k].copy_from_slice(&rate[..k]);
-        Qr::new(&mut a, rows, m, Some(&mut x));
-        back_substitute(&a, m, &mut x);
+        for v in &mut x[k..rows] {
+            *v = Pack::zero();
+        }
+        qr(a, rows, m, Some(&mut *x), &mut s.tau);
+        back_substitute(a, m, x);
         for c in 0..m {
             u[c] = Pack::select(lanes, x[c], u[c]);
         }
@@ -403,23 +461,24 @@ impl LaneLaw {
 
     /// `cond J` as the mode says, from the QR of `J` or `Jᵀ` (DLS, which does not factor `J`).
     #[inline(always)]
-    fn factor_condition<const W: usize>(&self, j: &Jacobian<W>) -> Pack<W> {
+    fn factor_condition<const W: usize>(&self, j: &Jacobian<W>, s: &mut Scratch<W>) -> Pack<W> {
         let (k, m) = (self.k, self.m);
         let (rows, n) = if k >= m { (k, m) } else { (m, k) };
-        let mut a: Columns<W, MAX_K> = [[Pack::zero(); MAX_K]; MAX_M];
+        let a = &mut s.a;
         for c in 0..n {
             for r in 0..rows {
                 a[c][r] = if k >= m { j[r][c] } else { j[c][r] };
             }
         }
-        let qr = Qr::new(&mut a, rows, n, None);
+        let deficient = qr(a, rows, n, None, &mut s.tau);
         match self.condition {
-            ConditionMode::Exact => jacobi_condition(triangle_rows(&a, n), n, n),
-            ConditionMode::Bound => Pack::select(
-                qr.deficient,
-                Pack::splat(f64::INFINITY),
-                triangle_bound(&a, n),
-            ),
+            ConditionMode::Exact => {
+                triangle_rows(a, n, &mut s.jacobi);
+                jacobi_condition(&mut s.jacobi, n, n)
+            }
+            ConditionMode::Bound => {
+                Pack::select(deficient, Pack::splat(f64::INFINITY), triangle_bound(a, n))
+            }
         }
     }
 
@@ -486,23 +545,28 @@ fn certified_lanes<const W: usize>(bound: Pack<W>, limit: f64) -> Mask<W> {
 /// algorithm operation for operation (the first largest pivot, multipliers by the pivot's
 /// reciprocal, no fused multiply-add); `x` the solution of `Ĵ x = ṡ*`, the rows swapped and
 /// eliminated on the fly.
-struct Lu<const W: usize> {
-    /// `L` (unit, below the diagonal) and `U`, row-major.
-    lu: [[Pack<W>; MAX_M]; MAX_M],
-    x: [Pack<W>; MAX_M],
+struct Lu<'s, const W: usize> {
+    /// `L` (unit, below the diagonal) and `U`, row-major (the leading `n × n`).
+    lu: &'s [[Pack<W>; MAX_M]; MAX_M],
+    x: &'s [Pack<W>; MAX_M],
     /// An exactly zero pivot.
     singular: Mask<W>,
     n: usize,
 }
 
-impl<const W: usize> Lu<W> {
+impl<'s, const W: usize> Lu<'s, W> {
+    /// The LU of `j`'s leading `n × n` in `lu`, the solution in `x`.
     #[inline(always)]
-    fn new(j: &Jacobian<W>, rate: &[Pack<W>; MAX_K], n: usize) -> Lu<W> {
-        let mut lu = [[Pack::zero(); MAX_M]; MAX_M];
+    fn new(
+        j: &Jacobian<W>,
+        rate: &[Pack<W>; MAX_K],
+        n: usize,
+        lu: &'s mut [[Pack<W>; MAX_M]; MAX_M],
+        x: &'s mut [Pack<W>; MAX_M],
+    ) -> Lu<'s, W> {
         for (dst, src) in lu.iter_mut().zip(j).take(n) {
             dst[..n].copy_from_slice(&src[..n]);
         }
-        let mut x = [Pack::zero(); MAX_M];
         x[..n].copy_from_slice(&rate[..n]);
         let mut singular = Mask::splat(false);
         for i in 0..n {
@@ -563,7 +627,7 @@ impl<const W: usize> Lu<W> {
     #[inline(always)]
     fn bound(&self, j: &Jacobian<W>) -> Pack<W> {
         let n = self.n;
-        let lu = &self.lu;
+        let lu = self.lu;
         let mut norm2 = Pack::zero();
         for row in j.iter().take(n) {
             for x in row.iter().take(n) {
@@ -602,71 +666,63 @@ impl<const W: usize> Lu<W> {
     }
 }
 
-/// Householder QR `A = Q R` of a `rows × n` matrix held by columns (`rows ≥ n`), LAPACK's
-/// `geqr2` layout: `R` on and above the diagonal, the reflectors' tails below (leading 1
-/// implicit); `Qᵀ` applied on the fly to `rhs` if given.
-struct Qr<const W: usize> {
-    tau: [Pack<W>; MAX_M],
-    /// `R` has an exactly zero or non-finite diagonal entry.
-    deficient: Mask<W>,
+/// Householder QR `A = Q R` of a `rows × n` matrix held by columns (`rows ≥ n`) in place,
+/// LAPACK's `geqr2` layout: `R` on and above the diagonal, the reflectors' tails below
+/// (leading 1 implicit), their scalars in `tau`; `Qᵀ` applied on the fly to `rhs` if given.
+/// Returns the lanes where `R` has an exactly zero or non-finite diagonal entry.
+#[inline(always)]
+fn qr<const W: usize, const R: usize>(
+    a: &mut Columns<W, R>,
     rows: usize,
     n: usize,
+    mut rhs: Option<&mut [Pack<W>; R]>,
+    tau: &mut [Pack<W>; MAX_M],
+) -> Mask<W> {
+    let mut deficient = Mask::splat(false);
+    for j in 0..n {
+        let (done, rest) = a.split_at_mut(j + 1);
+        let col = &mut done[j];
+        let alpha = col[j];
+        let mut tail2 = Pack::zero();
+        for x in &col[j + 1..rows] {
+            tail2 = x.mul_add(*x, tail2);
+        }
+        // H = I − τ v vᵀ, v = (1, x_tail / (α − β)), β = −sign(α) ‖x‖; H = I where the
+        // tail is already zero.
+        let norm = alpha.mul_add(alpha, tail2).sqrt();
+        let beta = Pack::select(alpha.lt(Pack::zero()), norm, -norm);
+        let trivial = tail2.eq(Pack::zero());
+        let t = Pack::select(trivial, Pack::zero(), (beta - alpha) / beta);
+        let scale = Pack::splat(1.0) / (alpha - beta);
+        for x in &mut col[j + 1..rows] {
+            *x = Pack::select(trivial, *x, *x * scale);
+        }
+        col[j] = Pack::select(trivial, alpha, beta);
+        tau[j] = t;
+        let v = &col[j + 1..rows];
+        for c in rest.iter_mut().take(n - j - 1) {
+            reflect(v, t, &mut c[j..rows]);
+        }
+        if let Some(b) = rhs.as_deref_mut() {
+            reflect(v, t, &mut b[j..rows]);
+        }
+        let d = col[j];
+        deficient = deficient | d.eq(Pack::zero()) | !d.is_finite();
+    }
+    deficient
 }
 
-impl<const W: usize> Qr<W> {
-    #[inline(always)]
-    fn new<const R: usize>(
-        a: &mut Columns<W, R>,
-        rows: usize,
-        n: usize,
-        mut rhs: Option<&mut [Pack<W>; R]>,
-    ) -> Qr<W> {
-        let mut tau = [Pack::zero(); MAX_M];
-        let mut deficient = Mask::splat(false);
-        for j in 0..n {
-            let (done, rest) = a.split_at_mut(j + 1);
-            let col = &mut done[j];
-            let alpha = col[j];
-            let mut tail2 = Pack::zero();
-            for x in &col[j + 1..rows] {
-                tail2 = x.mul_add(*x, tail2);
-            }
-            // H = I − τ v vᵀ, v = (1, x_tail / (α − β)), β = −sign(α) ‖x‖; H = I where the
-            // tail is already zero.
-            let norm = alpha.mul_add(alpha, tail2).sqrt();
-            let beta = Pack::select(alpha.lt(Pack::zero()), norm, -norm);
-            let trivial = tail2.eq(Pack::zero());
-            let t = Pack::select(trivial, Pack::zero(), (beta - alpha) / beta);
-            let scale = Pack::splat(1.0) / (alpha - beta);
-            for x in &mut col[j + 1..rows] {
-                *x = Pack::select(trivial, *x, *x * scale);
-            }
-            col[j] = Pack::select(trivial, alpha, beta);
-            tau[j] = t;
-            let v = &col[j + 1..rows];
-            for c in rest.iter_mut().take(n - j - 1) {
-                reflect(v, t, &mut c[j..rows]);
-            }
-            if let Some(b) = rhs.as_deref_mut() {
-                reflect(v, t, &mut b[j..rows]);
-            }
-            let d = col[j];
-            deficient = deficient | d.eq(Pack::zero()) | !d.is_finite();
-        }
-        Qr {
-            tau,
-            deficient,
-            rows,
-            n,
-        }
-    }
-
-    /// `b ← Q b`.
-    #[inline(always)]
-    fn apply_q<const R: usize>(&self, a: &Columns<W, R>, b: &mut [Pack<W>; R]) {
-        for j in (0..self.n).rev() {
-            reflect(&a[j][j + 1..self.rows], self.tau[j], &mut b[j..self.rows]);
-        }
+/// `b ← Q b` for the QR [`qr`] left in `a` and `tau`.
+#[inline(always)]
+fn apply_q<const W: usize, const R: usize>(
+    a: &Columns<W, R>,
+    tau: &[Pack<W>; MAX_M],
+    rows: usize,
+    n: usize,
+    b: &mut [Pack<W>; R],
+) {
+    for j in (0..n).rev() {
+        reflect(&a[j][j + 1..rows], tau[j], &mut b[j..rows]);
     }
 }
 
@@ -719,22 +775,21 @@ fn forward_substitute_transposed<const W: usize, const R: usize>(
     }
 }
 
-/// The rows of `R` (the upper triangle of the factor) as columns: `Rᵀ`, zeros above the
-/// diagonal. `σ(Rᵀ) = σ(R)`, and one-sided Jacobi needs fewer sweeps on the rows of `R` than on
-/// its columns (measured: docs/dev/stack-simd.md; Drmač and Veselić, 2008, show it for a
-/// column-pivoted QR).
+/// The rows of `R` (the upper triangle of the factor) as columns into `rt`: `Rᵀ`, zeros
+/// above the diagonal. `σ(Rᵀ) = σ(R)`, and one-sided Jacobi needs fewer sweeps on the rows of
+/// `R` than on its columns (measured: docs/dev/stack-simd.md; Drmač and Veselić, 2008, show it
+/// for a column-pivoted QR).
 #[inline(always)]
 fn triangle_rows<const W: usize, const R: usize>(
     a: &Columns<W, R>,
     n: usize,
-) -> [[Pack<W>; MAX_M]; MAX_M] {
-    let mut rt = [[Pack::zero(); MAX_M]; MAX_M];
+    rt: &mut [[Pack<W>; MAX_M]; MAX_M],
+) {
     for (i, row) in rt.iter_mut().enumerate().take(n) {
-        for c in i..n {
-            row[c] = a[c][i];
+        for c in 0..n {
+            row[c] = if c < i { Pack::zero() } else { a[c][i] };
         }
     }
-    rt
 }
 
 /// `‖R‖_F ‖R⁻¹‖_F`: column `c` of `R⁻¹` by back substitution of `R x = e_c`.
@@ -775,10 +830,13 @@ fn dot<const W: usize>(x: &[Pack<W>; MAX_M], y: &[Pack<W>; MAX_M], rows: usize) 
     s
 }
 
-/// `cond Ĵ` of a square `Ĵ` (`n × n`) by Jacobi on its columns.
+/// `cond Ĵ` of a square `Ĵ` (`n × n`) by Jacobi on its columns (copied into `cols`).
 #[inline(always)]
-fn square_condition<const W: usize>(j: &Jacobian<W>, n: usize) -> Pack<W> {
-    let mut cols = [[Pack::zero(); MAX_M]; MAX_M];
+fn square_condition<const W: usize>(
+    j: &Jacobian<W>,
+    n: usize,
+    cols: &mut [[Pack<W>; MAX_M]; MAX_M],
+) -> Pack<W> {
     for (r, row) in j.iter().enumerate().take(n) {
         for c in 0..n {
             cols[c][r] = row[c];
@@ -787,14 +845,15 @@ fn square_condition<const W: usize>(j: &Jacobian<W>, n: usize) -> Pack<W> {
     jacobi_condition(cols, n, n)
 }
 
-/// `σ_max / σ_min` (`∞` if `σ_min = 0`) of the `rows × n` matrix of columns `w` by one-sided
+/// `σ_max / σ_min` (`∞` if `σ_min = 0`) of the `rows × n` matrix of columns `w` (rotated in
+/// place) by one-sided
 /// (Hestenes) Jacobi: plane rotations of column pairs until every pair is orthogonal to
 /// `ε` (`(w_pᵀ w_q)² ≤ ε² ‖w_p‖² ‖w_q‖²`); the singular values are then the column norms,
 /// each to a few ulps relative. A pair already orthogonal gets `c = 1, s = 0` (no change),
 /// so a converged lane stays as it is while other lanes sweep on.
 #[inline(always)]
 fn jacobi_condition<const W: usize>(
-    mut w: [[Pack<W>; MAX_M]; MAX_M],
+    w: &mut [[Pack<W>; MAX_M]; MAX_M],
     rows: usize,
     n: usize,
 ) -> Pack<W> {
@@ -802,7 +861,7 @@ fn jacobi_condition<const W: usize>(
     let (one, zero) = (Pack::splat(1.0), Pack::zero());
     let mut norm2 = [zero; MAX_M];
     for _ in 0..JACOBI_SWEEPS {
-        for (s, col) in norm2.iter_mut().zip(&w).take(n) {
+        for (s, col) in norm2.iter_mut().zip(w.iter()).take(n) {
             *s = dot(col, col, rows);
         }
         let mut rotated = Mask::splat(false);

@@ -43,17 +43,26 @@ fn rate_of(k: usize, seed: u64) -> DVector<f64> {
     DVector::from_fn(k, |_, _| 2.0 * r() - 1.0)
 }
 
-/// Lane problems solved `W` at a time: `(u, cond)` per lane.
+/// Lane problems solved `W` at a time: `(u, cond)` per lane, one scratch for all of them.
 fn run<const W: usize>(
     law: &LaneLaw,
     problems: &[(DMatrix<f64>, DVector<f64>)],
     want: bool,
 ) -> Vec<(Vec<f64>, f64)> {
+    run_on(law, problems, want, &mut Scratch::<W>::new())
+}
+
+fn run_on<const W: usize>(
+    law: &LaneLaw,
+    problems: &[(DMatrix<f64>, DVector<f64>)],
+    want: bool,
+    scratch: &mut Scratch<W>,
+) -> Vec<(Vec<f64>, f64)> {
     let mut out = Vec::new();
     for chunk in problems.chunks(W) {
         let (j, rate) = pack::<W>(chunk);
         let mut u = [Pack::zero(); MAX_M];
-        let cond = law.solve(&j, &rate, want, &mut u);
+        let cond = law.solve(&j, &rate, want, &mut u, scratch);
         for i in 0..chunk.len() {
             out.push(((0..law.m).map(|c| u[c].0[i]).collect(), cond.0[i]));
         }
@@ -333,6 +342,36 @@ fn lanes_are_independent_of_width_and_neighbours() {
     }
 }
 
+/// What the scratch holds before a call never reaches its result: every problem solved
+/// alone on a scratch of NaN or of ±1e300 (NaN is lost in a compare, a large value is not),
+/// and all of them in turn on one scratch, give the bits of a fresh scratch per problem.
+#[test]
+fn results_do_not_depend_on_the_scratch() {
+    for (k, m) in shapes() {
+        let lanes = mixed(k, m);
+        for (inversion, max_c, mu) in inversions(k, m) {
+            let c = controller(k, m, inversion, max_c, mu);
+            for mode in [ConditionMode::Exact, ConditionMode::Bound] {
+                let law = LaneLaw::new(&c, mode).unwrap();
+                for want in [true, false] {
+                    let shared = run::<4>(&law, &lanes, want);
+                    for (i, lane) in lanes.iter().enumerate() {
+                        let one = std::slice::from_ref(lane);
+                        let fresh = run_on::<4>(&law, one, want, &mut Scratch::new());
+                        let what = format!("{k}×{m} {inversion:?} {mode:?} {want} lane {i}");
+                        for poison in [f64::NAN, 1e300, -1e300] {
+                            let mut scratch = Scratch::filled(poison);
+                            let poisoned = run_on::<4>(&law, one, want, &mut scratch);
+                            assert!(same_bits(&fresh[0], &poisoned[0]), "{what} {poison}");
+                        }
+                        assert!(same_bits(&fresh[0], &shared[i]), "{what}");
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The 8-lane law compiled for AVX2 and FMA: the plain build's bits.
 #[test]
 fn avx2_build_gives_the_same_bits() {
@@ -349,7 +388,7 @@ fn avx2_build_gives_the_same_bits() {
             want: bool,
             u: &mut [Pack<8>; MAX_M],
         ) -> Pack<8> {
-            law.solve(j, rate, want, u)
+            law.solve(j, rate, want, u, &mut Scratch::new())
         }
         for (k, m) in shapes() {
             let lanes = mixed(k, m);
@@ -417,6 +456,7 @@ fn timing() {
             calls: usize,
         ) -> f64 {
             let mut u = [Pack::zero(); MAX_M];
+            let mut scratch = Scratch::new();
             let mut sum = 0.0;
             for i in 0..calls {
                 let n = i % j.len();
@@ -425,6 +465,7 @@ fn timing() {
                     std::hint::black_box(&rate[n]),
                     want,
                     &mut u,
+                    &mut scratch,
                 );
                 sum += u[0].0[0] + cond.0[7];
             }
