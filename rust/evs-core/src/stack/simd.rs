@@ -6,6 +6,7 @@
 //! | `pack` | `Pack<W>`: one value per lane, IEEE operations only |
 //! | `field` | the scenario as a `Plan`; landmarks, domain checks, `s`, `J = J_h J_ℓ M`, `q̇` |
 //! | `law` | `u = Ĵ⁽⁻¹⁾ ṡ*` in lanes: LU, Householder QR, damped least squares, `cond Ĵ` |
+//! | `trig` | `sin θ`, `cos θ` of the planar heading in lanes |
 //! | `kernel` | RK4 over a pack, outcomes lane by lane, the batch, the instruction-set dispatch |
 //!
 //! Bounds: `k ≤ MAX_K` features, `m ≤ MAX_M` inputs and `MAX_K` landmarks, no barrier; other
@@ -16,6 +17,7 @@ pub(crate) mod field;
 pub(crate) mod kernel;
 pub(crate) mod law;
 pub(crate) mod pack;
+pub(crate) mod trig;
 
 use crate::simulation::Status;
 use pack::Mask;

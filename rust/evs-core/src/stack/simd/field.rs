@@ -9,6 +9,7 @@
 
 use super::law::{Jacobian, LaneLaw, Scratch};
 use super::pack::{Mask, Pack};
+use super::trig::sin_cos;
 use super::{MAX_K, MAX_M, mark_lanes};
 use crate::simulation::Status;
 use crate::stack::law::{AdaptiveGain, Interaction};
@@ -193,7 +194,7 @@ fn rotation<const W: usize>(space: Space, q: &State<W>) -> [[Pack<W>; 3]; 3] {
     let (z, one) = (Pack::zero(), Pack::splat(1.0));
     match space {
         Space::Planar => {
-            let (sin, cos) = q[2].map2(f64::sin_cos);
+            let (sin, cos) = sin_cos(q[2]);
             [[cos, -sin, z], [sin, cos, z], [z, z, one]]
         }
         Space::Spatial => {

@@ -203,17 +203,6 @@ impl<const W: usize> Pack<W> {
     pub fn map(self, f: impl Fn(f64) -> f64) -> Self {
         Pack(lanes!(|i| f(self.0[i])))
     }
-
-    /// A scalar function of two results lane by lane (`sin_cos`).
-    #[inline(always)]
-    pub fn map2(self, f: impl Fn(f64) -> (f64, f64)) -> (Self, Self) {
-        let mut a = [0.0; W];
-        let mut b = [0.0; W];
-        for i in 0..W {
-            (a[i], b[i]) = f(self.0[i]);
-        }
-        (Pack(a), Pack(b))
-    }
 }
 
 #[cfg(test)]
