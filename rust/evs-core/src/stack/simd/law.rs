@@ -846,11 +846,10 @@ fn square_condition<const W: usize>(
 }
 
 /// `σ_max / σ_min` (`∞` if `σ_min = 0`) of the `rows × n` matrix of columns `w` (rotated in
-/// place) by one-sided
-/// (Hestenes) Jacobi: plane rotations of column pairs until every pair is orthogonal to
-/// `ε` (`(w_pᵀ w_q)² ≤ ε² ‖w_p‖² ‖w_q‖²`); the singular values are then the column norms,
-/// each to a few ulps relative. A pair already orthogonal gets `c = 1, s = 0` (no change),
-/// so a converged lane stays as it is while other lanes sweep on.
+/// place) by one-sided (Hestenes) Jacobi: plane rotations of column pairs until every pair is
+/// orthogonal to `ε` (`(w_pᵀ w_q)² ≤ ε² ‖w_p‖² ‖w_q‖²`); the singular values are then the
+/// column norms, each to a few ulps relative. A pair already orthogonal gets `c = 1, s = 0`
+/// (no change), so a converged lane stays as it is while other lanes sweep on.
 #[inline(always)]
 fn jacobi_condition<const W: usize>(
     w: &mut [[Pack<W>; MAX_M]; MAX_M],
@@ -874,16 +873,29 @@ fn jacobi_condition<const W: usize>(
             }
             rotated = rotated | rotate;
             // t = tan θ, the smaller root of t² + 2ζ t − 1 = 0, ζ = (β − α) / 2γ, zeroes
-            // w_pᵀ w_q; then ‖w_p‖² −= t γ, ‖w_q‖² += t γ. Lanes that do not rotate get
-            // t = 0: c = 1, s = 0 and unchanged norms, exactly.
-            let zeta = (beta - alpha) / (gamma + gamma);
-            let size = zeta.abs();
-            let sign = Pack::select(zeta.lt(zero), -one, one);
-            let t = Pack::select(
-                size.gt(Pack::splat(1e8)),
-                Pack::splat(0.5) / zeta,
-                sign / (size + zeta.mul_add(zeta, one).sqrt()),
-            );
+            // w_pᵀ w_q; then ‖w_p‖² −= t γ, ‖w_q‖² += t γ. With d = β − α and g = 2γ,
+            // t = sign(ζ) / (|ζ| + √(1 + ζ²)) = sign(ζ) |g| / (|d| + √(d² + g²)), one
+            // division and one root (sign(ζ) = 1 at d = 0, either root will do there). Lanes
+            // that do not rotate get t = 0: c = 1, s = 0 and unchanged norms, exactly.
+            let (d, g) = (beta - alpha, gamma + gamma);
+            let negative = (d.lt(zero) & g.gt(zero)) | (d.gt(zero) & g.lt(zero));
+            let size_g = g.abs();
+            let r2 = d.mul_add(d, g * g);
+            let t = Pack::select(negative, -size_g, size_g) / (d.abs() + r2.sqrt());
+            // d² + g² overflows for squared column norms beyond about 1e154: ζ there.
+            let t = if r2.lt(Pack::splat(f64::INFINITY)).all() {
+                t
+            } else {
+                let zeta = d / g;
+                let size = zeta.abs();
+                let sign = Pack::select(zeta.lt(zero), -one, one);
+                let by_zeta = Pack::select(
+                    size.gt(Pack::splat(1e8)),
+                    Pack::splat(0.5) / zeta,
+                    sign / (size + zeta.mul_add(zeta, one).sqrt()),
+                );
+                Pack::select(r2.lt(Pack::splat(f64::INFINITY)), t, by_zeta)
+            };
             let t = Pack::select(rotate, t, zero);
             let cs = one / t.mul_add(t, one).sqrt();
             let sn = cs * t;
