@@ -311,9 +311,9 @@ fn shapes() -> Vec<(usize, usize)> {
     ]
 }
 
-/// Each lane's bits are the same at `W = 1, 4, 8` and whatever its neighbours hold.
-#[test]
-fn lanes_are_independent_of_width_and_neighbours() {
+/// Every law of the lane tests: each shape, inversion, condition mode and `want_condition`,
+/// with the shape's mixed lanes: `f(what, law, lanes, want)`.
+fn each_law(mut f: impl FnMut(&str, &LaneLaw, &[(DMatrix<f64>, DVector<f64>)], bool)) {
     for (k, m) in shapes() {
         let lanes = mixed(k, m);
         for (inversion, max_c, mu) in inversions(k, m) {
@@ -321,25 +321,33 @@ fn lanes_are_independent_of_width_and_neighbours() {
             for mode in [ConditionMode::Exact, ConditionMode::Bound] {
                 let law = LaneLaw::new(&c, mode).unwrap();
                 for want in [true, false] {
-                    let one = run::<1>(&law, &lanes, want);
-                    let four = run::<4>(&law, &lanes, want);
-                    let eight = run::<8>(&law, &lanes, want);
-                    for i in 0..lanes.len() {
-                        let what = format!("{k}×{m} {inversion:?} {mode:?} {want} lane {i}");
-                        assert!(same_bits(&one[i], &four[i]), "{what}");
-                        assert!(same_bits(&one[i], &eight[i]), "{what}");
-                        // Lane i alone among copies of each other lane.
-                        for other in &lanes {
-                            let mut pack = vec![other.clone(); 8];
-                            pack[i % 8] = lanes[i].clone();
-                            let got = run::<8>(&law, &pack, want);
-                            assert!(same_bits(&one[i], &got[i % 8]), "{what}");
-                        }
-                    }
+                    let what = format!("{k}×{m} {inversion:?} {mode:?} {want}");
+                    f(&what, &law, &lanes, want);
                 }
             }
         }
     }
+}
+
+/// Each lane's bits are the same at `W = 1, 4, 8` and whatever its neighbours hold.
+#[test]
+fn lanes_are_independent_of_width_and_neighbours() {
+    each_law(|what, law, lanes, want| {
+        let one = run::<1>(law, lanes, want);
+        let four = run::<4>(law, lanes, want);
+        let eight = run::<8>(law, lanes, want);
+        for i in 0..lanes.len() {
+            assert!(same_bits(&one[i], &four[i]), "{what} lane {i}");
+            assert!(same_bits(&one[i], &eight[i]), "{what} lane {i}");
+            // Lane i alone among copies of each other lane.
+            for other in lanes {
+                let mut pack = vec![other.clone(); 8];
+                pack[i % 8] = lanes[i].clone();
+                let got = run::<8>(law, &pack, want);
+                assert!(same_bits(&one[i], &got[i % 8]), "{what} lane {i}");
+            }
+        }
+    });
 }
 
 /// What the scratch holds before a call never reaches its result: every problem solved
@@ -347,29 +355,21 @@ fn lanes_are_independent_of_width_and_neighbours() {
 /// and all of them in turn on one scratch, give the bits of a fresh scratch per problem.
 #[test]
 fn results_do_not_depend_on_the_scratch() {
-    for (k, m) in shapes() {
-        let lanes = mixed(k, m);
-        for (inversion, max_c, mu) in inversions(k, m) {
-            let c = controller(k, m, inversion, max_c, mu);
-            for mode in [ConditionMode::Exact, ConditionMode::Bound] {
-                let law = LaneLaw::new(&c, mode).unwrap();
-                for want in [true, false] {
-                    let shared = run::<4>(&law, &lanes, want);
-                    for (i, lane) in lanes.iter().enumerate() {
-                        let one = std::slice::from_ref(lane);
-                        let fresh = run_on::<4>(&law, one, want, &mut Scratch::new());
-                        let what = format!("{k}×{m} {inversion:?} {mode:?} {want} lane {i}");
-                        for poison in [f64::NAN, 1e300, -1e300] {
-                            let mut scratch = Scratch::filled(poison);
-                            let poisoned = run_on::<4>(&law, one, want, &mut scratch);
-                            assert!(same_bits(&fresh[0], &poisoned[0]), "{what} {poison}");
-                        }
-                        assert!(same_bits(&fresh[0], &shared[i]), "{what}");
-                    }
-                }
+    each_law(|what, law, lanes, want| {
+        let shared = run::<4>(law, lanes, want);
+        for (i, lane) in lanes.iter().enumerate() {
+            let one = std::slice::from_ref(lane);
+            let fresh = run_on::<4>(law, one, want, &mut Scratch::new());
+            for poison in [f64::NAN, 1e300, -1e300] {
+                let poisoned = run_on::<4>(law, one, want, &mut Scratch::filled(poison));
+                assert!(
+                    same_bits(&fresh[0], &poisoned[0]),
+                    "{what} lane {i} {poison}"
+                );
             }
+            assert!(same_bits(&fresh[0], &shared[i]), "{what} lane {i}");
         }
-    }
+    });
 }
 
 /// The 8-lane law compiled for AVX2 and FMA: the plain build's bits.
@@ -390,32 +390,20 @@ fn avx2_build_gives_the_same_bits() {
         ) -> Pack<8> {
             law.solve(j, rate, want, u, &mut Scratch::new())
         }
-        for (k, m) in shapes() {
-            let lanes = mixed(k, m);
-            for (inversion, max_c, mu) in inversions(k, m) {
-                let c = controller(k, m, inversion, max_c, mu);
-                for mode in [ConditionMode::Exact, ConditionMode::Bound] {
-                    let law = LaneLaw::new(&c, mode).unwrap();
-                    for want in [true, false] {
-                        let plain = run::<8>(&law, &lanes, want);
-                        for (n, chunk) in lanes.chunks(8).enumerate() {
-                            let (j, rate) = pack::<8>(chunk);
-                            let mut u = [Pack::zero(); MAX_M];
-                            // SAFETY: the CPU has AVX2 and FMA (checked above).
-                            let cond = unsafe { solve_avx2(&law, &j, &rate, want, &mut u) };
-                            for i in 0..chunk.len() {
-                                let lane = ((0..m).map(|c| u[c].0[i]).collect(), cond.0[i]);
-                                assert!(
-                                    same_bits(&lane, &plain[8 * n + i]),
-                                    "{k}×{m} {inversion:?} {mode:?} {want} lane {}",
-                                    8 * n + i
-                                );
-                            }
-                        }
-                    }
+        each_law(|what, law, lanes, want| {
+            let plain = run::<8>(law, lanes, want);
+            for (n, chunk) in lanes.chunks(8).enumerate() {
+                let (j, rate) = pack::<8>(chunk);
+                let mut u = [Pack::zero(); MAX_M];
+                // SAFETY: the CPU has AVX2 and FMA (checked above).
+                let cond = unsafe { solve_avx2(law, &j, &rate, want, &mut u) };
+                for i in 0..chunk.len() {
+                    let lane = ((0..law.m).map(|c| u[c].0[i]).collect(), cond.0[i]);
+                    let at = 8 * n + i;
+                    assert!(same_bits(&lane, &plain[at]), "{what} lane {at}");
                 }
             }
-        }
+        });
     }
 }
 
