@@ -83,7 +83,7 @@ type Columns<const W: usize, const R: usize> = [[Pack<W>; R]; MAX_M];
 /// The law's working arrays, kept by the caller across calls so that no call zeroes or
 /// copies them whole: every use writes the entries it reads before reading them, so what an
 /// earlier call left there never reaches a result (`tests.rs` runs the law on arrays filled
-/// with NaN and compares the bits).
+/// with NaN and with ±1e300 and compares the bits).
 #[derive(Clone)]
 pub(crate) struct Scratch<const W: usize> {
     /// `J` or `Jᵀ` by columns, then its QR.
@@ -109,7 +109,7 @@ impl<const W: usize> Scratch<W> {
         Self::filled(0.0)
     }
 
-    /// Every entry `x` (the tests poison it with NaN).
+    /// Every entry `x` (the tests poison it with NaN and ±1e300).
     pub(crate) fn filled(x: f64) -> Self {
         let v = Pack::splat(x);
         Scratch {
@@ -883,7 +883,8 @@ fn jacobi_condition<const W: usize>(
             let r2 = d.mul_add(d, g * g);
             let t = Pack::select(negative, -size_g, size_g) / (d.abs() + r2.sqrt());
             // d² + g² overflows for squared column norms beyond about 1e154: ζ there.
-            let t = if r2.lt(Pack::splat(f64::INFINITY)).all() {
+            let representable = r2.lt(Pack::splat(f64::INFINITY));
+            let t = if representable.all() {
                 t
             } else {
                 let zeta = d / g;
@@ -894,7 +895,7 @@ fn jacobi_condition<const W: usize>(
                     Pack::splat(0.5) / zeta,
                     sign / (size + zeta.mul_add(zeta, one).sqrt()),
                 );
-                Pack::select(r2.lt(Pack::splat(f64::INFINITY)), t, by_zeta)
+                Pack::select(representable, t, by_zeta)
             };
             let t = Pack::select(rotate, t, zero);
             let cs = one / t.mul_add(t, one).sqrt();
