@@ -2,7 +2,8 @@
 //! current interaction, ideal loop) from low-discrepancy starts: the SIMD engine and the general
 //! loop, alternately in one run, median of 5 each.
 //! `cargo run --release -p evs-core --example stack_throughput -- [N] [threads] [inversion]`
-//! (`inversion`: `auto` or `pinv`). `EVS_GEOMETRY=paper` runs the paper's 2 × 2 stack instead.
+//! (`inversion`: `auto` or `pinv`). `EVS_GEOMETRY=paper` runs the paper's 2 × 2 stack instead,
+//! `EVS_GEOMETRY=visp` the task of `benches/bench_stack_ibvs.py` (ViSP's `tutorial-ibvs-4pts`).
 
 use evs_core::batch::BatchOptions;
 use evs_core::stack::{
@@ -21,10 +22,10 @@ fn main() {
         Some("pinv") => Inversion::PseudoInverse,
         Some(other) => panic!("inversion {other:?}: auto or pinv"),
     };
-    let (sc, poses) = if std::env::var("EVS_GEOMETRY").is_ok_and(|g| g == "paper") {
-        paper(n, inversion)
-    } else {
-        four_points(n, inversion)
+    let (sc, poses) = match std::env::var("EVS_GEOMETRY").as_deref() {
+        Ok("paper") => paper(n, inversion),
+        Ok("visp") => visp(n, inversion),
+        _ => four_points(n, inversion),
     };
     let repeats: usize = std::env::var("EVS_REPEATS").map_or(5, |r| r.parse().expect("repeats"));
     let opts = BatchOptions {
@@ -96,6 +97,59 @@ fn four_points(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
             0.2 * f(0.412_454_033_6),
             0.2 * f(0.303_123_897_1),
             0.3 * f(0.245_122_333_9),
+        ]);
+    }
+    (sc, poses)
+}
+
+/// ViSP's four-point task as `benches/ibvs_4pts_sweep.toml` states it (`λ = 0.5`, 10 s), starts
+/// in the bench's 5 cm box around the start with rotations up to 5°.
+fn visp(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
+    let landmarks = vec![
+        [
+            0.9696853718904258,
+            -0.16416751942597954,
+            0.23740562112189115,
+        ],
+        [1.0142151663526089, -0.2902486543924129, 0.08867551384454211],
+        [
+            1.030314628109574,
+            -0.13583248057402023,
+            -0.03740562112189118,
+        ],
+        [
+            0.985784833647391,
+            -0.009751345607586922,
+            0.11132448615545787,
+        ],
+    ];
+    let goal = [
+        0.27132274952891344,
+        -0.21037298158861942,
+        -0.06698672923318683,
+        0.8726646259971648,
+        -0.17453292519943298,
+        0.17453292519943306,
+    ];
+    let sensors = (0..4)
+        .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
+        .collect();
+    let stack = Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap();
+    let desired = stack.measure(&goal).unwrap();
+    let gain = DMatrix::identity(8, 8) * 0.5;
+    let controller = StackController::new(&stack, gain, desired, inversion, 1e6, 1e-3).unwrap();
+    let sc = StackScenario::new(stack, controller, &[0.0; 6], 0.01, 10.0, 1e-9, 0.0).unwrap();
+    let mut poses = Vec::with_capacity(6 * n);
+    for i in 0..n {
+        let f = |a: f64| (i as f64 * a).fract() - 0.5;
+        let spread = 2.0 * 5f64.to_radians() / 3f64.sqrt();
+        poses.extend_from_slice(&[
+            0.1 * f(0.618_033_988_7),
+            0.1 * f(0.754_877_666_2),
+            0.1 * f(0.569_840_290_9),
+            spread * f(0.412_454_033_6),
+            spread * f(0.303_123_897_1),
+            spread * f(0.245_122_333_9),
         ]);
     }
     (sc, poses)
