@@ -232,14 +232,23 @@ def fmt_time(seconds: float) -> str:
 
 
 def machine() -> str:
+    """The CPU's name, with its family and model where `/proc/cpuinfo` gives them (a VM's name
+    can be as vague as "AMD EPYC": family 23 is Zen 1 and 2, 25 Zen 3 and 4), the core count and
+    the OS."""
     cpu = platform.processor() or platform.machine()
+    fields: dict[str, str] = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+            key, _, value = line.partition(":")
+            if not key.strip():
+                break  # the first processor's block ends
+            fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
+    if "model name" in fields:
+        cpu = fields["model name"]
+        if "cpu family" in fields and "model" in fields:
+            cpu += f" (family {fields['cpu family']}, model {fields['model']})"
     return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}"
 
 
