@@ -35,6 +35,7 @@ the true ones. Then the rows are timed round robin, ``--repeats`` times; medians
 
     python benches/bench_stack_ibvs.py          # writes benches/results/stack_ibvs.md
     python benches/bench_stack_ibvs.py --quick  # smaller N, one repeat, writes nothing
+    python benches/bench_stack_ibvs.py --cli-n 1000000  # and the 10⁶-start CLI sweep (~17 min)
 
 ViSP comes from Debian (``apt-get install -y libvisp-dev``); without it the ViSP row is skipped
 and the command is printed.
@@ -62,6 +63,7 @@ from typing import Any
 
 import numba
 import numpy as np
+import tomllib
 
 import evs
 
@@ -372,7 +374,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=1000, help="steps per trajectory (dt = 0.01)")
     ap.add_argument("--quick", action="store_true", help="N = 400, one repeat, no file")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument(
+        "--cli-n",
+        type=int,
+        default=0,
+        help="also time `evs sweep benches/ibvs_4pts_sweep.toml --n CLI_N` (15 s starts, "
+        "checkpointed) in a fresh process; issue 12's target is 10⁶ in under 10 min",
+    )
     args = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     n, steps, repeats = (400, 300, 1) if args.quick else (args.n, args.steps, args.repeats)
     n_numba = max(n // 10, 1)  # one thread: fewer starts, the same cost per trajectory-step
     steps_numpy = min(steps, 200)  # its cost per step does not depend on how many follow
@@ -548,6 +558,12 @@ def main(argv: list[str] | None = None) -> int:
             load[i].append((time.process_time() - c) / wall)
         print(f"repeat {rep + 1}/{repeats} done")
 
+    cli = None
+    if args.cli_n > 0:
+        from bench_sweep import time_cli
+
+        cli = time_cli(args.cli_n, "ibvs_4pts_sweep.toml")
+
     table: list[tuple[str, str, str, float, float, float]] = []
     if exe is not None:
         for i, unit in ((len(rows), "law evaluation"), (len(rows) + 1, "loop step")):
@@ -576,6 +592,18 @@ def main(argv: list[str] | None = None) -> int:
             f"{med / visp_law:.2f} | {med / evs_one:.2f} |"
         )
         print(f"{label:36s} {workers:>2s} worker(s) {fmt(med):>10s} per {unit} (best {fmt(best)})")
+    if cli is not None:
+        table_toml = tomllib.loads((HERE / "ibvs_4pts_sweep.toml").read_text())["stack"]
+        cli_steps = cli["n"] * evs.StackScenario.from_config(table_toml).steps
+        lines += [
+            "",
+            f"`{cli['command']}` in a fresh process (15 s starts, checkpointed Parquet, summary "
+            f"and plots): {cli['seconds']:.0f} s wall ({cli['seconds'] / 60:.1f} min), "
+            f"{cli['cpu_seconds']:.0f} s CPU "
+            f"(CPU / wall {cli['cpu_seconds'] / cli['seconds']:.2f}), "
+            f"{cli_steps / cli['seconds'] / 1e6:.2f} M trajectory-steps/s, "
+            f"peak RSS {cli['peak_children_rss_mib']:.0f} MiB.",
+        ]
     lines += [
         "",
         "The × columns are time ratios (median over median): above 1, the row is slower. "

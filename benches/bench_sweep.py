@@ -486,8 +486,8 @@ def memory_table(ns: list[int], impl: str, seed: int) -> list[dict]:
     return rows
 
 
-def time_cli(n: int) -> dict[str, Any]:
-    """Wall time and peak RSS of `evs sweep benches/sweep_bench.toml --n n` in a fresh process
+def time_cli(n: int, config: str = "sweep_bench.toml") -> dict[str, Any]:
+    """Wall time, CPU time and peak RSS of `evs sweep benches/CONFIG --n n` in a fresh process
     (startup, sampling, simulation, Parquet, summary and plots: `evs.cli.main`, which the `evs`
     script runs, called by `--cli-child` so that the child can report its own `VmHWM`)."""
     import shutil
@@ -499,7 +499,7 @@ def time_cli(n: int) -> dict[str, Any]:
         str(Path(__file__).resolve()),
         "--cli-child",
         "sweep",
-        str(HERE / "sweep_bench.toml"),
+        str(HERE / config),
         "--out",
         str(out / "run"),
         "--n",
@@ -507,9 +507,9 @@ def time_cli(n: int) -> dict[str, Any]:
         "--no-progress",
     ]
     try:
-        t = time.perf_counter()
+        c0, t = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True)
-        elapsed = time.perf_counter() - t
+        elapsed, c1 = time.perf_counter() - t, resource.getrusage(resource.RUSAGE_CHILDREN)
         if proc.returncode != 0:
             raise RuntimeError(
                 f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()[-2000:]}"
@@ -517,11 +517,13 @@ def time_cli(n: int) -> dict[str, Any]:
     finally:
         shutil.rmtree(out, ignore_errors=True)
     peak = json.loads(proc.stdout.strip().splitlines()[-1])["peak_rss_mib"]
-    command = f"evs sweep benches/sweep_bench.toml --out DIR --n {n} --no-progress"
-    print(f"  cli: {command}: {elapsed:.1f} s wall", flush=True)
+    cpu = c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime
+    command = f"evs sweep benches/{config} --out DIR --n {n} --no-progress"
+    print(f"  cli: {command}: {elapsed:.1f} s wall, {cpu:.1f} s CPU", flush=True)
     return {
         "n": n,
         "seconds": elapsed,
+        "cpu_seconds": cpu,
         "command": command,
         "peak_children_rss_mib": peak,
         "stdout_tail": proc.stdout.strip().splitlines()[-4:-1],
