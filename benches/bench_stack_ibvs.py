@@ -35,7 +35,7 @@ the true ones. Then the rows are timed round robin, ``--repeats`` times; medians
 
     python benches/bench_stack_ibvs.py          # writes benches/results/stack_ibvs.md
     python benches/bench_stack_ibvs.py --quick  # smaller N, one repeat, writes nothing
-    python benches/bench_stack_ibvs.py --cli-n 1000000  # and the 10⁶-start CLI sweep (~17 min)
+    python benches/bench_stack_ibvs.py --cli-n 1000000  # and the 10⁶-start CLI sweep (+17 min)
 
 ViSP comes from Debian (``apt-get install -y libvisp-dev``); without it the ViSP row is skipped
 and the command is printed.
@@ -63,9 +63,9 @@ from typing import Any
 
 import numba
 import numpy as np
-import tomllib
 
 import evs
+import evs.sweep_config
 
 from bench_simulate import machine  # benches/ is on sys.path when a bench script runs
 
@@ -593,11 +593,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"{label:36s} {workers:>2s} worker(s) {fmt(med):>10s} per {unit} (best {fmt(best)})")
     if cli is not None:
-        table_toml = tomllib.loads((HERE / "ibvs_4pts_sweep.toml").read_text())["stack"]
-        cli_steps = cli["n"] * evs.StackScenario.from_config(table_toml).steps
+        cli_scenario = evs.sweep_config.load(HERE / "ibvs_4pts_sweep.toml").scenario
+        cli_steps = cli["n"] * cli_scenario.steps
         lines += [
             "",
-            f"`{cli['command']}` in a fresh process (15 s starts, checkpointed Parquet, summary "
+            f"`{cli['command']}` in a fresh process ({cli_scenario.duration:g} s starts, "
+            "checkpointed Parquet, summary "
             f"and plots): {cli['seconds']:.0f} s wall ({cli['seconds'] / 60:.1f} min), "
             f"{cli['cpu_seconds']:.0f} s CPU "
             f"(CPU / wall {cli['cpu_seconds'] / cli['seconds']:.2f}), "
@@ -626,8 +627,7 @@ def main(argv: list[str] | None = None) -> int:
         "assumes the depths at the goal on a camera-only stack, so it is not this task.",
         f"- numba: compile time {numba_compile:.1f} s, excluded.",
         *[f"- {note}" for note in notes],
-        "- command: `python benches/bench_stack_ibvs.py`"
-        + (f" {shlex.join(argv)}" if argv else ""),
+        f"- command: `{shlex.join(['python', 'benches/bench_stack_ibvs.py', *argv])}`",
         f"- load average (1 min) at the start and the end: {load_start:.1f}, "
         f"{os.getloadavg()[0]:.1f}",
         f"- instruction set dispatched: {evs._core.simd_target()}",
