@@ -3,7 +3,8 @@
 //! loop, alternately in one run, median of 5 each.
 //! `cargo run --release -p evs-core --example stack_throughput -- [N] [threads] [inversion]`
 //! (`inversion`: `auto` or `pinv`). `EVS_GEOMETRY=paper` runs the paper's 2 × 2 stack instead,
-//! `EVS_GEOMETRY=visp` the task of `benches/bench_stack_ibvs.py` (ViSP's `tutorial-ibvs-4pts`).
+//! `EVS_GEOMETRY=visp` the task of `benches/bench_stack_ibvs.py` (ViSP's `tutorial-ibvs-4pts`;
+//! pass `pinv`, the bench's inversion).
 
 use evs_core::batch::BatchOptions;
 use evs_core::stack::{
@@ -102,8 +103,10 @@ fn four_points(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
     (sc, poses)
 }
 
-/// ViSP's four-point task as `benches/ibvs_4pts_sweep.toml` states it (`λ = 0.5`, 10 s), starts
-/// in the bench's 5 cm box around the start with rotations up to 5°.
+/// ViSP's four-point task as `benches/bench_stack_ibvs.py`'s `scenario()` states it at its
+/// default 1000 steps (`λ = 0.5`, 10 s, tolerance 1e-9; landmarks and goal as in
+/// `benches/ibvs_4pts_sweep.toml`), starts in the bench's 5 cm box around the start with
+/// rotations up to 5°.
 fn visp(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
     let landmarks = vec![
         [
