@@ -74,6 +74,7 @@ ROOT = HERE.parent
 VISP_SOURCE = HERE / "visp" / "ibvs_4pts.cpp"
 VISP_BUILD = ROOT / "target" / "visp"
 RESULTS = HERE / "results" / "stack_ibvs.md"
+CLI_CONFIG = "ibvs_4pts_sweep.toml"  # in benches/: the four-point task as the CLI reads it
 INSTALL_VISP = "apt-get install -y libvisp-dev"
 CMAKE_FIND_VISP = ("cmake", "--find-package", "-DNAME=VISP", "-DCOMPILER_ID=GNU", "-DLANGUAGE=CXX")
 
@@ -378,8 +379,8 @@ def main(argv: list[str] | None = None) -> int:
         "--cli-n",
         type=int,
         default=0,
-        help="also time `evs sweep benches/ibvs_4pts_sweep.toml --n CLI_N` (15 s starts, "
-        "checkpointed) in a fresh process; issue 12's target is 10⁶ in under 10 min",
+        help=f"also time `evs sweep benches/{CLI_CONFIG} --n CLI_N` (checkpointed) in a fresh "
+        "process; issue 12's target is 10⁶ starts in under 10 min",
     )
     args = ap.parse_args(argv)
     argv = sys.argv[1:] if argv is None else argv
@@ -562,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cli_n > 0:
         from bench_sweep import time_cli
 
-        cli = time_cli(args.cli_n, "ibvs_4pts_sweep.toml")
+        cli = time_cli(args.cli_n, CLI_CONFIG)
 
     table: list[tuple[str, str, str, float, float, float]] = []
     if exe is not None:
@@ -593,7 +594,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"{label:36s} {workers:>2s} worker(s) {fmt(med):>10s} per {unit} (best {fmt(best)})")
     if cli is not None:
-        cli_scenario = evs.sweep_config.load(HERE / "ibvs_4pts_sweep.toml").scenario
+        cli_scenario = evs.sweep_config.load(HERE / CLI_CONFIG).scenario
         cli_steps = cli["n"] * cli_scenario.steps
         lines += [
             "",
