@@ -72,35 +72,14 @@ fn four_points(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
             [5.0 + 0.3 * (i % 2) as f64, a.cos(), 0.7 * a.sin()]
         })
         .collect();
-    let sensors = (0..4)
-        .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
-        .collect();
-    let stack = Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap();
-    let desired = stack.measure(&[0.5, 0.2, 0.1, 0.05, -0.05, 0.1]).unwrap();
-    let controller = StackController::new(
-        &stack,
-        DMatrix::identity(8, 8),
-        desired,
-        inversion,
-        1e6,
-        1e-3,
-    )
-    .unwrap();
-    let sc = StackScenario::new(stack, controller, &[0.0; 6], 0.01, 5.0, 1e-3, 0.0).unwrap();
-    // Low-discrepancy starts in a box around the origin, small rotations.
-    let mut poses = Vec::with_capacity(6 * n);
-    for i in 0..n {
-        let f = |a: f64| (i as f64 * a).fract() - 0.5;
-        poses.extend_from_slice(&[
-            1.0 * f(0.618_033_988_7),
-            0.6 * f(0.754_877_666_2),
-            0.6 * f(0.569_840_290_9),
-            0.2 * f(0.412_454_033_6),
-            0.2 * f(0.303_123_897_1),
-            0.3 * f(0.245_122_333_9),
-        ]);
-    }
-    (sc, poses)
+    let goal = [0.5, 0.2, 0.1, 0.05, -0.05, 0.1];
+    let task = Flyer {
+        gain: 1.0,
+        duration: 5.0,
+        tolerance: 1e-3,
+    };
+    let sc = task.scenario(landmarks, &goal, inversion);
+    (sc, box_starts(n, [1.0, 0.6, 0.6, 0.2, 0.2, 0.3]))
 }
 
 /// ViSP's four-point task as `benches/bench_stack_ibvs.py`'s `scenario()` states it at its
@@ -134,28 +113,65 @@ fn visp(n: usize, inversion: Inversion) -> (StackScenario, Vec<f64>) {
         -0.17453292519943298,
         0.17453292519943306,
     ];
-    let sensors = (0..4)
-        .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
-        .collect();
-    let stack = Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap();
-    let desired = stack.measure(&goal).unwrap();
-    let gain = DMatrix::identity(8, 8) * 0.5;
-    let controller = StackController::new(&stack, gain, desired, inversion, 1e6, 1e-3).unwrap();
-    let sc = StackScenario::new(stack, controller, &[0.0; 6], 0.01, 10.0, 1e-9, 0.0).unwrap();
-    let mut poses = Vec::with_capacity(6 * n);
-    for i in 0..n {
-        let f = |a: f64| (i as f64 * a).fract() - 0.5;
-        let spread = 2.0 * 5f64.to_radians() / 3f64.sqrt();
-        poses.extend_from_slice(&[
-            0.1 * f(0.618_033_988_7),
-            0.1 * f(0.754_877_666_2),
-            0.1 * f(0.569_840_290_9),
-            spread * f(0.412_454_033_6),
-            spread * f(0.303_123_897_1),
-            spread * f(0.245_122_333_9),
-        ]);
+    let task = Flyer {
+        gain: 0.5,
+        duration: 10.0,
+        tolerance: 1e-9,
+    };
+    let sc = task.scenario(landmarks, &goal, inversion);
+    let spread = 2.0 * 5f64.to_radians() / 3f64.sqrt();
+    (sc, box_starts(n, [0.1, 0.1, 0.1, spread, spread, spread]))
+}
+
+/// The free flyer servoing four image points to their view from `goal` (proportional law,
+/// scalar gain, current interaction, dt = 0.01, start at the origin).
+struct Flyer {
+    gain: f64,
+    duration: f64,
+    tolerance: f64,
+}
+
+impl Flyer {
+    fn scenario(
+        &self,
+        landmarks: Vec<[f64; 3]>,
+        goal: &[f64],
+        inversion: Inversion,
+    ) -> StackScenario {
+        let sensors = (0..4)
+            .map(|l| Sensor::new(SensorModel::ImagePoint { focal_length: 1.0 }, l))
+            .collect();
+        let stack = Stack::new(Robot::free_flyer(), landmarks, sensors).unwrap();
+        let desired = stack.measure(goal).unwrap();
+        let gain = DMatrix::identity(8, 8) * self.gain;
+        let controller = StackController::new(&stack, gain, desired, inversion, 1e6, 1e-3).unwrap();
+        StackScenario::new(
+            stack,
+            controller,
+            &[0.0; 6],
+            0.01,
+            self.duration,
+            self.tolerance,
+            0.0,
+        )
+        .unwrap()
     }
-    (sc, poses)
+}
+
+/// `n` low-discrepancy 6-dof starts (additive recurrences) in the box `±widths / 2` around the
+/// origin.
+fn box_starts(n: usize, widths: [f64; 6]) -> Vec<f64> {
+    const STEPS: [f64; 6] = [
+        0.618_033_988_7,
+        0.754_877_666_2,
+        0.569_840_290_9,
+        0.412_454_033_6,
+        0.303_123_897_1,
+        0.245_122_333_9,
+    ];
+    (0..n)
+        .flat_map(|i| (0..6).map(move |k| widths[k] * ((i as f64 * STEPS[k]).fract() - 0.5)))
+        .collect()
 }
 
 /// The paper's unicycle with a bearing and a range of one target (2 × 2), 20 s at dt = 0.01,
