@@ -50,13 +50,19 @@ pub enum BatchGains<'a> {
 /// How to run a batch. `Default` uses rayon's global pool and cannot be cancelled.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct BatchOptions<'a> {
-    /// Worker threads; `None` uses rayon's global pool (all cores).
+    /// Worker threads; `None` uses rayon's global pool (all cores). The pool of `threads`
+    /// workers gives each a stack of [`WORKER_STACK`] bytes.
     pub threads: Option<usize>,
     /// Set from another thread to stop the batch early with [`EvsError::Cancelled`].
     pub cancel: Option<&'a AtomicBool>,
     /// Incremented by the number of trajectories in each finished block (progress).
     pub completed: Option<&'a AtomicUsize>,
 }
+
+/// Stack of each worker of a [`BatchOptions::threads`] pool: 8 MiB, the main thread's usual
+/// size (rayon's default is 2 MiB). Optimized, a pack of the stack engine needs about 0.1 MiB;
+/// unoptimized (every temporary in the frame), 1.3 MiB at 8 lanes and 2.2 MiB at 16.
+pub const WORKER_STACK: usize = 8 << 20;
 
 impl BatchOptions<'_> {
     /// Runs `work` on rayon's global pool, or on a pool of `threads` workers.
@@ -65,6 +71,7 @@ impl BatchOptions<'_> {
             None => work(),
             Some(t) => rayon::ThreadPoolBuilder::new()
                 .num_threads(t.max(1))
+                .stack_size(WORKER_STACK)
                 .build()
                 .map_err(|e| EvsError::invalid("workers", t, e.to_string()))?
                 .install(work),

@@ -324,7 +324,7 @@ pub(super) fn simulate_one(
     Ok(out)
 }
 
-/// Lanes per pack: 8, the ideal engine's.
+/// Lanes per pack: 8, the width this engine was timed at (the ideal engine takes 16).
 pub(super) const PACK: usize = 8;
 
 /// The batch in packs of `W` lanes: row `i` starts at pose `i` with controller `i` and draws

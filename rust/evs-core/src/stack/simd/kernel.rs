@@ -257,12 +257,12 @@ pub(crate) fn rk4_end<const W: usize>(
     alive
 }
 
-/// Lanes per pack on `isa`: 8, two AVX2 vectors (one AVX-512 vector) per operation, which
-/// measured on Zen 1 (four-point free flyer) 1.4× faster than 4 and 1.3× faster than 16.
-pub(crate) const fn pack_width(isa: Isa) -> usize {
-    let _ = isa;
-    8
-}
+/// Lanes per pack, on every instruction set: 16 (four AVX2 vectors, two AVX-512 vectors, per
+/// operation), which measured under AVX2 1.1–1.3× faster than 8 (docs/dev/stack-simd.md).
+/// Builds with debug assertions take 8, the flag standing in for "unoptimized": there a pack of
+/// 16 is a 2.2 MiB stack frame, more than a thread of rayon's global pool (2 MiB) holds. A
+/// lane's numbers do not depend on the width.
+const PACK_WIDTH: usize = if cfg!(debug_assertions) { 8 } else { 16 };
 
 /// The chart state of lane `lane` of `q` from a start pose (`Chart::initial_state`).
 fn start_state<const W: usize>(sc: &StackScenario, pose: &[f64], q: &mut State<W>, lane: usize) {
@@ -386,7 +386,7 @@ fn batch_packs<'c, const W: usize>(
     opts.run(work)
 }
 
-/// The batch on the packs of `isa` ([`pack_width`]).
+/// The batch in packs of [`PACK_WIDTH`] lanes on `isa`.
 pub(crate) fn batch<'c>(
     isa: Isa,
     plan: &Plan,
@@ -395,8 +395,7 @@ pub(crate) fn batch<'c>(
     controller: &(dyn Fn(usize) -> &'c StackController + Sync),
     opts: &BatchOptions<'_>,
 ) -> Result<Vec<StackOutcome>> {
-    const { assert!(pack_width(Isa::Portable) == 8) };
-    batch_packs::<8>(isa, plan, sc, poses, controller, opts)
+    batch_packs::<PACK_WIDTH>(isa, plan, sc, poses, controller, opts)
 }
 
 /// [`batch`] with packs of `w` lanes, for the tests of width independence.
@@ -414,6 +413,7 @@ pub(crate) fn batch_width<'c>(
         1 => batch_packs::<1>(isa, plan, sc, poses, controller, opts),
         4 => batch_packs::<4>(isa, plan, sc, poses, controller, opts),
         8 => batch_packs::<8>(isa, plan, sc, poses, controller, opts),
+        16 => batch_packs::<16>(isa, plan, sc, poses, controller, opts),
         _ => panic!("no packs of {w} lanes"),
     }
 }

@@ -312,6 +312,10 @@ fn rows_are_the_same_bits_on_every_isa_width_and_thread_count() {
         .flat_map(|c| [(c.clone(), ConditionMode::Exact), (c, ConditionMode::Bound)])
     {
         case.sc = with_condition(&case, mode);
+        // 20 starts (the case's 10 and 0.9 × each of them): two packs of 16 and three of 8,
+        // the last ones partial.
+        let scaled: Vec<f64> = case.poses.iter().map(|x| 0.9 * x).collect();
+        case.poses.extend(scaled);
         let plan = Plan::new(&case.sc).unwrap();
         let c = |_: usize| &case.sc.controller;
         let reference: Vec<_> = kernel::batch_width(
@@ -328,8 +332,8 @@ fn rows_are_the_same_bits_on_every_isa_width_and_thread_count() {
         .map(bits)
         .collect();
         for isa in available_isas() {
-            for w in [1, 4, 8] {
-                for threads in if w == 8 { vec![1, 2] } else { vec![1] } {
+            for w in [1, 4, 8, 16] {
+                for threads in if w >= 8 { vec![1, 2] } else { vec![1] } {
                     let opts = BatchOptions {
                         threads: Some(threads),
                         ..BatchOptions::default()
