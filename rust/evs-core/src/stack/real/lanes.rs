@@ -324,7 +324,8 @@ pub(super) fn simulate_one(
     Ok(out)
 }
 
-/// Lanes per pack: 8, the width this engine was timed at (the ideal engine takes 16).
+/// Lanes per pack: 8. Unlike the ideal engine's, these packs timed the same at 16
+/// (docs/dev/stack-real-lanes.md).
 pub(super) const PACK: usize = 8;
 
 /// The batch in packs of `W` lanes: row `i` starts at pose `i` with controller `i` and draws
