@@ -13,15 +13,15 @@
 //! came as diagonals, which picks the kernel), so results are bit-identical whatever the
 //! thread count, the chunking by the caller or the lane it lands in.
 //!
-//! Where the time goes, on Zen 1 (AVX2 on 128-bit units): a trajectory-step is four
-//! evaluations of the field, each one square root and one division (about a third of the
-//! time: they share an adder port and do not pipeline) and some twenty multiplications, plus
-//! the RK4 sums and the outcome metrics; the multipliers are the busiest units. What paid,
-//! measured on one thread (36 → 49 M trajectory-steps/s): fewer multiplications in the
-//! field (λ folded into the gains, `1/x` and `1/δ` from one reciprocal), a kernel for
-//! diagonal gains, slicing each stage so that the roots of the next slice overlap the rest
-//! of this one, fused multiply-adds, and checking stage 1's control only through the new
-//! state. A Newton square root on the multipliers was measured slower than the hardware's.
+//! Where the time goes, on the 2-core AMD EPYC these figures come from (AVX2): a trajectory-step is
+//! four evaluations of the field, each one square root and one division (about a third of the time:
+//! the unit that computes them is not fully pipelined) and some twenty multiplications, plus the
+//! RK4 sums and the outcome metrics; the multipliers are the busiest units. What paid, measured on
+//! one thread (36 → 49 M trajectory-steps/s): fewer multiplications in the field (λ folded into the
+//! gains, `1/x` and `1/δ` from one reciprocal), a kernel for diagonal gains, slicing each stage so
+//! that the roots of the next slice overlap the rest of this one, fused multiply-adds, and checking
+//! stage 1's control only through the new state. A Newton square root on the multipliers was
+//! measured slower than the hardware's.
 
 // `v - v == 0.0` is the branch-free, vectorizable finiteness test (false for ±inf and NaN).
 #![allow(clippy::eq_op)]
@@ -304,8 +304,8 @@ struct Eval<V> {
 /// (each law has its own copy of the kernel), so the proportional kernel is exactly what it
 /// was before other laws existed.
 pub(crate) trait LaneLaw: Copy + Send + Sync {
-    /// What the kernel's lane loops compute with, whichever measured faster on Zen 1: one lane
-    /// (`f64`) for the proportional law, whose stage loops are sliced so that the square roots
+    /// What the kernel's lane loops compute with, whichever measured faster (AMD EPYC, AVX2): one
+    /// lane (`f64`) for the proportional law, whose stage loops are sliced so that the square roots
     /// and divisions overlap other work, and for the bounded barrier, whose two logarithms per
     /// stage leave no registers for a second group; [`Group`] for the unbounded barrier.
     type V: Num;
@@ -346,7 +346,7 @@ impl<const FULL: bool> LaneLaw for Proportional<FULL> {
 #[derive(Clone, Copy)]
 pub(crate) struct Barrier<const FOV: bool>(BarrierLaw);
 
-/// The barrier kernels' lane arithmetic, as measured on Zen 1: the bounded barrier's two
+/// The barrier kernels' lane arithmetic, as measured (AMD EPYC, AVX2): the bounded barrier's two
 /// logarithms per stage leave no registers for a second group (it runs at half speed with one).
 macro_rules! barrier_law {
     ($fov:literal, $v:ty) => {

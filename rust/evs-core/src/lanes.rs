@@ -8,8 +8,8 @@
 use core::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
 
 /// Trajectories simulated together in one block: 64, so that a stage's lane loop splits into
-/// slices of a vector or two each (see `batch::step_lanes`); measured on Zen 1 5 % faster
-/// than 32 and as fast as 128.
+/// slices of a vector or two each (see `batch::step_lanes`); measured on an AMD EPYC (AVX2)
+/// 5 % faster than 32 and as fast as 128.
 pub const LANES: usize = 64;
 
 pub type Lane = [f64; LANES];
