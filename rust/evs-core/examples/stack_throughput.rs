@@ -4,7 +4,9 @@
 //! `cargo run --release -p evs-core --example stack_throughput -- [N] [threads] [inversion]`
 //! (`inversion`: `auto` or `pinv`). `EVS_GEOMETRY=paper` runs the paper's 2 × 2 stack instead,
 //! `EVS_GEOMETRY=visp` the task of `benches/bench_stack_ibvs.py` (ViSP's `tutorial-ibvs-4pts`;
-//! pass `pinv`, the bench's inversion).
+//! pass `pinv`, the bench's inversion). `EVS_DIGEST=1` (set to anything) prints a hash of each
+//! engine's outcomes (their `Debug` text, which round-trips every number but a NaN's payload),
+//! to check that a change kept the bits; compare builds of one toolchain (`DefaultHasher`).
 
 use evs_core::batch::BatchOptions;
 use evs_core::stack::{
@@ -12,6 +14,7 @@ use evs_core::stack::{
     StackScenario, simulate_stack_batch_on,
 };
 use nalgebra::DMatrix;
+use std::hash::{DefaultHasher, Hash, Hasher};
 use std::time::Instant;
 
 fn main() {
@@ -40,13 +43,19 @@ fn main() {
         .into_iter()
         .filter(|e| only.is_empty() || format!("{e:?}").to_lowercase().starts_with(&only))
         .collect();
+    let digest = std::env::var_os("EVS_DIGEST").is_some();
     let mut times = vec![Vec::new(); engines.len()];
-    for _ in 0..repeats {
+    for round in 0..repeats {
         for (engine, times) in engines.iter().zip(&mut times) {
             let t = Instant::now();
             let out =
                 simulate_stack_batch_on(&sc, &poses, StackGains::Scenario, &opts, *engine).unwrap();
             times.push(t.elapsed().as_secs_f64());
+            if digest && round == 0 {
+                let mut h = DefaultHasher::new();
+                format!("{out:?}").hash(&mut h);
+                println!("{engine:?}: outcomes digest {:016x}", h.finish());
+            }
             std::hint::black_box(out);
         }
     }
