@@ -166,6 +166,8 @@ pub(crate) struct Eval<const W: usize> {
     jlm: [[[Pack<W>; MAX_M]; 3]; MAX_LANDMARKS],
     /// `ṡ* = K (s* − s)`.
     sdot: [Pack<W>; MAX_K],
+    /// `s* − s`.
+    diff: [Pack<W>; MAX_K],
     /// The law's working arrays.
     scratch: Scratch<W>,
 }
@@ -183,6 +185,7 @@ impl<const W: usize> Eval<W> {
             sensor_points: [[z; 3]; MAX_K],
             jlm: [[[z; MAX_M]; 3]; MAX_LANDMARKS],
             sdot: [z; MAX_K],
+            diff: [z; MAX_K],
             scratch: Scratch::new(),
         }
     }
@@ -355,7 +358,7 @@ impl Plan {
             }
         }
         // ṡ* = K (s* − s): the adaptive gain's λ(‖s* − s‖), or the pack's K.
-        let mut diff = [Pack::zero(); MAX_K];
+        let diff = &mut e.diff;
         for (r, d) in diff.iter_mut().enumerate().take(k) {
             *d = Pack::splat(self.desired[r]) - e.s[r];
         }
@@ -439,6 +442,22 @@ impl Plan {
     #[inline(always)]
     fn landmark_actuation<const W: usize>(&self, p: [Pack<W>; 3], out: &mut [[Pack<W>; MAX_M]; 3]) {
         let (z, neg) = (Pack::zero(), Pack::splat(-1.0));
+        let Some(ma) = &self.actuation else {
+            // M = I: `J_ℓ` itself, written entry by entry (no temporary to copy).
+            let [o0, o1, o2] = out;
+            match self.space {
+                Space::Planar => {
+                    (o0[0], o0[1], o0[2]) = (p[1], neg, z);
+                    (o1[0], o1[1], o1[2]) = (-p[0], z, neg);
+                }
+                Space::Spatial => {
+                    (o0[0], o0[1], o0[2], o0[3], o0[4], o0[5]) = (z, -p[2], p[1], neg, z, z);
+                    (o1[0], o1[1], o1[2], o1[3], o1[4], o1[5]) = (p[2], z, -p[0], z, neg, z);
+                    (o2[0], o2[1], o2[2], o2[3], o2[4], o2[5]) = (-p[1], p[0], z, z, z, neg);
+                }
+            }
+            return;
+        };
         let mut jl = [[z; 6]; 3];
         match self.space {
             Space::Planar => {
@@ -454,22 +473,13 @@ impl Plan {
             }
         }
         let (pd, td) = (self.space.point_dim(), self.space.twist_dim());
-        match &self.actuation {
-            None => {
-                for a in 0..pd {
-                    out[a][..td].copy_from_slice(&jl[a][..td]);
+        for a in 0..pd {
+            for c in 0..self.m {
+                let mut acc = z;
+                for t in 0..td {
+                    acc = acc + jl[a][t] * Pack::splat(ma[t][c]);
                 }
-            }
-            Some(ma) => {
-                for a in 0..pd {
-                    for c in 0..self.m {
-                        let mut acc = z;
-                        for t in 0..td {
-                            acc = acc + jl[a][t] * Pack::splat(ma[t][c]);
-                        }
-                        out[a][c] = acc;
-                    }
-                }
+                out[a][c] = acc;
             }
         }
     }
@@ -484,19 +494,23 @@ impl Plan {
         out: &mut State<W>,
     ) {
         let td = self.space.twist_dim();
-        let mut xi = [Pack::zero(); 6];
-        match &self.actuation {
-            None => xi[..td].copy_from_slice(&u[..td]),
+        // ξ = M u (u itself where M = I).
+        let twist;
+        let xi: &[Pack<W>] = match &self.actuation {
+            None => &u[..td],
             Some(ma) => {
-                for (t, x) in xi.iter_mut().enumerate().take(td) {
+                let mut m_u = [Pack::zero(); 6];
+                for (t, x) in m_u.iter_mut().enumerate().take(td) {
                     let mut acc = Pack::zero();
                     for c in 0..self.m {
                         acc = acc + Pack::splat(ma[t][c]) * u[c];
                     }
                     *x = acc;
                 }
+                twist = m_u;
+                &twist[..td]
             }
-        }
+        };
         match self.space {
             Space::Planar => {
                 // J_ℓ(p₀) ξ with J_ℓ = [[p_y, −1, 0], [−p_x, 0, −1]].

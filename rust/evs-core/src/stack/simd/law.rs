@@ -102,6 +102,10 @@ pub(crate) struct Scratch<const W: usize> {
     lu_x: [Pack<W>; MAX_M],
     /// The columns the Jacobi rotates.
     jacobi: [[Pack<W>; MAX_M]; MAX_M],
+    /// The column of a triangular inverse that the cheap bound computes.
+    inverse_column: [Pack<W>; MAX_M],
+    /// The reciprocals of a triangular factor's diagonal.
+    inverse_diagonal: [Pack<W>; MAX_M],
 }
 
 impl<const W: usize> Scratch<W> {
@@ -121,6 +125,8 @@ impl<const W: usize> Scratch<W> {
             lu: [[v; MAX_M]; MAX_M],
             lu_x: [v; MAX_M],
             jacobi: [[v; MAX_M]; MAX_M],
+            inverse_column: [v; MAX_M],
+            inverse_diagonal: [v; MAX_M],
         }
     }
 }
@@ -292,7 +298,7 @@ impl LaneLaw {
         }
         match self.condition {
             ConditionMode::Exact => square_condition(j, self.m, &mut s.jacobi),
-            ConditionMode::Bound => lu.bound(j),
+            ConditionMode::Bound => lu.bound(j, &mut s.inverse_column, &mut s.inverse_diagonal),
         }
     }
 
@@ -313,7 +319,7 @@ impl LaneLaw {
             let cond = square_condition(j, m, &mut s.jacobi);
             (cond, cond.le(Pack::splat(limit)))
         } else {
-            let bound = lu.bound(j);
+            let bound = lu.bound(j, &mut s.inverse_column, &mut s.inverse_diagonal);
             let sure = certified_lanes(bound, limit);
             let within = if sure.all() {
                 sure
@@ -358,15 +364,21 @@ impl LaneLaw {
         let tall = k >= m;
         let (rows, n) = if tall { (k, m) } else { (m, k) };
         let Scratch {
-            a, x, tau, jacobi, ..
+            a,
+            x,
+            tau,
+            jacobi,
+            inverse_column,
+            inverse_diagonal,
+            ..
         } = s;
         if tall {
             for (r, row) in j.iter().enumerate().take(k) {
                 for c in 0..m {
                     a[c][r] = row[c];
                 }
+                x[r] = rate[r];
             }
-            x[..k].copy_from_slice(&rate[..k]);
         } else {
             for c in 0..k {
                 a[c][..m].copy_from_slice(&j[c][..m]);
@@ -382,7 +394,8 @@ impl LaneLaw {
         let (bound, sure) = if by_jacobi {
             (Pack::splat(f64::NAN), Mask::splat(false))
         } else {
-            let bound = Pack::select(full, triangle_bound(a, n), Pack::splat(f64::INFINITY));
+            let bound = triangle_bound(a, n, inverse_column, inverse_diagonal);
+            let bound = Pack::select(full, bound, Pack::splat(f64::INFINITY));
             (bound, certified_lanes(bound, limit) & full)
         };
         // The exact cond, for all lanes if any lane needs it (NaN otherwise).
@@ -477,7 +490,8 @@ impl LaneLaw {
                 jacobi_condition(&mut s.jacobi, n, n)
             }
             ConditionMode::Bound => {
-                Pack::select(deficient, Pack::splat(f64::INFINITY), triangle_bound(a, n))
+                let bound = triangle_bound(a, n, &mut s.inverse_column, &mut s.inverse_diagonal);
+                Pack::select(deficient, Pack::splat(f64::INFINITY), bound)
             }
         }
     }
@@ -623,9 +637,14 @@ impl<'s, const W: usize> Lu<'s, W> {
 
     /// `‖Ĵ‖_F ‖Ĵ⁻¹‖_F` (`∞` where singular), with `‖Ĵ⁻¹‖_F = ‖U⁻¹ L⁻¹‖_F` (`P` is orthogonal):
     /// column `c` of `L⁻¹` by forward substitution of `L y = e_c` (`y` zero above `c`), then
-    /// `U x = y`.
+    /// `U x = y` in place (`y` and `inv_diag`: the scratch's, overwritten).
     #[inline(always)]
-    fn bound(&self, j: &Jacobian<W>) -> Pack<W> {
+    fn bound(
+        &self,
+        j: &Jacobian<W>,
+        y: &mut [Pack<W>; MAX_M],
+        inv_diag: &mut [Pack<W>; MAX_M],
+    ) -> Pack<W> {
         let n = self.n;
         let lu = self.lu;
         let mut norm2 = Pack::zero();
@@ -634,13 +653,11 @@ impl<'s, const W: usize> Lu<'s, W> {
                 norm2 = x.mul_add(*x, norm2);
             }
         }
-        let mut inv_diag = [Pack::zero(); MAX_M];
         for i in 0..n {
             inv_diag[i] = Pack::splat(1.0) / lu[i][i];
         }
         let mut inv2 = Pack::zero();
         for c in 0..n {
-            let mut y = [Pack::zero(); MAX_M];
             y[c] = Pack::splat(1.0);
             for r in c + 1..n {
                 let mut s = Pack::zero();
@@ -650,7 +667,8 @@ impl<'s, const W: usize> Lu<'s, W> {
                 y[r] = -s;
             }
             for i in (0..n).rev() {
-                let mut s = y[i];
+                // `y` is zero above `c` (what the previous column left there is not read).
+                let mut s = if i < c { Pack::zero() } else { y[i] };
                 for l in i + 1..n {
                     s = (-lu[i][l]).mul_add(y[l], s);
                 }
@@ -792,11 +810,16 @@ fn triangle_rows<const W: usize, const R: usize>(
     }
 }
 
-/// `‖R‖_F ‖R⁻¹‖_F`: column `c` of `R⁻¹` by back substitution of `R x = e_c`.
+/// `‖R‖_F ‖R⁻¹‖_F`: column `c` of `R⁻¹` by back substitution of `R x = e_c` (`x` and
+/// `inv_diag`: the scratch's, overwritten; only `x[..=c]` is read, after it is written).
 #[inline(always)]
-fn triangle_bound<const W: usize, const R: usize>(a: &Columns<W, R>, n: usize) -> Pack<W> {
+fn triangle_bound<const W: usize, const R: usize>(
+    a: &Columns<W, R>,
+    n: usize,
+    x: &mut [Pack<W>; MAX_M],
+    inv_diag: &mut [Pack<W>; MAX_M],
+) -> Pack<W> {
     let mut norm2 = Pack::zero();
-    let mut inv_diag = [Pack::zero(); MAX_M];
     for c in 0..n {
         for x in &a[c][..=c] {
             norm2 = x.mul_add(*x, norm2);
@@ -805,7 +828,6 @@ fn triangle_bound<const W: usize, const R: usize>(a: &Columns<W, R>, n: usize) -
     }
     let mut inv2 = Pack::zero();
     for c in 0..n {
-        let mut x = [Pack::zero(); MAX_M];
         x[c] = inv_diag[c];
         inv2 = x[c].mul_add(x[c], inv2);
         for i in (0..c).rev() {
