@@ -895,20 +895,28 @@ fn jacobi_condition<const W: usize>(
             }
             rotated = rotated | rotate;
             // t = tan θ, the smaller root of t² + 2ζ t − 1 = 0, ζ = (β − α) / 2γ, zeroes
-            // w_pᵀ w_q; then ‖w_p‖² −= t γ, ‖w_q‖² += t γ. With d = β − α and g = 2γ,
-            // t = sign(ζ) / (|ζ| + √(1 + ζ²)) = sign(ζ) |g| / (|d| + √(d² + g²)), one
-            // division and one root (sign(ζ) = 1 at d = 0, either root will do there). Lanes
-            // that do not rotate get t = 0: c = 1, s = 0 and unchanged norms, exactly.
+            // w_pᵀ w_q; then ‖w_p‖² −= t γ, ‖w_q‖² += t γ. With d = β − α, g = 2γ,
+            // r = √(d² + g²) and h = |d| + r: t = sign(ζ) / (|ζ| + √(1 + ζ²)) = sign(ζ) |g| / h
+            // (sign(ζ) = 1 at d = 0, either root will do there), and since h² + g² = 2 r h,
+            // with κ = 1 / √(2 r h): cos θ = h κ, sin θ = sign(ζ) |g| κ, t = sin θ · 2 r κ.
+            // Two roots and one division. Lanes that do not rotate get t = 0: c = 1, s = 0 and
+            // unchanged norms, exactly.
             let (d, g) = (beta - alpha, gamma + gamma);
             let negative = (d.lt(zero) & g.gt(zero)) | (d.gt(zero) & g.lt(zero));
             let size_g = g.abs();
             let r2 = d.mul_add(d, g * g);
-            let t = Pack::select(negative, -size_g, size_g) / (d.abs() + r2.sqrt());
-            // d² + g² overflows for squared column norms beyond about 1e154: ζ there.
-            let representable = r2.lt(Pack::splat(f64::INFINITY));
-            let t = if representable.all() {
-                t
-            } else {
+            let r = r2.sqrt();
+            let h = d.abs() + r;
+            let kappa = one / ((r + r) * h).sqrt();
+            let signed_g = Pack::select(negative, -size_g, size_g);
+            let (mut cs, mut sn) = (h * kappa, signed_g * kappa);
+            let mut t = sn * ((r + r) * kappa);
+            // 2 r h, between 2 r² and 4 r², overflows where r² = d² + g² is beyond 4e307 and
+            // is subnormal below 1e-308 (squared column norms beyond 1e154 or below 1e-154):
+            // ζ where r² is beyond 1e300 or below 1e-290, a margin on both sides, and c, s
+            // from t. Lanes that do not rotate (d = g = 0 in a stopped lane) stay here.
+            let representable = (r2.lt(Pack::splat(1e300)) & r2.gt(Pack::splat(1e-290))) | !rotate;
+            if !representable.all() {
                 let zeta = d / g;
                 let size = zeta.abs();
                 let sign = Pack::select(zeta.lt(zero), -one, one);
@@ -917,11 +925,14 @@ fn jacobi_condition<const W: usize>(
                     Pack::splat(0.5) / zeta,
                     sign / (size + zeta.mul_add(zeta, one).sqrt()),
                 );
-                Pack::select(representable, t, by_zeta)
-            };
+                let c_zeta = one / by_zeta.mul_add(by_zeta, one).sqrt();
+                t = Pack::select(representable, t, by_zeta);
+                cs = Pack::select(representable, cs, c_zeta);
+                sn = Pack::select(representable, sn, c_zeta * by_zeta);
+            }
             let t = Pack::select(rotate, t, zero);
-            let cs = one / t.mul_add(t, one).sqrt();
-            let sn = cs * t;
+            let cs = Pack::select(rotate, cs, one);
+            let sn = Pack::select(rotate, sn, zero);
             let (lo, hi) = w.split_at_mut(q);
             for (x, y) in lo[p].iter_mut().zip(hi[0].iter_mut()).take(rows) {
                 let (xp, xq) = (*x, *y);

@@ -202,6 +202,55 @@ fn lanes_agree_with_the_reference_law() {
     }
 }
 
+/// Jacobi's `cond` of `s A` is `cond A`, against nalgebra's SVD of `A`, from `s = 1e-72 cond A`
+/// to `1e76` (`γ²` finite below `s ≈ 1.2e77`; below `s ≈ 8e-70 cond A` the convergence test's
+/// `ε² α β` is subnormal and the sweeps go on until `γ²` underflows, still accurate at 1e-72,
+/// not at 1e-80): scales that send rotations down the `ζ` path (`d² + g²` beyond 1e300, and
+/// below 1e-290 at the small end, which the small scale forces) and ones that do not, lanes of
+/// both kinds in one pack.
+#[test]
+fn jacobi_condition_is_scale_free() {
+    const W: usize = 4;
+    for n in 2..=MAX_M {
+        for cond in [1.0, 10.0, 1e3, 1e6] {
+            let mats: Vec<_> = (0..W)
+                .map(|i| conditioned(n, n, cond, 40 + i as u64))
+                .collect();
+            let want: Vec<f64> = mats
+                .iter()
+                .map(|a| {
+                    let s = a.singular_values();
+                    s.max() / s.min()
+                })
+                .collect();
+            let tiny = 1e-72 * cond;
+            for scales in [
+                [1.0; W],
+                [tiny, 1e-60, 1e60, 1e76],
+                [1e76, 1.0, tiny, 1e-30],
+            ] {
+                let mut w = [[Pack::<W>::zero(); MAX_M]; MAX_M];
+                for (lane, (a, s)) in mats.iter().zip(scales).enumerate() {
+                    for c in 0..n {
+                        for r in 0..n {
+                            w[c][r].0[lane] = a[(r, c)] * s;
+                        }
+                    }
+                }
+                let got = jacobi_condition(&mut w, n, n);
+                for lane in 0..W {
+                    let (g, c) = (got.0[lane], want[lane]);
+                    assert!(
+                        (g - c).abs() <= 1e-13 * cond * c,
+                        "n {n} cond {cond:e} scale {:e}: {g:e} vs {c:e}",
+                        scales[lane]
+                    );
+                }
+            }
+        }
+    }
+}
+
 /// Rank-deficient and beyond `FAST_PINV_LIMIT`: NaN exactly where the reference is NaN, the
 /// reference's own SVD answer (bit for bit) where singular values would be dropped, DLS in
 /// lanes to round-off.
