@@ -441,45 +441,47 @@ impl Plan {
     /// `J_ℓ(p) M`, `point_dim × m` (`Stack::landmark_actuation`).
     #[inline(always)]
     fn landmark_actuation<const W: usize>(&self, p: [Pack<W>; 3], out: &mut [[Pack<W>; MAX_M]; 3]) {
-        let (z, neg) = (Pack::zero(), Pack::splat(-1.0));
         let Some(ma) = &self.actuation else {
-            // M = I: `J_ℓ` itself, written entry by entry (no temporary to copy).
-            let [o0, o1, o2] = out;
-            match self.space {
-                Space::Planar => {
-                    (o0[0], o0[1], o0[2]) = (p[1], neg, z);
-                    (o1[0], o1[1], o1[2]) = (-p[0], z, neg);
-                }
-                Space::Spatial => {
-                    (o0[0], o0[1], o0[2], o0[3], o0[4], o0[5]) = (z, -p[2], p[1], neg, z, z);
-                    (o1[0], o1[1], o1[2], o1[3], o1[4], o1[5]) = (p[2], z, -p[0], z, neg, z);
-                    (o2[0], o2[1], o2[2], o2[3], o2[4], o2[5]) = (-p[1], p[0], z, z, z, neg);
-                }
-            }
+            // M = I: `J_ℓ` itself, straight into `out` (no temporary to copy).
+            self.write_landmark_jacobian(p, out);
             return;
         };
-        let mut jl = [[z; 6]; 3];
-        match self.space {
-            Space::Planar => {
-                // [[p_y, −1, 0], [−p_x, 0, −1]] on (ω, v_x, v_y).
-                jl[0][..3].copy_from_slice(&[p[1], neg, z]);
-                jl[1][..3].copy_from_slice(&[-p[0], z, neg]);
-            }
-            Space::Spatial => {
-                // [p̂  −I₃] on (ω, v).
-                jl[0] = [z, -p[2], p[1], neg, z, z];
-                jl[1] = [p[2], z, -p[0], z, neg, z];
-                jl[2] = [-p[1], p[0], z, z, z, neg];
-            }
-        }
+        let mut jl = [[Pack::zero(); MAX_M]; 3];
+        self.write_landmark_jacobian(p, &mut jl);
         let (pd, td) = (self.space.point_dim(), self.space.twist_dim());
         for a in 0..pd {
             for c in 0..self.m {
-                let mut acc = z;
+                let mut acc = Pack::zero();
                 for t in 0..td {
                     acc = acc + jl[a][t] * Pack::splat(ma[t][c]);
                 }
                 out[a][c] = acc;
+            }
+        }
+    }
+
+    /// `J_ℓ(p)`, `point_dim × twist_dim`, entry by entry into `rows` (`landmark_jacobian`,
+    /// `landmark_jacobian_se3`), whose `MAX_M` columns hold a twist (`MAX_M = dim se(3)`);
+    /// the entries outside `point_dim × twist_dim` (the planar third row) are left as they are.
+    #[inline(always)]
+    fn write_landmark_jacobian<const W: usize>(
+        &self,
+        p: [Pack<W>; 3],
+        rows: &mut [[Pack<W>; MAX_M]; 3],
+    ) {
+        let (z, neg) = (Pack::zero(), Pack::splat(-1.0));
+        let [r0, r1, r2] = rows;
+        match self.space {
+            Space::Planar => {
+                // [[p_y, −1, 0], [−p_x, 0, −1]] on (ω, v_x, v_y).
+                (r0[0], r0[1], r0[2]) = (p[1], neg, z);
+                (r1[0], r1[1], r1[2]) = (-p[0], z, neg);
+            }
+            Space::Spatial => {
+                // [p̂  −I₃] on (ω, v).
+                (r0[0], r0[1], r0[2], r0[3], r0[4], r0[5]) = (z, -p[2], p[1], neg, z, z);
+                (r1[0], r1[1], r1[2], r1[3], r1[4], r1[5]) = (p[2], z, -p[0], z, neg, z);
+                (r2[0], r2[1], r2[2], r2[3], r2[4], r2[5]) = (-p[1], p[0], z, z, z, neg);
             }
         }
     }
