@@ -872,6 +872,12 @@ fn square_condition<const W: usize>(
 /// orthogonal to `ε` (`(w_pᵀ w_q)² ≤ ε² ‖w_p‖² ‖w_q‖²`); the singular values are then the
 /// column norms, each to a few ulps relative. A pair already orthogonal gets `c = 1, s = 0`
 /// (no change), so a converged lane stays as it is while other lanes sweep on.
+///
+/// `w` is first scaled by a power of two (exactly) so that its largest entry is in `[1, 2)`:
+/// the squares and products below then stay in the double range whatever the scale of `w`
+/// (`cond` does not depend on it). Every operation below scales exactly with it, so the bits
+/// are those of the unscaled arithmetic wherever that stayed in range and every rotation keeps
+/// its path (the `ζ` path's thresholds are absolute; realistic `Ĵ` is far from them).
 #[inline(always)]
 fn jacobi_condition<const W: usize>(
     w: &mut [[Pack<W>; MAX_M]; MAX_M],
@@ -880,6 +886,18 @@ fn jacobi_condition<const W: usize>(
 ) -> Pack<W> {
     let eps2 = Pack::splat(f64::EPSILON * f64::EPSILON);
     let (one, zero) = (Pack::splat(1.0), Pack::zero());
+    let mut largest = zero;
+    for col in w.iter().take(n) {
+        for x in &col[..rows] {
+            largest = largest.max(x.abs());
+        }
+    }
+    let scale = largest.inverse_binade();
+    for col in w.iter_mut().take(n) {
+        for x in &mut col[..rows] {
+            *x = *x * scale;
+        }
+    }
     let mut norm2 = [zero; MAX_M];
     for _ in 0..JACOBI_SWEEPS {
         for (s, col) in norm2.iter_mut().zip(w.iter()).take(n) {
@@ -912,9 +930,11 @@ fn jacobi_condition<const W: usize>(
             let (mut cs, mut sn) = (h * kappa, signed_g * kappa);
             let mut t = sn * ((r + r) * kappa);
             // 2 r h, between 2 r² and 4 r², overflows where r² = d² + g² is beyond 4e307 and
-            // is subnormal below 1e-308 (squared column norms beyond 1e154 or below 1e-154):
-            // ζ where r² is beyond 1e300 or below 1e-290, a margin on both sides, and c, s
-            // from t. Lanes that do not rotate (d = g = 0 in a stopped lane) stay here.
+            // is subnormal below 1e-308: ζ where r² is beyond 1e300 or below 1e-290, a margin
+            // on both sides, and c, s from t. After the scaling r² ≤ (4 rows n)², so the upper
+            // cut only guards non-finite lanes; r² is below 1e-290 only for a rotating pair of
+            // columns both ≲ 1e-65 of the largest entry (depending on their angle). Lanes that
+            // do not rotate (d = g = 0 in a stopped lane) stay here.
             let representable = (r2.lt(Pack::splat(1e300)) & r2.gt(Pack::splat(1e-290))) | !rotate;
             if !representable.all() {
                 let zeta = d / g;

@@ -197,6 +197,18 @@ impl<const W: usize> Pack<W> {
         Pack(lanes!(|i| self.0[i].min(o.0[i])))
     }
 
+    /// `2^−e` for each lane's binary exponent `e` (so that `|self| · it` is in `[1, 2)` for a
+    /// normal `self`), kept within the normal range (`2^1023` for zeros and subnormals,
+    /// `2^−1022` for `|self| ≥ 2^1023` and non-finite lanes): a scale factor that multiplies
+    /// exactly. Integer operations on the bits, the same on every instruction set.
+    #[inline(always)]
+    pub fn inverse_binade(self) -> Self {
+        Pack(lanes!(|i| {
+            let biased = (self.0[i].to_bits() >> 52) & 0x7ff;
+            f64::from_bits(2046u64.saturating_sub(biased).max(1) << 52)
+        }))
+    }
+
     /// A scalar function lane by lane (transcendentals: the same scalar code on every
     /// instruction set).
     #[inline(always)]
@@ -259,5 +271,46 @@ mod tests {
             assert_eq!(s.0[i].to_bits(), want.to_bits());
         }
         assert_eq!(Pack::select(!m, a, b).0[3].to_bits(), odd[3].to_bits());
+    }
+
+    #[test]
+    fn inverse_binade_is_a_normal_power_of_two_that_scales_into_one_to_two() {
+        let normal = [
+            1.0,
+            1.5,
+            2.0,
+            3.0e-300,
+            7.9e300,
+            f64::MIN_POSITIVE,
+            0.999_999,
+            -3.0,
+        ];
+        for x in normal {
+            let s = Pack([x; 1]).inverse_binade().0[0];
+            assert!(
+                s.is_normal() && s.to_bits() & ((1 << 52) - 1) == 0,
+                "{x:e}: {s:e}"
+            );
+            assert!(
+                (1.0..2.0).contains(&(x.abs() * s)),
+                "{x:e}: {s:e} · |x| = {:e}",
+                x.abs() * s
+            );
+        }
+        // |x| ≥ 2^1023: the smallest normal power, |x| · s in [2, 4).
+        let s = Pack([f64::MAX; 1]).inverse_binade().0[0];
+        assert_eq!(s, f64::MIN_POSITIVE);
+        assert!((2.0..4.0).contains(&(f64::MAX * s)));
+        // Zero, subnormals, non-finite: clamped to the normal range.
+        let ends = Pack([-0.0, 5e-324, f64::INFINITY, f64::NAN]).inverse_binade();
+        assert_eq!(
+            ends.0,
+            [
+                2f64.powi(1023),
+                2f64.powi(1023),
+                f64::MIN_POSITIVE,
+                f64::MIN_POSITIVE
+            ]
+        );
     }
 }

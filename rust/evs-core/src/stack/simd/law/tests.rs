@@ -202,12 +202,12 @@ fn lanes_agree_with_the_reference_law() {
     }
 }
 
-/// Jacobi's `cond` of `s A` is `cond A`, against nalgebra's SVD of `A`, from `s = 1e-72 cond A`
-/// to `1e76` (`γ²` finite below `s ≈ 1.2e77`; below `s ≈ 8e-70 cond A` the convergence test's
-/// `ε² α β` is subnormal and the sweeps go on until `γ²` underflows, still accurate at 1e-72,
-/// not at 1e-80): scales that send rotations down the `ζ` path (`d² + g²` beyond 1e300, and
-/// below 1e-290 at the small end, which the small scale forces) and ones that do not, lanes of
-/// both kinds in one pack.
+/// Jacobi's `cond` of `s A` is `cond A`, against nalgebra's SVD of `A`, from `s = 1e-300` to
+/// `1e308` (`|A| ≤ 1`: the entries of `s A` stay normal and finite), lanes of all scales in one
+/// pack; and for `s` a power of two, the same bits as at `s = 1`. Without the scaling, below
+/// `s ≈ 1e-78` or above `2e84` the convergence test never rotates (`γ²` underflows, `ε² α β`
+/// overflows) and `cond` comes out as the ratio of the column norms, far too small; where the
+/// squared norms round to zero it is `∞`, above `1.3e154` NaN.
 #[test]
 fn jacobi_condition_is_scale_free() {
     const W: usize = 4;
@@ -223,11 +223,12 @@ fn jacobi_condition_is_scale_free() {
                     s.max() / s.min()
                 })
                 .collect();
-            let tiny = 1e-72 * cond;
+            let huge = 1e308;
             for scales in [
                 [1.0; W],
-                [tiny, 1e-60, 1e60, 1e76],
-                [1e76, 1.0, tiny, 1e-30],
+                [1e-300, 1e-80, 1e80, huge],
+                [huge, 1.0, 1e-300, 1e-150],
+                [1e150, 1e-72, 1e76, 1e-200],
             ] {
                 let mut w = [[Pack::<W>::zero(); MAX_M]; MAX_M];
                 for (lane, (a, s)) in mats.iter().zip(scales).enumerate() {
@@ -247,6 +248,71 @@ fn jacobi_condition_is_scale_free() {
                     );
                 }
             }
+            // Powers of two: after the scaling, the same matrix.
+            let of_power = |k: i32| {
+                let mut w = [[Pack::<W>::zero(); MAX_M]; MAX_M];
+                for (lane, a) in mats.iter().enumerate() {
+                    for c in 0..n {
+                        for r in 0..n {
+                            w[c][r].0[lane] = a[(r, c)] * 2f64.powi(k);
+                        }
+                    }
+                }
+                jacobi_condition(&mut w, n, n).0.map(f64::to_bits)
+            };
+            for k in [-960, -500, 500, 1000] {
+                assert_eq!(of_power(k), of_power(0), "n {n} cond {cond:e} 2^{k}");
+            }
+        }
+    }
+}
+
+/// The `ζ` path of the rotation (`d² + g²` below 1e-290 even after the scaling: a rotating pair
+/// of columns ≲ 1e-65 of the largest entry, depending on their angle), in lanes of one pack
+/// with the direct path: `A = Q D T` with orthonormal `Q`, `D = diag(1, ½, …, 1/(n − 2), δ, 2δ)`
+/// and `T` the identity but for `T[n−2][n−1] = ½`, whose last two columns (both about `δ`) are
+/// not orthogonal. Its singular values are those of `D T`: the leading entries of `D` and `δ`
+/// times those of `[[1, ½], [0, 2]]`, so `cond A = 1 / (δ σ_min)` unless `δ` is large.
+/// `δ = 1e-80` and `1e-75` take the `ζ` path, `1e-70` and `1e-3` the direct one. (Below
+/// `δ ≈ 1e-81` the pair's `γ²` underflows to zero and the pair is left unrotated.)
+#[test]
+fn jacobi_condition_of_tiny_columns() {
+    const W: usize = 4;
+    let block = nalgebra::Matrix2::new(1.0, 0.5, 0.0, 2.0).singular_values();
+    for n in 3..=MAX_M {
+        let deltas = [1e-80, 1e-3, 1e-75, 1e-70];
+        let mut w = [[Pack::<W>::zero(); MAX_M]; MAX_M];
+        let mut want = [0.0; W];
+        for (lane, delta) in deltas.into_iter().enumerate() {
+            let q = conditioned(n, n, 1.0, 60 + lane as u64).qr().q();
+            let mut dt = DMatrix::<f64>::zeros(n, n);
+            for i in 0..n - 2 {
+                dt[(i, i)] = 1.0 / (1.0 + i as f64);
+            }
+            dt[(n - 2, n - 2)] = delta;
+            dt[(n - 2, n - 1)] = 0.5 * delta;
+            dt[(n - 1, n - 1)] = 2.0 * delta;
+            let a = &q * &dt;
+            for c in 0..n {
+                for r in 0..n {
+                    w[c][r].0[lane] = a[(r, c)];
+                }
+            }
+            let s = dt.singular_values();
+            want[lane] = if delta < 1e-20 {
+                1.0 / (delta * block.min())
+            } else {
+                s.max() / s.min()
+            };
+        }
+        let got = jacobi_condition(&mut w, n, n);
+        for lane in 0..W {
+            let (g, c) = (got.0[lane], want[lane]);
+            assert!(
+                (g - c).abs() <= 1e-12 * c,
+                "n {n} δ {:e}: {g:e} vs {c:e}",
+                deltas[lane]
+            );
         }
     }
 }
