@@ -20,7 +20,7 @@ pub(crate) mod pack;
 pub(crate) mod trig;
 
 use crate::simulation::Status;
-use pack::Mask;
+use pack::{Mask, Pack};
 
 /// Whether `simulate_stack` and the default batch run this engine where it holds the scenario:
 /// yes unless the environment has `EVS_STACK_ENGINE=general` (read at every call), which runs
@@ -48,6 +48,20 @@ pub(crate) fn mark_lanes<const W: usize>(status: &mut [Option<Status>; W], m: Ma
             *st = Some(s);
         }
     }
+}
+
+/// `NumericalFailure` (if they have no status yet) in the lanes where any of `values` is not
+/// finite.
+#[inline(always)]
+pub(crate) fn mark_non_finite<'a, const W: usize>(
+    status: &mut [Option<Status>; W],
+    values: impl IntoIterator<Item = &'a Pack<W>>,
+) {
+    let mut finite = Mask::splat(true);
+    for v in values {
+        finite = finite & v.is_finite();
+    }
+    mark_lanes(status, !finite, Status::NumericalFailure);
 }
 
 /// Sets the status of the running lanes that failed, and returns the lanes still running.

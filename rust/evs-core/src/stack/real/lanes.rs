@@ -20,7 +20,7 @@ use crate::simulation::{CANCEL_POLL_STEPS, MAX_CONTROL, Status, resolve_status};
 use crate::stack::simd::field::{Eval, MAX_LANDMARKS, MAX_STATE, Plan, State};
 use crate::stack::simd::kernel::rk4_end;
 use crate::stack::simd::pack::{Mask, Pack};
-use crate::stack::simd::{MAX_K, MAX_M, mark_lanes, stop_lanes};
+use crate::stack::simd::{MAX_K, MAX_M, mark_lanes, mark_non_finite, stop_lanes};
 use crate::stack::simulate::{StackOutcome, StackScenario};
 use crate::stack::{StackController, simd};
 use nalgebra::Vector3;
@@ -111,11 +111,7 @@ fn run_pack<const W: usize>(a: &mut PackArgs<'_, '_, W>) -> Result<[StackOutcome
         // The truth at this sample.
         let mut fail = [None; W];
         plan.observe(&q, &mut e, &mut fail);
-        let mut finite = Mask::splat(true);
-        for s in &e.s[..k] {
-            finite = finite & s.is_finite();
-        }
-        mark_lanes(&mut fail, !finite, Status::NumericalFailure);
+        mark_non_finite(&mut fail, &e.s[..k]);
         alive = stop_lanes(&mut stopped, alive, &fail);
         if !alive.any() {
             break;

@@ -10,7 +10,7 @@
 use super::law::{Jacobian, LaneLaw, Scratch};
 use super::pack::{Mask, Pack};
 use super::trig::sin_cos;
-use super::{MAX_K, MAX_M, mark_lanes};
+use super::{MAX_K, MAX_M, mark_lanes, mark_non_finite};
 use crate::simulation::Status;
 use crate::stack::law::{AdaptiveGain, Interaction};
 use crate::stack::{SensorModel, Space, StackScenario};
@@ -259,10 +259,7 @@ impl Plan {
             e.points[l] = if l == 0 { p0 } else { tr_mul_add(&r, o, p0) };
         }
         // The domain, in `Stack::check`'s order.
-        for p in &e.points[..nl] {
-            let finite = p[0].is_finite() & p[1].is_finite() & p[2].is_finite();
-            mark_lanes(fail, !finite, Status::NumericalFailure);
-        }
+        mark_non_finite(fail, e.points[..nl].iter().flatten());
         let sensor_points = &mut e.sensor_points;
         for (i, sp) in self.sensors.iter().enumerate() {
             sensor_points[i] = in_sensor_frame(sp, e.points[sp.landmark]);
@@ -395,13 +392,7 @@ impl Plan {
         match self.interaction {
             Interaction::Current => {}
             Interaction::Desired => {
-                let mut finite = Mask::splat(true);
-                for r in 0..k {
-                    for c in 0..m {
-                        finite = finite & e.j[r][c].is_finite();
-                    }
-                }
-                mark_lanes(fail, !finite, Status::NumericalFailure);
+                mark_non_finite(fail, e.j[..k].iter().flat_map(|row| &row[..m]));
                 for r in 0..k {
                     for c in 0..m {
                         e.j[r][c] = Pack::splat(self.desired_j[r][c]);
@@ -430,11 +421,7 @@ impl Plan {
         e.condition = self
             .law
             .solve(&e.j, &e.sdot, want_condition, &mut e.u, &mut e.scratch);
-        let mut finite = Mask::splat(true);
-        for u in &e.u[..m] {
-            finite = finite & u.is_finite();
-        }
-        mark_lanes(fail, !finite, Status::NumericalFailure);
+        mark_non_finite(fail, &e.u[..m]);
         self.rate(q, p0, &e.u, rate);
     }
 

@@ -4,7 +4,7 @@
 
 use super::field::{Eval, MAX_STATE, PackGain, Plan, State};
 use super::pack::{Mask, Pack};
-use super::{MAX_K, MAX_M, mark_lanes, stop_lanes};
+use super::{MAX_K, MAX_M, mark_lanes, mark_non_finite, stop_lanes};
 use crate::batch::BatchOptions;
 use crate::batch::Isa;
 use crate::error::{EvsError, Result};
@@ -244,12 +244,8 @@ pub(crate) fn rk4_end<const W: usize>(
             *x = *x / n;
         }
     }
-    let mut finite = Mask::splat(true);
-    for x in &next[..sd] {
-        finite = finite & x.is_finite();
-    }
     let mut bad = [None; W];
-    mark_lanes(&mut bad, !finite, Status::NumericalFailure);
+    mark_non_finite(&mut bad, &next[..sd]);
     let alive = stop_lanes(stopped, alive, &bad);
     for x in 0..sd {
         q[x] = Pack::select(alive, next[x], q[x]);
