@@ -223,13 +223,8 @@ fn jacobi_condition_is_scale_free() {
                     s.max() / s.min()
                 })
                 .collect();
-            let huge = 1e308;
-            for scales in [
-                [1.0; W],
-                [1e-300, 1e-80, 1e80, huge],
-                [huge, 1.0, 1e-300, 1e-150],
-                [1e150, 1e-72, 1e76, 1e-200],
-            ] {
+            // `s A` by columns, lane `i` scaled by `scales[i]`.
+            let packed = |scales: [f64; W]| {
                 let mut w = [[Pack::<W>::zero(); MAX_M]; MAX_M];
                 for (lane, (a, s)) in mats.iter().zip(scales).enumerate() {
                     for c in 0..n {
@@ -238,7 +233,16 @@ fn jacobi_condition_is_scale_free() {
                         }
                     }
                 }
-                let got = jacobi_condition(&mut w, n, n);
+                w
+            };
+            let huge = 1e308;
+            for scales in [
+                [1.0; W],
+                [1e-300, 1e-80, 1e80, huge],
+                [huge, 1.0, 1e-300, 1e-150],
+                [1e150, 1e-72, 1e76, 1e-200],
+            ] {
+                let got = jacobi_condition(&mut packed(scales), n, n);
                 for lane in 0..W {
                     let (g, c) = (got.0[lane], want[lane]);
                     assert!(
@@ -250,15 +254,9 @@ fn jacobi_condition_is_scale_free() {
             }
             // Powers of two: after the scaling, the same matrix.
             let of_power = |k: i32| {
-                let mut w = [[Pack::<W>::zero(); MAX_M]; MAX_M];
-                for (lane, a) in mats.iter().enumerate() {
-                    for c in 0..n {
-                        for r in 0..n {
-                            w[c][r].0[lane] = a[(r, c)] * 2f64.powi(k);
-                        }
-                    }
-                }
-                jacobi_condition(&mut w, n, n).0.map(f64::to_bits)
+                jacobi_condition(&mut packed([2f64.powi(k); W]), n, n)
+                    .0
+                    .map(f64::to_bits)
             };
             for k in [-960, -500, 500, 1000] {
                 assert_eq!(of_power(k), of_power(0), "n {n} cond {cond:e} 2^{k}");
