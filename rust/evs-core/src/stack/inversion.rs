@@ -25,7 +25,7 @@ use super::composition::Stack;
 use super::feature_map::FeatureMap;
 use super::law::{AdaptiveGain, Interaction};
 use super::small::{
-    MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve,
+    MAX_INPUTS, Qr, SVD_MAX_ITERATIONS, condition_from, condition_square, lu_solve, problem_scale,
 };
 use crate::controller::is_positive_definite;
 use crate::error::{EvsError, Result, nonnegative};
@@ -816,6 +816,15 @@ pub(crate) fn svd_law(
     let u = match policy {
         Inversion::Exact => solve_exact(j, rate),
         _ => {
+            // The SVD of 2^−e J, and 2^−e ṡ*, 2^−e μ: the same u, and the weights' σ² + μ²
+            // stay in range whatever the scale of J.
+            let mu = if policy == Inversion::PseudoInverse {
+                0.0
+            } else {
+                damping
+            };
+            let scale = problem_scale(j.amax().max(mu));
+            let j = j * scale;
             let Some(svd) = SVD::try_new(j.clone(), true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
             else {
                 return bad();
@@ -823,10 +832,11 @@ pub(crate) fn svd_law(
             if cond.is_nan() {
                 cond = condition_from(svd.singular_values.as_slice());
             }
+            let rate = rate * scale;
             if policy == Inversion::PseudoInverse {
-                regularised(j, &svd, rate, 0.0, PINV_RCOND * svd.singular_values.max())
+                regularised(&j, &svd, &rate, 0.0, PINV_RCOND * svd.singular_values.max())
             } else {
-                regularised(j, &svd, rate, damping, 0.0)
+                regularised(&j, &svd, &rate, mu * scale, 0.0)
             }
         }
     };
@@ -929,11 +939,13 @@ fn map_law_fits(interaction: Interaction, inversion: Inversion) -> Result<()> {
     Ok(())
 }
 
-/// `J u = b` by LU; NaN if `J` is singular.
+/// `J u = b` by LU, as `2^−e J u = 2^−e b` ([`problem_scale`], as [`lu_solve`] does); NaN
+/// if `J` is singular.
 fn solve_exact(j: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
-    j.clone()
+    let scale = problem_scale(j.amax());
+    (j * scale)
         .lu()
-        .solve(b)
+        .solve(&(b * scale))
         .unwrap_or_else(|| DVector::from_element(j.ncols(), f64::NAN))
 }
 

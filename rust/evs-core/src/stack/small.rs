@@ -14,6 +14,41 @@ pub(crate) const MAX_INPUTS: usize = 6;
 /// Iteration cap of the SVD; a finite `J` of this size converges in far fewer.
 pub(crate) const SVD_MAX_ITERATIONS: usize = 10_000;
 
+/// `2^−e` for the binary exponent `e` of `x` (so that `|x| · it` is in `[1, 2)` for a normal
+/// `x`), kept within the normal range (`2^1023` for zeros and subnormals, `2^−1022` for
+/// `|x| ≥ 2^1023` and non-finite `x`): a scale factor that multiplies exactly. The
+/// factorizations below scale their problem by it, taken of the matrix's largest entry
+/// (`A x = b` becomes `2^−e A x = 2^−e b`: the same `x`), so that their squares stay in the
+/// double range whatever the matrix's scale; every operation of theirs scales exactly with a
+/// power of two, so the bits are those of the unscaled arithmetic wherever both stayed in
+/// range. Exact operations on the bits (`abs`, `min`, an integer subtraction), the same on
+/// every instruction set.
+#[inline(always)]
+pub(crate) fn inverse_binade(x: f64) -> f64 {
+    // `|x|` clamped to 2^1022 (`f64::min` takes it for NaN too), so that its biased exponent
+    // `b` is at most 2045 and `(2046 − b) << 52` a plain subtraction: four vector operations
+    // under AVX2, against nine for the saturating form (no 64-bit integer max there).
+    const EXPONENT: u64 = 0x7ff << 52;
+    let clamped = x.abs().min(f64::from_bits(2045 << 52));
+    f64::from_bits((2046 << 52) - (clamped.to_bits() & EXPONENT))
+}
+
+/// The power of two a law's problem is scaled by, of its matrix's largest `|entry|`:
+/// [`inverse_binade`], or 1 for a zero matrix (its solution needs no scaling, and its
+/// right-hand side must not be multiplied by `2^1023`).
+pub(crate) fn problem_scale(largest: f64) -> f64 {
+    if largest == 0.0 {
+        1.0
+    } else {
+        inverse_binade(largest)
+    }
+}
+
+/// [`problem_scale`] of `a`.
+fn scale_of(a: &[f64]) -> f64 {
+    problem_scale(a.iter().fold(0.0, |m, x| x.abs().max(m)))
+}
+
 /// `σ_max / σ_min`, `∞` if `σ_min = 0`.
 pub(crate) fn condition_from(sv: &[f64]) -> f64 {
     let max = sv.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -52,7 +87,8 @@ pub(crate) fn condition_square(a: &[f64], n: usize) -> Option<f64> {
 /// the first largest pivot of the column, multipliers by the pivot's reciprocal), on the stack.
 /// `None` if `A` is singular (an exact zero pivot) or `n` is out of range. With `bound`, also
 /// `‖A‖_F ‖A⁻¹‖_F`, an upper bound of `cond(A)` within a factor `n` of it
-/// (`‖A‖₂ ≤ ‖A‖_F ≤ √n ‖A‖₂`); NaN otherwise.
+/// (`‖A‖₂ ≤ ‖A‖_F ≤ √n ‖A‖₂`); NaN otherwise. It factors `2^−e A` and solves
+/// `2^−e A x = 2^−e b` ([`inverse_binade`]), so that the bound's squares stay in range.
 pub(crate) fn lu_solve(a: &[f64], n: usize, b: &[f64], x: &mut [f64], bound: bool) -> Option<f64> {
     match n {
         1 => lu_solve_n::<1>(a, b, x, bound),
@@ -66,11 +102,20 @@ pub(crate) fn lu_solve(a: &[f64], n: usize, b: &[f64], x: &mut [f64], bound: boo
 }
 
 fn lu_solve_n<const N: usize>(a: &[f64], b: &[f64], x: &mut [f64], bound: bool) -> Option<f64> {
-    // lu[c][r]: column-major, L's multipliers below the diagonal, U on and above.
+    // lu[c][r]: column-major, L's multipliers below the diagonal, U on and above; of
+    // 2^−e A, and 2^−e A x = 2^−e b solved.
+    let scale = scale_of(&a[..N * N]);
     let mut lu = [[0.0; N]; N];
     for (c, col) in lu.iter_mut().enumerate() {
-        col.copy_from_slice(&a[N * c..N * (c + 1)]);
+        col.iter_mut()
+            .zip(&a[N * c..N * (c + 1)])
+            .for_each(|(x, v)| *x = v * scale);
     }
+    let norm = if bound {
+        frobenius(lu.as_flattened())
+    } else {
+        f64::NAN
+    };
     let mut swaps = [0usize; N];
     for i in 0..N {
         let mut piv = i;
@@ -118,7 +163,7 @@ fn lu_solve_n<const N: usize>(a: &[f64], b: &[f64], x: &mut [f64], bound: bool) 
         }
     };
     let mut v = [0.0; N];
-    v.copy_from_slice(&b[..N]);
+    v.iter_mut().zip(&b[..N]).for_each(|(v, b)| *v = b * scale);
     solve(&mut v);
     x[..N].copy_from_slice(&v);
     if !bound {
@@ -131,30 +176,37 @@ fn lu_solve_n<const N: usize>(a: &[f64], b: &[f64], x: &mut [f64], bound: bool) 
         solve(&mut e);
         inv2 += e.iter().map(|x| x * x).sum::<f64>();
     }
-    Some((frobenius(&a[..N * N]).powi(2) * inv2).sqrt())
+    Some((norm.powi(2) * inv2).sqrt())
 }
 
 fn frobenius(a: &[f64]) -> f64 {
     a.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
-/// A Householder QR `A = Q R` of a `rows × cols` matrix (`rows ≥ cols`, `cols ≤ 6`) held in a
-/// caller's buffer, LAPACK's `geqr2` layout: `R` on and above the diagonal, the reflectors'
-/// tails below it (their leading 1 implicit), the scalars in `tau`.
+/// A Householder QR `2^−e A = Q R` of a `rows × cols` matrix (`rows ≥ cols`, `cols ≤ 6`) held
+/// in a caller's buffer, LAPACK's `geqr2` layout: `R` on and above the diagonal, the
+/// reflectors' tails below it (their leading 1 implicit), the scalars in `tau`. The power of
+/// two `2^−e` ([`inverse_binade`] of the largest entry) keeps the column norms' squares in
+/// range at any scale of `A`; the solves scale their right-hand side by it too.
 pub(crate) struct Qr<'a> {
     a: &'a mut [f64],
     rows: usize,
     cols: usize,
     tau: [f64; MAX_INPUTS],
+    /// `2^−e`.
+    scale: f64,
 }
 
 impl<'a> Qr<'a> {
-    /// Factors `a` in place. `None` if `cols` is out of range or `R` has a zero diagonal entry
-    /// (rank-deficient) or a non-finite one.
+    /// Factors `2^−e a` in place. `None` if `cols` is out of range or `R` has a zero diagonal
+    /// entry (rank-deficient) or a non-finite one.
     pub(crate) fn new(a: &'a mut [f64], rows: usize, cols: usize) -> Option<Qr<'a>> {
         if cols == 0 || cols > MAX_INPUTS || rows < cols || a.len() < rows * cols {
             return None;
         }
+        let a_used = &mut a[..rows * cols];
+        let scale = scale_of(a_used);
+        a_used.iter_mut().for_each(|x| *x *= scale);
         let mut tau = [0.0; MAX_INPUTS];
         for j in 0..cols {
             let (col, rest) = a[j * rows..rows * cols].split_at_mut(rows);
@@ -164,8 +216,9 @@ impl<'a> Qr<'a> {
                 // Already triangular in this column: H = I.
                 tau[j] = 0.0;
             } else {
-                // J is finite and of moderate scale: no need for hypot's overflow guard (an
-                // overflow shows as a non-finite R and is refused below).
+                // The largest entry is scaled to about 1: no need for hypot's overflow guard
+                // (an overflow, from a non-finite entry, shows as a non-finite R, refused
+                // below).
                 let beta = -alpha.signum() * (alpha * alpha + tail2).sqrt();
                 tau[j] = (beta - alpha) / beta;
                 let scale = 1.0 / (alpha - beta);
@@ -191,7 +244,13 @@ impl<'a> Qr<'a> {
                 return None;
             }
         }
-        Some(Qr { a, rows, cols, tau })
+        Some(Qr {
+            a,
+            rows,
+            cols,
+            tau,
+            scale,
+        })
     }
 
     #[inline(always)]
@@ -220,23 +279,26 @@ impl<'a> Qr<'a> {
         self.a[i + self.rows * j]
     }
 
-    /// `R x = b` in place on the first `cols` entries of `b`.
+    /// `R x = 2^−e b` in place on the first `cols` entries of `b` (`A = Q 2^e R`).
     pub(crate) fn solve_r(&self, b: &mut [f64]) {
+        b[..self.cols].iter_mut().for_each(|x| *x *= self.scale);
         for i in (0..self.cols).rev() {
             let sum = (i + 1..self.cols).map(|j| self.r(i, j) * b[j]).sum::<f64>();
             b[i] = (b[i] - sum) / self.r(i, i);
         }
     }
 
-    /// `Rᵀ y = b` in place on the first `cols` entries of `b`.
+    /// `Rᵀ y = 2^−e b` in place on the first `cols` entries of `b`.
     pub(crate) fn solve_rt(&self, b: &mut [f64]) {
+        b[..self.cols].iter_mut().for_each(|x| *x *= self.scale);
         for i in 0..self.cols {
             let sum = (0..i).map(|j| self.r(j, i) * b[j]).sum::<f64>();
             b[i] = (b[i] - sum) / self.r(i, i);
         }
     }
 
-    /// `R` as a dense `cols × cols` column-major matrix (zeros below the diagonal).
+    /// `R` (of `2^−e A`: the same `cond`) as a dense `cols × cols` column-major matrix (zeros
+    /// below the diagonal).
     pub(crate) fn r_dense(&self, out: &mut [f64]) {
         let n = self.cols;
         for j in 0..n {
@@ -338,6 +400,22 @@ mod tests {
             lu_solve(&[1.0, 2.0, 2.0, 4.0], 2, &[1.0, 1.0], &mut [0.0; 2], false),
             None
         );
+    }
+
+    /// Every biased exponent `b`, both signs, several mantissas (NaN and ∞ at `b = 2047`):
+    /// `2^(1023 − b)` clamped to the normal range, `2^1023` for zeros and subnormals.
+    #[test]
+    fn inverse_binade_of_every_exponent() {
+        for b in 0u64..=2047 {
+            let want = f64::from_bits(2046u64.saturating_sub(b).max(1) << 52);
+            for mantissa in [0, 1, 0x8_0000_0000_0000, (1 << 52) - 1] {
+                for sign in [0, 1u64 << 63] {
+                    let x = f64::from_bits(sign | b << 52 | mantissa);
+                    let got = inverse_binade(x);
+                    assert_eq!(got.to_bits(), want.to_bits(), "{x:e} (b = {b}): {got:e}");
+                }
+            }
+        }
     }
 
     #[test]

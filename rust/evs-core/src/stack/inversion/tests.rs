@@ -34,6 +34,19 @@ fn random(k: usize, m: usize, seed: u64) -> DMatrix<f64> {
     DMatrix::from_fn(k, m, |_, _| 2.0 * r() - 1.0)
 }
 
+/// Every policy for a `k × m` `J` (`Exact` only if square).
+fn policies(k: usize, m: usize) -> Vec<Inversion> {
+    [
+        Inversion::Auto,
+        Inversion::Exact,
+        Inversion::PseudoInverse,
+        Inversion::DampedLeastSquares,
+    ]
+    .into_iter()
+    .filter(|&p| p != Inversion::Exact || k == m)
+    .collect()
+}
+
 /// `cond J` from the eigenvalues of the Gram matrix of the smaller side, not from an SVD.
 fn gram_condition(j: &DMatrix<f64>) -> f64 {
     let g = if j.nrows() <= j.ncols() {
@@ -552,15 +565,7 @@ fn gain_definiteness_is_scale_invariant() {
 #[test]
 fn the_condition_bound_brackets_cond_and_leaves_u_alone() {
     for (k, m) in [(3, 3), (6, 6), (8, 6), (2, 5), (6, 2), (13, 6), (4, 6)] {
-        for inversion in [
-            Inversion::Auto,
-            Inversion::Exact,
-            Inversion::PseudoInverse,
-            Inversion::DampedLeastSquares,
-        ] {
-            if inversion == Inversion::Exact && k != m {
-                continue;
-            }
+        for inversion in policies(k, m) {
             for seed in 0..8 {
                 let mut j = random(k, m, 100 + seed);
                 if seed == 7 {
@@ -589,6 +594,90 @@ fn the_condition_bound_brackets_cond_and_leaves_u_alone() {
         c.step(&singular, &DVector::from_vec(vec![0.1, 0.2])).1,
         f64::INFINITY
     );
+}
+
+/// The law of `(2^e J, 2^e μ)` is `2^−e` times the law of `(J, μ)`, bit for bit, and `cond` the
+/// same bits, for every policy and condition mode, far beyond where `J`'s squares leave the
+/// double range (`|J| ≲ 1e-154` underflows them, `≳ 1e154` overflows them; `μ ≤ 1e154` keeps
+/// the damped policies to `2^500`): the LU, the QR and the SVD's weights all work on `J`
+/// scaled by a power of two. Without it, at `2^−600` the QR took every column for triangular
+/// (`‖tail‖² = 0`): the pseudo-inverse's `u` was 20 % off and `cond J` of an 8 × 6 came out
+/// 3.64 for 4.55; the SVD's weights `σ / (σ² + μ²)` were 0 there (pseudo-inverse and DLS), and
+/// at `2^600` (pseudo-inverse), so its `u` was 0. With `ṡ*` scaled as `J`, `u` is the same
+/// bits: the scaled problem is the same problem, not `u` times a factor that could overflow.
+#[test]
+fn the_law_is_scale_free() {
+    let bits = |u: &DVector<f64>| u.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (k, m) in [
+        (3, 3),
+        (6, 6),
+        (8, 6),
+        (2, 5),
+        (6, 2),
+        (13, 6),
+        (4, 6),
+        (1, 1),
+    ] {
+        for inversion in policies(k, m) {
+            for seed in 0..4 {
+                let mut j = random(k, m, 200 + seed) + DMatrix::identity(k, m) * 2.0;
+                if seed == 3 && m > 1 {
+                    // cond ~1e6: auto damps it (max_condition 1e3).
+                    let c = j.column(0) + j.column(1) * 1e-6;
+                    j.column_mut(1).copy_from(&c);
+                }
+                let rate = DVector::from_fn(k, |i, _| 0.3 * i as f64 - 0.5);
+                // μ is at most 1e154 (its square must not overflow).
+                let damped = matches!(inversion, Inversion::Auto | Inversion::DampedLeastSquares);
+                let scales: &[i32] = if damped {
+                    &[-900, -600, 500]
+                } else {
+                    &[-900, -600, 600, 900]
+                };
+                let mu = |e: i32| if damped { 1e-2 * 2f64.powi(e) } else { 1e-2 };
+                for mode in [ConditionMode::Exact, ConditionMode::Bound] {
+                    let law = |e: i32| controller(k, m, inversion, 1e3, mu(e)).with_condition(mode);
+                    for want in [true, false] {
+                        let (u, cond) = law(0).control_rate(&j, &rate, want);
+                        assert!(
+                            u.iter().all(|x| x.is_finite()),
+                            "{k}×{m} {inversion:?}: {u}"
+                        );
+                        for &e in scales {
+                            let s = 2f64.powi(e);
+                            let (us, cs) = law(e).control_rate(&(&j * s), &rate, want);
+                            let what = format!("{k}×{m} {inversion:?} {mode:?} {want} 2^{e}");
+                            assert_eq!(bits(&(us * s)), bits(&u), "{what}");
+                            assert_eq!(cs.to_bits(), cond.to_bits(), "{what}");
+                            // ṡ* at J's scale: the same u (|ṡ*| cond J far out of range).
+                            let (ur, cr) = law(e).control_rate(&(&j * s), &(&rate * s), want);
+                            assert_eq!(bits(&ur), bits(&u), "{what}, ṡ* scaled");
+                            assert_eq!(cr.to_bits(), cond.to_bits(), "{what}, ṡ* scaled");
+                        }
+                    }
+                }
+                // The SVD law itself (which the fast path defers to), its LU included.
+                for want in [true, false] {
+                    let (u, cond) = svd_law(inversion, 1e3, mu(0), &j, &rate, want);
+                    for &e in scales {
+                        let s = 2f64.powi(e);
+                        let (us, cs) = svd_law(inversion, 1e3, mu(e), &(&j * s), &rate, want);
+                        let what = format!("SVD law {k}×{m} {inversion:?} {want} 2^{e}");
+                        assert_eq!(bits(&(us * s)), bits(&u), "{what}");
+                        assert_eq!(cs.to_bits(), cond.to_bits(), "{what}");
+                    }
+                }
+                for e in [-900, 600] {
+                    let s = 2f64.powi(e);
+                    assert_eq!(
+                        condition_number(&(&j * s)).to_bits(),
+                        condition_number(&j).to_bits(),
+                        "{k}×{m} 2^{e}"
+                    );
+                }
+            }
+        }
+    }
 }
 
 #[test]

@@ -33,6 +33,13 @@
 //! (`√(‖J‖_F² + μ²) / μ > FAST_PINV_LIMIT`), including `μ = 0` (the SVD's pseudo-inverse
 //! without truncation).
 //!
+//! Each factorization solves the same problem multiplied by a power of two,
+//! `2^−e Ĵ u = 2^−e ṡ*` (`2^−e [J; μ I]` and `2^−e [ṡ*; 0]` for DLS), `2^−e` the
+//! [`inverse_binade`] of the largest entry of `Ĵ` (of `Ĵ` and `μ`; 1 for `Ĵ = 0`): `u` is the
+//! same, and the squares of the column norms stay in the double range whatever the scale of
+//! `Ĵ`. A power of two multiplying exactly, the bits are those of the unscaled arithmetic
+//! wherever both stayed in range. The reference scales its LU, QR and SVD the same way.
+//!
 //! A lane with a non-finite `Ĵ` or `ṡ*` gets NaN inputs and NaN `cond`; it is replaced by
 //! `Ĵ = I` (its leading block) and `ṡ* = 0` for the arithmetic, so it costs its neighbours
 //! nothing.
@@ -45,6 +52,8 @@ use super::{MAX_K, MAX_M};
 use crate::stack::inversion::{
     ConditionMode, FAST_PINV_LIMIT, Inversion, StackController, svd_law,
 };
+#[cfg(doc)]
+use crate::stack::small::{self, inverse_binade};
 use nalgebra::{DMatrix, DVector};
 
 /// `Ĵ`, row-major, `k × m` used.
@@ -223,21 +232,22 @@ impl LaneLaw {
         s: &mut Scratch<W>,
     ) -> Pack<W> {
         let square = self.k == self.m;
+        let largest = self.largest_entry(j);
         let (cond, lanes) = match self.inversion {
-            Inversion::Exact => (self.square(j, rate, want_condition, u, s), None),
+            Inversion::Exact => (self.square(j, rate, largest, want_condition, u, s), None),
             Inversion::Auto if square => {
-                let (cond, lanes) = self.square_auto(j, rate, want_condition, u, s);
+                let (cond, lanes) = self.square_auto(j, rate, largest, want_condition, u, s);
                 (cond, Some(lanes))
             }
             Inversion::DampedLeastSquares => {
                 let reference = if self.damping > 0.0 {
-                    self.damped(j, rate, Mask::splat(true), u, s);
-                    self.damping_unsafe(j)
+                    self.damped(j, rate, largest, Mask::splat(true), u, s);
+                    self.damping_unsafe(j, largest)
                 } else {
                     Mask::splat(true)
                 };
                 let cond = if want_condition {
-                    self.factor_condition(j, s)
+                    self.factor_condition(j, largest, s)
                 } else {
                     Pack::splat(f64::NAN)
                 };
@@ -250,13 +260,13 @@ impl LaneLaw {
                 )
             }
             _ => {
-                let (cond, lanes) = self.least_squares(j, rate, want_condition, u, s);
+                let (cond, lanes) = self.least_squares(j, rate, largest, want_condition, u, s);
                 (cond, Some(lanes))
             }
         };
         if let Some(lanes) = lanes {
             if lanes.damped.any() {
-                self.damped(j, rate, lanes.damped, u, s);
+                self.damped(j, rate, largest, lanes.damped, u, s);
             }
             if lanes.reference.any() {
                 self.reference(j, rate, want_condition, lanes.reference, u);
@@ -265,15 +275,32 @@ impl LaneLaw {
         cond
     }
 
-    /// The lanes where `[J; μ I]` is not certified to be conditioned within
-    /// `FAST_PINV_LIMIT`: `cond [J; μ I] ≤ √(σ_max² + μ²) / μ ≤ √(‖J‖_F² + μ²) / μ`.
+    /// The largest `|x|` of `j`'s `k × m` block, lane by lane.
     #[inline(always)]
-    fn damping_unsafe<const W: usize>(&self, j: &Jacobian<W>) -> Mask<W> {
-        let mu2 = Pack::splat(self.damping * self.damping);
+    fn largest_entry<const W: usize>(&self, j: &Jacobian<W>) -> Pack<W> {
+        let mut largest = Pack::zero();
+        for row in j.iter().take(self.k) {
+            for x in row.iter().take(self.m) {
+                largest = largest.max(x.abs());
+            }
+        }
+        largest
+    }
+
+    /// The lanes where `[J; μ I]` is not certified to be conditioned within
+    /// `FAST_PINV_LIMIT`: `cond [J; μ I] ≤ √(σ_max² + μ²) / μ ≤ √(‖J‖_F² + μ²) / μ`, of
+    /// `2^−e [J; μ I]` as [`LaneLaw::damped`] factors it.
+    #[inline(always)]
+    fn damping_unsafe<const W: usize>(&self, j: &Jacobian<W>, largest: Pack<W>) -> Mask<W> {
+        let mu = Pack::splat(self.damping);
+        let scale = problem_scale(largest.max(mu));
+        let mu = mu * scale;
+        let mu2 = mu * mu;
         let mut norm2 = mu2;
         for row in j.iter().take(self.k) {
             for x in row.iter().take(self.m) {
-                norm2 = x.mul_add(*x, norm2);
+                let x = *x * scale;
+                norm2 = x.mul_add(x, norm2);
             }
         }
         let limit2 = Pack::splat(FAST_PINV_LIMIT * FAST_PINV_LIMIT);
@@ -287,11 +314,12 @@ impl LaneLaw {
         &self,
         j: &Jacobian<W>,
         rate: &[Pack<W>; MAX_K],
+        largest: Pack<W>,
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
         s: &mut Scratch<W>,
     ) -> Pack<W> {
-        let lu = Lu::new(j, rate, self.m, &mut s.lu, &mut s.lu_x);
+        let lu = Lu::new(j, rate, largest, self.m, &mut s.lu, &mut s.lu_x);
         lu.write(u, Mask::splat(true));
         if !want_condition {
             return Pack::splat(f64::NAN);
@@ -308,12 +336,13 @@ impl LaneLaw {
         &self,
         j: &Jacobian<W>,
         rate: &[Pack<W>; MAX_K],
+        largest: Pack<W>,
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
         s: &mut Scratch<W>,
     ) -> (Pack<W>, Lanes<W>) {
         let m = self.m;
-        let lu = Lu::new(j, rate, m, &mut s.lu, &mut s.lu_x);
+        let lu = Lu::new(j, rate, largest, m, &mut s.lu, &mut s.lu_x);
         let limit = self.max_condition;
         let (cond, within) = if want_condition && self.condition == ConditionMode::Exact {
             let cond = square_condition(j, m, &mut s.jacobi);
@@ -356,6 +385,7 @@ impl LaneLaw {
         &self,
         j: &Jacobian<W>,
         rate: &[Pack<W>; MAX_K],
+        largest: Pack<W>,
         want_condition: bool,
         u: &mut [Pack<W>; MAX_M],
         s: &mut Scratch<W>,
@@ -372,16 +402,19 @@ impl LaneLaw {
             inverse_diagonal,
             ..
         } = s;
+        let scale = problem_scale(largest);
         if tall {
             for (r, row) in j.iter().enumerate().take(k) {
                 for c in 0..m {
-                    a[c][r] = row[c];
+                    a[c][r] = row[c] * scale;
                 }
                 x[r] = rate[r];
             }
         } else {
             for c in 0..k {
-                a[c][..m].copy_from_slice(&j[c][..m]);
+                for r in 0..m {
+                    a[c][r] = j[c][r] * scale;
+                }
             }
         }
         let deficient = qr(a, rows, n, if tall { Some(&mut *x) } else { None }, tau);
@@ -422,9 +455,16 @@ impl LaneLaw {
             }
         };
         if tall {
+            // Qᵀ ṡ*'s leading n entries only, scaled after Qᵀ (what `ṡ*` has outside the
+            // range of `Ĵ` need not fit in range scaled).
+            for v in x.iter_mut().take(n) {
+                *v = *v * scale;
+            }
             back_substitute(a, n, x);
         } else {
-            x[..k].copy_from_slice(&rate[..k]);
+            for r in 0..k {
+                x[r] = rate[r] * scale;
+            }
             forward_substitute_transposed(a, n, x);
             for v in x.iter_mut().take(rows).skip(n) {
                 *v = Pack::zero();
@@ -443,6 +483,7 @@ impl LaneLaw {
         &self,
         j: &Jacobian<W>,
         rate: &[Pack<W>; MAX_K],
+        largest: Pack<W>,
         lanes: Mask<W>,
         u: &mut [Pack<W>; MAX_M],
         s: &mut Scratch<W>,
@@ -450,12 +491,14 @@ impl LaneLaw {
         let (k, m) = (self.k, self.m);
         let rows = k + m;
         let (a, x) = (&mut s.augmented, &mut s.augmented_x);
+        let mu = Pack::splat(self.damping);
+        let scale = problem_scale(largest.max(mu));
         for (r, row) in j.iter().enumerate().take(k) {
             for c in 0..m {
-                a[c][r] = row[c];
+                a[c][r] = row[c] * scale;
             }
         }
-        let mu = Pack::splat(self.damping);
+        let mu = mu * scale;
         for (c, col) in a.iter_mut().enumerate().take(m) {
             for (i, v) in col[k..rows].iter_mut().enumerate() {
                 *v = if i == c { mu } else { Pack::zero() };
@@ -466,6 +509,10 @@ impl LaneLaw {
             *v = Pack::zero();
         }
         qr(a, rows, m, Some(&mut *x), &mut s.tau);
+        // The leading m entries of Qᵀ [ṡ*; 0], scaled after Qᵀ as in `least_squares`.
+        for v in x.iter_mut().take(m) {
+            *v = *v * scale;
+        }
         back_substitute(a, m, x);
         for c in 0..m {
             u[c] = Pack::select(lanes, x[c], u[c]);
@@ -474,13 +521,19 @@ impl LaneLaw {
 
     /// `cond J` as the mode says, from the QR of `J` or `Jᵀ` (DLS, which does not factor `J`).
     #[inline(always)]
-    fn factor_condition<const W: usize>(&self, j: &Jacobian<W>, s: &mut Scratch<W>) -> Pack<W> {
+    fn factor_condition<const W: usize>(
+        &self,
+        j: &Jacobian<W>,
+        largest: Pack<W>,
+        s: &mut Scratch<W>,
+    ) -> Pack<W> {
         let (k, m) = (self.k, self.m);
         let (rows, n) = if k >= m { (k, m) } else { (m, k) };
         let a = &mut s.a;
+        let scale = problem_scale(largest);
         for c in 0..n {
             for r in 0..rows {
-                a[c][r] = if k >= m { j[r][c] } else { j[c][r] };
+                a[c][r] = scale * if k >= m { j[r][c] } else { j[c][r] };
             }
         }
         let deficient = qr(a, rows, n, None, &mut s.tau);
@@ -547,6 +600,16 @@ fn all_finite<const W: usize>(
     probe.eq(zero)
 }
 
+/// [`small::problem_scale`] lane by lane: [`Pack::inverse_binade`], 1 where `largest = 0`.
+#[inline(always)]
+fn problem_scale<const W: usize>(largest: Pack<W>) -> Pack<W> {
+    Pack::select(
+        largest.eq(Pack::zero()),
+        Pack::splat(1.0),
+        largest.inverse_binade(),
+    )
+}
+
 /// The reference's `certified` lane by lane: `bound ≤ FAST_PINV_LIMIT` and
 /// `bound (1 + 1e-4) ≤ limit`.
 #[inline(always)]
@@ -555,33 +618,42 @@ fn certified_lanes<const W: usize>(bound: Pack<W>, limit: f64) -> Mask<W> {
         & (bound * Pack::splat(1.0 + 1e-4)).le(Pack::splat(limit))
 }
 
-/// LU with partial pivoting of the square `Ĵ` (`n × n`), nalgebra's and the reference's
+/// LU with partial pivoting of the square `2^−e Ĵ` (`n × n`), nalgebra's and the reference's
 /// algorithm operation for operation (the first largest pivot, multipliers by the pivot's
-/// reciprocal, no fused multiply-add); `x` the solution of `Ĵ x = ṡ*`, the rows swapped and
-/// eliminated on the fly.
+/// reciprocal, no fused multiply-add); `x` the solution of `2^−e Ĵ x = 2^−e ṡ*`, the rows
+/// swapped and eliminated on the fly.
 struct Lu<'s, const W: usize> {
     /// `L` (unit, below the diagonal) and `U`, row-major (the leading `n × n`).
     lu: &'s [[Pack<W>; MAX_M]; MAX_M],
     x: &'s [Pack<W>; MAX_M],
     /// An exactly zero pivot.
     singular: Mask<W>,
+    /// `2^−e`, for the bound's `‖2^−e Ĵ‖_F`.
+    scale: Pack<W>,
     n: usize,
 }
 
 impl<'s, const W: usize> Lu<'s, W> {
-    /// The LU of `j`'s leading `n × n` in `lu`, the solution in `x`.
+    /// The LU of `2^−e` times `j`'s leading `n × n` in `lu` (`largest`: its largest entry),
+    /// the solution in `x`.
     #[inline(always)]
     fn new(
         j: &Jacobian<W>,
         rate: &[Pack<W>; MAX_K],
+        largest: Pack<W>,
         n: usize,
         lu: &'s mut [[Pack<W>; MAX_M]; MAX_M],
         x: &'s mut [Pack<W>; MAX_M],
     ) -> Lu<'s, W> {
+        let scale = problem_scale(largest);
         for (dst, src) in lu.iter_mut().zip(j).take(n) {
-            dst[..n].copy_from_slice(&src[..n]);
+            for c in 0..n {
+                dst[c] = src[c] * scale;
+            }
         }
-        x[..n].copy_from_slice(&rate[..n]);
+        for r in 0..n {
+            x[r] = rate[r] * scale;
+        }
         let mut singular = Mask::splat(false);
         for i in 0..n {
             let mut best = lu[i][i].abs();
@@ -623,7 +695,13 @@ impl<'s, const W: usize> Lu<'s, W> {
                 x[r] = x[r] - x[i] * lu[r][i];
             }
         }
-        Lu { lu, x, singular, n }
+        Lu {
+            lu,
+            x,
+            singular,
+            scale,
+            n,
+        }
     }
 
     /// `u = x` in `lanes` (NaN where singular).
@@ -650,7 +728,8 @@ impl<'s, const W: usize> Lu<'s, W> {
         let mut norm2 = Pack::zero();
         for row in j.iter().take(n) {
             for x in row.iter().take(n) {
-                norm2 = x.mul_add(*x, norm2);
+                let x = *x * self.scale;
+                norm2 = x.mul_add(x, norm2);
             }
         }
         for i in 0..n {

@@ -7,6 +7,7 @@
 //! build calls the C library's `fma` (slower, the same result). `Pack<1>` is the scalar loop
 //! `simulate_stack` runs, with the same arithmetic.
 
+use crate::stack::small::inverse_binade;
 use core::ops::{Add, BitAnd, BitOr, Div, Mul, Neg, Not, Sub};
 
 /// One value per lane.
@@ -197,16 +198,10 @@ impl<const W: usize> Pack<W> {
         Pack(lanes!(|i| self.0[i].min(o.0[i])))
     }
 
-    /// `2^−e` for each lane's binary exponent `e` (so that `|self| · it` is in `[1, 2)` for a
-    /// normal `self`), kept within the normal range (`2^1023` for zeros and subnormals,
-    /// `2^−1022` for `|self| ≥ 2^1023` and non-finite lanes): a scale factor that multiplies
-    /// exactly. Integer operations on the bits, the same on every instruction set.
+    /// [`inverse_binade`] lane by lane: a power of two that brings `|self|` into `[1, 2)`.
     #[inline(always)]
     pub fn inverse_binade(self) -> Self {
-        Pack(lanes!(|i| {
-            let biased = (self.0[i].to_bits() >> 52) & 0x7ff;
-            f64::from_bits(2046u64.saturating_sub(biased).max(1) << 52)
-        }))
+        Pack(lanes!(|i| inverse_binade(self.0[i])))
     }
 
     /// A scalar function lane by lane (transcendentals: the same scalar code on every

@@ -463,6 +463,105 @@ fn lanes_are_independent_of_width_and_neighbours() {
     });
 }
 
+/// The law of `(2^e Ĵ, 2^e μ)` is `2^−e` times the law of `(Ĵ, μ)` in every lane, bit for bit,
+/// and `cond` the same bits: every shape's mixed lanes, every policy and mode, far beyond where
+/// `Ĵ`'s squares leave the double range (`μ ≤ 1e154` keeps the damped laws to `2^500`); with
+/// `ṡ*` scaled as `Ĵ`, the same bits. The LU, the QR, the damped QR and the reference's SVD
+/// each solve a power-of-two multiple of the problem.
+#[test]
+fn lanes_are_scale_free() {
+    let (mut compared, mut skipped) = (0, 0);
+    for (k, m) in shapes() {
+        let lanes = mixed(k, m);
+        for (inversion, max_c, mu) in inversions(k, m) {
+            let scales: &[i32] = if mu > 0.0 {
+                &[-900, -600, 500]
+            } else {
+                &[-900, -600, 600, 900]
+            };
+            let law = |e: i32, mode| {
+                let c = controller(k, m, inversion, max_c, mu * 2f64.powi(e));
+                LaneLaw::new(&c, mode).unwrap()
+            };
+            for mode in [ConditionMode::Exact, ConditionMode::Bound] {
+                for want in [true, false] {
+                    let unscaled = run::<4>(&law(0, mode), &lanes, want);
+                    for &e in scales {
+                        let s = 2f64.powi(e);
+                        let scaled: Vec<_> =
+                            lanes.iter().map(|(j, r)| (j * s, r.clone())).collect();
+                        let got = run::<4>(&law(e, mode), &scaled, want);
+                        // ṡ* at Ĵ's scale: the same problem, the same bits.
+                        let both: Vec<_> = lanes.iter().map(|(j, r)| (j * s, r * s)).collect();
+                        let same = run::<4>(&law(e, mode), &both, want);
+                        for (i, (got, want_bits)) in same.iter().zip(&unscaled).enumerate() {
+                            assert!(
+                                same_bits(got, want_bits),
+                                "{k}×{m} {inversion:?} μ {mu} {mode:?} {want} 2^{e} lane {i}, \
+                                 ṡ* scaled: {got:?} vs {want_bits:?}"
+                            );
+                        }
+                        for (i, ((u, cond), want_bits)) in
+                            got.into_iter().zip(&unscaled).enumerate()
+                        {
+                            // Where `2^−e u` itself leaves the double range (the undamped
+                            // pseudo-inverse of a rank-one `Ĵ` has `|u| ~ 1e199`), there is
+                            // nothing to compare.
+                            let normal =
+                                |x: &f64| !x.is_finite() || *x == 0.0 || (x / s).is_normal();
+                            if !want_bits.0.iter().all(normal) {
+                                skipped += 1;
+                                continue;
+                            }
+                            compared += 1;
+                            let back = (u.iter().map(|x| x * s).collect(), cond);
+                            assert!(
+                                same_bits(&back, want_bits),
+                                "{k}×{m} {inversion:?} μ {mu} {mode:?} {want} 2^{e} lane {i}: \
+                                 {back:?} vs {want_bits:?}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        skipped * 100 < compared,
+        "{skipped} lanes out of range, {compared} compared"
+    );
+}
+
+/// A residual (the part of `ṡ*` outside the range of `Ĵ`) that would overflow scaled with `Ĵ`
+/// does not reach `u`: `Qᵀ ṡ*` is scaled after `Qᵀ`, so `u = J⁺ ṡ*` is right, in the lanes
+/// as in the reference. `J = 2^−20 (1, 1)ᵀ`, `ṡ* = (2^1010 + 2^1000, −2^1010)`: `u = 2^1019`,
+/// with a residual of `2^1010.5` that `2^20` would overflow (`tan θ ≈ 2^10`, hence the
+/// tolerance).
+#[test]
+fn a_residual_out_of_range_when_scaled_stays_out_of_u() {
+    let j = DMatrix::from_element(2, 1, 2f64.powi(-20));
+    let rate = DVector::from_vec(vec![2f64.powi(1010) + 2f64.powi(1000), -2f64.powi(1010)]);
+    let want = 2f64.powi(1019);
+    for inversion in [Inversion::PseudoInverse, Inversion::Auto] {
+        let c = controller(2, 1, inversion, 1e8, 0.0);
+        let (u_ref, _) = c.control_rate(&j, &rate, true);
+        assert!(
+            (u_ref[0] - want).abs() <= 1e-12 * want,
+            "{inversion:?}: {u_ref}"
+        );
+        for mode in [ConditionMode::Exact, ConditionMode::Bound] {
+            let law = LaneLaw::new(&c, mode).unwrap();
+            let got = run::<4>(&law, &[(j.clone(), rate.clone())], true);
+            let u = got[0].0[0];
+            assert!(
+                (u - want).abs() <= 1e-12 * want,
+                "{inversion:?} {mode:?}: {u:e}"
+            );
+            assert_eq!(got[0].1, 1.0, "{inversion:?} {mode:?}");
+        }
+    }
+}
+
 /// What the scratch holds before a call never reaches its result: every problem solved
 /// alone on a scratch of NaN or of ±1e300 (NaN is lost in a compare, a large value is not),
 /// and all of them in turn on one scratch, give the bits of a fresh scratch per problem.
